@@ -1,0 +1,216 @@
+"""``UavNomaEnv``: the batched simulator as a TorchRL ``EnvBase`` (multi-agent key convention)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from deepnoma.config import ScenarioConfig, load_config
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
+
+__all__ = ["UavNomaEnv"]
+
+
+class UavNomaEnv(EnvBase):
+    """Multi-UAV uplink NOMA grid world, ``B`` copies stepped together.
+
+    ## Description
+    N UAVs fly over an ``Nx x Ny`` grid at a fixed altitude. Every slot each UAV moves one cell
+    (left, up, right, down; optionally hover), users appear in the candidate cells at random,
+    join the UAV of highest gain (eq. 9), and the team is rewarded with the sum-rate (eq. 7).
+
+    ## Keys (batch size ``[B]``; ``N`` UAVs, ``A`` actions, ``C`` candidate user cells)
+    * ``("agents", "action")`` ``[B, N]`` int64 in ``0..A-1``.
+    * ``("agents", "observation")`` ``[B, N, 2 + 3N]`` own position, all positions, one-hot id.
+    * ``("agents", "action_mask")`` ``[B, N, A]`` bool, False for moves off the grid.
+    * ``("agents", "cell_index")`` ``[B, N]`` int64 0-based flat cell (paper state number - 1).
+    * ``("agents", "position")`` ``[B, N, 2]`` int64 1-based ``(x, y)``.
+    * ``("agents", "rate")`` ``[B, N]`` per-UAV rate; ``("agents", "invalid_move")`` ``[B, N]``
+      bool, True where a masked move was chosen (the UAV stayed in place).
+    * ``("agents", "reward")`` ``[B, N, 1]`` eq. (20); ``reward`` ``[B, 1]`` eq. (7).
+    * ``state`` ``[B, 2N]`` normalized positions, for centralized and mixing learners.
+    * ``joint_index`` ``[B]`` int64 joint tabular state (only when ``(Nx*Ny)^N`` fits int64).
+    * ``users`` ``[B, C]`` bool drawn users, ``assoc`` ``[B, C]`` int64 serving UAV (-1: none),
+      ``sum_rate`` ``[B]`` sum of rates even under collision, ``collision`` ``[B]`` bool,
+      ``slot`` ``[B]`` int64 slots elapsed in the episode.
+    * ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: the task is continuing, so an
+      episode ends by truncation at ``episode_length`` and never by termination.
+
+    ## Starting state
+    Random distinct cells (``scenario.start = None``) or the given cells.
+
+    ## Arguments
+    scenario: A ``ScenarioConfig`` or a preset name. batch_size: B. device: torch device.
+    seed: Seed of the env's own generator. strict: Raise on a masked move. start_cells:
+    Fixed start cells overriding the scenario's. dtype: Floating dtype of rewards and gains.
+
+    ## References
+    The paper, sections II and III; TorchRL multi-agent conventions (VMAS, BenchMARL).
+    """
+
+    _batch_locked = True
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig | str = "paper_2uav",
+        batch_size: int = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        strict: bool = False,
+        start_cells: Any = None,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        if isinstance(scenario, str):
+            scenario = load_config(scenario).scenario
+        super().__init__(device=device, batch_size=torch.Size([batch_size]))
+        self.scenario = scenario
+        self.sim = NomaSimulator(
+            scenario, batch_size, self.device, dtype, seed, strict, start_cells
+        )
+        self._make_specs(dtype)
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self, dtype: torch.dtype) -> None:
+        sim, dev = self.sim, self.device
+        b, n, a, c = sim.batch_size, sim.n_uavs, sim.n_actions, sim.user_cells.shape[0]
+        bn = (b, n)
+
+        def flag(shape: tuple[int, ...]) -> Categorical:
+            return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
+
+        agents = Composite(
+            observation=Bounded(
+                0.0, 1.0, shape=(*bn, sim.observation_dim), dtype=torch.float32, device=dev
+            ),
+            action_mask=Binary(n=a, shape=(*bn, a), dtype=torch.bool, device=dev),
+            cell_index=Categorical(sim.n_cells, shape=bn, dtype=torch.long, device=dev),
+            position=Bounded(
+                low=torch.ones(*bn, 2, dtype=torch.long, device=dev),
+                high=torch.tensor([sim.nx, sim.ny], device=dev).expand(*bn, 2).clone(),
+                shape=(*bn, 2),
+                dtype=torch.long,
+                device=dev,
+            ),
+            rate=Unbounded(shape=bn, dtype=dtype, device=dev),
+            invalid_move=flag(bn),
+            shape=bn,
+            device=dev,
+        )
+        obs = Composite(
+            agents=agents,
+            state=Bounded(0.0, 1.0, shape=(b, 2 * n), dtype=torch.float32, device=dev),
+            users=flag((b, c)),
+            assoc=Bounded(-1, n - 1, shape=(b, c), dtype=torch.long, device=dev),
+            sum_rate=Unbounded(shape=(b,), dtype=dtype, device=dev),
+            collision=flag((b,)),
+            slot=Bounded(0, sim.episode_length, shape=(b,), dtype=torch.long, device=dev),
+            shape=(b,),
+            device=dev,
+        )
+        if sim.joint_fits:
+            obs["joint_index"] = Categorical(
+                sim.n_cells**n, shape=(b,), dtype=torch.long, device=dev
+            )
+        self.observation_spec = obs
+        self.action_spec = Composite(
+            agents=Composite(
+                action=Categorical(a, shape=bn, dtype=torch.long, device=dev), shape=bn, device=dev
+            ),
+            shape=(b,),
+            device=dev,
+        )
+        self.reward_spec = Composite(
+            reward=Unbounded(shape=(b, 1), dtype=dtype, device=dev),
+            agents=Composite(
+                reward=Unbounded(shape=(*bn, 1), dtype=dtype, device=dev), shape=bn, device=dev
+            ),
+            shape=(b,),
+            device=dev,
+        )
+        self.done_spec = Composite(
+            done=flag((b, 1)),
+            terminated=flag((b, 1)),
+            truncated=flag((b, 1)),
+            shape=(b,),
+            device=dev,
+        )
+
+    # ------------------------------------------------------------------ EnvBase hooks
+    def _observation(self, outcome: SlotOutcome | None) -> TensorDict:
+        sim = self.sim
+        b, n = sim.batch_size, sim.n_uavs
+        if outcome is None:
+            c = sim.user_cells.shape[0]
+            rate = torch.zeros(b, n, dtype=sim.dtype, device=self.device)
+            users = torch.zeros(b, c, dtype=torch.bool, device=self.device)
+            assoc = torch.full((b, c), -1, dtype=torch.long, device=self.device)
+            invalid = torch.zeros(b, n, dtype=torch.bool, device=self.device)
+            collision = torch.zeros(b, dtype=torch.bool, device=self.device)
+        else:
+            rate, users, assoc = outcome.rewards.rate, outcome.users, outcome.rewards.assoc
+            invalid, collision = outcome.invalid, outcome.rewards.shared.any(-1)
+        agents = TensorDict(
+            {
+                "observation": sim.agent_observations(),
+                "action_mask": sim.action_mask(),
+                "cell_index": sim.index,
+                "position": sim.positions(),
+                "rate": rate,
+                "invalid_move": invalid,
+            },
+            batch_size=(b, n),
+            device=self.device,
+        )
+        out = {
+            "agents": agents,
+            "state": sim.global_state(),
+            "users": users,
+            "assoc": assoc,
+            "sum_rate": rate.sum(-1),
+            "collision": collision,
+            "slot": sim.slot,
+        }
+        if sim.joint_fits:
+            out["joint_index"] = sim.joint_index()
+        return TensorDict(out, batch_size=(b,), device=self.device)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        rows = None
+        if tensordict is not None and "_reset" in tensordict.keys():
+            rows = tensordict.get("_reset").reshape(self.sim.batch_size)
+        self.sim.reset(rows)
+        out = self._observation(None)
+        false = torch.zeros(self.sim.batch_size, 1, dtype=torch.bool, device=self.device)
+        out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        outcome = self.sim.step(tensordict.get(("agents", "action")))
+        out = self._observation(outcome)
+        out.set("reward", outcome.rewards.central.unsqueeze(-1))
+        out.set(("agents", "reward"), outcome.rewards.per_uav.unsqueeze(-1))
+        trunc = outcome.truncated.unsqueeze(-1)
+        out.update(
+            {"done": trunc, "terminated": torch.zeros_like(trunc), "truncated": trunc.clone()}
+        )
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.sim.seed(0 if seed is None else seed)
+
+    # ------------------------------------------------------------------ extras
+    def replay_users(self, draws: torch.Tensor | None) -> None:
+        """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``."""
+        self.sim.replay_users(draws)
+
+    def get_extra_state(self) -> dict[str, Any]:
+        """The simulator state, so that ``env.state_dict()`` checkpoints the env fully."""
+        return self.sim.get_state()
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        """Restore the simulator state saved by ``get_extra_state``."""
+        self.sim.set_state(state)
