@@ -37,6 +37,7 @@ __all__ = [
     "dbm_to_watt",
     "evaluate",
     "expected_served_gain",
+    "fixed_association_keys",
     "gain_lut",
     "gain_of_distance",
     "per_uav_reward",
@@ -211,6 +212,26 @@ def association_keys(d2_cells: torch.Tensor) -> torch.Tensor:
     dtype = torch.int32 if fits else torch.int64
     uav = torch.arange(n, device=d2_cells.device, dtype=dtype).unsqueeze(-1)
     return (d2_cells.to(dtype) << bits) | uav
+
+
+def fixed_association_keys(d2_cells: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
+    """Keys that make each user join a designated UAV, whatever the gains (eqs. 15-16).
+
+    The conventional optimization baseline fixes the user sets ``K_i`` in advance (one UAV per
+    cluster); passing these keys to ``evaluate`` computes its rates with the same rules.
+
+    Args:
+        d2_cells: ``[..., N, C]`` integer squared cell distances.
+        owner: ``[C]`` (or broadcastable ``[..., C]``) int64 index of the designated UAV.
+
+    Returns:
+        ``[..., N, C]`` keys; the owner's key is the smallest in every column.
+    """
+    keys = association_keys(d2_cells)
+    n = d2_cells.shape[-2]
+    uav = torch.arange(n, device=d2_cells.device).unsqueeze(-1)
+    big = torch.iinfo(keys.dtype).max
+    return torch.where(uav == owner.unsqueeze(-2), keys, torch.full_like(keys, big))
 
 
 def evaluate(

@@ -298,11 +298,26 @@ class NomaSimulator:
         users = self.draw_users()
         self.index = self._next_flat[flat]
         self.slot = self.slot + 1
-        b, n = self.batch_size, self.n_uavs
-        rows = (self.index + self._key_offset).t().reshape(-1)
-        keys = self._key_table.index_select(0, rows).view(n, b, -1).permute(1, 0, 2)
-        outcome = physics.evaluate(keys, users, self.index, self.gain_lut, self.params)
+        outcome = physics.evaluate(
+            self.keys_at(self.index), users, self.index, self.gain_lut, self.params
+        )
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
+
+    def keys_at(self, index: torch.Tensor) -> torch.Tensor:
+        """Association keys (``physics.association_keys``) of UAVs at given cells.
+
+        Args:
+            index: ``[..., N]`` 0-based flat cells.
+
+        Returns:
+            ``[..., N, C]`` keys against the candidate user cells, gathered from a table (the
+            memory layout puts the UAV axis outermost, which makes the min over UAVs fast).
+        """
+        n = self.n_uavs
+        lead = index.shape[:-1]
+        rows = (index.reshape(-1, n) + self._key_offset).t().reshape(-1)
+        keys = self._key_table.index_select(0, rows).view(n, -1, self._key_table.shape[-1])
+        return keys.permute(1, 0, 2).view(*lead, n, -1)
 
     # ------------------------------------------------------------------ views of the state
     def positions(self) -> torch.Tensor:
