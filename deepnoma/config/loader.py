@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
@@ -90,23 +90,37 @@ def _format_error(err: dict[str, Any]) -> str:
     return f"{path} = {value!r}: {msg}"
 
 
-def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
-    """Parse ``key.sub=value`` strings into a nested dict (values are YAML-typed).
+def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
+    """Split ``key.sub=value`` strings into ``(key, value)`` with YAML-typed values.
+
+    ``scenario.n_uavs=4`` gives an int, ``scenario.hover=true`` a bool and
+    ``scenario.start=[[1,1],[2,2]]`` a nested list; an index selects a list item
+    (``scenario.users.clusters.0.p=0.5``).
 
     Raises:
-        ConfigError: If an override is not of the form ``key=value``.
+        ConfigError: If an override is not of the form ``key=value`` or its value cannot be parsed.
     """
+    parsed = []
     for item in overrides:
-        key, sep, _ = item.partition("=")
+        key, sep, value = item.partition("=")
         if not sep or not key or key.startswith("-"):
             raise ConfigError(
                 f"override {item!r} is not of the form key.sub=value "
                 "(example: scenario.n_uavs=4; list values: scenario.start=[[1,1],[2,2]])"
             )
+        try:
+            typed = OmegaConf.to_container(OmegaConf.from_dotlist([f"v={value}"]))["v"]
+        except OmegaConfBaseException as exc:
+            raise ConfigError(f"cannot parse the value of override {item!r}: {exc}") from exc
+        parsed.append((key, typed))
+    return parsed
+
+
+def _apply(base: DictConfig, key: str, value: Any) -> None:
     try:
-        return OmegaConf.to_container(OmegaConf.from_dotlist(list(overrides)))  # type: ignore[return-value]
-    except OmegaConfBaseException as exc:
-        raise ConfigError(f"cannot parse overrides {list(overrides)}: {exc}") from exc
+        OmegaConf.update(base, key, value, merge=True, force_add=True)
+    except (OmegaConfBaseException, IndexError, KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"cannot apply override {key}={value!r}: {exc}") from exc
 
 
 def load_config(
@@ -139,9 +153,12 @@ def load_config(
         base = OmegaConf.load(path)
     except (OmegaConfBaseException, OSError, ValueError) as exc:
         raise ConfigError(f"cannot read preset {path}: {exc}") from exc
-    merged = OmegaConf.merge(base, OmegaConf.create(parse_overrides(overrides)))
+    if not isinstance(base, DictConfig):
+        raise ConfigError(f"preset {path} must hold a mapping at its top level")
+    for key, value in parse_overrides(overrides):
+        _apply(base, key, value)
     try:
-        data = OmegaConf.to_container(merged, resolve=True)
+        data = OmegaConf.to_container(base, resolve=True)
     except OmegaConfBaseException as exc:
         raise ConfigError(f"cannot resolve config {preset!r}: {exc}") from exc
     return validate_config(data, source=f"config={preset}")

@@ -1,0 +1,190 @@
+"""``UavNomaParallelEnv``: one copy of the simulator as a PettingZoo parallel env, one agent a UAV.
+
+::
+
+    from deepnoma.envs import UavNomaParallelEnv
+
+    env = UavNomaParallelEnv("small_2uav")
+    obs, infos = env.reset(seed=0)
+    while env.agents:
+        actions = {
+            a: env.action_space(a).sample(mask=infos[a]["action_mask"]) for a in env.agents
+        }
+        obs, rewards, terminations, truncations, infos = env.step(actions)
+
+The face holds no reward logic: ``step`` calls ``NomaSimulator.step`` and reads its outcome.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from deepnoma.config import ScenarioConfig, load_config
+from deepnoma.envs.gym_env import reset_simulator, start_index
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
+
+__all__ = ["UavNomaParallelEnv"]
+
+
+class UavNomaParallelEnv(ParallelEnv):
+    """Multi-UAV uplink NOMA grid world with one decentralized agent per UAV (eq. 20 rewards).
+
+    A thin face over ``deepnoma.envs.NomaSimulator`` (batch size 1), the same simulator as the
+    TorchRL ``UavNomaEnv`` and the Gymnasium ``UavNomaGymEnv``.
+
+    * Agents: ``"uav_0"`` .. ``"uav_{N-1}"``, all live until the episode ends.
+    * Observation of agent i: ``Box(0, 1, (2 + 3N,), float32)``, its own normalized position
+      (2), every UAV's normalized position in UAV order (2N) and a one-hot id (N); see
+      ``NomaSimulator.agent_observations``.
+    * Action: ``Discrete(A)``, ``0`` left, ``1`` up, ``2`` right, ``3`` down, ``4`` hover
+      (when ``scenario.hover``). A masked (off-grid) move leaves the UAV in place, or raises
+      ``ValueError`` with ``strict=True``.
+    * Reward of agent i: eq. (20), its rate, or ``local_collision_penalty`` (-5) when it shares
+      its cell (``outcome.rewards.per_uav``).
+    * Episodes end by truncation after ``scenario.episode_length`` steps (all agents at once;
+      terminations are always False); then ``agents`` is empty until ``reset``.
+    * Infos of agent i: ``"action_mask"`` ``[A]`` int8 for its NEXT move, ``"rate"`` (float),
+      ``"invalid_move"`` (bool) and ``"position"`` ``[2]`` int64 1-based cell.
+    * ``state()``: ``[2N]`` float32 normalized positions, for centralized critics and mixers.
+
+    Args:
+        scenario: A ``ScenarioConfig`` or a preset name from ``configs/``.
+        strict: Raise ``ValueError`` on a masked move instead of leaving the UAV in place.
+        start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
+
+    ``reset(seed=...)`` reseeds the simulator (equal seeds, equal episodes); without a seed
+    the simulator continues its stream, which starts from seed 0. Options as for
+    ``UavNomaGymEnv.reset``: ``"start_cells"`` (this episode only) and ``"user_draws"``.
+    """
+
+    metadata = {"name": "uav_noma_v0", "render_modes": []}  # noqa: RUF012
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig | str = "paper_2uav",
+        strict: bool = False,
+        start_cells: Any = None,
+    ) -> None:
+        if isinstance(scenario, str):
+            scenario = load_config(scenario).scenario
+        self.scenario = scenario
+        self.render_mode = None
+        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict)
+        if start_cells is not None:
+            self.sim.start_index = start_index(self.sim, start_cells)
+        n, dim = self.sim.n_uavs, self.sim.observation_dim
+        self.possible_agents = [f"uav_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        self.observation_spaces = {
+            a: spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32) for a in self.possible_agents
+        }
+        self.action_spaces = {a: spaces.Discrete(self.sim.n_actions) for a in self.possible_agents}
+        self.state_space = spaces.Box(0.0, 1.0, shape=(2 * n,), dtype=np.float32)
+
+    # ------------------------------------------------------------------ PettingZoo API
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The observation space of ``agent`` (the same object on every call)."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        """The action space of ``agent`` (the same object on every call)."""
+        return self.action_spaces[agent]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start a new episode with every agent live.
+
+        Args:
+            seed: Reseeds the simulator; None continues its random stream.
+            options: ``"start_cells"`` and/or ``"user_draws"``; see ``UavNomaGymEnv``.
+
+        Returns:
+            ``(observations, infos)``, keyed by agent.
+        """
+        reset_simulator(self.sim, seed, options)
+        self.agents = list(self.possible_agents)
+        return self._observations(), self._infos(None)
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Move every UAV one cell and score the slot.
+
+        Args:
+            actions: One integer move in ``0..A-1`` for every live agent.
+
+        Returns:
+            ``(observations, rewards, terminations, truncations, infos)`` keyed by agent;
+            rewards are eq. (20).
+
+        Raises:
+            RuntimeError: If no agent is live (the episode ended; call ``reset``).
+            ValueError: If an agent's action is missing or unknown, or, in strict mode, if a
+                UAV chooses a masked move (the message names the UAV).
+        """
+        if not self.agents:
+            raise RuntimeError("no live agents: the episode has ended, call reset()")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self._agent_index]
+        if missing or unknown:
+            raise ValueError(
+                f"actions must name every live agent: missing {missing}, unknown {unknown}"
+            )
+        joint = torch.tensor([[int(actions[a]) for a in self.possible_agents]], dtype=torch.long)
+        outcome = self.sim.step(joint)
+        per_uav = outcome.rewards.rate[0].tolist()
+        rewards = {a: float(per_uav[i]) for i, a in enumerate(self.possible_agents)}
+        truncated = bool(outcome.truncated[0])
+        terminations = dict.fromkeys(self.possible_agents, False)
+        truncations = dict.fromkeys(self.possible_agents, truncated)
+        obs, infos = self._observations(), self._infos(outcome)
+        if truncated:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """``[2N]`` float32 normalized positions ``(x_1, y_1, ..., x_N, y_N)``."""
+        return self.sim.global_state()[0].cpu().numpy().astype(np.float32)
+
+    # ------------------------------------------------------------------ extras
+    def replay_users(self, draws: Any) -> None:
+        """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``.
+
+        Args:
+            draws: ``[T, C]`` bool user draws, or None to return to sampling.
+        """
+        self.sim.replay_users(None if draws is None else torch.as_tensor(np.asarray(draws)))
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        obs = self.sim.agent_observations()[0].cpu().numpy().astype(np.float32)
+        return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self, outcome: SlotOutcome | None) -> dict[str, dict[str, Any]]:
+        sim = self.sim
+        mask = sim.action_mask()[0].cpu().numpy().astype(np.int8)
+        pos = sim.positions()[0].cpu().numpy().astype(np.int64)
+        n = sim.n_uavs
+        rate = [0.0] * n if outcome is None else outcome.rewards.rate[0].tolist()
+        invalid = [False] * n if outcome is None else outcome.invalid[0].tolist()
+        return {
+            a: {
+                "action_mask": mask[i].copy(),
+                "rate": float(rate[i]),
+                "invalid_move": bool(invalid[i]),
+                "position": pos[i].copy(),
+            }
+            for i, a in enumerate(self.possible_agents)
+        }

@@ -1,0 +1,229 @@
+import pytest
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from deepnoma import grid, physics
+from deepnoma.config import load_config
+from deepnoma.envs import UavNomaEnv, draw_user_sequence
+from deepnoma.policies import MaskedRandomPolicy
+
+
+@pytest.mark.parametrize(("preset", "n"), [("tiny_1uav", 1), ("paper_2uav", 2), ("n4_uav", 4)])
+@pytest.mark.parametrize("b", [1, 8])
+def test_check_env_specs(preset, n, b):
+    env = UavNomaEnv(preset, batch_size=b, seed=1)
+    assert env.sim.n_uavs == n
+    check_env_specs(env)
+
+
+def test_hover_adds_a_fifth_action():
+    s = load_config("paper_2uav", ["scenario.hover=true"]).scenario
+    env = UavNomaEnv(s, batch_size=2)
+    check_env_specs(env)
+    assert env.action_spec["agents", "action"].space.n == 5
+    td = env.reset()
+    td["agents", "action"] = torch.full((2, 2), grid.HOVER)
+    out = env.step(td)["next"]
+    assert torch.equal(out["agents", "position"], td["agents", "position"])
+
+
+def rollout(env, steps, seed=0):
+    return env.rollout(steps, MaskedRandomPolicy(seed), break_when_any_done=False)
+
+
+def test_rewards_come_from_physics_at_the_new_positions():
+    env = UavNomaEnv("paper_2uav", batch_size=4, seed=3, dtype=torch.float64)
+    td = rollout(env, 30)
+    nxt = td["next"]
+    users = torch.zeros(4, 30, 20 * 10, dtype=torch.bool)
+    users[..., env.sim.user_index] = nxt["users"]
+    ref = physics.rewards(
+        nxt["agents", "position"], users.view(4, 30, 20, 10), env.sim.params, torch.float64
+    )
+    assert torch.allclose(nxt["reward"].squeeze(-1), ref.central, rtol=1e-12)
+    assert torch.allclose(nxt["agents", "reward"].squeeze(-1), ref.per_uav, rtol=1e-12)
+    assert torch.equal(nxt["assoc"], ref.assoc.view(4, 30, -1)[..., env.sim.user_index])
+
+
+def test_moves_follow_the_action_and_masks_match_the_grid():
+    env = UavNomaEnv("paper_2uav", batch_size=1, start_cells=[[1, 1], [20, 10]])
+    td = env.reset()
+    assert td["agents", "action_mask"][0].tolist() == [
+        [False, True, True, False],  # at (1, 1): no left, no down
+        [True, False, False, True],  # at (20, 10): no up, no right
+    ]
+    td["agents", "action"] = torch.tensor([[grid.UP, grid.LEFT]])
+    out = env.step(td)["next"]
+    assert out["agents", "position"][0].tolist() == [[1, 2], [19, 10]]
+    assert out["agents", "cell_index"][0].tolist() == [1, 18 * 10 + 9]
+    assert not out["agents", "invalid_move"].any()
+
+
+def test_masked_move_stays_and_is_counted():
+    env = UavNomaEnv("paper_2uav", batch_size=2, start_cells=[[1, 1], [20, 10]])
+    td = env.reset()
+    td["agents", "action"] = torch.tensor([[grid.LEFT, grid.LEFT], [grid.RIGHT, grid.UP]])
+    out = env.step(td)["next"]
+    assert out["agents", "position"].tolist() == [[[1, 1], [19, 10]], [[2, 1], [20, 10]]]
+    assert out["agents", "invalid_move"].tolist() == [[True, False], [False, True]]
+
+
+def test_strict_mode_names_row_and_uav():
+    env = UavNomaEnv("paper_2uav", batch_size=2, strict=True, start_cells=[[1, 1], [20, 10]])
+    td = env.reset()
+    td["agents", "action"] = torch.tensor([[grid.UP, grid.LEFT], [grid.UP, grid.RIGHT]])
+    with pytest.raises(ValueError, match=r"batch row 1, UAV 1 at cell \(20, 10\)"):
+        env.step(td)
+
+
+def test_random_start_cells_are_distinct_and_cover_the_grid():
+    env = UavNomaEnv("small_2uav", batch_size=512, seed=0)
+    td = env.reset()
+    cells = td["agents", "cell_index"]
+    assert (cells[:, 0] != cells[:, 1]).all()
+    assert set(cells.flatten().tolist()) == set(range(18))
+
+
+def test_users_are_drawn_each_slot_with_their_probability():
+    env = UavNomaEnv("small_2uav", batch_size=256, seed=0)
+    td = rollout(env, 200)
+    users = td["next", "users"].float()  # [B, T, C] for cells (1, 2) p=0.9 and (5, 2) p=0.6
+    freq = users.mean((0, 1))
+    assert freq.tolist() == pytest.approx([0.9, 0.6], abs=0.01)
+    # Independent across slots: the lag-1 correlation is ~0.
+    u = users[..., 0]
+    corr = ((u[:, 1:] - 0.9) * (u[:, :-1] - 0.9)).mean() / (0.9 * 0.1)
+    assert abs(corr.item()) < 0.02
+
+
+def test_episodes_end_by_truncation_only():
+    env = UavNomaEnv("small_2uav", batch_size=3, seed=0)
+    td = rollout(env, 45)
+    nxt = td["next"]
+    assert not nxt["terminated"].any()
+    done_at = torch.nonzero(nxt["truncated"][0, :, 0]).flatten().tolist()
+    assert done_at == [19, 39]
+    assert torch.equal(nxt["done"], nxt["truncated"])
+    # After the auto-reset the slot counter starts again.
+    assert td["slot"][0, 20].item() == 0 and td["slot"][0, 21].item() == 1
+
+
+def test_same_seed_same_rollout_over_episodes_and_different_seed_differs():
+    a = rollout(UavNomaEnv("paper_2uav", batch_size=4, seed=11), 130, seed=5)
+    b = rollout(UavNomaEnv("paper_2uav", batch_size=4, seed=11), 130, seed=5)
+    c = rollout(UavNomaEnv("paper_2uav", batch_size=4, seed=12), 130, seed=5)
+    assert (a == b).all()
+    assert not torch.equal(a["next", "users"], c["next", "users"])
+
+
+def test_env_never_touches_global_rngs():
+    import random
+
+    import numpy as np
+
+    torch.manual_seed(123)
+    before = (torch.get_rng_state(), np.random.get_state()[1].copy(), random.getstate())
+    env = UavNomaEnv("paper_2uav", batch_size=8, seed=1)
+    env.set_seed(7)
+    rollout(env, 100)
+    assert torch.equal(torch.get_rng_state(), before[0])
+    assert (np.random.get_state()[1] == before[1]).all()
+    assert random.getstate() == before[2]
+
+
+def test_state_dict_round_trip_continues_identically():
+    env = UavNomaEnv("paper_2uav", batch_size=4, seed=2)
+    policy = MaskedRandomPolicy(1)
+    td = env.rollout(17, policy, break_when_any_done=False)
+    saved = env.state_dict()
+    cont = env.rollout(
+        50,
+        MaskedRandomPolicy(9),
+        auto_reset=False,
+        tensordict=td[:, -1]["next"].exclude("reward", ("agents", "reward")),
+        break_when_any_done=False,
+    )
+    other = UavNomaEnv("paper_2uav", batch_size=4, seed=99)
+    other.load_state_dict(saved)
+    again = other.rollout(
+        50,
+        MaskedRandomPolicy(9),
+        auto_reset=False,
+        tensordict=td[:, -1]["next"].exclude("reward", ("agents", "reward")),
+        break_when_any_done=False,
+    )
+    assert (cont == again).all()
+
+
+def test_replayed_draws_give_common_random_numbers():
+    s = load_config("paper_2uav").scenario
+    draws = draw_user_sequence(s, 40, seed=4)
+    assert draws.shape == (40, 30)
+    envs = [UavNomaEnv(s, batch_size=2, seed=k, start_cells=s.test_start) for k in (0, 1)]
+    outs = []
+    for env in envs:
+        env.replay_users(draws)
+        outs.append(rollout(env, 40))
+    assert torch.equal(outs[0]["next", "users"][0], draws)
+    assert torch.equal(outs[1]["next", "users"][1], draws)
+    assert torch.equal(outs[0]["next", "reward"], outs[1]["next", "reward"])
+    with pytest.raises(ValueError, match="fewer than episode_length=40"):
+        envs[0].replay_users(draws[:10])
+
+
+def test_collector_with_masked_random_policy_never_picks_a_masked_move():
+    env = UavNomaEnv("paper_2uav", batch_size=16, seed=0)
+    collector = Collector(
+        env,
+        MaskedRandomPolicy(0),
+        frames_per_batch=16 * 50,
+        total_frames=16 * 150,
+        auto_register_policy_transforms=False,
+    )
+    n = 0
+    for batch in collector:
+        assert batch.batch_size == (16, 50)
+        assert not batch["next", "agents", "invalid_move"].any()
+        chosen = batch["agents", "action_mask"].gather(-1, batch["agents", "action"].unsqueeze(-1))
+        assert chosen.all()
+        n += batch.numel()
+    collector.shutdown()
+    assert n == 16 * 150
+
+
+def test_joint_index_encodes_both_cells():
+    env = UavNomaEnv("paper_2uav", batch_size=1, start_cells=[[5, 5], [15, 5]])
+    td = env.reset()
+    assert td["joint_index"].item() == 44 * 200 + 144
+    assert (
+        "joint_index"
+        not in UavNomaEnv(
+            load_config(
+                "paper_2uav",
+                [
+                    "scenario.grid.nx=32",
+                    "scenario.grid.ny=32",
+                    "scenario.n_uavs=7",
+                    "scenario.test_start=null",
+                ],
+            ).scenario
+        ).observation_spec.keys()
+    )
+
+
+def test_float64_on_request():
+    env = UavNomaEnv("paper_2uav", batch_size=2, dtype=torch.float64)
+    td = rollout(env, 3)
+    assert td["next", "reward"].dtype == torch.float64
+    check_env_specs(env)
+
+
+def test_reset_mask_resets_only_selected_rows():
+    env = UavNomaEnv("paper_2uav", batch_size=3, seed=0)
+    td = rollout(env, 5)[:, -1]["next"]
+    before = td["agents", "cell_index"].clone()
+    td["_reset"] = torch.tensor([[True], [False], [False]])
+    out = env.reset(td)
+    assert torch.equal(out["agents", "cell_index"][1:], before[1:])
+    assert out["slot"].tolist() == [0, 5, 5]

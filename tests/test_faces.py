@@ -1,0 +1,233 @@
+"""The Gymnasium and PettingZoo faces: API checkers, agreement with the TorchRL face, seeding."""
+
+from __future__ import annotations
+
+import importlib
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env, data_equivalence
+from pettingzoo.test import parallel_api_test
+
+import deepnoma.envs
+from deepnoma import grid as G
+from deepnoma.config import load_config
+from deepnoma.envs import (
+    UavNomaEnv,
+    UavNomaGymEnv,
+    UavNomaParallelEnv,
+    draw_user_sequence,
+)
+
+torch.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------- API checkers
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("preset", ["paper_2uav", "tiny_1uav"])
+def test_gym_check_env_direct(preset: str) -> None:
+    env = UavNomaGymEnv(preset)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    assert env.observation_space.shape == (2 * env.sim.n_uavs,)
+
+
+@pytest.mark.filterwarnings("error")
+def test_gym_check_env_via_make() -> None:
+    env = gymnasium.make("deepnoma/UavNoma-v0")
+    assert isinstance(env.unwrapped, UavNomaGymEnv)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+    env.close()
+
+
+@pytest.mark.filterwarnings("error")
+def test_gym_registration_is_idempotent() -> None:
+    importlib.reload(deepnoma.envs)  # would warn "Overriding environment" if re-registered
+    assert gymnasium.spec("deepnoma/UavNoma-v0").entry_point.endswith(":UavNomaGymEnv")
+
+
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("preset", ["paper_2uav", "n4_uav"])
+def test_pettingzoo_parallel_api(preset: str) -> None:
+    env = UavNomaParallelEnv(preset)
+    parallel_api_test(env, num_cycles=1000)
+    n = load_config(preset).scenario.n_uavs
+    assert env.possible_agents == [f"uav_{i}" for i in range(n)]
+    assert env.agents == []  # the episode ran out (truncation) within num_cycles
+    assert env.observation_space("uav_0").shape == (2 + 3 * n,)
+
+
+# ---------------------------------------------------------------------- the faces agree
+@pytest.mark.parametrize("preset", ["paper_2uav", "small_2uav"])
+def test_three_faces_agree(preset: str) -> None:
+    scenario = load_config(preset).scenario
+    start = scenario.test_start
+    t = scenario.episode_length
+    draws = draw_user_sequence(scenario, t, seed=3)
+
+    trl = UavNomaEnv(scenario, batch_size=1, start_cells=start)
+    trl.replay_users(draws)
+    gym_env = UavNomaGymEnv(scenario, start_cells=start)
+    pz = UavNomaParallelEnv(scenario, start_cells=start)
+    agents = pz.possible_agents
+
+    td = trl.reset()
+    _, info = gym_env.reset(seed=11, options={"user_draws": draws})
+    _, pz_infos = pz.reset(seed=12, options={"user_draws": draws.numpy()})
+    rng = np.random.default_rng(0)
+    rewards, collisions = [], 0
+    for step in range(t):
+        mask = td["agents", "action_mask"][0].numpy()
+        np.testing.assert_array_equal(info["action_mask"], mask.astype(np.int8))
+        for i, a in enumerate(agents):
+            np.testing.assert_array_equal(pz_infos[a]["action_mask"], mask[i].astype(np.int8))
+        action = np.array([rng.choice(np.flatnonzero(m)) for m in mask], dtype=np.int64)
+
+        td["agents", "action"] = torch.as_tensor(action).view(1, -1)
+        td = trl.step(td)
+        _, reward, terminated, truncated, info = gym_env.step(action)
+        pz_obs, pz_rew, pz_term, pz_trunc, pz_infos = pz.step(
+            {a: int(action[i]) for i, a in enumerate(agents)}
+        )
+
+        nxt = td["next"]
+        assert reward == nxt["reward"].item()
+        assert [pz_rew[a] for a in agents] == nxt["agents", "reward"][0, :, 0].tolist()
+        pos = nxt["agents", "position"][0].numpy()
+        np.testing.assert_array_equal(info["positions"], pos)
+        for i, a in enumerate(agents):
+            np.testing.assert_array_equal(pz_infos[a]["position"], pos[i])
+            np.testing.assert_array_equal(pz_obs[a], nxt["agents", "observation"][0, i].numpy())
+        np.testing.assert_array_equal(info["users"], nxt["users"][0].numpy())
+        np.testing.assert_array_equal(info["assoc"], nxt["assoc"][0].numpy())
+        assert info["per_uav_reward"].tolist() == [pz_rew[a] for a in agents]
+        last = step == t - 1
+        assert truncated is last and nxt["truncated"].item() is last
+        assert all(v is last for v in pz_trunc.values())
+        assert terminated is False and not any(pz_term.values())
+        rewards.append(reward)
+        collisions += info["collision"]
+        td = nxt
+    assert pz.agents == []
+    assert any(r > 0 for r in rewards)  # users were served: the comparison is not all zeros
+    if preset == "small_2uav":
+        assert collisions > 0  # random moves on a 6x3 grid collide: the penalties agree too
+
+
+# ---------------------------------------------------------------------- gym seeding
+def _gym_trajectory(env: UavNomaGymEnv, seed: int, actions: np.ndarray) -> list:
+    out = []
+    for episode, seq in enumerate(actions):
+        obs, info = env.reset(seed=seed) if episode == 0 else env.reset()
+        out.append((obs, info))
+        for a in seq:
+            out.append(env.step(a))
+    return out
+
+
+def test_gym_seed_determinism() -> None:
+    scenario = load_config("paper_2uav").scenario
+    t = scenario.episode_length
+    actions = np.random.default_rng(5).integers(0, scenario.n_actions, (3, t, scenario.n_uavs))
+    a = _gym_trajectory(UavNomaGymEnv(scenario), 7, actions)
+    b = _gym_trajectory(UavNomaGymEnv(scenario), 7, actions)
+    assert len(a) == 3 * (t + 1)
+    assert data_equivalence(a, b, exact=True)
+    # Episodes end by truncation at episode_length, never by termination.
+    steps = [x for x in a if len(x) == 5]
+    assert [x[3] for x in steps] == ([False] * (t - 1) + [True]) * 3
+    assert not any(x[2] for x in steps)
+    # The later episodes continue the stream: they are not replays of the first.
+    assert not data_equivalence(a[: t + 1], a[t + 1 : 2 * (t + 1)])
+    c = _gym_trajectory(UavNomaGymEnv(scenario), 8, actions)
+    assert not data_equivalence(a, c)
+
+
+def test_gym_same_seed_same_episode_in_one_env() -> None:
+    env = UavNomaGymEnv("small_2uav")
+    actions = np.random.default_rng(1).integers(0, 4, (1, 20, 2))
+    first = _gym_trajectory(env, 3, actions)
+    env.reset()
+    again = _gym_trajectory(env, 3, actions)
+    assert data_equivalence(first, again, exact=True)
+
+
+# ---------------------------------------------------------------------- masked moves
+def test_gym_masked_move_stays_in_place() -> None:
+    env = UavNomaGymEnv("paper_2uav", start_cells=[[1, 1], [5, 5]])
+    obs, info = env.reset(seed=0)
+    np.testing.assert_array_equal(obs, [0, 0, 4, 4])
+    np.testing.assert_array_equal(info["action_mask"][0], [0, 1, 1, 0])  # no left, no down
+    assert info["action_mask"].dtype == np.int8
+    obs, _, _, _, info = env.step(np.array([G.LEFT, G.RIGHT]))
+    np.testing.assert_array_equal(info["positions"], [[1, 1], [6, 5]])
+    np.testing.assert_array_equal(obs, [0, 0, 5, 4])
+    np.testing.assert_array_equal(info["invalid_move"], [True, False])
+    obs, _, _, _, info = env.step(np.array([G.UP, G.DOWN]))
+    np.testing.assert_array_equal(info["positions"], [[1, 2], [6, 4]])
+    assert not info["invalid_move"].any()
+
+
+def test_gym_strict_masked_move_raises() -> None:
+    env = UavNomaGymEnv("paper_2uav", strict=True, start_cells=[[5, 5], [20, 10]])
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"UAV 1"):
+        env.step(np.array([G.LEFT, G.UP]))
+    # Nothing moved and the slot did not advance; a legal move still works.
+    _, _, _, _, info = env.step(np.array([G.LEFT, G.LEFT]))
+    np.testing.assert_array_equal(info["positions"], [[4, 5], [19, 10]])
+    assert info["slot"] == 1
+
+
+def test_pettingzoo_masked_move_and_strict() -> None:
+    env = UavNomaParallelEnv("paper_2uav", start_cells=[[1, 1], [5, 5]])
+    _, infos = env.reset(seed=0)
+    np.testing.assert_array_equal(infos["uav_0"]["action_mask"], [0, 1, 1, 0])
+    _, _, _, _, infos = env.step({"uav_0": G.DOWN, "uav_1": G.UP})
+    assert infos["uav_0"]["invalid_move"] and not infos["uav_1"]["invalid_move"]
+    np.testing.assert_array_equal(infos["uav_0"]["position"], [1, 1])
+    strict = UavNomaParallelEnv("paper_2uav", strict=True, start_cells=[[1, 1], [5, 5]])
+    strict.reset()
+    with pytest.raises(ValueError, match=r"UAV 0"):
+        strict.step({"uav_0": G.LEFT, "uav_1": G.UP})
+
+
+# ---------------------------------------------------------------------- options and render
+def test_reset_options_start_cells_for_one_episode() -> None:
+    env = UavNomaGymEnv("paper_2uav", start_cells=[[20, 5], [20, 6]])
+    obs, _ = env.reset(options={"start_cells": [[3, 4], [7, 8]]})
+    np.testing.assert_array_equal(obs, [2, 3, 6, 7])
+    obs, _ = env.reset()
+    np.testing.assert_array_equal(obs, [19, 4, 19, 5])
+    for bad in ([[0, 1], [2, 2]], [[3, 3], [3, 3]], [[1, 1]]):
+        with pytest.raises(ValueError, match="start_cells"):
+            env.reset(options={"start_cells": bad})
+
+
+def test_gym_replayed_users_repeat_every_episode() -> None:
+    scenario = load_config("small_2uav").scenario
+    draws = draw_user_sequence(scenario, scenario.episode_length, seed=4)
+    env = UavNomaGymEnv(scenario)
+    seen = []
+    for episode in range(2):
+        env.reset(seed=episode, options={"user_draws": draws} if episode == 0 else None)
+        seen.append([env.step(np.array([G.UP, G.DOWN]))[4]["users"] for _ in range(3)])
+    np.testing.assert_array_equal(np.stack(seen[0]), draws[:3].numpy())
+    np.testing.assert_array_equal(np.stack(seen[1]), draws[:3].numpy())
+
+
+def test_gym_render_ansi() -> None:
+    env = UavNomaGymEnv("small_2uav", render_mode="ansi", start_cells=[[6, 1], [6, 3]])
+    env.reset(seed=0)
+    lines = env.render().splitlines()
+    assert len(lines) == 1 + 3 and all(len(row) == 6 for row in lines[1:])
+    assert lines[1][5] == "1" and lines[3][5] == "0"  # top row is y = 3
+    assert lines[2][0] == "o" and lines[2][4] == "o"  # the two candidate user cells
+    with pytest.raises(ValueError, match="render_mode"):
+        UavNomaGymEnv("small_2uav", render_mode="human")
