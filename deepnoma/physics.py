@@ -240,6 +240,7 @@ def evaluate(
     cell_index: torch.Tensor,
     lut: torch.Tensor,
     params: ChannelParams,
+    assoc_dtype: torch.dtype = torch.int64,
 ) -> RewardBreakdown:
     """All rewards of one slot: association (eq. 9), rates, eqs. (7) and (20).
 
@@ -251,6 +252,7 @@ def evaluate(
         cell_index: ``[..., N]`` integer cell encoding of the UAVs (for collisions).
         lut: Gain table from ``gain_lut`` covering every distance in ``keys``.
         params: Channel parameters.
+        assoc_dtype: Integer dtype of ``assoc`` (the env stores int8 to halve its copies).
 
     Returns:
         The ``RewardBreakdown`` of the slot.
@@ -261,7 +263,7 @@ def evaluate(
     nearest = best & ((1 << bits) - 1)
     p = present.to(best.dtype)
     # Arithmetic masking instead of torch.where: several times faster on CPU for these sizes.
-    assoc = ((nearest + 1) * p - 1).long()
+    assoc = ((nearest + 1) * p - 1).to(assoc_dtype)
     served = lut.index_select(0, (((best >> bits) + 1) * p).reshape(-1)).view(best.shape)
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.

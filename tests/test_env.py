@@ -227,3 +227,16 @@ def test_reset_mask_resets_only_selected_rows():
     out = env.reset(td)
     assert torch.equal(out["agents", "cell_index"][1:], before[1:])
     assert out["slot"].tolist() == [0, 5, 5]
+
+
+@pytest.mark.parametrize(
+    ("cells", "match"),
+    [
+        ([[1, 11], [2, 2]], r"start_cells\[0\]=\[1, 11\] is off the 1-based 20x10 grid"),
+        ([[3, 3], [3, 3]], "puts two UAVs in one cell"),
+        ([[3, 3]], r"must be \[2, 2\]"),
+    ],
+)
+def test_bad_start_cells_are_rejected(cells, match):
+    with pytest.raises(ValueError, match=match):
+        UavNomaEnv("paper_2uav", start_cells=cells)

@@ -24,7 +24,6 @@ import torch
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
-from deepnoma import grid as G
 from deepnoma import physics
 from deepnoma.config import ScenarioConfig, load_config
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
@@ -41,34 +40,6 @@ _UAV_CHARS = "0123456789abcdefghijklmnopqrstuvwxyz#"
 def _numpy(t: torch.Tensor) -> np.ndarray:
     """A fresh numpy copy of a tensor (never a view of simulator state)."""
     return t.detach().cpu().numpy().copy()
-
-
-def start_index(sim: NomaSimulator, cells: Any) -> torch.Tensor:
-    """Validate 1-based start cells and turn them into the simulator's 0-based flat indices.
-
-    Args:
-        sim: The simulator the cells are for.
-        cells: ``[N, 2]`` 1-based ``(x, y)`` cells (list, array or tensor), one per UAV.
-
-    Returns:
-        ``[N]`` int64 flat indices on the simulator's device.
-
-    Raises:
-        ValueError: If the shape is not ``[N, 2]``, a cell is off the grid or two cells coincide.
-    """
-    t = torch.as_tensor(np.asarray(cells), dtype=torch.long).cpu()
-    if t.shape != (sim.n_uavs, 2):
-        raise ValueError(f"start_cells must be [{sim.n_uavs}, 2], got shape {list(t.shape)}")
-    off = (t < 1).any(-1) | (t[:, 0] > sim.nx) | (t[:, 1] > sim.ny)
-    if off.any():
-        j = int(torch.nonzero(off)[0])
-        raise ValueError(
-            f"start_cells[{j}]={t[j].tolist()} is off the 1-based {sim.nx}x{sim.ny} grid"
-        )
-    index = G.index_of_cell(t, sim.ny)
-    if physics.shared_cells(index).any():
-        raise ValueError(f"start_cells={t.tolist()} puts two UAVs in one cell")
-    return index.to(sim.device)
 
 
 def reset_simulator(sim: NomaSimulator, seed: int | None, options: dict[str, Any] | None) -> None:
@@ -88,16 +59,7 @@ def reset_simulator(sim: NomaSimulator, seed: int | None, options: dict[str, Any
     if "user_draws" in options:
         draws = options["user_draws"]
         sim.replay_users(None if draws is None else torch.as_tensor(np.asarray(draws)))
-    cells = options.get("start_cells")
-    if cells is None:
-        sim.reset()
-        return
-    saved = sim.start_index
-    sim.start_index = start_index(sim, cells)
-    try:
-        sim.reset()
-    finally:
-        sim.start_index = saved
+    sim.reset(start_cells=options.get("start_cells"))
 
 
 @dataclass(frozen=True)
@@ -200,7 +162,7 @@ class UavNomaGymEnv(gymnasium.Env):
         self.render_mode = render_mode
         self.sim = NomaSimulator(scenario, batch_size=1, strict=strict)
         if start_cells is not None:
-            self.sim.start_index = start_index(self.sim, start_cells)
+            self.sim.set_start_cells(start_cells)
         n, a = self.sim.n_uavs, self.sim.n_actions
         self.action_space = spaces.MultiDiscrete(np.full(n, a, dtype=np.int64), dtype=np.int64)
         self.observation_space = spaces.MultiDiscrete(

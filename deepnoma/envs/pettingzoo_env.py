@@ -25,7 +25,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from deepnoma.config import ScenarioConfig, load_config
-from deepnoma.envs.gym_env import reset_simulator, start_index
+from deepnoma.envs.gym_env import reset_simulator
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
 
 __all__ = ["UavNomaParallelEnv"]
@@ -76,7 +76,7 @@ class UavNomaParallelEnv(ParallelEnv):
         self.render_mode = None
         self.sim = NomaSimulator(scenario, batch_size=1, strict=strict)
         if start_cells is not None:
-            self.sim.start_index = start_index(self.sim, start_cells)
+            self.sim.set_start_cells(start_cells)
         n, dim = self.sim.n_uavs, self.sim.observation_dim
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents: list[str] = []
@@ -145,7 +145,7 @@ class UavNomaParallelEnv(ParallelEnv):
             )
         joint = torch.tensor([[int(actions[a]) for a in self.possible_agents]], dtype=torch.long)
         outcome = self.sim.step(joint)
-        per_uav = outcome.rewards.rate[0].tolist()
+        per_uav = outcome.rewards.per_uav[0].tolist()
         rewards = {a: float(per_uav[i]) for i, a in enumerate(self.possible_agents)}
         truncated = bool(outcome.truncated[0])
         terminations = dict.fromkeys(self.possible_agents, False)

@@ -52,7 +52,7 @@ class SlotOutcome:
 
     Attributes:
         rewards: The physics breakdown (``central [B]``, ``per_uav [B, N]``, ``rate [B, N]``,
-            ``assoc [B, C]``, ``shared [B, N]``).
+            ``assoc [B, C]`` int8, ``shared [B, N]``).
         users: ``[B, C]`` bool users present in the candidate cells.
         invalid: ``[B, N]`` bool, True where a masked (off-grid) move was chosen; the UAV stayed.
         truncated: ``[B]`` bool, True where the episode reached its length.
@@ -141,14 +141,8 @@ class NomaSimulator:
             if self.joint_fits
             else None
         )
-        fixed = start_cells if start_cells is not None else scenario.start
-        self.start_index = (
-            None
-            if fixed is None
-            else G.index_of_cell(torch.as_tensor(fixed, dtype=torch.long, device=dev), self.ny)
-        )
-        if self.start_index is not None and self.start_index.shape != (self.n_uavs,):
-            raise ValueError(f"start_cells must be [{self.n_uavs}, 2], got {list(fixed)}")
+        self.start_index: torch.Tensor | None = None
+        self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self.generator = torch.Generator(device=dev)
         self.generator.manual_seed(0 if seed is None else seed)
@@ -215,15 +209,52 @@ class NomaSimulator:
         self.replay = draws.contiguous()
 
     # ------------------------------------------------------------------ dynamics
-    def reset(self, rows: torch.Tensor | None = None) -> None:
-        """Start new episodes in ``rows`` (``[B]`` bool; all rows when None)."""
+    def start_cells_index(self, cells: Any) -> torch.Tensor:
+        """Validate 1-based start cells and turn them into 0-based flat indices.
+
+        Args:
+            cells: ``[N, 2]`` 1-based ``(x, y)`` cells (list, array or tensor), one per UAV.
+
+        Returns:
+            ``[N]`` int64 flat indices on the simulator's device.
+
+        Raises:
+            ValueError: If the shape is not ``[N, 2]``, a cell is off the grid or two coincide.
+        """
+        t = torch.as_tensor(cells, dtype=torch.long).cpu()
+        if t.shape != (self.n_uavs, 2):
+            raise ValueError(f"start_cells must be [{self.n_uavs}, 2], got shape {list(t.shape)}")
+        off = (t < 1).any(-1) | (t[:, 0] > self.nx) | (t[:, 1] > self.ny)
+        if off.any():
+            j = int(torch.nonzero(off)[0])
+            raise ValueError(
+                f"start_cells[{j}]={t[j].tolist()} is off the 1-based {self.nx}x{self.ny} grid"
+            )
+        index = G.index_of_cell(t, self.ny)
+        if physics.shared_cells(index).any():
+            raise ValueError(f"start_cells={t.tolist()} puts two UAVs in one cell")
+        return index.to(self.device)
+
+    def set_start_cells(self, cells: Any) -> None:
+        """Start every later episode from ``cells`` (``[N, 2]``, 1-based), or at random if None."""
+        self.start_index = None if cells is None else self.start_cells_index(cells)
+
+    def reset(self, rows: torch.Tensor | None = None, start_cells: Any = None) -> None:
+        """Start new episodes in ``rows`` (``[B]`` bool; all rows when None).
+
+        Args:
+            rows: Rows to reset.
+            start_cells: ``[N, 2]`` 1-based cells for these episodes only; the configured
+                start (fixed or random) when None.
+        """
         if rows is None:
             rows = torch.ones(self.batch_size, dtype=torch.bool, device=self.device)
         n_rows = int(rows.sum())
         if n_rows == 0:
             return
-        if self.start_index is not None:
-            start = self.start_index.expand(n_rows, -1)
+        fixed = self.start_index if start_cells is None else self.start_cells_index(start_cells)
+        if fixed is not None:
+            start = fixed.expand(n_rows, -1)
         else:
             start = self._random_distinct(n_rows)
         self.index[rows] = start
@@ -299,7 +330,7 @@ class NomaSimulator:
         self.index = self._next_flat[flat]
         self.slot = self.slot + 1
         outcome = physics.evaluate(
-            self.keys_at(self.index), users, self.index, self.gain_lut, self.params
+            self.keys_at(self.index), users, self.index, self.gain_lut, self.params, torch.int8
         )
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
 

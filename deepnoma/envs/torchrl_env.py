@@ -34,7 +34,7 @@ class UavNomaEnv(EnvBase):
     * ``("agents", "reward")`` ``[B, N, 1]`` eq. (20); ``reward`` ``[B, 1]`` eq. (7).
     * ``state`` ``[B, 2N]`` normalized positions, for centralized and mixing learners.
     * ``joint_index`` ``[B]`` int64 joint tabular state (only when ``(Nx*Ny)^N`` fits int64).
-    * ``users`` ``[B, C]`` bool drawn users, ``assoc`` ``[B, C]`` int64 serving UAV (-1: none),
+    * ``users`` ``[B, C]`` bool drawn users, ``assoc`` ``[B, C]`` int8 serving UAV (-1: none),
       ``sum_rate`` ``[B]`` sum of rates even under collision, ``collision`` ``[B]`` bool,
       ``slot`` ``[B]`` int64 slots elapsed in the episode.
     * ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: the task is continuing, so an
@@ -104,7 +104,7 @@ class UavNomaEnv(EnvBase):
             agents=agents,
             state=Bounded(0.0, 1.0, shape=(b, 2 * n), dtype=torch.float32, device=dev),
             users=flag((b, c)),
-            assoc=Bounded(-1, n - 1, shape=(b, c), dtype=torch.long, device=dev),
+            assoc=Bounded(-1, n - 1, shape=(b, c), dtype=torch.int8, device=dev),
             sum_rate=Unbounded(shape=(b,), dtype=dtype, device=dev),
             collision=flag((b,)),
             slot=Bounded(0, sim.episode_length, shape=(b,), dtype=torch.long, device=dev),
@@ -147,7 +147,7 @@ class UavNomaEnv(EnvBase):
             c = sim.user_cells.shape[0]
             rate = torch.zeros(b, n, dtype=sim.dtype, device=self.device)
             users = torch.zeros(b, c, dtype=torch.bool, device=self.device)
-            assoc = torch.full((b, c), -1, dtype=torch.long, device=self.device)
+            assoc = torch.full((b, c), -1, dtype=torch.int8, device=self.device)
             invalid = torch.zeros(b, n, dtype=torch.bool, device=self.device)
             collision = torch.zeros(b, dtype=torch.bool, device=self.device)
         else:

@@ -1,0 +1,111 @@
+"""Env throughput: batched deepnoma env (raw and through a TorchRL Collector) vs a numpy loop.
+
+Prints env-steps/s (one env-step = one copy advancing one slot) for each scenario and batch
+size, next to a plain single-env numpy loop of the same scenario measured in the same run,
+with the ratio. Each figure is the median of ``--repeats`` timed blocks after a warm-up block.
+
+    python benchmarks/env_throughput.py            # full table (a few minutes)
+    python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+from torchrl.collectors import Collector
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from numpy_reference import NumpyUavNoma, masked_random_steps
+
+from deepnoma.config import load_config
+from deepnoma.envs import UavNomaEnv
+from deepnoma.policies import MaskedRandomPolicy
+from deepnoma.runtime import configure_threads
+
+
+def median_rate(block, frames: int, repeats: int) -> float:
+    """Median of ``frames / seconds`` over ``repeats`` calls of ``block`` (after one warm-up)."""
+    block()
+    rates = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        block()
+        rates.append(frames / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def raw_rate(preset: str, b: int, steps: int, repeats: int) -> float:
+    env = UavNomaEnv(preset, batch_size=b, seed=0)
+    policy = MaskedRandomPolicy(0)
+    state = {"td": env.reset()}
+
+    def block():
+        td = state["td"]
+        for _ in range(steps):
+            _, td = env.step_and_maybe_reset(policy(td))
+        state["td"] = td
+
+    return median_rate(block, b * steps, repeats)
+
+
+def collector_rate(preset: str, b: int, steps: int, repeats: int) -> float:
+    env = UavNomaEnv(preset, batch_size=b, seed=0)
+    collector = Collector(
+        env,
+        MaskedRandomPolicy(0),
+        frames_per_batch=b * steps,
+        total_frames=-1,
+        track_traj_ids=False,
+        auto_register_policy_transforms=False,
+    )
+    it = iter(collector)
+    rate = median_rate(lambda: next(it), b * steps, repeats)
+    collector.shutdown()
+    return rate
+
+
+def numpy_rate(preset: str, steps: int, repeats: int) -> float:
+    env = NumpyUavNoma(load_config(preset).scenario, seed=0)
+    return median_rate(lambda: masked_random_steps(env, steps), steps, repeats)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--presets", nargs="+", default=["paper_2uav", "n4_uav"])
+    parser.add_argument("--batch", nargs="+", type=int, default=[1, 256, 4096])
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--quick", action="store_true", help="fewer steps per block")
+    args = parser.parse_args()
+    configure_threads(args.threads)
+    budget = 2e5 if args.quick else 2e6  # env-steps per timed block
+
+    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, repeats={args.repeats}")
+    print(
+        "| scenario | N | B | raw env steps/s | Collector steps/s | numpy loop steps/s "
+        "| raw / numpy | Collector / numpy |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for preset in args.presets:
+        n = load_config(preset).scenario.n_uavs
+        base = numpy_rate(preset, int(min(budget / 20, 20_000)), args.repeats)
+        for b in args.batch:
+            steps = max(20, int(budget / b / (20 if b == 1 else 1)))
+            raw = raw_rate(preset, b, steps, args.repeats)
+            col = collector_rate(preset, b, steps, args.repeats)
+            print(
+                f"| {preset} | {n} | {b} | {raw:,.0f} | {col:,.0f} | {base:,.0f} "
+                f"| {raw / base:.1f}x | {col / base:.1f}x |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
