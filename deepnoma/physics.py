@@ -196,9 +196,9 @@ def association_keys(d2_cells: torch.Tensor) -> torch.Tensor:
     """Keys whose minimum over the UAV axis picks the serving UAV of each user, eq. (9).
 
     The gain falls strictly with distance, so the UAV of highest gain is the nearest one.
-    ``key = d2 * 2^b + n`` (``2^b >= N``) packs the distance above the UAV index ``n``, so the
-    smallest key is the nearest UAV, ties going to the lowest index. Integer keys make the
-    choice exact, with no floating-point ties.
+    ``key = (d2 + 1) * 2^b + n`` (``2^b >= N``) packs the distance above the UAV index ``n``, so
+    the smallest key is the nearest UAV, ties going to the lowest index. Integer keys make the
+    choice exact, with no floating-point ties. ``key >> b`` is the ``gain_lut`` index.
 
     Args:
         d2_cells: ``[..., N, C]`` integer squared cell distances.
@@ -208,10 +208,10 @@ def association_keys(d2_cells: torch.Tensor) -> torch.Tensor:
     """
     n = d2_cells.shape[-2]
     bits = _radix_bits(n)
-    fits = (int(d2_cells.max()) + 1 if d2_cells.numel() else 1) << bits < 2**31
+    fits = (int(d2_cells.max()) + 2 if d2_cells.numel() else 1) << bits < 2**31
     dtype = torch.int32 if fits else torch.int64
     uav = torch.arange(n, device=d2_cells.device, dtype=dtype).unsqueeze(-1)
-    return (d2_cells.to(dtype) << bits) | uav
+    return ((d2_cells.to(dtype) + 1) << bits) | uav
 
 
 def fixed_association_keys(d2_cells: torch.Tensor, owner: torch.Tensor) -> torch.Tensor:
@@ -261,10 +261,14 @@ def evaluate(
     bits = _radix_bits(n_uavs)
     best = keys.amin(dim=-2)
     nearest = best & ((1 << bits) - 1)
-    p = present.to(best.dtype)
-    # Arithmetic masking instead of torch.where: several times faster on CPU for these sizes.
-    assoc = ((nearest + 1) * p - 1).to(assoc_dtype)
-    served = lut.index_select(0, (((best >> bits) + 1) * p).reshape(-1)).view(best.shape)
+    present = present.bool().contiguous()
+    # Arithmetic masking (a bool viewed as int8 is 0/1) instead of torch.where or masked_fill:
+    # several times faster on CPU at these sizes.
+    small = torch.int8 if n_uavs < 128 else torch.int32
+    flag = present.view(torch.int8) if small is torch.int8 else present.to(small)
+    assoc = ((nearest.to(small) + 1) * flag - 1).to(assoc_dtype)
+    lut_index = (best >> bits) * present.to(best.dtype)  # 0, the "no user" entry, if absent
+    served = lut.index_select(0, lut_index.reshape(-1)).view(best.shape)
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
     total.scatter_add_(-1, nearest.long(), served)

@@ -240,3 +240,18 @@ def test_reset_mask_resets_only_selected_rows():
 def test_bad_start_cells_are_rejected(cells, match):
     with pytest.raises(ValueError, match=match):
         UavNomaEnv("paper_2uav", start_cells=cells)
+
+
+@pytest.mark.parametrize("n_actions", [4, 5])
+def test_masked_random_policy_is_uniform_over_allowed_moves(n_actions):
+    from tensordict import TensorDict
+
+    patterns = torch.tensor([[1, 1, 0, 0, 1], [0, 1, 1, 1, 0], [1, 0, 0, 0, 0]], dtype=torch.bool)
+    mask = patterns[:, :n_actions].unsqueeze(0).expand(20_000, 3, n_actions)
+    td = TensorDict({("agents", "action_mask"): mask}, batch_size=[20_000])
+    action = MaskedRandomPolicy(0)(td)["agents", "action"]
+    for row in range(3):
+        allowed = torch.nonzero(mask[0, row]).flatten()
+        freq = torch.bincount(action[:, row], minlength=n_actions).float() / 20_000
+        assert set(torch.nonzero(freq).flatten().tolist()) == set(allowed.tolist())
+        assert freq[allowed].tolist() == pytest.approx([1 / len(allowed)] * len(allowed), abs=0.015)
