@@ -248,7 +248,8 @@ def evaluate(
 
     Args:
         keys: ``[..., N, C]`` association keys from ``association_keys`` (any memory layout).
-        present: ``[..., C]`` bool user presence.
+        present: ``[..., C]`` bool user presence; its leading dims broadcast against the keys'
+            (e.g. ``[M, 1, C]`` draws against ``[P, N, C]`` placements gives ``[M, P]``).
         cell_index: ``[..., N]`` integer cell encoding of the UAVs (for collisions).
         lut: Gain table from ``gain_lut`` covering every distance in ``keys``.
         params: Channel parameters.
@@ -260,15 +261,18 @@ def evaluate(
     n_uavs = keys.shape[-2]
     bits = _radix_bits(n_uavs)
     best = keys.amin(dim=-2)
+    # Presence may carry more leading dims than the keys (many draws for one placement).
+    shape = torch.broadcast_shapes(best.shape, present.shape)
+    best = best.expand(shape)
+    present = present.bool().expand(shape).contiguous()
     nearest = best & ((1 << bits) - 1)
-    present = present.bool().contiguous()
     # Arithmetic masking (a bool viewed as int8 is 0/1) instead of torch.where or masked_fill:
     # several times faster on CPU at these sizes.
     small = torch.int8 if n_uavs < 128 else torch.int32
     flag = present.view(torch.int8) if small is torch.int8 else present.to(small)
     assoc = ((nearest.to(small) + 1) * flag - 1).to(assoc_dtype)
     lut_index = (best >> bits) * present.to(best.dtype)  # 0, the "no user" entry, if absent
-    served = lut.index_select(0, lut_index.reshape(-1)).view(best.shape)
+    served = lut.index_select(0, lut_index.reshape(-1)).view(shape)
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
     total.scatter_add_(-1, nearest.long(), served)

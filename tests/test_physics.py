@@ -210,3 +210,19 @@ def test_association_is_the_argmax_of_gain(scene, _):
     # Ties resolved to the lowest index among the maximisers.
     first = (gains == best).int().argmax(0)
     assert torch.equal(flat[present], first[present])
+
+
+def test_evaluate_broadcasts_draws_against_placements():
+    user_cells = torch.tensor([[1, 1], [3, 1], [5, 1]])
+    placements = torch.tensor([[[1, 1], [5, 1]], [[2, 1], [3, 1]]])  # [P=2, N=2, 2]
+    keys = physics.association_keys(physics.squared_cell_distance(placements, user_cells))
+    draws = torch.tensor([[True, False, True], [False, True, True], [True, True, True]])
+    lut = physics.gain_lut(16, PAPER, torch.float64)
+    cell_index = placements[..., 0] - 1
+    out = physics.evaluate(keys, draws[:, None, :], cell_index, lut, PAPER)
+    assert out.central.shape == (3, 2)
+    for m in range(3):
+        for p in range(2):
+            one = physics.evaluate(keys[p], draws[m], cell_index[p], lut, PAPER)
+            assert out.central[m, p].item() == one.central.item()
+            assert torch.equal(out.assoc[m, p], one.assoc)

@@ -45,7 +45,7 @@ __all__ = [
 SimOrScenario = NomaSimulator | ScenarioConfig | Config
 """A simulator, a scenario or a whole config: what the oracles accept."""
 
-DEFAULT_CHUNK_ELEMENTS = 2**22
+DEFAULT_CHUNK_ELEMENTS = 2**19
 """Association keys (placements x draws x N x C) evaluated per ``physics.evaluate`` call."""
 
 
@@ -80,7 +80,9 @@ def _lut64(sim: NomaSimulator) -> torch.Tensor:
     return physics.gain_lut(max_d2, sim.params, torch.float64).to(sim.device)
 
 
-def default_draws(sim_or_scenario: SimOrScenario, n_draws: int = 1024, seed: int = 0) -> torch.Tensor:
+def default_draws(
+    sim_or_scenario: SimOrScenario, n_draws: int = 1024, seed: int = 0
+) -> torch.Tensor:
     """``n_draws`` common random user draws, ``[M, C]`` bool (``draw_user_sequence``).
 
     Args:
@@ -173,8 +175,8 @@ def sum_rate_moments(
         n_draws: M when ``draws`` is None.
         seed: Seed of the draws when ``draws`` is None.
         owner: ``[C]`` fixed serving UAV of each user cell (eqs. 15-16); None for eq. 9.
-        chunk_elements: Bound on ``placements x draws x N x C`` per ``evaluate`` call (memory is
-            about 40 bytes times this).
+        chunk_elements: Bound on ``placements x draws x N x C`` per ``evaluate`` call; peak
+            memory is a few tens of bytes per element (2**19, the default, is fastest on CPU).
 
     Returns:
         ``(mean, std_error)``, both ``[...]`` float64; ``std_error`` is ``s / sqrt(M)`` with the
@@ -309,8 +311,10 @@ class StaticPlacement:
         return "optimal" if self.exact else "best known"
 
 
-def _neighbour_cells(sim: NomaSimulator, cell: int, others: torch.Tensor, mode: str) -> torch.Tensor:
-    """Candidate cells for one UAV: every cell or the 4 neighbours, minus the other UAVs' cells."""
+def _neighbour_cells(
+    sim: NomaSimulator, cell: int, others: torch.Tensor, mode: str
+) -> torch.Tensor:
+    """Candidate cells of one UAV: all cells or the 4 neighbours, minus the other UAVs' cells."""
     if mode == "any":
         cand = torch.arange(sim.n_cells, device=sim.device)
     else:

@@ -1,0 +1,62 @@
+"""Non-learning reference methods: the paper's optimization baseline and exact oracles.
+
+* ``optimization`` — the conventional optimization of section II-B-2 (eqs. 10-16): one UAV per
+  cluster at the cell of highest expected gain, serving fixed user sets.
+* ``static`` — the best fixed placement under the real association (eqs. 7, 9), by Monte Carlo
+  on common random draws; ``expected_sum_rate`` is the building block of every oracle.
+* ``value_iteration`` — the optimal policy of the centralized joint MDP (small N).
+
+Every reward is computed by ``deepnoma.physics.evaluate``.
+"""
+
+from deepnoma.oracles.optimization import (
+    OptimizationPlacement,
+    cluster_owner,
+    optimization_expected_sum_rate,
+    optimization_placement,
+    optimization_sum_rate,
+)
+from deepnoma.oracles.static import (
+    StaticPlacement,
+    as_simulator,
+    central_rewards,
+    default_draws,
+    distinct_placements,
+    expected_sum_rate,
+    n_placements,
+    oracle_static,
+    sum_rate_moments,
+)
+from deepnoma.oracles.value_iteration import (
+    GreedyTrajectory,
+    JointMDPSolution,
+    compare_to_optimal,
+    joint_states,
+    joint_transitions,
+    oracle_vi,
+    policy_value,
+)
+
+__all__ = [
+    "GreedyTrajectory",
+    "JointMDPSolution",
+    "OptimizationPlacement",
+    "StaticPlacement",
+    "as_simulator",
+    "central_rewards",
+    "cluster_owner",
+    "compare_to_optimal",
+    "default_draws",
+    "distinct_placements",
+    "expected_sum_rate",
+    "joint_states",
+    "joint_transitions",
+    "n_placements",
+    "optimization_expected_sum_rate",
+    "optimization_placement",
+    "optimization_sum_rate",
+    "oracle_static",
+    "oracle_vi",
+    "policy_value",
+    "sum_rate_moments",
+]
