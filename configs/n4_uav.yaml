@@ -21,3 +21,4 @@ scenario:
   episode_length: 80
   start: null
   test_start: [[40, 8], [40, 9], [40, 10], [40, 11]]
+agent: decentral_q

@@ -3,6 +3,7 @@
 from deepnoma.config.loader import (
     DEFAULT_PRESET,
     ConfigError,
+    apply_overrides,
     available_presets,
     config_dir,
     load_config,
@@ -27,6 +28,7 @@ __all__ = [
     "RuntimeConfig",
     "ScenarioConfig",
     "UserModel",
+    "apply_overrides",
     "available_presets",
     "config_dir",
     "load_config",

@@ -22,7 +22,15 @@ from pydantic import BaseModel, ValidationError
 
 from deepnoma.config.schema import Config
 
-__all__ = ["ConfigError", "available_presets", "config_dir", "load_config", "parse_overrides"]
+__all__ = [
+    "ConfigError",
+    "apply_overrides",
+    "available_presets",
+    "config_dir",
+    "load_config",
+    "parse_overrides",
+    "validate_config",
+]
 
 DEFAULT_PRESET = "paper_2uav"
 
@@ -76,7 +84,7 @@ def _model_at(loc: Sequence[int | str]) -> type[BaseModel] | None:
 
 def _format_error(err: dict[str, Any]) -> str:
     loc = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
-    path = ".".join(str(p) for p in loc) or "<root>"
+    path = ".".join(str(p) for p in loc) or "config"
     kind, msg, value = err["type"], err["msg"], err.get("input")
     if kind == "extra_forbidden":
         owner = _model_at(loc)
@@ -87,6 +95,10 @@ def _format_error(err: dict[str, Any]) -> str:
         )
     if kind == "value_error":
         return f"{path}: {msg.removeprefix('Value error, ')}"
+    if kind == "literal_error":
+        expected = [e.strip(" '") for e in err.get("ctx", {}).get("expected", "").split(",")]
+        expected = [e.removeprefix("or ").strip(" '") for e in expected]
+        return f"{path} = {value!r}: {_did_you_mean(str(value), expected)}{msg}"
     return f"{path} = {value!r}: {msg}"
 
 
@@ -155,13 +167,31 @@ def load_config(
         raise ConfigError(f"cannot read preset {path}: {exc}") from exc
     if not isinstance(base, DictConfig):
         raise ConfigError(f"preset {path} must hold a mapping at its top level")
+    return apply_overrides(base, overrides, source=f"config={preset}")
+
+
+def apply_overrides(
+    base: DictConfig | dict[str, Any], overrides: Sequence[str], source: str = "config"
+) -> Config:
+    """Apply ``key.sub=value`` overrides to a config tree and validate the result.
+
+    Args:
+        base: A config tree (an OmegaConf ``DictConfig`` or a plain nested dict, e.g. a run's
+            saved config).
+        overrides: Override strings, applied in order.
+        source: Where the tree came from, for messages.
+
+    Raises:
+        ConfigError: For a bad override or an invalid result.
+    """
+    tree = base if isinstance(base, DictConfig) else OmegaConf.create(base)
     for key, value in parse_overrides(overrides):
-        _apply(base, key, value)
+        _apply(tree, key, value)
     try:
-        data = OmegaConf.to_container(base, resolve=True)
+        data = OmegaConf.to_container(tree, resolve=True)
     except OmegaConfBaseException as exc:
-        raise ConfigError(f"cannot resolve config {preset!r}: {exc}") from exc
-    return validate_config(data, source=f"config={preset}")
+        raise ConfigError(f"cannot resolve {source}: {exc}") from exc
+    return validate_config(data, source=source)
 
 
 def validate_config(data: Any, source: str = "config") -> Config:

@@ -7,7 +7,7 @@ errors into one readable message).
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -15,11 +15,17 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from deepnoma.physics import ChannelParams
 
 __all__ = [
+    "AGENT_NAMES",
+    "AgentsConfig",
     "Cluster",
     "Config",
+    "EpsilonSchedule",
+    "EvalConfig",
     "GridConfig",
     "RuntimeConfig",
     "ScenarioConfig",
+    "TabularQConfig",
+    "TrainConfig",
     "UserModel",
 ]
 
@@ -185,15 +191,173 @@ class RuntimeConfig(_Section):
     device: str = "cpu"
 
 
+class EpsilonSchedule(_Section):
+    """Exploration rate as a function of the env steps collected so far.
+
+    Attributes:
+        start: Epsilon at step 0.
+        end: Epsilon after ``decay_frames`` env steps (and from then on).
+        decay_frames: Env steps (summed over the parallel copies) over which epsilon decays.
+        kind: "linear" or "exponential" (geometric from ``start`` to ``end``).
+    """
+
+    start: Probability = 1.0
+    end: Probability = 0.05
+    decay_frames: int = Field(2_000_000, gt=0)
+    kind: Literal["linear", "exponential"] = "linear"
+
+    @model_validator(mode="after")
+    def _decreasing(self) -> EpsilonSchedule:
+        if self.end > self.start:
+            raise ValueError(f"end={self.end} is above start={self.start}: epsilon must decay")
+        if self.kind == "exponential" and self.end == 0:
+            raise ValueError("end=0 with kind=exponential never arrives: use end > 0 or linear")
+        return self
+
+
+class TabularQConfig(_Section):
+    """Hyper-parameters of the tabular Q-learners (the paper gives none).
+
+    Attributes:
+        alpha: Step size of the Q-learning update (eqs. 6 and 22).
+        gamma: Discount factor; the task is continuing, so it must be < 1.
+        epsilon: Exploration schedule of the epsilon-greedy behaviour policy.
+        init_q: Initial value of every table entry.
+        mode: "batched" (B copies share the table, one vectorized update per collector batch,
+            repeats of a (state, action) pair applied as sequential updates would) or
+            "sequential" (B = 1 and one update per env step: the paper's algorithm step for step).
+        dtype: Table dtype.
+    """
+
+    alpha: float = Field(0.1, gt=0.0, le=1.0)
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
+    init_q: float = Field(0.0, allow_inf_nan=False)
+    mode: Literal["batched", "sequential"] = "batched"
+    dtype: Literal["float32", "float64"] = "float32"
+
+
+AGENT_NAMES = ("central_q", "decentral_q", "independent_q")
+
+
+class AgentsConfig(_Section):
+    """Hyper-parameters of every learner; ``Config.agent`` picks the one a run trains.
+
+    Attributes:
+        central_q: Centralized joint Q-learning (section II).
+        decentral_q: Decentralized Q-learning with the frequency-scaled reward (section III).
+        independent_q: Decentralized Q-learning on the eq. (20) reward without eq. (21).
+    """
+
+    central_q: TabularQConfig = Field(default_factory=TabularQConfig)
+    decentral_q: TabularQConfig = Field(default_factory=TabularQConfig)
+    independent_q: TabularQConfig = Field(default_factory=TabularQConfig)
+
+
+class TrainConfig(_Section):
+    """How long and how a run trains, logs and checkpoints.
+
+    Attributes:
+        envs: Parallel env copies B.
+        steps_per_batch: Slots each copy advances per collector batch (T); a batch holds
+            ``envs * steps_per_batch`` transitions. Sequential mode forces 1.
+        total_frames: Env steps to train for, summed over the copies.
+        log_every: Log scalars every this many batches.
+        eval_every: Run the test scenario (greedy, expected over ``eval.draws``) every this many
+            batches; 0 disables it.
+        checkpoint_every: Write a checkpoint every this many batches (and at the end).
+        max_table_mib: Refuse tabular runs whose tables exceed this size.
+        progress: Show a progress bar.
+    """
+
+    envs: int = Field(256, gt=0)
+    steps_per_batch: int = Field(40, gt=0)
+    total_frames: int = Field(5_000_000, gt=0)
+    log_every: int = Field(10, gt=0)
+    eval_every: int = Field(100, ge=0)
+    checkpoint_every: int = Field(200, gt=0)
+    max_table_mib: float = Field(2048.0, gt=0)
+    progress: bool = True
+
+
+class EvalConfig(_Section):
+    """The paper's test: greedy from ``scenario.test_start`` on common user draws.
+
+    Attributes:
+        slots: Slots of the test episode (the paper's figures show 40).
+        draws: User-draw realizations the expectation is taken over.
+        steady_slots: The steady-state sum-rate is the mean over the last this many slots.
+        seed: Seed of the common user draws (the same for every method).
+    """
+
+    slots: int = Field(40, gt=0)
+    draws: int = Field(256, gt=0)
+    steady_slots: int = Field(20, gt=0)
+    seed: int = Field(12345, ge=0)
+
+    @model_validator(mode="after")
+    def _steady_within(self) -> EvalConfig:
+        if self.steady_slots > self.slots:
+            raise ValueError(f"steady_slots={self.steady_slots} exceeds slots={self.slots}")
+        return self
+
+
 class Config(_Section):
     """A whole deepnoma config: what ``configs/<preset>.yaml`` plus overrides resolve to.
 
     Attributes:
         scenario: The scenario.
+        agent: The learner a run trains (a key of ``agents``).
+        agents: Hyper-parameters of every learner.
+        train: Training budget, logging and checkpoints.
+        eval: The test scenario.
         runtime: Threads and device.
         seed: Seed of every random stream of a run.
     """
 
     scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
+    agent: Literal["central_q", "decentral_q", "independent_q"] = "central_q"
+    agents: AgentsConfig = Field(default_factory=AgentsConfig)
+    train: TrainConfig = Field(default_factory=TrainConfig)
+    eval: EvalConfig = Field(default_factory=EvalConfig)
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
     seed: int = Field(0, ge=0)
+
+    @property
+    def agent_config(self) -> TabularQConfig:
+        """Hyper-parameters of the selected learner."""
+        return getattr(self.agents, self.agent)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Config:
+        a, t = self.agent_config, self.train
+        if a.mode == "sequential" and t.envs != 1:
+            raise ValueError(
+                f"agents.{self.agent}.mode=sequential runs one copy step by step: "
+                f"set train.envs=1 (got {t.envs}) or use mode=batched"
+            )
+        return self
+
+    def trainability_problems(self) -> list[str]:
+        """Why this config cannot be trained as it stands (empty when it can).
+
+        Checked by ``train.py`` before anything runs, not at load time, so that a scenario can
+        be loaded for env work whatever learner its preset names.
+        """
+        s, a, t = self.scenario, self.agent_config, self.train
+        problems = []
+        if self.agent == "central_q":
+            entries = s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs
+            mib = entries * (4 if a.dtype == "float32" else 8) / 2**20
+            if mib > t.max_table_mib:
+                problems.append(
+                    f"agent=central_q needs a joint table of {entries:.3g} entries ({mib:,.0f} "
+                    f"MiB) for {s.n_uavs} UAVs on {s.grid.nx}x{s.grid.ny}, above "
+                    f"train.max_table_mib={t.max_table_mib:g}: use agent=decentral_q"
+                )
+        if s.test_start is None:
+            problems.append(
+                "scenario.test_start is null: the test scenario needs start cells, e.g. "
+                "scenario.test_start=[[20,5],[20,6]]"
+            )
+        return problems

@@ -71,6 +71,7 @@ class UavNomaEnv(EnvBase):
         self.sim = NomaSimulator(
             scenario, batch_size, self.device, dtype, seed, strict, start_cells
         )
+        self._resume_pending = False
         self._make_specs(dtype)
 
     # ------------------------------------------------------------------ specs
@@ -182,7 +183,12 @@ class UavNomaEnv(EnvBase):
         rows = None
         if tensordict is not None and "_reset" in tensordict.keys():
             rows = tensordict.get("_reset").reshape(self.sim.batch_size)
-        self.sim.reset(rows)
+        if self._resume_pending and rows is None:
+            # The first full reset after a restore continues the restored episodes, so that a
+            # collector built around a restored env picks up exactly where the saved one was.
+            self._resume_pending = False
+        else:
+            self.sim.reset(rows)
         out = self._observation(None)
         false = torch.zeros(self.sim.batch_size, 1, dtype=torch.bool, device=self.device)
         out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
@@ -212,5 +218,10 @@ class UavNomaEnv(EnvBase):
         return self.sim.get_state()
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        """Restore the simulator state saved by ``get_extra_state``."""
+        """Restore the simulator state saved by ``get_extra_state``.
+
+        The next full ``reset()`` then returns the restored state instead of starting new
+        episodes (a collector calls one when it is rebuilt or reset).
+        """
         self.sim.set_state(state)
+        self._resume_pending = True

@@ -1,0 +1,1 @@
+"""Evaluation: the paper's test scenario, figures and comparison tables."""

@@ -1,0 +1,419 @@
+"""Compare trained runs and the baselines on the paper's test, against the true optimum.
+
+``evaluate_runs`` loads run folders, runs every learner's greedy policy and every baseline on
+the same user draws, and scores them against ``oracle_static`` (the best fixed placement) and
+``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve).
+``write_report`` turns the result into a markdown and a CSV table, JSON and the paper's figures.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from deepnoma.agents import Agent, make_agent
+from deepnoma.agents.central_q import joint_table_policy
+from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.evaluation.test_scenario import TestResult, common_draws, run_test, static_result
+from deepnoma.grid import state_number
+from deepnoma.oracles import (
+    central_rewards,
+    compare_to_optimal,
+    optimization_placement,
+    optimization_sum_rate,
+    oracle_static,
+    oracle_vi,
+)
+from deepnoma.training.checkpoint import load_checkpoint
+from deepnoma.training.trainer import CHECKPOINT, read_run_config
+
+__all__ = ["LoadedRun", "MethodResult", "Report", "evaluate_runs", "load_run", "write_report"]
+
+# Joint MDPs up to this many (state, joint action) entries are solved by value iteration.
+_VI_LIMIT = 5_000_000
+# Two-sided 97.5% Student t quantiles for 1..30 degrees of freedom (95% confidence intervals).
+_T975 = [
+    12.706,
+    4.303,
+    3.182,
+    2.776,
+    2.571,
+    2.447,
+    2.365,
+    2.306,
+    2.262,
+    2.228,
+    2.201,
+    2.179,
+    2.160,
+    2.145,
+    2.131,
+    2.120,
+    2.110,
+    2.101,
+    2.093,
+    2.086,
+    2.080,
+    2.074,
+    2.069,
+    2.064,
+    2.060,
+    2.056,
+    2.052,
+    2.048,
+    2.045,
+    2.042,
+]
+
+
+def ci95(values: list[float]) -> tuple[float, float]:
+    """Mean and half-width of the 95% Student-t confidence interval (0 for one value)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size < 2:
+        return float(x.mean()), 0.0
+    t = _T975[x.size - 2] if x.size - 1 <= len(_T975) else 1.96
+    return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(x.size))
+
+
+@dataclass
+class LoadedRun:
+    """A finished run: its config, trained learner, metrics and training curves."""
+
+    path: Path
+    cfg: Config
+    agent: Agent
+    metrics: dict[str, Any]
+    curves: dict[str, np.ndarray]
+
+
+def load_run(run_dir: str | Path) -> LoadedRun:
+    """Load a finished run folder written by ``train.py``.
+
+    Raises:
+        ConfigError: If the folder is not a run, or the run has not finished (resume it).
+    """
+    path = Path(run_dir)
+    cfg = read_run_config(path)
+    metrics_path = path / "metrics.json"
+    if not metrics_path.is_file():
+        raise ConfigError(
+            f"run {path} has not finished (no metrics.json): finish it with "
+            f"python train.py resume={path}"
+        )
+    sim = NomaSimulator(cfg.scenario, batch_size=1)
+    agent = make_agent(cfg, sim, seed=0)
+    agent.load_state_dict(load_checkpoint(path / CHECKPOINT)["agent"])
+    with np.load(path / "curves.npz") as data:
+        curves = {k: data[k] for k in data.files}
+    return LoadedRun(path, cfg, agent, json.loads(metrics_path.read_text()), curves)
+
+
+@dataclass
+class MethodResult:
+    """One method on the test: a learner over its seeds, or a baseline (one "seed")."""
+
+    name: str
+    kind: str  # "learner" or "baseline"
+    results: list[TestResult]
+    runs: list[LoadedRun] = field(default_factory=list)
+    optimality: list[dict[str, float]] = field(default_factory=list)
+    note: str = ""
+
+    @property
+    def steady(self) -> list[float]:
+        """Steady-state expected sum-rate of each seed."""
+        return [r.steady_state for r in self.results]
+
+
+@dataclass
+class Report:
+    """Everything ``write_report`` needs."""
+
+    scenario: ScenarioConfig
+    eval: EvalConfig
+    methods: dict[str, MethodResult]
+    reference: dict[str, float]
+
+
+def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
+    """One UAV above each cluster at the end of the test (None when clusters != UAVs)."""
+    clusters = scenario.users.clusters
+    if len(clusters) != scenario.n_uavs:
+        return None
+    inside = [
+        sum(c.x[0] <= x <= c.x[1] and c.y[0] <= y <= c.y[1] for x, y in cells.tolist())
+        for c in clusters
+    ]
+    return all(k == 1 for k in inside)
+
+
+def _baselines(
+    scenario: ScenarioConfig, cfg: EvalConfig, draws: torch.Tensor, gamma: float | None
+) -> tuple[dict[str, MethodResult], Any]:
+    sim = NomaSimulator(scenario, batch_size=1)
+    methods: dict[str, MethodResult] = {}
+    flat = draws.reshape(-1, draws.shape[-1])
+    try:
+        placement = optimization_placement(sim)
+        reward = optimization_sum_rate(sim, draws, placement)
+        methods["optimization"] = MethodResult(
+            "optimization",
+            "baseline",
+            [static_result(reward, placement.cells.numpy(), cfg.slots, cfg.steady_slots)],
+            note="eq. 14 cells, fixed user sets (eqs. 15-16), in place from slot 0",
+        )
+    except ValueError as err:  # e.g. fewer clusters than UAVs
+        print(f"optimization baseline skipped: {err}")
+    best = oracle_static(sim, seed=cfg.seed + 1)
+    reward = central_rewards(sim, best.index.unsqueeze(0), flat)[0].view(draws.shape[:-1])
+    methods["oracle_static"] = MethodResult(
+        "oracle_static",
+        "baseline",
+        [static_result(reward, best.cells.numpy(), cfg.slots, cfg.steady_slots)],
+        note=f"{best.label} fixed placement ({best.method}), in place from slot 0",
+    )
+    solution = None
+    if gamma is not None and sim.joint_fits:
+        size = sim.n_cells**sim.n_uavs * sim.n_actions**sim.n_uavs
+        if size <= _VI_LIMIT:
+            solution = oracle_vi(sim, gamma=gamma, seed=cfg.seed + 2)
+            policy = joint_table_policy(solution.q, sim.n_uavs, sim.n_actions)
+            methods["oracle_vi"] = MethodResult(
+                "oracle_vi",
+                "baseline",
+                [run_test(policy, scenario, cfg, draws)],
+                note=f"optimal policy of the joint MDP (value iteration, gamma={gamma:g})",
+            )
+    return methods, solution
+
+
+def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None) -> Report:
+    """Evaluate runs (of one scenario) and the baselines on the same test draws.
+
+    Args:
+        run_dirs: Finished run folders; learners of the same name are seeds of one method.
+        eval_cfg: The test; the first run's ``eval`` section when None.
+
+    Raises:
+        ConfigError: For no runs, an unfinished run, or runs of different scenarios.
+    """
+    if not run_dirs:
+        raise ConfigError("give at least one run folder (e.g. runs/paper_2uav/central_q/*)")
+    runs = [load_run(d) for d in run_dirs]
+    scenario = runs[0].cfg.scenario
+    for run in runs[1:]:
+        if run.cfg.scenario != scenario:
+            raise ConfigError(
+                f"{run.path} is a run of scenario {run.cfg.scenario.name!r}, {runs[0].path} of "
+                f"{scenario.name!r} (or of a different version of it): evaluate them separately"
+            )
+    cfg = eval_cfg or runs[0].cfg.eval
+    draws = common_draws(scenario, cfg)
+    gammas = {r.cfg.agent_config.gamma for r in runs}
+    gamma = runs[0].cfg.agent_config.gamma
+    if len(gammas) > 1:
+        print(f"runs use several discounts {sorted(gammas)}; oracle_vi uses gamma={gamma}")
+    methods, solution = _baselines(scenario, cfg, draws, gamma)
+    for run in runs:
+        name = run.cfg.agent
+        method = methods.setdefault(name, MethodResult(name, "learner", []))
+        method.runs.append(run)
+        method.results.append(run_test(run.agent.greedy_policy(), scenario, cfg, draws))
+        joint_q = getattr(run.agent, "joint_q", None)
+        if solution is not None and joint_q is not None:
+            method.optimality.append(compare_to_optimal(solution, joint_q()))
+    reference = {
+        k: methods[k].results[0].steady_state
+        for k in ("oracle_static", "oracle_vi")
+        if k in methods
+    }
+    return Report(scenario, cfg, methods, reference)
+
+
+def _cells_text(result: TestResult, ny: int) -> str:
+    states = state_number(torch.as_tensor(result.cells[-1]), ny).tolist()
+    return ", ".join(str(s) for s in states)
+
+
+def summary_rows(report: Report) -> list[dict[str, Any]]:
+    """One row per method: final cells, steady state, success, gaps, optimality, cost."""
+    ny = report.scenario.grid.ny
+    rows = []
+    for m in report.methods.values():
+        mean, half = ci95(m.steady)
+        if m.kind == "baseline":
+            half = 1.96 * m.results[0].steady_state_std_error
+        finals = Counter(_cells_text(r, ny) for r in m.results)
+        cells, count = finals.most_common(1)[0]
+        successes = [_success(r.cells[-1], report.scenario) for r in m.results]
+        row: dict[str, Any] = {
+            "method": m.name,
+            "kind": m.kind,
+            "seeds": len(m.results) if m.kind == "learner" else "-",
+            "final_states": cells if len(finals) == 1 else f"{cells} ({count}/{len(m.results)})",
+            "steady_sum_rate": mean,
+            "ci95": half,
+            "success": (None if successes[0] is None else f"{sum(successes)}/{len(successes)}"),
+            "collision_slots": float(np.mean([r.collisions.mean() for r in m.results])),
+        }
+        for ref, value in report.reference.items():
+            gaps = [value - s for s in m.steady]
+            g, gh = ci95(gaps)
+            row[f"gap_{ref}"] = g
+            row[f"gap_{ref}_ci95"] = gh if m.kind == "learner" else 0.0
+            row[f"gap_{ref}_pct"] = 100.0 * g / value
+        if m.optimality:
+            row["value_loss_vs_vstar"] = ci95([o["mean_value_loss"] for o in m.optimality])[0]
+            row["optimal_action_share"] = ci95([o["optimal_action_share"] for o in m.optimality])[0]
+        if m.runs:
+            row["train_wall_time_s"] = float(np.mean([r.metrics["wall_time_s"] for r in m.runs]))
+            row["env_steps"] = int(np.mean([r.metrics["env_steps"] for r in m.runs]))
+        rows.append(row)
+    return rows
+
+
+def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
+    refs = list(report.reference)
+    head = ["method", "seeds", "final states", "steady-state sum-rate (95% CI)", "success"]
+    head += [f"gap to {r}" for r in refs]
+    head += ["value lost vs V*", "optimal actions", "train time (s)", "env steps"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        cells = [
+            row["method"],
+            str(row["seeds"]),
+            row["final_states"],
+            f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f}",
+            row["success"] or "-",
+        ]
+        for r in refs:
+            cells.append(
+                f"{row[f'gap_{r}']:+.3f} ± {row[f'gap_{r}_ci95']:.3f} ({row[f'gap_{r}_pct']:+.2f}%)"
+                if row["kind"] == "learner"
+                else f"{row[f'gap_{r}']:+.3f} ({row[f'gap_{r}_pct']:+.2f}%)"
+            )
+        cells.append(f"{row['value_loss_vs_vstar']:.3f}" if "value_loss_vs_vstar" in row else "-")
+        cells.append(
+            f"{100 * row['optimal_action_share']:.1f}%" if "optimal_action_share" in row else "-"
+        )
+        cells.append(f"{row['train_wall_time_s']:.1f}" if "train_wall_time_s" in row else "-")
+        cells.append(f"{row['env_steps']:,}" if "env_steps" in row else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    s, e = report.scenario, report.eval
+    lines.append("")
+    lines.append(
+        f"Test: {s.name}, start {s.test_start}, greedy, {e.slots} slots, expectation over "
+        f"{e.draws} common user draws (seed {e.seed}); steady state = mean of the last "
+        f"{e.steady_slots} slots. Gaps are reference minus method (positive: below the "
+        "reference); learners' CIs are over seeds, baselines' over draws."
+    )
+    for m in report.methods.values():
+        if m.note:
+            lines.append(f"- {m.name}: {m.note}")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> dict[str, Path]:
+    """Write ``table.md``, ``table.csv``, ``results.json`` and the figures into ``out``.
+
+    Returns:
+        Name -> path of every file written.
+    """
+    from deepnoma.evaluation import figures
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = summary_rows(report)
+    files = {"table.md": out / "table.md", "table.csv": out / "table.csv"}
+    files["table.md"].write_text(_markdown(rows, report))
+    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "method", k))
+    with files["table.csv"].open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+    per_slot = {
+        name: {
+            "expected": [r.expected.tolist() for r in m.results],
+            "cells": [r.cells.tolist() for r in m.results],
+        }
+        for name, m in report.methods.items()
+    }
+    files["results.json"] = out / "results.json"
+    files["results.json"].write_text(json.dumps({"rows": rows, "per_slot": per_slot}, indent=1))
+
+    s, methods = report.scenario, report.methods
+    figs: dict[str, Any] = {}
+    paper = {"central_q": ("fig1", "fig2"), "decentral_q": ("fig4", "fig5")}
+    for name, m in methods.items():
+        if m.kind != "learner":
+            continue
+        traj_fig, ret_fig = paper.get(name, (f"trajectory_{name}", f"returns_{name}"))
+        best = int(np.argmax(m.steady))
+        figs[f"{traj_fig}_trajectory_{name}"] = figures.plot_trajectories(
+            s,
+            {f"{name} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
+            title=f"{s.name}: path after learning, {name}",
+        )
+        curves = [(r.curves["episode"], r.curves["episode_return"]) for r in m.runs]
+        if all(len(c[0]) for c in curves):
+            figs[f"{ret_fig}_returns_{name}"] = figures.plot_episode_returns(
+                {name: curves}, title=f"{s.name}: cumulative reward per episode, {name}"
+            )
+
+    def slot_panel(names: list[str]) -> dict[str, dict[str, np.ndarray]]:
+        panel = {}
+        for n in names:
+            if n in methods:
+                res = methods[n].results
+                panel[n] = {
+                    "expected": np.mean([r.expected for r in res], 0),
+                    "realization": res[0].reward[0],
+                }
+        return panel
+
+    figs["fig3_sum_rate_central_vs_optimization"] = figures.plot_slot_rewards(
+        slot_panel(["central_q", "optimization"]), title=f"{s.name}: sum-rate per slot"
+    )
+    figs["fig6_sum_rate_all_methods"] = figures.plot_slot_rewards(
+        slot_panel(list(methods)), title=f"{s.name}: sum-rate per slot, all methods"
+    )
+    learning = {
+        name: [
+            {
+                "frames": r.curves["eval_frames"],
+                "wall_time": r.curves["eval_wall_time"],
+                "value": r.curves["eval_steady"],
+            }
+            for r in m.runs
+        ]
+        for name, m in methods.items()
+        if m.runs and all(len(r.curves["eval_frames"]) > 1 for r in m.runs)
+    }
+    if learning:
+        figs["learning_curves"] = figures.plot_learning_curves(
+            learning,
+            title=f"{s.name}: test steady-state sum-rate while training",
+            reference=report.reference,
+        )
+    for name, fig in figs.items():
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+        files[name] = path
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(log_dir=str(out / "tb"))
+        for name, fig in figs.items():
+            writer.add_figure(f"report/{name}", fig, global_step=0)
+        writer.add_text("report/table", files["table.md"].read_text())
+        writer.close()
+    return files

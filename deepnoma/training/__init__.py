@@ -1,0 +1,1 @@
+"""Training: the loop over TorchRL collector batches, checkpoints and logging."""

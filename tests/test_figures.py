@@ -1,0 +1,316 @@
+"""The figure functions: each writes a readable PNG and draws what its inputs say."""
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+from deepnoma.config import load_config
+from deepnoma.config.schema import Cluster, GridConfig, ScenarioConfig, UserModel
+from deepnoma.evaluation.figures import (
+    plot_episode_returns,
+    plot_learning_curves,
+    plot_slot_rewards,
+    plot_trajectories,
+)
+
+
+def walk(start, target, n_slots):
+    """A [n_slots+1, 2] path: x first, then y, towards target, then oscillate left/right."""
+    cells = [tuple(start)]
+    x, y = start
+    for _ in range(n_slots):
+        if x != target[0]:
+            x += 1 if target[0] > x else -1
+        elif y != target[1]:
+            y += 1 if target[1] > y else -1
+        else:
+            x += 1 if (x, y) == tuple(target) else -1
+        cells.append((x, y))
+    return np.array(cells, dtype=np.int64)
+
+
+def paths(starts, targets, n_slots):
+    """[n_slots+1, N, 2] for one start and target per UAV."""
+    return np.stack([walk(s, t, n_slots) for s, t in zip(starts, targets, strict=True)], axis=1)
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_config("paper_2uav").scenario
+
+
+@pytest.fixture(scope="module")
+def n4():
+    return load_config("n4_uav").scenario
+
+
+def texts(fig):
+    return [t.get_text() for ax in fig.axes for t in ax.texts]
+
+
+def legend_texts(fig):
+    return [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+
+
+def load_png(path):
+    assert path.is_file() and path.stat().st_size > 5_000
+    return mpimg.imread(path)
+
+
+# ---------------------------------------------------------------- Fig. 1/4: trajectories
+
+
+def test_paper_trajectories_png_annotations_and_legend(paper, tmp_path):
+    # Without hover a UAV ends on its target only at the right parity: 15 moves + 24 oscillating.
+    traj = paths(paper.test_start, [(5, 5), (15, 5)], 39)
+    assert tuple(traj[-1, 0]) == (5, 5) and traj.shape == (40, 2, 2)
+    out = tmp_path / "sub" / "fig1.png"
+    fig = plot_trajectories(paper, {"centralized": traj}, path=out, title="Fig. 1")
+    assert isinstance(fig, Figure)
+    img = load_png(out)
+    h, w = img.shape[:2]
+    assert w > 800 and h > 400 and 1.2 < w / h < 3.0  # a 20x10 grid is wide
+    assert len(fig.axes) == 2  # one grid panel + the colorbar
+    grid_ax, cbar_ax = fig.axes
+    assert grid_ax.get_title().startswith("centralized")
+    assert cbar_ax.get_ylabel() == "user presence probability"
+    assert [int(t) for t in grid_ax.get_xticks()] == list(range(1, 21))
+    assert [int(t) for t in grid_ax.get_yticks()] == list(range(1, 11))
+    # (5, 5) is state 45; the other UAV ends next to (15, 5), oscillating around it.
+    s2 = (traj[-1, 1, 0] - 1) * 10 + traj[-1, 1, 1]
+    assert sorted(texts(fig)) == sorted(["s=45", f"s={s2}"])
+    assert {"UAV 1", "UAV 2"} <= set(legend_texts(fig))
+    # Each UAV path goes through T+1 cells (within the small per-UAV display shift).
+    path_lines = [ln for ln in grid_ax.get_lines() if len(ln.get_xdata()) == 40]
+    assert len(path_lines) == 2
+    np.testing.assert_allclose(path_lines[0].get_xdata(), traj[:, 0, 0], atol=0.25)
+
+
+def test_several_methods_get_one_panel_each(n4, tmp_path):
+    starts = n4.test_start
+    targets = [(7, 5), (7, 16), (33, 5), (33, 16)]
+    trajs = {
+        "centralized": paths(starts, targets, n4.episode_length),
+        "decentralized": paths(starts, targets[::-1], n4.episode_length),
+        "optimization": paths(targets, targets, 3),
+    }
+    out = tmp_path / "fig4.png"
+    fig = plot_trajectories(n4, trajs, path=out)
+    img = load_png(out)
+    assert min(img.shape[:2]) > 600
+    assert len(fig.axes) == 3 + 1
+    assert [ax.get_title().split()[0] for ax in fig.axes[:3]] == list(trajs)
+    assert {f"UAV {u}" for u in range(1, 5)} <= set(legend_texts(fig))
+    assert len(texts(fig)) == 3 * 4
+    assert "s=125" in texts(fig)  # (7, 5) on the 40x20 grid: (7-1)*20+5
+
+
+def test_large_grid_many_uavs_stays_legible(tmp_path):
+    scen = ScenarioConfig(
+        name="big",
+        grid=GridConfig(nx=64, ny=32),
+        n_uavs=8,
+        users=UserModel(clusters=[Cluster(x=[10, 14], y=[5, 9]), Cluster(x=[50, 54], y=[20, 26])]),
+    )
+    starts = [(64, 10 + u) for u in range(8)]
+    targets = [(12, 7), (52, 23), (20, 20), (40, 5), (30, 30), (5, 28), (60, 2), (33, 16)]
+    fig = plot_trajectories(scen, {"a": paths(starts, targets, 90)}, path=tmp_path / "big.png")
+    h, w = load_png(tmp_path / "big.png").shape[:2]
+    assert w > 1200 and w / h > 1.3
+    w_in, h_in = fig.get_size_inches()
+    assert w_in < 16 and h_in < 10
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        (np.ones((41, 2), dtype=int), r"\[T\+1, N, 2\]"),
+        (np.ones((41, 2, 3), dtype=int), r"\[T\+1, N, 2\]"),
+        (np.ones((41, 3, 2), dtype=int), "n_uavs=2"),
+        (np.full((41, 2, 2), 21), "off the 1-based 20x10 grid"),
+        (np.full((41, 2, 2), 1.5), "integer"),
+    ],
+)
+def test_bad_trajectories_raise(paper, bad, match):
+    with pytest.raises(ValueError, match=match):
+        plot_trajectories(paper, {"m": bad})
+
+
+def test_no_methods_raise(paper):
+    with pytest.raises(ValueError, match="non-empty dict"):
+        plot_trajectories(paper, {})
+
+
+# ---------------------------------------------------------------- Fig. 2/5: episode returns
+
+
+def synthetic_returns(rng, n_episodes, level, seed_lengths):
+    out = []
+    for length in seed_lengths:
+        e = np.arange(length)
+        ret = level * (1 - np.exp(-e / (n_episodes / 5))) * 40 + rng.normal(0, 80, length)
+        ret[rng.random(length) < 0.05] -= 50  # the occasional collision penalty
+        out.append((e, ret))
+    return out
+
+
+def test_episode_returns_truncate_and_band(tmp_path):
+    rng = np.random.default_rng(0)
+    curves = {
+        "centralized": synthetic_returns(rng, 3000, 45.0, [3000, 2800, 2900]),
+        "decentralized": synthetic_returns(rng, 3000, 43.0, [3000]),
+    }
+    out = tmp_path / "fig2.png"
+    fig = plot_episode_returns(curves, path=out, title="Fig. 2", smooth=25)
+    img = load_png(out)
+    assert img.shape[1] > img.shape[0] > 400
+    (ax,) = fig.axes
+    lines = ax.get_lines()
+    assert len(lines) == 2
+    assert len(lines[0].get_xdata()) == 2800  # truncated to the shortest seed
+    assert len(lines[1].get_xdata()) == 3000
+    assert ax.get_xlabel() == "episode"
+    assert ax.get_ylabel() == "cumulative reward per episode"
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[0] == "centralized (mean of 3 seeds)"
+    assert any("min–max over seeds" in t for t in labels)
+    assert "25 episodes" in ax.get_legend().get_title().get_text()
+    # Smoothing is a trailing mean: the first point is the seeds' mean first return.
+    first = np.mean([y[0] for _, y in curves["centralized"]])
+    assert lines[0].get_ydata()[0] == pytest.approx(first)
+
+
+def test_episode_returns_std_band_and_smoothing_value():
+    e = np.arange(10)
+    curves = {"m": [(e, np.arange(10.0)), (e, np.arange(10.0) + 2)]}
+    fig = plot_episode_returns(curves, smooth=3, band="std")
+    y = fig.axes[0].get_lines()[0].get_ydata()
+    # mean of the seeds is arange + 1; trailing 3-mean at index 5 is mean(5, 6, 7) - 1 + 1 = 5.
+    assert y[5] == pytest.approx(5.0)
+    assert y[0] == pytest.approx(1.0)
+    assert any("±1 std" in t.get_text() for t in fig.axes[0].get_legend().get_texts())
+
+
+@pytest.mark.parametrize(
+    ("curves", "kwargs", "match"),
+    [
+        ({"m": []}, {}, "empty"),
+        ({"m": [(np.arange(5), np.arange(4))]}, {}, "5 episode indices but 4 returns"),
+        ({"m": [(np.arange(5), np.arange(5))]}, {"smooth": 0}, "smooth"),
+        ({"m": [(np.arange(5), np.arange(5))]}, {"band": "iqr"}, "band"),
+    ],
+)
+def test_episode_returns_bad_input(curves, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        plot_episode_returns(curves, **kwargs)
+
+
+# ---------------------------------------------------------------- Fig. 3/6: slot rewards
+
+
+def test_slot_rewards_two_panels_identical_curves_distinct(tmp_path):
+    rng = np.random.default_rng(1)
+    t = np.arange(40)
+    ramp = 48.5 - 30 * np.exp(-t / 5)
+    flat = np.full(40, 48.54)
+    results = {
+        "centralized": {
+            "expected": ramp,
+            "std_error": np.full(40, 0.4),
+            "realization": ramp + rng.normal(0, 3, 40),
+        },
+        "decentralized": {"expected": ramp - 1, "realization": ramp - 1 + rng.normal(0, 3, 40)},
+        "optimization": {"expected": flat, "realization": flat + rng.normal(0, 3, 40)},
+        "oracle_static": {"expected": flat.copy(), "realization": flat + rng.normal(0, 3, 40)},
+    }
+    out = tmp_path / "fig6.png"
+    fig = plot_slot_rewards(results, path=out, title="Fig. 6")
+    img = load_png(out)
+    assert img.shape[1] > 1.8 * img.shape[0]
+    assert len(fig.axes) == 2
+    ax_exp, ax_real = fig.axes
+    assert ax_exp.get_title() == "expected over user draws"
+    assert ax_real.get_title() == "one realization"
+    assert ax_exp.get_xlabel() == "time slot" and ax_exp.get_ylabel() == "sum-rate (bit/s/Hz)"
+    for ax in fig.axes:
+        lines = ax.get_lines()
+        assert len(lines) == 4
+        assert list(lines[0].get_xdata()) == list(range(1, 41))
+        styles = {(ln.get_linestyle(), ln.get_marker()) for ln in lines}
+        assert len(styles) == 4
+    opt, orc = ax_exp.get_lines()[2:]
+    np.testing.assert_array_equal(opt.get_ydata(), orc.get_ydata())
+    assert opt.get_linewidth() != orc.get_linewidth()
+    assert opt.get_markevery() != orc.get_markevery()
+    assert "oracle_static" in legend_texts(fig)
+    assert any("s.e." in t for t in legend_texts(fig))
+
+
+def test_slot_rewards_bad_input():
+    with pytest.raises(ValueError, match="no 'expected'"):
+        plot_slot_rewards({"m": {"realization": np.ones(5)}})
+    with pytest.raises(ValueError, match="has 4 slots but 'expected' has 5"):
+        plot_slot_rewards({"m": {"expected": np.ones(5), "std_error": np.ones(4)}})
+    with pytest.raises(ValueError, match="1-D"):
+        plot_slot_rewards({"m": {"expected": np.ones((5, 2))}})
+
+
+# ---------------------------------------------------------------- learning curves
+
+
+def synthetic_run(rng, n_points, frames_per_point, seconds_per_frame, level):
+    frames = np.arange(1, n_points + 1) * frames_per_point
+    value = level * (1 - np.exp(-frames / (frames[-1] / 4))) + rng.normal(0, 0.5, n_points)
+    wall = np.cumsum(rng.uniform(0.8, 1.2, n_points) * frames_per_point * seconds_per_frame)
+    return {"frames": frames, "wall_time": wall, "value": value}
+
+
+def test_learning_curves_two_panels_reference_and_interpolation(tmp_path):
+    rng = np.random.default_rng(2)
+    curves = {
+        "tabular_q": [synthetic_run(rng, k, 10_000, 2e-5, 47.0) for k in (30, 25, 28)],
+        "dqn": [synthetic_run(rng, k, 20_000, 1e-4, 48.0) for k in (15, 12)],
+        "single": [synthetic_run(rng, 10, 5_000, 1e-5, 40.0)],
+    }
+    out = tmp_path / "learning.png"
+    fig = plot_learning_curves(
+        curves, path=out, title="learners", reference={"oracle_static": 48.54}
+    )
+    img = load_png(out)
+    assert img.shape[1] > 1.8 * img.shape[0]
+    assert len(fig.axes) == 2
+    ax_f, ax_w = fig.axes
+    assert ax_f.get_xlabel() == "env steps" and ax_w.get_xlabel() == "wall time (s)"
+    for ax in fig.axes:
+        lines = ax.get_lines()
+        assert len(lines) == 3 + 1
+        assert list(lines[-1].get_ydata()) == [48.54, 48.54]
+    # The common frame grid spans only what every tabular_q seed covers: 10k..250k.
+    x = ax_f.get_lines()[0].get_xdata()
+    assert x[0] == pytest.approx(10_000) and x[-1] == pytest.approx(250_000)
+    assert "oracle_static = 48.54" in legend_texts(fig)
+    assert "tabular_q (mean of 3 seeds)" in legend_texts(fig)
+    # A single seed is drawn on its own points.
+    assert len(ax_f.get_lines()[2].get_xdata()) == 10
+
+
+def test_learning_curves_bad_input():
+    good = {"frames": np.arange(3), "wall_time": np.arange(3.0), "value": np.ones(3)}
+    with pytest.raises(ValueError, match="no 'wall_time'"):
+        plot_learning_curves({"m": [{"frames": np.arange(3), "value": np.ones(3)}]})
+    with pytest.raises(ValueError, match="non-decreasing"):
+        plot_learning_curves({"m": [{**good, "frames": np.array([0, 2, 1])}]})
+    with pytest.raises(ValueError, match="no common"):
+        late = {**good, "frames": np.arange(10, 13)}
+        plot_learning_curves({"m": [good, late]})
+    with pytest.raises(ValueError, match="empty"):
+        plot_learning_curves({"m": []})
+
+
+def test_figures_render_for_tensorboard(paper):
+    from torch.utils.tensorboard._utils import figure_to_image
+
+    traj = paths(paper.test_start, [(5, 5), (15, 5)], 10)
+    img = figure_to_image(plot_trajectories(paper, {"m": traj}), close=False)
+    assert img.ndim == 3 and img.shape[0] in (3, 4) and img.shape[1] > 100
