@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 
 from deepnoma.cli import CliError, main_guard, split_args
-from deepnoma.config import DEFAULT_PRESET, apply_overrides, load_config
+from deepnoma.config import DEFAULT_PRESET, ConfigError, apply_overrides, load_config
 from deepnoma.training.trainer import Trainer, new_run_dir, read_run_config
 
 _RESUMABLE = (
@@ -60,6 +60,9 @@ def main(argv: list[str]) -> int:
         metrics = Trainer(cfg, run_dir).run(resume=True)
     else:
         cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+        problems = cfg.trainability_problems()
+        if problems:
+            raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         run_dir = selected.get("run_dir") or new_run_dir(cfg)
         print(f"run folder: {run_dir}")
         metrics = Trainer(cfg, run_dir).run()

@@ -21,6 +21,7 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     masked_max,
     split_joint,
+    visit_step_sizes,
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -76,9 +77,18 @@ class CentralQ(Agent):
         self.q = torch.full((self.n_states, self.n_joint), cfg.init_q, dtype=dtype)
         self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed)
         self.updates = 0
+        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         return joint_greedy(self.q, td, self.n_uavs, self.n_actions)
+
+    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
+        """The step size of each update of ``flat`` (entries in application order)."""
+        c = self.cfg
+        if c.alpha_schedule == "constant":
+            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
+            return c.alpha
+        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
 
     def set_progress(self, frames: int) -> dict[str, float]:
         """Set epsilon for ``frames`` env steps collected."""
@@ -96,11 +106,11 @@ class CentralQ(Agent):
         r = time_major(nxt.get("reward"))[:, 0].to(self.q.dtype)
         s2 = time_major(nxt.get("joint_index"))
         allowed2 = joint_mask(time_major(nxt.get(("agents", "action_mask"))))
-        cont = ~time_major(nxt.get("terminated"))[:, 0]
+        cont = (~time_major(nxt.get("terminated"))[:, 0]).to(self.q.dtype)
         target = r + self.cfg.gamma * cont * masked_max(self.q[s2], allowed2)
         flat = s * self.n_joint + a
         td_error = target - self.q.view(-1)[flat]
-        apply_sequentially(self.q.view(-1), flat, target, self.cfg.alpha)
+        apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))
         self.updates += flat.numel()
         return {"td_error_abs": td_error.abs().mean().item()}
 
@@ -113,6 +123,7 @@ class CentralQ(Agent):
         return {
             "q": self.q.clone(),
             "updates": self.updates,
+            "entry_updates": self.entry_updates.clone(),
             "generator": self.policy.generator.get_state(),
             "epsilon": self.policy.epsilon,
         }
@@ -121,6 +132,7 @@ class CentralQ(Agent):
         """Restore ``state_dict()``."""
         self.q.copy_(state["q"])
         self.updates = state["updates"]
+        self.entry_updates.copy_(state["entry_updates"])
         self.policy.generator.set_state(state["generator"])
         self.policy.epsilon = state["epsilon"]
 

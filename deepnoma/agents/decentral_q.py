@@ -20,6 +20,7 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     masked_max,
     occurrence_rank,
+    visit_step_sizes,
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -130,6 +131,7 @@ class DecentralQ(Agent):
         self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long)
         self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=True, seed=seed)
         self.updates = 0
+        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
         self._uav = torch.arange(self.n_uavs)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
@@ -137,6 +139,14 @@ class DecentralQ(Agent):
         cells = td.get(("agents", "cell_index"))
         q = self.q[self._uav, cells]  # [..., N, A]
         return masked_argmax(q, td.get(("agents", "action_mask")))
+
+    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
+        """The step size of each update of ``flat`` (entries in application order)."""
+        c = self.cfg
+        if c.alpha_schedule == "constant":
+            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
+            return c.alpha
+        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
 
     def set_progress(self, frames: int) -> dict[str, float]:
         """Set epsilon for ``frames`` env steps collected."""
@@ -161,14 +171,14 @@ class DecentralQ(Agent):
         r = time_major(nxt.get(("agents", "reward")))[..., 0].to(self.q.dtype)  # eq. 20
         s2 = time_major(nxt.get(("agents", "cell_index")))
         allowed2 = time_major(nxt.get(("agents", "action_mask")))  # [M, N, A]
-        cont = ~time_major(nxt.get("terminated"))  # [M, 1]
+        cont = (~time_major(nxt.get("terminated"))).to(self.q.dtype)  # [M, 1]
         if self.scale_reward:
             r = self._scaled_rewards(r, s2)
         best_next = masked_max(self.q[self._uav, s2], allowed2)  # [M, N]
         target = r + self.cfg.gamma * cont * best_next
         flat = ((self._uav * self.n_cells + s) * self.n_actions + a).reshape(-1)
         td_error = target.reshape(-1) - self.q.view(-1)[flat]
-        apply_sequentially(self.q.view(-1), flat, target.reshape(-1), self.cfg.alpha)
+        apply_sequentially(self.q.view(-1), flat, target.reshape(-1), self._step_sizes(flat))
         self.updates += flat.numel()
         return {
             "td_error_abs": td_error.abs().mean().item(),
@@ -187,6 +197,7 @@ class DecentralQ(Agent):
             "visits": self.visits.state_dict(),
             "marginal": self.marginal.clone(),
             "updates": self.updates,
+            "entry_updates": self.entry_updates.clone(),
             "generator": self.policy.generator.get_state(),
             "epsilon": self.policy.epsilon,
         }
@@ -197,6 +208,7 @@ class DecentralQ(Agent):
         self.visits.load_state_dict(state["visits"])
         self.marginal.copy_(state["marginal"])
         self.updates = state["updates"]
+        self.entry_updates.copy_(state["entry_updates"])
         self.policy.generator.set_state(state["generator"])
         self.policy.epsilon = state["epsilon"]
 

@@ -17,6 +17,7 @@ __all__ = [
     "masked_max",
     "occurrence_rank",
     "split_joint",
+    "visit_step_sizes",
 ]
 
 
@@ -75,33 +76,64 @@ def occurrence_rank(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tor
 
 
 def apply_sequentially(
-    table: torch.Tensor, index: torch.Tensor, target: torch.Tensor, alpha: float
+    table: torch.Tensor,
+    index: torch.Tensor,
+    target: torch.Tensor,
+    alpha: float | torch.Tensor,
 ) -> None:
-    """Apply ``table[i] += alpha * (target - table[i])`` for every pair, in order, in place.
+    """Apply ``table[i] += alpha_m * (target_m - table[i])`` for every pair m, in order, in place.
 
     With the targets fixed, k sequential updates of one entry give
-    ``(1 - alpha)^k * q + sum_m alpha * (1 - alpha)^(k - 1 - m) * target_m`` (m the occurrence
-    number), which this computes for all entries at once. It equals the sequential loop
-    exactly when the targets do not depend on entries updated earlier in the batch (gamma = 0,
-    or no target reads an updated entry); otherwise the targets are those of the table before
-    the batch (a synchronous, Jacobi-style sweep of the same asynchronous Q-learning).
+    ``q * prod_m (1 - alpha_m) + sum_m alpha_m * target_m * prod_{l > m} (1 - alpha_l)``, which
+    this computes for all entries at once (products as sums of logs within each entry's group;
+    a step of exactly 1 is taken as 1 - 1e-15). It equals the sequential loop when the targets do
+    not depend on entries updated earlier in the batch (gamma = 0, or no target reads an updated
+    entry); otherwise the targets are those of the table before the batch (a synchronous,
+    Jacobi-style sweep of the same asynchronous Q-learning).
 
     Args:
         table: Flat ``[K]`` table, updated in place.
         index: ``[M]`` int64 entries, in application order.
         target: ``[M]`` TD targets.
-        alpha: Step size in (0, 1].
+        alpha: Step size in (0, 1], or ``[M]`` step sizes (one per update, in order).
     """
     if index.numel() == 0:
         return
-    rank, unique, inverse = occurrence_rank(index)
-    counts = torch.bincount(inverse, minlength=unique.numel())
-    keep = 1.0 - alpha
     dtype = torch.float64
-    weight = alpha * torch.pow(
-        torch.tensor(keep, dtype=dtype), (counts[inverse] - 1 - rank).to(dtype)
-    )
+    order = torch.sort(index, stable=True).indices
+    unique, counts = torch.unique_consecutive(index[order], return_counts=True)
+    group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
+    step = torch.as_tensor(alpha, dtype=dtype, device=table.device).expand(index.shape)[order]
+    log_keep = torch.log1p(-step.clamp(max=1.0 - 1e-15))
+    running = torch.cumsum(log_keep, 0)
+    end = running[torch.cumsum(counts, 0) - 1]
+    after = end[group] - running  # sum of log(1 - alpha) over the entry's later updates
+    group_total = end - torch.cat([end.new_zeros(1), end[:-1]])  # over all its updates
+    weight = step * torch.exp(after)
     mixed = torch.zeros(unique.numel(), dtype=dtype, device=table.device)
-    mixed.index_add_(0, inverse, weight * target.to(dtype))
-    decay = torch.pow(torch.tensor(keep, dtype=dtype), counts.to(dtype))
-    table[unique] = (decay * table[unique].to(dtype) + mixed).to(table.dtype)
+    mixed.index_add_(0, group, weight * target[order].to(dtype))
+    table[unique] = (torch.exp(group_total) * table[unique].to(dtype) + mixed).to(table.dtype)
+
+
+def visit_step_sizes(
+    visits: torch.Tensor, index: torch.Tensor, alpha: float, power: float, floor: float
+) -> torch.Tensor:
+    """Step sizes ``max(floor, alpha * n^-power)`` of the n-th visit of each entry; counts visits.
+
+    ``n`` counts the entry's updates so far, including earlier ones in this batch (in order), so
+    the schedule is the one a sequential learner would follow. ``visits`` is updated in place.
+
+    Args:
+        visits: ``[K]`` int64 update counts per entry.
+        index: ``[M]`` int64 entries, in application order.
+        alpha: Step size of the first visit.
+        power: Decay exponent (1 gives sample averages when alpha = 1).
+        floor: Smallest step size.
+
+    Returns:
+        ``[M]`` float64 step sizes.
+    """
+    rank, unique, inverse = occurrence_rank(index)
+    n = visits[unique][inverse] + rank + 1
+    visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
+    return (alpha * n.double().pow(-power)).clamp(min=floor)

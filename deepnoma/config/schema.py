@@ -16,17 +16,24 @@ from deepnoma.physics import ChannelParams
 
 __all__ = [
     "AGENT_NAMES",
+    "DQN_MAX_JOINT_ACTIONS",
     "AgentsConfig",
     "Cluster",
     "Config",
+    "DeepQConfig",
+    "DqnConfig",
     "EpsilonSchedule",
     "EvalConfig",
     "GridConfig",
+    "IdqnConfig",
+    "LinearSarsaConfig",
+    "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
     "TabularQConfig",
     "TrainConfig",
     "UserModel",
+    "VdnConfig",
 ]
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
@@ -219,7 +226,13 @@ class TabularQConfig(_Section):
     """Hyper-parameters of the tabular Q-learners (the paper gives none).
 
     Attributes:
-        alpha: Step size of the Q-learning update (eqs. 6 and 22).
+        alpha: Step size of the Q-learning update (eqs. 6 and 22); with
+            ``alpha_schedule=visits`` the step size of an entry's first update.
+        alpha_schedule: "constant", or "visits": the n-th update of an entry takes
+            ``max(alpha_min, alpha * n^-alpha_power)``, which satisfies the Robbins-Monro
+            conditions for ``alpha_power`` in (0.5, 1] and so converges despite noisy rewards.
+        alpha_power: Decay exponent of the "visits" schedule.
+        alpha_min: Floor of the "visits" schedule.
         gamma: Discount factor; the task is continuing, so it must be < 1.
         epsilon: Exploration schedule of the epsilon-greedy behaviour policy.
         init_q: Initial value of every table entry.
@@ -230,6 +243,9 @@ class TabularQConfig(_Section):
     """
 
     alpha: float = Field(0.1, gt=0.0, le=1.0)
+    alpha_schedule: Literal["constant", "visits"] = "constant"
+    alpha_power: float = Field(1.0, gt=0.5, le=1.0)
+    alpha_min: float = Field(0.0, ge=0.0, le=1.0)
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
     epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
     init_q: float = Field(0.0, allow_inf_nan=False)
@@ -237,7 +253,172 @@ class TabularQConfig(_Section):
     dtype: Literal["float32", "float64"] = "float32"
 
 
-AGENT_NAMES = ("central_q", "decentral_q", "independent_q")
+class LinearSarsaConfig(_Section):
+    """Hyper-parameters of centralized linear semi-gradient Sarsa (``agents.linear_sarsa``).
+
+    Attributes:
+        variant: "differential" (Sutton & Barto 10.3, average reward: the task is continuing)
+            or "discounted" (10.1's semi-gradient Sarsa with discount ``gamma``).
+        alpha: Step size of ``q(s, a)`` per transition; each of the ``n_active`` active weights
+            moves by ``alpha / n_active * delta``.
+        beta: Step size of the average-reward estimate (differential only).
+        gamma: Discount factor (discounted only; also the discount the report's value-iteration
+            oracle uses for this learner).
+        epsilon: Exploration schedule of the epsilon-greedy behaviour policy (joint actions).
+        features: "onehot" (each UAV's cell) or "tiles" (tile coding of each UAV's cell).
+        relative_clip: Pair features: one-hot of each UAV pair's offset clipped to
+            ``[-K, K]^2``; 0 disables them. ``K >= 2`` resolves every one-move collision.
+        tile_width: Tile side in cells ("tiles" only).
+        n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
+        batch_step: How a weight touched by several transitions of one batch moves:
+            "repeat_aware" (a geometric mix of their corrections, bounded like sequential steps)
+            or "sum" (the plain synchronous semi-gradient sum; diverges with many copies).
+        mode: "batched" (B copies, one synchronous step per collector batch) or "sequential"
+            (B = 1 and one step per env step: the textbook algorithm step for step).
+        dtype: Weight dtype.
+    """
+
+    variant: Literal["differential", "discounted"] = "differential"
+    alpha: float = Field(0.1, gt=0.0, le=1.0)
+    beta: float = Field(0.01, gt=0.0, le=1.0)
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
+    features: Literal["onehot", "tiles"] = "onehot"
+    relative_clip: int = Field(2, ge=0)
+    tile_width: int = Field(4, gt=0)
+    n_tilings: int = Field(4, gt=0)
+    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
+    mode: Literal["batched", "sequential"] = "batched"
+    dtype: Literal["float32", "float64"] = "float32"
+
+    @model_validator(mode="after")
+    def _distinct_tilings(self) -> LinearSarsaConfig:
+        if self.n_tilings > self.tile_width:
+            raise ValueError(
+                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
+                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
+            )
+        return self
+
+
+DQN_MAX_JOINT_ACTIONS = 4**4
+"""Most joint-action outputs ``A^N`` the centralized ``dqn`` accepts (N <= 4 with four moves)."""
+
+
+def _default_deep_epsilon() -> EpsilonSchedule:
+    return EpsilonSchedule(start=1.0, end=0.05, decay_frames=100_000)
+
+
+class DeepQConfig(_Section):
+    """Hyper-parameters shared by the deep Q-learners (``dqn``, ``idqn``, ``vdn``, ``qmix``).
+
+    Reward normalization: next to the -50 collision penalty, the per-slot sum-rate differs
+    little between good and poor cells (``tiny_1uav``: 20.69 to 20.93 bit/s/Hz, so raw Q-values
+    near 209 differ by about 0.2 between actions). The loss therefore sees rewards mapped by
+    ``r -> (r - loc) * scale``: with ``reward_norm="running"`` ``loc`` and ``1 / scale`` are the
+    mean and standard deviation of every reward collected so far (cumulative statistics, part
+    of the checkpoint, so the targets settle as data accumulates); with ``"fixed"``,
+    ``loc = -reward_shift`` and ``scale = reward_scale`` (``reward_shift=0, reward_scale=1``:
+    raw rewards). The map is applied to the sampled transitions at the loss input (to n-step
+    sums with the matching discounted shift); the replay buffer stores raw rewards. Because
+    the task never terminates, a shift and a positive scale of every reward leave the optimal
+    policy unchanged.
+
+    Attributes:
+        gamma: Discount factor; the task is continuing, so it must be < 1.
+        lr: Adam step size.
+        hidden: Hidden layer widths of the Q-network (per agent for idqn, vdn and qmix).
+        activation: Hidden activation: "relu", "tanh" or "elu".
+        batch_size: Transitions per gradient step.
+        buffer_size: Replay capacity in single transitions (oldest overwritten first).
+        learning_starts: Env steps (summed over the copies) collected before the first
+            gradient step.
+        updates_per_batch: Gradient steps per collector batch of ``train.envs *
+            train.steps_per_batch`` env steps.
+        target_update: "soft" (Polyak averaging with ``tau`` after every gradient step) or
+            "hard" (copy every ``hard_update_interval`` gradient steps).
+        tau: Soft update rate: ``target <- (1 - tau) * target + tau * online``.
+        hard_update_interval: Gradient steps between two hard copies.
+        max_grad_norm: Clip the global L2 norm of the gradient to this; None disables.
+        loss: TD loss: "l2" or "smooth_l1" (Huber).
+        n_steps: n of the n-step return (1: one-step Q-learning). A window stops at an
+            episode's truncation and bootstraps there with ``gamma^m``.
+        epsilon: Exploration schedule of the epsilon-greedy behaviour policy.
+        reward_norm: "running" (standardize by running statistics) or "fixed" (the affine
+            map below), see above.
+        reward_shift: Added to every reward when ``reward_norm="fixed"``.
+        reward_scale: Multiplies every shifted reward when ``reward_norm="fixed"``.
+    """
+
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    lr: float = Field(1e-3, gt=0.0)
+    hidden: list[Annotated[int, Field(gt=0)]] = Field(
+        default_factory=lambda: [128, 128], min_length=1
+    )
+    activation: Literal["relu", "tanh", "elu"] = "relu"
+    batch_size: int = Field(256, gt=0)
+    buffer_size: int = Field(100_000, gt=0)
+    learning_starts: int = Field(2_000, ge=0)
+    updates_per_batch: int = Field(32, gt=0)
+    target_update: Literal["soft", "hard"] = "soft"
+    tau: float = Field(0.01, gt=0.0, le=0.5)
+    hard_update_interval: int = Field(250, gt=0)
+    max_grad_norm: float | None = Field(10.0, gt=0.0)
+    loss: Literal["l2", "smooth_l1"] = "l2"
+    n_steps: int = Field(1, gt=0)
+    epsilon: EpsilonSchedule = Field(default_factory=_default_deep_epsilon)
+    reward_norm: Literal["running", "fixed"] = "running"
+    reward_shift: float = Field(0.0, allow_inf_nan=False)
+    reward_scale: float = Field(1.0, gt=0.0, allow_inf_nan=False)
+
+
+class DqnConfig(DeepQConfig):
+    """Centralized DQN over the joint action (``agents.dqn``).
+
+    Every ``DeepQConfig`` field, and:
+
+    Attributes:
+        double_dqn: Double DQN target: the online net picks the next joint action, the target
+            net values it.
+        dueling: Dueling head (state value + mean-centred advantages) instead of a plain MLP.
+    """
+
+    double_dqn: bool = True
+    dueling: bool = False
+
+
+class IdqnConfig(DeepQConfig):
+    """Independent DQN per UAV with shared parameters (``agents.idqn``).
+
+    Every ``DeepQConfig`` field, and:
+
+    Attributes:
+        reward: "per_uav" (each UAV learns from its eq. (20) reward) or "team" (every UAV
+            learns from the eq. (7) team reward).
+        double_dqn: Double DQN target (per UAV).
+    """
+
+    reward: Literal["per_uav", "team"] = "per_uav"
+    double_dqn: bool = True
+
+
+class VdnConfig(DeepQConfig):
+    """Value decomposition networks (``agents.vdn``): the ``DeepQConfig`` fields, no others.
+
+    The team value is the sum of the per-UAV values; trained on the team reward (eq. 7).
+    """
+
+
+class QmixConfig(DeepQConfig):
+    """QMIX (``agents.qmix``).
+
+    Every ``DeepQConfig`` field, and:
+
+    Attributes:
+        mixing_embed_dim: Width of the monotonic mixing network conditioned on ``"state"``.
+    """
+
+    mixing_embed_dim: int = Field(32, gt=0)
 
 
 class AgentsConfig(_Section):
@@ -247,11 +428,24 @@ class AgentsConfig(_Section):
         central_q: Centralized joint Q-learning (section II).
         decentral_q: Decentralized Q-learning with the frequency-scaled reward (section III).
         independent_q: Decentralized Q-learning on the eq. (20) reward without eq. (21).
+        linear_sarsa: Centralized linear semi-gradient Sarsa (section II-C).
+        dqn: Centralized DQN over the joint action (section II-C, function approximation).
+        idqn: Independent DQN per UAV, shared parameters, agent id in the observation.
+        vdn: Value decomposition networks on the team reward.
+        qmix: QMIX (monotonic mixing conditioned on the global state) on the team reward.
     """
 
     central_q: TabularQConfig = Field(default_factory=TabularQConfig)
     decentral_q: TabularQConfig = Field(default_factory=TabularQConfig)
     independent_q: TabularQConfig = Field(default_factory=TabularQConfig)
+    linear_sarsa: LinearSarsaConfig = Field(default_factory=LinearSarsaConfig)
+    dqn: DqnConfig = Field(default_factory=DqnConfig)
+    idqn: IdqnConfig = Field(default_factory=IdqnConfig)
+    vdn: VdnConfig = Field(default_factory=VdnConfig)
+    qmix: QmixConfig = Field(default_factory=QmixConfig)
+
+
+AGENT_NAMES = tuple(AgentsConfig.model_fields)
 
 
 class TrainConfig(_Section):
@@ -316,7 +510,7 @@ class Config(_Section):
     """
 
     scenario: ScenarioConfig = Field(default_factory=ScenarioConfig)
-    agent: Literal["central_q", "decentral_q", "independent_q"] = "central_q"
+    agent: str = "central_q"
     agents: AgentsConfig = Field(default_factory=AgentsConfig)
     train: TrainConfig = Field(default_factory=TrainConfig)
     eval: EvalConfig = Field(default_factory=EvalConfig)
@@ -324,14 +518,21 @@ class Config(_Section):
     seed: int = Field(0, ge=0)
 
     @property
-    def agent_config(self) -> TabularQConfig:
+    def agent_config(self) -> BaseModel:
         """Hyper-parameters of the selected learner."""
         return getattr(self.agents, self.agent)
 
     @model_validator(mode="after")
     def _consistent(self) -> Config:
+        names = list(AgentsConfig.model_fields)
+        if self.agent not in names:
+            import difflib
+
+            close = difflib.get_close_matches(self.agent, names, n=1, cutoff=0.6)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise ValueError(f"agent={self.agent!r} is not a learner; {hint}choose from {names}")
         a, t = self.agent_config, self.train
-        if a.mode == "sequential" and t.envs != 1:
+        if getattr(a, "mode", "batched") == "sequential" and t.envs != 1:
             raise ValueError(
                 f"agents.{self.agent}.mode=sequential runs one copy step by step: "
                 f"set train.envs=1 (got {t.envs}) or use mode=batched"
@@ -347,6 +548,7 @@ class Config(_Section):
         s, a, t = self.scenario, self.agent_config, self.train
         problems = []
         if self.agent == "central_q":
+            assert isinstance(a, TabularQConfig)
             entries = s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs
             mib = entries * (4 if a.dtype == "float32" else 8) / 2**20
             if mib > t.max_table_mib:
@@ -355,6 +557,12 @@ class Config(_Section):
                     f"MiB) for {s.n_uavs} UAVs on {s.grid.nx}x{s.grid.ny}, above "
                     f"train.max_table_mib={t.max_table_mib:g}: use agent=decentral_q"
                 )
+        if self.agent == "dqn" and s.n_actions**s.n_uavs > DQN_MAX_JOINT_ACTIONS:
+            problems.append(
+                f"agent=dqn needs {s.n_actions}^{s.n_uavs} = {s.n_actions**s.n_uavs} "
+                f"joint-action outputs, above {DQN_MAX_JOINT_ACTIONS} (N <= 4): use "
+                "agent=idqn, vdn or qmix"
+            )
         if s.test_start is None:
             problems.append(
                 "scenario.test_start is null: the test scenario needs start cells, e.g. "

@@ -101,8 +101,13 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.device = resolve_device(cfg.runtime.device)
         configure_threads(cfg.runtime.threads)
-        env_seed, agent_seed = (int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(2))
-        sequential = cfg.agent_config.mode == "sequential"
+        env_seed, agent_seed, torch_seed = (
+            int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(3)
+        )
+        # Network initialization and replay sampling draw from torch's global generator; the
+        # env and the exploration policies own theirs.
+        torch.manual_seed(torch_seed)
+        sequential = getattr(cfg.agent_config, "mode", "batched") == "sequential"
         self.steps_per_batch = 1 if sequential else cfg.train.steps_per_batch
         self.env = UavNomaEnv(
             cfg.scenario, batch_size=cfg.train.envs, device=self.device, seed=env_seed

@@ -1,0 +1,490 @@
+"""Machinery shared by the deep Q-learners (``dqn``, ``idqn``, ``vdn``, ``qmix``).
+
+Every learner here is a TorchRL value network (a ``TensorDictSequential`` ending in a masked
+``QValueModule``), an ``EGreedyModule`` for exploration, and a TorchRL loss (``DQNLoss`` or
+``QMixerLoss``). ``DeepQLearner`` owns the rest, identical for all four:
+
+* a replay buffer of single transitions (``TensorDictReplayBuffer`` over a ``LazyTensorStorage``
+  on the env's device, with its own sampling generator), fed ``batch.reshape(-1)``;
+* optional n-step returns (TorchRL's ``MultiStepTransform``; its look-back window of the
+  previous batch is part of the checkpoint);
+* reward normalization at the loss input (``RunningMoments`` or a fixed affine map);
+* Adam, gradient-norm clipping, soft or hard target updates (``SoftUpdate`` / ``HardUpdate``);
+* the epsilon schedule (``deepnoma.schedules.epsilon_at``) written into the ``EGreedyModule``'s
+  ``eps`` buffer, so epsilon is a pure function of the frames collected;
+* ``state_dict`` with weights, target weights, optimizer, replay contents and generator,
+  counters and statistics, so that a resumed run is bit-identical on CPU.
+
+The task is continuing: episodes end by truncation only, ``terminated`` is always False, and
+the TD targets bootstrap through truncation (the collector stores the pre-reset observation
+under ``"next"``). An n-step window stops at a truncation and bootstraps from there with
+``gamma ** m`` (``steps_to_next_obs = m``).
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from torch import nn
+from torchrl.data import Categorical, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.envs.transforms import MultiStepTransform
+from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
+from torchrl.objectives import HardUpdate, LossModule, QMixerLoss, SoftUpdate, ValueEstimators
+
+from deepnoma.agents.base import Agent
+from deepnoma.config.schema import DeepQConfig
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.schedules import epsilon_at
+
+__all__ = [
+    "ACTIVATIONS",
+    "AGENT_OBS_KEYS",
+    "DONE_KEYS",
+    "DeepQLearner",
+    "DeepQParts",
+    "OnDevice",
+    "RunningMoments",
+    "ValueDecompositionLearner",
+    "agent_q_network",
+    "discount_sum",
+    "next_keys",
+]
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
+"""``DeepQConfig.activation`` names and their torch modules."""
+
+AGENT_OBS_KEYS: list[NestedKey] = [("agents", "observation"), ("agents", "action_mask")]
+"""What a per-UAV Q-network reads."""
+DONE_KEYS: list[NestedKey] = [("next", "done"), ("next", "terminated"), ("next", "truncated")]
+"""End-of-episode flags every learner stores (``terminated`` is always False here)."""
+
+# Keys MultiStepTransform adds that the losses do not read (dropped before storage).
+_MULTISTEP_EXTRAS = ("gamma", "nonterminal", ("next", "original_reward"))
+
+
+def discount_sum(steps: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``sum_{k < m} gamma^k = (1 - gamma^m) / (1 - gamma)`` for step counts ``m`` (any shape)."""
+    steps = steps.to(torch.float64)
+    if gamma == 1.0:
+        return steps
+    return (1.0 - gamma**steps) / (1.0 - gamma)
+
+
+def next_keys(keys: list[NestedKey]) -> list[NestedKey]:
+    """The ``("next", ...)`` counterparts of root keys."""
+    return [("next", *_as_tuple(k)) for k in keys]
+
+
+def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequential:
+    """Per-UAV Q-network with shared parameters and the masked greedy choice.
+
+    A ``MultiAgentMLP`` (``share_params=True``, decentralized) maps each UAV's observation
+    ``("agents", "observation")`` ``[..., N, 2 + 3N]`` (own position, all positions, one-hot
+    id: the id lets one set of weights act differently per UAV) to
+    ``("agents", "action_value")`` ``[..., N, A]``; a ``QValueModule`` masked by
+    ``("agents", "action_mask")`` writes ``("agents", "action")`` ``[..., N]`` and
+    ``("agents", "chosen_action_value")`` ``[..., N, 1]`` (the masked max).
+    """
+    net = MultiAgentMLP(
+        n_agent_inputs=sim.observation_dim,
+        n_agent_outputs=sim.n_actions,
+        n_agents=sim.n_uavs,
+        centralized=False,
+        share_params=True,
+        num_cells=list(cfg.hidden),
+        activation_class=ACTIVATIONS[cfg.activation],
+        device=sim.device,
+    )
+    return TensorDictSequential(
+        TensorDictModule(
+            net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")]
+        ),
+        QValueModule(
+            action_space="categorical",
+            action_value_key=("agents", "action_value"),
+            action_mask_key=("agents", "action_mask"),
+            out_keys=[
+                ("agents", "action"),
+                ("agents", "action_value"),
+                ("agents", "chosen_action_value"),
+            ],
+        ),
+    )
+
+
+class RunningMoments:
+    """Exact running mean and variance of every value seen (Chan et al.'s pairwise update).
+
+    The statistics are cumulative, not exponentially weighted: they converge as data
+    accumulates, so the normalized targets they define become stationary.
+
+    Args:
+        device: Device of the float64 statistics (the rewards' device: no host sync).
+    """
+
+    def __init__(self, device: torch.device) -> None:
+        self.count = torch.zeros((), dtype=torch.float64, device=device)
+        self.mean = torch.zeros((), dtype=torch.float64, device=device)
+        self.m2 = torch.zeros((), dtype=torch.float64, device=device)
+
+    def update(self, x: torch.Tensor) -> None:
+        """Fold in every element of ``x`` (any shape)."""
+        x = x.detach().to(torch.float64).reshape(-1)
+        n = x.numel()
+        if n == 0:
+            return
+        batch_mean = x.mean()
+        batch_m2 = ((x - batch_mean) ** 2).sum()
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.mean = self.mean + delta * (n / total)
+        self.m2 = self.m2 + batch_m2 + delta**2 * (self.count * n / total)
+        self.count = total
+
+    @property
+    def std(self) -> torch.Tensor:
+        """Population standard deviation (0 before two values were seen), float64 scalar."""
+        return (self.m2 / self.count.clamp_min(1.0)).sqrt()
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Count, mean and sum of squared deviations."""
+        return {"count": self.count.clone(), "mean": self.mean.clone(), "m2": self.m2.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore ``state_dict()``."""
+        dev = self.count.device
+        self.count, self.mean, self.m2 = (state[k].to(dev).clone() for k in ("count", "mean", "m2"))
+
+
+class OnDevice(TensorDictModuleBase):
+    """Runs a policy on its own device for callers whose tensordicts live elsewhere.
+
+    The test scenario (``run_test``) steps a CPU env; a learner trained on ``cuda`` acts there
+    through this wrapper, which moves the input to ``device`` and the action back.
+
+    Args:
+        module: The policy; writes ``("agents", "action")``.
+        device: The policy's device.
+    """
+
+    def __init__(self, module: TensorDictModuleBase, device: torch.device) -> None:
+        super().__init__()
+        self.module = module
+        self.device = device
+        self.in_keys = list(module.in_keys)
+        self.out_keys = [("agents", "action")]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write ``("agents", "action")`` ``[..., N]`` on ``tensordict``'s device."""
+        if tensordict.device == self.device:
+            return self.module(tensordict)
+        out = self.module(tensordict.select(*self.in_keys).to(self.device))
+        tensordict.set(("agents", "action"), out.get(("agents", "action")).to(tensordict.device))
+        return tensordict
+
+
+@dataclass
+class DeepQParts:
+    """What a concrete learner builds; ``DeepQLearner`` wires the rest around it.
+
+    Attributes:
+        loss: The TorchRL loss (owns online and target parameters).
+        explore: The ``EGreedyModule`` inside ``policy`` (its ``eps`` is set by the schedule).
+        policy: Exploring behaviour policy for the collector: writes ``("agents", "action")``.
+        greedy: Deterministic policy (no exploration module): writes ``("agents", "action")``.
+        keys: Entries of a collector batch the loss needs; only these are stored.
+        reward_key: The reward the learner optimizes (under ``"next"``), e.g. ``"reward"``.
+    """
+
+    loss: LossModule
+    explore: EGreedyModule
+    policy: TensorDictModuleBase
+    greedy: TensorDictModuleBase
+    keys: list[NestedKey]
+    reward_key: NestedKey
+
+
+class DeepQLearner(Agent):
+    """Replay, n-step returns, reward normalization, optimizer and target nets for deep Q.
+
+    Subclasses implement ``_build`` (networks, exploration, loss) and may extend
+    ``_loss_input`` (e.g. per-agent done keys). Network weights are initialized from torch's
+    global generator, which the trainer seeds; replay sampling draws from the buffer's own
+    generator (seeded by ``seed``, checkpointed); ``EGreedyModule`` draws from torch's global
+    generator, which the trainer checkpoints.
+
+    Args:
+        cfg: Hyper-parameters.
+        sim: The simulator the agent acts in (sizes and device).
+        seed: Seed of the replay sampling generator.
+    """
+
+    def __init__(self, cfg: DeepQConfig, sim: NomaSimulator, seed: int) -> None:
+        self.cfg = cfg
+        self.device = sim.device
+        self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
+        self._check(sim)
+        parts = self._build(sim)
+        self.loss = parts.loss
+        self.explore = parts.explore
+        self.policy = parts.policy
+        self._greedy = parts.greedy
+        self.keys = list(parts.keys)
+        self.reward_key = parts.reward_key
+        self.loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
+        self._configure_loss()
+        self.params = [p for p in self.loss.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
+        if cfg.target_update == "soft":
+            self.target_updater: SoftUpdate | HardUpdate = SoftUpdate(self.loss, tau=cfg.tau)
+        else:
+            self.target_updater = HardUpdate(
+                self.loss, value_network_update_interval=cfg.hard_update_interval
+            )
+        generator = torch.Generator(device=self.device)
+        generator.manual_seed(seed)
+        self.replay = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(cfg.buffer_size, device=self.device),
+            sampler=RandomSampler(),
+            batch_size=cfg.batch_size,
+            generator=generator,
+        )
+        self.multistep = (
+            MultiStepTransform(cfg.n_steps, cfg.gamma, reward_keys=[self.reward_key])
+            if cfg.n_steps > 1
+            else None
+        )
+        self.reward_moments = RunningMoments(self.device)
+        self.frames = 0
+        self.gradient_steps = 0
+
+    # ------------------------------------------------------------------ subclass hooks
+    def _check(self, sim: NomaSimulator) -> None:
+        """Raise ``ValueError`` if the learner cannot handle ``sim`` (default: it can)."""
+
+    @abstractmethod
+    def _build(self, sim: NomaSimulator) -> DeepQParts:
+        """Networks, exploration module and loss for ``sim``."""
+
+    def _configure_loss(self) -> None:
+        """Adjust the loss after its value estimator exists (default: nothing)."""
+
+    def _loss_input(self, sample: TensorDictBase) -> TensorDictBase:
+        """Turn a replay sample ``[M]`` into the loss input: normalize the reward in place."""
+        key = ("next", *_as_tuple(self.reward_key))
+        steps = sample.get("steps_to_next_obs", None)
+        reward = sample.get(key)
+        sample.set(key, self.normalize_reward(reward, steps))
+        return sample
+
+    # ------------------------------------------------------------------ reward normalization
+    def reward_affine(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loc, scale)`` of the per-slot map ``r -> (r - loc) * scale`` (float64 scalars).
+
+        ``running``: ``loc`` and ``1 / scale`` are the mean and standard deviation of every
+        reward collected so far. ``fixed``: ``loc = -reward_shift``, ``scale = reward_scale``.
+        """
+        cfg = self.cfg
+        if cfg.reward_norm == "running":
+            return self.reward_moments.mean, 1.0 / self.reward_moments.std.clamp_min(1e-6)
+        f64 = {"dtype": torch.float64, "device": self.device}
+        return torch.tensor(-cfg.reward_shift, **f64), torch.tensor(cfg.reward_scale, **f64)
+
+    def normalize_reward(
+        self, reward: torch.Tensor, steps: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Apply the per-slot affine map to (n-step discounted sums of) rewards.
+
+        Shifting every slot's reward by ``-loc`` shifts an m-step discounted sum by
+        ``-loc * (1 - gamma^m) / (1 - gamma)``; scaling scales it. In a task that never
+        terminates, neither changes the optimal policy.
+
+        Args:
+            reward: ``[M, ..., 1]`` rewards (m-step sums when ``steps`` is given).
+            steps: ``[M]`` or ``[M, 1]`` m of each sum; None for one-step rewards.
+
+        Returns:
+            The normalized rewards, same shape and dtype.
+        """
+        loc, scale = self.reward_affine()
+        if steps is None:
+            shift = loc
+        else:
+            m = steps.reshape(steps.shape[0], *([1] * (reward.ndim - 1)))
+            shift = loc * discount_sum(m, self.cfg.gamma)
+        return ((reward.to(torch.float64) - shift) * scale).to(reward.dtype)
+
+    # ------------------------------------------------------------------ Agent API
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Set epsilon for ``frames`` env steps collected."""
+        eps = epsilon_at(self.cfg.epsilon, frames)
+        self.explore.eps.fill_(eps)
+        return {"epsilon": eps}
+
+    def store(self, batch: TensorDictBase) -> int:
+        """Add a collector batch ``[B, T]`` to the replay buffer as single transitions.
+
+        With ``n_steps > 1`` the transform holds back the last steps of each copy until the
+        next batch completes their windows. Returns the number of transitions written.
+        """
+        data = batch.select(*self.keys)
+        self.reward_moments.update(data.get(("next", *_as_tuple(self.reward_key))))
+        if self.multistep is not None:
+            data = self.multistep.inv(data)
+            if data is None:  # the first batch is shorter than the window
+                return 0
+            data = data.exclude(*_MULTISTEP_EXTRAS)
+        flat = data.reshape(-1)
+        self.replay.extend(flat)
+        return flat.numel()
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Store a ``[B, T]`` batch, then ``updates_per_batch`` gradient steps once learning starts.
+
+        Each step: sample ``batch_size`` transitions, normalize their rewards, TD loss with the
+        target network (masked max at the next state), Adam with clipped gradient norm, then a
+        target update.
+        """
+        cfg = self.cfg
+        self.frames += batch.numel()
+        self.store(batch)
+        metrics: dict[str, float] = {"replay_size": float(len(self.replay))}
+        if self.frames < cfg.learning_starts or len(self.replay) == 0:
+            return metrics
+        losses, norms = [], []
+        for _ in range(cfg.updates_per_batch):
+            sample = self._loss_input(self.replay.sample())
+            loss = self.loss(sample).get("loss")
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.max_grad_norm is not None:
+                norms.append(torch.nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm))
+            self.optimizer.step()
+            self.target_updater.step()
+            self.gradient_steps += 1
+            losses.append(loss.detach())
+        metrics["loss"] = torch.stack(losses).mean().item()
+        if norms:
+            metrics["grad_norm"] = torch.stack(norms).mean().item()
+        loc, scale = self.reward_affine()
+        metrics["reward_loc"] = float(loc)
+        metrics["reward_scale"] = float(scale)
+        metrics["gradient_steps"] = float(self.gradient_steps)
+        return metrics
+
+    def greedy_policy(self) -> TensorDictModuleBase:
+        """The greedy policy (no exploration), acting on the caller's device."""
+        return OnDevice(self._greedy, self.device)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume bit-identically.
+
+        Online and target weights (the loss module), optimizer moments, target-update counter,
+        replay contents (storage, write cursor, sampling generator), the n-step window,
+        reward statistics, the epsilon buffer and the frame and gradient-step counters.
+        """
+        window = None if self.multistep is None else self.multistep._buffer
+        return {
+            "loss": self.loss.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "target_updater": self.target_updater.state_dict(),
+            "replay": self.replay.state_dict(),
+            "multistep_window": None if window is None else window.clone(),
+            "reward_moments": self.reward_moments.state_dict(),
+            "explore": self.explore.state_dict(),
+            "frames": self.frames,
+            "gradient_steps": self.gradient_steps,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore ``state_dict()``."""
+        self.loss.load_state_dict(state["loss"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.target_updater.load_state_dict(state["target_updater"])
+        self.replay.load_state_dict(state["replay"])
+        if self.multistep is not None:
+            window = state["multistep_window"]
+            self.multistep._buffer = None if window is None else window.to(self.device)
+        self.reward_moments.load_state_dict(state["reward_moments"])
+        self.explore.load_state_dict(state["explore"])
+        self.frames = state["frames"]
+        self.gradient_steps = state["gradient_steps"]
+
+    # ------------------------------------------------------------------ helpers for builders
+    def egreedy(self, spec: Any, action_key: NestedKey, mask_key: NestedKey) -> EGreedyModule:
+        """An ``EGreedyModule`` drawing among allowed actions; its eps is set by the schedule.
+
+        ``annealing_num_steps`` is irrelevant: ``eps`` is overwritten by ``set_progress`` and
+        ``step()`` is never called.
+        """
+        eps = self.cfg.epsilon.start
+        return EGreedyModule(
+            spec,
+            eps_init=eps,
+            eps_end=self.cfg.epsilon.end,
+            annealing_num_steps=1,
+            action_key=action_key,
+            action_mask_key=mask_key,
+            device=self.device,
+        )
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return key if isinstance(key, tuple) else (key,)
+
+
+class ValueDecompositionLearner(DeepQLearner):
+    """Per-UAV Q-networks mixed into a team value trained on the team reward (eq. 7).
+
+    The shared-parameter ``agent_q_network`` gives each UAV's chosen value; ``_mixer`` mixes
+    them (VDN: a sum; QMIX: a monotonic state-conditioned network) into
+    ``"chosen_action_value"`` ``[..., 1]``, and ``QMixerLoss`` regresses it on
+    ``r + gamma * mix(max_a' Q_i(o_i', a'))`` with target copies of both networks. Each UAV
+    acts greedily on its own values, exploring independently.
+
+    Subclasses implement ``_mixer``.
+    """
+
+    @abstractmethod
+    def _mixer(self, sim: NomaSimulator) -> TensorDictModule:
+        """The mixer: ``("agents", "chosen_action_value")`` ``[..., N, 1]`` to ``[..., 1]``.
+
+        It may also read ``"state"`` ``[..., 2N]``; it writes ``"chosen_action_value"``.
+        """
+
+    def _build(self, sim: NomaSimulator) -> DeepQParts:
+        qnet = agent_q_network(self.cfg, sim)
+        spec = Categorical(sim.n_actions, shape=(sim.n_uavs,), device=self.device)
+        explore = self.egreedy(spec, ("agents", "action"), ("agents", "action_mask"))
+        # action_space must be explicit: inference fails on a TensorDictSequential, and the
+        # code default of delay_value is True whatever the docstring says, so say it.
+        loss = QMixerLoss(
+            qnet,
+            self._mixer(sim),
+            loss_function=self.cfg.loss,
+            delay_value=True,
+            action_space="categorical",
+        )
+        loss.set_keys(
+            action=("agents", "action"),
+            action_value=("agents", "action_value"),
+            local_value=("agents", "chosen_action_value"),
+            global_value="chosen_action_value",
+            reward="reward",
+            done="done",
+            terminated="terminated",
+        )
+        obs = [*AGENT_OBS_KEYS, "state"]
+        return DeepQParts(
+            loss=loss,
+            explore=explore,
+            policy=TensorDictSequential(qnet, explore),
+            greedy=qnet,
+            keys=[*obs, ("agents", "action"), *next_keys(obs), ("next", "reward"), *DONE_KEYS],
+            reward_key="reward",
+        )

@@ -1,0 +1,441 @@
+"""Centralized semi-gradient Sarsa with linear action values over sparse binary features.
+
+The paper (section II-C) points to Sutton & Barto's chapters 9-11 for more UAVs than a joint table
+can hold. This learner keeps the centralized control of section II (one controller, the joint
+action of eq. 4, the team reward of eq. 7) and replaces the table by a linear function of a few
+active binary features of the joint state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.central_q import time_major
+from deepnoma.agents.tabular_ops import (
+    joint_action,
+    joint_mask,
+    masked_argmax,
+    split_joint,
+)
+from deepnoma.config.schema import LinearSarsaConfig
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.schedules import epsilon_at
+
+__all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
+
+_KEYS = [("agents", "cell_index"), ("agents", "action_mask")]
+# joint_q() builds a dense [G^N, A^N] table: the size value iteration accepts.
+_MAX_JOINT_Q = 50_000_000
+# Rows of q over all joint actions computed at once ([rows, n_active, A^N] gathered weights).
+_CHUNK_ROWS = 4096
+
+
+class StateFeatures:
+    """Sparse binary features ``x(s)`` of a joint state, given by the indices of the active ones.
+
+    Layout of the ``F`` features (every block is one-hot, so exactly ``n_active`` are 1):
+
+    * **Cells**, ``N * K_cell`` active out of ``N * per_uav``: for UAV ``i`` at 0-based flat cell
+      ``c``, ``i * per_uav + cell_table[c, k]`` for ``k < K_cell``.
+
+      - ``onehot``: ``per_uav = G`` and ``cell_table[c] = [c]`` (``K_cell = 1``): a table of each
+        UAV's cell.
+      - ``tiles``: ``n_tilings`` grid tilings of square tiles ``tile_width`` cells wide, tiling
+        ``t`` shifted by ``(t, 3t) mod tile_width`` cells (Sutton & Barto 9.5.4's asymmetric
+        ``(1, 3)`` displacement; on a grid of whole cells only whole-cell shifts differ). A tile
+        is active when it holds the UAV's cell: nearby cells share tiles (generalization),
+        and with ``n_tilings = tile_width`` every cell still has its own set of tiles.
+
+    * **Pairs**, 1 active per pair ``i < j`` (pairs in lexicographic order) when
+      ``relative_clip = K > 0``: the one-hot of the clipped offset
+      ``dx = clip(x_j - x_i, -K, K)``, ``dy = clip(y_j - y_i, -K, K)``, at
+      ``pair_base + p * (2K + 1)^2 + (dx + K) * (2K + 1) + (dy + K)``. With ``K >= 2`` every
+      configuration from which one joint move can put two UAVs in one cell (``|dx| + |dy| <= 2``)
+      has its own feature, so with per-joint-action weights the immediate collision penalty is
+      a function of this feature alone: that is how the centralized learner sees collisions.
+    * **Bias**, always active, the last feature ``F - 1``.
+
+    Args:
+        nx: Cells along x.
+        ny: Cells along y.
+        n_uavs: N.
+        features: ``"onehot"`` or ``"tiles"``.
+        relative_clip: K (0: no pair features).
+        tile_width: Tile side in cells (``tiles`` only).
+        n_tilings: Number of tilings (``tiles`` only).
+        device: Device of the index tables.
+    """
+
+    def __init__(
+        self,
+        nx: int,
+        ny: int,
+        n_uavs: int,
+        features: str = "onehot",
+        relative_clip: int = 2,
+        tile_width: int = 4,
+        n_tilings: int = 4,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.nx, self.ny, self.n_uavs = nx, ny, n_uavs
+        cells = torch.arange(nx * ny, device=device)
+        self.xy = torch.stack([cells // ny, cells % ny], dim=-1)  # [G, 2] 0-based (x-1, y-1)
+        if features == "onehot":
+            self.cell_table = cells.unsqueeze(-1)  # [G, 1]
+            self.per_uav = nx * ny
+        elif features == "tiles":
+            w = tile_width
+            t = torch.arange(n_tilings, device=device)
+            shift = torch.stack([t % w, (3 * t) % w], dim=-1)  # [T, 2] whole cells
+            tiles_x, tiles_y = nx // w + 2, ny // w + 2  # covers every shift
+            tile = (self.xy.unsqueeze(1) + shift) // w  # [G, T, 2]
+            per_tiling = tiles_x * tiles_y
+            self.cell_table = t * per_tiling + tile[..., 0] * tiles_y + tile[..., 1]  # [G, T]
+            self.per_uav = n_tilings * per_tiling
+        else:
+            raise ValueError(f"features must be 'onehot' or 'tiles', got {features!r}")
+        self.k = relative_clip
+        pairs = torch.combinations(torch.arange(n_uavs, device=device), r=2)
+        if relative_clip == 0 or n_uavs < 2:
+            pairs = pairs[:0]
+        self.pair_i, self.pair_j = pairs[:, 0], pairs[:, 1]  # [P]
+        self.pair_size = (2 * relative_clip + 1) ** 2
+        self.pair_base = n_uavs * self.per_uav
+        self.bias = self.pair_base + pairs.shape[0] * self.pair_size
+        self.n_features = self.bias + 1
+        self.n_active = n_uavs * self.cell_table.shape[1] + pairs.shape[0] + 1
+        self._uav_offset = (torch.arange(n_uavs, device=device) * self.per_uav).view(-1, 1)
+        self._pair_offset = self.pair_base + torch.arange(pairs.shape[0], device=device) * (
+            self.pair_size
+        )
+
+    def active(self, cells: torch.Tensor) -> torch.Tensor:
+        """Indices of the active features of joint states.
+
+        Args:
+            cells: ``[..., N]`` int64 0-based flat cells, ``(x - 1) * Ny + (y - 1)``.
+
+        Returns:
+            ``[..., n_active]`` int64 distinct feature indices in ``0..F-1``: cells (UAV by
+            UAV), pairs, bias.
+        """
+        lead = cells.shape[:-1]
+        per_cell = self.cell_table[cells] + self._uav_offset  # [..., N, K_cell]
+        per_cell = per_cell.reshape(*lead, per_cell.shape[-2] * per_cell.shape[-1])
+        parts = [per_cell]
+        if self.pair_i.numel():
+            xy = self.xy[cells]  # [..., N, 2]
+            d = (xy[..., self.pair_j, :] - xy[..., self.pair_i, :]).clamp(-self.k, self.k)
+            d = d + self.k
+            parts.append(self._pair_offset + d[..., 0] * (2 * self.k + 1) + d[..., 1])
+        parts.append(torch.full((*lead, 1), self.bias, dtype=torch.long, device=cells.device))
+        return torch.cat(parts, dim=-1)
+
+
+def repeat_aware_increments(
+    index: torch.Tensor, value: torch.Tensor, step: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Increments of parameters that several transitions of one synchronous step touch.
+
+    Parameter ``j``, touched ``c_j`` times with corrections ``v_m``, moves by
+    ``(1 - (1 - step)^c_j) * mean_m v_m``. For ``c_j = 1`` that is the plain ``step * v``; for
+    ``c_j`` equal corrections it is exactly what ``c_j`` sequential steps give when each step
+    removes its share of the error (``v`` the parameter's whole error, fixed target). Unlike the
+    plain sum (``c_j * step * mean v``) it never moves a parameter past its mean correction,
+    however many copies the batch holds, and unlike a sequential order it weighs every
+    transition alike (no bias toward the copies that come last in the batch).
+
+    Args:
+        index: ``[K]`` int64 parameter indices.
+        value: ``[K]`` corrections (float).
+        step: Per-occurrence step in (0, 1].
+
+    Returns:
+        ``(unique [U], increment [U])``: the distinct parameters and their float64 increments.
+    """
+    unique, inverse, counts = torch.unique(index, return_inverse=True, return_counts=True)
+    total = torch.zeros(unique.numel(), dtype=torch.float64, device=index.device)
+    total.index_add_(0, inverse, value.to(torch.float64))
+    c = counts.to(torch.float64)
+    gain = -torch.expm1(c * math.log1p(-step)) if step < 1.0 else torch.ones_like(c)
+    return unique, gain * total / c
+
+
+class LinearSarsa(Agent):
+    """Centralized semi-gradient Sarsa with linear joint-action values (Sutton & Barto, ch. 10).
+
+    **Value function.** ``q(s, a) = w_a . x(s)``: one weight vector per joint action ``a`` (eq. 4,
+    ``A^N <= 256`` for ``N <= 4``) over the sparse binary state features ``x(s)`` of
+    ``StateFeatures`` (each UAV's cell or tiles, the clipped offset of each pair, a bias). This is
+    the "stacked" state-action feature ``x(s, a) = e_a (x) x(s)`` of Sutton & Barto 10.1. It is
+    chosen over factored state-action features (e.g. UAV i's cell with its own move) because the
+    value of a joint move depends on all the moves together: collision avoidance needs the
+    pair offset crossed with both UAVs' moves, which the stacked form has and a factored one does
+    not. The weights are stored feature-major, ``W`` ``[F, A^N]``, so that
+    ``q(s, .) = sum_{k active} W[k]`` gathers ``n_active`` rows and ``q(s, a)`` gathers
+    ``n_active`` entries: no dense product with the ``F``-long one-hot vector (n4_uav:
+    ``F = 3351``, ``n_active = 11``). With one UAV and one-hot features the learner is tabular
+    Sarsa (plus a per-action bias).
+
+    **Updates** (``delta`` from the weights before the step; ``grad q(s, a) = x(s, a)``):
+
+    * ``variant=differential`` (the default; 10.3, the task is continuing):
+      ``delta = r - avg_r + q(s', a') - q(s, a)``, ``avg_r += beta * delta``.
+    * ``variant=discounted`` (10.1's episodic semi-gradient Sarsa with a discount for the
+      continuing task): ``delta = r + gamma * q(s', a') - q(s, a)``.
+
+    and ``W[k, a] += (alpha / n_active) * delta`` for every active ``k``: the usual step for
+    binary features with a fixed number active (9.5.4, ``alpha = 1 / (tau E[x^T x])``), so that
+    ``q(s, a)`` itself moves by ``alpha * delta``. Episodes end by truncation only: the update
+    bootstraps through it, and never through a (nonexistent) termination.
+
+    **The next action** ``a'`` is the one the behaviour policy took next: for slot ``t < T - 1``
+    of a ``[B, T]`` batch, ``a_{t+1}`` of the same copy. The last slot's update is deferred to the
+    next batch, whose first slot holds its ``a'``: the pending transitions are part of the
+    agent's state, so the result is exact and a resumed run continues it bit for bit. At a
+    truncation no action is ever taken at ``s'`` (the env resets): there the target uses the
+    expected Sarsa value ``(1 - eps) max_a q(s', a) + eps mean_a q(s', a)`` over the allowed joint
+    actions, the expectation of the action the epsilon-greedy policy would have drawn.
+
+    **Batched step.** One ``update`` applies two synchronous steps: first the transitions carried
+    from the previous batch, then this batch's ready ones (time-major order, see ``time_major``),
+    each with every ``delta`` computed from the weights (and ``avg_r``) before that step. A
+    weight or ``avg_r`` touched by ``c`` transitions of a step moves as in
+    ``repeat_aware_increments`` (``batch_step=repeat_aware``, the default): by the plain
+    semi-gradient sum when ``c = 1``, by a geometric mix of the ``c`` corrections otherwise. The
+    plain sum (``batch_step=sum``, the literal synchronous semi-gradient step) adds ``c`` full
+    steps, which diverges once ``c * alpha / n_active`` exceeds 2: the bias weight of a joint
+    action is touched by every transition that takes it (thousands per batch with 256 copies).
+    ``mode=sequential`` (``train.envs=1``, one slot per batch) makes every step hold one
+    transition, which is the textbook algorithm step for step, except that a truncated
+    transition's target is the expected Sarsa value above.
+
+    **Exploration.** Epsilon-greedy over the allowed joint actions only (``EpsilonGreedy``), with
+    the greedy action the masked argmax of ``q(s, .)`` (ties to the lowest joint action).
+
+    **Reward scale.** None is applied, and none is needed: from zero weights and ``avg_r = 0``
+    every iterate is linear in the rewards (the targets, the max of expected Sarsa and the steps
+    are all positively homogeneous), so scaling the rewards would scale ``q`` and change no
+    action. The step sizes are relative (``alpha`` moves ``q`` by a fraction of ``delta``), so
+    the ~45-per-slot sum-rates and the -50 collision penalty need no normalization.
+
+    Args:
+        cfg: Hyper-parameters.
+        sim: The simulator the agent acts in (grid size, N, A).
+        seed: Seed of the exploration generator.
+    """
+
+    name: ClassVar[str] = "linear_sarsa"
+
+    def __init__(self, cfg: LinearSarsaConfig, sim: NomaSimulator, seed: int) -> None:
+        self.cfg = cfg
+        self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
+        self.n_joint = sim.n_actions**sim.n_uavs
+        self.features = StateFeatures(
+            sim.nx,
+            sim.ny,
+            sim.n_uavs,
+            cfg.features,
+            cfg.relative_clip,
+            cfg.tile_width,
+            cfg.n_tilings,
+        )
+        dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
+        self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype)
+        self.avg_reward = torch.zeros((), dtype=torch.float64)
+        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed)
+        self.updates = 0
+        # Transitions of the previous batch's last slot awaiting their next action.
+        self.pending: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ values
+    def q_values(self, cells: torch.Tensor) -> torch.Tensor:
+        """``q(s, .)`` of joint states: ``[..., N]`` cells to ``[..., A^N]`` (weight dtype)."""
+        lead = cells.shape[:-1]
+        active = self.features.active(cells.reshape(-1, self.n_uavs))
+        out = torch.empty(active.shape[0], self.n_joint, dtype=self.w.dtype)
+        for lo in range(0, active.shape[0], _CHUNK_ROWS):
+            out[lo : lo + _CHUNK_ROWS] = self.w[active[lo : lo + _CHUNK_ROWS]].sum(-2)
+        return out.view(*lead, self.n_joint)
+
+    def _q_taken(self, cells: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``q(s, a)`` ``[M]`` float64 of cells ``[M, N]`` and joint actions ``[M]``."""
+        flat = self.features.active(cells) * self.n_joint + action.unsqueeze(-1)
+        return self.w.view(-1)[flat].to(torch.float64).sum(-1)
+
+    def _expected_value(self, cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Expected Sarsa value ``[M]`` float64 of the epsilon-greedy policy at ``[M, N]`` cells."""
+        q = self.q_values(cells).to(torch.float64)
+        allowed = joint_mask(mask)
+        best = q.masked_fill(~allowed, float("-inf")).amax(-1)
+        mean = (q * allowed).sum(-1) / allowed.sum(-1)
+        eps = self.policy.epsilon
+        return (1.0 - eps) * best + eps * mean
+
+    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
+        """Greedy joint action among the allowed ones, as per-UAV actions ``[..., N]``."""
+        q = self.q_values(td.get(("agents", "cell_index")))
+        best = masked_argmax(q, joint_mask(td.get(("agents", "action_mask"))))
+        return split_joint(best, self.n_uavs, self.n_actions)
+
+    # ------------------------------------------------------------------ learning
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Set epsilon for ``frames`` env steps collected."""
+        self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)
+        return {"epsilon": self.policy.epsilon}
+
+    def _step(
+        self,
+        cells: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_value: torch.Tensor,
+    ) -> torch.Tensor:
+        """One synchronous semi-gradient Sarsa step on ``M`` transitions, in order.
+
+        Args:
+            cells: ``[M, N]`` cells of ``s``.
+            action: ``[M]`` joint actions ``a``.
+            reward: ``[M]`` float64 rewards.
+            next_value: ``[M]`` float64 bootstrap ``q(s', a')`` (or its expectation), computed
+                from the current weights.
+
+        Returns:
+            ``[M]`` float64 TD errors.
+        """
+        if action.numel() == 0:
+            return reward
+        cfg, n = self.cfg, self.features.n_active
+        q = self._q_taken(cells, action)
+        if cfg.variant == "differential":
+            delta = reward - self.avg_reward + next_value - q
+        else:
+            delta = reward + cfg.gamma * next_value - q
+        flat = (self.features.active(cells) * self.n_joint + action.unsqueeze(-1)).reshape(-1)
+        per_weight = (delta / n).repeat_interleave(n)
+        if cfg.batch_step == "repeat_aware":
+            unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha)
+            self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
+            if cfg.variant == "differential":
+                zero = torch.zeros(delta.shape, dtype=torch.long)
+                self.avg_reward += repeat_aware_increments(zero, delta, cfg.beta)[1][0]
+        else:
+            self.w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(self.w.dtype))
+            if cfg.variant == "differential":
+                self.avg_reward += cfg.beta * delta.sum()
+        self.updates += action.numel()
+        return delta
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Learn from a ``[B, T]`` collector batch (see the class docstring for the order).
+
+        Steps the transitions carried from the previous batch (their ``a'`` is this batch's
+        first action), then every transition of slots ``t < T - 1`` (``a' = a_{t+1}``) and every
+        truncated one (expected Sarsa), and carries the rest (slot ``T - 1``, not truncated).
+        """
+        nxt = batch.get("next")
+        cells = batch.get(("agents", "cell_index"))  # [B, T, N]
+        act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [B, T]
+        reward = nxt.get("reward")[..., 0].to(torch.float64)  # [B, T], eq. 7
+        cells2 = nxt.get(("agents", "cell_index"))
+        mask2 = nxt.get(("agents", "action_mask"))  # [B, T, N, A]
+        done = nxt.get("done")[..., 0]
+        cont = (~nxt.get("terminated")[..., 0]).to(torch.float64)
+        deltas = []
+        if self.pending is not None:
+            p = self.pending
+            if not torch.equal(p["next_cells"], cells[:, 0]):
+                raise RuntimeError(
+                    "this batch does not continue the previous one: the pending transitions "
+                    "need the same env copies, stepped on (one collector, B and T unchanged)"
+                )
+            rows = p["rows"]
+            nv = self._q_taken(cells[rows, 0], act[rows, 0])
+            deltas.append(self._step(p["cells"][rows], p["action"][rows], p["reward"][rows], nv))
+        # Bootstrap of every slot from the current weights: the next slot's action where the
+        # copy went on, the expected Sarsa value where it was truncated.
+        t = batch.shape[1]
+        next_act = torch.roll(act, -1, dims=1)
+        next_value = torch.zeros_like(reward)
+        on = ~done
+        on[:, -1] = False
+        next_value[on] = self._q_taken(cells2[on], next_act[on])
+        next_value[done] = self._expected_value(cells2[done], mask2[done])
+        ready = done.clone()
+        ready[:, : t - 1] = True
+        rows = time_major(ready)
+        deltas.append(
+            self._step(
+                time_major(cells)[rows],
+                time_major(act)[rows],
+                time_major(reward)[rows],
+                time_major(next_value * cont)[rows],
+            )
+        )
+        last = ~done[:, -1]
+        self.pending = {
+            "cells": cells[:, -1].clone(),
+            "action": act[:, -1].clone(),
+            "reward": (reward[:, -1] * 1.0).clone(),
+            "next_cells": cells2[:, -1].clone(),
+            "rows": last.clone(),
+        }
+        if not bool(last.any()):
+            self.pending = None
+        delta = torch.cat(deltas)
+        return {
+            "td_error_abs": delta.abs().mean().item() if delta.numel() else 0.0,
+            "avg_reward": float(self.avg_reward),
+        }
+
+    # ------------------------------------------------------------------ policies, state
+    def greedy_policy(self) -> TensorDictModuleBase:
+        """Greedy over ``q(s, .)`` among the allowed joint actions."""
+        return GreedyPolicy(self._greedy, _KEYS)
+
+    def state_dict(self) -> dict[str, Any]:
+        """Weights, average reward, pending transitions, counts, exploration generator, epsilon."""
+        pending = None if self.pending is None else {k: v.clone() for k, v in self.pending.items()}
+        return {
+            "w": self.w.clone(),
+            "avg_reward": self.avg_reward.clone(),
+            "pending": pending,
+            "updates": self.updates,
+            "generator": self.policy.generator.get_state(),
+            "epsilon": self.policy.epsilon,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore ``state_dict()``."""
+        self.w.copy_(state["w"])
+        self.avg_reward.copy_(state["avg_reward"])
+        pending = state["pending"]
+        self.pending = None if pending is None else {k: v.clone() for k, v in pending.items()}
+        self.updates = state["updates"]
+        self.policy.generator.set_state(state["generator"])
+        self.policy.epsilon = state["epsilon"]
+
+    def tables(self) -> dict[str, torch.Tensor]:
+        """``w`` ``[F, A^N]`` (rows: ``StateFeatures`` indices) and ``avg_reward`` ``[]``."""
+        return {"w": self.w, "avg_reward": self.avg_reward}
+
+    def joint_q(self) -> torch.Tensor:
+        """``q(s, a)`` of every joint state, ``[G^N, A^N]`` float64 (for oracle gaps).
+
+        Rows are joint states ``sum_i c_i G^(N-1-i)`` as in ``oracle_vi``.
+
+        Raises:
+            ValueError: If the table would exceed 5e7 entries (n4_uav).
+        """
+        g, n = self.n_cells, self.n_uavs
+        if g**n * self.n_joint > _MAX_JOINT_Q:
+            raise ValueError(f"{g}^{n} x {self.n_joint} joint entries are too many for a table")
+        radix = g ** torch.arange(n - 1, -1, -1)
+        cells = (torch.arange(g**n).unsqueeze(-1) // radix) % g
+        return self.q_values(cells).to(torch.float64)

@@ -1,0 +1,265 @@
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+from torchrl.collectors import Collector
+
+from deepnoma import grid
+from deepnoma.agents import CentralQ, DecentralQ, IndependentQ, JointVisitCounter, make_agent
+from deepnoma.agents.tabular_ops import (
+    apply_sequentially,
+    joint_action,
+    joint_mask,
+    occurrence_rank,
+    split_joint,
+)
+from deepnoma.config import load_config
+from deepnoma.envs import UavNomaEnv
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.evaluation.test_scenario import run_test
+from deepnoma.oracles import oracle_vi
+from deepnoma.training.trainer import Trainer
+
+
+def sequential_loop(table, index, target, alpha):
+    out = table.clone()
+    for i, t in zip(index.tolist(), target.tolist(), strict=True):
+        out[i] += alpha * (t - out[i])
+    return out
+
+
+@given(
+    st.lists(st.integers(0, 5), min_size=1, max_size=40),
+    st.floats(0.01, 1.0),
+    st.integers(0, 1000),
+)
+def test_batched_update_equals_the_sequential_loop_for_fixed_targets(index, alpha, seed):
+    g = torch.Generator().manual_seed(seed)
+    table = torch.randn(6, generator=g, dtype=torch.float64)
+    index = torch.tensor(index)
+    target = torch.randn(len(index), generator=g, dtype=torch.float64) * 50
+    expected = sequential_loop(table, index, target, alpha)
+    apply_sequentially(table, index, target, alpha)
+    assert torch.allclose(table, expected, rtol=1e-10, atol=1e-9)
+
+
+def test_repeats_do_not_multiply_the_step_size():
+    table = torch.zeros(1, dtype=torch.float64)
+    apply_sequentially(table, torch.zeros(30, dtype=torch.long), torch.full((30,), 10.0), 0.5)
+    # 30 sequential steps of size 0.5 towards 10: 10 * (1 - 0.5^30); scatter-add would give 150.
+    assert table.item() == pytest.approx(10 * (1 - 0.5**30))
+
+
+def test_occurrence_rank_counts_earlier_equal_keys():
+    rank, unique, inverse = occurrence_rank(torch.tensor([7, 3, 7, 7, 3, 9]))
+    assert rank.tolist() == [0, 0, 1, 2, 1, 0]
+    assert unique[inverse].tolist() == [7, 3, 7, 7, 3, 9]
+
+
+def test_joint_action_encoding_round_trips_and_masks_are_products():
+    a = torch.tensor([[1, 3], [0, 2]])
+    j = joint_action(a, 4)
+    assert j.tolist() == [1 * 4 + 3, 2]
+    assert torch.equal(split_joint(j, 2, 4), a)
+    mask = torch.tensor([[[True, False, True, False], [False, True, True, True]]])
+    jm = joint_mask(mask)[0]
+    for k in range(16):
+        a1, a2 = divmod(k, 4)
+        assert jm[k].item() == (mask[0, 0, a1] and mask[0, 1, a2]).item()
+
+
+def one_transition(cfg, start, actions, seed=0):
+    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=seed, start_cells=start, dtype=torch.float64)
+    td = env.reset()
+    td["agents", "action"] = torch.tensor([actions])
+    return env.step(td).unsqueeze(1)  # [B=1, T=1]
+
+
+def test_one_central_update_equals_a_hand_computation():
+    cfg = load_config(
+        "small_2uav",
+        [
+            "agents.central_q.alpha=0.25",
+            "agents.central_q.gamma=0.8",
+            "agents.central_q.dtype=float64",
+        ],
+    )
+    sim = NomaSimulator(cfg.scenario, 1)
+    agent = CentralQ(cfg.agent_config, sim, seed=0)
+    agent.q.uniform_(0, 10, generator=torch.Generator().manual_seed(3))
+    q0 = agent.q.clone()
+    batch = one_transition(cfg, [[2, 2], [4, 2]], [grid.LEFT, grid.RIGHT])
+    agent.update(batch)
+    s = 1 * 18 + 4  # (2,2) -> index 4? recompute from cells below
+    s = (2 - 1) * 3 + (2 - 1), (4 - 1) * 3 + (2 - 1)
+    s = s[0] * 18 + s[1]
+    a = grid.LEFT * 4 + grid.RIGHT
+    s2 = ((1 - 1) * 3 + 1) * 18 + (5 - 1) * 3 + 1
+    r = batch["next", "reward"].item()
+    # From (1,2) the left move is impossible; from (5,2) all moves are possible.
+    allowed = [a1 != grid.LEFT for a1 in range(4) for _ in range(4)]
+    best = max(q0[s2, k].item() for k in range(16) if allowed[k])
+    expected = q0[s, a].item() + 0.25 * (r + 0.8 * best - q0[s, a].item())
+    assert agent.q[s, a].item() == pytest.approx(expected, rel=1e-12)
+    changed = (agent.q != q0).nonzero().tolist()
+    assert changed == [[s, a]]
+
+
+def test_decentral_counts_and_eq21_scaling_match_a_hand_worked_sequence():
+    cfg = load_config(
+        "small_2uav",
+        [
+            "agent=decentral_q",
+            "agents.decentral_q.gamma=0.0",
+            "agents.decentral_q.alpha=1.0",
+            "agents.decentral_q.dtype=float64",
+        ],
+    )
+    sim = NomaSimulator(cfg.scenario, 1)
+    agent = DecentralQ(cfg.agent_config, sim, seed=0)
+    # Next joint states of a made-up sequence: (A, B), (A, C), (A, B), (D, B).
+    A, B, C, D = 0, 5, 9, 3
+    s2 = torch.tensor([[A, B], [A, C], [A, B], [D, B]])
+    r = torch.ones(4, 2, dtype=torch.float64)
+    scaled = agent._scaled_rewards(r, s2)
+    # F_1(s1', s2') / sum_s F_1(s1', s): 1/1, 1/2, 2/3, 1/1 for UAV 1;
+    # F_2(s2', s1') / sum_s F_2(s2', s): 1/1, 1/1, 2/2, 1/3 for UAV 2.
+    assert scaled[:, 0].tolist() == pytest.approx([1, 1 / 2, 2 / 3, 1])
+    assert scaled[:, 1].tolist() == pytest.approx([1, 1, 1, 1 / 3])
+    assert agent.marginal[0, A].item() == 3 and agent.marginal[1, B].item() == 3
+
+
+def test_decentral_update_uses_the_scaled_reward_and_independent_does_not():
+    overrides = ["agents.{0}.gamma=0.0", "agents.{0}.alpha=1.0", "agents.{0}.dtype=float64"]
+    out = {}
+    for cls in (DecentralQ, IndependentQ):
+        cfg = load_config(
+            "small_2uav", [o.format(cls.name) for o in overrides] + [f"agent={cls.name}"]
+        )
+        agent = cls(cfg.agent_config, NomaSimulator(cfg.scenario, 1), seed=0)
+        batch = one_transition(cfg, [[2, 2], [4, 2]], [grid.UP, grid.UP])
+        agent.update(batch)
+        s1, s2 = (2 - 1) * 3 + 1, (4 - 1) * 3 + 1
+        out[cls.name] = (
+            agent.q[0, s1, grid.UP].item(),
+            agent.q[1, s2, grid.UP].item(),
+            batch["next", "agents", "reward"][0, 0, :, 0].tolist(),
+        )
+    # A first visit has F = sum F = 1: the scaled reward equals the reward (alpha=1, gamma=0).
+    assert out["decentral_q"][:2] == pytest.approx(out["decentral_q"][2])
+    assert out["independent_q"][:2] == pytest.approx(out["independent_q"][2])
+
+
+@given(
+    st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3)), min_size=1, max_size=60),
+    st.integers(1, 7),
+)
+def test_sparse_counter_equals_dense(pairs, chunk):
+    dense, sparse = JointVisitCounter(4, 2), JointVisitCounter(4, 2)
+    sparse.dense = False
+    sparse.counts = torch.zeros(0, dtype=torch.long)
+    cells = torch.tensor(pairs)
+    for start in range(0, len(pairs), chunk):
+        part = cells[start : start + chunk]
+        assert torch.equal(dense.add(part), sparse.add(part))
+    assert len(dense) == len(sparse) == len(set(pairs))
+
+
+def test_sparse_counter_memory_grows_with_visits_not_joint_space():
+    counter = JointVisitCounter(800, 4)  # n4_uav: 800^4 = 4e11 joint states
+    assert not counter.dense
+    counts = counter.add(torch.tensor([[1, 2, 3, 4], [1, 2, 3, 4], [5, 6, 7, 8]]))
+    assert counts.tolist() == [1, 2, 1]
+    assert counter.keys.numel() == 2 and counter.counts.numel() == 2
+
+
+def test_policies_never_choose_a_masked_move():
+    for name in ("central_q", "decentral_q"):
+        cfg = load_config("paper_2uav", [f"agent={name}"])
+        env = UavNomaEnv(cfg.scenario, batch_size=64, seed=1)
+        agent = make_agent(cfg, env.sim, seed=2)
+        for eps in (1.0, 0.0):
+            agent.policy.epsilon = eps
+            collector = Collector(
+                env,
+                agent.policy,
+                frames_per_batch=64 * 40,
+                total_frames=64 * 40,
+                auto_register_policy_transforms=False,
+            )
+            batch = next(iter(collector))
+            collector.shutdown()
+            chosen = batch["agents", "action_mask"].gather(-1, batch["agents", "action"][..., None])
+            assert chosen.all(), (name, eps)
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "independent_q"])
+def test_learner_value_never_beats_the_vi_optimum(name):
+    cfg = load_config(
+        "small_2uav",
+        [
+            f"agent={name}",
+            "train.envs=64",
+            "train.total_frames=64000",
+            "train.eval_every=0",
+            "train.progress=false",
+        ],
+    )
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        trainer = Trainer(cfg, d)
+        trainer.run()
+    solution = oracle_vi(trainer.env.sim, gamma=cfg.agent_config.gamma, n_draws=256)
+    score = solution.compare_to_optimal(trainer.agent.joint_q())
+    assert score["mean_value_loss"] >= -1e-9
+    assert score["mean_policy_value"] <= score["mean_optimal_value"] + 1e-9
+
+
+def test_central_q_reaches_the_vi_optimal_policy_on_a_small_scenario(tmp_path):
+    # Deterministic users (p = 1) make the optimum exact; near-ties (symmetric moves) are
+    # allowed a tolerance far below the value scale (~418).
+    cfg = load_config(
+        "small_2uav_det",
+        [
+            "train.envs=256",
+            "train.total_frames=1500000",
+            "train.eval_every=0",
+            "train.progress=false",
+            "agents.central_q.alpha=0.5",
+            "agents.central_q.epsilon.decay_frames=1000000",
+        ],
+    )
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    solution = oracle_vi(trainer.env.sim, gamma=cfg.agent_config.gamma, n_draws=16)
+    score = solution.compare_to_optimal(trainer.agent.joint_q(), tol=0.05)
+    assert score["optimal_action_share"] >= 0.97, score
+    assert score["mean_value_loss"] < 0.05, score
+    learned = run_test(trainer.agent.greedy_policy(), cfg.scenario, cfg.eval)
+    best = solution.trajectory(n_slots=cfg.eval.slots)
+    assert learned.steady_state == pytest.approx(best.expected_reward[-20:].mean().item(), abs=1e-3)
+
+
+@given(
+    st.lists(st.integers(0, 4), min_size=1, max_size=40),
+    st.floats(0.05, 1.0),
+    st.floats(0.5, 1.0),
+    st.integers(0, 1000),
+)
+def test_visit_step_sizes_follow_the_sequential_schedule(index, alpha, power, seed):
+    from deepnoma.agents.tabular_ops import visit_step_sizes
+
+    g = torch.Generator().manual_seed(seed)
+    table = torch.randn(5, generator=g, dtype=torch.float64)
+    visits = torch.randint(0, 3, (5,), generator=g)
+    target = torch.randn(len(index), generator=g, dtype=torch.float64)
+    expected, n = table.clone(), visits.clone()
+    for i, t in zip(index, target.tolist(), strict=True):
+        n[i] += 1
+        step = max(0.01, alpha * n[i].item() ** -power)
+        expected[i] += step * (t - expected[i])
+    steps = visit_step_sizes(visits, torch.tensor(index), alpha, power, 0.01)
+    apply_sequentially(table, torch.tensor(index), target, steps)
+    assert torch.allclose(table, expected, rtol=1e-9, atol=1e-9)
+    assert torch.equal(visits, n)

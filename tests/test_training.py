@@ -1,0 +1,218 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from deepnoma.config import ConfigError, load_config
+from deepnoma.training.checkpoint import CheckpointError, atomic_save, load_checkpoint
+from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "train.envs=16",
+    "train.total_frames=12800",
+    "train.eval_every=4",
+    "train.checkpoint_every=3",
+    "train.log_every=2",
+    "train.progress=false",
+]
+
+
+def cli(*args, cwd=None, timeout=300):
+    env = {**os.environ, "PYTHONHASHSEED": "0"}
+    return subprocess.run(
+        [sys.executable, *args],
+        cwd=cwd or ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+@pytest.mark.parametrize("agent", ["central_q", "decentral_q", "independent_q"])
+def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
+    cfg = load_config("paper_2uav", [f"agent={agent}", *TINY])
+    full = Trainer(cfg, tmp_path / "full").run()
+    with pytest.raises(RunInterrupted):
+        Trainer(cfg, tmp_path / "cut").run(stop_after=7)
+    resumed = Trainer(cfg, tmp_path / "cut").run(resume=True)
+    a = torch.load(tmp_path / "full" / "tables.pt")
+    b = torch.load(tmp_path / "cut" / "tables.pt")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    full_curves, cut_curves = tmp_path / "full" / "curves.npz", tmp_path / "cut" / "curves.npz"
+    with np.load(full_curves) as x, np.load(cut_curves) as y:
+        for key in x.files:
+            if key != "eval_wall_time":  # wall-clock, not part of the result
+                assert np.array_equal(x[key], y[key]), key
+    for key in ("env_steps", "test_steady_sum_rate", "test_final_cells", "episodes"):
+        assert full[key] == resumed[key]
+
+
+def test_same_seed_same_result_different_seed_differs(tmp_path):
+    runs = {}
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        cfg = load_config("paper_2uav", ["agent=decentral_q", f"seed={seed}", *TINY])
+        Trainer(cfg, tmp_path / name).run()
+        runs[name] = torch.load(tmp_path / name / "tables.pt")["q"]
+    assert torch.equal(runs["a"], runs["b"])
+    assert not torch.equal(runs["a"], runs["c"])
+
+
+def test_resume_refuses_a_different_config(tmp_path):
+    cfg = load_config("paper_2uav", TINY)
+    with pytest.raises(RunInterrupted):
+        Trainer(cfg, tmp_path).run(stop_after=3)
+    other = load_config("paper_2uav", [*TINY, "agents.central_q.gamma=0.5"])
+    with pytest.raises(ConfigError, match="differs in agents"):
+        Trainer(other, tmp_path).run(resume=True)
+
+
+def test_atomic_save_keeps_the_previous_checkpoint_when_a_write_fails(tmp_path, monkeypatch):
+    path = tmp_path / "ckpt.pt"
+    atomic_save({"step": 1}, path)
+
+    def broken_save(obj, f):
+        f.write(b"partial garbage")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        atomic_save({"step": 2}, path)
+    monkeypatch.undo()
+    assert load_checkpoint(path) == {"step": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt.pt"]
+
+
+def test_a_truncated_checkpoint_fails_with_its_name(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    atomic_save({"weights": torch.arange(1000)}, path)
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(CheckpointError, match=r"ckpt\.pt"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path):
+    args = [
+        "config=small_2uav",
+        "agent=central_q",
+        "train.envs=8",
+        "train.steps_per_batch=5",
+        "train.total_frames=8000",
+        "train.checkpoint_every=1",
+        "train.eval_every=0",
+        "train.progress=false",
+    ]
+    ref = cli("train.py", *args, f"run_dir={tmp_path / 'ref'}")
+    assert ref.returncode == 0, ref.stderr
+    run = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "train.py", *args, f"run_dir={run}"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while not (run / CHECKPOINT).exists() and proc.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    resumed = cli("train.py", f"resume={run}")
+    assert resumed.returncode == 0, resumed.stderr
+    a = torch.load(tmp_path / "ref" / "tables.pt")["q"]
+    b = torch.load(run / "tables.pt")["q"]
+    assert torch.equal(a, b)
+
+
+def test_train_and_evaluate_end_to_end(tmp_path):
+    runs = []
+    for agent in ("central_q", "decentral_q"):
+        out = cli(
+            "train.py",
+            "config=small_2uav_det",
+            f"agent={agent}",
+            "train.envs=32",
+            "train.total_frames=64000",
+            "train.eval_every=10",
+            "train.progress=false",
+            f"run_dir={tmp_path / agent}",
+        )
+        assert out.returncode == 0, out.stderr
+        runs.append(tmp_path / agent)
+        files = sorted(p.name for p in (tmp_path / agent).iterdir())
+        assert files == [
+            "checkpoint.pt",
+            "config.yaml",
+            "curves.npz",
+            "metrics.json",
+            "tables.pt",
+            "tb",
+        ]
+        metrics = json.loads((tmp_path / agent / "metrics.json").read_text())
+        assert metrics["env_steps"] == 64000 and metrics["complete"]
+        # Finite, at most two UAVs' full rate, at least the collision penalty.
+        assert -50.0 <= metrics["test_steady_sum_rate"] < 2 * 21.0
+        assert list((tmp_path / agent / "tb").rglob("events.out.tfevents.*"))
+    report = tmp_path / "report"
+    out = cli("evaluate.py", *map(str, runs), f"out={report}", "eval.draws=16")
+    assert out.returncode == 0, out.stderr
+    for name in (
+        "table.md",
+        "table.csv",
+        "results.json",
+        "fig1_trajectory_central_q.png",
+        "fig2_returns_central_q.png",
+        "fig3_sum_rate_central_vs_optimization.png",
+        "fig4_trajectory_decentral_q.png",
+        "fig5_returns_decentral_q.png",
+        "fig6_sum_rate_all_methods.png",
+        "learning_curves.png",
+    ):
+        assert (report / name).stat().st_size > 0, name
+    rows = {r["method"]: r for r in json.loads((report / "results.json").read_text())["rows"]}
+    assert set(rows) == {"optimization", "oracle_static", "oracle_vi", "central_q", "decentral_q"}
+    # Nothing beats the optimal policy from the test start, and no fixed placement beats the
+    # best one in steady state (up to Monte Carlo noise on common draws: p = 1 here, so none).
+    for name in ("central_q", "decentral_q", "optimization"):
+        assert rows[name]["steady_sum_rate"] <= rows["oracle_static"]["steady_sum_rate"] + 1e-9
+    assert rows["central_q"]["value_loss_vs_vstar"] >= -1e-9
+    assert "| central_q |" in (report / "table.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["agent=centrl_q"], "did you mean 'central_q'"),
+        (["scenario.grid.nxx=3"], "scenario.grid.nxx: unknown key; did you mean 'nx'"),
+        (["train.envs=zero"], "train.envs = 'zero'"),
+        (["config=paper_2uv"], "did you mean 'paper_2uav'"),
+        (["config=n4_uav", "agent=central_q"], "use agent=decentral_q"),
+        (["--fast"], "unknown option '--fast'"),
+        (["foo"], "unexpected argument 'foo'"),
+    ],
+)
+def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment):
+    out = cli(str(ROOT / "train.py"), *args, cwd=tmp_path)
+    assert out.returncode == 2
+    assert fragment in out.stderr, out.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_help_explains_itself():
+    for script in ("train.py", "evaluate.py", "reproduce.py"):
+        out = cli(script, "--help")
+        assert out.returncode == 0 and "Usage" in out.stdout, script
+    out = cli("evaluate.py")
+    assert out.returncode == 2 and "give run folders" in out.stderr
