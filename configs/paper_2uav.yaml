@@ -20,3 +20,41 @@ scenario:
   episode_length: 40
   start: null                  # random distinct cells in training ("no fixed initial state")
   test_start: [[20, 5], [20, 6]]  # the test: both UAVs on the right edge
+
+# The paper gives no hyper-parameters; these reproduce it (README "Reproduction" says how
+# they were found). Each learner trains 1024 copies of the env in parallel.
+agent: central_q
+agents:
+  central_q:
+    alpha: 0.3
+    gamma: 0.9
+    init_q: 485.0              # about max reward / (1 - gamma): optimistic, see README
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 24000000}
+  decentral_q:
+    alpha: 0.1
+    gamma: 0.9
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 24000000}
+  independent_q:
+    alpha: 0.1
+    gamma: 0.9
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 24000000}
+  dqn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 2000000}
+  idqn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 2000000}
+  vdn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 2000000}
+  qmix:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 2000000}
+train:
+  envs: 1024
+  steps_per_batch: 40
+  total_frames: 30000000
+  eval_every: 50
+  checkpoint_every: 100
+# Function approximation learns from fewer, smaller batches (issue: Sutton & Barto ch. 9-11).
+train_per_agent:
+  dqn: {envs: 256, total_frames: 7000000}
+  idqn: {envs: 256, total_frames: 7000000}
+  vdn: {envs: 256, total_frames: 7000000}
+  qmix: {envs: 256, total_frames: 7000000}

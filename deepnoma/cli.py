@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 from deepnoma.config import ConfigError
 
@@ -39,7 +40,7 @@ def split_args(
                 f"unknown option {arg!r}; options are --help, everything else is key=value"
             )
         key, sep, value = arg.partition("=")
-        if not sep:
+        if not sep or Path(arg).exists():  # a path may contain "="
             positional.append(arg)
         elif key in selectors:
             if key in selected:

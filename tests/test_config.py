@@ -116,3 +116,18 @@ def test_prob_map_shape_is_checked(tmp_path):
     )
     s = load_config("pm", config_dir=tmp_path).scenario
     assert s.probability_map()[1, 1].item() == 1.0
+
+
+def test_presets_can_tune_the_budget_per_agent(tmp_path):
+    (tmp_path / "p.yaml").write_text(
+        "agent: central_q\ntrain: {envs: 512, total_frames: 1000}\n"
+        "train_per_agent:\n  decentral_q: {envs: 8}\n"
+    )
+    assert load_config("p", config_dir=tmp_path).train.envs == 512
+    cfg = load_config("p", ["agent=decentral_q"], config_dir=tmp_path)
+    assert (cfg.train.envs, cfg.train.total_frames) == (8, 1000)
+    cfg = load_config("p", ["agent=decentral_q", "train.envs=3"], config_dir=tmp_path)
+    assert cfg.train.envs == 3
+    (tmp_path / "q.yaml").write_text("train_per_agent:\n  dqnn: {envs: 8}\n")
+    with pytest.raises(ConfigError, match=r"train_per_agent\.dqnn is not a learner"):
+        load_config("q", config_dir=tmp_path)

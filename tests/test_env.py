@@ -255,3 +255,22 @@ def test_masked_random_policy_is_uniform_over_allowed_moves(n_actions):
         freq = torch.bincount(action[:, row], minlength=n_actions).float() / 20_000
         assert set(torch.nonzero(freq).flatten().tolist()) == set(allowed.tolist())
         assert freq[allowed].tolist() == pytest.approx([1 / len(allowed)] * len(allowed), abs=0.015)
+
+
+def test_next_observation_of_a_truncated_step_is_not_overwritten_by_the_reset():
+    env = UavNomaEnv("small_2uav", batch_size=4, seed=0)
+    collector = Collector(
+        env,
+        MaskedRandomPolicy(0),
+        frames_per_batch=4 * 45,
+        total_frames=4 * 45,
+        auto_register_policy_transforms=False,
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    nxt = batch["next"]
+    cells = grid.cell_from_index(nxt["agents", "cell_index"], env.sim.ny)
+    assert torch.equal(cells, nxt["agents", "position"])
+    assert nxt["slot"][:, 19].tolist() == [20] * 4  # the truncated step, not the reset's 0
+    moved = (batch["agents", "position"] - nxt["agents", "position"]).abs().sum(-1)
+    assert (moved <= 1).all()  # every transition is one move (or a masked stay)

@@ -89,6 +89,13 @@ def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequentia
     ``("agents", "action_value")`` ``[..., N, A]``; a ``QValueModule`` masked by
     ``("agents", "action_mask")`` writes ``("agents", "action")`` ``[..., N]`` and
     ``("agents", "chosen_action_value")`` ``[..., N, 1]`` (the masked max).
+
+    Args:
+        cfg: Widths (``hidden``) and ``activation``.
+        sim: The simulator (sizes, device).
+
+    Returns:
+        The value network, for the loss and (with exploration appended) for the collector.
     """
     net = MultiAgentMLP(
         n_agent_inputs=sim.observation_dim,

@@ -167,7 +167,35 @@ def load_config(
         raise ConfigError(f"cannot read preset {path}: {exc}") from exc
     if not isinstance(base, DictConfig):
         raise ConfigError(f"preset {path} must hold a mapping at its top level")
-    return apply_overrides(base, overrides, source=f"config={preset}")
+    return apply_overrides(
+        _with_agent_budget(base, overrides, preset), overrides, source=f"config={preset}"
+    )
+
+
+def _with_agent_budget(base: DictConfig, overrides: Sequence[str], preset: str) -> DictConfig:
+    """Merge the preset's ``train_per_agent.<agent>`` into ``train`` for the chosen agent.
+
+    A preset may tune the training budget per learner (a DQN wants fewer parallel copies than a
+    tabular learner); command-line overrides still win, as they are applied afterwards.
+    """
+    per_agent = base.pop("train_per_agent", None)
+    if per_agent is None:
+        return base
+    agent = base.get("agent", "central_q")
+    for key, value in parse_overrides(overrides):
+        if key == "agent":
+            agent = value
+    from deepnoma.config.schema import AGENT_NAMES
+
+    unknown = [k for k in per_agent if k not in AGENT_NAMES]
+    if unknown:
+        raise ConfigError(
+            f"config={preset}: train_per_agent.{unknown[0]} is not a learner; "
+            f"{_did_you_mean(str(unknown[0]), AGENT_NAMES)}choose from {list(AGENT_NAMES)}"
+        )
+    if agent in per_agent:
+        base["train"] = OmegaConf.merge(base.get("train", {}), per_agent[agent])
+    return base
 
 
 def apply_overrides(

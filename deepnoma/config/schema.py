@@ -270,6 +270,9 @@ class LinearSarsaConfig(_Section):
             ``[-K, K]^2``; 0 disables them. ``K >= 2`` resolves every one-move collision.
         tile_width: Tile side in cells ("tiles" only).
         n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
+        pair_regions: Pair-region features: one-hot of each UAV pair's coarse regions (squares
+            of this many cells), so one UAV's move can depend on where the others are; 0
+            disables them.
         batch_step: How a weight touched by several transitions of one batch moves:
             "repeat_aware" (a geometric mix of their corrections, bounded like sequential steps)
             or "sum" (the plain synchronous semi-gradient sum; diverges with many copies).
@@ -287,6 +290,7 @@ class LinearSarsaConfig(_Section):
     relative_clip: int = Field(2, ge=0)
     tile_width: int = Field(4, gt=0)
     n_tilings: int = Field(4, gt=0)
+    pair_regions: int = Field(5, ge=0)
     batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
     mode: Literal["batched", "sequential"] = "batched"
     dtype: Literal["float32", "float64"] = "float32"

@@ -257,8 +257,12 @@ class NomaSimulator:
             start = fixed.expand(n_rows, -1)
         else:
             start = self._random_distinct(n_rows)
-        self.index[rows] = start
-        self.slot[rows] = 0
+        # New tensors, not in-place writes: the previous step's outputs still hold the old ones
+        # (a collector keeps them as the "next" observation of the truncated step).
+        index, slot = self.index.clone(), self.slot.clone()
+        index[rows] = start
+        slot[rows] = 0
+        self.index, self.slot = index, slot
 
     def _random_distinct(self, n_rows: int) -> torch.Tensor:
         """``[n_rows, N]`` uniformly random distinct cells, from the simulator's generator."""
