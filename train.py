@@ -6,7 +6,8 @@ Usage:
 
 Arguments (all key=value, Hydra style):
     config=PRESET     a preset in configs/ (default: paper_2uav, the paper's scenario)
-    agent=NAME        central_q | decentral_q | independent_q (default: the preset's)
+    agent=NAME        central_q | decentral_q | independent_q | linear_sarsa | dqn | idqn |
+                      vdn | qmix (default: the preset's)
     seed=N            seed of every random stream of the run (default 0)
     key.sub=value     any config key, e.g. agents.central_q.alpha=0.2 train.envs=512
                       scenario.hover=true train.total_frames=2e7 runtime.threads=1

@@ -10,9 +10,12 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from deepnoma.agents.tabular_ops import visit_step_sizes
+from deepnoma.config.schema import TabularQConfig
 from deepnoma.policies import sample_masked
+from deepnoma.schedules import epsilon_at
 
-__all__ = ["Agent", "EpsilonGreedy", "GreedyPolicy"]
+__all__ = ["Agent", "EpsilonGreedy", "GreedyPolicy", "TabularAgent"]
 
 
 class EpsilonGreedy(TensorDictModuleBase):
@@ -112,3 +115,73 @@ class Agent(ABC):
     def tables(self) -> dict[str, torch.Tensor]:
         """The learned tables, saved beside the run for inspection (tabular learners)."""
         return {}
+
+
+class TabularAgent(Agent):
+    """What the Q-table learners share: the table, its step sizes, exploration and state.
+
+    Subclasses call ``_init_table`` and implement ``update``; ``_extra_state`` and
+    ``_load_extra_state`` carry their own counters.
+    """
+
+    cfg: TabularQConfig
+    q: torch.Tensor
+
+    def _init_table(
+        self,
+        cfg: TabularQConfig,
+        shape: tuple[int, ...],
+        greedy: Callable[[TensorDictBase], torch.Tensor],
+        in_keys: list[Any],
+        per_uav: bool,
+        seed: int,
+    ) -> None:
+        self.cfg = cfg
+        dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
+        self.q = torch.full(shape, cfg.init_q, dtype=dtype)
+        self.policy = EpsilonGreedy(greedy, in_keys, per_uav=per_uav, seed=seed)
+        self.updates = 0
+        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
+
+    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
+        """The step size of each update of ``flat`` (entries in application order)."""
+        c = self.cfg
+        if c.alpha_schedule == "constant":
+            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
+            return c.alpha
+        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
+
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Set epsilon for ``frames`` env steps collected."""
+        self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)
+        return {"epsilon": self.policy.epsilon}
+
+    def greedy_policy(self) -> TensorDictModuleBase:
+        """Greedy over the learned table(s)."""
+        return GreedyPolicy(self.policy.greedy, self.policy.in_keys)
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        pass
+
+    def state_dict(self) -> dict[str, Any]:
+        """Table, update counts, exploration generator and epsilon, plus the subclass's state."""
+        return {
+            "q": self.q.clone(),
+            "updates": self.updates,
+            "entry_updates": self.entry_updates.clone(),
+            "generator": self.policy.generator.get_state(),
+            "epsilon": self.policy.epsilon,
+            **self._extra_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore ``state_dict()``."""
+        self.q.copy_(state["q"])
+        self.updates = state["updates"]
+        self.entry_updates.copy_(state["entry_updates"])
+        self.policy.generator.set_state(state["generator"])
+        self.policy.epsilon = state["epsilon"]
+        self._load_extra_state(state)

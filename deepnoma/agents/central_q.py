@@ -7,13 +7,12 @@ over the possible joint actions only, and the target's max runs over possible ac
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.base import GreedyPolicy, TabularAgent
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     joint_action,
@@ -21,11 +20,9 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     masked_max,
     split_joint,
-    visit_step_sizes,
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.schedules import epsilon_at
 
 __all__ = ["CentralQ", "joint_greedy", "joint_table_policy", "time_major"]
 
@@ -55,7 +52,7 @@ def joint_table_policy(q: torch.Tensor, n_uavs: int, n_actions: int) -> GreedyPo
     return GreedyPolicy(lambda td: joint_greedy(q, td, n_uavs, n_actions), _KEYS)
 
 
-class CentralQ(Agent):
+class CentralQ(TabularAgent):
     """Joint-state, joint-action Q-learning (paper, section II; Sutton & Barto, 6.5).
 
     Args:
@@ -69,31 +66,13 @@ class CentralQ(Agent):
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
         if not sim.joint_fits:
             raise ValueError(f"{sim.n_cells}^{sim.n_uavs} joint states do not fit one table")
-        self.cfg = cfg
         self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
         self.n_states = sim.n_cells**sim.n_uavs
         self.n_joint = sim.n_actions**sim.n_uavs
-        dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-        self.q = torch.full((self.n_states, self.n_joint), cfg.init_q, dtype=dtype)
-        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed)
-        self.updates = 0
-        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
+        self._init_table(cfg, (self.n_states, self.n_joint), self._greedy, _KEYS, False, seed)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         return joint_greedy(self.q, td, self.n_uavs, self.n_actions)
-
-    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
-        """The step size of each update of ``flat`` (entries in application order)."""
-        c = self.cfg
-        if c.alpha_schedule == "constant":
-            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
-            return c.alpha
-        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
-
-    def set_progress(self, frames: int) -> dict[str, float]:
-        """Set epsilon for ``frames`` env steps collected."""
-        self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)
-        return {"epsilon": self.policy.epsilon}
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One Q-learning step per transition of a ``[B, T]`` batch, applied as sequential ones.
@@ -113,28 +92,6 @@ class CentralQ(Agent):
         apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))
         self.updates += flat.numel()
         return {"td_error_abs": td_error.abs().mean().item()}
-
-    def greedy_policy(self) -> TensorDictModuleBase:
-        """Greedy over the learned table."""
-        return GreedyPolicy(self._greedy, _KEYS)
-
-    def state_dict(self) -> dict[str, Any]:
-        """Table, update count, exploration generator and epsilon."""
-        return {
-            "q": self.q.clone(),
-            "updates": self.updates,
-            "entry_updates": self.entry_updates.clone(),
-            "generator": self.policy.generator.get_state(),
-            "epsilon": self.policy.epsilon,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore ``state_dict()``."""
-        self.q.copy_(state["q"])
-        self.updates = state["updates"]
-        self.entry_updates.copy_(state["entry_updates"])
-        self.policy.generator.set_state(state["generator"])
-        self.policy.epsilon = state["epsilon"]
 
     def tables(self) -> dict[str, torch.Tensor]:
         """``q`` ``[G^N, A^N]``: rows are joint states (``joint_index``), columns joint actions."""

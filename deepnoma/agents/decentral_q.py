@@ -11,20 +11,17 @@ from typing import Any, ClassVar
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.base import TabularAgent
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     masked_argmax,
     masked_max,
     occurrence_rank,
-    visit_step_sizes,
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.schedules import epsilon_at
 
 __all__ = ["DecentralQ", "IndependentQ", "JointVisitCounter"]
 
@@ -101,7 +98,7 @@ class JointVisitCounter:
         self.counts, self.keys = state["counts"].clone(), state["keys"].clone()
 
 
-class DecentralQ(Agent):
+class DecentralQ(TabularAgent):
     """Per-UAV Q-learning with the frequency-scaled reward (paper, section III).
 
     Per slot, for each UAV i (steps 2.i-2.vii): act epsilon-greedily on ``Q_i(s_i, .)`` among the
@@ -122,36 +119,19 @@ class DecentralQ(Agent):
     scale_reward: ClassVar[bool] = True
 
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
-        self.cfg = cfg
         self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
-        dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-        self.q = torch.full((self.n_uavs, self.n_cells, self.n_actions), cfg.init_q, dtype=dtype)
+        self._uav = torch.arange(self.n_uavs)
+        shape = (self.n_uavs, self.n_cells, self.n_actions)
+        self._init_table(cfg, shape, self._greedy, _KEYS, True, seed)
         self.visits = JointVisitCounter(self.n_cells, self.n_uavs)
         # sum over s_bar of F_i(s_i, s_bar): how often UAV i has been at each cell.
         self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long)
-        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=True, seed=seed)
-        self.updates = 0
-        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
-        self._uav = torch.arange(self.n_uavs)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Each UAV's greedy move among its possible ones: ``[..., N]``."""
         cells = td.get(("agents", "cell_index"))
         q = self.q[self._uav, cells]  # [..., N, A]
         return masked_argmax(q, td.get(("agents", "action_mask")))
-
-    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
-        """The step size of each update of ``flat`` (entries in application order)."""
-        c = self.cfg
-        if c.alpha_schedule == "constant":
-            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
-            return c.alpha
-        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
-
-    def set_progress(self, frames: int) -> dict[str, float]:
-        """Set epsilon for ``frames`` env steps collected."""
-        self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)
-        return {"epsilon": self.policy.epsilon}
 
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """Eq. (21) for ``[M, N]`` rewards at next cells ``[M, N]``, counts updated in order."""
@@ -186,31 +166,12 @@ class DecentralQ(Agent):
             "joint_states_seen": float(len(self.visits)),
         }
 
-    def greedy_policy(self) -> TensorDictModuleBase:
-        """Each UAV greedy on its own table."""
-        return GreedyPolicy(self._greedy, _KEYS)
+    def _extra_state(self) -> dict[str, Any]:
+        return {"visits": self.visits.state_dict(), "marginal": self.marginal.clone()}
 
-    def state_dict(self) -> dict[str, Any]:
-        """Tables, counts, update count, exploration generator and epsilon."""
-        return {
-            "q": self.q.clone(),
-            "visits": self.visits.state_dict(),
-            "marginal": self.marginal.clone(),
-            "updates": self.updates,
-            "entry_updates": self.entry_updates.clone(),
-            "generator": self.policy.generator.get_state(),
-            "epsilon": self.policy.epsilon,
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore ``state_dict()``."""
-        self.q.copy_(state["q"])
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
         self.visits.load_state_dict(state["visits"])
         self.marginal.copy_(state["marginal"])
-        self.updates = state["updates"]
-        self.entry_updates.copy_(state["entry_updates"])
-        self.policy.generator.set_state(state["generator"])
-        self.policy.epsilon = state["epsilon"]
 
     def tables(self) -> dict[str, torch.Tensor]:
         """``q`` ``[N, G, A]`` and the visit counts (``marginal`` ``[N, G]``, joint counts)."""
