@@ -263,3 +263,45 @@ def test_visit_step_sizes_follow_the_sequential_schedule(index, alpha, power, se
     apply_sequentially(table, torch.tensor(index), target, steps)
     assert torch.allclose(table, expected, rtol=1e-9, atol=1e-9)
     assert torch.equal(visits, n)
+
+
+def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
+    cfg = load_config(
+        "small_2uav",
+        [
+            "agents.central_q.mode=sequential",
+            "train.envs=1",
+            "train.total_frames=600",
+            "train.eval_every=0",
+            "train.progress=false",
+            "agents.central_q.dtype=float64",
+            "agents.central_q.epsilon.decay_frames=500",
+        ],
+    )
+    trainer = Trainer(cfg, tmp_path)
+    assert trainer.frames_per_batch == 1
+    trainer.run()
+    # The same algorithm written as a plain loop over single env steps, on an env and an
+    # exploration stream seeded like the trainer's.
+    import numpy as np
+
+    from deepnoma.schedules import epsilon_at
+
+    env_seed, agent_seed, _ = (int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(3))
+    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
+    agent = CentralQ(cfg.agent_config, env.sim, seed=agent_seed)
+    q = agent.q  # the policy reads this table; the loop below is the only writer
+    a_cfg = cfg.agent_config
+    td = env.reset()
+    for frame in range(600):
+        agent.policy.epsilon = epsilon_at(a_cfg.epsilon, frame)
+        td = agent.policy(td)
+        out, td = env.step_and_maybe_reset(td)
+        s = out["joint_index"].item()
+        a = joint_action(out["agents", "action"], 4).item()
+        nxt = out["next"]
+        allowed = joint_mask(nxt["agents", "action_mask"])[0]
+        best = q[nxt["joint_index"].item()][allowed].max().item()
+        target = nxt["reward"].item() + a_cfg.gamma * best
+        q[s, a] += a_cfg.alpha * (target - q[s, a])
+    assert torch.allclose(trainer.agent.q, q, rtol=0, atol=1e-9)

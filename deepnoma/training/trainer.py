@@ -190,6 +190,10 @@ class Trainer:
         cfg, t = self.cfg, self.cfg.train
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(), sort_keys=False))
+        # The collector runs the policy once to learn its outputs: keep that call from
+        # consuming the exploration stream, so the run draws exactly what its seed gives.
+        generator = getattr(self.agent.policy, "generator", None)
+        before = generator.get_state() if generator is not None else None
         collector = Collector(
             self.env,
             self.agent.policy,
@@ -198,6 +202,8 @@ class Trainer:
             track_traj_ids=False,
             auto_register_policy_transforms=False,
         )
+        if generator is not None:
+            generator.set_state(before)
         if resume:
             p = self._restore()
             # The restored env continues its episodes on this reset (see UavNomaEnv).
