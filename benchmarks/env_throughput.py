@@ -97,7 +97,8 @@ def main() -> None:
         n = load_config(preset).scenario.n_uavs
         base = numpy_rate(preset, int(min(budget / 20, 20_000)), args.repeats)
         for b in args.batch:
-            steps = max(20, int(budget / b / (20 if b == 1 else 1)))
+            # B = 1 runs at a few thousand steps/s: a fixed 2,000 slots keeps its blocks short.
+            steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))
             raw = raw_rate(preset, b, steps, args.repeats)
             col = collector_rate(preset, b, steps, args.repeats)
             print(

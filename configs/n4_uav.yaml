@@ -21,4 +21,21 @@ scenario:
   episode_length: 80
   start: null
   test_start: [[40, 8], [40, 9], [40, 10], [40, 11]]
-agent: decentral_q
+# VDN by default: in short trials (2 cores shared) it reached a test steady state of 92.6 after
+# 1.5M steps (63 s) and 93.6 after 3M (131 s; best known placement 97.05, so 96.4%), against
+# 48.0 for decentral_q after its default 5M steps (141 s) and 90.5 for qmix after 1.5M (80 s).
+# decentral_q stays available: agent=decentral_q train.total_frames=20000000.
+agent: vdn
+# The deep learners: budgets sized for 2 CPU cores, <= 15 min each (vdn ran at about 24k env
+# steps/s, qmix 19k); the tabular learners keep the train defaults.
+agents:
+  idqn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
+  vdn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
+  qmix:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
+train_per_agent:
+  idqn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
+  vdn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
+  qmix: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}

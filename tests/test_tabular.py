@@ -223,19 +223,19 @@ def test_central_q_reaches_the_vi_optimal_policy_on_a_small_scenario(tmp_path):
         "small_2uav_det",
         [
             "train.envs=256",
-            "train.total_frames=1500000",
+            "train.total_frames=2500000",
             "train.eval_every=0",
             "train.progress=false",
             "agents.central_q.alpha=0.5",
-            "agents.central_q.epsilon.decay_frames=1000000",
+            "agents.central_q.epsilon.decay_frames=2000000",
         ],
     )
     trainer = Trainer(cfg, tmp_path)
     trainer.run()
     solution = oracle_vi(trainer.env.sim, gamma=cfg.agent_config.gamma, n_draws=16)
     score = solution.compare_to_optimal(trainer.agent.joint_q(), tol=0.05)
-    assert score["optimal_action_share"] >= 0.97, score
-    assert score["mean_value_loss"] < 0.05, score
+    assert score["optimal_action_share"] >= 0.99, score
+    assert score["mean_value_loss"] < 1e-3, score
     learned = run_test(trainer.agent.greedy_policy(), cfg.scenario, cfg.eval)
     best = solution.trajectory(n_slots=cfg.eval.slots)
     assert learned.steady_state == pytest.approx(best.expected_reward[-20:].mean().item(), abs=1e-3)

@@ -12,6 +12,7 @@ import math
 from typing import Any, ClassVar
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
@@ -23,7 +24,7 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     split_joint,
 )
-from deepnoma.config.schema import LinearSarsaConfig
+from deepnoma.config.schema import LINEAR_SARSA_MAX_JOINT_ACTIONS, LinearSarsaConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.schedules import epsilon_at
 
@@ -32,8 +33,6 @@ __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 _KEYS = [("agents", "cell_index"), ("agents", "action_mask")]
 # joint_q() builds a dense [G^N, A^N] table: the size value iteration accepts.
 _MAX_JOINT_Q = 50_000_000
-# Rows of q over all joint actions computed at once ([rows, n_active, A^N] gathered weights).
-_CHUNK_ROWS = 4096
 
 
 class StateFeatures:
@@ -59,6 +58,13 @@ class StateFeatures:
       configuration from which one joint move can put two UAVs in one cell (``|dx| + |dy| <= 2``)
       has its own feature, so with per-joint-action weights the immediate collision penalty is
       a function of this feature alone: that is how the centralized learner sees collisions.
+    * **Pair regions**, 1 active per pair when ``pair_regions = R > 0``: the grid is cut into
+      ``R x R``-cell regions (``ceil(Nx / R) * ceil(Ny / R) = Q`` of them, region
+      ``(x // R) * ceil(Ny / R) + y // R`` of 0-based ``(x, y)``) and the feature is the one-hot
+      of the pair's regions, at ``region_base + p * Q^2 + region_i * Q + region_j``. A coarse
+      conjunction (Sutton & Barto 9.5): additive per-UAV cell terms cannot make one UAV's best
+      move depend on where another UAV is (which cluster is already served); this block can,
+      at a coarse scale.
     * **Bias**, always active, the last feature ``F - 1``.
 
     Args:
@@ -69,6 +75,7 @@ class StateFeatures:
         relative_clip: K (0: no pair features).
         tile_width: Tile side in cells (``tiles`` only).
         n_tilings: Number of tilings (``tiles`` only).
+        pair_regions: Region side R of the pair-region block (0: no such block).
         device: Device of the index tables.
     """
 
@@ -81,6 +88,7 @@ class StateFeatures:
         relative_clip: int = 2,
         tile_width: int = 4,
         n_tilings: int = 4,
+        pair_regions: int = 0,
         device: torch.device | str = "cpu",
     ) -> None:
         self.nx, self.ny, self.n_uavs = nx, ny, n_uavs
@@ -107,9 +115,21 @@ class StateFeatures:
         self.pair_i, self.pair_j = pairs[:, 0], pairs[:, 1]  # [P]
         self.pair_size = (2 * relative_clip + 1) ** 2
         self.pair_base = n_uavs * self.per_uav
-        self.bias = self.pair_base + pairs.shape[0] * self.pair_size
+        self.region_base = self.pair_base + pairs.shape[0] * self.pair_size
+        all_pairs = torch.combinations(torch.arange(n_uavs, device=device), r=2)
+        if pair_regions == 0:
+            all_pairs = all_pairs[:0]
+        self.region_i, self.region_j = all_pairs[:, 0], all_pairs[:, 1]  # [P']
+        r = max(pair_regions, 1)
+        ry = -(-ny // r)
+        self.n_regions = -(-nx // r) * ry
+        self.region = (self.xy[:, 0] // r) * ry + self.xy[:, 1] // r  # [G]
+        self.bias = self.region_base + all_pairs.shape[0] * self.n_regions**2
         self.n_features = self.bias + 1
-        self.n_active = n_uavs * self.cell_table.shape[1] + pairs.shape[0] + 1
+        self.n_active = n_uavs * self.cell_table.shape[1] + pairs.shape[0] + all_pairs.shape[0] + 1
+        self._region_offset = self.region_base + torch.arange(all_pairs.shape[0], device=device) * (
+            self.n_regions**2
+        )
         self._uav_offset = (torch.arange(n_uavs, device=device) * self.per_uav).view(-1, 1)
         self._pair_offset = self.pair_base + torch.arange(pairs.shape[0], device=device) * (
             self.pair_size
@@ -123,7 +143,7 @@ class StateFeatures:
 
         Returns:
             ``[..., n_active]`` int64 distinct feature indices in ``0..F-1``: cells (UAV by
-            UAV), pairs, bias.
+            UAV), pair offsets, pair regions, bias.
         """
         lead = cells.shape[:-1]
         per_cell = self.cell_table[cells] + self._uav_offset  # [..., N, K_cell]
@@ -134,6 +154,13 @@ class StateFeatures:
             d = (xy[..., self.pair_j, :] - xy[..., self.pair_i, :]).clamp(-self.k, self.k)
             d = d + self.k
             parts.append(self._pair_offset + d[..., 0] * (2 * self.k + 1) + d[..., 1])
+        if self.region_i.numel():
+            reg = self.region[cells]  # [..., N]
+            parts.append(
+                self._region_offset
+                + reg[..., self.region_i] * self.n_regions
+                + reg[..., self.region_j]
+            )
         parts.append(torch.full((*lead, 1), self.bias, dtype=torch.long, device=cells.device))
         return torch.cat(parts, dim=-1)
 
@@ -144,12 +171,13 @@ def repeat_aware_increments(
     """Increments of parameters that several transitions of one synchronous step touch.
 
     Parameter ``j``, touched ``c_j`` times with corrections ``v_m``, moves by
-    ``(1 - (1 - step)^c_j) * mean_m v_m``. For ``c_j = 1`` that is the plain ``step * v``; for
-    ``c_j`` equal corrections it is exactly what ``c_j`` sequential steps give when each step
-    removes its share of the error (``v`` the parameter's whole error, fixed target). Unlike the
-    plain sum (``c_j * step * mean v``) it never moves a parameter past its mean correction,
-    however many copies the batch holds, and unlike a sequential order it weighs every
-    transition alike (no bias toward the copies that come last in the batch).
+    ``(1 - (1 - step)^c_j) * mean_m v_m``. For ``c_j = 1`` that is the plain ``step * v``. For
+    ``c_j`` equal corrections it is what ``c_j`` sequential steps give when each step shrinks
+    the remaining correction by ``(1 - step)``, as it does for a transition repeated with a
+    fixed target (its ``q(s, a)`` moves by ``alpha`` of the error per step). Unlike the plain sum
+    (``c_j * step * mean v``) it never moves a parameter past its mean correction, however many
+    copies the batch holds, and it weighs every transition alike (no bias toward the copies
+    that come last in the batch).
 
     Args:
         index: ``[K]`` int64 parameter indices.
@@ -163,8 +191,18 @@ def repeat_aware_increments(
     total = torch.zeros(unique.numel(), dtype=torch.float64, device=index.device)
     total.index_add_(0, inverse, value.to(torch.float64))
     c = counts.to(torch.float64)
-    gain = -torch.expm1(c * math.log1p(-step)) if step < 1.0 else torch.ones_like(c)
-    return unique, gain * total / c
+    return unique, _repeat_gain(c, step) * total / c
+
+
+def _repeat_gain(count: torch.Tensor, step: float) -> torch.Tensor:
+    """``1 - (1 - step)^count`` (float64, like ``count``), exactly ``step`` where ``count = 1``.
+
+    Exactness at one occurrence keeps sequential mode equal to the textbook step, rounding
+    included.
+    """
+    if step >= 1.0:
+        return torch.ones_like(count)
+    return torch.where(count == 1, step, -torch.expm1(count * math.log1p(-step)))
 
 
 class LinearSarsa(Agent):
@@ -172,16 +210,26 @@ class LinearSarsa(Agent):
 
     **Value function.** ``q(s, a) = w_a . x(s)``: one weight vector per joint action ``a`` (eq. 4,
     ``A^N <= 256`` for ``N <= 4``) over the sparse binary state features ``x(s)`` of
-    ``StateFeatures`` (each UAV's cell or tiles, the clipped offset of each pair, a bias). This is
-    the "stacked" state-action feature ``x(s, a) = e_a (x) x(s)`` of Sutton & Barto 10.1. It is
-    chosen over factored state-action features (e.g. UAV i's cell with its own move) because the
-    value of a joint move depends on all the moves together: collision avoidance needs the
-    pair offset crossed with both UAVs' moves, which the stacked form has and a factored one does
-    not. The weights are stored feature-major, ``W`` ``[F, A^N]``, so that
-    ``q(s, .) = sum_{k active} W[k]`` gathers ``n_active`` rows and ``q(s, a)`` gathers
-    ``n_active`` entries: no dense product with the ``F``-long one-hot vector (n4_uav:
-    ``F = 3351``, ``n_active = 11``). With one UAV and one-hot features the learner is tabular
-    Sarsa (plus a per-action bias).
+    ``StateFeatures`` (each UAV's cell or tiles, the clipped offset and the coarse regions of
+    each pair, a bias). This is the "stacked" state-action feature ``x(s, a) = e_a (x) x(s)`` of
+    Sutton & Barto 10.1. It is chosen over factored state-action features (e.g. UAV i's cell
+    with its own move) because the value of a joint move depends on all the moves together:
+    collision avoidance needs the pair offset crossed with both UAVs' moves, which the stacked
+    form has and a factored one does not. The weights are stored feature-major, ``W``
+    ``[F, A^N]``, so that ``q(s, .) = sum_{k active} W[k]`` sums ``n_active`` rows and
+    ``q(s, a)`` gathers ``n_active`` entries: no dense product with the ``F``-long one-hot vector
+    (n4_uav with the defaults: ``F = 9495``, ``n_active = 17``, ``W`` 2.4M floats). With one UAV
+    and one-hot features the learner is tabular Sarsa (plus a per-action bias).
+
+    Why these features: the cells give each UAV's position exactly (``tiles`` trade some of that
+    for generalization to nearby cells, which helps on the 40x20 grid where most cells are
+    rarely visited); the clipped pair offset resolves every collision one joint move away; the
+    pair regions let one UAV's move depend coarsely on where the others are (on paper_2uav they
+    send the second UAV to the other cluster instead of both sitting between the clusters: test
+    steady state 48.36-48.39 over three seeds of 6M env steps, against 48.20-48.26 without them,
+    for a static optimum of 48.54); the bias carries the
+    common part of each joint action's value. All are binary with a fixed number active, so an
+    update touches ``n_active`` weights.
 
     **Updates** (``delta`` from the weights before the step; ``grad q(s, a) = x(s, a)``):
 
@@ -208,10 +256,16 @@ class LinearSarsa(Agent):
     each with every ``delta`` computed from the weights (and ``avg_r``) before that step. A
     weight or ``avg_r`` touched by ``c`` transitions of a step moves as in
     ``repeat_aware_increments`` (``batch_step=repeat_aware``, the default): by the plain
-    semi-gradient sum when ``c = 1``, by a geometric mix of the ``c`` corrections otherwise. The
-    plain sum (``batch_step=sum``, the literal synchronous semi-gradient step) adds ``c`` full
-    steps, which diverges once ``c * alpha / n_active`` exceeds 2: the bias weight of a joint
-    action is touched by every transition that takes it (thousands per batch with 256 copies).
+    semi-gradient step when ``c = 1``, by ``(1 - (1 - step)^c)`` times the mean of its ``c``
+    corrections otherwise, never past that mean. The plain sum (``batch_step=sum``, the literal
+    synchronous semi-gradient step) adds ``c`` full steps, which overshoots once
+    ``c * alpha / n_active`` exceeds 2: the bias weight of a joint action is touched by every
+    transition that takes it (thousands per batch with 256 copies), and ``avg_r`` by all of
+    them. The rule weighs the ``c`` transitions alike: an order-weighted mix (what a sequential
+    pass with fixed targets gives) let ``avg_r`` follow the last ~``1 / beta`` transitions of
+    the batch, the truncated ones of its final slot, and drifted far from the true average
+    reward on tiny_1uav. With many copies ``avg_r`` thus moves to the batch's mean correction
+    each batch, whatever ``beta``; ``beta`` matters in small batches and sequential mode.
     ``mode=sequential`` (``train.envs=1``, one slot per batch) makes every step hold one
     transition, which is the textbook algorithm step for step, except that a truncated
     transition's target is the expected Sarsa value above.
@@ -229,6 +283,9 @@ class LinearSarsa(Agent):
         cfg: Hyper-parameters.
         sim: The simulator the agent acts in (grid size, N, A).
         seed: Seed of the exploration generator.
+
+    Raises:
+        ValueError: If ``A^N`` exceeds ``LINEAR_SARSA_MAX_JOINT_ACTIONS`` (N > 4).
     """
 
     name: ClassVar[str] = "linear_sarsa"
@@ -237,6 +294,11 @@ class LinearSarsa(Agent):
         self.cfg = cfg
         self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
         self.n_joint = sim.n_actions**sim.n_uavs
+        if self.n_joint > LINEAR_SARSA_MAX_JOINT_ACTIONS:
+            raise ValueError(
+                f"{sim.n_actions}^{sim.n_uavs} = {self.n_joint} joint actions, above "
+                f"{LINEAR_SARSA_MAX_JOINT_ACTIONS}: linear_sarsa is for N <= 4"
+            )
         self.features = StateFeatures(
             sim.nx,
             sim.ny,
@@ -245,6 +307,7 @@ class LinearSarsa(Agent):
             cfg.relative_clip,
             cfg.tile_width,
             cfg.n_tilings,
+            cfg.pair_regions,
         )
         dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
         self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype)
@@ -258,11 +321,10 @@ class LinearSarsa(Agent):
     def q_values(self, cells: torch.Tensor) -> torch.Tensor:
         """``q(s, .)`` of joint states: ``[..., N]`` cells to ``[..., A^N]`` (weight dtype)."""
         lead = cells.shape[:-1]
-        active = self.features.active(cells.reshape(-1, self.n_uavs))
-        out = torch.empty(active.shape[0], self.n_joint, dtype=self.w.dtype)
-        for lo in range(0, active.shape[0], _CHUNK_ROWS):
-            out[lo : lo + _CHUNK_ROWS] = self.w[active[lo : lo + _CHUNK_ROWS]].sum(-2)
-        return out.view(*lead, self.n_joint)
+        active = self.features.active(cells.reshape(-1, self.n_uavs))  # [M, n_active]
+        # Sum of the active weight rows without materializing [M, n_active, A^N] (4x faster
+        # than gather-and-sum on CPU for n4_uav).
+        return F.embedding_bag(active, self.w, mode="sum").view(*lead, self.n_joint)
 
     def _q_taken(self, cells: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``q(s, a)`` ``[M]`` float64 of cells ``[M, N]`` and joint actions ``[M]``."""
@@ -297,7 +359,7 @@ class LinearSarsa(Agent):
         reward: torch.Tensor,
         next_value: torch.Tensor,
     ) -> torch.Tensor:
-        """One synchronous semi-gradient Sarsa step on ``M`` transitions, in order.
+        """One synchronous semi-gradient Sarsa step on ``M`` transitions.
 
         Args:
             cells: ``[M, N]`` cells of ``s``.
@@ -310,7 +372,7 @@ class LinearSarsa(Agent):
             ``[M]`` float64 TD errors.
         """
         if action.numel() == 0:
-            return reward
+            return reward.new_zeros(0)
         cfg, n = self.cfg, self.features.n_active
         q = self._q_taken(cells, action)
         if cfg.variant == "differential":
@@ -322,9 +384,9 @@ class LinearSarsa(Agent):
         if cfg.batch_step == "repeat_aware":
             unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha)
             self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
-            if cfg.variant == "differential":
-                zero = torch.zeros(delta.shape, dtype=torch.long)
-                self.avg_reward += repeat_aware_increments(zero, delta, cfg.beta)[1][0]
+            if cfg.variant == "differential":  # one parameter touched by all M transitions
+                m = torch.tensor(float(delta.numel()), dtype=torch.float64)
+                self.avg_reward += _repeat_gain(m, cfg.beta) * delta.mean()
         else:
             self.w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(self.w.dtype))
             if cfg.variant == "differential":
@@ -382,7 +444,7 @@ class LinearSarsa(Agent):
         self.pending = {
             "cells": cells[:, -1].clone(),
             "action": act[:, -1].clone(),
-            "reward": (reward[:, -1] * 1.0).clone(),
+            "reward": reward[:, -1].clone(),
             "next_cells": cells2[:, -1].clone(),
             "rows": last.clone(),
         }

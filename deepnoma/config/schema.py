@@ -17,6 +17,7 @@ from deepnoma.physics import ChannelParams
 __all__ = [
     "AGENT_NAMES",
     "DQN_MAX_JOINT_ACTIONS",
+    "LINEAR_SARSA_MAX_JOINT_ACTIONS",
     "AgentsConfig",
     "Cluster",
     "Config",
@@ -251,6 +252,10 @@ class TabularQConfig(_Section):
     init_q: float = Field(0.0, allow_inf_nan=False)
     mode: Literal["batched", "sequential"] = "batched"
     dtype: Literal["float32", "float64"] = "float32"
+
+
+LINEAR_SARSA_MAX_JOINT_ACTIONS = 5**4
+"""Most joint actions ``A^N`` of ``linear_sarsa`` (N <= 4, hover included): one weight row each."""
 
 
 class LinearSarsaConfig(_Section):
@@ -566,6 +571,13 @@ class Config(_Section):
                 f"agent=dqn needs {s.n_actions}^{s.n_uavs} = {s.n_actions**s.n_uavs} "
                 f"joint-action outputs, above {DQN_MAX_JOINT_ACTIONS} (N <= 4): use "
                 "agent=idqn, vdn or qmix"
+            )
+        joint = s.n_actions**s.n_uavs
+        if self.agent == "linear_sarsa" and joint > LINEAR_SARSA_MAX_JOINT_ACTIONS:
+            problems.append(
+                f"agent=linear_sarsa keeps one weight vector per joint action: "
+                f"{s.n_actions}^{s.n_uavs} = {joint}, above {LINEAR_SARSA_MAX_JOINT_ACTIONS} "
+                "(N <= 4): use agent=decentral_q, idqn, vdn or qmix"
             )
         if s.test_start is None:
             problems.append(
