@@ -54,17 +54,25 @@ def raw_rate(preset: str, b: int, steps: int, repeats: int) -> float:
 
 
 def collector_rate(preset: str, b: int, steps: int, repeats: int) -> float:
+    # Batches of at most 100 slots per copy (a TorchRL collector materializes each batch).
+    per_batch = min(steps, 100)
+    n_batches = max(1, steps // per_batch)
     env = UavNomaEnv(preset, batch_size=b, seed=0)
     collector = Collector(
         env,
         MaskedRandomPolicy(0),
-        frames_per_batch=b * steps,
+        frames_per_batch=b * per_batch,
         total_frames=-1,
         track_traj_ids=False,
         auto_register_policy_transforms=False,
     )
     it = iter(collector)
-    rate = median_rate(lambda: next(it), b * steps, repeats)
+
+    def block():
+        for _ in range(n_batches):
+            next(it)
+
+    rate = median_rate(block, b * per_batch * n_batches, repeats)
     collector.shutdown()
     return rate
 

@@ -356,16 +356,16 @@ def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> d
     for name, m in methods.items():
         if m.kind != "learner":
             continue
-        traj_fig, ret_fig = paper.get(name, (f"trajectory_{name}", f"returns_{name}"))
+        traj_fig, ret_fig = (f"{fig}_" for fig in paper[name]) if name in paper else ("", "")
         best = int(np.argmax(m.steady))
-        figs[f"{traj_fig}_trajectory_{name}"] = figures.plot_trajectories(
+        figs[f"{traj_fig}trajectory_{name}"] = figures.plot_trajectories(
             s,
             {f"{name} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
             title=f"{s.name}: path after learning, {name}",
         )
         curves = [(r.curves["episode"], r.curves["episode_return"]) for r in m.runs]
         if all(len(c[0]) for c in curves):
-            figs[f"{ret_fig}_returns_{name}"] = figures.plot_episode_returns(
+            figs[f"{ret_fig}returns_{name}"] = figures.plot_episode_returns(
                 {name: curves}, title=f"{s.name}: cumulative reward per episode, {name}"
             )
 
