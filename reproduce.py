@@ -17,22 +17,33 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import yaml
-
 from deepnoma.cli import CliError, main_guard, split_args
-from deepnoma.config import Config, load_config
+from deepnoma.config import Config, ConfigError, load_config
 from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
-from deepnoma.training.trainer import CHECKPOINT, Trainer, new_run_dir
+from deepnoma.training.trainer import CHECKPOINT, Trainer, new_run_dir, read_run_config
 
 PRESET = "paper_2uav"
 
 
 def _same(cfg: Config, run_dir: Path) -> bool:
-    saved = yaml.safe_load((run_dir / "config.yaml").read_text())
-    mine = cfg.model_dump()
-    for tree in (saved, mine):
-        tree["train"].pop("progress", None)
-    return saved == mine
+    """Whether a run was trained with ``cfg``'s settings for its learner (logging aside)."""
+    try:
+        saved = read_run_config(run_dir)
+    except ConfigError:
+        return False
+
+    def key(c: Config) -> dict:
+        train = c.train.model_dump(exclude={"progress", "log_every", "checkpoint_every"})
+        return {
+            "scenario": c.scenario.model_dump(),
+            "agent": c.agent,
+            "learner": c.agent_config.model_dump(),
+            "train": train,
+            "eval": c.eval.model_dump(),
+            "seed": c.seed,
+        }
+
+    return key(saved) == key(cfg)
 
 
 def find_or_train(cfg: Config, root: Path) -> Path:
