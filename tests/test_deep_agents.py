@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -414,25 +411,7 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
 
 # ----------------------------------------------------------------------------- (5) train.py
 @pytest.mark.parametrize("agent", DEEP)
-def test_train_py_runs_end_to_end(tmp_path, agent):
-    run_dir = tmp_path / "r"
-    out = subprocess.run(
-        [
-            sys.executable,
-            "train.py",
-            "config=tiny_1uav",
-            f"agent={agent}",
-            "train.total_frames=10240",
-            "train.progress=false",
-            "eval.draws=8",
-            f"run_dir={run_dir}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    metrics = json.loads((run_dir / "metrics.json").read_text())
+def test_train_py_runs_end_to_end(tmp_path, agent, train_tiny):
+    metrics = train_tiny(agent, tmp_path / "r", 10240)
     assert metrics["agent"] == agent and metrics["complete"]
     assert math.isfinite(metrics["test_steady_sum_rate"])

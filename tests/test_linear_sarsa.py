@@ -1,9 +1,6 @@
 """Centralized linear semi-gradient Sarsa: features, one update by hand, learning, resume, CLI."""
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -351,26 +348,9 @@ def test_config_rejects_duplicate_tilings():
     assert "linear_sarsa" in AGENTS
 
 
-def test_train_py_end_to_end(tmp_path):
+def test_train_py_end_to_end(tmp_path, train_tiny):
     run_dir = tmp_path / "r"
-    out = subprocess.run(
-        [
-            sys.executable,
-            "train.py",
-            "config=tiny_1uav",
-            "agent=linear_sarsa",
-            "train.total_frames=20480",
-            "train.progress=false",
-            "eval.draws=8",
-            f"run_dir={run_dir}",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    metrics = json.loads((run_dir / "metrics.json").read_text())
+    metrics = train_tiny("linear_sarsa", run_dir, 20480)
     assert metrics["agent"] == "linear_sarsa" and metrics["complete"]
     assert math.isfinite(metrics["test_steady_sum_rate"])
     tables = torch.load(run_dir / "tables.pt")

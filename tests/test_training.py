@@ -1,5 +1,4 @@
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -25,16 +24,9 @@ TINY = [
 ]
 
 
-def cli(*args, cwd=None, timeout=300):
-    env = {**os.environ, "PYTHONHASHSEED": "0"}
-    return subprocess.run(
-        [sys.executable, *args],
-        cwd=cwd or ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
+@pytest.fixture
+def cli(run_script):
+    return run_script
 
 
 @pytest.mark.parametrize("agent", ["central_q", "decentral_q", "independent_q"])
@@ -103,7 +95,7 @@ def test_a_truncated_checkpoint_fails_with_its_name(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
-def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path):
+def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path, cli):
     args = [
         "config=small_2uav",
         "agent=central_q",
@@ -136,7 +128,7 @@ def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path):
     assert torch.equal(a, b)
 
 
-def test_train_and_evaluate_end_to_end(tmp_path):
+def test_train_and_evaluate_end_to_end(tmp_path, cli):
     runs = []
     for agent in ("central_q", "decentral_q"):
         out = cli(
@@ -203,14 +195,14 @@ def test_train_and_evaluate_end_to_end(tmp_path):
         (["foo"], "unexpected argument 'foo'"),
     ],
 )
-def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment):
+def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli):
     out = cli(str(ROOT / "train.py"), *args, cwd=tmp_path)
     assert out.returncode == 2
     assert fragment in out.stderr, out.stderr
     assert not (tmp_path / "runs").exists()
 
 
-def test_help_explains_itself():
+def test_help_explains_itself(cli):
     for script in ("train.py", "evaluate.py", "reproduce.py"):
         out = cli(script, "--help")
         assert out.returncode == 0 and "Usage" in out.stdout, script
