@@ -21,6 +21,9 @@ scenario:
   episode_length: 80
   start: null
   test_start: [[40, 8], [40, 9], [40, 10], [40, 11]]
+# The left clusters are about 33 moves from the right edge: the test must last long enough for
+# the steady-state window (the last 20 slots) to start after the UAVs can have arrived.
+eval: {slots: 80, steady_slots: 20}
 # VDN by default: in short trials (2 cores shared) it reached a test steady state of 92.6 after
 # 1.5M steps (63 s) and 93.6 after 3M (131 s; best known placement 97.05, so 96.4%), against
 # 48.0 for decentral_q after its default 5M steps (141 s) and 90.5 for qmix after 1.5M (80 s).
