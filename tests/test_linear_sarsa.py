@@ -3,7 +3,6 @@
 import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
@@ -19,7 +18,7 @@ from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.evaluation.test_scenario import run_test
 from deepnoma.oracles import oracle_static, oracle_vi
 from deepnoma.schedules import epsilon_at
-from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer
+from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer, run_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -380,7 +379,7 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
     trainer.run()
     # Sutton & Barto's differential semi-gradient Sarsa box (10.3), written as a plain loop
     # over single env steps, on an env and an exploration stream seeded like the trainer's.
-    env_seed, agent_seed, _ = (int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(3))
+    env_seed, agent_seed, _ = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
     agent = LinearSarsa(cfg.agent_config, env.sim, seed=agent_seed)
     w, feats, c = agent.w, agent.features.active, cfg.agent_config  # the loop is w's only writer

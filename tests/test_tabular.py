@@ -18,7 +18,7 @@ from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.evaluation.test_scenario import run_test
 from deepnoma.oracles import oracle_vi
-from deepnoma.training.trainer import Trainer
+from deepnoma.training.trainer import Trainer, run_seeds
 
 
 def sequential_loop(table, index, target, alpha):
@@ -283,11 +283,10 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
     trainer.run()
     # The same algorithm written as a plain loop over single env steps, on an env and an
     # exploration stream seeded like the trainer's.
-    import numpy as np
 
     from deepnoma.schedules import epsilon_at
 
-    env_seed, agent_seed, _ = (int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(3))
+    env_seed, agent_seed, _ = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
     agent = CentralQ(cfg.agent_config, env.sim, seed=agent_seed)
     q = agent.q  # the policy reads this table; the loop below is the only writer

@@ -25,8 +25,8 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
 from deepnoma import physics
-from deepnoma.config import ScenarioConfig, load_config
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
+from deepnoma.config import ScenarioConfig
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 
 __all__ = ["ENV_ID", "UavNomaGymEnv"]
 
@@ -156,13 +156,10 @@ class UavNomaGymEnv(gymnasium.Env):
                 f"render_mode={render_mode!r} is not supported; use one of "
                 f"{self.metadata['render_modes']} or None"
             )
-        if isinstance(scenario, str):
-            scenario = load_config(scenario).scenario
+        scenario = resolve_scenario(scenario)
         self.scenario = scenario
         self.render_mode = render_mode
-        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict)
-        if start_cells is not None:
-            self.sim.set_start_cells(start_cells)
+        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict, start_cells=start_cells)
         n, a = self.sim.n_uavs, self.sim.n_actions
         self.action_space = spaces.MultiDiscrete(np.full(n, a, dtype=np.int64), dtype=np.int64)
         self.observation_space = spaces.MultiDiscrete(

@@ -24,9 +24,9 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from deepnoma.config import ScenarioConfig, load_config
+from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 
 __all__ = ["UavNomaParallelEnv"]
 
@@ -70,13 +70,10 @@ class UavNomaParallelEnv(ParallelEnv):
         strict: bool = False,
         start_cells: Any = None,
     ) -> None:
-        if isinstance(scenario, str):
-            scenario = load_config(scenario).scenario
+        scenario = resolve_scenario(scenario)
         self.scenario = scenario
         self.render_mode = None
-        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict)
-        if start_cells is not None:
-            self.sim.set_start_cells(start_cells)
+        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict, start_cells=start_cells)
         n, dim = self.sim.n_uavs, self.sim.observation_dim
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents: list[str] = []

@@ -13,9 +13,10 @@ import torch
 
 from deepnoma import grid as G
 from deepnoma import physics
+from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
 
-__all__ = ["NomaSimulator", "SlotOutcome", "draw_user_sequence"]
+__all__ = ["NomaSimulator", "SlotOutcome", "draw_user_sequence", "resolve_scenario"]
 
 # A joint index over G^N cells must fit int64 with room for the action digits.
 _MAX_JOINT = 2**62
@@ -44,6 +45,13 @@ def bernoulli_words(
         -(2**63), 2**63 - 1, ((n + 1) // 2,), generator=generator, device=thresholds.device
     )
     return words.view(torch.int32)[:n].view(rows, c) <= thresholds
+
+
+def resolve_scenario(scenario: ScenarioConfig | str) -> ScenarioConfig:
+    """A scenario given as a config or as a preset name (``configs/<name>.yaml``)."""
+    if isinstance(scenario, str):
+        return load_config(scenario).scenario
+    return scenario
 
 
 @dataclass(frozen=True)

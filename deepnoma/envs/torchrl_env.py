@@ -9,8 +9,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from deepnoma.config import ScenarioConfig, load_config
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
+from deepnoma.config import ScenarioConfig
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 
 __all__ = ["UavNomaEnv"]
 
@@ -64,8 +64,7 @@ class UavNomaEnv(EnvBase):
         start_cells: Any = None,
         dtype: torch.dtype = torch.float32,
     ) -> None:
-        if isinstance(scenario, str):
-            scenario = load_config(scenario).scenario
+        scenario = resolve_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.scenario = scenario
         self.sim = NomaSimulator(

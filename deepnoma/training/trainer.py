@@ -33,10 +33,23 @@ from deepnoma.runtime import configure_threads, resolve_device
 from deepnoma.training.checkpoint import atomic_save, load_checkpoint
 from deepnoma.training.logger import RunLogger
 
-__all__ = ["CHECKPOINT", "RunInterrupted", "Trainer", "new_run_dir", "read_run_config"]
+__all__ = [
+    "CHECKPOINT",
+    "RunInterrupted",
+    "Trainer",
+    "new_run_dir",
+    "read_run_config",
+    "run_seeds",
+]
 
 CHECKPOINT = "checkpoint.pt"
 _FORMAT = 1
+
+
+def run_seeds(seed: int) -> tuple[int, int, int]:
+    """The seeds of a run's env, exploration and torch global generators, from ``seed``."""
+    env_seed, agent_seed, torch_seed = np.random.SeedSequence(seed).generate_state(3)
+    return int(env_seed), int(agent_seed), int(torch_seed)
 
 
 class RunInterrupted(RuntimeError):
@@ -101,9 +114,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.device = resolve_device(cfg.runtime.device)
         configure_threads(cfg.runtime.threads)
-        env_seed, agent_seed, torch_seed = (
-            int(s) for s in np.random.SeedSequence(cfg.seed).generate_state(3)
-        )
+        env_seed, agent_seed, torch_seed = run_seeds(cfg.seed)
         # Network initialization and replay sampling draw from torch's global generator; the
         # env and the exploration policies own theirs.
         torch.manual_seed(torch_seed)
