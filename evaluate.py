@@ -8,12 +8,14 @@ runs/paper_2uav), which is searched for finished runs. All runs must be of one s
 
 Every learner's greedy policy and every baseline (optimization, eq. 14; oracle_static, the best
 fixed placement; oracle_vi, the optimal joint policy where it is small enough to solve) runs
-the test: UAVs start at scenario.test_start, 40 slots, on the same user draws (common random
-numbers). Writes into out (default runs/<scenario>/report/<time>):
+the test: UAVs start at scenario.test_start and fly eval.slots slots (40 on paper_2uav, 80 on
+n4_uav) on the same user draws (common random numbers). Writes into out (default
+runs/<scenario>/report/<time>):
     table.md, table.csv    method, final cells (paper state numbers), steady-state sum-rate
-                           (mean of the last 20 slots, expected), success over seeds, gaps to
-                           oracle_static and oracle_vi, value lost against V*, share of optimal
-                           actions, training wall time, env steps
+                           (mean of the last eval.steady_slots slots, expected; mean and
+                           95% CI over seeds), success over seeds, gaps to oracle_static
+                           and oracle_vi, value lost against V*, share of optimal actions,
+                           training wall time, env steps
     results.json           the same rows plus per-slot expected sum-rates and trajectories
     fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per
                            episode (2, 5), sum-rate per slot (3, 6), and learning curves

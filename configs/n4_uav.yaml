@@ -24,14 +24,16 @@ scenario:
 # The left clusters are about 33 moves from the right edge: the test must last long enough for
 # the steady-state window (the last 20 slots) to start after the UAVs can have arrived.
 eval: {slots: 80, steady_slots: 20}
-# VDN by default: in short trials (2 cores shared) it reached a test steady state of 92.6 after
-# 1.5M steps (63 s) and 93.6 after 3M (131 s; best known placement 97.05, so 96.4%), against
-# 48.0 for decentral_q after its default 5M steps (141 s) and 90.5 for qmix after 1.5M (80 s).
-# decentral_q stays available: agent=decentral_q train.total_frames=20000000.
+# VDN by default. Benchmark on 2 cores (benchmarks/learners.py, seed 0, nothing else running;
+# best known placement 97.02): vdn 95.92 after its 10M steps (274 s of training; >= 97% of the
+# placement from 40 s on), qmix 95.42 (330 s), idqn 90.25 (303 s), linear_sarsa with tiles
+# 92.8 after 8M steps, decentral_q 48.0 after 5M (96 s; 20M steps did not do better).
 agent: vdn
-# The deep learners: budgets sized for 2 CPU cores, <= 15 min each (vdn ran at about 24k env
-# steps/s, qmix 19k); the tabular learners keep the train defaults.
+# The deep learners: budgets sized for 2 CPU cores, <= 15 min each.
 agents:
+  linear_sarsa:
+    # Tile coding generalizes across the 800 cells; the one-hot cells reached only 78.0 in 5M.
+    features: tiles
   idqn:
     epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   vdn:
@@ -39,6 +41,7 @@ agents:
   qmix:
     epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
 train_per_agent:
+  linear_sarsa: {total_frames: 8000000}
   idqn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
   vdn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
   qmix: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
