@@ -26,6 +26,7 @@ import json
 
 from deepnoma.cli import CliError, main_guard, split_args
 from deepnoma.config import DEFAULT_PRESET, ConfigError, apply_overrides, load_config
+from deepnoma.runtime import resolve_device
 from deepnoma.training.trainer import Trainer, new_run_dir, read_run_config
 
 _RESUMABLE = (
@@ -64,6 +65,7 @@ def main(argv: list[str]) -> int:
         problems = cfg.trainability_problems()
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
+        resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists
         run_dir = selected.get("run_dir") or new_run_dir(cfg)
         print(f"run folder: {run_dir}")
         metrics = Trainer(cfg, run_dir).run()

@@ -9,43 +9,39 @@ Arguments are ``key=value``: ``config`` (preset name), ``steps`` (slots per copy
 
 from __future__ import annotations
 
-import sys
 import time
 
 import torch
 from tqdm import tqdm
 
-from deepnoma.config import DEFAULT_PRESET, ConfigError, load_config
+from deepnoma.cli import CliError, main_guard, split_args
+from deepnoma.config import DEFAULT_PRESET, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.runtime import configure_threads, resolve_device
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the rollout; returns the process exit code (2 for bad arguments)."""
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    preset, steps, batch, overrides = DEFAULT_PRESET, 200, 256, []
-    try:
-        for arg in argv:
-            key, _, value = arg.partition("=")
-            if key == "config":
-                preset = value
-            elif key in ("steps", "batch"):
-                if not value.isdigit() or int(value) < 1:
-                    raise ConfigError(
-                        f"{key}={value!r}: must be a positive integer, e.g. {key}=100"
-                    )
-                steps, batch = (int(value), batch) if key == "steps" else (steps, int(value))
-            else:
-                overrides.append(arg)
-        cfg = load_config(preset, overrides)
-        device = resolve_device(cfg.runtime.device)
-    except (ConfigError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+def _positive(key: str, value: str) -> int:
+    if not value.isdigit() or int(value) < 1:
+        raise CliError(f"{key}={value!r}: must be a positive integer, e.g. {key}=100")
+    return int(value)
+
+
+def main(argv: list[str]) -> int:
+    """Run the rollout on ``argv`` (the arguments after the program name); returns 0.
+
+    Raises:
+        CliError: For a positional argument or a ``steps``/``batch`` that is not a positive
+            integer.
+        ConfigError: For a bad preset or config override.
+    """
+    selected, overrides, positional = split_args(argv, ("config", "steps", "batch"))
+    if positional:
+        raise CliError(f"unexpected argument {positional[0]!r}: every argument is key=value")
+    steps = _positive("steps", selected.get("steps", "200"))
+    batch = _positive("batch", selected.get("batch", "256"))
+    cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+    device = resolve_device(cfg.runtime.device)
     configure_threads(cfg.runtime.threads)
     env = UavNomaEnv(cfg.scenario, batch_size=batch, device=device, seed=cfg.seed)
     policy = MaskedRandomPolicy(cfg.seed, device)
@@ -74,4 +70,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main_guard(main, __doc__ or "")

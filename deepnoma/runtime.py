@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+from deepnoma.config.loader import ConfigError
+
 __all__ = ["configure_threads", "resolve_device"]
 
 
@@ -26,12 +28,15 @@ def resolve_device(name: str) -> torch.device:
     """``runtime.device`` as a ``torch.device``, checked to exist.
 
     Raises:
-        ValueError: For an unknown device string or a CUDA device that is not available.
+        ConfigError: For an unknown device string or a CUDA device that is not available (a
+            ``ValueError``; the command-line tools exit 2 with its message).
     """
     try:
         device = torch.device(name)
     except RuntimeError as exc:
-        raise ValueError(f"runtime.device={name!r} is not a torch device ({exc})") from exc
+        raise ConfigError(
+            f"runtime.device={name!r} is not a torch device ({exc}); use e.g. cpu or cuda:0"
+        ) from exc
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"runtime.device={name!r} but CUDA is not available; use 'cpu'")
+        raise ConfigError(f"runtime.device={name!r} but CUDA is not available; use 'cpu'")
     return device

@@ -10,6 +10,8 @@ import pytest
 import torch
 
 from deepnoma.config import ConfigError, load_config
+from deepnoma.envs import UavNomaEnv
+from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.training.checkpoint import CheckpointError, atomic_save, load_checkpoint
 from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer
 
@@ -193,6 +195,7 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
         (["config=n4_uav", "agent=central_q"], "use agent=decentral_q"),
         (["--fast"], "unknown option '--fast'"),
         (["foo"], "unexpected argument 'foo'"),
+        (["runtime.device=tpu9"], "runtime.device='tpu9' is not a torch device"),
     ],
 )
 def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli):
@@ -200,6 +203,36 @@ def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli
     assert out.returncode == 2
     assert fragment in out.stderr, out.stderr
     assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["steps=0"], "steps='0': must be a positive integer"),
+        (["batch=x"], "batch='x': must be a positive integer"),
+        (["foo"], "unexpected argument 'foo'"),
+        (["config=tiny_1uv"], "did you mean 'tiny_1uav'"),
+        (["runtime.device=tpu9"], "is not a torch device"),
+    ],
+)
+def test_random_rollout_rejects_bad_input(args, fragment, cli):
+    out = cli("-m", "deepnoma.random_rollout", *args)
+    assert out.returncode == 2
+    assert fragment in out.stderr, out.stderr
+
+
+def test_random_rollout_reports_the_env_mean_sum_rate(cli):
+    out = cli(
+        "-m", "deepnoma.random_rollout", "config=small_2uav", "steps=30", "batch=16", "seed=4"
+    )
+    assert out.returncode == 0, out.stderr
+    # The same env, seed and policy stepped here: the printed mean must be this rollout's.
+    env = UavNomaEnv("small_2uav", batch_size=16, seed=4)
+    policy, td, total = MaskedRandomPolicy(4), env.reset(), 0.0
+    for _ in range(30):
+        step, td = env.step_and_maybe_reset(policy(td))
+        total += step["next", "sum_rate"].double().sum().item()
+    assert f"mean sum-rate per slot: {total / (30 * 16):.3f} bit/s/Hz" in out.stdout
 
 
 def test_help_explains_itself(cli):

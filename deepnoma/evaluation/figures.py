@@ -106,6 +106,21 @@ def _moving_average(y: np.ndarray, window: int) -> np.ndarray:
     return out / counts
 
 
+def _mean_and_band(
+    ax: Axes, x: np.ndarray, ys: np.ndarray, method: str, colour: object, band: Band, width: float
+) -> None:
+    """Draw the mean over seeds of ``ys`` ``[S, L]`` against ``x`` ``[L]``, shaded by ``band``.
+
+    The label names the method and the number of seeds; one seed gets no band.
+    """
+    n_seeds = ys.shape[0]
+    label = f"{method} (mean of {n_seeds} seed{'s' if n_seeds > 1 else ''})"
+    ax.plot(x, ys.mean(axis=0), color=colour, linewidth=width, label=label, zorder=3)
+    if n_seeds > 1:
+        lo, hi = _band_limits(ys, band)
+        ax.fill_between(x, lo, hi, color=colour, alpha=0.2, linewidth=0, zorder=2)
+
+
 def _band_limits(ys: np.ndarray, band: Band) -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper band edges over seeds of ``ys`` ``[S, L]``, each ``[L]``."""
     if band == "minmax":
@@ -391,14 +406,7 @@ def plot_episode_returns(
     ax = fig.subplots()
     for i, (method, seeds) in enumerate(curves.items()):
         x, ys = _stack_seeds(seeds, method)
-        ys = _moving_average(ys, smooth)
-        colour = _colour(i)
-        n_seeds = ys.shape[0]
-        label = f"{method} (mean of {n_seeds} seed{'s' if n_seeds > 1 else ''})"
-        ax.plot(x, ys.mean(axis=0), color=colour, linewidth=1.4, label=label, zorder=3)
-        if n_seeds > 1:
-            lo, hi = _band_limits(ys, band)
-            ax.fill_between(x, lo, hi, color=colour, alpha=0.2, linewidth=0, zorder=2)
+        _mean_and_band(ax, x, _moving_average(ys, smooth), method, _colour(i), band, 1.4)
     handles, _ = ax.get_legend_handles_labels()
     if any(len(s) > 1 for s in curves.values()):
         handles.append(Patch(color="0.5", alpha=0.3, label=f"shaded: {_BAND_LABEL[band]}"))
@@ -618,15 +626,9 @@ def plot_learning_curves(
         if len(seeds) == 0:
             raise ValueError(f"curves[{method!r}] is empty: give one dict per seed")
         multi_seed |= len(seeds) > 1
-        colour = _colour(i)
-        n_seeds = len(seeds)
-        label = f"{method} (mean of {n_seeds} seed{'s' if n_seeds > 1 else ''})"
         for ax, key, _ in panels:
             grid, vs = _interp_seeds(seeds, method, key)
-            ax.plot(grid, vs.mean(axis=0), color=colour, linewidth=1.6, label=label, zorder=3)
-            if n_seeds > 1:
-                lo, hi = _band_limits(vs, band)
-                ax.fill_between(grid, lo, hi, color=colour, alpha=0.2, linewidth=0, zorder=2)
+            _mean_and_band(ax, grid, vs, method, _colour(i), band, 1.6)
     ref_styles = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))
     for j, (name, value) in enumerate((reference or {}).items()):
         for ax, _, _ in panels:
