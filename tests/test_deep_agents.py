@@ -137,19 +137,7 @@ def test_dqn_learns_the_tiny_problem_and_needs_reward_normalization(tmp_path):
     assert raw["test_steady_sum_rate"] < best - 0.01
 
 
-@pytest.mark.parametrize("agent", ["idqn", "vdn", "qmix"])
-def test_multi_agent_learners_solve_the_tiny_two_uav_problem(tmp_path, agent):
-    """Two UAVs, two always-present users: >= 99% of the best static placement."""
-    cfg = small_run(
-        agent,
-        "tiny_2uav",
-        "train.total_frames=40000",
-        f"agents.{agent}.epsilon.decay_frames=20000",
-    )
-    static = oracle_static(cfg.scenario, n_draws=16)
-    metrics = Trainer(cfg, tmp_path).run()
-    # A collision slot would cost -50, far below 99%: this also means none happens.
-    assert metrics["test_steady_sum_rate"] >= 0.99 * static.expected_sum_rate, metrics
+# Every learner's run to the optimum of a tiny problem: tests/test_registry.py.
 
 
 # ----------------------------------------------------------------------------- (2) masks
