@@ -9,11 +9,15 @@ import torch
 
 from deepnoma import grid as G
 from deepnoma import physics
+from deepnoma.agents import make_agent
+from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import load_config
 from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.evaluation.test_scenario import policy_joint_actions, run_test
 from deepnoma.oracles import (
     as_simulator,
     cluster_owner,
+    compare_policy_to_optimal,
     default_draws,
     distinct_placements,
     expected_sum_rate,
@@ -309,6 +313,30 @@ def test_compare_to_optimal(small_vi):
     assert one["mean_value_loss"] == pytest.approx(float(sol.v[s0] - v_pi[s0]), abs=1e-6)
     with pytest.raises(ValueError, match="q_table must be"):
         sol.compare_to_optimal(sol.q[:, :4])
+
+
+def test_any_policy_is_scored_on_every_joint_state(small_vi, small):
+    sol = small_vi
+    # The optimal policy, run as a policy module, loses nothing.
+    optimal = policy_joint_actions(joint_table_policy(sol.q, 2, sol.n_actions), small)
+    out = compare_policy_to_optimal(sol, optimal)
+    assert out["mean_value_loss"] == pytest.approx(0.0, abs=1e-6)
+    assert out["optimal_action_share"] == 1.0
+    # A network learner's greedy actions, numbered as oracle_vi numbers them: following them
+    # from the test start must reproduce the path the env takes under the same policy.
+    cfg = load_config(
+        "small_2uav", ["agent=vdn", "eval.draws=2", "eval.slots=12", "eval.steady_slots=4"]
+    )
+    sim = NomaSimulator(small, batch_size=1)
+    torch.manual_seed(0)
+    policy = make_agent(cfg, sim, seed=0).greedy_policy()
+    pi = policy_joint_actions(policy, small)
+    path = sol.joint_state(torch.as_tensor(run_test(policy, small, cfg.eval).cells))
+    assert torch.equal(sol.next_state[path[:-1], pi[path[:-1]]], path[1:])
+    scored = compare_policy_to_optimal(sol, pi)
+    assert scored["mean_value_loss"] > 0 and scored["optimal_action_share"] < 1.0
+    with pytest.raises(ValueError, match="masked joint action"):
+        compare_policy_to_optimal(sol, torch.zeros_like(pi))  # "left" from the left edge
 
 
 def test_vi_trajectory_shortest_path(tiny):

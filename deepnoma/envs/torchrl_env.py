@@ -208,6 +208,30 @@ class UavNomaEnv(EnvBase):
         self.sim.seed(0 if seed is None else seed)
 
     # ------------------------------------------------------------------ extras
+    def observe(self, index: torch.Tensor) -> TensorDictBase:
+        """Place the UAVs at chosen cells and return the observation a policy would see there.
+
+        For scoring a policy on states of one's choosing (e.g. every joint state, for the
+        value-iteration oracle): the copies move to ``index`` at slot 0, as after a reset.
+
+        Args:
+            index: ``[B, N]`` 0-based flat cells (``grid.index_of_cell``); UAVs may share one.
+
+        Returns:
+            A ``[B]`` TensorDict with the observation keys of ``reset()``.
+        """
+        sim = self.sim
+        index = torch.as_tensor(index, dtype=torch.long, device=self.device)
+        if index.shape != (sim.batch_size, sim.n_uavs):
+            raise ValueError(
+                f"index must be [{sim.batch_size}, {sim.n_uavs}], got {list(index.shape)}"
+            )
+        if ((index < 0) | (index >= sim.n_cells)).any():
+            raise ValueError(f"cells must be in 0..{sim.n_cells - 1}")
+        sim.index = index.clone()
+        sim.slot = torch.zeros_like(sim.slot)
+        return self._observation(None)
+
     def replay_users(self, draws: torch.Tensor | None) -> None:
         """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``."""
         self.sim.replay_users(draws)

@@ -23,10 +23,17 @@ from deepnoma.agents import Agent, make_agent
 from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.evaluation.test_scenario import TestResult, common_draws, run_test, static_result
+from deepnoma.evaluation.test_scenario import (
+    TestResult,
+    common_draws,
+    policy_joint_actions,
+    run_test,
+    static_result,
+)
 from deepnoma.grid import state_number
 from deepnoma.oracles import (
     central_rewards,
+    compare_policy_to_optimal,
     compare_to_optimal,
     optimization_placement,
     optimization_sum_rate,
@@ -228,9 +235,17 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
         method = methods.setdefault(name, MethodResult(name, "learner", []))
         method.runs.append(run)
         method.results.append(run_test(run.agent.greedy_policy(), scenario, cfg, draws))
-        joint_q = getattr(run.agent, "joint_q", None)
-        if solution is not None and joint_q is not None:
-            method.optimality.append(compare_to_optimal(solution, joint_q()))
+        if solution is not None:
+            # A joint table is scored by its own greedy choice (ties to the lowest joint
+            # action); any other learner by the actions its greedy policy takes everywhere.
+            joint_q = getattr(run.agent, "joint_q", None)
+            method.optimality.append(
+                compare_to_optimal(solution, joint_q())
+                if joint_q is not None
+                else compare_policy_to_optimal(
+                    solution, policy_joint_actions(run.agent.greedy_policy(), scenario)
+                )
+            )
     reference = {
         k: methods[k].results[0].steady_state
         for k in ("oracle_static", "oracle_vi")

@@ -30,6 +30,7 @@ from deepnoma.oracles.static import (
 from deepnoma.oracles.value_iteration import (
     GreedyTrajectory,
     JointMDPSolution,
+    compare_policy_to_optimal,
     compare_to_optimal,
     joint_states,
     joint_transitions,
@@ -45,6 +46,7 @@ __all__ = [
     "as_simulator",
     "central_rewards",
     "cluster_owner",
+    "compare_policy_to_optimal",
     "compare_to_optimal",
     "default_draws",
     "distinct_placements",

@@ -37,6 +37,7 @@ from deepnoma.oracles.static import (
 __all__ = [
     "GreedyTrajectory",
     "JointMDPSolution",
+    "compare_policy_to_optimal",
     "compare_to_optimal",
     "joint_states",
     "joint_transitions",
@@ -328,28 +329,56 @@ def compare_to_optimal(
     """Score the greedy policy of a learned joint Q table against the optimum.
 
     The greedy action is taken among the allowed joint actions only (NaN counts as -inf; ties go
-    to the lowest joint action).
+    to the lowest joint action); ``compare_policy_to_optimal`` then scores it.
 
     Args:
         solution: The solved MDP.
         q_table: ``[S, A^N]`` action values (e.g. a tabular Q-learner's table).
-        state_weights: ``[S]`` non-negative weights (or a bool mask) of the states to average
-            over, e.g. a visitation distribution; uniform over all joint states when None.
+        state_weights: ``[S]`` weights of the states to average over (see
+            ``compare_policy_to_optimal``); uniform over all joint states when None.
         tol: An action is optimal when ``Q*(s, a) >= V*(s) - tol``.
 
     Returns:
-        ``mean_value_loss`` (weighted mean of ``V* - V^pi``), ``max_value_loss`` (over states of
-        positive weight), ``optimal_action_share`` (weighted share of states whose greedy action
-        is optimal), ``mean_optimal_value``, ``mean_policy_value`` and ``n_states`` (states of
-        positive weight).
+        The scores of ``compare_policy_to_optimal``.
     """
     q = torch.as_tensor(q_table, device=solution.q.device).to(torch.float64)
     if q.shape != solution.q.shape:
         raise ValueError(f"q_table must be {list(solution.q.shape)}, got {list(q.shape)}")
     low = torch.finfo(torch.float64).min
     q = torch.where(solution.allowed, q.nan_to_num(nan=low, neginf=low), float("-inf"))
-    greedy = q.argmax(-1)
-    v_pi = policy_value(solution, greedy, tol=min(tol, solution.tol))
+    return compare_policy_to_optimal(solution, q.argmax(-1), state_weights, tol)
+
+
+def compare_policy_to_optimal(
+    solution: JointMDPSolution,
+    policy_actions: torch.Tensor,
+    state_weights: torch.Tensor | None = None,
+    tol: float = 1e-6,
+) -> dict[str, float]:
+    """Score a deterministic joint policy against the optimum: its value lost and optimal share.
+
+    Any learner's greedy policy can be scored this way, tabular or not: evaluate it on every
+    joint state (``deepnoma.evaluation.test_scenario.policy_joint_actions``).
+
+    Args:
+        solution: The solved MDP.
+        policy_actions: ``[S]`` int joint action of every joint state (never a masked one).
+        state_weights: ``[S]`` non-negative weights (or a bool mask) of the states to average
+            over, e.g. a visitation distribution; uniform over all joint states when None.
+        tol: An action is optimal when ``Q*(s, a) >= V*(s) - tol``.
+
+    Returns:
+        ``mean_value_loss`` (weighted mean of ``V* - V^pi``), ``max_value_loss`` (over states of
+        positive weight), ``optimal_action_share`` (weighted share of states whose action is
+        optimal), ``mean_optimal_value``, ``mean_policy_value`` and ``n_states`` (states of
+        positive weight).
+
+    Raises:
+        ValueError: On a wrong shape, an out-of-range or masked action, or bad weights.
+    """
+    pi = torch.as_tensor(policy_actions, device=solution.q.device)
+    v_pi = policy_value(solution, pi, tol=min(tol, solution.tol))
+    pi = pi.long()
     if state_weights is None:
         w = torch.ones_like(solution.v)
     else:
@@ -358,8 +387,8 @@ def compare_to_optimal(
             raise ValueError(f"state_weights must be [{solution.v.shape[0]}], >= 0, not all 0")
     total = w.sum()
     loss = solution.v - v_pi
-    rows = torch.arange(q.shape[0], device=q.device)
-    optimal = (solution.q[rows, greedy] >= solution.v - tol).to(torch.float64)
+    rows = torch.arange(pi.shape[0], device=pi.device)
+    optimal = (solution.q[rows, pi] >= solution.v - tol).to(torch.float64)
     pos = w > 0
     return {
         "mean_value_loss": float((w * loss).sum() / total),
