@@ -398,8 +398,6 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
 
 
 # ----------------------------------------------------------------------------- (5) train.py
-@pytest.mark.parametrize("agent", DEEP)
-def test_train_py_runs_end_to_end(tmp_path, agent, train_tiny):
-    metrics = train_tiny(agent, tmp_path / "r", 10240)
-    assert metrics["agent"] == agent and metrics["complete"]
-    assert math.isfinite(metrics["test_steady_sum_rate"])
+
+
+# train.py and evaluate.py end to end for every learner: tests/test_registry.py.

@@ -10,6 +10,8 @@ off costs about one), or at least come within 2% where stated.
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from deepnoma.agents import AGENTS
@@ -69,3 +71,34 @@ def test_learner_reaches_the_tiny_optimum(tmp_path, agent, optimum):
     assert got >= NEAR * optimum, (got, optimum)
     if TINY_BUDGETS[agent][1]:
         assert got >= optimum - 0.01, (got, optimum)
+
+
+def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
+    """Each learner through train.py on a tiny budget, then all of them through evaluate.py."""
+    runs = tmp_path / "runs"
+    for agent in sorted(AGENTS):
+        out = run_script(
+            "train.py",
+            "config=tiny_2uav",
+            f"agent={agent}",
+            "train.total_frames=2560",
+            "train.envs=64",
+            "train.steps_per_batch=20",
+            "train.progress=false",
+            "eval.draws=8",
+            f"run_dir={runs / agent}",
+            timeout=120,
+        )
+        assert out.returncode == 0, (agent, out.stderr[-3000:])
+    report = tmp_path / "report"
+    out = run_script("evaluate.py", str(runs), f"out={report}", timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = {r["method"]: r for r in json.loads((report / "results.json").read_text())["rows"]}
+    assert set(AGENTS) <= set(rows)
+    for agent in AGENTS:
+        row = rows[agent]
+        # Users are always present (p = 1): no placement beats the best one, no policy V*.
+        assert row["steady_sum_rate"] <= rows["oracle_static"]["steady_sum_rate"] + 1e-9, agent
+        assert row["value_loss_vs_vstar"] >= -1e-6, agent
+        assert 0.0 <= row["optimal_action_share"] <= 1.0, agent
+        assert f"| {agent} |" in (report / "table.md").read_text()
