@@ -242,6 +242,20 @@ def test_replay_holds_single_transitions_capped_at_buffer_size(agent):
     assert learner.replay.sample().batch_size == (learner.cfg.batch_size,)
 
 
+def test_checkpoint_stores_only_the_written_replay_rows_and_restores_them(agent="vdn"):
+    _, env, learner = build(agent, "tiny_2uav", f"agents.{agent}.learning_starts=1000000000")
+    learner.update(collect(learner, env, 160))
+    state = learner.state_dict()
+    rows = state["replay"]["_storage"]["_storage"]
+    assert {int(t.shape[0]) for t in rows.values()} == {160}  # not the 100,000 preallocated
+    _, _, fresh = build(agent, "tiny_2uav", f"agents.{agent}.learning_starts=1000000000")
+    fresh.load_state_dict(state)
+    assert len(fresh.replay) == 160
+    assert torch.equal(fresh.replay[:]["next", "reward"], learner.replay[:]["next", "reward"])
+    # Sampling after the restore draws the same rows as the original would.
+    assert torch.equal(fresh.replay.sample()["index"], learner.replay.sample()["index"])
+
+
 # ----------------------------------------------------------------------------- n-step, rewards
 def naive_n_step(reward, done, next_state, n, gamma):
     """Reference loop: [B, T] windows that stop at a done (truncation) and bootstrap there."""

@@ -75,6 +75,46 @@ def discount_sum(steps: torch.Tensor, gamma: float) -> torch.Tensor:
     return (1.0 - gamma**steps) / (1.0 - gamma)
 
 
+def _map_tensors(tree: Any, fn: Any) -> Any:
+    """``fn`` applied to every tensor of a nested dict, the structure kept."""
+    if isinstance(tree, torch.Tensor):
+        return fn(tree)
+    if isinstance(tree, dict):
+        out = type(tree)((k, _map_tensors(v, fn)) for k, v in tree.items())
+        # A TensorDict's state_dict keeps its batch size in the dict's ``_metadata`` attribute.
+        out.__dict__.update(getattr(tree, "__dict__", {}))
+        return out
+    return tree
+
+
+def _trim_replay_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A replay buffer's ``state_dict`` with only the written rows of its storage.
+
+    ``LazyTensorStorage`` preallocates ``buffer_size`` rows with ``torch.empty``: saving the
+    rows never written would bloat checkpoints with uninitialized bytes (and make two runs that
+    learned identically differ in them).
+    """
+    storage = state.get("_storage")
+    if not isinstance(storage, dict) or storage.get("_storage") is None:
+        return state
+    n = int(storage["_len"])
+    rows = _map_tensors(storage["_storage"], lambda t: t[:n].clone())
+    return {**state, "_storage": {**storage, "_storage": rows}}
+
+
+def _pad_replay_state(state: dict[str, Any], capacity: int) -> dict[str, Any]:
+    """Undo ``_trim_replay_state``: zero rows up to ``capacity`` (they are never read)."""
+    storage = state.get("_storage")
+    if not isinstance(storage, dict) or storage.get("_storage") is None:
+        return state
+
+    def pad(t: torch.Tensor) -> torch.Tensor:
+        missing = capacity - t.shape[0]
+        return torch.cat([t, t.new_zeros((missing, *t.shape[1:]))]) if missing > 0 else t
+
+    return {**state, "_storage": {**storage, "_storage": _map_tensors(storage["_storage"], pad)}}
+
+
 def next_keys(keys: list[NestedKey]) -> list[NestedKey]:
     """The ``("next", ...)`` counterparts of root keys."""
     return [("next", *_as_tuple(k)) for k in keys]
@@ -400,7 +440,7 @@ class DeepQLearner(Agent):
             "loss": self.loss.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "target_updater": self.target_updater.state_dict(),
-            "replay": self.replay.state_dict(),
+            "replay": _trim_replay_state(self.replay.state_dict()),
             "multistep_window": None if window is None else window.clone(),
             "reward_moments": self.reward_moments.state_dict(),
             "explore": self.explore.state_dict(),
@@ -413,7 +453,7 @@ class DeepQLearner(Agent):
         self.loss.load_state_dict(state["loss"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.target_updater.load_state_dict(state["target_updater"])
-        self.replay.load_state_dict(state["replay"])
+        self.replay.load_state_dict(_pad_replay_state(state["replay"], self.cfg.buffer_size))
         if self.multistep is not None:
             window = state["multistep_window"]
             self.multistep._buffer = None if window is None else window.to(self.device)
