@@ -34,14 +34,16 @@ eval:
 agent: vdn
 agents:
   idqn:
-    epsilon: {start: 1.0, end: 0.05, decay_frames: 1500000}
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   vdn:
-    epsilon: {start: 1.0, end: 0.05, decay_frames: 1500000}
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   qmix:
-    epsilon: {start: 1.0, end: 0.05, decay_frames: 1500000}
-# Sized for 2 CPU cores: 128 copies x 50 slots = 6,400 env steps per batch; vdn ran at about
-# 11k env steps/s (one core, the other busy), so 4M steps take about 6 min. A 1.5M-step trial
-# (epsilon decay 0.75M) reached a test steady state of 183.5, 98% of the best known 187.25.
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
+# Sized for 2 CPU cores: 128 copies x 50 slots = 6,400 env steps per batch. Benchmark (seed 0,
+# nothing else running): vdn at 17k env steps/s, 8M steps in about 8 min of training; test
+# steady state 183.7 at the end (98.3% of the best known 186.94), at or above 178 in 10 of the
+# last 12 evaluations. With 4M steps and a 1.5M-step epsilon decay it ended at 182.5 (97.6%)
+# but still swung between 139 and 184 over its last third.
 train:
   envs: 128
   steps_per_batch: 50
@@ -49,6 +51,6 @@ train:
   eval_every: 20
   checkpoint_every: 100
 train_per_agent:
-  idqn: {envs: 128, total_frames: 4000000}
-  vdn: {envs: 128, total_frames: 4000000}
-  qmix: {envs: 128, total_frames: 4000000}
+  idqn: {envs: 128, total_frames: 8000000}
+  vdn: {envs: 128, total_frames: 8000000}
+  qmix: {envs: 128, total_frames: 8000000}
