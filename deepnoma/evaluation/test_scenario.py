@@ -13,8 +13,10 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase
 
+from deepnoma.agents.tabular_ops import joint_action
 from deepnoma.config.schema import EvalConfig, ScenarioConfig
 from deepnoma.envs import UavNomaEnv, draw_user_sequence
+from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.oracles.value_iteration import joint_states
 
 __all__ = ["TestResult", "common_draws", "policy_joint_actions", "run_test", "static_result"]
@@ -114,15 +116,11 @@ def policy_joint_actions(policy: TensorDictModuleBase, scenario: ScenarioConfig)
         policy: Writes ``("agents", "action")`` from the env's observation keys.
         scenario: The scenario (small enough for ``G^N`` copies of the env).
     """
-    probe = UavNomaEnv(scenario, batch_size=1)
-    cells = joint_states(probe.sim)
+    cells = joint_states(NomaSimulator(scenario, batch_size=1))
     env = UavNomaEnv(scenario, batch_size=cells.shape[0])
     with torch.no_grad():
-        actions = policy(env.observe(cells)).get(("agents", "action")).long()
-    radix = torch.tensor(
-        [env.sim.n_actions ** (env.sim.n_uavs - 1 - i) for i in range(env.sim.n_uavs)]
-    )
-    return (actions.cpu() * radix).sum(-1)
+        actions = policy(env.observe(cells)).get(("agents", "action"))
+    return joint_action(actions.cpu(), env.sim.n_actions)
 
 
 def static_result(
