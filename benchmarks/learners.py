@@ -40,7 +40,8 @@ import numpy as np
 from deepnoma.config import load_config
 from deepnoma.oracles.static import oracle_static
 from deepnoma.runtime import configure_threads
-from deepnoma.training.trainer import Trainer, new_run_dir
+from deepnoma.training.run_dir import RunDir
+from deepnoma.training.trainer import Trainer
 
 DEFAULT_AGENTS = {
     "paper_2uav": ["central_q", "decentral_q", "dqn", "vdn"],
@@ -95,7 +96,7 @@ def bench_one(
             flush=True,
         )
     cfg = load_config(scenario, [*overrides, f"train.eval_every={every}"])
-    trainer = Trainer(cfg, new_run_dir(cfg, out))
+    trainer = Trainer(cfg, RunDir.default_path(cfg, out))
     update = trainer.agent.update
     spent = [0.0]
 

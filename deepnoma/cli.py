@@ -6,13 +6,9 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from deepnoma.config import ConfigError
+from deepnoma.errors import CliError, UserError
 
 __all__ = ["CliError", "main_guard", "split_args"]
-
-
-class CliError(ValueError):
-    """A bad command line; the message says what to type instead."""
 
 
 def split_args(
@@ -59,9 +55,9 @@ def main_guard(main: Callable[[list[str]], int], doc: str) -> None:
         sys.exit(0)
     try:
         sys.exit(main(argv))
-    except (ConfigError, CliError) as err:
+    except UserError as err:
         print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
+        sys.exit(err.exit_code)
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         sys.exit(130)

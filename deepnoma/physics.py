@@ -24,9 +24,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
     "ChannelParams",
@@ -61,9 +62,25 @@ class ChannelParams(BaseModel):
         ChannelParams()                                  # the paper: 23 dBm, -80 dBm, 100 m
         ChannelParams(tx_power_dbm=20.0, cell_size_m=5.0)
 
-    or from a preset in ``configs/``::
+    or from a preset in ``deepnoma/configs/``::
 
         ChannelParams.from_preset("paper_2uav")
+
+    Every value is bounded so that the float32 rewards stay finite on any grid of up to
+    ``MAX_USERS`` cells:
+
+    * ``cell_size_m`` and ``altitude_m`` in [1e-3, 1e5] m, ``path_loss_exponent`` in (0, 10]:
+      the largest gain ``altitude_m^-alpha`` is at most 1e30, and ``d^-alpha`` at any distance
+      is computed in float64 from a squared distance that neither overflows nor reaches 0.
+    * ``tx_power_dbm`` in [-100, 100] dBm (0.1 pW to 10 MW) and ``noise_dbm`` in [-200, 100]
+      dBm (-200 dBm is below the thermal noise of a 1 Hz band at 1 K): ``P / sigma^2`` lies in
+      [1e-20, 1e30], finite and non-zero in float32 (a larger exponent overflowed
+      ``dbm_to_watt``, an infinite scale made ``inf * 0 = NaN`` rates).
+    * Together (the model validator): the worst case of ``P / sigma^2 * sum_k h_k``, every one
+      of ``MAX_USERS`` users directly below a UAV, ``P / sigma^2 * altitude_m^-alpha *
+      MAX_USERS``, must stay below half the float32 maximum, so that ``log2(1 + snr * sum h)``
+      is finite (at most 128 bit/s/Hz per UAV).
+    * Penalties in [-1e6, 0]: a penalty, never a bonus, small enough for discounted returns.
 
     Attributes:
         cell_size_m: Side of one grid cell in metres. The paper gives none; 10 m is our choice
@@ -76,15 +93,38 @@ class ChannelParams(BaseModel):
         local_collision_penalty: Per-UAV reward of a UAV sharing its cell (eq. 20: -5).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
-    cell_size_m: float = Field(10.0, gt=0, allow_inf_nan=False)
-    altitude_m: float = Field(100.0, gt=0, allow_inf_nan=False)
-    tx_power_dbm: float = Field(23.0, allow_inf_nan=False)
-    noise_dbm: float = Field(-80.0, allow_inf_nan=False)
-    path_loss_exponent: float = Field(2.0, gt=0, allow_inf_nan=False)
-    collision_penalty: float = Field(-50.0, allow_inf_nan=False)
-    local_collision_penalty: float = Field(-5.0, allow_inf_nan=False)
+    MAX_USERS: ClassVar[int] = 2**20
+    """Most user cells (grid cells) the finiteness bound covers; ``GridConfig`` enforces it."""
+
+    cell_size_m: float = Field(10.0, ge=1e-3, le=1e5)
+    altitude_m: float = Field(100.0, ge=1e-3, le=1e5)
+    tx_power_dbm: float = Field(23.0, ge=-100.0, le=100.0)
+    noise_dbm: float = Field(-80.0, ge=-200.0, le=100.0)
+    path_loss_exponent: float = Field(2.0, gt=0, le=10.0)
+    collision_penalty: float = Field(-50.0, ge=-1e6, le=0.0)
+    local_collision_penalty: float = Field(-5.0, ge=-1e6, le=0.0)
+
+    @model_validator(mode="after")
+    def _finite_in_float32(self) -> ChannelParams:
+        # In dB, so that the check itself cannot overflow whatever the values.
+        peak_db = (
+            self.tx_power_dbm
+            - self.noise_dbm
+            - 10.0 * self.path_loss_exponent * math.log10(self.altitude_m)
+        )
+        limit_db = 10.0 * math.log10(float(torch.finfo(torch.float32).max) / 2 / self.MAX_USERS)
+        if peak_db > limit_db:
+            raise ValueError(
+                f"P/sigma^2 * altitude_m^-path_loss_exponent = {peak_db:.1f} dB (tx_power_dbm="
+                f"{self.tx_power_dbm:g}, noise_dbm={self.noise_dbm:g}, altitude_m="
+                f"{self.altitude_m:g}, path_loss_exponent={self.path_loss_exponent:g}) is above "
+                f"{limit_db:.1f} dB: the rates of up to {self.MAX_USERS} users near a UAV would "
+                "overflow float32; lower tx_power_dbm or path_loss_exponent, or raise noise_dbm "
+                "or altitude_m"
+            )
+        return self
 
     @property
     def snr_scale(self) -> float:
@@ -93,7 +133,7 @@ class ChannelParams(BaseModel):
 
     @classmethod
     def from_preset(cls, name: str, config_dir: str | Path | None = None) -> ChannelParams:
-        """Load the ``scenario.channel`` section of the preset ``configs/<name>.yaml``."""
+        """Load the ``scenario.channel`` section of a preset (a name or a YAML file's path)."""
         from deepnoma.config import load_config
 
         return load_config(name, config_dir=config_dir).scenario.channel

@@ -69,7 +69,10 @@ def test_overrides_apply_with_types():
         (["scenario.users.clusters.1.x=[19,21]"], ["clusters.1", "off the 20x10 grid"]),
         (["scenario.n_uavs=201"], ["n_uavs=201", "200 cells"]),
         (["scenario.grid.nx=0"], ["scenario.grid.nx", "greater than 0"]),
-        (["scenario.channel.cell_size_m=-2.0"], ["cell_size_m", "-2.0", "greater than 0"]),
+        (
+            ["scenario.channel.cell_size_m=-2.0"],
+            ["cell_size_m", "-2.0", "greater than or equal to 0.001"],
+        ),
         (["scenario.episode_length=0"], ["episode_length", "greater than 0"]),
         (["scenario.start=[[1,1],[1,1]]"], ["start=[[1, 1], [1, 1]]", "two UAVs in one cell"]),
         (["scenario.start=[[1,1]]"], ["start gives 1 cells", "n_uavs=2"]),

@@ -15,7 +15,8 @@ from deepnoma.agents.deep_common import RunningMoments, discount_sum
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.oracles import oracle_static, oracle_vi
-from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer
+from deepnoma.training.run_dir import RunDir
+from deepnoma.training.trainer import RunInterrupted, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 DEEP = ["dqn", "idqn", "vdn", "qmix"]
@@ -150,7 +151,7 @@ def test_a_masked_action_is_never_chosen(agent, eps):
     mask = batch["agents", "action_mask"]
     chosen = mask.gather(-1, batch["agents", "action"].unsqueeze(-1))
     assert chosen.all()
-    assert not batch["next", "agents", "invalid_move"].any()
+    assert not batch["next", "agents", "info", "invalid_move"].any()
     # The greedy policy too, from every cell of the edge (where masks bite).
     td = env.reset()
     action = learner.greedy_policy()(td.clone())["agents", "action"]
@@ -400,8 +401,8 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
     with pytest.raises(RunInterrupted):
         Trainer(cfg, tmp_path / "cut").run(stop_after=3)  # last checkpoint: batch 2
     resumed = Trainer(cfg, tmp_path / "cut").run(resume=True)
-    x = torch.load(tmp_path / "full" / CHECKPOINT, weights_only=False)
-    y = torch.load(tmp_path / "cut" / CHECKPOINT, weights_only=False)
+    x = torch.load(RunDir(tmp_path / "full").checkpoints()[0], weights_only=False)
+    y = torch.load(RunDir(tmp_path / "cut").checkpoints()[0], weights_only=False)
     assert x["agent"]["gradient_steps"] == y["agent"]["gradient_steps"] == 6 * 3 - 3
     assert_same_state(x["agent"]["loss"], y["agent"]["loss"])  # online + target weights
     assert_same_state(x["agent"]["optimizer"], y["agent"]["optimizer"])

@@ -5,7 +5,9 @@ from torchrl.envs.utils import check_env_specs
 
 from deepnoma import grid, physics
 from deepnoma.config import load_config
-from deepnoma.envs import UavNomaEnv, draw_user_sequence
+from deepnoma.envs import NomaSimulator, UavNomaEnv, draw_user_sequence
+from deepnoma.envs.simulator import mix64
+from deepnoma.errors import CheckpointError, ConfigError
 from deepnoma.policies import MaskedRandomPolicy
 
 
@@ -25,7 +27,7 @@ def test_hover_adds_a_fifth_action():
     td = env.reset()
     td["agents", "action"] = torch.full((2, 2), grid.HOVER)
     out = env.step(td)["next"]
-    assert torch.equal(out["agents", "position"], td["agents", "position"])
+    assert torch.equal(out["agents", "info", "position"], td["agents", "info", "position"])
 
 
 def rollout(env, steps, seed=0):
@@ -39,7 +41,7 @@ def test_rewards_come_from_physics_at_the_new_positions():
     users = torch.zeros(4, 30, 20 * 10, dtype=torch.bool)
     users[..., env.sim.user_index] = nxt["users"]
     ref = physics.rewards(
-        nxt["agents", "position"], users.view(4, 30, 20, 10), env.sim.params, torch.float64
+        nxt["agents", "info", "position"], users.view(4, 30, 20, 10), env.sim.params, torch.float64
     )
     assert torch.allclose(nxt["reward"].squeeze(-1), ref.central, rtol=1e-12)
     assert torch.allclose(nxt["agents", "reward"].squeeze(-1), ref.per_uav, rtol=1e-12)
@@ -55,9 +57,9 @@ def test_moves_follow_the_action_and_masks_match_the_grid():
     ]
     td["agents", "action"] = torch.tensor([[grid.UP, grid.LEFT]])
     out = env.step(td)["next"]
-    assert out["agents", "position"][0].tolist() == [[1, 2], [19, 10]]
-    assert out["agents", "cell_index"][0].tolist() == [1, 18 * 10 + 9]
-    assert not out["agents", "invalid_move"].any()
+    assert out["agents", "info", "position"][0].tolist() == [[1, 2], [19, 10]]
+    assert out["agents", "info", "cell_index"][0].tolist() == [1, 18 * 10 + 9]
+    assert not out["agents", "info", "invalid_move"].any()
 
 
 def test_masked_move_stays_and_is_counted():
@@ -65,8 +67,8 @@ def test_masked_move_stays_and_is_counted():
     td = env.reset()
     td["agents", "action"] = torch.tensor([[grid.LEFT, grid.LEFT], [grid.RIGHT, grid.UP]])
     out = env.step(td)["next"]
-    assert out["agents", "position"].tolist() == [[[1, 1], [19, 10]], [[2, 1], [20, 10]]]
-    assert out["agents", "invalid_move"].tolist() == [[True, False], [False, True]]
+    assert out["agents", "info", "position"].tolist() == [[[1, 1], [19, 10]], [[2, 1], [20, 10]]]
+    assert out["agents", "info", "invalid_move"].tolist() == [[True, False], [False, True]]
 
 
 def test_strict_mode_names_row_and_uav():
@@ -80,7 +82,7 @@ def test_strict_mode_names_row_and_uav():
 def test_random_start_cells_are_distinct_and_cover_the_grid():
     env = UavNomaEnv("small_2uav", batch_size=512, seed=0)
     td = env.reset()
-    cells = td["agents", "cell_index"]
+    cells = td["agents", "info", "cell_index"]
     assert (cells[:, 0] != cells[:, 1]).all()
     assert set(cells.flatten().tolist()) == set(range(18))
 
@@ -184,7 +186,7 @@ def test_collector_with_masked_random_policy_never_picks_a_masked_move():
     n = 0
     for batch in collector:
         assert batch.batch_size == (16, 50)
-        assert not batch["next", "agents", "invalid_move"].any()
+        assert not batch["next", "agents", "info", "invalid_move"].any()
         chosen = batch["agents", "action_mask"].gather(-1, batch["agents", "action"].unsqueeze(-1))
         assert chosen.all()
         n += batch.numel()
@@ -222,10 +224,10 @@ def test_float64_on_request():
 def test_reset_mask_resets_only_selected_rows():
     env = UavNomaEnv("paper_2uav", batch_size=3, seed=0)
     td = rollout(env, 5)[:, -1]["next"]
-    before = td["agents", "cell_index"].clone()
+    before = td["agents", "info", "cell_index"].clone()
     td["_reset"] = torch.tensor([[True], [False], [False]])
     out = env.reset(td)
-    assert torch.equal(out["agents", "cell_index"][1:], before[1:])
+    assert torch.equal(out["agents", "info", "cell_index"][1:], before[1:])
     assert out["slot"].tolist() == [0, 5, 5]
 
 
@@ -269,8 +271,158 @@ def test_next_observation_of_a_truncated_step_is_not_overwritten_by_the_reset():
     batch = next(iter(collector))
     collector.shutdown()
     nxt = batch["next"]
-    cells = grid.cell_from_index(nxt["agents", "cell_index"], env.sim.ny)
-    assert torch.equal(cells, nxt["agents", "position"])
+    cells = grid.cell_from_index(nxt["agents", "info", "cell_index"], env.sim.ny)
+    assert torch.equal(cells, nxt["agents", "info", "position"])
     assert nxt["slot"][:, 19].tolist() == [20] * 4  # the truncated step, not the reset's 0
-    moved = (batch["agents", "position"] - nxt["agents", "position"]).abs().sum(-1)
+    moved = (batch["agents", "info", "position"] - nxt["agents", "info", "position"]).abs().sum(-1)
     assert (moved <= 1).all()  # every transition is one move (or a masked stay)
+
+
+# ---------------------------------------------------------------------- seeding layouts
+def _sim_signature(preset, overrides, seeding):
+    """Starts, three slots of users and a partial restart of a B = 3 simulator seeded 5."""
+    s = load_config(preset, overrides).scenario
+    sim = NomaSimulator(s, 3, seed=5, **({} if seeding is None else {"seeding": seeding}))
+    out = {"start": sim.index.tolist(), "users": []}
+    for _ in range(3):
+        out["users"].append(sim.step(torch.zeros(3, s.n_uavs, dtype=torch.long)).users.tolist())
+    sim.reset(torch.tensor([True, False, True]))
+    out["restart"] = sim.index.tolist()
+    return out
+
+
+@pytest.mark.parametrize("seeding", [None, "shared"])
+def test_shared_seeding_is_the_default_and_draws_what_it_always_drew(seeding):
+    # Recorded from the simulator before the per-copy layout existed: rejection-sampled starts
+    # (small_2uav, 2 UAVs on 18 cells) and permutation starts (3 UAVs on 25 cells).
+    t, f = True, False
+    assert _sim_signature("small_2uav", [], seeding) == {
+        "start": [[17, 12], [7, 3], [8, 16]],
+        "users": [
+            [[t, f], [t, t], [t, f]],
+            [[t, f], [f, t], [t, t]],
+            [[t, t], [t, t], [t, f]],
+        ],
+        "restart": [[8, 7], [1, 0], [1, 3]],
+    }
+    three = ["scenario.n_uavs=3", "scenario.test_start=null"]
+    got = _sim_signature("tiny_2uav", three, seeding)
+    assert got["start"] == [[8, 22, 18], [7, 17, 12], [14, 19, 7]]
+    assert got["restart"] == [[19, 8, 23], [2, 2, 2], [19, 16, 22]]
+
+
+def _own_state_rollout(sim, steps):
+    """Step with actions and extra resets that depend on each copy's own state only."""
+    starts, users = [sim.index.clone()], []
+    for t in range(steps):
+        action = (sim.index + sim.slot.unsqueeze(-1)) % sim.n_actions
+        users.append(sim.step(action).users)
+        rows = sim.slot >= sim.episode_length
+        if t % 7 == 3:
+            rows = rows | (sim.index[:, 0] % 3 == 1)  # partial resets that differ by copy
+        sim.reset(rows)
+        starts.append(sim.index.clone())
+    return torch.stack(starts, 1), torch.stack(users, 1)
+
+
+@pytest.mark.parametrize(
+    ("preset", "overrides"),
+    [
+        ("small_2uav", []),  # rejection-sampled starts, with repeats on 18 cells
+        ("tiny_2uav", ["scenario.n_uavs=3", "scenario.test_start=null"]),  # permutation starts
+    ],
+)
+def test_per_copy_seeding_copy_b_is_the_one_copy_sim_seeded_with_its_seed(preset, overrides):
+    s = load_config(preset, overrides).scenario
+    big = NomaSimulator(s, 8, seed=5, seeding="per_copy")
+    assert big.copy_seeds[0].item() == 5  # row 0 is the B = 1 simulator with the same seed
+    assert len(set(big.copy_seeds.tolist())) == 8
+    starts, users = _own_state_rollout(big, 50)
+    assert len({tuple(row.flatten().tolist()) for row in starts}) == 8  # the copies differ
+    for b in range(8):
+        one = NomaSimulator(s, 1, seed=int(big.copy_seeds[b]), seeding="per_copy")
+        one_starts, one_users = _own_state_rollout(one, 50)
+        assert torch.equal(one_starts[0], starts[b]), b
+        assert torch.equal(one_users[0], users[b]), b
+
+
+def test_per_copy_env_rows_equal_one_copy_envs_through_torchrl():
+    def policy(td):
+        cells = td["agents", "info", "cell_index"]
+        td["agents", "action"] = (cells + td["slot"].unsqueeze(-1)) % 4
+        return td
+
+    big = UavNomaEnv("small_2uav", batch_size=4, seed=9, seeding="per_copy")
+    ref = big.rollout(45, policy, break_when_any_done=False)  # two auto-resets per row
+    for b in (0, 3):
+        one = UavNomaEnv(
+            "small_2uav", batch_size=1, seed=int(big.sim.copy_seeds[b]), seeding="per_copy"
+        )
+        got = one.rollout(45, policy, break_when_any_done=False)
+        assert (got[0] == ref[b]).all(), b
+
+
+def test_per_copy_draws_have_their_probability_and_uniform_distinct_starts():
+    env = UavNomaEnv("small_2uav", batch_size=256, seed=0, seeding="per_copy")
+    td = rollout(env, 200)
+    users = td["next", "users"].float()  # cells (1, 2) p=0.9 and (5, 2) p=0.6
+    assert users.mean((0, 1)).tolist() == pytest.approx([0.9, 0.6], abs=0.01)
+    u = users[..., 0]
+    corr = ((u[:, 1:] - 0.9) * (u[:, :-1] - 0.9)).mean() / (0.9 * 0.1)
+    assert abs(corr.item()) < 0.02
+    sim = NomaSimulator(load_config("small_2uav").scenario, 30_600, seed=1, seeding="per_copy")
+    cells = sim.index
+    assert (cells[:, 0] != cells[:, 1]).all()
+    pairs = torch.bincount(cells[:, 0] * 18 + cells[:, 1], minlength=18 * 18).view(18, 18)
+    assert (pairs.diagonal() == 0).all()
+    off = pairs[~torch.eye(18, dtype=torch.bool)].float()  # 306 ordered pairs, 100 each
+    assert off.min() > 55 and off.max() < 150 and off.std() < 15
+
+
+def test_per_copy_state_round_trip_and_refusal_across_layouts():
+    env = UavNomaEnv("small_2uav", batch_size=4, seed=2, seeding="per_copy")
+    td = rollout(env, 17)[:, -1]["next"].exclude("reward", ("agents", "reward"))
+    saved = env.state_dict()
+    kwargs = {"auto_reset": False, "tensordict": td, "break_when_any_done": False}
+    cont = env.rollout(50, MaskedRandomPolicy(9), **kwargs)
+    other = UavNomaEnv("small_2uav", batch_size=4, seed=99, seeding="per_copy")
+    other.load_state_dict(saved)
+    assert (other.rollout(50, MaskedRandomPolicy(9), **kwargs) == cont).all()
+    shared = UavNomaEnv("small_2uav", batch_size=4, seed=2)
+    with pytest.raises(CheckpointError, match=r"saved with seeding='per_copy'.*seeding='shared'"):
+        shared.load_state_dict(saved)
+
+
+def test_per_copy_reseeding_restarts_the_streams():
+    s = load_config("small_2uav").scenario
+    a = NomaSimulator(s, 2, seed=3, seeding="per_copy")
+    first = _own_state_rollout(a, 25)
+    a.seed(3)
+    a.reset()
+    again = _own_state_rollout(a, 25)
+    assert all(torch.equal(x, y) for x, y in zip(first, again, strict=True))
+
+
+def test_mix64_is_splitmix64_with_unsigned_wrapping():
+    def reference(z: int) -> int:
+        m = 2**64 - 1
+        z &= m
+        z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9 & m
+        z = (z ^ (z >> 27)) * 0x94D049BB133111EB & m
+        z ^= z >> 31
+        return z - 2**64 if z >= 2**63 else z
+
+    values = [0, 1, -1, 2**63 - 1, -(2**63), 123_456_789, -987_654_321_012]
+    assert mix64(torch.tensor(values)).tolist() == [reference(v) for v in values]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"seeding": "per_env"}, "seeding='per_env' is not a seeding layout: use 'shared'"),
+        ({"seeding": "per_copy", "seed": -1}, r"seed=-1 does not fit seeding='per_copy'"),
+    ],
+)
+def test_bad_seeding_arguments_are_config_errors(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        UavNomaEnv("small_2uav", batch_size=2, **kwargs)

@@ -1,4 +1,4 @@
-"""The Gymnasium and PettingZoo faces: API checkers, agreement with the TorchRL face, seeding."""
+"""The Gymnasium and PettingZoo faces: API checkers, agreement with TorchRL, seeding, actions."""
 
 from __future__ import annotations
 
@@ -16,11 +16,14 @@ import deepnoma.envs
 from deepnoma import grid as G
 from deepnoma.config import load_config
 from deepnoma.envs import (
+    ActionError,
     UavNomaEnv,
     UavNomaGymEnv,
     UavNomaParallelEnv,
+    check_actions,
     draw_user_sequence,
 )
+from deepnoma.errors import UserError
 
 torch.set_num_threads(1)
 
@@ -99,7 +102,7 @@ def test_three_faces_agree(preset: str) -> None:
         nxt = td["next"]
         assert reward == nxt["reward"].item()
         assert [pz_rew[a] for a in agents] == nxt["agents", "reward"][0, :, 0].tolist()
-        pos = nxt["agents", "position"][0].numpy()
+        pos = nxt["agents", "info", "position"][0].numpy()
         np.testing.assert_array_equal(info["positions"], pos)
         for i, a in enumerate(agents):
             np.testing.assert_array_equal(pz_infos[a]["position"], pos[i])
@@ -231,3 +234,124 @@ def test_gym_render_ansi() -> None:
     assert lines[2][0] == "o" and lines[2][4] == "o"  # the two candidate user cells
     with pytest.raises(ValueError, match="render_mode"):
         UavNomaGymEnv("small_2uav", render_mode="human")
+
+
+# ---------------------------------------------------------------------- one action rule
+FACES = ["torchrl", "gym", "pettingzoo"]
+FACE_NAMES = {"torchrl": "UavNomaEnv", "gym": "UavNomaGymEnv", "pettingzoo": "UavNomaParallelEnv"}
+
+
+class _Face:
+    """One face on tiny_2uav (A = 4), UAV 0 at (1, 1) and UAV 1 at (3, 3), stepped in its form."""
+
+    def __init__(self, face: str, strict: bool = False) -> None:
+        start = [[1, 1], [3, 3]]
+        self.face = face
+        if face == "torchrl":
+            self.env = UavNomaEnv("tiny_2uav", batch_size=1, start_cells=start, strict=strict)
+            self.td = self.env.reset()
+        elif face == "gym":
+            self.env = UavNomaGymEnv("tiny_2uav", start_cells=start, strict=strict)
+            self.env.reset(seed=0)
+        else:
+            self.env = UavNomaParallelEnv("tiny_2uav", start_cells=start, strict=strict)
+            self.env.reset(seed=0)
+        self.sim = self.env.sim
+
+    def step(self, value) -> list[bool]:
+        """Step with ``value`` (the face's whole action argument); the invalid-move flags."""
+        if self.face == "torchrl":
+            self.td["agents", "action"] = value
+            return self.env.step(self.td)["next", "agents", "info", "invalid_move"][0].tolist()
+        if self.face == "gym":
+            return self.env.step(value)[4]["invalid_move"].tolist()
+        infos = self.env.step(value)[4]
+        return [infos[a]["invalid_move"] for a in self.env.possible_agents]
+
+    def joint(self, first, second):
+        """The face's form of "UAV 0 plays ``first``, UAV 1 plays ``second``"."""
+        if self.face == "torchrl":
+            return torch.tensor([[first, second]])
+        if self.face == "gym":
+            return np.array([first, second])
+        return {"uav_0": first, "uav_1": second}
+
+
+@pytest.mark.parametrize("face", FACES)
+@pytest.mark.parametrize(
+    ("first", "second", "shown"),
+    [
+        (0.5, 1.0, "0.5"),  # a float: once silently floored to 0 by two faces
+        (2.0, 1.0, "2."),  # an integral float is refused too: no face casts actions
+        (True, True, "True"),  # a bool is not a move number
+        (4, 1, "= 4 is not a move"),  # A = 4: out of range
+        (-1, 1, "= -1 is not a move"),
+    ],
+)
+def test_every_face_refuses_the_same_bad_actions(face, first, second, shown):
+    f = _Face(face)
+    with pytest.raises(ActionError) as err:
+        f.step(f.joint(first, second))
+    msg = str(err.value)
+    assert msg.startswith(FACE_NAMES[face] + ".step: ")
+    assert shown in msg and "in 0..3 (0 left, 1 up, 2 right, 3 down)" in msg
+    assert isinstance(err.value, ValueError) and isinstance(err.value, UserError)
+    # Nothing moved and the slot did not advance; a legal step still works.
+    assert f.sim.positions()[0].tolist() == [[1, 1], [3, 3]] and f.sim.slot.tolist() == [0]
+    assert f.step(f.joint(G.RIGHT, G.UP)) == [False, False]
+    assert f.sim.positions()[0].tolist() == [[2, 1], [3, 4]]
+
+
+@pytest.mark.parametrize("face", FACES)
+def test_every_face_refuses_a_wrong_shape_and_takes_any_integer_type(face):
+    f = _Face(face)
+    bad = {
+        "torchrl": torch.tensor([[[G.RIGHT], [G.UP]]]),  # [B, N, 1]
+        "gym": np.array([G.RIGHT, G.UP, G.UP]),
+        "pettingzoo": {"uav_0": np.array([G.RIGHT]), "uav_1": G.UP},
+    }[face]
+    with pytest.raises(ActionError, match=r"has shape \[(1, 2, 1|3|1)\]: expected") as err:
+        f.step(bad)
+    assert str(err.value).startswith(FACE_NAMES[face] + ".step: ")
+    assert f.sim.slot.tolist() == [0]
+    # The rule refuses non-integers only: every integer type and container is a move.
+    forms = {
+        "torchrl": [torch.tensor([[2, 1]], dtype=torch.int32), torch.tensor([[0, 3]])],
+        "gym": [np.array([2, 1], dtype=np.uint8), (G.LEFT, G.DOWN)],
+        "pettingzoo": [
+            {"uav_0": np.int32(G.RIGHT), "uav_1": torch.tensor(G.UP)},
+            {"uav_0": G.LEFT, "uav_1": np.array(G.DOWN)},
+        ],
+    }[face]
+    f.step(forms[0])
+    assert f.sim.positions()[0].tolist() == [[2, 1], [3, 4]]
+    f.step(forms[1])
+    assert f.sim.positions()[0].tolist() == [[1, 1], [3, 3]]
+
+
+@pytest.mark.parametrize("face", FACES)
+def test_every_face_leaves_a_masked_move_in_place_or_refuses_it_strictly(face):
+    f = _Face(face)
+    assert f.step(f.joint(G.LEFT, G.UP)) == [True, False]  # (1, 1) has no left
+    assert f.sim.positions()[0].tolist() == [[1, 1], [3, 4]]
+    strict = _Face(face, strict=True)
+    with pytest.raises(ActionError, match=r"strict mode: batch row 0, UAV 0 at cell \(1, 1\)") as e:
+        strict.step(strict.joint(G.DOWN, G.UP))
+    assert str(e.value).startswith(FACE_NAMES[face] + ".step: ")
+    assert strict.sim.positions()[0].tolist() == [[1, 1], [3, 3]]
+
+
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        (np.array([2**64 - 1, 0], dtype=np.uint64), r"x\[0\] = 18446744073709551615 is not a"),
+        ([1, [2]], r"x=\[1, \[2\]\] is not made of integers"),
+        ("ab", "x='ab' is not made of integers"),
+        (None, "x=None is not made of integers"),
+        ([1, np.True_], "is not made of integers"),
+        (torch.tensor([1 + 1j, 0]), "is a torch.complex64 tensor"),
+    ],
+)
+def test_check_actions_names_odd_values(value, match):
+    with pytest.raises(ActionError, match=match):
+        check_actions(value, (2,), 4, "x")

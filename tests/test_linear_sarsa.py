@@ -18,7 +18,8 @@ from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.evaluation.test_scenario import run_test
 from deepnoma.oracles import oracle_static, oracle_vi
 from deepnoma.schedules import epsilon_at
-from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer, run_seeds
+from deepnoma.training.run_dir import RunDir
+from deepnoma.training.trainer import RunInterrupted, Trainer, run_seeds
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,7 +101,10 @@ def make_batch(cells, actions, rewards, next_cells, done, nx=6, ny=3):
     nxt = TensorDict(
         {
             "agents": TensorDict(
-                {"cell_index": index(next_cells), "action_mask": allowed[index(next_cells)]},
+                {
+                    "info": {"cell_index": index(next_cells)},
+                    "action_mask": allowed[index(next_cells)],
+                },
                 batch_size=(1, t, n),
             ),
             "reward": torch.tensor(rewards, dtype=torch.float64).view(1, t, 1),
@@ -111,7 +115,7 @@ def make_batch(cells, actions, rewards, next_cells, done, nx=6, ny=3):
     )
     agents = TensorDict(
         {
-            "cell_index": index(cells),
+            "info": {"cell_index": index(cells)},
             "action_mask": allowed[index(cells)],
             "action": torch.tensor([actions]),
         },
@@ -222,7 +226,9 @@ def test_a_batch_that_does_not_continue_the_pending_one_is_refused():
     batches = iter(collector)
     agent.update(next(batches))
     batch = next(batches)
-    batch["agents", "cell_index"][:, 0] = (batch["agents", "cell_index"][:, 0] + 1) % 25
+    batch["agents", "info", "cell_index"][:, 0] = (
+        batch["agents", "info", "cell_index"][:, 0] + 1
+    ) % 25
     with pytest.raises(RuntimeError, match="does not continue"):
         agent.update(batch)
     collector.shutdown()
@@ -248,7 +254,7 @@ def test_masked_joint_actions_are_never_chosen():
         collector.shutdown()
         chosen = batch["agents", "action_mask"].gather(-1, batch["agents", "action"][..., None])
         assert chosen.all(), eps
-        assert not batch["next", "agents", "invalid_move"].any()
+        assert not batch["next", "agents", "info", "invalid_move"].any()
     greedy = run_test(agent.greedy_policy(), cfg.scenario, cfg.eval)
     assert greedy.cells.min() >= 1  # and the greedy test run stays on the grid
     assert (greedy.cells[..., 0] <= 20).all() and (greedy.cells[..., 1] <= 10).all()
@@ -305,8 +311,8 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, variant):
     with pytest.raises(RunInterrupted):
         Trainer(cfg, tmp_path / "cut").run(stop_after=9)  # last checkpoint: batch 8
     resumed = Trainer(cfg, tmp_path / "cut").run(resume=True)
-    x = torch.load(tmp_path / "full" / CHECKPOINT, weights_only=False)["agent"]
-    y = torch.load(tmp_path / "cut" / CHECKPOINT, weights_only=False)["agent"]
+    x = torch.load(RunDir(tmp_path / "full").checkpoints()[0], weights_only=False)["agent"]
+    y = torch.load(RunDir(tmp_path / "cut").checkpoints()[0], weights_only=False)["agent"]
     assert torch.equal(x["w"], y["w"]) and torch.equal(x["avg_reward"], y["avg_reward"])
     assert x["pending"].keys() == y["pending"].keys()
     for key in x["pending"]:
@@ -393,10 +399,10 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
     td = agent.policy(env.reset())  # A_0
     for frame in range(frames):
         out, td = env.step_and_maybe_reset(td)  # take A, observe R, S'
-        cells = out["agents", "cell_index"][0]
+        cells = out["agents", "info", "cell_index"][0]
         joint = joint_action(out["agents", "action"], 4).item()
         nxt = out["next"]
-        cells2 = nxt["agents", "cell_index"][0]
+        cells2 = nxt["agents", "info", "cell_index"][0]
         truncated = nxt["done"].item()
         if not truncated:
             if frame + 1 == frames:

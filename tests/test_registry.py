@@ -5,7 +5,7 @@ here until it is given a budget and learns. ``tiny_2uav_low``: two UAVs at 10 m 
 of 10 m cells, two one-cell clusters with a user every slot. Without hover a UAV must move
 every slot, so the optimum is a policy, not a placement: value iteration gives the best test
 trajectory, and a learner must match its steady state to 0.01 bit/s/Hz (one UAV a cell further
-off costs about one), or at least come within 2% where stated.
+off costs about one) on several seeds, or at least come within 2% where stated.
 """
 
 from __future__ import annotations
@@ -19,21 +19,34 @@ from deepnoma.config import load_config
 from deepnoma.oracles.value_iteration import oracle_vi
 from deepnoma.training.trainer import Trainer
 
-TABULAR = ["train.total_frames=400000", "agents.{a}.epsilon.decay_frames=200000"]
-DEEP = ["train.total_frames=100000", "agents.{a}.epsilon.decay_frames=50000"]
-# Per learner: a budget that learns tiny_2uav_low in seconds, and whether the test asks for the
-# exact optimum. In this budget the joint-action dqn settles on a near-optimal alternation
-# (53.35, 98.5%): the 256-output network resolves the one-bit differences less sharply than
-# the per-UAV ones.
-TINY_BUDGETS: dict[str, tuple[list[str], bool]] = {
-    "central_q": (TABULAR, True),
-    "decentral_q": (TABULAR, True),
-    "independent_q": (TABULAR, True),
-    "linear_sarsa": (TABULAR, True),
-    "dqn": (DEEP, False),
-    "idqn": (DEEP, True),
-    "vdn": (DEEP, True),
-    "qmix": (DEEP, True),
+SEEDS = (0, 1, 2)
+
+
+def budget(frames: int) -> list[str]:
+    """Overrides for ``frames`` env steps, epsilon decaying over the first half."""
+    return [f"train.total_frames={frames}", f"agents.{{a}}.epsilon.decay_frames={frames // 2}"]
+
+
+# Per learner: a budget that learns tiny_2uav_low in seconds on every seed of SEEDS, and the
+# seeds on which the test asks for the exact optimum (on the others: within 2%).
+#
+# decentral_q settles on the optimum on seeds 0 and 2 only; on seed 1 it keeps a near-optimal
+# alternation (53.35, 98.5%). No budget tried (100k to 800k steps, shorter or longer decays,
+# a lower final epsilon, visit-count step sizes) gets it to the optimum on all three, and longer
+# runs drift further off (52.56 on four of five seeds at 800k): its eq. (21) reward is the
+# team reward scaled by how often the other UAV has been where it is now, given one's own
+# cell, a weight that the exploration history sets and that is not the team objective.
+# independent_q, the same learner without eq. (21), reaches the optimum on every seed at the
+# same budget.
+TINY_BUDGETS: dict[str, tuple[list[str], tuple[int, ...]]] = {
+    "central_q": (budget(400_000), SEEDS),
+    "decentral_q": (budget(200_000), (0, 2)),
+    "independent_q": (budget(200_000), SEEDS),
+    "linear_sarsa": (budget(400_000), SEEDS),
+    "dqn": (budget(200_000), SEEDS),
+    "idqn": (budget(60_000), SEEDS),
+    "vdn": (budget(100_000), SEEDS),
+    "qmix": (budget(150_000), SEEDS),
 }
 # Near-optimal: each UAV on or next to (diagonals included) its own user; 66 of the 600 fixed
 # placements get there, none with a UAV two cells off.
@@ -42,6 +55,9 @@ NEAR = 0.98
 
 def test_every_registered_learner_has_a_tiny_budget():
     assert set(TINY_BUDGETS) == set(AGENTS)
+    for agent, (_, exact) in TINY_BUDGETS.items():
+        # The exact optimum on at least 2 of the 3 seeds, each exception explained above.
+        assert set(exact) <= set(SEEDS) and len(exact) >= 2, agent
 
 
 @pytest.fixture(scope="module")
@@ -52,24 +68,30 @@ def optimum() -> float:
     return float(path.expected_reward[-cfg.eval.steady_slots :].mean())
 
 
+# Seed 0 in the default suite; the other seeds of SEEDS run with -m slow.
+@pytest.mark.parametrize(
+    "seed", [s if s == 0 else pytest.param(s, marks=pytest.mark.slow) for s in SEEDS]
+)
 @pytest.mark.parametrize("agent", sorted(AGENTS))
-def test_learner_reaches_the_tiny_optimum(tmp_path, agent, optimum):
+def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
+    overrides, exact = TINY_BUDGETS[agent]
     cfg = load_config(
         "tiny_2uav_low",
         [
             f"agent={agent}",
+            f"seed={seed}",
             "train.envs=64",
             "train.steps_per_batch=20",
             "train.progress=false",
             "train.eval_every=0",
             "train.checkpoint_every=1000",
             "eval.draws=16",
-            *(o.format(a=agent) for o in TINY_BUDGETS[agent][0]),
+            *(o.format(a=agent) for o in overrides),
         ],
     )
     got = Trainer(cfg, tmp_path).run()["test_steady_sum_rate"]
     assert got >= NEAR * optimum, (got, optimum)
-    if TINY_BUDGETS[agent][1]:
+    if seed in exact:
         assert got >= optimum - 0.01, (got, optimum)
 
 

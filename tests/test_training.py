@@ -1,3 +1,4 @@
+import errno
 import json
 import signal
 import subprocess
@@ -13,7 +14,8 @@ from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.training.checkpoint import CheckpointError, atomic_save, load_checkpoint
-from deepnoma.training.trainer import CHECKPOINT, RunInterrupted, Trainer
+from deepnoma.training.run_dir import RunDir
+from deepnoma.training.trainer import RunInterrupted, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
@@ -67,7 +69,7 @@ def test_resume_refuses_a_different_config(tmp_path):
     with pytest.raises(RunInterrupted):
         Trainer(cfg, tmp_path).run(stop_after=3)
     other = load_config("paper_2uav", [*TINY, "agents.central_q.gamma=0.5"])
-    with pytest.raises(ConfigError, match="differs in agents"):
+    with pytest.raises(ConfigError, match=r"differs in agents.central_q.gamma"):
         Trainer(other, tmp_path).run(resume=True)
 
 
@@ -77,10 +79,10 @@ def test_atomic_save_keeps_the_previous_checkpoint_when_a_write_fails(tmp_path, 
 
     def broken_save(obj, f):
         f.write(b"partial garbage")
-        raise OSError("disk full")
+        raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(torch, "save", broken_save)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(CheckpointError, match=r"the disk is full .its previous version is kept"):
         atomic_save({"step": 2}, path)
     monkeypatch.undo()
     assert load_checkpoint(path) == {"step": 1}
@@ -118,7 +120,7 @@ def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path, cli):
         stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 120
-    while not (run / CHECKPOINT).exists() and proc.poll() is None:
+    while not RunDir(run).checkpoints() and proc.poll() is None:
         assert time.monotonic() < deadline, "no checkpoint appeared"
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
@@ -147,10 +149,12 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
         runs.append(tmp_path / agent)
         files = sorted(p.name for p in (tmp_path / agent).iterdir())
         assert files == [
-            "checkpoint.pt",
+            ".lock",
+            "checkpoints",
             "config.yaml",
             "curves.npz",
             "metrics.json",
+            "provenance.json",
             "tables.pt",
             "tb",
         ]

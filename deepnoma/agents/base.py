@@ -116,6 +116,32 @@ class Agent(ABC):
         """The learned tables, saved beside the run for inspection (tabular learners)."""
         return {}
 
+    def nonfinite(self) -> str | None:
+        """The first learned quantity holding NaN or infinity, by its ``state_dict`` key path.
+
+        The trainer calls this before every checkpoint, so a diverged learner never overwrites
+        the last good one. None when every floating tensor of the state is finite.
+        """
+        return _first_nonfinite(self.state_dict(), "")
+
+
+def _first_nonfinite(tree: Any, path: str) -> str | None:
+    if isinstance(tree, torch.Tensor):
+        if tree.is_floating_point() and not bool(torch.isfinite(tree).all()):
+            return path or "state"
+        return None
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, (list, tuple)):
+        items = enumerate(tree)
+    else:
+        return None
+    for key, value in items:
+        found = _first_nonfinite(value, f"{path}.{key}" if path else str(key))
+        if found is not None:
+            return found
+    return None
+
 
 class TabularAgent(Agent):
     """What the Q-table learners share: the table, its step sizes, exploration and state.

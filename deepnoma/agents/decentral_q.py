@@ -25,7 +25,7 @@ from deepnoma.envs.simulator import NomaSimulator
 
 __all__ = ["DecentralQ", "IndependentQ", "JointVisitCounter"]
 
-_KEYS = [("agents", "cell_index"), ("agents", "action_mask")]
+_KEYS = [("agents", "info", "cell_index"), ("agents", "action_mask")]
 # Dense joint counts up to this many joint states (int64: 128 MiB); sparse beyond.
 _DENSE_LIMIT = 2**24
 
@@ -129,7 +129,7 @@ class DecentralQ(TabularAgent):
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Each UAV's greedy move among its possible ones: ``[..., N]``."""
-        cells = td.get(("agents", "cell_index"))
+        cells = td.get(("agents", "info", "cell_index"))
         q = self.q[self._uav, cells]  # [..., N, A]
         return masked_argmax(q, td.get(("agents", "action_mask")))
 
@@ -146,10 +146,10 @@ class DecentralQ(TabularAgent):
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Steps 2.iii-2.v for every transition of a ``[B, T]`` batch, in sequential order."""
         nxt = batch.get("next")
-        s = time_major(batch.get(("agents", "cell_index")))  # [M, N]
+        s = time_major(batch.get(("agents", "info", "cell_index")))  # [M, N]
         a = time_major(batch.get(("agents", "action")))
         r = time_major(nxt.get(("agents", "reward")))[..., 0].to(self.q.dtype)  # eq. 20
-        s2 = time_major(nxt.get(("agents", "cell_index")))
+        s2 = time_major(nxt.get(("agents", "info", "cell_index")))
         allowed2 = time_major(nxt.get(("agents", "action_mask")))  # [M, N, A]
         cont = (~time_major(nxt.get("terminated"))).to(self.q.dtype)  # [M, 1]
         if self.scale_reward:

@@ -30,7 +30,7 @@ from deepnoma.schedules import epsilon_at
 
 __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 
-_KEYS = [("agents", "cell_index"), ("agents", "action_mask")]
+_KEYS = [("agents", "info", "cell_index"), ("agents", "action_mask")]
 # joint_q() builds a dense [G^N, A^N] table: the size value iteration accepts.
 _MAX_JOINT_Q = 50_000_000
 
@@ -342,7 +342,7 @@ class LinearSarsa(Agent):
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Greedy joint action among the allowed ones, as per-UAV actions ``[..., N]``."""
-        q = self.q_values(td.get(("agents", "cell_index")))
+        q = self.q_values(td.get(("agents", "info", "cell_index")))
         best = masked_argmax(q, joint_mask(td.get(("agents", "action_mask"))))
         return split_joint(best, self.n_uavs, self.n_actions)
 
@@ -402,10 +402,10 @@ class LinearSarsa(Agent):
         truncated one (expected Sarsa), and carries the rest (slot ``T - 1``, not truncated).
         """
         nxt = batch.get("next")
-        cells = batch.get(("agents", "cell_index"))  # [B, T, N]
+        cells = batch.get(("agents", "info", "cell_index"))  # [B, T, N]
         act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [B, T]
         reward = nxt.get("reward")[..., 0].to(torch.float64)  # [B, T], eq. 7
-        cells2 = nxt.get(("agents", "cell_index"))
+        cells2 = nxt.get(("agents", "info", "cell_index"))
         mask2 = nxt.get(("agents", "action_mask"))  # [B, T, N, A]
         done = nxt.get("done")[..., 0]
         cont = (~nxt.get("terminated")[..., 0]).to(torch.float64)

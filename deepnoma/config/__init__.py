@@ -1,4 +1,4 @@
-"""Typed configs: the schema, the presets in ``configs/`` and the loader with clear errors."""
+"""Typed configs: the schema, the presets (``deepnoma/configs/``) and a loader with clear errors."""
 
 from deepnoma.config.loader import (
     DEFAULT_PRESET,
@@ -8,6 +8,9 @@ from deepnoma.config.loader import (
     config_dir,
     load_config,
     parse_overrides,
+    read_yaml_file,
+    resolve_config_path,
+    validate_complete_config,
     validate_config,
 )
 from deepnoma.config.schema import (
@@ -15,6 +18,7 @@ from deepnoma.config.schema import (
     AgentsConfig,
     Cluster,
     Config,
+    Count,
     EpsilonSchedule,
     EvalConfig,
     GridConfig,
@@ -32,6 +36,7 @@ __all__ = [
     "Cluster",
     "Config",
     "ConfigError",
+    "Count",
     "EpsilonSchedule",
     "EvalConfig",
     "GridConfig",
@@ -45,5 +50,8 @@ __all__ = [
     "config_dir",
     "load_config",
     "parse_overrides",
+    "read_yaml_file",
+    "resolve_config_path",
+    "validate_complete_config",
     "validate_config",
 ]

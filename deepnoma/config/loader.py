@@ -1,26 +1,33 @@
 """Presets, overrides and readable validation errors.
 
-A config is a preset ``configs/<name>.yaml`` merged with ``key.sub=value`` overrides (OmegaConf
-dotlist syntax, the same as Hydra's), then validated against ``deepnoma.config.schema.Config``.
-Every failure raises ``ConfigError`` whose message names the key path, the bad value and what
-is allowed, with a did-you-mean for misspelt keys and presets.
+A config is a YAML file merged with ``key.sub=value`` overrides (OmegaConf dotlist syntax, the
+same as Hydra's), then validated against ``deepnoma.config.schema.Config``. The file is a preset
+(``deepnoma/configs/<name>.yaml``, shipped inside the package, or the folder
+``$DEEPNOMA_CONFIG_DIR``) named without its extension, or a YAML file of your own given by its
+path (``config=path/to/my.yaml``, the extension optional). ``logger=csv`` is short for
+``logger.backend=csv``. Every failure raises ``ConfigError`` whose message names the file or the
+key path, the bad value and what is allowed, with a did-you-mean for misspelt keys and presets,
+and the line and column of a YAML syntax error.
 """
 
 from __future__ import annotations
 
 import difflib
+import io
 import os
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import yaml
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
 from deepnoma.config.schema import Config
+from deepnoma.errors import ConfigError
 
 __all__ = [
     "ConfigError",
@@ -29,26 +36,138 @@ __all__ = [
     "config_dir",
     "load_config",
     "parse_overrides",
+    "read_yaml_file",
+    "resolve_config_path",
+    "validate_complete_config",
     "validate_config",
 ]
 
 DEFAULT_PRESET = "paper_2uav"
-
-
-class ConfigError(ValueError):
-    """A config that cannot be used; the message says which key, which value and the fix."""
+YAML_SUFFIXES = (".yaml", ".yml")
 
 
 def config_dir() -> Path:
-    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else ``configs/`` of the repository."""
+    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else the package's ``configs/``."""
     env = os.environ.get("DEEPNOMA_CONFIG_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "configs"
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
 
 
 def available_presets(directory: str | Path | None = None) -> list[str]:
     """Names of the presets (YAML files) in the preset folder, sorted."""
     folder = Path(directory) if directory else config_dir()
     return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def resolve_config_path(config: str, directory: str | Path | None = None) -> Path:
+    """The YAML file that ``config=`` names: a preset, or a file given by its path.
+
+    ``config`` is a preset name when it has no ``/`` and no YAML extension (``tiny_2uav`` is
+    ``<preset folder>/tiny_2uav.yaml``); otherwise it is a path, absolute or relative to the
+    working directory, with or without its ``.yaml``/``.yml`` extension (``~`` expands). A bare
+    file name with an extension that is not in the working directory is looked up in the preset
+    folder.
+
+    Args:
+        config: What the user gave as ``config=``.
+        directory: Preset folder; ``config_dir()`` when None.
+
+    Returns:
+        The path of an existing file.
+
+    Raises:
+        ConfigError: If no such preset or file exists, naming where it looked and the presets.
+    """
+    folder = Path(directory) if directory else config_dir()
+    if not config:
+        raise ConfigError(f"config= is empty: give a preset ({_preset_list(folder)}) or a path")
+    as_path = "/" in config or os.sep in config or config.startswith("~")
+    if not as_path and not config.endswith(YAML_SUFFIXES):
+        path = folder / f"{config}.yaml"
+        if path.is_file():
+            return path
+        if not folder.is_dir():
+            raise ConfigError(
+                f"config={config!r}: the preset folder {folder} does not exist; unset "
+                "DEEPNOMA_CONFIG_DIR or point it at a folder of YAML presets"
+            )
+        raise ConfigError(
+            f"config={config!r}: no preset {path.name} in {folder}; "
+            f"{_did_you_mean(config, available_presets(folder))}available: "
+            f"{_preset_list(folder)}; a file of your own works too: config=path/to/my.yaml"
+        )
+    path = Path(config).expanduser()
+    if path.suffix in YAML_SUFFIXES:
+        tried = [path] if as_path else [path, folder / path.name]
+    else:
+        tried = [path.with_name(path.name + suffix) for suffix in YAML_SUFFIXES]
+    for candidate in tried:
+        if candidate.is_file():
+            return candidate
+    if path.is_dir():
+        raise ConfigError(
+            f"config={config!r} is a folder: give one YAML file in it (config={path}/NAME.yaml), "
+            f"or use it as the preset folder: DEEPNOMA_CONFIG_DIR={path} and config=NAME"
+        )
+    raise ConfigError(
+        f"config={config!r}: no such file {' or '.join(str(p) for p in tried)}; "
+        f"give the path of a .yaml file, or a preset: {_preset_list(folder)}"
+    )
+
+
+def _preset_list(folder: Path) -> str:
+    return ", ".join(available_presets(folder)) or "(none)"
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """``line L, column C: problem (context)`` of a YAML error, 1-based like an editor's."""
+    if not isinstance(exc, yaml.MarkedYAMLError):
+        return str(exc).replace("\n", " ")
+    mark, start = exc.problem_mark or exc.context_mark, exc.context_mark
+    where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+    what = exc.problem or "syntax error"
+    context = f" ({exc.context})" if exc.context else ""
+    if exc.context and start is not None and start is not mark:
+        # Where the unclosed bracket or the mapping begins: often the line to fix.
+        context = f" ({exc.context} at line {start.line + 1}, column {start.column + 1})"
+    hint = "; a key may appear only once in a mapping" if "duplicate key" in what else ""
+    return f"{where}{what}{context}{hint}"
+
+
+def read_yaml_file(path: str | Path, what: str = "config file") -> DictConfig:
+    """Read a YAML file whose top level is a mapping.
+
+    Uses OmegaConf's YAML loader, so a file reads as an override would (``2e7`` is a float) and a
+    key given twice is an error, not silently the last one.
+
+    Args:
+        path: The file.
+        what: What the file is, for messages ("preset", "run config", ...).
+
+    Raises:
+        ConfigError: If the file cannot be read, is not valid YAML (with the line and column),
+            or does not hold a mapping at its top level.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc}") from None
+    try:
+        tree = OmegaConf.load(io.StringIO(text))
+    except yaml.YAMLError as exc:
+        raise ConfigError(
+            f"{what} {path} is not valid YAML: {_yaml_problem(exc)}; fix the file"
+        ) from None
+    except OSError:  # OmegaConf's word for a top level that is a single value
+        tree = None
+    except (OmegaConfBaseException, ValueError) as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc}") from None
+    if not isinstance(tree, DictConfig):
+        raise ConfigError(
+            f"{what} {path} must hold a mapping (key: value lines such as `seed: 0`) at its "
+            "top level, not a list or a single value"
+        )
+    return tree
 
 
 def _did_you_mean(word: str, choices: Sequence[str]) -> str:
@@ -107,7 +226,8 @@ def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
 
     ``scenario.n_uavs=4`` gives an int, ``scenario.hover=true`` a bool and
     ``scenario.start=[[1,1],[2,2]]`` a nested list; an index selects a list item
-    (``scenario.users.clusters.0.p=0.5``).
+    (``scenario.users.clusters.0.p=0.5``). ``logger=NAME`` is short for
+    ``logger.backend=NAME`` (the Hydra-style choice of a logger).
 
     Raises:
         ConfigError: If an override is not of the form ``key=value`` or its value cannot be parsed.
@@ -122,8 +242,19 @@ def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
             )
         try:
             typed = OmegaConf.to_container(OmegaConf.from_dotlist([f"v={value}"]))["v"]
+        except yaml.YAMLError as exc:
+            # The line and column are those of the value alone: the problem says enough.
+            problem = exc.problem if isinstance(exc, yaml.MarkedYAMLError) else None
+            context = f" ({exc.context})" if getattr(exc, "context", None) else ""
+            raise ConfigError(
+                f"cannot parse the value of override {item!r}: {problem or exc}{context}; "
+                "close every [ and {, and quote text holding special characters "
+                "(example: scenario.start=[[1,1],[2,2]])"
+            ) from None
         except OmegaConfBaseException as exc:
             raise ConfigError(f"cannot parse the value of override {item!r}: {exc}") from exc
+        if key == "logger" and isinstance(typed, str):
+            key = "logger.backend"
         parsed.append((key, typed))
     return parsed
 
@@ -140,10 +271,11 @@ def load_config(
     overrides: Sequence[str] = (),
     config_dir: str | Path | None = None,
 ) -> Config:
-    """Load a preset, apply overrides and validate the result.
+    """Load a preset or a YAML file, apply overrides and validate the result.
 
     Args:
-        preset: Name of a YAML file in the preset folder (without ``.yaml``).
+        preset: A preset name (a YAML file of the preset folder, without ``.yaml``) or the
+            path of a YAML file of your own (see ``resolve_config_path``).
         overrides: ``key.sub=value`` strings, applied in order.
         config_dir: Preset folder; ``deepnoma.config.config_dir()`` when None.
 
@@ -151,25 +283,18 @@ def load_config(
         The validated ``Config``.
 
     Raises:
-        ConfigError: Unknown preset, bad override syntax, or a config that fails validation.
+        ConfigError: Unknown preset or missing file, a file that is not valid YAML, bad
+            override syntax, or a config that fails validation.
     """
-    folder = Path(config_dir) if config_dir else globals()["config_dir"]()
-    path = folder / f"{preset}.yaml"
-    if not path.is_file():
-        names = available_presets(folder)
-        raise ConfigError(
-            f"config={preset!r}: no preset {path.name} in {folder}; "
-            f"{_did_you_mean(preset, names)}available: {', '.join(names)}"
-        )
-    try:
-        base = OmegaConf.load(path)
-    except (OmegaConfBaseException, OSError, ValueError) as exc:
-        raise ConfigError(f"cannot read preset {path}: {exc}") from exc
-    if not isinstance(base, DictConfig):
-        raise ConfigError(f"preset {path} must hold a mapping at its top level")
+    path = resolve_config_path(preset, config_dir)
+    base = read_yaml_file(path, what="preset" if path.parent == _folder(config_dir) else "config")
     return apply_overrides(
         _with_agent_budget(base, overrides, preset), overrides, source=f"config={preset}"
     )
+
+
+def _folder(directory: str | Path | None) -> Path:
+    return Path(directory) if directory else config_dir()
 
 
 def _with_agent_budget(base: DictConfig, overrides: Sequence[str], preset: str) -> DictConfig:
@@ -181,6 +306,11 @@ def _with_agent_budget(base: DictConfig, overrides: Sequence[str], preset: str) 
     per_agent = base.pop("train_per_agent", None)
     if per_agent is None:
         return base
+    if not isinstance(per_agent, DictConfig):
+        raise ConfigError(
+            f"config={preset}: train_per_agent must map learners to train sections, e.g. "
+            "train_per_agent: {dqn: {envs: 16}}"
+        )
     agent = base.get("agent", "central_q")
     for key, value in parse_overrides(overrides):
         if key == "agent":
@@ -233,3 +363,65 @@ def validate_config(data: Any, source: str = "config") -> Config:
     except ValidationError as exc:
         lines = [_format_error(e) for e in exc.errors()]
         raise ConfigError(f"invalid {source}:\n  " + "\n  ".join(lines)) from None
+
+
+def _missing_keys(model: type[BaseModel], data: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Dotted keys of ``model``'s fields (nested models and lists of them too) absent in ``data``.
+
+    The same keys as those ``model.model_validate(data).model_dump()`` would add from defaults,
+    found from the schema, so that it works on data that does not validate.
+    """
+    missing = []
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        if name not in data:
+            missing.append(key)
+            continue
+        subs = [t for t in _unwrap(field.annotation) if isinstance(t, type)]
+        sub = next((t for t in subs if issubclass(t, BaseModel)), None)
+        value = data[name]
+        if sub is None:
+            continue
+        if isinstance(value, Mapping):
+            missing += _missing_keys(sub, value, f"{key}.")
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                if isinstance(item, Mapping):
+                    missing += _missing_keys(sub, item, f"{key}.{i}.")
+    return missing
+
+
+def validate_complete_config(data: Any, source: str) -> Config:
+    """Validate a config that must be complete, such as a run's saved ``config.yaml``.
+
+    A saved config holds every key (it is a full dump); one that lacks some was truncated or
+    edited, and filling the gaps from defaults would silently change the run, or fail with a
+    misleading message. So it is refused, naming the missing keys.
+
+    Args:
+        data: The parsed file (a nested dict).
+        source: The file, for messages.
+
+    Returns:
+        The validated ``Config``.
+
+    Raises:
+        ConfigError: If ``data`` is not a mapping, lacks any key of the schema
+            ("... is damaged or incomplete: missing keys a.b, c"), or fails validation.
+    """
+    if not isinstance(data, Mapping):
+        kind = "empty" if data is None else f"a {type(data).__name__}, not a mapping"
+        raise ConfigError(
+            f"{source} is damaged or incomplete: it is {kind}; a run's config must be the "
+            "complete config it was trained with: restore the file or start a new run"
+        )
+    missing = _missing_keys(Config, data)
+    if missing:
+        shown = ", ".join(missing[:12]) + (
+            f" and {len(missing) - 12} more" if len(missing) > 12 else ""
+        )
+        raise ConfigError(
+            f"{source} is damaged or incomplete: missing keys {shown}; a run's config must be "
+            "the complete config it was trained with: restore the file or start a new run"
+        )
+    return validate_config(data, source=source)

@@ -1,16 +1,34 @@
-"""The typed schema of every deepnoma config; presets in ``configs/*.yaml`` are instances of it.
+"""The typed schema of every deepnoma config; the presets ``deepnoma/configs/*.yaml`` are instances.
 
 Each section is a frozen, strict pydantic model: unknown keys, wrong types and impossible values
 are rejected with the key path before anything runs (``deepnoma.config.load_config`` turns those
 errors into one readable message).
+
+Strict, with two deliberate exceptions:
+
+* Integer counts (frames, envs, sizes, seeds: the ``Count`` type) accept a float that is a whole
+  number, so ``train.total_frames=2e7`` works (YAML reads ``2e7`` as a float, in a file and on
+  the command line alike); 2.5, a string "5" and a bool are still refused. Cell coordinates stay
+  strict integers.
+* Every float must be finite.
+
+Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelParams``)
+bounds the cell size and altitude to [1e-3, 1e5] m, the path-loss exponent to (0, 10], the
+transmit power to [-100, 100] dBm, the noise to [-200, 100] dBm and the penalties to [-1e6, 0],
+and checks their combination: ``P / sigma^2 * altitude_m^-alpha`` times the most users a grid
+may hold (``ChannelParams.MAX_USERS`` = 2^20 cells, enforced by ``GridConfig``) stays below half
+the float32 maximum, so ``log2(1 + P / sigma^2 * sum h)`` is finite for every placement. Names
+used in run-folder paths (``scenario.name``) are plain names.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import math
+import re
+from typing import Annotated, Any, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 from deepnoma.physics import ChannelParams
 
@@ -21,6 +39,8 @@ __all__ = [
     "AgentsConfig",
     "Cluster",
     "Config",
+    "Count",
+    "DebugConfig",
     "DeepQConfig",
     "DqnConfig",
     "EpsilonSchedule",
@@ -28,6 +48,7 @@ __all__ = [
     "GridConfig",
     "IdqnConfig",
     "LinearSarsaConfig",
+    "LoggerConfig",
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
@@ -37,12 +58,30 @@ __all__ = [
     "VdnConfig",
 ]
 
+
+def _whole_number(value: Any) -> Any:
+    """A float that is a whole number as an int (``2e7`` -> 20000000); anything else unchanged."""
+    if not isinstance(value, float):
+        return value  # the strict int check refuses strings and bools
+    if not math.isfinite(value) or not value.is_integer():
+        raise ValueError(
+            f"{value!r} is not a whole number: give an integer (20000000 and 2e7 both work)"
+        )
+    if abs(value) > 2**53:
+        # Above 2^53 a float no longer holds every integer: what was written may not be exact.
+        raise ValueError(f"{value!r} is too large to be exact as a float: write all its digits")
+    return int(value)
+
+
+Count = Annotated[int, BeforeValidator(_whole_number)]
+"""An integer count, size or seed; also accepts a float that is a whole number (``2e7``)."""
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Cell = Annotated[list[int], Field(min_length=2, max_length=2)]
+_PLAIN_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 class GridConfig(_Section):
@@ -53,13 +92,23 @@ class GridConfig(_Section):
         ny: Cells along y.
     """
 
-    nx: int = Field(20, gt=0)
-    ny: int = Field(10, gt=0)
+    nx: Count = Field(20, gt=0)
+    ny: Count = Field(10, gt=0)
 
     @property
     def n_cells(self) -> int:
         """Number of cells ``Nx * Ny``."""
         return self.nx * self.ny
+
+    @model_validator(mode="after")
+    def _bounded(self) -> GridConfig:
+        # The float32 finiteness bound of the channel covers this many users (one per cell).
+        if self.n_cells > ChannelParams.MAX_USERS:
+            raise ValueError(
+                f"nx={self.nx} x ny={self.ny} = {self.n_cells} cells is above "
+                f"{ChannelParams.MAX_USERS}: use a smaller grid (or larger cells)"
+            )
+        return self
 
 
 class Cluster(_Section):
@@ -99,18 +148,34 @@ class UserModel(_Section):
     def _one_kind(self) -> UserModel:
         if self.prob_map is not None and self.clusters:
             raise ValueError("give either `clusters` or `prob_map`, not both")
+        if self.prob_map is None and not any(c.p > 0 for c in self.clusters):
+            got = "no clusters" if not self.clusters else "every cluster at p=0"
+            raise ValueError(
+                f"no user can ever appear ({got}): give a cluster with p > 0, e.g. "
+                "clusters=[{x: [2, 4], y: [2, 4], p: 0.7}], or a prob_map"
+            )
+        if self.prob_map is not None and not any(p > 0 for row in self.prob_map for p in row):
+            raise ValueError("no user can ever appear: give prob_map a cell with p > 0")
         return self
+
+
+def _paper_users() -> UserModel:
+    """The paper's users: two 3x5 clusters with presence probability 0.7 (section III-A)."""
+    return UserModel(
+        clusters=[Cluster(x=[4, 6], y=[3, 7], p=0.7), Cluster(x=[14, 16], y=[3, 7], p=0.7)]
+    )
 
 
 class ScenarioConfig(_Section):
     """One uplink NOMA scenario: grid, channel, users, UAVs and episodes.
 
     Attributes:
-        name: Label used in run folders and plots.
+        name: Label used in run folders and plots: a plain name (letters, digits, ``_``, ``-``
+            and ``.``, not leading; at most 64 characters), since it becomes a folder name.
         grid: Grid size.
         n_uavs: Number of UAVs N.
         channel: Channel and penalty parameters (eqs. 7-11, 20).
-        users: User presence model.
+        users: User presence model (default: the paper's two clusters).
         hover: Add a fifth "hover" action (the paper has only the four moves).
         episode_length: Slots per episode; episodes end by truncation only (continuing task).
         start: Fixed start cells, one ``[x, y]`` per UAV; random distinct cells when None.
@@ -119,11 +184,11 @@ class ScenarioConfig(_Section):
 
     name: str = "paper_2uav"
     grid: GridConfig = Field(default_factory=GridConfig)
-    n_uavs: int = Field(2, gt=0)
+    n_uavs: Count = Field(2, gt=0)
     channel: ChannelParams = Field(default_factory=ChannelParams)
-    users: UserModel = Field(default_factory=UserModel)
+    users: UserModel = Field(default_factory=_paper_users)
     hover: bool = False
-    episode_length: int = Field(40, gt=0)
+    episode_length: Count = Field(40, gt=0)
     start: list[Cell] | None = None
     test_start: list[Cell] | None = None
 
@@ -131,6 +196,17 @@ class ScenarioConfig(_Section):
     def n_actions(self) -> int:
         """Actions per UAV: 4 moves, plus hover if enabled."""
         return 5 if self.hover else 4
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, name: str) -> str:
+        if not _PLAIN_NAME.fullmatch(name):
+            raise ValueError(
+                f"name={name!r} is not a plain name; it names the run folder, so use only "
+                "letters, digits, '_', '-' and '.' (not first), at most 64 characters "
+                "(e.g. name=my_scenario)"
+            )
+        return name
 
     @model_validator(mode="after")
     def _fits_grid(self) -> ScenarioConfig:
@@ -143,6 +219,11 @@ class ScenarioConfig(_Section):
         seen: dict[tuple[int, int], int] = {}
         for i, c in enumerate(self.users.clusters):
             if not (1 <= c.x[0] and c.x[1] <= nx and 1 <= c.y[0] and c.y[1] <= ny):
+                if "users" not in self.model_fields_set:
+                    raise ValueError(
+                        "users is not given, and the default users (the paper's two clusters) "
+                        f"lie off the {nx}x{ny} grid: give users.clusters for this grid"
+                    )
                 raise ValueError(
                     f"users.clusters.{i} (x={c.x}, y={c.y}) lies off the {nx}x{ny} grid: "
                     f"x must be within [1, {nx}] and y within [1, {ny}]"
@@ -193,10 +274,13 @@ class RuntimeConfig(_Section):
         threads: torch intra-op threads. 1 by default: small-tensor env stepping stalls with 2
             threads on a 2-core machine (measured 30x slower); see the README before raising it.
         device: torch device of the env and learners ("cpu", "cuda", "cuda:1", ...).
+        jobs: Jobs a local multirun (``train.py -m``, joblib launcher) runs at once; None: the
+            number of cores. Each job uses ``threads`` threads.
     """
 
-    threads: int = Field(1, gt=0)
+    threads: Count = Field(1, gt=0)
     device: str = "cpu"
+    jobs: Count | None = Field(None, gt=0)
 
 
 class EpsilonSchedule(_Section):
@@ -211,7 +295,7 @@ class EpsilonSchedule(_Section):
 
     start: Probability = 1.0
     end: Probability = 0.05
-    decay_frames: int = Field(2_000_000, gt=0)
+    decay_frames: Count = Field(2_000_000, gt=0)
     kind: Literal["linear", "exponential"] = "linear"
 
     @model_validator(mode="after")
@@ -292,10 +376,10 @@ class LinearSarsaConfig(_Section):
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
     epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
     features: Literal["onehot", "tiles"] = "onehot"
-    relative_clip: int = Field(2, ge=0)
-    tile_width: int = Field(4, gt=0)
-    n_tilings: int = Field(4, gt=0)
-    pair_regions: int = Field(5, ge=0)
+    relative_clip: Count = Field(2, ge=0)
+    tile_width: Count = Field(4, gt=0)
+    n_tilings: Count = Field(4, gt=0)
+    pair_regions: Count = Field(5, ge=0)
     batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
     mode: Literal["batched", "sequential"] = "batched"
     dtype: Literal["float32", "float64"] = "float32"
@@ -361,20 +445,20 @@ class DeepQConfig(_Section):
 
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
     lr: float = Field(1e-3, gt=0.0)
-    hidden: list[Annotated[int, Field(gt=0)]] = Field(
+    hidden: list[Annotated[Count, Field(gt=0)]] = Field(
         default_factory=lambda: [128, 128], min_length=1
     )
     activation: Literal["relu", "tanh", "elu"] = "relu"
-    batch_size: int = Field(256, gt=0)
-    buffer_size: int = Field(100_000, gt=0)
-    learning_starts: int = Field(2_000, ge=0)
-    updates_per_batch: int = Field(32, gt=0)
+    batch_size: Count = Field(256, gt=0)
+    buffer_size: Count = Field(100_000, gt=0)
+    learning_starts: Count = Field(2_000, ge=0)
+    updates_per_batch: Count = Field(32, gt=0)
     target_update: Literal["soft", "hard"] = "soft"
     tau: float = Field(0.01, gt=0.0, le=0.5)
-    hard_update_interval: int = Field(250, gt=0)
+    hard_update_interval: Count = Field(250, gt=0)
     max_grad_norm: float | None = Field(10.0, gt=0.0)
     loss: Literal["l2", "smooth_l1"] = "l2"
-    n_steps: int = Field(1, gt=0)
+    n_steps: Count = Field(1, gt=0)
     epsilon: EpsilonSchedule = Field(default_factory=_default_deep_epsilon)
     reward_norm: Literal["running", "fixed"] = "running"
     reward_shift: float = Field(0.0, allow_inf_nan=False)
@@ -427,7 +511,7 @@ class QmixConfig(DeepQConfig):
         mixing_embed_dim: Width of the monotonic mixing network conditioned on ``"state"``.
     """
 
-    mixing_embed_dim: int = Field(32, gt=0)
+    mixing_embed_dim: Count = Field(32, gt=0)
 
 
 class AgentsConfig(_Section):
@@ -469,18 +553,37 @@ class TrainConfig(_Section):
         eval_every: Run the test scenario (greedy, expected over ``eval.draws``) every this many
             batches; 0 disables it.
         checkpoint_every: Write a checkpoint every this many batches (and at the end).
-        max_table_mib: Refuse tabular runs whose tables exceed this size.
+        max_table_mib: Refuse tabular runs whose tables exceed this size (at most 2^20 MiB,
+            1 TiB: a bound, never a way to disable the check).
+        env_seeding: How the env copies draw their random numbers: "shared" (one stream for
+            all B copies, so a copy's draws depend on B) or "per_copy" (copy b draws as a
+            one-copy env seeded with its own seed would, whatever B).
+        keep_checkpoints: Checkpoints kept in the run folder (the newest); when the newest
+            fails to load, a resume falls back to the one before.
         progress: Show a progress bar.
     """
 
-    envs: int = Field(256, gt=0)
-    steps_per_batch: int = Field(40, gt=0)
-    total_frames: int = Field(5_000_000, gt=0)
-    log_every: int = Field(10, gt=0)
-    eval_every: int = Field(100, ge=0)
-    checkpoint_every: int = Field(200, gt=0)
-    max_table_mib: float = Field(2048.0, gt=0)
+    envs: Count = Field(256, gt=0)
+    steps_per_batch: Count = Field(40, gt=0)
+    total_frames: Count = Field(5_000_000, gt=0)
+    log_every: Count = Field(10, gt=0)
+    eval_every: Count = Field(100, ge=0)
+    checkpoint_every: Count = Field(200, gt=0)
+    max_table_mib: float = Field(2048.0, gt=0, le=2.0**20)
+    env_seeding: Literal["shared", "per_copy"] = "shared"
+    keep_checkpoints: Count = Field(2, gt=0, le=100)
     progress: bool = True
+
+
+class DebugConfig(_Section):
+    """Debugging aids, off by default (they slow training down).
+
+    Attributes:
+        detect_anomaly: Run the deep learners' backward passes under
+            ``torch.autograd.detect_anomaly``, which names the operation that produced a NaN.
+    """
+
+    detect_anomaly: bool = False
 
 
 class EvalConfig(_Section):
@@ -493,10 +596,10 @@ class EvalConfig(_Section):
         seed: Seed of the common user draws (the same for every method).
     """
 
-    slots: int = Field(40, gt=0)
-    draws: int = Field(256, gt=0)
-    steady_slots: int = Field(20, gt=0)
-    seed: int = Field(12345, ge=0)
+    slots: Count = Field(40, gt=0)
+    draws: Count = Field(256, gt=0)
+    steady_slots: Count = Field(20, gt=0)
+    seed: Count = Field(12345, ge=0)
 
     @model_validator(mode="after")
     def _steady_within(self) -> EvalConfig:
@@ -505,8 +608,46 @@ class EvalConfig(_Section):
         return self
 
 
+class LoggerConfig(_Section):
+    """Where a run's scalars go, through TorchRL's own loggers.
+
+    On the command line ``logger=csv`` is short for ``logger.backend=csv``. These keys do not
+    change what a run learns, so a resume may change them; a backend chosen at a resume then
+    holds only the part of the run trained after it.
+
+    Attributes:
+        backend: ``tensorboard`` (``<run>/tb``), ``csv`` (``<run>/csv``: one
+            ``scalars/<tag>.csv`` of ``step,value`` rows per tag), ``wandb`` or ``mlflow``
+            (each needs its package: ``pip install wandb`` or ``pip install mlflow``).
+            TensorBoard and CSV resume exactly: a killed-and-resumed run logs what the
+            uninterrupted run logs.
+        project: The wandb project and the MLflow experiment the run is logged to.
+        wandb_offline: wandb writes ``<run>/wandb`` only (upload it later with ``wandb sync``);
+            false logs online, which needs ``wandb login``.
+        mlflow_tracking_uri: The MLflow tracking store; None: a SQLite store in the run
+            folder, ``sqlite:///<run>/mlflow/mlflow.db`` (``mlflow ui --backend-store-uri`` it).
+    """
+
+    backend: Literal["tensorboard", "csv", "wandb", "mlflow"] = "tensorboard"
+    project: str = Field("deepnoma", min_length=1)
+    wandb_offline: bool = True
+    mlflow_tracking_uri: str | None = Field(None, min_length=1)
+
+    def missing_package(self) -> str | None:
+        """Why ``backend`` cannot log here (its package is not installed), or None."""
+        import importlib.util
+
+        package = {"wandb": "wandb", "mlflow": "mlflow"}.get(self.backend)
+        if package is None or importlib.util.find_spec(package) is not None:
+            return None
+        return (
+            f"logger.backend={self.backend} needs the {package} package, which is not "
+            f"installed: pip install {package}, or choose logger=tensorboard or logger=csv"
+        )
+
+
 class Config(_Section):
-    """A whole deepnoma config: what ``configs/<preset>.yaml`` plus overrides resolve to.
+    """A whole deepnoma config: what a preset (or YAML file) plus overrides resolve to.
 
     Attributes:
         scenario: The scenario.
@@ -515,6 +656,8 @@ class Config(_Section):
         train: Training budget, logging and checkpoints.
         eval: The test scenario.
         runtime: Threads and device.
+        debug: Debugging aids.
+        logger: Where the run's scalars are logged.
         seed: Seed of every random stream of a run.
     """
 
@@ -524,7 +667,9 @@ class Config(_Section):
     train: TrainConfig = Field(default_factory=TrainConfig)
     eval: EvalConfig = Field(default_factory=EvalConfig)
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
-    seed: int = Field(0, ge=0)
+    debug: DebugConfig = Field(default_factory=DebugConfig)
+    logger: LoggerConfig = Field(default_factory=LoggerConfig)
+    seed: Count = Field(0, ge=0)
 
     @property
     def agent_config(self) -> BaseModel:
@@ -566,6 +711,14 @@ class Config(_Section):
                     f"MiB) for {s.n_uavs} UAVs on {s.grid.nx}x{s.grid.ny}, above "
                     f"train.max_table_mib={t.max_table_mib:g}: use agent=decentral_q"
                 )
+        if self.agent in ("vdn", "qmix") and s.n_uavs < 2:
+            # A value factorization over one UAV factorizes nothing: VDN's sum is the identity
+            # and QMIX's mixer only reshapes one value, so either is a slower, opaque DQN.
+            problems.append(
+                f"agent={self.agent} factorizes a team value over several UAVs; with "
+                f"scenario.n_uavs={s.n_uavs} there is nothing to factorize: use agent=dqn "
+                "(or idqn) for one UAV, or set scenario.n_uavs >= 2"
+            )
         if self.agent == "dqn" and s.n_actions**s.n_uavs > DQN_MAX_JOINT_ACTIONS:
             problems.append(
                 f"agent=dqn needs {s.n_actions}^{s.n_uavs} = {s.n_actions**s.n_uavs} "
@@ -584,4 +737,7 @@ class Config(_Section):
                 "scenario.test_start is null: the test scenario needs start cells, e.g. "
                 "scenario.test_start=[[20,5],[20,6]]"
             )
+        missing = self.logger.missing_package()
+        if missing:
+            problems.append(missing)
         return problems

@@ -1,22 +1,26 @@
 """``UavNomaGymEnv``: one copy of the simulator as a Gymnasium env with a joint (centralized) agent.
 
-Registered as ``deepnoma/UavNoma-v0`` by ``import deepnoma.envs``::
+Registered as ``deepnoma/UavNoma-v0`` by ``import deepnoma.envs``, or on the fly by naming the
+module in the id (Gymnasium 1.x imports it)::
 
     import gymnasium
-    import deepnoma.envs  # noqa: F401  (registers the id)
 
-    env = gymnasium.make("deepnoma/UavNoma-v0", scenario="small_2uav")
+    env = gymnasium.make("deepnoma.envs:deepnoma/UavNoma-v0", scenario="small_2uav")
     obs, info = env.reset(seed=0)
     action = env.action_space.sample(mask=tuple(info["action_mask"]))
     obs, reward, terminated, truncated, info = env.step(action)
 
-The face holds no reward logic: ``step`` calls ``NomaSimulator.step`` and reads its outcome.
+``joint_action="discrete"`` gives one ``Discrete(A^N)`` action (for learners such as SB3's DQN),
+``env.unwrapped.action_masks()`` the mask sb3-contrib's ``MaskablePPO`` reads, and
+``gymnasium.make_vec(ENV_ID, num_envs=B, vectorization_mode="vector_entry_point")`` the batched
+``UavNomaVectorEnv``. The face holds no reward logic: ``step`` calls ``NomaSimulator.step`` and
+reads its outcome.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium
 import numpy as np
@@ -26,20 +30,242 @@ from gymnasium.envs.registration import EnvSpec
 
 from deepnoma import physics
 from deepnoma.config import ScenarioConfig
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
+from deepnoma.envs.simulator import (
+    NomaSimulator,
+    SlotOutcome,
+    check_actions,
+    check_joint_actions,
+    joint_action_mask,
+    resolve_scenario,
+    split_joint_actions,
+)
+from deepnoma.errors import ConfigError
 
-__all__ = ["ENV_ID", "UavNomaGymEnv"]
+__all__ = [
+    "ENTRY_POINT",
+    "ENV_ID",
+    "JOINT_ACTIONS",
+    "MAX_DISCRETE_JOINT_ACTIONS",
+    "VECTOR_ENTRY_POINT",
+    "JointAction",
+    "UavNomaGymEnv",
+    "render_rgb",
+]
 
 ENV_ID = "deepnoma/UavNoma-v0"
-"""The Gymnasium id of ``UavNomaGymEnv``."""
+"""The Gymnasium id of ``UavNomaGymEnv`` (and, vectorized, of ``UavNomaVectorEnv``)."""
 
-_ENTRY_POINT = "deepnoma.envs.gym_env:UavNomaGymEnv"
+ENTRY_POINT = "deepnoma.envs.gym_env:UavNomaGymEnv"
+VECTOR_ENTRY_POINT = "deepnoma.envs.vector_env:UavNomaVectorEnv"
+
+JOINT_ACTIONS = ("multi_discrete", "discrete")
+"""The forms of the joint action: one move per UAV, or one flat index over all joint moves."""
+
+JointAction = Literal["multi_discrete", "discrete"]
+
+MAX_DISCRETE_JOINT_ACTIONS = 2**20
+"""The most joint actions ``A^N`` that ``joint_action="discrete"`` enumerates (its mask is
+``A^N`` entries a step)."""
+
 _UAV_CHARS = "0123456789abcdefghijklmnopqrstuvwxyz#"
+_WHAT = "UavNomaGymEnv.step: action"
+
+# rgb_array colours: the UAVs cycle through a ten-colour palette (matplotlib's "tab10").
+_PALETTE = np.array(
+    [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [227, 119, 194],
+        [127, 127, 127],
+        [188, 189, 34],
+        [23, 190, 207],
+    ],
+    dtype=np.uint8,
+)
+_CELL_PX = 16
+_EMPTY_CANDIDATE = 232  # grey level of a candidate user cell without a user
+_UNSERVED_USER = 96  # grey level of a user no UAV serves
+_GRID_LINE = 200
+_SHARED_CELL = 0  # several UAVs in one cell (a collision): black
 
 
 def _numpy(t: torch.Tensor) -> np.ndarray:
     """A fresh numpy copy of a tensor (never a view of simulator state)."""
     return t.detach().cpu().numpy().copy()
+
+
+# ---------------------------------------------------------------------- shared with the vector env
+def check_options(render_mode: str | None, render_modes: list[str], joint_action: str) -> None:
+    """Refuse an unknown render mode or joint-action form, naming the choices.
+
+    Raises:
+        ConfigError: If either is not one of its choices.
+    """
+    if render_mode is not None and render_mode not in render_modes:
+        raise ConfigError(
+            f"render_mode={render_mode!r} is not supported; use one of {render_modes} or None"
+        )
+    if joint_action not in JOINT_ACTIONS:
+        raise ConfigError(
+            f"joint_action={joint_action!r} is not a joint-action form: use 'multi_discrete' "
+            "(one move per UAV, the default) or 'discrete' (one index over all joint moves)"
+        )
+
+
+def make_spaces(sim: NomaSimulator, joint_action: JointAction) -> tuple[spaces.Space, spaces.Space]:
+    """The observation and action spaces of one copy: ``(observation_space, action_space)``.
+
+    Raises:
+        ConfigError: If ``joint_action="discrete"`` and ``A^N`` exceeds
+            ``MAX_DISCRETE_JOINT_ACTIONS``.
+    """
+    n, a = sim.n_uavs, sim.n_actions
+    observation = spaces.MultiDiscrete(
+        np.tile(np.array([sim.nx, sim.ny], dtype=np.int64), n), dtype=np.int64
+    )
+    if joint_action == "multi_discrete":
+        return observation, spaces.MultiDiscrete(np.full(n, a, dtype=np.int64), dtype=np.int64)
+    if a**n > MAX_DISCRETE_JOINT_ACTIONS:
+        raise ConfigError(
+            f"joint_action='discrete' enumerates A^N = {a}^{n} = {a**n} joint actions, more than "
+            f"{MAX_DISCRETE_JOINT_ACTIONS}: use joint_action='multi_discrete' (one move per UAV) "
+            "for this scenario"
+        )
+    return observation, spaces.Discrete(a**n)
+
+
+def decode_actions(
+    action: Any, sim: NomaSimulator, joint_action: JointAction, what: str, batched: bool
+) -> torch.Tensor:
+    """Check actions by the face's rule and turn them into per-UAV moves ``[B, N]`` int64.
+
+    Args:
+        action: ``[N]`` moves (``[B, N]`` batched), or with ``joint_action="discrete"`` one
+            joint index (``[B]`` batched); see ``check_actions`` and ``check_joint_actions``.
+        sim: The simulator.
+        joint_action: The face's joint-action form.
+        what: The face and argument, for messages.
+        batched: Whether the action holds the batch dimension (vector env) or not (B = 1).
+
+    Raises:
+        ActionError: If the action breaks the rule.
+    """
+    b, n, a = sim.batch_size, sim.n_uavs, sim.n_actions
+    if joint_action == "discrete":
+        joint = check_joint_actions(action, (b,) if batched else (), n, a, what)
+        return split_joint_actions(joint, n, a).reshape(b, n)
+    return check_actions(action, (b, n) if batched else (n,), a, what).reshape(b, n)
+
+
+def action_mask_of(sim: NomaSimulator, joint_action: JointAction) -> torch.Tensor:
+    """``[B, N, A]`` per-UAV masks, or ``[B, A^N]`` joint masks for the discrete form (bool)."""
+    mask = sim.action_mask()
+    return joint_action_mask(mask) if joint_action == "discrete" else mask
+
+
+def info_arrays(
+    sim: NomaSimulator,
+    outcome: SlotOutcome | None,
+    fresh: torch.Tensor | None,
+    joint_action: JointAction,
+) -> dict[str, np.ndarray]:
+    """The ``info`` entries of every copy, ``[B, ...]`` numpy arrays (fresh copies).
+
+    Args:
+        sim: The simulator, after the step or reset.
+        outcome: The step's outcome, or None right after a reset of every row.
+        fresh: ``[B]`` bool rows that were reset rather than stepped (their entries are those of
+            a reset: zero rewards, no users); None for none. Ignored when ``outcome`` is None.
+        joint_action: The face's joint-action form (the shape of ``"action_mask"``).
+
+    Returns:
+        The keys of ``UavNomaGymEnv``'s info, batched.
+    """
+    b, n, c = sim.batch_size, sim.n_uavs, sim.user_cells.shape[0]
+    if outcome is None:
+        per_uav = np.zeros((b, n), dtype=np.float32)
+        rate = np.zeros((b, n), dtype=np.float32)
+        users = np.zeros((b, c), dtype=bool)
+        assoc = np.full((b, c), -1, dtype=np.int64)
+        invalid = np.zeros((b, n), dtype=bool)
+        collision = _numpy(physics.shared_cells(sim.index).any(-1)).astype(bool)
+    else:
+        r = outcome.rewards
+        per_uav = _numpy(r.per_uav).astype(np.float32)
+        rate = _numpy(r.rate).astype(np.float32)
+        users = _numpy(outcome.users).astype(bool)
+        assoc = _numpy(r.assoc).astype(np.int64)
+        invalid = _numpy(outcome.invalid).astype(bool)
+        collision = _numpy(r.shared.any(-1)).astype(bool)
+        if fresh is not None and bool(fresh.any()):
+            rows = _numpy(fresh).astype(bool)
+            per_uav[rows] = 0.0
+            rate[rows] = 0.0
+            users[rows] = False
+            assoc[rows] = -1
+            invalid[rows] = False
+            collision[rows] = _numpy(physics.shared_cells(sim.index[fresh]).any(-1))
+    return {
+        "action_mask": _numpy(action_mask_of(sim, joint_action)).astype(np.int8),
+        "per_uav_reward": per_uav,
+        "rate": rate,
+        "users": users,
+        "assoc": assoc,
+        "collision": collision,
+        "invalid_move": invalid,
+        "positions": _numpy(sim.positions()).astype(np.int64),
+        "slot": _numpy(sim.slot).astype(np.int64),
+    }
+
+
+def render_rgb(
+    sim: NomaSimulator, row: int, users: np.ndarray, assoc: np.ndarray, cell_px: int = _CELL_PX
+) -> np.ndarray:
+    """One copy of the grid as an image, top row ``y = Ny``.
+
+    Every cell is ``cell_px`` pixels square, with grey grid lines. A candidate user cell is light
+    grey when it has no user, and when it has one, a light tint of the colour of the UAV that
+    serves it (dark grey if none does). Each UAV is a square of its colour (the ten colours of
+    matplotlib's "tab10", in UAV order, repeating); several UAVs in one cell are black.
+
+    Args:
+        sim: The simulator.
+        row: The copy.
+        users: ``[C]`` bool users present this slot.
+        assoc: ``[C]`` serving UAV of each candidate cell (-1: none).
+        cell_px: Pixels per cell side (at least 4).
+
+    Returns:
+        ``[Ny * cell_px, Nx * cell_px, 3]`` uint8 RGB.
+    """
+    nx, ny = sim.nx, sim.ny
+    cells = np.full((ny, nx, 3), 255, dtype=np.uint8)
+    xy = sim.user_cells.cpu().numpy()
+    served = (_PALETTE[np.maximum(assoc, 0) % len(_PALETTE)].astype(np.uint16) + 255) // 2
+    colour = np.where(
+        users[:, None],
+        np.where(assoc[:, None] >= 0, served, _UNSERVED_USER),
+        _EMPTY_CANDIDATE,
+    )
+    cells[ny - xy[:, 1], xy[:, 0] - 1] = colour.astype(np.uint8)
+    img = cells.repeat(cell_px, axis=0).repeat(cell_px, axis=1)
+    img[::cell_px] = _GRID_LINE
+    img[:, ::cell_px] = _GRID_LINE
+    img[-1] = _GRID_LINE
+    img[:, -1] = _GRID_LINE
+    here: dict[tuple[int, int], list[int]] = {}
+    for i, (x, y) in enumerate(sim.positions()[row].tolist()):
+        here.setdefault((x, y), []).append(i)
+    m = cell_px // 4
+    for (x, y), uavs in here.items():
+        top, left = (ny - y) * cell_px, (x - 1) * cell_px
+        fill = _SHARED_CELL if len(uavs) > 1 else _PALETTE[uavs[0] % len(_PALETTE)]
+        img[top + m : top + cell_px - m, left + m : left + cell_px - m] = fill
+    return img
 
 
 def reset_simulator(sim: NomaSimulator, seed: int | None, options: dict[str, Any] | None) -> None:
@@ -64,9 +290,10 @@ def reset_simulator(sim: NomaSimulator, seed: int | None, options: dict[str, Any
 
 @dataclass(frozen=True)
 class _Last:
-    """What ``render`` shows besides the UAVs: the latest slot's users and reward."""
+    """What ``render`` shows besides the UAVs: the latest slot's users, association and reward."""
 
     users: np.ndarray
+    assoc: np.ndarray
     reward: float | None
 
 
@@ -80,15 +307,24 @@ class UavNomaGymEnv(gymnasium.Env):
     gain (eq. 9), and the team earns the sum of the UAV rates (eq. 7), or a penalty when two
     UAVs share a cell. One agent chooses the joint move of all UAVs. This is a thin face over
     ``deepnoma.envs.NomaSimulator`` (batch size 1), the same simulator as the TorchRL
-    ``UavNomaEnv`` and the PettingZoo ``UavNomaParallelEnv``.
+    ``UavNomaEnv``, the PettingZoo ``UavNomaParallelEnv`` and the Gymnasium vector env
+    ``UavNomaVectorEnv``.
 
     ## Action Space
-    ``MultiDiscrete([A] * N)``: one move per UAV, ``0`` left (x - 1), ``1`` up (y + 1),
-    ``2`` right (x + 1), ``3`` down (y - 1) and, when ``scenario.hover`` is set (``A = 5``),
-    ``4`` hover. A move off the grid is masked (see ``info["action_mask"]``); if chosen anyway
-    the UAV stays in place and ``info["invalid_move"]`` flags it, or, with ``strict=True``,
-    ``step`` raises ``ValueError``. Sample a legal joint move with
-    ``env.action_space.sample(mask=tuple(info["action_mask"]))``.
+    ``MultiDiscrete([A] * N)`` (``joint_action="multi_discrete"``, the default): one move per
+    UAV, ``0`` left (x - 1), ``1`` up (y + 1), ``2`` right (x + 1), ``3`` down (y - 1) and, when
+    ``scenario.hover`` is set (``A = 5``), ``4`` hover. With ``joint_action="discrete"``,
+    ``Discrete(A^N)``: one joint index ``j = sum_i a_i * A^(N-1-i)`` (UAV 0 the most
+    significant digit; the numbering of the joint Q-tables and of the value-iteration oracle,
+    ``deepnoma.envs.simulator.joint_actions``), for learners that take a single discrete action
+    (SB3's DQN); ``A^N`` may be at most ``MAX_DISCRETE_JOINT_ACTIONS``.
+
+    A move off the grid is masked (see ``info["action_mask"]`` and ``action_masks()``); if
+    chosen anyway the UAV stays in place and ``info["invalid_move"]`` flags it, or, with
+    ``strict=True``, ``step`` raises ``ActionError`` (a ``ValueError``). Actions must be
+    integers (floats such as ``2.0`` and bools are refused, as by every face) in range. Sample a
+    legal action with ``env.action_space.sample(mask=tuple(info["action_mask"]))``
+    (multi-discrete) or ``env.action_space.sample(mask=info["action_mask"])`` (discrete).
 
     ## Observation Space
     ``MultiDiscrete([Nx, Ny] * N)``, int64, flattened: ``(x_1 - 1, y_1 - 1, ..., x_N - 1,
@@ -114,7 +350,9 @@ class UavNomaGymEnv(gymnasium.Env):
     ## Information
     ``reset`` and ``step`` return an ``info`` dict (fresh arrays every call) with
 
-    * ``"action_mask"`` ``[N, A]`` int8: 1 for the moves allowed at the NEXT step.
+    * ``"action_mask"`` int8, 1 for the actions allowed at the NEXT step: ``[N, A]`` per UAV
+      (multi-discrete) or ``[A^N]`` over joint actions (discrete), the forms Gymnasium's
+      ``sample(mask=...)`` takes.
     * ``"per_uav_reward"`` ``[N]`` float32: eq. (20) (zeros after ``reset``).
     * ``"rate"`` ``[N]`` float32: rate of every UAV (zeros after ``reset``).
     * ``"users"`` ``[C]`` bool: users present in the ``C`` candidate cells this slot, in the
@@ -126,11 +364,13 @@ class UavNomaGymEnv(gymnasium.Env):
     * ``"slot"`` int: steps taken in the episode.
 
     ## Arguments
-    * ``scenario``: A ``ScenarioConfig`` or a preset name from ``configs/`` (default
+    * ``scenario``: A ``ScenarioConfig`` or a preset name from ``deepnoma/configs/`` (default
       ``"paper_2uav"``).
-    * ``render_mode``: None or ``"ansi"`` (a text grid from ``render``).
+    * ``render_mode``: None, ``"ansi"`` (a text grid from ``render``) or ``"rgb_array"`` (an
+      image, see ``render_rgb``).
     * ``strict``: Raise ``ValueError`` on a masked move instead of leaving the UAV in place.
     * ``start_cells``: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
+    * ``joint_action``: ``"multi_discrete"`` (default) or ``"discrete"``, see Action Space.
 
     ``reset(seed=...)`` reseeds the simulator's own generator, so equal seeds give equal
     episodes; without a seed the simulator continues its stream, which starts from seed 0
@@ -138,11 +378,16 @@ class UavNomaGymEnv(gymnasium.Env):
     only) and ``"user_draws"`` (``[T, C]`` bool from ``deepnoma.envs.draw_user_sequence``,
     replayed from slot 0 of every episode until replaced; ``None`` returns to sampling).
 
+    ## Vector Version
+    ``gymnasium.make_vec("deepnoma/UavNoma-v0", num_envs=B, vectorization_mode=
+    "vector_entry_point", ...)`` makes ``UavNomaVectorEnv``: the B copies in one batched
+    simulator, with the arguments above.
+
     ## Version History
     * v0: Initial version.
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}  # noqa: RUF012
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}  # noqa: RUF012
 
     def __init__(
         self,
@@ -150,28 +395,28 @@ class UavNomaGymEnv(gymnasium.Env):
         render_mode: str | None = None,
         strict: bool = False,
         start_cells: Any = None,
+        joint_action: JointAction = "multi_discrete",
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode={render_mode!r} is not supported; use one of "
-                f"{self.metadata['render_modes']} or None"
-            )
+        check_options(render_mode, self.metadata["render_modes"], joint_action)
         scenario = resolve_scenario(scenario)
         self.scenario = scenario
         self.render_mode = render_mode
+        self.joint_action: JointAction = joint_action
         self.sim = NomaSimulator(scenario, batch_size=1, strict=strict, start_cells=start_cells)
-        n, a = self.sim.n_uavs, self.sim.n_actions
-        self.action_space = spaces.MultiDiscrete(np.full(n, a, dtype=np.int64), dtype=np.int64)
-        self.observation_space = spaces.MultiDiscrete(
-            np.tile(np.array([self.sim.nx, self.sim.ny], dtype=np.int64), n), dtype=np.int64
-        )
+        self.observation_space, self.action_space = make_spaces(self.sim, joint_action)
         # A spec that rebuilds this very env (``gymnasium.make`` replaces it with its own).
         self.spec = EnvSpec(
             id=ENV_ID,
-            entry_point=_ENTRY_POINT,
-            kwargs={"scenario": scenario, "strict": strict, "start_cells": start_cells},
+            entry_point=ENTRY_POINT,
+            vector_entry_point=VECTOR_ENTRY_POINT,
+            kwargs={
+                "scenario": scenario,
+                "strict": strict,
+                "start_cells": start_cells,
+                "joint_action": joint_action,
+            },
         )
-        self._last = _Last(np.zeros(self.sim.user_cells.shape[0], dtype=bool), None)
+        self._last = self._fresh_last()
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(
@@ -188,46 +433,54 @@ class UavNomaGymEnv(gymnasium.Env):
         """
         super().reset(seed=seed)
         reset_simulator(self.sim, seed, options)
-        self._last = _Last(np.zeros(self.sim.user_cells.shape[0], dtype=bool), None)
+        self._last = self._fresh_last()
         return self._observation(), self._info(None)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Move every UAV one cell and score the slot.
 
         Args:
-            action: ``[N]`` integer moves in ``0..A-1`` (array, list or tuple).
+            action: ``[N]`` integer moves in ``0..A-1`` (array, list, tuple or tensor), or with
+                ``joint_action="discrete"`` one integer joint action in ``0..A^N-1``.
 
         Returns:
             ``(observation, reward, terminated, truncated, info)``; reward is eq. (7).
 
         Raises:
-            ValueError: If the action has the wrong shape or values, or, in strict mode, if a
-                UAV chooses a masked move (the message names the UAV).
+            ActionError: A ``ValueError``: if the action is not integers, not of the action
+                space's shape or out of range (``check_actions``, ``check_joint_actions``), or,
+                in strict mode, if a UAV chooses a masked move (the message names the UAV).
+                Nothing moves.
         """
-        arr = np.asarray(action)
-        if arr.shape != (self.sim.n_uavs,) or not np.issubdtype(arr.dtype, np.integer):
-            raise ValueError(
-                f"action must be {self.sim.n_uavs} integers (one move per UAV), got {action!r}"
-            )
-        outcome = self.sim.step(torch.as_tensor(arr, dtype=torch.long).view(1, -1))
+        joint = decode_actions(action, self.sim, self.joint_action, _WHAT, batched=False)
+        outcome = self.sim.step(joint, _WHAT)
         reward = float(outcome.rewards.central[0])
-        self._last = _Last(_numpy(outcome.users[0]), reward)
+        self._last = _Last(
+            _numpy(outcome.users[0]), _numpy(outcome.rewards.assoc[0]).astype(np.int64), reward
+        )
         truncated = bool(outcome.truncated[0])
         return self._observation(), reward, False, truncated, self._info(outcome)
 
-    def render(self) -> str | None:
-        """The grid as text (``render_mode="ansi"``), top row ``y = Ny``.
+    def render(self) -> str | np.ndarray | None:
+        """The grid, top row ``y = Ny``: text (``"ansi"``) or an image (``"rgb_array"``).
 
-        ``0``-``9``, ``a``-``z``: the UAV of that index (``#`` beyond 36); ``X``: several
+        Text: ``0``-``9``, ``a``-``z``: the UAV of that index (``#`` beyond 36); ``X``: several
         UAVs; ``@``: a user present this slot; ``o``: a candidate user cell without a user;
-        ``.``: other cells. Without a render mode it warns and returns None.
+        ``.``: other cells, below a line with the slot and the latest reward.
+
+        Image: ``[Ny * 16, Nx * 16, 3]`` uint8 RGB, each UAV a square of its colour over the
+        users tinted with the colour of the UAV serving them (see ``render_rgb``).
+
+        Without a render mode it warns and returns None.
         """
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "render() called without a render_mode; create the env with "
-                'render_mode="ansi" to get a text grid.'
+                'render_mode="ansi" (a text grid) or "rgb_array" (an image).'
             )
             return None
+        if self.render_mode == "rgb_array":
+            return render_rgb(self.sim, 0, self._last.users, self._last.assoc)
         sim = self.sim
         board = [["."] * sim.nx for _ in range(sim.ny)]
         for (x, y), present in zip(sim.user_cells.tolist(), self._last.users, strict=True):
@@ -242,6 +495,15 @@ class UavNomaGymEnv(gymnasium.Env):
         return "\n".join([head, *("".join(row) for row in board)]) + "\n"
 
     # ------------------------------------------------------------------ extras
+    def action_masks(self) -> np.ndarray:
+        """The actions allowed at the next step, flat, as sb3-contrib's ``MaskablePPO`` reads them.
+
+        Returns:
+            bool: ``[A^N]`` over joint actions (``joint_action="discrete"``), or ``[N * A]``, the
+            per-UAV masks concatenated in UAV order (multi-discrete), True where allowed.
+        """
+        return _numpy(action_mask_of(self.sim, self.joint_action)[0]).reshape(-1).astype(bool)
+
     def replay_users(self, draws: Any) -> None:
         """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``.
 
@@ -250,35 +512,17 @@ class UavNomaGymEnv(gymnasium.Env):
         """
         self.sim.replay_users(None if draws is None else torch.as_tensor(np.asarray(draws)))
 
+    def _fresh_last(self) -> _Last:
+        c = self.sim.user_cells.shape[0]
+        return _Last(np.zeros(c, dtype=bool), np.full(c, -1, dtype=np.int64), None)
+
     def _observation(self) -> np.ndarray:
         return _numpy(self.sim.positions()[0] - 1).reshape(-1).astype(np.int64)
 
     def _info(self, outcome: SlotOutcome | None) -> dict[str, Any]:
-        sim = self.sim
-        n, c = sim.n_uavs, sim.user_cells.shape[0]
-        if outcome is None:
-            per_uav = np.zeros(n, dtype=np.float32)
-            rate = np.zeros(n, dtype=np.float32)
-            users = np.zeros(c, dtype=bool)
-            assoc = np.full(c, -1, dtype=np.int64)
-            invalid = np.zeros(n, dtype=bool)
-            collision = bool(physics.shared_cells(sim.index[0]).any())
-        else:
-            r = outcome.rewards
-            per_uav = _numpy(r.per_uav[0]).astype(np.float32)
-            rate = _numpy(r.rate[0]).astype(np.float32)
-            users = _numpy(outcome.users[0]).astype(bool)
-            assoc = _numpy(r.assoc[0]).astype(np.int64)
-            invalid = _numpy(outcome.invalid[0]).astype(bool)
-            collision = bool(r.shared[0].any())
-        return {
-            "action_mask": _numpy(sim.action_mask()[0]).astype(np.int8),
-            "per_uav_reward": per_uav,
-            "rate": rate,
-            "users": users,
-            "assoc": assoc,
-            "collision": collision,
-            "invalid_move": invalid,
-            "positions": _numpy(sim.positions()[0]).astype(np.int64),
-            "slot": int(sim.slot[0]),
+        info: dict[str, Any] = {
+            k: v[0] for k, v in info_arrays(self.sim, outcome, None, self.joint_action).items()
         }
+        info["collision"] = bool(info["collision"])
+        info["slot"] = int(info["slot"])
+        return info

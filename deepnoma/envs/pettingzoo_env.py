@@ -26,9 +26,11 @@ from pettingzoo import ParallelEnv
 
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, check_actions, resolve_scenario
 
 __all__ = ["UavNomaParallelEnv"]
+
+_WHAT = "UavNomaParallelEnv.step: actions"
 
 
 class UavNomaParallelEnv(ParallelEnv):
@@ -42,8 +44,9 @@ class UavNomaParallelEnv(ParallelEnv):
       (2), every UAV's normalized position in UAV order (2N) and a one-hot id (N); see
       ``NomaSimulator.agent_observations``.
     * Action: ``Discrete(A)``, ``0`` left, ``1`` up, ``2`` right, ``3`` down, ``4`` hover
-      (when ``scenario.hover``). A masked (off-grid) move leaves the UAV in place, or raises
-      ``ValueError`` with ``strict=True``.
+      (when ``scenario.hover``): an integer (Python, numpy or 0-d tensor; floats such as
+      ``2.0`` and bools are refused, as by every face). A masked (off-grid) move leaves the UAV
+      in place, or raises ``ActionError`` (a ``ValueError``) with ``strict=True``.
     * Reward of agent i: eq. (20), its rate, or ``local_collision_penalty`` (-5) when it shares
       its cell (``outcome.rewards.per_uav``).
     * Episodes end by truncation after ``scenario.episode_length`` steps (all agents at once;
@@ -53,7 +56,7 @@ class UavNomaParallelEnv(ParallelEnv):
     * ``state()``: ``[2N]`` float32 normalized positions, for centralized critics and mixers.
 
     Args:
-        scenario: A ``ScenarioConfig`` or a preset name from ``configs/``.
+        scenario: A ``ScenarioConfig`` or a preset name from ``deepnoma/configs/``.
         strict: Raise ``ValueError`` on a masked move instead of leaving the UAV in place.
         start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
 
@@ -129,8 +132,10 @@ class UavNomaParallelEnv(ParallelEnv):
 
         Raises:
             RuntimeError: If no agent is live (the episode ended; call ``reset``).
-            ValueError: If an agent's action is missing or unknown, or, in strict mode, if a
-                UAV chooses a masked move (the message names the UAV).
+            ValueError: If an agent's action is missing or unknown.
+            ActionError: A ``ValueError``: if an action is not an integer in ``0..A-1``
+                (``check_actions``; the message names the agent), or, in strict mode, if a UAV
+                chooses a masked move (the message names the UAV). Nothing moves.
         """
         if not self.agents:
             raise RuntimeError("no live agents: the episode has ended, call reset()")
@@ -140,8 +145,13 @@ class UavNomaParallelEnv(ParallelEnv):
             raise ValueError(
                 f"actions must name every live agent: missing {missing}, unknown {unknown}"
             )
-        joint = torch.tensor([[int(actions[a]) for a in self.possible_agents]], dtype=torch.long)
-        outcome = self.sim.step(joint)
+        # Each agent's action checked alone, so that a message names the agent.
+        moves = [
+            check_actions(actions[a], (), self.sim.n_actions, f"{_WHAT}[{a!r}]").cpu()
+            for a in self.possible_agents
+        ]
+        joint = torch.stack(moves)
+        outcome = self.sim.step(joint.reshape(1, -1), _WHAT)
         per_uav = outcome.rewards.per_uav[0].tolist()
         rewards = {a: float(per_uav[i]) for i, a in enumerate(self.possible_agents)}
         truncated = bool(outcome.truncated[0])

@@ -1,25 +1,298 @@
 """The batched multi-UAV NOMA simulator that every env face (TorchRL, Gymnasium, PettingZoo) wraps.
 
 Pure torch, ``B`` independent copies stepped together on CPU or CUDA. The simulator owns its
-random generator and never touches the global ones; all rewards come from ``deepnoma.physics``.
+random state and never touches the global generators; all rewards come from ``deepnoma.physics``.
+It also holds the one action rule of every face (``check_actions``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
+import numpy as np
 import torch
 
 from deepnoma import grid as G
 from deepnoma import physics
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
+from deepnoma.errors import ActionError, CheckpointError, ConfigError
 
-__all__ = ["NomaSimulator", "SlotOutcome", "draw_user_sequence", "resolve_scenario"]
+__all__ = [
+    "SEEDINGS",
+    "ActionError",
+    "NomaSimulator",
+    "SlotOutcome",
+    "check_actions",
+    "check_joint_actions",
+    "copy_seeds",
+    "counter_words",
+    "draw_user_sequence",
+    "joint_action_mask",
+    "joint_actions",
+    "mix64",
+    "resolve_scenario",
+    "split_joint_actions",
+]
 
 # A joint index over G^N cells must fit int64 with room for the action digits.
 _MAX_JOINT = 2**62
+
+SEEDINGS = ("shared", "per_copy")
+"""The random-stream layouts of ``NomaSimulator(seeding=...)``."""
+
+Seeding = Literal["shared", "per_copy"]
+
+
+# ---------------------------------------------------------------------- the action rule
+def _holds_bool(value: Any) -> bool:
+    """Whether a (nested) list or tuple holds a bool, which numpy would silently make an int."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    return False
+
+
+def _short(value: Any) -> str:
+    """A one-line repr of a user's value, short enough for an error message."""
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def check_actions(value: Any, shape: tuple[int, ...], n_actions: int, what: str) -> torch.Tensor:
+    """The action rule of every face: integers of the expected shape, each a move in ``0..A-1``.
+
+    Floating (even integral, such as ``2.0``), bool and complex values are refused in every form
+    (tensor, array, scalar, list), so that no face rounds or casts an action. Masks are not
+    checked here: a masked move is a legal action (the UAV stays in place, or strict mode
+    refuses it in ``NomaSimulator.step``).
+
+    A tensor is checked where it lives: dtype and shape from its metadata, the range with one
+    ``aminmax`` and one host read of its two results. That read is the one the simulator's range
+    check has always made per step (no new sync), and it must stay eager: an out-of-range move
+    would otherwise index the move tables of another cell (on CUDA, past their end: a device-side
+    assert instead of a message).
+
+    Args:
+        value: The actions: a tensor (any integer dtype, any device), a numpy array or scalar, a
+            Python int, or a nested list or tuple of ints.
+        shape: The expected shape: ``(B, N)`` for the batched simulator, ``(N,)`` for the
+            Gymnasium face, ``()`` for one PettingZoo agent.
+        n_actions: A, the number of moves.
+        what: The face and argument, for messages (e.g. ``"UavNomaGymEnv.step: action"``).
+
+    Returns:
+        The actions as an int64 tensor of ``shape``, on the value's device (CPU for non-tensors).
+
+    Raises:
+        ActionError: If the values are not integers, the shape differs or a value is out of range.
+    """
+    moves = ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions))
+    return _check_integers(value, shape, n_actions, what, f"({moves})")
+
+
+def check_joint_actions(
+    value: Any, shape: tuple[int, ...], n_uavs: int, n_actions: int, what: str
+) -> torch.Tensor:
+    """The action rule for joint actions: integers of ``shape``, each in ``0..A^N-1``.
+
+    The rule of ``check_actions`` (no floats, bools or complex values, in any form) for the flat
+    joint action of the Gymnasium face's ``joint_action="discrete"`` option, numbered as by
+    ``joint_actions``.
+
+    Args:
+        value: The joint actions (tensor, array, scalar or nested list of ints).
+        shape: The expected shape: ``()`` for one env, ``(B,)`` for a vector env.
+        n_uavs: N.
+        n_actions: A, the moves of one UAV.
+        what: The face and argument, for messages.
+
+    Returns:
+        The joint actions as an int64 tensor of ``shape``.
+
+    Raises:
+        ActionError: If the values are not integers, the shape differs or a value is out of range.
+    """
+    code = f"(sum_i a_i * {n_actions}^(N-1-i) over the UAVs' moves a_i, UAV 0 first, N = {n_uavs})"
+    return _check_integers(value, shape, n_actions**n_uavs, what, code)
+
+
+def _check_integers(
+    value: Any, shape: tuple[int, ...], n: int, what: str, meaning: str
+) -> torch.Tensor:
+    """Integers of ``shape`` in ``0..n-1``, as an int64 tensor; see ``check_actions``."""
+    expected = (
+        f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
+        f"{meaning} of shape {list(shape)}"
+    )
+    shown: torch.Tensor | np.ndarray
+    if isinstance(value, torch.Tensor):
+        if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
+            raise ActionError(
+                f"{what} is a {value.dtype} tensor {_short(value)}: {expected}, as an integer "
+                "tensor (e.g. torch.long)"
+            )
+        t = shown = value
+    else:
+        try:
+            arr = None if _holds_bool(value) else np.asarray(value)
+        except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
+            arr = None
+        if arr is None or arr.dtype.kind not in "iu":
+            raise ActionError(f"{what}={_short(value)} is not made of integers: {expected}")
+        shown = arr
+        # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
+        clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
+        t = torch.as_tensor(clipped.astype(np.int64))
+    if tuple(t.shape) != tuple(shape):
+        raise ActionError(f"{what} has shape {list(t.shape)}: {expected}")
+    lo, hi = torch.stack(torch.aminmax(t)).tolist()
+    if lo < 0 or hi >= n:
+        bad = tuple(torch.nonzero((t < 0) | (t >= n))[0].tolist())
+        where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
+        raise ActionError(f"{what}{where} = {int(shown[bad])} is not a move: {expected}")
+    return t.long()
+
+
+# ---------------------------------------------------------------------- joint actions
+def _action_radix(n_uavs: int, n_actions: int, device: torch.device) -> torch.Tensor:
+    """``[N]`` place values ``A^(N-1-i)``: UAV 0 is the most significant digit."""
+    return n_actions ** torch.arange(n_uavs - 1, -1, -1, device=device)
+
+
+def joint_actions(moves: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """Joint action index ``sum_i a_i * A^(N-1-i)`` of per-UAV moves (eq. 4).
+
+    The numbering of the joint Q-tables and the value-iteration oracle (UAV 0 most
+    significant); ``split_joint_actions`` undoes it.
+
+    Args:
+        moves: ``[..., N]`` integer moves in ``0..A-1``.
+        n_actions: A.
+
+    Returns:
+        ``[...]`` int64 joint actions in ``0..A^N-1``.
+    """
+    radix = _action_radix(moves.shape[-1], n_actions, moves.device)
+    return (moves.long() * radix).sum(-1)
+
+
+def split_joint_actions(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
+    """Per-UAV moves of joint action indices; undoes ``joint_actions``.
+
+    Args:
+        joint: ``[...]`` integer joint actions in ``0..A^N-1``.
+        n_uavs: N.
+        n_actions: A.
+
+    Returns:
+        ``[..., N]`` int64 moves.
+    """
+    radix = _action_radix(n_uavs, n_actions, joint.device)
+    return (joint.long().unsqueeze(-1) // radix) % n_actions
+
+
+def joint_action_mask(mask: torch.Tensor) -> torch.Tensor:
+    """Allowed joint actions from per-UAV masks: a joint action is allowed when every move is.
+
+    Args:
+        mask: ``[..., N, A]`` bool per-UAV masks.
+
+    Returns:
+        ``[..., A^N]`` bool, indexed as by ``joint_actions`` (an outer product over the UAVs).
+    """
+    out = mask[..., 0, :]
+    for i in range(1, mask.shape[-2]):
+        out = (out.unsqueeze(-1) & mask[..., i, :].unsqueeze(-2)).flatten(-2)
+    return out
+
+
+# ---------------------------------------------------------------------- per-copy random streams
+def _int64(x: int) -> int:
+    """A 64-bit constant as the int64 value with the same bits."""
+    return x - 2**64 if x >= 2**63 else x
+
+
+_GOLDEN = _int64(0x9E3779B97F4A7C15)
+_MIX1 = _int64(0xBF58476D1CE4E5B9)
+_MIX2 = _int64(0x94D049BB133111EB)
+_LOW63 = 2**63 - 1
+
+
+def _shift_right(z: torch.Tensor, k: int) -> torch.Tensor:
+    """Logical right shift of int64 bits (torch's ``>>`` on int64 copies the sign bit)."""
+    return (z >> k) & ((1 << (64 - k)) - 1)
+
+
+def mix64(z: torch.Tensor) -> torch.Tensor:
+    """The splitmix64 finalizer on int64 tensors: a bijective mix of the 64 bits of each entry.
+
+    Integer ops only, wrapping modulo 2^64, so every device gives the same bits (not a
+    cryptographic hash).
+
+    Args:
+        z: int64 tensor of any shape.
+
+    Returns:
+        int64 tensor of the same shape.
+    """
+    z = (z ^ _shift_right(z, 30)) * _MIX1
+    z = (z ^ _shift_right(z, 27)) * _MIX2
+    return z ^ _shift_right(z, 31)
+
+
+def counter_words(
+    stream: torch.Tensor, counter: torch.Tensor, lanes: int, first_lane: int = 0
+) -> torch.Tensor:
+    """Random 64-bit words of a counter-based generator: a pure function of its inputs.
+
+    Word ``l`` of draw ``counter`` of a stream is ``mix64(mix64(stream + counter * c) + l * c)``
+    (``c`` the splitmix64 increment): the ``counter``-th splitmix64 output of the stream seeds a
+    splitmix64 sequence read at lane ``l``. Nothing is stateful, so a copy's words depend on its
+    own stream and counter only, never on the other copies or on B.
+
+    Args:
+        stream: ``[R]`` int64 stream keys (``mix64`` of the copy seeds).
+        counter: ``[R]`` int64 draws already made by each stream.
+        lanes: Words per draw, L.
+        first_lane: Index of the first lane returned.
+
+    Returns:
+        ``[R, L]`` int64 words.
+    """
+    base = mix64(stream + counter * _GOLDEN)
+    lane = torch.arange(first_lane + 1, first_lane + lanes + 1, device=stream.device) * _GOLDEN
+    return mix64(base.unsqueeze(-1) + lane)
+
+
+def copy_seeds(seed: int, batch_size: int, device: torch.device | str = "cpu") -> torch.Tensor:
+    """The seeds of the B per-copy streams of ``NomaSimulator(seed, seeding="per_copy")``.
+
+    Copy 0 takes ``seed`` itself, so a one-copy simulator seeded ``s`` is row 0 of any simulator
+    seeded ``s``; copy ``b >= 1`` takes a 63-bit hash of ``(seed, b)``, so copies never share a
+    stream and simulators seeded ``s`` and ``s + 1`` share none either (unlike ``seed + b``).
+    Copy b of any simulator equals a one-copy simulator seeded ``copy_seeds(seed, B)[b]``.
+
+    Args:
+        seed: The simulator's seed, ``0 <= seed < 2^63``.
+        batch_size: B.
+        device: torch device.
+
+    Returns:
+        ``[B]`` int64 seeds in ``0 .. 2^63 - 1``.
+    """
+    b = torch.arange(batch_size, device=device)
+    root = mix64(torch.full((batch_size,), seed, dtype=torch.long, device=device))
+    seeds = mix64(root ^ mix64(b * _GOLDEN + _MIX2)) & _LOW63
+    seeds[0] = seed
+    return seeds
+
+
+def _uniform_cells(words: torch.Tensor, n_cells: int) -> torch.Tensor:
+    """Cells ``0..G-1`` from int64 words (the modulo bias, G / 2^63, is negligible)."""
+    return (words & _LOW63) % n_cells
 
 
 def presence_thresholds(prob: torch.Tensor) -> torch.Tensor:
@@ -48,7 +321,7 @@ def bernoulli_words(
 
 
 def resolve_scenario(scenario: ScenarioConfig | str) -> ScenarioConfig:
-    """A scenario given as a config or as a preset name (``configs/<name>.yaml``)."""
+    """A scenario given as a config or as a preset name (``deepnoma/configs/<name>.yaml``)."""
     if isinstance(scenario, str):
         return load_config(scenario).scenario
     return scenario
@@ -79,14 +352,37 @@ class NomaSimulator:
     episode (``slot [B]``). Users may appear only in the candidate cells (probability > 0), of
     which there are ``C``; ``user_cells [C, 2]`` lists them in flat-index order.
 
+    Seeding: the simulator draws the users of every slot and the random start cells from its own
+    random state, in one of two layouts.
+
+    * ``"shared"`` (the default): one ``torch.Generator`` serves all B copies in turn, so what a
+      copy draws depends on B (and on which rows reset together): row 0 of a B = 8 simulator is
+      not a B = 1 simulator with the same seed. Runs are reproducible per ``(seed, B)``; it is
+      the cheapest layout (one generator call per slot).
+    * ``"per_copy"``: copy b has its own counter-based stream, seeded ``copy_seeds[b]``
+      (``copy_seeds(seed, B)``: copy 0 the seed itself, the others a hash of ``(seed, b)``), and
+      each of its draws is a stateless hash (``counter_words``) of that seed, its own draw
+      counter and the cell. Copy b of any simulator therefore equals a B = 1 simulator seeded
+      ``copy_seeds[b]``, bit for bit, users and random starts alike, whatever B; the hash uses
+      integer ops only, so its bits do not depend on the device. It costs a few dozen
+      elementwise integer ops per slot instead of one generator call.
+
+    Both layouts put their whole random state in ``get_state``, so a restored simulator goes on
+    bit for bit.
+
     Args:
         scenario: The scenario config.
         batch_size: Number of copies B.
         device: torch device.
         dtype: Floating dtype of gains and rewards.
-        seed: Seed of the simulator's own generator (None: a fixed default, 0).
+        seed: Seed of the simulator's random state (None: a fixed default, 0); with
+            ``seeding="per_copy"`` it must be in ``0 .. 2^63 - 1``.
         strict: Raise on a masked move instead of leaving the UAV in place.
         start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
+        seeding: ``"shared"`` or ``"per_copy"``, see above.
+
+    Raises:
+        ConfigError: If ``seeding`` is unknown or, per copy, the seed is out of range.
     """
 
     def __init__(
@@ -98,9 +394,16 @@ class NomaSimulator:
         seed: int | None = None,
         strict: bool = False,
         start_cells: Any = None,
+        seeding: Seeding = "shared",
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        if seeding not in SEEDINGS:
+            raise ConfigError(
+                f"seeding={seeding!r} is not a seeding layout: use 'shared' (one stream for all "
+                "copies, the default) or 'per_copy' (one stream per copy)"
+            )
+        self.seeding: Seeding = seeding
         self.scenario = scenario
         self.params = scenario.channel
         self.batch_size = batch_size
@@ -153,7 +456,10 @@ class NomaSimulator:
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self.generator = torch.Generator(device=dev)
-        self.generator.manual_seed(0 if seed is None else seed)
+        self.copy_seeds: torch.Tensor | None = None  # [B] int64, per_copy only
+        self._stream: torch.Tensor | None = None  # [B] mix64(copy_seeds), per_copy only
+        self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
+        self.seed(0 if seed is None else seed)
         self.index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
         self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
         self.replay: torch.Tensor | None = None
@@ -161,28 +467,61 @@ class NomaSimulator:
 
     # ------------------------------------------------------------------ seeding and state
     def seed(self, seed: int) -> None:
-        """Reseed the simulator's own generator."""
-        self.generator.manual_seed(int(seed))
+        """Reseed the simulator's random state (per copy: new copy seeds, counters at zero).
+
+        Raises:
+            ConfigError: Per copy, if the seed is not in ``0 .. 2^63 - 1``.
+        """
+        seed = int(seed)
+        if self.seeding == "per_copy" and not 0 <= seed <= _LOW63:
+            raise ConfigError(
+                f"seed={seed} does not fit seeding='per_copy': give a seed in 0..2^63-1"
+            )
+        self.generator.manual_seed(seed)
+        if self.seeding == "per_copy":
+            self.copy_seeds = copy_seeds(seed, self.batch_size, self.device)
+            self._stream = mix64(self.copy_seeds)
+            self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
 
     def get_state(self) -> dict[str, Any]:
-        """Everything needed to continue bit-identically: cells, slots, generator, replay."""
-        return {
+        """Everything needed to continue bit-identically: cells, slots, random state, replay."""
+        state = {
             "index": self.index.clone(),
             "slot": self.slot.clone(),
             "generator": self.generator.get_state(),
             "replay": None if self.replay is None else self.replay.clone(),
+            "seeding": self.seeding,
         }
+        if self.copy_seeds is not None and self._draws is not None:
+            state["copy_seeds"] = self.copy_seeds.clone()
+            state["draws"] = self._draws.clone()
+        return state
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state returned by ``get_state``."""
+        """Restore a state returned by ``get_state``.
+
+        Raises:
+            ValueError: If the state holds another number of copies or UAVs.
+            CheckpointError: If it was saved with the other seeding layout.
+        """
         index = state["index"].to(self.device)
         if index.shape != self.index.shape:
             raise ValueError(
                 f"state holds cells of shape {list(index.shape)}, expected {list(self.index.shape)}"
             )
+        saved = state.get("seeding", "shared")  # states saved before the option existed
+        if saved != self.seeding:
+            raise CheckpointError(
+                f"the simulator state was saved with seeding={saved!r}, this simulator uses "
+                f"seeding={self.seeding!r}: build it with seeding={saved!r} to restore it"
+            )
         self.index = index.clone()
         self.slot = state["slot"].to(self.device).clone()
         self.generator.set_state(state["generator"])
+        if self.seeding == "per_copy":
+            self.copy_seeds = state["copy_seeds"].to(self.device).clone()
+            self._stream = mix64(self.copy_seeds)
+            self._draws = state["draws"].to(self.device).clone()
         replay = state.get("replay")
         self.replay = None if replay is None else replay.to(self.device).clone()
 
@@ -263,6 +602,8 @@ class NomaSimulator:
         fixed = self.start_index if start_cells is None else self.start_cells_index(start_cells)
         if fixed is not None:
             start = fixed.expand(n_rows, -1)
+        elif self.seeding == "per_copy":
+            start = self._random_distinct_per_copy(torch.nonzero(rows).squeeze(-1))
         else:
             start = self._random_distinct(n_rows)
         # New tensors, not in-place writes: the previous step's outputs still hold the old ones
@@ -288,6 +629,34 @@ class NomaSimulator:
             redraw = torch.randint(self.n_cells, (int(bad.sum()), n), generator=g, device=dev)
             cells[bad] = redraw
 
+    def _random_distinct_per_copy(self, rows: torch.Tensor) -> torch.Tensor:
+        """``[R, N]`` random distinct cells of copies ``rows`` (``[R]`` int64), uniformly.
+
+        Each row makes one draw of its own stream, whatever the other rows do.
+        """
+        assert self._stream is not None and self._draws is not None
+        n, g = self.n_uavs, self.n_cells
+        stream, count = self._stream[rows], self._draws[rows]
+        draws = self._draws.clone()
+        draws[rows] += 1
+        self._draws = draws
+        if 4 * n * n > g:
+            # A random permutation's first N cells (64-bit keys: ties are negligible, and a
+            # stable sort settles them the same way for any B).
+            keys = counter_words(stream, count, g)
+            return torch.sort(keys, dim=-1, stable=True).indices[:, :n]
+        # Rejection as in the shared layout, but a row's k-th attempt reads lanes k*N..k*N+N-1
+        # of its own draw, so its result does not depend on which other rows redraw.
+        cells = _uniform_cells(counter_words(stream, count, n), g)
+        attempt = 1
+        while True:
+            bad = physics.shared_cells(cells).any(-1)
+            if not bad.any():
+                return cells
+            words = counter_words(stream[bad], count[bad], n, first_lane=attempt * n)
+            cells[bad] = _uniform_cells(words, g)
+            attempt += 1
+
     def _per_cell(self, table: torch.Tensor) -> torch.Tensor:
         """Rows of a per-cell ``[G, ...]`` table for every UAV: ``[B, N, ...]``."""
         rows = table.index_select(0, self.index.reshape(-1))
@@ -297,50 +666,78 @@ class NomaSimulator:
         """``[B, N, A]`` bool: the moves that stay on the grid from each UAV's cell."""
         return self._per_cell(self.allowed)
 
-    def draw_users(self) -> torch.Tensor:
-        """``[B, C]`` bool users of the coming slot (sampled, or replayed in evaluation mode)."""
+    def draw_users(self, active: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, C]`` bool users of the coming slot (sampled, or replayed in evaluation mode).
+
+        Args:
+            active: ``[B]`` bool rows that take the slot (all when None). The other rows get
+                users too (ignored by the caller) but, per copy, keep their draw counters, and
+                with replayed draws they may stand past the end of the sequence.
+        """
         if self.replay is not None:
-            if (self.slot >= self.replay.shape[0]).any():
+            slot = self.slot if active is None else torch.where(active, self.slot, 0)
+            if (slot >= self.replay.shape[0]).any():
                 raise RuntimeError(
                     "replayed user draws exhausted: give at least episode_length slots"
                 )
             rows = torch.arange(self.batch_size, device=self.device)
-            return self.replay[self.slot, rows]
+            return self.replay[slot, rows]
+        if self._stream is not None and self._draws is not None:
+            # The high 32 bits of each word as a signed int32 uniform, as in bernoulli_words.
+            words = counter_words(self._stream, self._draws, self._user_threshold.shape[0])
+            self._draws = self._draws + (1 if active is None else active.long())
+            return (words >> 32) <= self._user_threshold
         return bernoulli_words(self._user_threshold, self.batch_size, self.generator)
 
-    def step(self, action: torch.Tensor) -> SlotOutcome:
+    def step(
+        self,
+        action: Any,
+        what: str = "NomaSimulator.step: action",
+        active: torch.Tensor | None = None,
+    ) -> SlotOutcome:
         """Move every UAV, draw the slot's users and compute the rewards at the new cells.
 
         Args:
-            action: ``[B, N]`` integer actions in ``0..A-1`` (see ``deepnoma.grid``).
+            action: ``[B, N]`` integer actions in ``0..A-1`` (see ``deepnoma.grid`` and
+                ``check_actions``, the rule every face applies through this call).
+            what: The face and argument named by error messages.
+            active: ``[B]`` bool rows that take the slot; None (the default) for all. The other
+                rows stay where they are, at their slot, and keep their per-copy random streams
+                (their actions are still checked for type and range, not for masks); their
+                entries of the outcome are to be ignored. For a vector env whose finished rows
+                reset instead of stepping (Gymnasium's next-step autoreset).
 
         Returns:
             The slot's ``SlotOutcome``.
 
         Raises:
-            ValueError: In strict mode, if a masked move is chosen (naming row and UAV), or if an
-                action is out of range.
+            ActionError: If the actions are not integers, not ``[B, N]`` or out of range, or, in
+                strict mode, if a masked move is chosen (naming row and UAV). Nothing moves.
         """
-        action = action.to(device=self.device, dtype=torch.long)
-        if action.shape != self.index.shape:
-            raise ValueError(
-                f"actions must be [{self.batch_size}, {self.n_uavs}], got {list(action.shape)}"
-            )
+        action = check_actions(action, tuple(self.index.shape), self.n_actions, what)
+        action = action.to(self.device)
         flat = self.index * self.n_actions + action
-        if ((action < 0) | (action >= self.n_actions)).any():
-            raise ValueError(f"actions must be in 0..{self.n_actions - 1}, got {action.tolist()}")
         invalid = ~self._allowed_flat[flat]
+        if active is not None:
+            active = active.to(device=self.device, dtype=torch.bool).reshape(self.batch_size)
+            invalid = invalid & active.unsqueeze(-1)
         if self.strict and invalid.any():
             row, uav = (int(v) for v in torch.nonzero(invalid)[0])
             x, y = (int(v) for v in self.cells[self.index[row, uav]])
-            raise ValueError(
-                f"masked move in strict mode: batch row {row}, UAV {uav} at cell ({x}, {y}) chose "
-                f"action {int(action[row, uav])} ({G.ACTION_NAMES[int(action[row, uav])]}), "
-                "which leaves the grid"
+            raise ActionError(
+                f"{what}: masked move in strict mode: batch row {row}, UAV {uav} at cell ({x}, "
+                f"{y}) chose action {int(action[row, uav])} "
+                f"({G.ACTION_NAMES[int(action[row, uav])]}), which leaves the grid; choose a "
+                "move allowed by the action mask, or build the env with strict=False to leave "
+                "the UAV in place"
             )
-        users = self.draw_users()
-        self.index = self._next_flat[flat]
-        self.slot = self.slot + 1
+        users = self.draw_users(active)
+        if active is None:
+            self.index = self._next_flat[flat]
+            self.slot = self.slot + 1
+        else:
+            self.index = torch.where(active.unsqueeze(-1), self._next_flat[flat], self.index)
+            self.slot = self.slot + active.long()
         outcome = physics.evaluate(
             self.keys_at(self.index), users, self.index, self.gain_lut, self.params, torch.int8
         )

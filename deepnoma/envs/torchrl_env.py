@@ -10,9 +10,12 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from deepnoma.config import ScenarioConfig
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
+from deepnoma.envs.simulator import NomaSimulator, Seeding, SlotOutcome, resolve_scenario
 
 __all__ = ["UavNomaEnv"]
+
+_ACTION = ("agents", "action")
+_WHAT = "UavNomaEnv.step: ('agents', 'action')"
 
 
 class UavNomaEnv(EnvBase):
@@ -24,13 +27,24 @@ class UavNomaEnv(EnvBase):
     join the UAV of highest gain (eq. 9), and the team is rewarded with the sum-rate (eq. 7).
 
     ## Keys (batch size ``[B]``; ``N`` UAVs, ``A`` actions, ``C`` candidate user cells)
-    * ``("agents", "action")`` ``[B, N]`` int64 in ``0..A-1``.
-    * ``("agents", "observation")`` ``[B, N, 2 + 3N]`` own position, all positions, one-hot id.
+    * ``("agents", "action")`` ``[B, N]`` integers (any integer dtype) in ``0..A-1``. A float,
+      bool or complex tensor, another shape or a value out of range raises ``ActionError``
+      (the rule of every face, ``deepnoma.envs.simulator.check_actions``); a masked move is
+      legal and leaves the UAV in place (or raises with ``strict=True``).
+    * ``("agents", "observation")`` ``[B, N, 2 + 3N]`` own position, all positions, one-hot id:
+      the one per-agent key a model should read.
     * ``("agents", "action_mask")`` ``[B, N, A]`` bool, False for moves off the grid.
-    * ``("agents", "cell_index")`` ``[B, N]`` int64 0-based flat cell (paper state number - 1).
-    * ``("agents", "position")`` ``[B, N, 2]`` int64 1-based ``(x, y)``.
-    * ``("agents", "rate")`` ``[B, N]`` per-UAV rate; ``("agents", "invalid_move")`` ``[B, N]``
-      bool, True where a masked move was chosen (the UAV stayed in place).
+    * ``("agents", "info", ...)``: per-UAV extras, kept in an ``info`` sub-group as TorchRL's
+      VMAS and PettingZoo wrappers do, so that multi-agent consumers that feed every other key
+      of the ``"agents"`` group to their models (BenchMARL, TorchRL's multi-agent examples) see
+      ``observation`` alone:
+
+      * ``("agents", "info", "cell_index")`` ``[B, N]`` int64 0-based flat cell (paper state
+        number - 1).
+      * ``("agents", "info", "position")`` ``[B, N, 2]`` int64 1-based ``(x, y)``.
+      * ``("agents", "info", "rate")`` ``[B, N]`` per-UAV rate.
+      * ``("agents", "info", "invalid_move")`` ``[B, N]`` bool, True where a masked move was
+        chosen (the UAV stayed in place).
     * ``("agents", "reward")`` ``[B, N, 1]`` eq. (20); ``reward`` ``[B, 1]`` eq. (7).
     * ``state`` ``[B, 2N]`` normalized positions, for centralized and mixing learners.
     * ``joint_index`` ``[B]`` int64 joint tabular state (only when ``(Nx*Ny)^N`` fits int64).
@@ -43,10 +57,19 @@ class UavNomaEnv(EnvBase):
     ## Starting state
     Random distinct cells (``scenario.start = None``) or the given cells.
 
+    ## Seeding
+    ``seeding="shared"`` (the default): the B copies draw users and random starts from one
+    stream in turn, so a copy's draws depend on B: reproducibility is per ``(seed, B)``, and
+    row 0 of a B = 8 env is not a B = 1 env with the same seed. ``seeding="per_copy"``: each
+    copy has its own counter-based stream, and copy b equals a B = 1 env seeded
+    ``env.sim.copy_seeds[b]`` (copy 0: the seed itself) bit for bit, whatever B. Both are saved
+    by ``state_dict``. See ``NomaSimulator``.
+
     ## Arguments
     scenario: A ``ScenarioConfig`` or a preset name. batch_size: B. device: torch device.
-    seed: Seed of the env's own generator. strict: Raise on a masked move. start_cells:
+    seed: Seed of the env's own random state. strict: Raise on a masked move. start_cells:
     Fixed start cells overriding the scenario's. dtype: Floating dtype of rewards and gains.
+    seeding: ``"shared"`` or ``"per_copy"`` (see Seeding).
 
     ## References
     The paper, sections II and III; TorchRL multi-agent conventions (VMAS, BenchMARL).
@@ -63,12 +86,13 @@ class UavNomaEnv(EnvBase):
         strict: bool = False,
         start_cells: Any = None,
         dtype: torch.dtype = torch.float32,
+        seeding: Seeding = "shared",
     ) -> None:
         scenario = resolve_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.scenario = scenario
         self.sim = NomaSimulator(
-            scenario, batch_size, self.device, dtype, seed, strict, start_cells
+            scenario, batch_size, self.device, dtype, seed, strict, start_cells, seeding
         )
         self._resume_pending = False
         self._make_specs(dtype)
@@ -82,11 +106,7 @@ class UavNomaEnv(EnvBase):
         def flag(shape: tuple[int, ...]) -> Categorical:
             return Categorical(2, shape=shape, dtype=torch.bool, device=dev)
 
-        agents = Composite(
-            observation=Bounded(
-                0.0, 1.0, shape=(*bn, sim.observation_dim), dtype=torch.float32, device=dev
-            ),
-            action_mask=Binary(n=a, shape=(*bn, a), dtype=torch.bool, device=dev),
+        info = Composite(
             cell_index=Categorical(sim.n_cells, shape=bn, dtype=torch.long, device=dev),
             position=Bounded(
                 low=torch.ones(*bn, 2, dtype=torch.long, device=dev),
@@ -97,6 +117,15 @@ class UavNomaEnv(EnvBase):
             ),
             rate=Unbounded(shape=bn, dtype=dtype, device=dev),
             invalid_move=flag(bn),
+            shape=bn,
+            device=dev,
+        )
+        agents = Composite(
+            observation=Bounded(
+                0.0, 1.0, shape=(*bn, sim.observation_dim), dtype=torch.float32, device=dev
+            ),
+            action_mask=Binary(n=a, shape=(*bn, a), dtype=torch.bool, device=dev),
+            info=info,
             shape=bn,
             device=dev,
         )
@@ -153,14 +182,21 @@ class UavNomaEnv(EnvBase):
         else:
             rate, users, assoc = outcome.rewards.rate, outcome.users, outcome.rewards.assoc
             invalid, collision = outcome.invalid, outcome.rewards.shared.any(-1)
-        agents = TensorDict(
+        info = TensorDict(
             {
-                "observation": sim.agent_observations(),
-                "action_mask": sim.action_mask(),
                 "cell_index": sim.index,
                 "position": sim.positions(),
                 "rate": rate,
                 "invalid_move": invalid,
+            },
+            batch_size=(b, n),
+            device=self.device,
+        )
+        agents = TensorDict(
+            {
+                "observation": sim.agent_observations(),
+                "action_mask": sim.action_mask(),
+                "info": info,
             },
             batch_size=(b, n),
             device=self.device,
@@ -194,7 +230,7 @@ class UavNomaEnv(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        outcome = self.sim.step(tensordict.get(("agents", "action")))
+        outcome = self.sim.step(tensordict.get(_ACTION), _WHAT)
         out = self._observation(outcome)
         out.set("reward", outcome.rewards.central.unsqueeze(-1))
         out.set(("agents", "reward"), outcome.rewards.per_uav.unsqueeze(-1))

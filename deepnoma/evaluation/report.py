@@ -18,11 +18,13 @@ from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from deepnoma.agents import Agent, make_agent
 from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.errors import CheckpointError, RunDirError
 from deepnoma.evaluation.test_scenario import (
     TestResult,
     common_draws,
@@ -40,8 +42,7 @@ from deepnoma.oracles import (
     oracle_static,
     oracle_vi,
 )
-from deepnoma.training.checkpoint import load_checkpoint
-from deepnoma.training.trainer import CHECKPOINT, read_run_config
+from deepnoma.training.run_dir import RunDir
 
 __all__ = ["LoadedRun", "MethodResult", "Report", "evaluate_runs", "load_run", "write_report"]
 
@@ -91,6 +92,20 @@ def ci95(values: list[float]) -> tuple[float, float]:
     return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(x.size))
 
 
+def wilson95(successes: int, n: int) -> tuple[float, float]:
+    """The 95% Wilson score interval of a success rate ``successes / n`` (as fractions).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0/n or n/n.
+    """
+    if n == 0:
+        return 0.0, 1.0
+    z = 1.959963984540054
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 @dataclass
 class LoadedRun:
     """A finished run: its config, trained learner, metrics and training curves."""
@@ -105,23 +120,35 @@ class LoadedRun:
 def load_run(run_dir: str | Path) -> LoadedRun:
     """Load a finished run folder written by ``train.py``.
 
+    The learner is restored from the checkpoint its ``metrics.json`` was computed from, so the
+    scored weights and the reported training metrics come from the same point.
+
     Raises:
-        ConfigError: If the folder is not a run, or the run has not finished (resume it).
+        RunDirError: If the folder is not a run, the run has not finished (or was resumed past
+            its metrics), or one of its files is damaged.
+        CheckpointError: If its final checkpoint cannot be read.
     """
-    path = Path(run_dir)
-    cfg = read_run_config(path)
-    metrics_path = path / "metrics.json"
-    if not metrics_path.is_file():
-        raise ConfigError(
-            f"run {path} has not finished (no metrics.json): finish it with "
-            f"python train.py resume={path}"
-        )
+    run = RunDir(run_dir)
+    cfg = run.read_config()
+    metrics = run.read_metrics()
+    payload, _ = run.load_checkpoint(run.final_checkpoint())
     sim = NomaSimulator(cfg.scenario, batch_size=1)
     agent = make_agent(cfg, sim, seed=0)
-    agent.load_state_dict(load_checkpoint(path / CHECKPOINT)["agent"])
-    with np.load(path / "curves.npz") as data:
-        curves = {k: data[k] for k in data.files}
-    return LoadedRun(path, cfg, agent, json.loads(metrics_path.read_text()), curves)
+    try:
+        agent.load_state_dict(payload["agent"])
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(
+            f"{run.final_checkpoint()} does not fit the run's config ({type(exc).__name__}: {exc})"
+        ) from None
+    try:
+        with np.load(run.path / run.CURVES) as data:
+            curves = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise RunDirError(
+            f"{run.path / run.CURVES} is missing or damaged ({exc}); finish the run again with "
+            f"python train.py resume={run.path}"
+        ) from None
+    return LoadedRun(run.path, cfg, agent, metrics, curves)
 
 
 @dataclass
@@ -215,7 +242,7 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
     """
     if not run_dirs:
         raise ConfigError("give at least one run folder (e.g. runs/paper_2uav/central_q/*)")
-    runs = [load_run(d) for d in run_dirs]
+    runs = [load_run(d) for d in tqdm(run_dirs, desc="loading runs", disable=len(run_dirs) < 2)]
     scenario = runs[0].cfg.scenario
     for run in runs[1:]:
         if run.cfg.scenario != scenario:
@@ -229,8 +256,9 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
     gamma = runs[0].cfg.agent_config.gamma
     if len(gammas) > 1:
         print(f"runs use several discounts {sorted(gammas)}; oracle_vi uses gamma={gamma}")
+    print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
     methods, solution = _baselines(scenario, cfg, draws, gamma)
-    for run in runs:
+    for run in tqdm(runs, desc="scoring runs", unit="run", disable=len(runs) < 2):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
         method.runs.append(run)
@@ -278,6 +306,9 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
             "steady_sum_rate": mean,
             "ci95": half,
             "success": (None if successes[0] is None else f"{sum(successes)}/{len(successes)}"),
+            "success_ci95": (
+                None if successes[0] is None else wilson95(sum(successes), len(successes))
+            ),
             "collision_slots": float(np.mean([r.collisions.mean() for r in m.results])),
         }
         for ref, value in report.reference.items():
@@ -287,7 +318,8 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
             row[f"gap_{ref}_ci95"] = gh if m.kind == "learner" else 0.0
             row[f"gap_{ref}_pct"] = 100.0 * g / value
         if m.optimality:
-            row["value_loss_vs_vstar"] = ci95([o["mean_value_loss"] for o in m.optimality])[0]
+            loss, loss_half = ci95([o["mean_value_loss"] for o in m.optimality])
+            row["value_loss_vs_vstar"], row["value_loss_vs_vstar_ci95"] = loss, loss_half
             row["optimal_action_share"] = ci95([o["optimal_action_share"] for o in m.optimality])[0]
         if m.runs:
             row["train_wall_time_s"] = float(np.mean([r.metrics["wall_time_s"] for r in m.runs]))
@@ -296,9 +328,25 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
     return rows
 
 
+def _success_text(row: dict[str, Any]) -> str:
+    if row["success"] is None:
+        return "-"
+    if row["kind"] != "learner":
+        return row["success"]
+    lo, hi = row["success_ci95"]
+    return f"{row['success']} ({100 * lo:.0f}-{100 * hi:.0f}%)"
+
+
+def _value_loss_text(row: dict[str, Any]) -> str:
+    if "value_loss_vs_vstar" not in row:
+        return "-"
+    half = row["value_loss_vs_vstar_ci95"]
+    return f"{row['value_loss_vs_vstar']:.3f}" + (f" ± {half:.3f}" if half else "")
+
+
 def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
     refs = list(report.reference)
-    head = ["method", "seeds", "final states", "steady-state sum-rate (95% CI)", "success"]
+    head = ["method", "seeds", "final states", "steady-state sum-rate (95% CI)", "success (95% CI)"]
     head += [f"gap to {r}" for r in refs]
     head += ["value lost vs V*", "optimal actions", "train time (s)", "env steps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -308,7 +356,7 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
             str(row["seeds"]),
             row["final_states"],
             f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f}",
-            row["success"] or "-",
+            _success_text(row),
         ]
         for r in refs:
             cells.append(
@@ -316,7 +364,7 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
                 if row["kind"] == "learner"
                 else f"{row[f'gap_{r}']:+.3f} ({row[f'gap_{r}_pct']:+.2f}%)"
             )
-        cells.append(f"{row['value_loss_vs_vstar']:.3f}" if "value_loss_vs_vstar" in row else "-")
+        cells.append(_value_loss_text(row))
         cells.append(
             f"{100 * row['optimal_action_share']:.1f}%" if "optimal_action_share" in row else "-"
         )

@@ -95,7 +95,9 @@ def run_test(
     env.replay_users(draws)
     with torch.no_grad():
         td = env.rollout(cfg.slots, policy, break_when_any_done=False)
-    cells = torch.cat([td["agents", "position"][:1, :1], td["next", "agents", "position"][:1]], 1)
+    cells = torch.cat(
+        [td["agents", "info", "position"][:1, :1], td["next", "agents", "info", "position"][:1]], 1
+    )
     return TestResult(
         reward=td["next", "reward"][..., 0].double().numpy(),
         cells=cells[0].numpy(),

@@ -1,43 +1,151 @@
-"""TensorBoard logging through TorchRL's logger, resumable without doubled-back curves."""
+"""A run's scalars through TorchRL's own loggers: TensorBoard (default), CSV, wandb or MLflow.
+
+``make_logger`` builds the one that ``logger.backend`` names; each has the methods the trainer
+calls (``log_config``, ``log_scalars``, ``log_figure``, ``flush``, ``close``).
+
+TensorBoard and CSV resume exactly. The trainer logs every point of an env step before it
+writes that step's checkpoint, and the logger is flushed first; a resume from the checkpoint of
+env step ``s`` then drops the points the killed process wrote after its checkpoint, which the
+resumed run writes again. TensorBoard opens its event file with ``purge_step = s + 1``, so it
+hides them; CSV deletes every row of a step above ``s`` (and a torn last row) before it
+appends. A killed-and-resumed run's scalars are the uninterrupted run's (wall-clock and
+throughput tags aside).
+
+wandb and MLflow cannot delete a logged point: a resume continues the same wandb or MLflow run
+(its id is kept in the run folder), and the points the killed process logged after its last
+checkpoint are there twice (on CPU with the same values: the training is deterministic). wandb
+logs offline by default (``<run>/wandb``, upload with ``wandb sync``); MLflow logs to a SQLite
+store in the run folder unless ``logger.mlflow_tracking_uri`` names another.
+"""
 
 from __future__ import annotations
 
-from typing import Any
+import os
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Protocol
 
 from torch.utils.tensorboard import SummaryWriter
-from torchrl.record.loggers import TensorboardLogger
+from torch.utils.tensorboard.summary import hparams
+from torchrl.record.loggers import CSVLogger, MLFlowLogger, TensorboardLogger, WandbLogger
 
-__all__ = ["RunLogger"]
+from deepnoma.config import Config
+from deepnoma.errors import ConfigError
+from deepnoma.training.checkpoint import atomic_write_text
+from deepnoma.training.run_dir import RunDir
+
+__all__ = [
+    "FINAL_METRICS",
+    "CsvRunLogger",
+    "MlflowRunLogger",
+    "RunLogger",
+    "TrainingLogger",
+    "WandbRunLogger",
+    "make_logger",
+]
+
+# The scalars the HParams view shows beside each run's hyper-parameters (logged at the end).
+FINAL_METRICS = ("final/test_steady_sum_rate", "final/test_last_slot_sum_rate")
+
+# The file in a wandb or MLflow folder that holds the run id, so a resume continues that run.
+_RUN_ID_FILE = "deepnoma-run-id"
+
+
+class TrainingLogger(Protocol):
+    """What the trainer needs of a logger (every backend of ``make_logger`` has it)."""
+
+    def log_config(self, config: dict[str, Any]) -> None:
+        """Log a run's nested config, once, when the run starts."""
+
+    def log_scalars(self, values: dict[str, float], step: int) -> None:
+        """Log several scalars at one env step."""
+
+    def log_figure(self, tag: str, figure: Any, step: int) -> None:
+        """Log a matplotlib figure (and close it)."""
+
+    def flush(self) -> None:
+        """Write every pending point to disk (before a checkpoint)."""
+
+    def close(self) -> None:
+        """Flush and close."""
+
+
+def make_logger(
+    cfg: Config, run_path: str | os.PathLike[str], resume_from: int | None = None
+) -> TrainingLogger:
+    """The logger ``cfg.logger.backend`` names, writing into the run folder ``run_path``.
+
+    Args:
+        cfg: The run's config (``cfg.logger`` chooses the backend; the scenario, learner and
+            seed name the run in wandb and MLflow).
+        run_path: The run folder.
+        resume_from: The env step of the checkpoint a run resumes from (None for a run that
+            starts at step 0): TensorBoard and CSV drop what was logged after it.
+
+    Raises:
+        ConfigError: If the backend's package (wandb, mlflow) is not installed.
+    """
+    opts, path = cfg.logger, Path(run_path)
+    missing = opts.missing_package()
+    if missing:
+        raise ConfigError(missing)
+    if opts.backend == "tensorboard":
+        return RunLogger(str(path), resume_from=resume_from)
+    if opts.backend == "csv":
+        return CsvRunLogger(str(path), resume_from=resume_from)
+    name = f"{cfg.scenario.name}-{cfg.agent}-s{cfg.seed}-{path.name}"
+    if opts.backend == "wandb":
+        return WandbRunLogger(
+            str(path),
+            name=name,
+            project=opts.project,
+            offline=opts.wandb_offline,
+            resume_from=resume_from,
+        )
+    return MlflowRunLogger(
+        str(path),
+        name=name,
+        experiment=opts.project,
+        tracking_uri=opts.mlflow_tracking_uri,
+        resume_from=resume_from,
+        tags={"scenario": cfg.scenario.name, "agent": cfg.agent, "seed": str(cfg.seed)},
+    )
 
 
 class RunLogger(TensorboardLogger):
-    """TorchRL's ``TensorboardLogger`` writing ``<run_dir>/tb``, purging steps past a resume.
-
-    After a resume from env step ``purge_step``, events the killed run wrote beyond that step
-    are hidden by TensorBoard, so each curve continues without overlap.
+    """TorchRL's ``TensorboardLogger`` writing ``<run_dir>/tb``, resumable at a checkpoint.
 
     Args:
         run_dir: The run folder.
-        purge_step: The env step the run resumes from (0 for a new run).
+        resume_from: The env step of the checkpoint a run resumes from (None for a new run):
+            points logged after it are purged.
     """
 
-    def __init__(self, run_dir: str, purge_step: int = 0) -> None:
-        self._purge_step = purge_step or None
-        super().__init__(exp_name="tb", log_dir=run_dir)
+    def __init__(self, run_dir: str, resume_from: int | None = None) -> None:
+        self._purge_step = None if resume_from is None else resume_from + 1
+        super().__init__(exp_name=RunDir.TB, log_dir=run_dir)
 
     def _create_experiment(self) -> SummaryWriter:
-        import os
-
-        return SummaryWriter(
-            log_dir=os.path.join(self.log_dir, self.exp_name), purge_step=self._purge_step
-        )
+        folder = os.path.join(self.log_dir, self.exp_name)
+        if self._purge_step is not None:
+            _wait_for_a_later_file_name(folder)
+        return SummaryWriter(log_dir=folder, purge_step=self._purge_step)
 
     def log_config(self, config: dict[str, Any]) -> None:
-        """Log a nested config as TensorBoard hparams and as a markdown table of its keys."""
+        """Log a nested config as the run's HParams entry and as a markdown table.
+
+        The HParams entry is written into the run's own event file (TensorBoard's
+        ``add_hparams`` would open a second run folder) and names ``FINAL_METRICS`` as its
+        metrics, which the trainer logs when the run finishes.
+        """
         flat = _flatten(config)
-        self.log_hparams(
-            {k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in flat.items()}
-        )
+        values = {
+            k: v if isinstance(v, (int, float, str, bool)) else str(v) for k, v in flat.items()
+        }
+        writer = self.experiment._get_file_writer()
+        for summary in hparams(values, dict.fromkeys(FINAL_METRICS, 0.0)):
+            writer.add_summary(summary)
         rows = "\n".join(f"|{k}|{v}|" for k, v in flat.items())
         self.experiment.add_text("config", f"|key|value|\n|-|-|\n{rows}")
 
@@ -50,10 +158,254 @@ class RunLogger(TensorboardLogger):
         """Log a matplotlib figure as an image."""
         self.experiment.add_figure(tag, figure, global_step=step, close=True)
 
+    def flush(self) -> None:
+        """Write every pending event to disk (before a checkpoint)."""
+        self.experiment.flush()
+
     def close(self) -> None:
         """Flush and close the event file."""
         self.experiment.flush()
         self.experiment.close()
+
+
+class CsvRunLogger(CSVLogger):
+    """TorchRL's ``CSVLogger`` writing ``<run_dir>/csv``, resumable at a checkpoint.
+
+    Each tag has a file ``csv/scalars/<tag>.csv`` of ``step,value`` rows (no header, as TorchRL
+    writes it); the config is ``csv/texts/hparams0.txt``, figures ``csv/figures/<tag>_<step>.png``.
+
+    Args:
+        run_dir: The run folder.
+        resume_from: The env step of the checkpoint a run resumes from: rows of a later step
+            are deleted first. None for a run that starts at step 0: every row is.
+    """
+
+    def __init__(self, run_dir: str, resume_from: int | None = None) -> None:
+        keep_through = -1 if resume_from is None else resume_from
+        _drop_rows_after(Path(run_dir, RunDir.CSV, "scalars"), keep_through)
+        super().__init__(exp_name=RunDir.CSV, log_dir=run_dir)
+
+    def log_config(self, config: dict[str, Any]) -> None:
+        """Log a nested config as ``key: value`` lines, one per dotted key."""
+        self.log_hparams(_flatten(config))
+
+    def log_scalars(self, values: dict[str, float], step: int) -> None:
+        """Log several scalars at one step."""
+        for name, value in values.items():
+            self.log_scalar(name, float(value), step=step)
+
+    def log_figure(self, tag: str, figure: Any, step: int) -> None:
+        """Save a matplotlib figure as ``figures/<tag>_<step>.png`` and close it."""
+        import matplotlib.pyplot as plt
+
+        path = Path(self.experiment.log_dir, "figures", f"{tag}_{step}.png")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(path)
+        plt.close(figure)
+
+    def flush(self) -> None:
+        """Write every pending row to disk (before a checkpoint)."""
+        for file in self.experiment.files.values():
+            file.flush()
+
+    def close(self) -> None:
+        """Flush and close the files."""
+        for file in self.experiment.files.values():
+            file.close()
+        self.experiment.files.clear()
+
+
+def _drop_rows_after(folder: str | os.PathLike[str], step: int) -> None:
+    """Delete the rows of a step above ``step`` from every ``*.csv`` file under ``folder``.
+
+    A row is kept only when it is complete (ends with a newline): a process killed while writing
+    leaves at most a torn last row, written after its last checkpoint, whose step may read as a
+    smaller number. A file left without rows is removed. Each file is rewritten atomically.
+    """
+    for path in sorted(Path(folder).rglob("*.csv")):
+        lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+        kept = [line for line in lines if line.endswith("\n") and _row_step(line) <= step]
+        if not kept:
+            path.unlink()
+        elif kept != lines:
+            atomic_write_text("".join(kept), path)
+
+
+def _row_step(line: str) -> float:
+    """The step of a ``step,value`` row (infinite for a line that is not one: it is dropped)."""
+    try:
+        return int(line.split(",", 1)[0])
+    except ValueError:
+        return float("inf")
+
+
+class WandbRunLogger(WandbLogger):
+    """TorchRL's ``WandbLogger`` writing ``<run_dir>/wandb``; a resume continues the same run.
+
+    Args:
+        run_dir: The run folder.
+        name: The run's name in wandb.
+        project: The wandb project.
+        offline: Log to ``<run_dir>/wandb`` only (``wandb sync`` uploads it later).
+        resume_from: The env step of the checkpoint a run resumes from (None for a new run):
+            a resume logs into the wandb run whose id the run folder holds.
+    """
+
+    def __init__(
+        self,
+        run_dir: str,
+        name: str,
+        project: str,
+        offline: bool = True,
+        resume_from: int | None = None,
+    ) -> None:
+        run_id = _run_id(Path(run_dir, RunDir.WANDB), resume_from)
+        # wandb.init's own mode, not TorchRL's offline flag: that one sets WANDB_MODE for the
+        # whole process, so it would also hold for a later online run in the same process.
+        super().__init__(
+            exp_name=name,
+            save_dir=run_dir,
+            id=run_id,
+            project=project,
+            mode="offline" if offline else "online",
+        )
+
+    def log_config(self, config: dict[str, Any]) -> None:
+        """Log a nested config as the wandb run's config."""
+        self.log_hparams(config)
+
+    def log_scalars(self, values: dict[str, float], step: int) -> None:
+        """Log several scalars at one step (one wandb history row)."""
+        self.log_metrics({k: float(v) for k, v in values.items()}, step=step)
+
+    def log_figure(self, tag: str, figure: Any, step: int) -> None:
+        """Log a matplotlib figure as an image and close it."""
+        import matplotlib.pyplot as plt
+        import wandb
+
+        self.log_metrics({tag: wandb.Image(figure)}, step=step)
+        plt.close(figure)
+
+    def flush(self) -> None:
+        """Nothing to do: wandb writes its own files as it goes."""
+
+    def close(self) -> None:
+        """Finish the wandb run."""
+        self.experiment.finish()
+
+
+class MlflowRunLogger(MLFlowLogger):
+    """TorchRL's ``MLFlowLogger``; a resume continues the same MLflow run.
+
+    Args:
+        run_dir: The run folder.
+        name: The run's name in MLflow.
+        experiment: The MLflow experiment.
+        tracking_uri: The tracking store; None: ``sqlite:///<run_dir>/mlflow/mlflow.db``, with
+            the artifacts in ``<run_dir>/mlflow/artifacts``.
+        resume_from: The env step of the checkpoint a run resumes from (None for a new run):
+            a resume logs into the MLflow run whose id the run folder holds.
+        tags: Tags of the MLflow run.
+    """
+
+    def __init__(
+        self,
+        run_dir: str,
+        name: str,
+        experiment: str,
+        tracking_uri: str | None = None,
+        resume_from: int | None = None,
+        tags: dict[str, str] | None = None,
+    ) -> None:
+        folder = Path(run_dir, RunDir.MLFLOW).resolve()
+        folder.mkdir(parents=True, exist_ok=True)
+        self._run_name, self._run_tags = name, tags
+        self._run_id_path = folder / _RUN_ID_FILE
+        self._resume_id = _stored_run_id(self._run_id_path) if resume_from is not None else None
+        artifacts = None
+        if tracking_uri is None:
+            # MLflow 3.10 and later no longer accept a plain folder as the tracking store.
+            tracking_uri = f"sqlite:///{folder / 'mlflow.db'}"
+            artifacts = (folder / "artifacts").as_uri()
+        super().__init__(
+            exp_name=experiment, tracking_uri=tracking_uri, artifact_location=artifacts
+        )
+
+    def _create_experiment(self) -> Any:
+        import mlflow
+
+        experiment = mlflow.get_experiment_by_name(self._mlflow_kwargs["name"])
+        if experiment is None:
+            self.id = mlflow.create_experiment(**self._mlflow_kwargs)
+        else:
+            self.id = experiment.experiment_id
+        if self._resume_id is not None:
+            return mlflow.start_run(run_id=self._resume_id)
+        run = mlflow.start_run(experiment_id=self.id, run_name=self._run_name, tags=self._run_tags)
+        atomic_write_text(run.info.run_id, self._run_id_path)
+        return run
+
+    def log_config(self, config: dict[str, Any]) -> None:
+        """Log a nested config as the MLflow run's parameters, one per dotted key."""
+        self.log_hparams({k: str(v) for k, v in _flatten(config).items()})
+
+    def log_scalars(self, values: dict[str, float], step: int) -> None:
+        """Log several scalars at one step."""
+        self.log_metrics({k: float(v) for k, v in values.items()}, step=step)
+
+    def log_figure(self, tag: str, figure: Any, step: int) -> None:
+        """Log a matplotlib figure as the artifact ``<tag>_<step>.png`` and close it."""
+        import matplotlib.pyplot as plt
+        import mlflow
+
+        mlflow.log_figure(figure, f"{tag}_{step}.png")
+        plt.close(figure)
+
+    def flush(self) -> None:
+        """Nothing to do: MLflow writes each point as it is logged."""
+
+    def close(self) -> None:
+        """End the MLflow run."""
+        import mlflow
+
+        mlflow.end_run()
+
+
+def _run_id(folder: Path, resume_from: int | None) -> str:
+    """The wandb run id a run folder holds (on a resume), or a new one, stored there."""
+    path = folder / _RUN_ID_FILE
+    stored = _stored_run_id(path) if resume_from is not None else None
+    if stored is not None:
+        return stored
+    folder.mkdir(parents=True, exist_ok=True)
+    run_id = uuid.uuid4().hex[:16]
+    atomic_write_text(run_id, path)
+    return run_id
+
+
+def _stored_run_id(path: Path) -> str | None:
+    try:
+        text = path.read_text(encoding="utf-8").strip()
+    except OSError:
+        return None
+    return text or None
+
+
+def _wait_for_a_later_file_name(folder: str) -> None:
+    """Wait until a new event file's name sorts after every existing one's.
+
+    TensorBoard reads a folder's event files in name order, and a name holds the creation
+    time in whole seconds before the pid: a resumed run's file made in the same second as the
+    killed run's could sort first, and its purge would then apply to the wrong file.
+    """
+    stamps = []
+    for name in os.listdir(folder) if os.path.isdir(folder) else ():
+        parts = name.split(".")
+        if name.startswith("events.out.tfevents.") and len(parts) > 3 and parts[3].isdigit():
+            stamps.append(int(parts[3]))
+    if stamps:
+        while int(time.time()) <= max(stamps):
+            time.sleep(0.05)
 
 
 def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -1,49 +1,53 @@
 """The training loop: TorchRL collector batches in, learner updates, logs and checkpoints out.
 
-A run folder holds ``config.yaml`` (the resolved config), ``tb/`` (TensorBoard events),
-``checkpoint.pt`` (atomic, the latest), and at the end ``tables.pt``, ``curves.npz`` and
-``metrics.json``. A killed run resumes from its checkpoint and, on CPU with the same seed,
-ends bit-identical to an uninterrupted one: the checkpoint holds the learner (tables,
-counters, exploration generator), the env (cells, slots, generator), the episode bookkeeping
-and the counters, and every schedule is a function of the env steps collected.
+The run folder is a ``RunDir`` (``deepnoma.training.run_dir``), which alone knows its layout. A
+killed run resumes from its newest loadable checkpoint and, on CPU with the same seed, ends
+bit-identical to an uninterrupted one, TensorBoard scalars included: the checkpoint holds the
+learner (tables, counters, exploration generator), the env (cells, slots, generator), the
+episode bookkeeping and the counters, and every schedule is a function of the env steps
+collected. Non-finite losses, rewards or parameters stop a run before they reach a checkpoint
+(``TrainingDiverged``); SIGTERM, SIGUSR1, SIGUSR2 and SIGINT make it write a checkpoint at the
+end of the current batch and stop (``RunPreempted``), so a requeued job resumes it.
 """
 
 from __future__ import annotations
 
-import json
+import io
+import math
 import random
+import signal
+import sys
+import threading
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from deepnoma.agents import Agent, make_agent
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
+from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
 from deepnoma.evaluation.test_scenario import common_draws, run_test
 from deepnoma.grid import state_number
 from deepnoma.runtime import configure_threads, resolve_device
-from deepnoma.training.checkpoint import atomic_save, load_checkpoint
-from deepnoma.training.logger import RunLogger
+from deepnoma.training.checkpoint import atomic_save, atomic_write
+from deepnoma.training.logger import FINAL_METRICS, TrainingLogger, make_logger
+from deepnoma.training.run_dir import RunDir, check_resumable, config_hash
 
 __all__ = [
-    "CHECKPOINT",
     "RunInterrupted",
+    "RunPreempted",
     "Trainer",
-    "new_run_dir",
-    "read_run_config",
     "run_seeds",
 ]
 
-CHECKPOINT = "checkpoint.pt"
-_FORMAT = 1
+PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
 
 
 def run_seeds(seed: int) -> tuple[int, int, int]:
@@ -56,33 +60,13 @@ class RunInterrupted(RuntimeError):
     """Raised by ``Trainer.run(stop_after=...)``: simulates a crash right after a checkpoint."""
 
 
-def new_run_dir(cfg: Config, base: str | Path = "runs") -> Path:
-    """A fresh ``runs/<scenario>/<agent>/<time>_s<seed>`` folder (never shared by two runs)."""
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-    root = Path(base) / cfg.scenario.name / cfg.agent
-    root.mkdir(parents=True, exist_ok=True)
-    for k in range(1000):
-        path = root / f"{stamp}_s{cfg.seed}" if k == 0 else root / f"{stamp}-{k}_s{cfg.seed}"
-        try:
-            path.mkdir()
-            return path
-        except FileExistsError:
-            continue
-    raise RuntimeError(f"cannot create a run folder under {root}")
+class RunPreempted(UserError):
+    """A signal stopped the run after a checkpoint; ``signum`` is the signal's number."""
 
-
-def read_run_config(run_dir: str | Path) -> Config:
-    """The resolved config a run was started with (``<run_dir>/config.yaml``).
-
-    Raises:
-        ConfigError: If the folder holds no readable config.
-    """
-    path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
-        raise ConfigError(f"{run_dir} is not a deepnoma run folder (no config.yaml)")
-    from deepnoma.config import validate_config
-
-    return validate_config(yaml.safe_load(path.read_text()), source=str(path))
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.signum = signum
+        self.exit_code = 128 + signum  # the shell's convention for "stopped by a signal"
 
 
 @dataclass
@@ -96,22 +80,36 @@ class _Progress:
     running_collisions: torch.Tensor | None = None
     waves: list[list[float]] = field(default_factory=list)  # per wave: mean, min, max, collisions
     evals: list[list[float]] = field(default_factory=list)  # frames, wall, steady, final
+    final: dict[str, Any] | None = None  # the test at the last batch: steady, last, cells
 
 
 class Trainer:
-    """Trains ``cfg.agent`` on ``cfg.scenario`` into ``run_dir``.
+    """Trains ``cfg.agent`` on ``cfg.scenario`` into a run folder.
 
     Args:
         cfg: The resolved config.
-        run_dir: The run folder (created by ``new_run_dir``, or an existing one to resume).
+        run_dir: The run folder: a ``RunDir`` already claimed or opened by the caller, a path
+            (``run()`` claims a new folder there, ``run(resume=True)`` opens it), or None for
+            a new ``runs/<scenario>/<agent>/<time>_s<seed>``.
+        argv: The command line, recorded in the run's provenance.
+        launcher: What started the run ("local", a Hydra launcher, ...), for the provenance.
     """
 
-    def __init__(self, cfg: Config, run_dir: str | Path) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: str | Path | RunDir | None = None,
+        argv: list[str] | None = None,
+        launcher: str = "local",
+    ) -> None:
         problems = cfg.trainability_problems()
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         self.cfg = cfg
-        self.run_dir = Path(run_dir)
+        self.folder = run_dir if isinstance(run_dir, RunDir) else None
+        self.run_dir = None if run_dir is None else Path(run_dir)
+        self.argv = list(argv) if argv is not None else sys.argv[1:]
+        self.launcher = launcher
         self.device = resolve_device(cfg.runtime.device)
         configure_threads(cfg.runtime.threads)
         env_seed, agent_seed, torch_seed = run_seeds(cfg.seed)
@@ -121,18 +119,28 @@ class Trainer:
         sequential = getattr(cfg.agent_config, "mode", "batched") == "sequential"
         self.steps_per_batch = 1 if sequential else cfg.train.steps_per_batch
         self.env = UavNomaEnv(
-            cfg.scenario, batch_size=cfg.train.envs, device=self.device, seed=env_seed
+            cfg.scenario,
+            batch_size=cfg.train.envs,
+            device=self.device,
+            seed=env_seed,
+            seeding=cfg.train.env_seeding,
         )
         self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
         self.frames_per_batch = cfg.train.envs * self.steps_per_batch
-        self.draws = common_draws(cfg.scenario, cfg.eval) if cfg.train.eval_every else None
+        self.draws = common_draws(cfg.scenario, cfg.eval)
+        self._signal: int | None = None
+        self._pending: dict[str, Any] | None = None  # a checkpoint restored in part
 
     # ------------------------------------------------------------------ state
-    def _checkpoint(self, p: _Progress) -> None:
-        atomic_save(
+    def _checkpoint(self, run: RunDir, p: _Progress, logger: TrainingLogger) -> None:
+        problem = self.agent.nonfinite()
+        if problem is not None:
+            self._diverged(run, p, problem)
+        logger.flush()  # every point up to this step is on disk before the checkpoint is
+        run.save_checkpoint(
             {
-                "format": _FORMAT,
                 "config": self.cfg.model_dump(),
+                "config_hash": config_hash(self.cfg),
                 "progress": p.__dict__,
                 "agent": self.agent.state_dict(),
                 "env": self.env.state_dict(),
@@ -140,30 +148,42 @@ class Trainer:
                 "numpy_rng": np.random.get_state(),
                 "python_rng": random.getstate(),
             },
-            self.run_dir / CHECKPOINT,
+            p.frames,
+            keep=self.cfg.train.keep_checkpoints,
         )
 
-    def _restore(self) -> _Progress:
-        ckpt = load_checkpoint(self.run_dir / CHECKPOINT)
-        if ckpt.get("format") != _FORMAT:
-            raise ConfigError(f"{self.run_dir / CHECKPOINT} has an unknown format")
-        saved = Config.model_validate(ckpt["config"])
-        semantic = ("scenario", "agent", "agents", "seed")
-        diff = [k for k in semantic if getattr(saved, k) != getattr(self.cfg, k)]
-        for k in ("envs", "steps_per_batch"):
-            if getattr(saved.train, k) != getattr(self.cfg.train, k):
-                diff.append(f"train.{k}")
-        if diff:
+    def _restore(self, run: RunDir) -> _Progress | None:
+        """Restore the newest loadable checkpoint; None when the run has none."""
+        if not run.checkpoints():
+            return None
+        ckpt, path = run.load_checkpoint()
+        try:
+            saved = Config.model_validate(ckpt["config"])
+            progress = _Progress(**ckpt["progress"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {exc})") from None
+        check_resumable(saved, self.cfg, progress.frames)
+        try:
+            self.agent.load_state_dict(ckpt["agent"])
+        except (KeyError, RuntimeError, TypeError, ValueError) as exc:
             raise ConfigError(
-                f"cannot resume {self.run_dir}: the config differs in {', '.join(diff)}; "
-                "resume with the run's own config.yaml (only budgets, logging, runtime change)"
-            )
-        self.agent.load_state_dict(ckpt["agent"])
-        self.env.load_state_dict(ckpt["env"])
-        torch.set_rng_state(ckpt["torch_rng"])
-        np.random.set_state(ckpt["numpy_rng"])
-        random.setstate(ckpt["python_rng"])
-        return _Progress(**ckpt["progress"])
+                f"{path} does not fit this learner ({type(exc).__name__}: {exc})"
+            ) from None
+        # The env and the global generators are restored once the collector exists: building
+        # it resets the env and may draw from them.
+        self._pending = ckpt
+        print(f"resuming {run.path} from {path.name} ({progress.frames:,} env steps)")
+        return progress
+
+    def _diverged(self, run: RunDir, p: _Progress, what: str) -> None:
+        last = run.checkpoints()
+        kept = f"its last good checkpoint is {last[0]}" if last else "it has no checkpoint yet"
+        raise TrainingDiverged(
+            f"non-finite {what} at env step {p.frames:,} (batch {p.batches}): the run "
+            f"{run.path} stopped and {kept}. Lower the step size (e.g. agents.{self.cfg.agent}"
+            ".lr or .alpha), check the scenario's physical parameters, or set "
+            "debug.detect_anomaly=true to find the operation"
+        )
 
     # ------------------------------------------------------------------ loop
     def _episodes(self, p: _Progress, batch: Any) -> None:
@@ -187,20 +207,87 @@ class Trainer:
         result = run_test(self.agent.greedy_policy(), self.cfg.scenario, self.cfg.eval, self.draws)
         return result.steady_state, float(result.expected[-1]), result.cells[-1].tolist()
 
+    def _open(self, resume: bool) -> tuple[RunDir, _Progress | None]:
+        """Claim or open the run folder and restore its checkpoint (config written after)."""
+        run = self.folder
+        if run is None:
+            if resume:
+                if self.run_dir is None:
+                    raise ValueError("resume=True needs the run folder")
+                run = RunDir.open(self.run_dir)
+            else:
+                run = RunDir.claim(self.cfg, self.run_dir)
+                print(f"run folder: {run.path}")
+            self.folder, self.run_dir = run, run.path
+        if not resume:
+            return run, None
+        run.clean_temporaries()
+        p = self._restore(run)
+        if p is None and run.is_finished():
+            raise CheckpointError(
+                f"{run.path} has no checkpoint in {run.CHECKPOINTS}/ although it finished: its "
+                "checkpoints were removed, so it cannot be resumed; train it again in a new "
+                "run_dir="
+            )
+        if p is None:
+            print(
+                f"{run.path} has no checkpoint (stopped before its first one): restarting it "
+                "from step 0",
+                file=sys.stderr,
+            )
+            run.discard_progress()
+        elif self.cfg.train.total_frames > p.frames:
+            run.discard_results()  # unfinished again until it reaches the new budget
+        run.write_config(self.cfg)
+        return run, p
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._signal = signum
+
     def run(self, resume: bool = False, stop_after: int | None = None) -> dict[str, Any]:
         """Train until ``train.total_frames`` env steps; returns the final metrics.
 
         Args:
-            resume: Continue from ``<run_dir>/checkpoint.pt``.
+            resume: Continue the run in ``run_dir`` from its newest loadable checkpoint (from
+                step 0 if it has none).
             stop_after: Raise ``RunInterrupted`` right after the checkpoint of this batch (a
                 crash, for tests).
 
         Returns:
             The content of ``metrics.json``.
+
+        Raises:
+            RunDirError: If the folder cannot be claimed or opened.
+            ConfigError: If a resume would change what the run learns or shrink its budget.
+            TrainingDiverged: On a non-finite loss, reward or parameter.
+            RunPreempted: After a termination signal, once the checkpoint is written.
         """
+        handlers = self._install_signal_handlers()
+        try:
+            run, p = self._open(resume)
+            if resume and p is not None and run.is_finished():
+                metrics = run.read_metrics()
+                if metrics.get("env_steps") == p.frames:
+                    print(f"{run.path} has already finished ({p.frames:,} env steps)")
+                    return metrics
+            run.record_provenance(self.argv, self.launcher)
+            return self._train(run, p, stop_after)
+        finally:
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
+            if self.folder is not None:
+                self.folder.release()
+
+    def _train(self, run: RunDir, p: _Progress | None, stop_after: int | None) -> dict[str, Any]:
         cfg, t = self.cfg, self.cfg.train
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(), sort_keys=False))
+        if t.total_frames % self.frames_per_batch and (p is None or p.frames < t.total_frames):
+            rounded = math.ceil(t.total_frames / self.frames_per_batch) * self.frames_per_batch
+            print(
+                f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
+                f"of {self.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
+                f"training {rounded:,}",
+                file=sys.stderr,
+            )
         # The collector runs the policy once to learn its outputs: keep that call from
         # consuming the exploration stream, so the run draws exactly what its seed gives.
         generator = getattr(self.agent.policy, "generator", None)
@@ -215,19 +302,24 @@ class Trainer:
         )
         if generator is not None:
             generator.set_state(before)
-        if resume:
-            p = self._restore()
-            # The restored env continues its episodes on this reset (see UavNomaEnv).
-            collector.reset()
-        else:
+        fresh = p is None
+        if p is None:
             b = cfg.train.envs
             p = _Progress(
                 running_return=torch.zeros(b, dtype=torch.float64),
                 running_collisions=torch.zeros(b, dtype=torch.long),
             )
-        logger = RunLogger(str(self.run_dir), purge_step=p.frames)
-        if not resume:
-            logger.log_config(cfg.model_dump())
+        else:
+            ckpt, self._pending = self._pending, None
+            self.env.load_state_dict(ckpt["env"])
+            torch.set_rng_state(ckpt["torch_rng"])
+            np.random.set_state(ckpt["numpy_rng"])
+            random.setstate(ckpt["python_rng"])
+            collector.reset()  # the restored env continues its episodes on this reset
+        logger = make_logger(cfg, run.path, resume_from=None if fresh else p.frames)
+        if fresh:
+            dump = cfg.model_dump()
+            logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
         bar = tqdm(
             total=t.total_frames,
             initial=min(p.frames, t.total_frames),
@@ -236,62 +328,116 @@ class Trainer:
             unit_scale=True,
             desc=f"{cfg.scenario.name}/{cfg.agent} s{cfg.seed}",
         )
-        batches = iter(collector)
-        frames_at_log, time_at_log = p.frames, time.perf_counter()
+        anomaly = (
+            torch.autograd.detect_anomaly(check_nan=True)
+            if cfg.debug.detect_anomaly
+            else nullcontext()
+        )
         try:
-            while p.frames < t.total_frames:
-                start = time.perf_counter()
-                schedule = self.agent.set_progress(p.frames)
-                batch = next(batches)
-                collected = time.perf_counter()
-                metrics = self.agent.update(batch)
-                p.wall_time += time.perf_counter() - start
-                p.frames += batch.numel()
-                p.batches += 1
-                self._episodes(p, batch)
-                bar.update(batch.numel())
-                if p.batches % t.log_every == 0 or p.frames >= t.total_frames:
-                    now = time.perf_counter()
-                    rate = (p.frames - frames_at_log) / max(now - time_at_log, 1e-9)
-                    frames_at_log, time_at_log = p.frames, now
-                    logs = {f"train/{k}": v for k, v in {**schedule, **metrics}.items()}
-                    logs["train/slot_sum_rate"] = batch["next", "sum_rate"].double().mean().item()
-                    logs["perf/env_steps_per_s"] = rate
-                    logs["perf/updates_per_s"] = batch.numel() / max(now - collected, 1e-9)
-                    if p.waves:
-                        logs["train/episode_return"] = p.waves[-1][0]
-                        logs["train/collisions_per_episode"] = p.waves[-1][3]
-                        bar.set_postfix(
-                            ret=f"{p.waves[-1][0]:.1f}", eps=f"{schedule['epsilon']:.2f}"
-                        )
-                    logger.log_scalars(logs, p.frames)
-                if t.eval_every and (p.batches % t.eval_every == 0 or p.frames >= t.total_frames):
-                    steady, last, _ = self.evaluate()
-                    p.evals.append([p.frames, p.wall_time, steady, last])
-                    logger.log_scalars(
-                        {"eval/test_steady_sum_rate": steady, "eval/test_last_slot_sum_rate": last},
-                        p.frames,
-                    )
-                if p.batches % t.checkpoint_every == 0 or p.frames >= t.total_frames:
-                    self._checkpoint(p)
-                if stop_after is not None and p.batches >= stop_after:
-                    raise RunInterrupted(f"stopped after batch {p.batches} (checkpoint written)")
+            with anomaly:
+                self._loop(run, p, collector, logger, bar, stop_after)
         finally:
             bar.close()
             logger.close()
             collector.shutdown()
-        return self._finish(p)
+        return self._finish(run, p)
 
-    def _finish(self, p: _Progress) -> dict[str, Any]:
-        steady, last, cells = self.evaluate()
+    def _install_signal_handlers(self) -> dict[int, Any]:
+        """Catch the preemption signals (main thread only: Python delivers signals there)."""
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        return {s: signal.signal(s, self._on_signal) for s in PREEMPTION_SIGNALS}
+
+    def _loop(
+        self,
+        run: RunDir,
+        p: _Progress,
+        collector: Collector,
+        logger: TrainingLogger,
+        bar: tqdm,
+        stop_after: int | None,
+    ) -> None:
+        t = self.cfg.train
+        batches = iter(collector)
+        frames_at_log, time_at_log = p.frames, time.perf_counter()
+        while p.frames < t.total_frames:
+            start = time.perf_counter()
+            schedule = self.agent.set_progress(p.frames)
+            batch = next(batches)
+            collected = time.perf_counter()
+            try:
+                metrics = self.agent.update(batch)
+            except RuntimeError as exc:
+                if not self.cfg.debug.detect_anomaly:
+                    raise
+                # detect_anomaly's report: the backward operation that produced the NaN.
+                self._diverged(run, p, f"gradient ({str(exc).splitlines()[0]})")
+            p.wall_time += time.perf_counter() - start
+            p.frames += batch.numel()
+            p.batches += 1
+            bad = [k for k, v in metrics.items() if not math.isfinite(v)]
+            if bad:
+                self._diverged(run, p, f"{bad[0]} ({metrics[bad[0]]})")
+            if not torch.isfinite(batch["next", "reward"]).all():
+                self._diverged(run, p, "reward")
+            self._episodes(p, batch)
+            bar.update(batch.numel())
+            last = p.frames >= t.total_frames
+            if p.batches % t.log_every == 0 or last:
+                now = time.perf_counter()
+                rate = (p.frames - frames_at_log) / max(now - time_at_log, 1e-9)
+                frames_at_log, time_at_log = p.frames, now
+                logs = {f"train/{k}": v for k, v in {**schedule, **metrics}.items()}
+                logs["train/slot_sum_rate"] = batch["next", "sum_rate"].double().mean().item()
+                logs["perf/env_steps_per_s"] = rate
+                logs["perf/updates_per_s"] = batch.numel() / max(now - collected, 1e-9)
+                if p.waves:
+                    logs["train/episode_return"] = p.waves[-1][0]
+                    logs["train/collisions_per_episode"] = p.waves[-1][3]
+                    bar.set_postfix(ret=f"{p.waves[-1][0]:.1f}", eps=f"{schedule['epsilon']:.2f}")
+                logger.log_scalars(logs, p.frames)
+            if (t.eval_every and p.batches % t.eval_every == 0) or last:
+                steady, last_slot, cells = self.evaluate()
+                if not (math.isfinite(steady) and math.isfinite(last_slot)):
+                    self._diverged(run, p, "test sum-rate")
+                if t.eval_every and (p.batches % t.eval_every == 0 or last):
+                    p.evals.append([p.frames, p.wall_time, steady, last_slot])
+                    logger.log_scalars(
+                        {
+                            "eval/test_steady_sum_rate": steady,
+                            "eval/test_last_slot_sum_rate": last_slot,
+                        },
+                        p.frames,
+                    )
+                if last:
+                    p.final = {"steady": steady, "last": last_slot, "cells": cells}
+                    logger.log_scalars(
+                        dict(zip(FINAL_METRICS, (steady, last_slot), strict=True)), p.frames
+                    )
+            stopping = self._signal is not None
+            if p.batches % t.checkpoint_every == 0 or last or stopping:
+                self._checkpoint(run, p, logger)
+            if stopping:
+                name = signal.Signals(self._signal).name
+                raise RunPreempted(
+                    f"{name} received: checkpoint written at env step {p.frames:,}; continue "
+                    f"with python train.py resume={run.path}",
+                    self._signal,
+                )
+            if stop_after is not None and p.batches >= stop_after:
+                raise RunInterrupted(f"stopped after batch {p.batches} (checkpoint written)")
+
+    def _finish(self, run: RunDir, p: _Progress) -> dict[str, Any]:
+        if p.final is None:  # a checkpoint from before the final test (older format)
+            steady, last, cells = self.evaluate()
+            p.final = {"steady": steady, "last": last, "cells": cells}
         ny = self.cfg.scenario.grid.ny
-        torch.save(
-            {k: v.clone() for k, v in self.agent.tables().items()}, self.run_dir / "tables.pt"
-        )
+        atomic_save({k: v.clone() for k, v in self.agent.tables().items()}, run.path / run.TABLES)
         waves = np.asarray(p.waves, dtype=np.float64).reshape(-1, 4)
         evals = np.asarray(p.evals, dtype=np.float64).reshape(-1, 4)
+        curves = io.BytesIO()
         np.savez(
-            self.run_dir / "curves.npz",
+            curves,
             episode=np.arange(1, len(waves) + 1),
             episode_return=waves[:, 0],
             episode_return_min=waves[:, 1],
@@ -302,21 +448,26 @@ class Trainer:
             eval_steady=evals[:, 2],
             eval_last=evals[:, 3],
         )
+        atomic_write(run.path / run.CURVES, lambda f: f.write(curves.getvalue()))
+        cells = p.final["cells"]
         metrics = {
             "scenario": self.cfg.scenario.name,
             "agent": self.cfg.agent,
             "seed": self.cfg.seed,
             "env_steps": p.frames,
+            "total_frames_requested": self.cfg.train.total_frames,
             "batches": p.batches,
             "wall_time_s": p.wall_time,
             "env_steps_per_s": p.frames / max(p.wall_time, 1e-9),
             "episodes": len(waves) * self.cfg.train.envs,
             "last_episode_return": float(waves[-1, 0]) if len(waves) else None,
-            "test_steady_sum_rate": steady,
-            "test_last_slot_sum_rate": last,
+            "test_steady_sum_rate": p.final["steady"],
+            "test_last_slot_sum_rate": p.final["last"],
             "test_final_cells": cells,
             "test_final_states": state_number(torch.tensor(cells), ny).tolist(),
+            "checkpoint": run.checkpoints()[0].name,
+            "config_hash": config_hash(self.cfg),
             "complete": True,
         }
-        (self.run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        run.write_json(run.METRICS, metrics)
         return metrics

@@ -1,0 +1,95 @@
+"""Compare trained runs and the baselines on the paper's test scenario.
+
+Usage:
+    python evaluate.py RUN_DIR [RUN_DIR ...] [out=PATH] [eval.key=value ...]
+
+Each RUN_DIR is a run folder written by train.py, or any folder above run folders (for example
+runs/paper_2uav), which is searched for finished runs. All runs must be of one scenario.
+
+Every learner's greedy policy and every baseline (optimization, eq. 14; oracle_static, the best
+fixed placement; oracle_vi, the optimal joint policy where it is small enough to solve) runs
+the test: UAVs start at scenario.test_start and fly eval.slots slots (40 on paper_2uav, 80 on
+n4_uav) on the same user draws (common random numbers). Writes into out (default
+runs/<scenario>/report/<time>):
+    table.md, table.csv    method, final cells (paper state numbers), steady-state sum-rate
+                           (mean of the last eval.steady_slots slots, expected; mean and
+                           95% CI over seeds), success over seeds, gaps to oracle_static
+                           and oracle_vi, value lost against V*, share of optimal actions,
+                           training wall time, env steps
+    results.json           the same rows plus per-slot expected sum-rates and trajectories
+    fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per
+                           episode (2, 5), sum-rate per slot (3, 6), and learning curves
+    tb/                    the figures and the table as TensorBoard images and text
+
+Options (key=value): out=PATH; eval.draws=N (user-draw realizations, default the runs'),
+eval.slots=N, eval.steady_slots=N, eval.seed=N.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from pathlib import Path
+
+from deepnoma.cli import CliError, main_guard, split_args
+from deepnoma.config import apply_overrides
+from deepnoma.evaluation.report import evaluate_runs, write_report
+from deepnoma.training.run_dir import RunDir
+
+
+def find_runs(paths: list[str]) -> list[Path]:
+    """Run folders named directly, or the finished runs found under the given folders."""
+    return [run.path for run in RunDir.discover(paths)]
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an ``out=`` that cannot hold a report before any work is done."""
+    if out.exists() and not out.is_dir():
+        raise CliError(f"out={out} is a file: give a folder for the report (it is created)")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise CliError(f"out={out}: {parent} is a file, not a folder")
+            break
+
+
+def main(argv: list[str]) -> int:
+    """Evaluate, write the report, print the table."""
+    selected, overrides, positional = split_args(argv, ("out",))
+    if not positional:
+        raise CliError("give run folders: python evaluate.py runs/paper_2uav (see --help)")
+    for item in overrides:
+        key = item.partition("=")[0]
+        if not key.startswith("eval."):
+            raise CliError(f"unknown argument {key!r}: evaluate.py takes out= and eval.KEY=VALUE")
+    if "out" in selected:
+        _check_out(Path(selected["out"]))
+    runs = find_runs(positional)
+    first = RunDir(runs[0])
+    # The run's own config with the eval.* overrides: the same validation and did-you-mean
+    # messages as train.py.
+    eval_cfg = apply_overrides(
+        first.read_config().model_dump(), overrides, source="evaluate.py eval.*"
+    ).eval
+    report = evaluate_runs(runs, eval_cfg)
+    out = Path(
+        selected.get("out")
+        or (
+            Path("runs")
+            / report.scenario.name
+            / "report"
+            / datetime.now().strftime("%Y%m%d-%H%M%S")
+        )
+    )
+    files = write_report(report, out)
+    print(Path(files["table.md"]).read_text())
+    print(f"report written to {out}")
+    return 0
+
+
+def cli() -> None:
+    """Entry point of ``deepnoma-evaluate``: run on ``sys.argv``, exit with its status."""
+    main_guard(main, __doc__)
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,132 @@
+"""Reproduce the paper: train what is missing over several seeds per learner, then evaluate.
+
+Usage:
+    python reproduce.py [seeds=5] [learners=central_q,decentral_q,independent_q] [out=PATH]
+                        [runs=runs] [hydra/launcher=joblib] [key.sub=value ...]
+
+Trains every learner of the paper on the paper_2uav preset for seeds 0..seeds-1 as one sweep
+(train.py -m through Hydra's launcher: local jobs on every core by default, runtime.jobs at
+once), reusing runs that already finished with the same config anywhere under runs= and
+resuming unfinished ones, then runs evaluate.py's comparison on all of them: the table,
+Figs 1-6 and a check of each claim of the paper. Overrides (key.sub=value) apply to every
+training run, e.g. train.total_frames=2e7; hydra.* and hydra/launcher=... choose the launcher.
+Output: runs/paper_2uav/reproduce/<time>/ (the sweep, one run folder per job) and out
+(default runs/paper_2uav/report/reproduction).
+"""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from pathlib import Path
+
+from deepnoma.cli import CliError, main_guard
+from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
+from deepnoma.sweep import sweep
+
+PRESET = "paper_2uav"
+_SELECTORS = ("seeds", "learners", "out", "runs")
+
+
+def main(argv: list[str]) -> int:
+    """Train the missing runs, evaluate, print the table and the claims."""
+    selected, passed = {}, []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if not sep:
+            raise CliError(f"unexpected argument {arg!r} (see python reproduce.py --help)")
+        if key in _SELECTORS:
+            selected[key] = value
+        elif key in ("config", "agent", "seed", "reuse"):
+            raise CliError(f"{key}= is set by reproduce.py; use seeds= and learners=")
+        else:
+            passed.append(arg)
+    seeds = selected.get("seeds", "5")
+    if not seeds.isdigit() or int(seeds) < 1:
+        raise CliError(f"seeds={seeds!r}: give a positive integer, e.g. seeds=5")
+    learners = selected.get("learners", "central_q,decentral_q,independent_q")
+    root = Path(selected.get("runs", "runs"))
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    _, rows = sweep(
+        [
+            f"config={PRESET}",
+            f"agent={learners}",
+            f"seed=range({int(seeds)})",
+            "reuse=true",
+            f"runs={root}",
+            *passed,
+        ],
+        sweep_dir=root / PRESET / "reproduce" / stamp,
+    )
+    failed = [r for r in rows if r["status"] != "finished"]
+    if failed:
+        for row in failed:
+            print(f"job {row['job']} ({row['overrides']}): {row['status']} {row.get('error', '')}")
+        return 2
+    print(f"evaluating {len(rows)} runs and the baselines")
+    report = evaluate_runs([r["run"] for r in rows])
+    out = Path(selected.get("out", root / PRESET / "report" / "reproduction"))
+    files = write_report(report, out)
+    print(Path(files["table.md"]).read_text())
+    claims = check_claims(report)
+    (out / "claims.json").write_text(json.dumps(claims, indent=1))
+    for claim in claims:
+        print(f"- [{claim['verdict']}] {claim['claim']}: {claim['measured']}")
+    print(f"report written to {out}")
+    return 0
+
+
+def check_claims(report) -> list[dict[str, str]]:
+    """Each claim of the paper beside what was measured."""
+    rows = {r["method"]: r for r in summary_rows(report)}
+    claims = []
+
+    def add(claim: str, holds: bool | None, measured: str) -> None:
+        verdict = "n/a" if holds is None else ("holds" if holds else "does not hold")
+        claims.append({"claim": claim, "verdict": verdict, "measured": measured})
+
+    opt = rows.get("optimization")
+    for name, paper_states in (("central_q", "45 and 145"), ("decentral_q", "45 and 155 (or 145)")):
+        row = rows.get(name)
+        if row is None:
+            continue
+        ok, total = (int(v) for v in row["success"].split("/"))
+        add(
+            f"{name} ends one UAV above each cluster (paper: states {paper_states})",
+            ok == total,
+            f"{row['success']} seeds; most common final states {row['final_states']}",
+        )
+        if opt is not None:
+            gap = opt["steady_sum_rate"] - row["steady_sum_rate"]
+            add(
+                f"{name} achieves the optimization baseline's sum-rate",
+                abs(gap) <= max(row["ci95"], 0.01 * opt["steady_sum_rate"]),
+                f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f} vs {opt['steady_sum_rate']:.3f}"
+                f" (gap {gap:+.3f})",
+            )
+    if "central_q" in rows and "decentral_q" in rows:
+        c, d = rows["central_q"], rows["decentral_q"]
+        gap = c["steady_sum_rate"] - d["steady_sum_rate"]
+        add(
+            "decentral_q about equals central_q",
+            abs(gap) <= 0.01 * c["steady_sum_rate"],
+            f"{d['steady_sum_rate']:.3f} vs {c['steady_sum_rate']:.3f} (gap {gap:+.3f})",
+        )
+    if "decentral_q" in rows and "independent_q" in rows:
+        d, i = rows["decentral_q"], rows["independent_q"]
+        add(
+            "the eq. 21 scaling helps (decentral_q vs independent_q, not claimed by the paper)",
+            d["steady_sum_rate"] > i["steady_sum_rate"] + d["ci95"] + i["ci95"],
+            f"{d['steady_sum_rate']:.3f} ± {d['ci95']:.3f} vs {i['steady_sum_rate']:.3f}"
+            f" ± {i['ci95']:.3f}; success {d['success']} vs {i['success']}",
+        )
+    return claims
+
+
+def cli() -> None:
+    """Entry point of ``deepnoma-reproduce``: run on ``sys.argv``, exit with its status."""
+    main_guard(main, __doc__)
+
+
+if __name__ == "__main__":
+    cli()

@@ -1,0 +1,55 @@
+"""The errors deepnoma raises for bad input: each ends a command with exit status 2 and its message.
+
+Every class here derives from ``UserError``; the command-line tools (``deepnoma.cli.main_guard``)
+print the message and exit 2 for any of them, never a traceback. Messages name the key or the
+file, the bad value and the fix.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ActionError",
+    "CheckpointError",
+    "CliError",
+    "ConfigError",
+    "RunDirError",
+    "TrainingDiverged",
+    "UserError",
+]
+
+
+class UserError(Exception):
+    """Base of every error caused by what the user gave (config, files, arguments).
+
+    Attributes:
+        exit_code: The status a command-line tool exits with (2 unless a subclass says).
+    """
+
+    exit_code: int = 2
+
+
+class ConfigError(UserError, ValueError):
+    """A config that cannot be used; the message says which key, which value and the fix."""
+
+
+class CliError(UserError, ValueError):
+    """A bad command line; the message says what to type instead."""
+
+
+class CheckpointError(UserError, RuntimeError):
+    """A checkpoint that cannot be read or written; the message names the file."""
+
+
+class RunDirError(UserError, RuntimeError):
+    """A run folder that cannot be claimed, found, resumed or read; the message says why."""
+
+
+class TrainingDiverged(UserError, RuntimeError):
+    """A non-finite loss, parameter or reward stopped the run at its last good checkpoint."""
+
+
+class ActionError(UserError, ValueError):
+    """An action no env face accepts; the message names the face, the value and what is expected.
+
+    Not integers, the wrong shape, out of range, or a masked move in strict mode.
+    """

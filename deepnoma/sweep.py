@@ -1,0 +1,403 @@
+"""Many runs at once: ``train.py -m`` through Hydra's sweepers and launchers.
+
+``python train.py -m config=tiny_2uav agent=central_q,decentral_q seed=range(3)`` expands the
+sweep with Hydra's override grammar (comma lists, ``range()``, ``glob()``, and ``interval()`` for
+sweepers such as Optuna), validates every job's config with deepnoma's own strict loader first
+(a typo in any job exits 2 before anything runs or any folder exists), then hands the jobs to the
+launcher chosen with ``hydra/launcher=``: ``joblib`` (default: local processes, as many at once
+as ``runtime.jobs``, default the core count), ``submitit_local``, ``submitit_slurm`` (or the
+example ``slurm`` config) and ``ray`` (``pip install deepnoma[ray]``).
+
+Each job trains one run in its own folder ``<sweep dir>/<job number>`` (a ``RunDir``): a job
+requeued after preemption finds its run there and resumes it. With ``reuse=true`` a job whose
+result already exists under ``runs/`` (same learning keys, budget and test) reports that run
+instead of training, and resumes an unfinished one. At the end ``summary.json`` and
+``summary.md`` in the sweep folder list every job; ``evaluate.py <sweep dir>`` compares them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from deepnoma.config import Config, load_config
+from deepnoma.errors import CliError, ConfigError, UserError
+
+__all__ = ["MULTIRUN_FLAGS", "Job", "expand_sweep", "is_multirun", "run_sweep", "sweep"]
+
+MULTIRUN_FLAGS = ("-m", "--multirun")
+_SELECTORS = ("config", "reuse", "runs")
+_SUMMARY = "summary.json"
+
+
+def is_multirun(argv: Sequence[str]) -> bool:
+    """Whether ``argv`` asks for a Hydra multirun."""
+    return any(a in MULTIRUN_FLAGS for a in argv)
+
+
+@dataclass
+class Job:
+    """One job of a sweep: its overrides (deepnoma's, no Hydra keys) and resolved config."""
+
+    overrides: list[str]
+    cfg: Config
+
+    @property
+    def frames(self) -> int:
+        """Env steps it trains: ``train.total_frames`` rounded up to whole batches."""
+        t = self.cfg.train
+        steps = (
+            1
+            if getattr(self.cfg.agent_config, "mode", "batched") == "sequential"
+            else t.steps_per_batch
+        )
+        per_batch = t.envs * steps
+        return math.ceil(t.total_frames / per_batch) * per_batch
+
+
+def _split(argv: Sequence[str]) -> tuple[list[str], list[str], list[str]]:
+    """(Hydra's own arguments, deepnoma overrides, other flags) of a multirun command line."""
+    hydra_args, ours, flags = [], [], []
+    for arg in argv:
+        if arg in MULTIRUN_FLAGS:
+            continue
+        if arg.startswith("-"):
+            flags.append(arg)
+        elif arg.startswith(("hydra.", "hydra/", "+hydra", "++hydra", "~hydra")):
+            hydra_args.append(arg)
+        elif "=" not in arg:
+            raise CliError(
+                f"unexpected argument {arg!r}: arguments are key=value (see python train.py --help)"
+            )
+        else:
+            ours.append(arg.lstrip("+"))
+    return hydra_args, ours, flags
+
+
+def _values(override: Any) -> list[str]:
+    """The values a sweep override takes, as override strings (interval sweeps: its start)."""
+    from hydra.core.override_parser.types import ValueType
+
+    if not override.is_sweep_override():
+        return [override.get_value_element_as_str()]
+    if override.value_type == ValueType.INTERVAL_SWEEP:
+        # A sweeper (e.g. Optuna) samples inside the interval: validate the config at its ends.
+        interval = override.value()
+        return [str(interval.start), str(interval.end)]
+    if override.value_type == ValueType.GLOB_CHOICE_SWEEP:
+        raise CliError(f"{override.input_line}: glob() sweeps are not supported; list the values")
+    return list(override.sweep_string_iterator())
+
+
+def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
+    """Every combination of a sweep's override values (Hydra's grammar), in Hydra's order.
+
+    Raises:
+        CliError: For an override Hydra's grammar cannot parse.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except HydraException as exc:
+        raise CliError(f"cannot parse the sweep: {exc}") from None
+    keys = [o.key_or_group for o in parsed]
+    combos = itertools.product(*(_values(o) for o in parsed))
+    return [[f"{k}={v}" for k, v in zip(keys, combo, strict=True)] for combo in combos]
+
+
+def _validate(jobs: list[list[str]]) -> list[Job]:
+    """Each job's config through deepnoma's loader; all problems at once."""
+    from deepnoma.config import DEFAULT_PRESET
+    from deepnoma.runtime import resolve_device
+
+    out, problems = [], []
+    for overrides in jobs:
+        preset = DEFAULT_PRESET
+        rest = []
+        for item in overrides:
+            key, _, value = item.partition("=")
+            if key == "config":
+                preset = value
+            elif key in ("reuse", "runs"):
+                continue
+            elif key in ("resume", "run_dir"):
+                raise CliError(
+                    f"{key}= cannot be swept: each job of a multirun has its own folder in the "
+                    "sweep folder (use reuse=true to continue an earlier study)"
+                )
+            else:
+                rest.append(item)
+        try:
+            cfg = load_config(preset, rest)
+            issues = cfg.trainability_problems()
+            if issues:
+                raise ConfigError("cannot train this config:\n  " + "\n  ".join(issues))
+            resolve_device(cfg.runtime.device)
+        except UserError as err:
+            problems.append(f"job {' '.join(overrides) or '(defaults)'}:\n  {err}")
+            continue
+        out.append(Job(overrides, cfg))
+    if problems:
+        raise ConfigError(
+            f"{len(problems)} of {len(jobs)} jobs are invalid:\n" + "\n".join(problems)
+        )
+    return out
+
+
+def _flag(overrides: Sequence[str], key: str, default: str) -> str:
+    for item in overrides:
+        k, _, v = item.partition("=")
+        if k == key:
+            return v
+    return default
+
+
+def run_sweep(argv: Sequence[str]) -> int:
+    """``train.py -m``: validate and launch a multirun; returns the exit status.
+
+    The status is 0 when every job finished and 2 when a job failed (each job's error is in
+    the summary).
+    """
+    folder, rows = sweep(argv)
+    for row in rows:
+        print(f"  job {row['job']}: {row['status']:9s} {row['overrides']}  {row.get('run', '')}")
+    print(f"summary: {folder / 'summary.md'}; compare with python evaluate.py {folder}")
+    return 2 if any(r["status"] != "finished" for r in rows) else 0
+
+
+def sweep(
+    argv: Sequence[str], sweep_dir: str | Path | None = None
+) -> tuple[Path, list[dict[str, Any]]]:
+    """Validate every job of a sweep, launch them, and summarize; returns (folder, rows).
+
+    Args:
+        argv: Overrides in Hydra's grammar (``-m`` optional): deepnoma keys, ``reuse=``,
+            ``runs=``, and Hydra's own ``hydra.*`` / ``hydra/launcher=...``.
+        sweep_dir: Where the sweep folder goes (default ``<runs>/multirun/<time>``, or
+            ``hydra.sweep.dir=`` from ``argv``).
+
+    Raises:
+        ConfigError: If any job's config is invalid (nothing is launched).
+    """
+    hydra_args, ours, flags = _split(argv)
+    if flags:
+        raise CliError(f"unknown option {flags[0]!r} with -m (options: -m/--multirun, --help)")
+    jobs = _validate(expand_sweep(ours))
+    given = {a.split("=")[0].lstrip("+") for a in hydra_args}
+    root = Path(_flag(ours, "runs", "runs"))
+    if "hydra.sweep.dir" in given:
+        folder = Path(_flag([a.lstrip("+") for a in hydra_args], "hydra.sweep.dir", ""))
+    else:
+        folder = Path(sweep_dir or root / "multirun" / datetime.now().strftime("%Y%m%d-%H%M%S-%f"))
+        hydra_args.append(f"hydra.sweep.dir={folder}")
+    launcher = _flag([a.removeprefix("hydra/") for a in hydra_args], "launcher", "joblib")
+    if launcher == "joblib" and "hydra.launcher.n_jobs" not in given:
+        n_jobs = jobs[0].cfg.runtime.jobs or os.cpu_count() or 1
+        hydra_args.append(f"hydra.launcher.n_jobs={min(n_jobs, len(jobs))}")
+    print(f"sweep: {len(jobs)} jobs on launcher {launcher}, in {folder}")
+    monitor = _Progress(folder, jobs)
+    monitor.start()
+    try:
+        _launch(hydra_args, ours)
+    finally:
+        monitor.stop()
+    return folder, write_summary(folder, jobs)
+
+
+def _launch(hydra_args: list[str], ours: list[str]) -> None:
+    """Run Hydra's multirun with our overrides force-added (the loader has validated them)."""
+    import hydra
+
+    argv = [sys.argv[0], "-m", *hydra_args, *(f"++{o}" for o in ours)]
+    saved = sys.argv
+    sys.argv = argv
+    try:
+        hydra.main(
+            config_path="pkg://deepnoma.hydra_conf", config_name="train", version_base="1.3"
+        )(train_job)()
+    finally:
+        sys.argv = saved
+
+
+def train_job(_: Any) -> dict[str, Any]:
+    """Hydra's task: train (or reuse, or resume) the run of one job; never raises a UserError.
+
+    The job's config is rebuilt from its overrides by deepnoma's loader, exactly as a single
+    ``train.py`` run would be; the run folder is Hydra's job folder.
+    """
+    from hydra.core.hydra_config import HydraConfig
+
+    from deepnoma.training.run_dir import RunDir
+    from deepnoma.training.trainer import Trainer
+
+    hc = HydraConfig.get()
+    overrides = [o.lstrip("+") for o in hc.overrides.task]
+    folder = RunDir(hc.runtime.output_dir)
+    launcher = str(hc.launcher.get("_target_", "?")).rsplit(".", 1)[-1]
+    folder.record_outcome({"status": "running", "overrides": overrides})
+    try:
+        (job,) = _validate([overrides])
+        cfg = job.cfg.model_copy(
+            update={"train": job.cfg.train.model_copy(update={"progress": False})}
+        )
+        reuse = _flag(overrides, "reuse", "false").lower() in ("true", "1", "yes")
+        if reuse:
+            found = find_run(cfg, Path(_flag(overrides, "runs", "runs")))
+            if found is not None:
+                folder.record_outcome(
+                    {"status": "reused", "run": str(found.path), "overrides": overrides}
+                )
+                if not found.is_finished():
+                    Trainer(cfg, found.path, argv=overrides, launcher=launcher).run(resume=True)
+                return {"status": "finished", "run": str(found.path)}
+        resume = (folder.path / RunDir.CONFIG).is_file()  # a requeued job: its run is here
+        Trainer(cfg, folder.path, argv=overrides, launcher=launcher).run(resume=resume)
+        return {"status": "finished", "run": str(folder.path)}
+    except UserError as err:
+        print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
+        folder.record_outcome({"status": "failed", "error": str(err), "overrides": overrides})
+        return {"status": "failed", "error": str(err)}
+
+
+def find_run(cfg: Config, root: Path) -> Any:
+    """The newest run under ``root`` giving ``cfg``'s result (finished first), or None."""
+    from deepnoma.training.run_dir import RunDir, result_differences
+
+    matches = []
+    for run in RunDir.candidates(cfg, root):
+        try:
+            saved = run.read_config()
+        except UserError:
+            continue
+        if not result_differences(saved, cfg):
+            matches.append(run)
+    finished = [r for r in matches if r.is_finished()]
+    pool = finished or matches
+    return pool[-1] if pool else None
+
+
+def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
+    """``summary.json`` and ``summary.md``: one row per job (status, run folder, metrics)."""
+    from deepnoma.training.run_dir import RunDir
+
+    rows = []
+    for num, job in enumerate(jobs):
+        job_dir = RunDir(folder / str(num))
+        outcome = job_dir.read_outcome()
+        run = RunDir(outcome["run"]) if "run" in outcome else job_dir
+        # The job's own record of its overrides (the launcher numbered it), else the expansion.
+        recorded = [o for o in outcome.get("overrides", job.overrides) if not o.startswith("runs=")]
+        row: dict[str, Any] = {
+            "job": num,
+            "overrides": " ".join(recorded),
+            "run": str(run.path),
+        }
+        if run.is_finished():
+            try:
+                m = run.read_metrics()
+                row.update(
+                    status="finished",
+                    reused=outcome.get("status") == "reused",
+                    agent=m["agent"],
+                    seed=m["seed"],
+                    env_steps=m["env_steps"],
+                    wall_time_s=m["wall_time_s"],
+                    test_steady_sum_rate=m["test_steady_sum_rate"],
+                )
+            except UserError as err:
+                row.update(status="damaged", error=str(err))
+        else:
+            row.update(status=outcome.get("status", "unfinished"), error=outcome.get("error", ""))
+        rows.append(row)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / _SUMMARY).write_text(json.dumps(rows, indent=1))
+    lines = ["| job | overrides | status | steady sum-rate | env steps | train time (s) | run |"]
+    lines.append("|---|---|---|---:|---:|---:|---|")
+    for r in rows:
+        rate = f"{r['test_steady_sum_rate']:.3f}" if "test_steady_sum_rate" in r else "-"
+        steps = f"{r['env_steps']:,}" if "env_steps" in r else "-"
+        wall = f"{r['wall_time_s']:.1f}" if "wall_time_s" in r else "-"
+        cells = [str(r["job"]), r["overrides"], r["status"], rate, steps, wall, r["run"]]
+        lines.append("| " + " | ".join(cells) + " |")
+    (folder / "summary.md").write_text("\n".join(lines) + "\n")
+    return rows
+
+
+class _Progress:
+    """An overall progress bar of a sweep: env steps over all jobs, runs done, ETA.
+
+    Reads only what the jobs write anyway (their newest checkpoint's step and ``metrics.json``),
+    so it works with every launcher whose jobs share the file system.
+    """
+
+    def __init__(self, folder: Path, jobs: list[Job], every: float = 1.0) -> None:
+        self.folder, self.jobs, self.every = folder, jobs, every
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+
+    def start(self) -> None:
+        """Start watching in a background thread."""
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop watching and close the bar."""
+        self._stop.set()
+        self._thread.join(timeout=5)
+
+    def _done(self) -> tuple[int, int]:
+        from deepnoma.training.run_dir import RunDir
+
+        frames = finished = 0
+        for num, job in enumerate(self.jobs):
+            run = RunDir(self.folder / str(num))
+            outcome = run.read_outcome() if run.path.is_dir() else {}
+            if "run" in outcome:
+                run = RunDir(outcome["run"])
+            if run.is_finished() or outcome.get("status") == "failed":
+                frames, finished = frames + job.frames, finished + 1
+            else:
+                newest = run.checkpoints()
+                frames += int(newest[0].stem.removeprefix("step_")) if newest else 0
+        return frames, finished
+
+    def _watch(self) -> None:
+        from tqdm import tqdm
+
+        total = sum(j.frames for j in self.jobs)
+        # Not a terminal (a log file, CI): one line per finished run instead of a live bar.
+        live = sys.stderr.isatty()
+        start, reported = time.monotonic(), -1
+        with tqdm(total=total, unit="step", unit_scale=True, desc="sweep", disable=not live) as bar:
+            while True:
+                stopping = self._stop.wait(self.every)
+                try:
+                    frames, finished = self._done()
+                except OSError:
+                    continue
+                bar.n = min(frames, total)
+                bar.set_postfix_str(f"runs {finished}/{len(self.jobs)}")
+                bar.refresh()
+                if not live and finished != reported:
+                    reported = finished
+                    elapsed = time.monotonic() - start
+                    eta = elapsed * (total - frames) / frames if frames else float("nan")
+                    print(
+                        f"sweep: runs {finished}/{len(self.jobs)} done, {frames / total:.0%} of "
+                        f"the env steps, {elapsed:.0f} s elapsed, ETA {eta:.0f} s",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                if stopping:
+                    return

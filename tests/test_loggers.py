@@ -1,0 +1,206 @@
+"""The ``logger=`` backends: TensorBoard, CSV (exact resume), wandb and MLflow (offline)."""
+
+import contextlib
+import importlib.util
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from deepnoma.config import ConfigError, load_config
+from deepnoma.training.logger import CsvRunLogger, RunLogger, make_logger
+from deepnoma.training.trainer import RunInterrupted, Trainer
+
+# 640 env steps a batch, 20 batches, a checkpoint every 3 (as tests/test_run_dir.py).
+TINY = [
+    "train.envs=16",
+    "train.total_frames=12800",
+    "train.eval_every=4",
+    "train.checkpoint_every=3",
+    "train.log_every=1",
+    "train.progress=false",
+]
+# 40 env steps a batch, 50 batches: through train.py in about a second.
+SMALL = [
+    "config=small_2uav",
+    "agent=central_q",
+    "train.envs=8",
+    "train.steps_per_batch=5",
+    "train.total_frames=2000",
+    "train.eval_every=0",
+    "train.progress=false",
+]
+
+
+def _cfg(*extra: str):
+    return load_config("paper_2uav", [*TINY, *extra])
+
+
+def _csv_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a run's CSV files as (step, value), perf/* (wall-clock) left out."""
+    root = run / "csv" / "scalars"
+    out = {}
+    for path in sorted(root.rglob("*.csv")):
+        tag = path.relative_to(root).with_suffix("").as_posix()
+        if tag.startswith("perf/"):
+            continue
+        rows = [line.split(",") for line in path.read_text().splitlines()]
+        out[tag] = [(int(step), float(value)) for step, value in rows]
+    return out
+
+
+@pytest.fixture
+def train_py(monkeypatch, tmp_path):
+    """Run ``train.py`` in this process: (exit status, stdout, stderr)."""
+    from deepnoma.cli import main_guard
+    from deepnoma.commands import train
+
+    monkeypatch.chdir(tmp_path)
+
+    def run(*args: str):
+        monkeypatch.setattr(sys, "argv", ["train.py", *args])
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            with pytest.raises(SystemExit) as exit_info:
+                main_guard(train.main, train.__doc__)
+        return subprocess.CompletedProcess(
+            args, exit_info.value.code, out.getvalue(), err.getvalue()
+        )
+
+    return run
+
+
+# ---------------------------------------------------------------------- the config key
+def test_logger_shorthand_is_logger_backend():
+    assert load_config("tiny_2uav").logger.backend == "tensorboard"
+    assert load_config("tiny_2uav", ["logger=csv"]).logger.backend == "csv"
+    assert load_config("tiny_2uav", ["logger=csv"]) == load_config(
+        "tiny_2uav", ["logger.backend=csv"]
+    )
+    # The shorthand names the backend only; the section's other keys keep their defaults.
+    cfg = load_config("tiny_2uav", ["logger.project=lab", "logger=mlflow"])
+    assert (cfg.logger.backend, cfg.logger.project) == ("mlflow", "lab")
+
+
+def test_a_misspelt_backend_is_refused_with_a_suggestion():
+    with pytest.raises(ConfigError) as err:
+        load_config("tiny_2uav", ["logger=tensorbord"])
+    assert "logger.backend = 'tensorbord': did you mean 'tensorboard'?" in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("backend", "kind", "folder"), [("tensorboard", RunLogger, "tb"), ("csv", CsvRunLogger, "csv")]
+)
+def test_make_logger_builds_the_chosen_backend(tmp_path, backend, kind, folder):
+    logger = make_logger(_cfg(f"logger={backend}"), tmp_path)
+    logger.close()
+    assert type(logger) is kind
+    assert [p.name for p in tmp_path.iterdir()] == [folder]
+
+
+# ---------------------------------------------------------------------- CSV
+def test_csv_after_a_crash_and_resume_equals_the_uninterrupted_run(tmp_path):
+    Trainer(_cfg("logger=csv"), tmp_path / "full").run()
+    with pytest.raises(RunInterrupted):
+        # Batch 7 is logged after the checkpoint of batch 6: the crash loses it.
+        Trainer(_cfg("logger=csv"), tmp_path / "cut").run(stop_after=7)
+    cut = _csv_scalars(tmp_path / "cut")
+    assert max(s for s, _ in cut["train/epsilon"]) == 7 * 640
+    Trainer(_cfg("logger=csv"), tmp_path / "cut").run(resume=True)
+    full, resumed = _csv_scalars(tmp_path / "full"), _csv_scalars(tmp_path / "cut")
+    assert full == resumed
+    assert [s for s, _ in full["train/epsilon"]] == [640 * k for k in range(1, 21)]
+    assert [s for s, _ in full["final/test_steady_sum_rate"]] == [12800]
+    config = (tmp_path / "full" / "csv" / "texts" / "hparams0.txt").read_text()
+    assert config == (tmp_path / "cut" / "csv" / "texts" / "hparams0.txt").read_text()
+    assert "agents.central_q.gamma: 0.9\n" in config and "logger.backend: csv\n" in config
+    assert not (tmp_path / "full" / "tb").exists()
+
+
+def test_a_csv_resume_drops_later_rows_and_a_torn_last_row(tmp_path):
+    scalars = tmp_path / "csv" / "scalars"
+    (scalars / "train").mkdir(parents=True)
+    (scalars / "train" / "loss.csv").write_text("640,0.5\n1280,0.25\n1920,0.125\n19")
+    (scalars / "train" / "late.csv").write_text("1920,1.0\n")
+    # A row torn inside its step ("1" of "1920") would read as a step before the checkpoint.
+    (scalars / "eval.csv").write_text("640,2.0\n1280,3.0\n1")
+    logger = CsvRunLogger(str(tmp_path), resume_from=1280)
+    logger.log_scalars({"train/loss": 0.0625}, 1920)
+    logger.close()
+    assert (scalars / "train" / "loss.csv").read_text() == "640,0.5\n1280,0.25\n1920,0.0625\n"
+    assert not (scalars / "train" / "late.csv").exists()
+    assert (scalars / "eval.csv").read_text() == "640,2.0\n1280,3.0\n"
+
+
+def test_a_csv_run_restarted_from_step_0_drops_every_row(tmp_path):
+    (tmp_path / "csv" / "scalars").mkdir(parents=True)
+    (tmp_path / "csv" / "scalars" / "old.csv").write_text("640,1.0\n")
+    CsvRunLogger(str(tmp_path)).close()
+    assert list((tmp_path / "csv" / "scalars").iterdir()) == []
+
+
+def test_a_csv_figure_is_a_png_file_and_is_closed(tmp_path):
+    import matplotlib.pyplot as plt
+
+    figure = plt.figure()
+    logger = CsvRunLogger(str(tmp_path))
+    logger.log_figure("eval/cells", figure, 640)
+    logger.close()
+    png = tmp_path / "csv" / "figures" / "eval" / "cells_640.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not plt.fignum_exists(figure.number)
+
+
+def test_train_py_logger_csv_writes_csv_and_no_tensorboard(tmp_path, train_py):
+    out = train_py(*SMALL, "logger=csv", f"run_dir={tmp_path / 'run'}")
+    assert out.returncode == 0, out.stderr
+    rows = (tmp_path / "run" / "csv" / "scalars" / "train" / "epsilon.csv").read_text()
+    assert [int(r.split(",")[0]) for r in rows.splitlines()] == [400 * k for k in range(1, 6)]
+    assert not (tmp_path / "run" / "tb").exists()
+    assert "  backend: csv\n" in (tmp_path / "run" / "config.yaml").read_text()
+
+
+# ---------------------------------------------------------------------- wandb, MLflow
+@pytest.mark.parametrize("backend", ["wandb", "mlflow"])
+def test_a_missing_logger_package_is_an_error_before_any_run_folder(tmp_path, train_py, backend):
+    if importlib.util.find_spec(backend) is not None:
+        pytest.skip(f"{backend} is installed")
+    out = train_py(*SMALL, f"logger={backend}", f"run_dir={tmp_path / 'run'}")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert (
+        f"logger.backend={backend} needs the {backend} package, which is not installed: "
+        f"pip install {backend}, or choose logger=tensorboard or logger=csv"
+    ) in out.stderr
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ConfigError, match=f"pip install {backend}"):
+        make_logger(_cfg(f"logger={backend}"), tmp_path / "resumed")
+    assert not (tmp_path / "resumed").exists()
+
+
+def test_wandb_offline_logs_into_the_run_folder_and_a_resume_continues_its_run(tmp_path):
+    pytest.importorskip("wandb")
+    cfg = load_config("small_2uav", [*SMALL[1:], "train.checkpoint_every=10", "logger=wandb"])
+    with pytest.raises(RunInterrupted):
+        Trainer(cfg, tmp_path / "run").run(stop_after=20)
+    run_id = (tmp_path / "run" / "wandb" / "deepnoma-run-id").read_text()
+    Trainer(cfg, tmp_path / "run").run(resume=True)
+    assert (tmp_path / "run" / "wandb" / "deepnoma-run-id").read_text() == run_id
+    offline = sorted(p.name for p in (tmp_path / "run" / "wandb").glob("offline-run-*"))
+    assert len(offline) == 2 and all(name.endswith(f"-{run_id}") for name in offline)
+
+
+def test_mlflow_logs_into_the_run_folder_and_a_resume_continues_its_run(tmp_path):
+    mlflow = pytest.importorskip("mlflow")
+    cfg = load_config("small_2uav", [*SMALL[1:], "train.checkpoint_every=10", "logger=mlflow"])
+    with pytest.raises(RunInterrupted):
+        Trainer(cfg, tmp_path / "run").run(stop_after=20)
+    run_id = (tmp_path / "run" / "mlflow" / "deepnoma-run-id").read_text()
+    Trainer(cfg, tmp_path / "run").run(resume=True)
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'run' / 'mlflow' / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name("deepnoma").experiment_id])
+    assert run.info.run_id == run_id
+    assert run.data.params["logger.backend"] == "mlflow"
+    steps = sorted({m.step for m in client.get_metric_history(run_id, "train/epsilon")})
+    assert steps == [400 * k for k in range(1, 6)]

@@ -1,0 +1,177 @@
+"""Multirun through Hydra: expansion, validation before launch, each launcher running real jobs."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from deepnoma.sweep import expand_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "config=tiny_2uav",
+    "train.envs=16",
+    "train.total_frames=1920",
+    "train.eval_every=0",
+    "eval.draws=4",
+]
+
+
+def _rows(folder: Path) -> list[dict]:
+    return json.loads((folder / "summary.json").read_text())
+
+
+def test_sweeps_expand_like_hydra():
+    assert expand_sweep(["agent=central_q,dqn", "seed=range(2)", "train.envs=8"]) == [
+        ["agent=central_q", "seed=0", "train.envs=8"],
+        ["agent=central_q", "seed=1", "train.envs=8"],
+        ["agent=dqn", "seed=0", "train.envs=8"],
+        ["agent=dqn", "seed=1", "train.envs=8"],
+    ]
+    assert expand_sweep(["scenario.start=[[1,1],[2,2]]"]) == [["scenario.start=[[1,1],[2,2]]"]]
+
+
+def test_a_bad_job_stops_the_sweep_before_anything_runs(tmp_path, run_script):
+    out = run_script(
+        str(ROOT / "train.py"), "-m", *TINY, "agent=central_q,centrl_q", "seed=0,1", cwd=tmp_path
+    )
+    assert out.returncode == 2, out.stderr
+    assert "2 of 4 jobs are invalid" in out.stderr and "did you mean 'central_q'" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_cfg_job_prints_the_resolved_config_of_the_chosen_learner(run_script):
+    out = run_script("train.py", "--cfg", "job", "config=n4_uav", "agent=vdn", "seed=3")
+    assert out.returncode == 0, out.stderr
+    cfg = yaml.safe_load(out.stdout)
+    assert cfg["seed"] == 3 and cfg["agent"] == "vdn" and list(cfg["agents"]) == ["vdn"]
+    assert cfg["scenario"]["n_uavs"] == 4
+
+
+def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script):
+    sweep_dir = tmp_path / "runs" / "sweep"  # under runs/, where reuse=true looks
+    args = ["-m", *TINY, "agent=central_q", "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
+    out = run_script(str(ROOT / "train.py"), *args, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    rows = _rows(sweep_dir)
+    assert [(r["seed"], r["status"]) for r in rows] == [(0, "finished"), (1, "finished")]
+    assert [Path(r["run"]).name for r in rows] == ["0", "1"]
+    provenance = json.loads((sweep_dir / "1" / "provenance.json").read_text())
+    assert provenance[-1]["launcher"] == "JoblibLauncher"
+    # A job trains exactly what the same single run trains.
+    single = tmp_path / "single"
+    out = run_script(
+        "train.py", *TINY, "agent=central_q", "seed=1", "train.progress=false", f"run_dir={single}"
+    )
+    assert out.returncode == 0, out.stderr
+    a = torch.load(single / "tables.pt")["q"]
+    assert torch.equal(a, torch.load(sweep_dir / "1" / "tables.pt")["q"])
+    # The same sweep again with reuse=true finds both runs and trains nothing.
+    again = tmp_path / "again"
+    out = run_script(
+        str(ROOT / "train.py"),
+        "-m",
+        *TINY,
+        "agent=central_q",
+        "seed=0,1",
+        "reuse=true",
+        f"hydra.sweep.dir={again}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = _rows(again)
+    assert all(r["reused"] for r in rows)
+    assert [Path(r["run"]).name for r in rows] == ["0", "1"]
+    # evaluate.py reads the sweep folder directly.
+    out = run_script("evaluate.py", str(sweep_dir), f"out={tmp_path / 'report'}", "eval.draws=4")
+    assert out.returncode == 0, out.stderr
+    assert "| central_q | 2 |" in (tmp_path / "report" / "table.md").read_text()
+
+
+def test_submitit_local_launcher_runs_real_jobs(tmp_path, run_script):
+    sweep_dir = tmp_path / "sweep"
+    out = run_script(
+        str(ROOT / "train.py"),
+        "-m",
+        *TINY,
+        "agent=decentral_q",
+        "seed=0,1",
+        "hydra/launcher=submitit_local",
+        "hydra.launcher.timeout_min=5",
+        f"hydra.sweep.dir={sweep_dir}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = _rows(sweep_dir)
+    assert [r["status"] for r in rows] == ["finished", "finished"]
+    assert list((sweep_dir / ".submitit").iterdir())  # submitit's own job records
+    provenance = json.loads((sweep_dir / "0" / "provenance.json").read_text())
+    assert provenance[-1]["launcher"] == "LocalLauncher"
+
+
+def test_the_slurm_example_config_composes():
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module("deepnoma.hydra_conf", version_base="1.3"):
+        cfg = compose(
+            "train",
+            overrides=["hydra/launcher=slurm", "hydra.launcher.partition=gpu"],
+            return_hydra_config=True,
+        )
+    launcher = cfg.hydra.launcher
+    assert launcher._target_.endswith("SlurmLauncher")
+    assert (launcher.partition, launcher.array_parallelism, launcher.cpus_per_task) == (
+        "gpu",
+        64,
+        2,
+    )
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_ray_launcher") is None,
+    reason="the Ray launcher is an optional extra: pip install 'deepnoma[ray]'",
+)
+def test_ray_launcher_runs_real_jobs_on_a_local_ray(tmp_path, run_script):
+    sweep_dir = tmp_path / "sweep"
+    out = run_script(
+        str(ROOT / "train.py"),
+        "-m",
+        *TINY,
+        "agent=central_q",
+        "seed=0,1",
+        "hydra/launcher=ray",
+        "+hydra.launcher.ray.init.num_cpus=2",
+        "+hydra.launcher.ray.init.include_dashboard=false",
+        f"hydra.sweep.dir={sweep_dir}",
+        cwd=tmp_path,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = _rows(sweep_dir)
+    assert [r["status"] for r in rows] == ["finished", "finished"]
+    provenance = json.loads((sweep_dir / "0" / "provenance.json").read_text())
+    assert provenance[-1]["launcher"] == "RayLauncher"
+
+
+def test_train_help_lists_every_preset_and_launcher():
+    from deepnoma.commands import train
+    from deepnoma.config import available_presets
+
+    for preset in available_presets():
+        assert preset in train.__doc__, preset
+    launchers = (
+        Path(__file__).resolve().parents[1] / "deepnoma" / "hydra_conf" / "hydra" / "launcher"
+    )
+    for name in [
+        "joblib",
+        "submitit_local",
+        "submitit_slurm",
+        "ray",
+        *(p.stem for p in launchers.glob("*.yaml")),
+    ]:
+        assert name in train.__doc__, name
