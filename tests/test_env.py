@@ -426,3 +426,42 @@ def test_mix64_is_splitmix64_with_unsigned_wrapping():
 def test_bad_seeding_arguments_are_config_errors(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         UavNomaEnv("small_2uav", batch_size=2, **kwargs)
+
+
+def test_per_uav_extras_live_in_an_info_sub_group():
+    env = UavNomaEnv("tiny_2uav", batch_size=2)
+    agents = env.observation_spec["agents"]
+    # Only the observation (and the mask) beside "info": what a multi-agent model should read.
+    assert set(agents.keys()) == {"observation", "action_mask", "info"}
+    assert set(agents["info"].keys()) == {"cell_index", "position", "rate", "invalid_move"}
+    assert agents["info"].shape == (2, 2)
+    td = env.rollout(3, MaskedRandomPolicy(0))
+    assert td["next", "agents", "info", "rate"].shape == (2, 3, 2)
+    cells = grid.cell_from_index(td["agents", "info", "cell_index"], env.sim.ny)
+    assert torch.equal(cells, td["agents", "info", "position"])
+
+
+@pytest.mark.parametrize("seeding", ["shared", "per_copy"])
+def test_inactive_rows_stay_put_and_keep_their_streams(seeding):
+    scenario = load_config("small_2uav").scenario
+    sim = NomaSimulator(
+        scenario, 3, seed=5, seeding=seeding, strict=True, start_cells=[[1, 1], [6, 3]]
+    )
+    full = NomaSimulator(scenario, 3, seed=5, seeding=seeding, start_cells=[[1, 1], [6, 3]])
+    active = torch.tensor([True, False, True])
+    # Row 1's masked move (left from x = 1) is not refused: the row does not take the slot.
+    action = torch.tensor([[grid.RIGHT, grid.LEFT], [grid.LEFT, grid.LEFT], [grid.UP, grid.DOWN]])
+    out = sim.step(action, active=active)
+    ref = full.step(action.masked_fill(~active.unsqueeze(-1), grid.RIGHT))
+    assert sim.index[1].tolist() == full.start_index.tolist() and sim.slot.tolist() == [1, 0, 1]
+    assert torch.equal(sim.index[active], full.index[active])
+    assert torch.equal(out.rewards.central[active], ref.rewards.central[active])
+    assert not out.invalid[1].any()
+    if seeding == "per_copy":
+        assert sim._draws.tolist() == [1, 0, 1]  # row 1 keeps its stream for its next slot
+    # Replayed draws: a row standing at the end of the sequence may sit a slot out.
+    draws = draw_user_sequence(scenario, scenario.episode_length, seed=0)
+    sim.replay_users(draws)
+    sim.slot = torch.tensor([3, scenario.episode_length, 3])
+    sim.step(torch.tensor([[grid.UP, grid.DOWN]] * 3), active=active)
+    assert sim.slot.tolist() == [4, scenario.episode_length, 4]

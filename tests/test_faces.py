@@ -14,6 +14,7 @@ from pettingzoo.test import parallel_api_test
 
 import deepnoma.envs
 from deepnoma import grid as G
+from deepnoma.agents import tabular_ops
 from deepnoma.config import load_config
 from deepnoma.envs import (
     ActionError,
@@ -21,9 +22,13 @@ from deepnoma.envs import (
     UavNomaGymEnv,
     UavNomaParallelEnv,
     check_actions,
+    check_joint_actions,
     draw_user_sequence,
+    joint_action_mask,
+    joint_actions,
+    split_joint_actions,
 )
-from deepnoma.errors import UserError
+from deepnoma.errors import ConfigError, UserError
 
 torch.set_num_threads(1)
 
@@ -355,3 +360,113 @@ def test_every_face_leaves_a_masked_move_in_place_or_refuses_it_strictly(face):
 def test_check_actions_names_odd_values(value, match):
     with pytest.raises(ActionError, match=match):
         check_actions(value, (2,), 4, "x")
+
+
+# ---------------------------------------------------------------------- the discrete joint action
+@pytest.mark.filterwarnings("error")
+@pytest.mark.parametrize("preset", ["tiny_2uav", "n4_uav"])
+def test_gym_check_env_with_the_discrete_joint_action_and_every_render_mode(preset):
+    # check_env also renders a copy made from env.spec in every mode of metadata["render_modes"].
+    env = gymnasium.make("deepnoma/UavNoma-v0", scenario=preset, joint_action="discrete")
+    n = load_config(preset).scenario.n_uavs
+    assert env.action_space == gymnasium.spaces.Discrete(4**n)
+    assert env.unwrapped.metadata["render_modes"] == ["ansi", "rgb_array"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env.unwrapped)
+
+
+def test_joint_action_numbering_is_the_joint_tables_one():
+    moves = torch.cartesian_prod(*[torch.arange(5)] * 3)  # every joint move of N = 3, A = 5
+    joint = joint_actions(moves, 5)
+    assert torch.equal(joint, torch.arange(125))  # UAV 0 is the most significant digit
+    assert torch.equal(joint, tabular_ops.joint_action(moves, 5))
+    assert torch.equal(split_joint_actions(joint, 3, 5), moves)
+    assert torch.equal(split_joint_actions(joint, 3, 5), tabular_ops.split_joint(joint, 3, 5))
+    mask = torch.rand(7, 3, 5, generator=torch.Generator().manual_seed(0)) > 0.4
+    assert torch.equal(joint_action_mask(mask), tabular_ops.joint_mask(mask))
+    assert torch.equal(
+        joint_action_mask(mask),
+        mask[:, 0, moves[:, 0]] & mask[:, 1, moves[:, 1]] & mask[:, 2, moves[:, 2]],
+    )
+
+
+def test_gym_discrete_joint_action_moves_as_its_digits_say():
+    env = UavNomaGymEnv("tiny_2uav", start_cells=[[1, 1], [3, 3]], joint_action="discrete")
+    _, info = env.reset(seed=0)
+    per_uav = [[0, 1, 1, 0], [1, 1, 1, 1]]  # (1, 1): no left, no down
+    expected = np.array([a and b for a in per_uav[0] for b in per_uav[1]], dtype=np.int8)
+    np.testing.assert_array_equal(info["action_mask"], expected)
+    assert info["action_mask"].dtype == np.int8 and info["action_mask"].shape == (16,)
+    np.testing.assert_array_equal(env.action_masks(), expected.astype(bool))
+    assert env.action_space.sample(mask=info["action_mask"]) in np.flatnonzero(expected)
+    _, _, _, _, info = env.step(4 * G.RIGHT + G.UP)  # UAV 0 right, UAV 1 up
+    np.testing.assert_array_equal(info["positions"], [[2, 1], [3, 4]])
+    _, _, _, _, info = env.step(np.int64(4 * G.DOWN + G.LEFT))
+    np.testing.assert_array_equal(info["positions"], [[2, 1], [2, 4]])
+    np.testing.assert_array_equal(info["invalid_move"], [True, False])  # (2, 1) has no down
+    # The multi-discrete face masks the same moves, concatenated UAV by UAV.
+    md = UavNomaGymEnv("tiny_2uav", start_cells=[[1, 1], [3, 3]])
+    md.reset(seed=0)
+    np.testing.assert_array_equal(md.action_masks(), np.array(per_uav, dtype=bool).reshape(-1))
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [(9.0, "9.0"), (True, "True"), (16, "= 16 is not a move"), (-1, "= -1 is not a move")],
+)
+def test_gym_discrete_joint_action_refuses_bad_actions(value, shown):
+    env = UavNomaGymEnv("tiny_2uav", start_cells=[[1, 1], [3, 3]], joint_action="discrete")
+    env.reset(seed=0)
+    with pytest.raises(ActionError) as err:
+        env.step(value)
+    msg = str(err.value)
+    assert msg.startswith("UavNomaGymEnv.step: action") and shown in msg
+    assert "in 0..15 (sum_i a_i * 4^(N-1-i)" in msg
+    with pytest.raises(ActionError, match=r"has shape \[2\]: expected an integer in 0..15"):
+        env.step([1, 2])
+    assert env.sim.slot.tolist() == [0]
+    with pytest.raises(ActionError, match=r"x\[1\] = 8 is not a move"):
+        check_joint_actions(np.array([1, 8]), (2,), 3, 2, "x")
+
+
+def test_gym_options_are_refused_with_the_choices():
+    with pytest.raises(ConfigError, match=r"joint_action='flat' is not a joint-action form"):
+        UavNomaGymEnv("tiny_2uav", joint_action="flat")
+    with pytest.raises(ConfigError, match=r"render_mode='human' is not supported.*rgb_array"):
+        UavNomaGymEnv("tiny_2uav", render_mode="human")
+    many = load_config("tiny_2uav", ["scenario.n_uavs=11", "scenario.test_start=null"]).scenario
+    with pytest.raises(ConfigError, match=r"4\^11 = 4194304 joint actions.*multi_discrete"):
+        UavNomaGymEnv(many, joint_action="discrete")
+    assert UavNomaGymEnv(many).action_space.shape == (11,)  # multi-discrete still fits
+
+
+# ---------------------------------------------------------------------- rgb_array
+TAB10 = {0: [31, 119, 180], 1: [255, 127, 14]}
+
+
+def _pixel(img: np.ndarray, x: int, y: int, ny: int) -> list[int]:
+    """The centre pixel of 1-based cell (x, y) of a 16-pixel-cell image."""
+    return img[(ny - y) * 16 + 8, (x - 1) * 16 + 8].tolist()
+
+
+def test_gym_render_rgb_array_shows_uavs_users_and_who_serves_them():
+    env = UavNomaGymEnv("small_2uav", render_mode="rgb_array", start_cells=[[1, 1], [6, 2]])
+    _, info = env.reset(seed=0, options={"user_draws": np.ones((20, 2), dtype=bool)})
+    img = env.render()
+    assert img.shape == (3 * 16, 6 * 16, 3) and img.dtype == np.uint8
+    assert _pixel(img, 1, 1, 3) == TAB10[0] and _pixel(img, 6, 2, 3) == TAB10[1]
+    assert _pixel(img, 1, 2, 3) == [232] * 3 == _pixel(img, 5, 2, 3)  # no users yet
+    assert _pixel(img, 3, 3, 3) == [255] * 3 and img[16, 8].tolist() == [200] * 3  # grid line
+    # UAV 0 to (2, 1), UAV 1 to (6, 3): the user at (1, 2) joins UAV 0, the one at (5, 2) UAV 1.
+    _, _, _, _, info = env.step(np.array([G.RIGHT, G.UP]))
+    np.testing.assert_array_equal(info["assoc"], [0, 1])
+    img = env.render()
+    assert _pixel(img, 1, 2, 3) == [(c + 255) // 2 for c in TAB10[0]]
+    assert _pixel(img, 5, 2, 3) == [(c + 255) // 2 for c in TAB10[1]]
+    assert _pixel(img, 2, 1, 3) == TAB10[0] and _pixel(img, 6, 3, 3) == TAB10[1]
+    assert _pixel(img, 1, 1, 3) == [255] * 3  # the cell UAV 0 left
+    # Two UAVs in one cell are drawn black.
+    env.reset(options={"start_cells": [[2, 1], [4, 1]]})
+    env.step(np.array([G.RIGHT, G.LEFT]))
+    assert _pixel(env.render(), 3, 1, 3) == [0, 0, 0]

@@ -327,7 +327,7 @@ def test_per_copy_env_streams_resume_bit_identically(tmp_path):
     assert not torch.equal(a, torch.load(tmp_path / "shared" / "tables.pt")["q"])
 
 
-def test_killed_train_py_resumes_with_identical_tensorboard(tmp_path, cli):
+def test_killed_train_py_resumes_to_the_uninterrupted_run_tensorboard_included(tmp_path, cli):
     args = [*SMALL, "train.log_every=1"]
     ref = cli("train.py", *args, f"run_dir={tmp_path / 'ref'}")
     assert ref.returncode == 0, ref.stderr
@@ -347,6 +347,8 @@ def test_killed_train_py_resumes_with_identical_tensorboard(tmp_path, cli):
     resumed = cli("train.py", f"resume={run}")
     assert resumed.returncode == 0, resumed.stderr
     assert _scalars(run) == _scalars(tmp_path / "ref")
+    a = torch.load(tmp_path / "ref" / "tables.pt")["q"]
+    assert torch.equal(a, torch.load(run / "tables.pt")["q"])
 
 
 # ---------------------------------------------------------------------- preemption

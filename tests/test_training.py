@@ -1,9 +1,5 @@
 import errno
 import json
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +10,6 @@ from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.training.checkpoint import CheckpointError, atomic_save, load_checkpoint
-from deepnoma.training.run_dir import RunDir
 from deepnoma.training.trainer import RunInterrupted, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -97,39 +92,6 @@ def test_a_truncated_checkpoint_fails_with_its_name(tmp_path):
         load_checkpoint(path)
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_checkpoint(tmp_path / "missing.pt")
-
-
-def test_killed_train_py_resumes_to_the_uninterrupted_result(tmp_path, cli):
-    args = [
-        "config=small_2uav",
-        "agent=central_q",
-        "train.envs=8",
-        "train.steps_per_batch=5",
-        "train.total_frames=8000",
-        "train.checkpoint_every=1",
-        "train.eval_every=0",
-        "train.progress=false",
-    ]
-    ref = cli("train.py", *args, f"run_dir={tmp_path / 'ref'}")
-    assert ref.returncode == 0, ref.stderr
-    run = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [sys.executable, "train.py", *args, f"run_dir={run}"],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 120
-    while not RunDir(run).checkpoints() and proc.poll() is None:
-        assert time.monotonic() < deadline, "no checkpoint appeared"
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    resumed = cli("train.py", f"resume={run}")
-    assert resumed.returncode == 0, resumed.stderr
-    a = torch.load(tmp_path / "ref" / "tables.pt")["q"]
-    b = torch.load(run / "tables.pt")["q"]
-    assert torch.equal(a, b)
 
 
 def test_train_and_evaluate_end_to_end(tmp_path, cli):

@@ -88,7 +88,6 @@ _PALETTE = np.array(
 )
 _CELL_PX = 16
 _EMPTY_CANDIDATE = 232  # grey level of a candidate user cell without a user
-_UNSERVED_USER = 96  # grey level of a user no UAV serves
 _GRID_LINE = 200
 _SHARED_CELL = 0  # several UAVs in one cell (a collision): black
 
@@ -101,6 +100,11 @@ def _numpy(t: torch.Tensor) -> np.ndarray:
 # ---------------------------------------------------------------------- shared with the vector env
 def check_options(render_mode: str | None, render_modes: list[str], joint_action: str) -> None:
     """Refuse an unknown render mode or joint-action form, naming the choices.
+
+    Args:
+        render_mode: The mode asked for, or None.
+        render_modes: The modes the face supports.
+        joint_action: The joint-action form asked for (one of ``JOINT_ACTIONS``).
 
     Raises:
         ConfigError: If either is not one of its choices.
@@ -118,6 +122,10 @@ def check_options(render_mode: str | None, render_modes: list[str], joint_action
 
 def make_spaces(sim: NomaSimulator, joint_action: JointAction) -> tuple[spaces.Space, spaces.Space]:
     """The observation and action spaces of one copy: ``(observation_space, action_space)``.
+
+    Args:
+        sim: The simulator.
+        joint_action: The joint-action form: ``MultiDiscrete([A] * N)`` or ``Discrete(A^N)``.
 
     Raises:
         ConfigError: If ``joint_action="discrete"`` and ``A^N`` exceeds
@@ -162,7 +170,12 @@ def decode_actions(
 
 
 def action_mask_of(sim: NomaSimulator, joint_action: JointAction) -> torch.Tensor:
-    """``[B, N, A]`` per-UAV masks, or ``[B, A^N]`` joint masks for the discrete form (bool)."""
+    """The allowed actions of every copy: ``[B, N, A]`` bool, or ``[B, A^N]`` (discrete form).
+
+    Args:
+        sim: The simulator.
+        joint_action: The joint-action form.
+    """
     mask = sim.action_mask()
     return joint_action_mask(mask) if joint_action == "discrete" else mask
 
@@ -229,15 +242,15 @@ def render_rgb(
 
     Every cell is ``cell_px`` pixels square, with grey grid lines. A candidate user cell is light
     grey when it has no user, and when it has one, a light tint of the colour of the UAV that
-    serves it (dark grey if none does). Each UAV is a square of its colour (the ten colours of
-    matplotlib's "tab10", in UAV order, repeating); several UAVs in one cell are black.
+    serves it. Each UAV is a square of its colour (the ten colours of matplotlib's "tab10", in
+    UAV order, repeating); several UAVs in one cell are black.
 
     Args:
         sim: The simulator.
         row: The copy.
         users: ``[C]`` bool users present this slot.
         assoc: ``[C]`` serving UAV of each candidate cell (-1: none).
-        cell_px: Pixels per cell side (at least 4).
+        cell_px: Pixels per cell side.
 
     Returns:
         ``[Ny * cell_px, Nx * cell_px, 3]`` uint8 RGB.
@@ -246,11 +259,8 @@ def render_rgb(
     cells = np.full((ny, nx, 3), 255, dtype=np.uint8)
     xy = sim.user_cells.cpu().numpy()
     served = (_PALETTE[np.maximum(assoc, 0) % len(_PALETTE)].astype(np.uint16) + 255) // 2
-    colour = np.where(
-        users[:, None],
-        np.where(assoc[:, None] >= 0, served, _UNSERVED_USER),
-        _EMPTY_CANDIDATE,
-    )
+    # Every present user is served (eq. 9 gives each one a UAV), so assoc >= 0 where users.
+    colour = np.where(users[:, None], served, _EMPTY_CANDIDATE)
     cells[ny - xy[:, 1], xy[:, 0] - 1] = colour.astype(np.uint8)
     img = cells.repeat(cell_px, axis=0).repeat(cell_px, axis=1)
     img[::cell_px] = _GRID_LINE

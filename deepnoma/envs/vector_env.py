@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -68,7 +69,8 @@ class UavNomaVectorEnv(VectorEnv):
     indices (``joint_action="discrete"``). Rewards are ``[B]`` float64 (eq. 7), terminations
     ``[B]`` bool (always False: the task is continuing) and truncations ``[B]`` bool (True at
     ``scenario.episode_length``). The info holds the keys of ``UavNomaGymEnv``'s info, each
-    ``[B, ...]``, with Gymnasium's ``"_key"`` ``[B]`` bool masks (all True).
+    ``[B, ...]``, with Gymnasium's ``"_key"`` ``[B]`` bool masks of the copies that report them
+    (all, except after a ``reset`` of some copies only).
 
     Autoreset (``metadata["autoreset_mode"]``), as Gymnasium's ``SyncVectorEnv`` does it:
 
@@ -80,7 +82,8 @@ class UavNomaVectorEnv(VectorEnv):
       ``info["final_obs"]`` (an object array, None for the other copies) and its info in
       ``info["final_info"]`` (masked by ``"_final_obs"`` and ``"_final_info"``).
     * ``DISABLED``: no autoreset; reset finished copies with
-      ``reset(options={"reset_mask": mask})``.
+      ``reset(options={"reset_mask": mask})`` (a finished copy stepped on goes past the
+      episode length, truncated, as ``UavNomaGymEnv`` does).
 
     Args:
         num_envs: B, the number of copies.
@@ -101,7 +104,9 @@ class UavNomaVectorEnv(VectorEnv):
     copies only; the others keep their state and their entries of the returned observation).
 
     Raises:
-        ConfigError: If an option is unknown, or ``render_mode`` is not None.
+        ConfigError: If ``num_envs`` is not a positive integer, ``autoreset_mode`` or
+            ``joint_action`` is unknown, ``render_mode`` is not None, or the discrete joint
+            action would enumerate more than ``MAX_DISCRETE_JOINT_ACTIONS``.
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
@@ -119,6 +124,12 @@ class UavNomaVectorEnv(VectorEnv):
         render_mode: str | None = None,
     ) -> None:
         check_options(render_mode, self.metadata["render_modes"], joint_action)
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or num_envs < 1
+        ):
+            raise ConfigError(f"num_envs={num_envs!r} must be a positive integer (the copies B)")
         mode = _autoreset_mode(autoreset_mode)
         scenario = resolve_scenario(scenario)
         self.scenario = scenario
@@ -136,32 +147,21 @@ class UavNomaVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._finished = torch.zeros(self.num_envs, dtype=torch.bool, device=self.sim.device)
-        self._spec_kwargs = {
-            "scenario": scenario,
-            "strict": strict,
-            "start_cells": start_cells,
-            "joint_action": joint_action,
-            "autoreset_mode": mode,
-            "seeding": seeding,
-        }
-
-    @property
-    def spec(self) -> Any:
-        """The env spec (``gymnasium.make_vec`` sets its own)."""
-        if getattr(self, "_spec", None) is None:
-            from gymnasium.envs.registration import EnvSpec
-
-            self._spec = EnvSpec(
-                id=ENV_ID,
-                entry_point=ENTRY_POINT,
-                vector_entry_point=VECTOR_ENTRY_POINT,
-                kwargs={**self._spec_kwargs, "num_envs": self.num_envs},
-            )
-        return self._spec
-
-    @spec.setter
-    def spec(self, value: Any) -> None:
-        self._spec = value
+        # A spec that rebuilds this very env (``gymnasium.make_vec`` replaces it with its own).
+        self.spec = EnvSpec(
+            id=ENV_ID,
+            entry_point=ENTRY_POINT,
+            vector_entry_point=VECTOR_ENTRY_POINT,
+            kwargs={
+                "num_envs": self.num_envs,
+                "scenario": scenario,
+                "strict": strict,
+                "start_cells": start_cells,
+                "joint_action": joint_action,
+                "autoreset_mode": mode,
+                "seeding": seeding,
+            },
+        )
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(
