@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import ClassVar
 
 import torch
@@ -62,9 +61,10 @@ class ChannelParams(BaseModel):
         ChannelParams()                                  # the paper: 23 dBm, -80 dBm, 100 m
         ChannelParams(tx_power_dbm=20.0, cell_size_m=5.0)
 
-    or from a preset in ``deepnoma/configs/``::
+    or from a preset in ``deepnoma/configs/`` (through the config loader)::
 
-        ChannelParams.from_preset("paper_2uav")
+        from deepnoma.config.loader import channel_params_from_preset
+        channel_params_from_preset("paper_2uav")
 
     Every value is bounded so that the float32 rewards stay finite on any grid of up to
     ``MAX_USERS`` cells:
@@ -130,13 +130,6 @@ class ChannelParams(BaseModel):
     def snr_scale(self) -> float:
         """P / sigma^2 as a linear ratio (the paper: 1.995e10)."""
         return dbm_to_watt(self.tx_power_dbm) / dbm_to_watt(self.noise_dbm)
-
-    @classmethod
-    def from_preset(cls, name: str, config_dir: str | Path | None = None) -> ChannelParams:
-        """Load the ``scenario.channel`` section of a preset (a name or a YAML file's path)."""
-        from deepnoma.config import load_config
-
-        return load_config(name, config_dir=config_dir).scenario.channel
 
 
 @dataclass(frozen=True)

@@ -119,6 +119,7 @@ def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
 
 def _validate(jobs: list[list[str]]) -> list[Job]:
     """Each job's config through deepnoma's loader; all problems at once."""
+    from deepnoma.agents import trainability_problems
     from deepnoma.config import DEFAULT_PRESET
     from deepnoma.runtime import resolve_device
 
@@ -141,7 +142,7 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
                 rest.append(item)
         try:
             cfg = load_config(preset, rest)
-            issues = cfg.trainability_problems()
+            issues = trainability_problems(cfg)
             if issues:
                 raise ConfigError("cannot train this config:\n  " + "\n  ".join(issues))
             resolve_device(cfg.runtime.device)

@@ -15,9 +15,9 @@ from deepnoma.agents.tabular_ops import joint_action, joint_mask
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.evaluation.test_scenario import run_test
 from deepnoma.oracles import oracle_static, oracle_vi
 from deepnoma.schedules import epsilon_at
+from deepnoma.test_scenario import run_test
 from deepnoma.training.run_dir import RunDir
 from deepnoma.training.trainer import RunInterrupted, Trainer, run_seeds
 

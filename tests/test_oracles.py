@@ -13,7 +13,6 @@ from deepnoma.agents import make_agent
 from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import load_config
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.evaluation.test_scenario import policy_joint_actions, run_test
 from deepnoma.oracles import (
     as_simulator,
     cluster_owner,
@@ -31,6 +30,7 @@ from deepnoma.oracles import (
     oracle_vi,
     sum_rate_moments,
 )
+from deepnoma.test_scenario import policy_joint_actions, run_test
 
 torch.set_num_threads(1)
 

@@ -6,6 +6,7 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from deepnoma import physics
+from deepnoma.config.loader import channel_params_from_preset
 from deepnoma.physics import ChannelParams
 
 PAPER = ChannelParams()
@@ -115,7 +116,7 @@ def test_cells_off_grid_are_rejected():
 
 
 def test_params_from_preset_and_validation():
-    assert ChannelParams.from_preset("paper_2uav") == PAPER
+    assert channel_params_from_preset("paper_2uav") == PAPER
     with pytest.raises(ValueError, match="cell_size_m"):
         ChannelParams(cell_size_m=-1.0)
 

@@ -54,7 +54,13 @@ NEAR = 0.98
 
 
 def test_every_registered_learner_has_a_tiny_budget():
-    assert set(TINY_BUDGETS) == set(AGENTS)
+    missing = sorted(set(AGENTS) - set(TINY_BUDGETS))
+    assert not missing, (
+        f"registered learners {missing} have no entry in TINY_BUDGETS (tests/test_registry.py): "
+        "give each a budget that learns tiny_2uav_low on the seeds of SEEDS"
+    )
+    stale = sorted(set(TINY_BUDGETS) - set(AGENTS))
+    assert not stale, f"TINY_BUDGETS names {stale}, which are not registered learners"
     for agent, (_, exact) in TINY_BUDGETS.items():
         # The exact optimum on at least 2 of the 3 seeds, each exception explained above.
         assert set(exact) <= set(SEEDS) and len(exact) >= 2, agent
@@ -74,6 +80,8 @@ def optimum() -> float:
 )
 @pytest.mark.parametrize("agent", sorted(AGENTS))
 def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
+    if agent not in TINY_BUDGETS:
+        pytest.fail(f"agent={agent} has no entry in TINY_BUDGETS: give it a tiny budget")
     overrides, exact = TINY_BUDGETS[agent]
     cfg = load_config(
         "tiny_2uav_low",

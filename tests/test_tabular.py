@@ -16,8 +16,8 @@ from deepnoma.agents.tabular_ops import (
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.evaluation.test_scenario import run_test
 from deepnoma.oracles import oracle_vi
+from deepnoma.test_scenario import run_test
 from deepnoma.training.trainer import Trainer, run_seeds
 
 

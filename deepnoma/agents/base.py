@@ -7,11 +7,12 @@ from collections.abc import Callable
 from typing import Any, ClassVar
 
 import torch
+from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from deepnoma.agents.tabular_ops import visit_step_sizes
-from deepnoma.config.schema import TabularQConfig
+from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.policies import sample_masked
 from deepnoma.schedules import epsilon_at
 
@@ -82,15 +83,69 @@ class GreedyPolicy(TensorDictModuleBase):
 
 
 class Agent(ABC):
-    """A learner as the trainer sees it.
+    """A learner as the trainer sees it, and the contract it owns.
 
-    Subclasses set ``name``, build ``policy`` (the exploring behaviour policy handed to the
-    collector) and implement the abstract methods. ``state_dict`` must hold everything needed
-    to continue bit-identically (tables, counters, generator states).
+    A concrete learner declares, as class attributes:
+
+    * ``name``: its registry key, the value of ``agent=`` and the key of its config section
+      ``agents.<name>``;
+    * ``config_class``: the pydantic model of that section (the type of
+      ``AgentsConfig.<name>``), which the constructor receives as ``cfg``;
+    * ``has_joint_q``: True when it implements ``joint_q``, a joint-state, joint-action table
+      (the report scores such a table by its own greedy choice against the oracle's Q*).
+      Declaring it and implementing ``joint_q`` go together: a subclass that does one without
+      the other is refused when it is defined.
+
+    and overrides ``check`` when some scenarios are beyond it. It builds ``policy`` (the
+    exploring behaviour policy handed to the collector) and implements the abstract methods.
+    ``state_dict`` must hold everything needed to continue bit-identically (tables, counters,
+    generator states).
     """
 
     name: ClassVar[str]
+    config_class: ClassVar[type[BaseModel]]
+    has_joint_q: ClassVar[bool] = False
     policy: TensorDictModuleBase
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        implements = cls.joint_q is not Agent.joint_q
+        if implements != cls.has_joint_q:
+            raise TypeError(
+                f"{cls.__qualname__} {'implements' if implements else 'does not implement'} "
+                f"joint_q but declares has_joint_q={cls.has_joint_q}: set "
+                f"has_joint_q={implements} (or {'drop' if implements else 'add'} joint_q)"
+            )
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Why this learner cannot train ``scenario`` with ``cfg`` and ``train`` (empty: it can).
+
+        ``deepnoma.agents.trainability_problems`` asks it before a run starts and
+        ``deepnoma.agents.make_agent`` before it builds one. Each problem is one message
+        naming the key, the value and the fix. The default finds none.
+
+        Args:
+            scenario: The scenario to train on.
+            cfg: The learner's section, an instance of ``config_class``.
+            train: The training section (budgets and size bounds).
+
+        Returns:
+            The problems, in the order they should be shown.
+        """
+        return []
+
+    def joint_q(self) -> torch.Tensor:
+        """The learned values as one ``[G^N, A^N]`` joint-state, joint-action table.
+
+        Rows are joint states ``sum_i c_i G^(N-1-i)`` and columns joint actions as
+        ``deepnoma.agents.tabular_ops.joint_action`` numbers them. Only learners declaring
+        ``has_joint_q`` implement it.
+
+        Raises:
+            NotImplementedError: If the learner declares no joint table.
+        """
+        raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
 
     @abstractmethod
     def set_progress(self, frames: int) -> dict[str, float]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import torch
+from pydantic import BaseModel
 from tensordict import TensorDictBase
 
 from deepnoma.agents.base import GreedyPolicy, TabularAgent
@@ -21,7 +22,7 @@ from deepnoma.agents.tabular_ops import (
     masked_max,
     split_joint,
 )
-from deepnoma.config.schema import TabularQConfig
+from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 
 __all__ = ["CentralQ", "joint_greedy", "joint_table_policy", "time_major"]
@@ -62,6 +63,23 @@ class CentralQ(TabularAgent):
     """
 
     name: ClassVar[str] = "central_q"
+    config_class: ClassVar[type[BaseModel]] = TabularQConfig
+    has_joint_q: ClassVar[bool] = True
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Refuse a joint table larger than ``train.max_table_mib``."""
+        assert isinstance(cfg, TabularQConfig)
+        s = scenario
+        entries = s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs
+        mib = entries * (4 if cfg.dtype == "float32" else 8) / 2**20
+        if mib <= train.max_table_mib:
+            return []
+        return [
+            f"agent={cls.name} needs a joint table of {entries:.3g} entries ({mib:,.0f} "
+            f"MiB) for {s.n_uavs} UAVs on {s.grid.nx}x{s.grid.ny}, above "
+            f"train.max_table_mib={train.max_table_mib:g}: use agent=decentral_q"
+        ]
 
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
         if not sim.joint_fits:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import torch
+from pydantic import BaseModel
 from tensordict import TensorDictBase
 
 from deepnoma.agents.base import TabularAgent
@@ -116,6 +117,8 @@ class DecentralQ(TabularAgent):
     """
 
     name: ClassVar[str] = "decentral_q"
+    config_class: ClassVar[type[BaseModel]] = TabularQConfig
+    has_joint_q: ClassVar[bool] = True
     scale_reward: ClassVar[bool] = True
 
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from pydantic import BaseModel
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
@@ -37,7 +38,7 @@ from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
 from torchrl.objectives import HardUpdate, LossModule, QMixerLoss, SoftUpdate, ValueEstimators
 
 from deepnoma.agents.base import Agent
-from deepnoma.config.schema import DeepQConfig
+from deepnoma.config.schema import DeepQConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.schedules import epsilon_at
 
@@ -275,7 +276,6 @@ class DeepQLearner(Agent):
         self.cfg = cfg
         self.device = sim.device
         self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
-        self._check(sim)
         parts = self._build(sim)
         self.loss = parts.loss
         self.explore = parts.explore
@@ -311,9 +311,6 @@ class DeepQLearner(Agent):
         self.gradient_steps = 0
 
     # ------------------------------------------------------------------ subclass hooks
-    def _check(self, sim: NomaSimulator) -> None:
-        """Raise ``ValueError`` if the learner cannot handle ``sim`` (default: it can)."""
-
     @abstractmethod
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         """Networks, exploration module and loss for ``sim``."""
@@ -496,6 +493,19 @@ class ValueDecompositionLearner(DeepQLearner):
 
     Subclasses implement ``_mixer``.
     """
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Refuse a single UAV: there is no team value to factorize."""
+        if scenario.n_uavs >= 2:
+            return []
+        # A value factorization over one UAV factorizes nothing: VDN's sum is the identity
+        # and QMIX's mixer only reshapes one value, so either is a slower, opaque DQN.
+        return [
+            f"agent={cls.name} factorizes a team value over several UAVs; with "
+            f"scenario.n_uavs={scenario.n_uavs} there is nothing to factorize: use agent=dqn "
+            "(or idqn) for one UAV, or set scenario.n_uavs >= 2"
+        ]
 
     @abstractmethod
     def _mixer(self, sim: NomaSimulator) -> TensorDictModule:

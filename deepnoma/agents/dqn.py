@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import ClassVar
 
 import torch
+from pydantic import BaseModel
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
@@ -26,7 +27,7 @@ from deepnoma.agents.deep_common import (
     next_keys,
 )
 from deepnoma.agents.tabular_ops import joint_mask, split_joint
-from deepnoma.config.schema import DQN_MAX_JOINT_ACTIONS, DqnConfig
+from deepnoma.config.schema import DqnConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 
 __all__ = ["DQN", "JointActionDecoder", "JointActionMask"]
@@ -77,21 +78,24 @@ class DQN(DeepQLearner):
         cfg: Hyper-parameters.
         sim: The simulator (sizes, device).
         seed: Seed of the replay sampling generator.
-
-    Raises:
-        ValueError: If ``A^N`` exceeds ``DQN_MAX_JOINT_ACTIONS`` (N > 4 with four moves).
     """
 
     name: ClassVar[str] = "dqn"
+    config_class: ClassVar[type[BaseModel]] = DqnConfig
+    max_joint_actions: ClassVar[int] = 4**4
+    """Most joint-action outputs ``A^N`` it accepts (N <= 4 with four moves)."""
     cfg: DqnConfig
 
-    def _check(self, sim: NomaSimulator) -> None:
-        joint = sim.n_actions**sim.n_uavs
-        if joint > DQN_MAX_JOINT_ACTIONS:
-            raise ValueError(
-                f"agent=dqn needs {sim.n_actions}^{sim.n_uavs} = {joint} joint-action outputs, "
-                f"above {DQN_MAX_JOINT_ACTIONS} (N <= 4): use agent=idqn, vdn or qmix"
-            )
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Refuse more than ``max_joint_actions`` joint-action outputs."""
+        a, n = scenario.n_actions, scenario.n_uavs
+        if a**n <= cls.max_joint_actions:
+            return []
+        return [
+            f"agent={cls.name} needs {a}^{n} = {a**n} joint-action outputs, above "
+            f"{cls.max_joint_actions} (N <= 4): use agent=idqn, vdn or qmix"
+        ]
 
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         cfg, dev = self.cfg, self.device

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
 from torchrl.data import Categorical
@@ -49,6 +50,7 @@ class IDQN(DeepQLearner):
     """
 
     name: ClassVar[str] = "idqn"
+    config_class: ClassVar[type[BaseModel]] = IdqnConfig
     cfg: IdqnConfig
 
     def _build(self, sim: NomaSimulator) -> DeepQParts:

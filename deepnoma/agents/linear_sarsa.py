@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
+from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
@@ -24,7 +25,7 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     split_joint,
 )
-from deepnoma.config.schema import LINEAR_SARSA_MAX_JOINT_ACTIONS, LinearSarsaConfig
+from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.schedules import epsilon_at
 
@@ -283,22 +284,30 @@ class LinearSarsa(Agent):
         cfg: Hyper-parameters.
         sim: The simulator the agent acts in (grid size, N, A).
         seed: Seed of the exploration generator.
-
-    Raises:
-        ValueError: If ``A^N`` exceeds ``LINEAR_SARSA_MAX_JOINT_ACTIONS`` (N > 4).
     """
 
     name: ClassVar[str] = "linear_sarsa"
+    config_class: ClassVar[type[BaseModel]] = LinearSarsaConfig
+    has_joint_q: ClassVar[bool] = True
+    max_joint_actions: ClassVar[int] = 5**4
+    """Most joint actions ``A^N`` it accepts (N <= 4, hover included): one weight row each."""
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Refuse more than ``max_joint_actions`` joint actions."""
+        a, n = scenario.n_actions, scenario.n_uavs
+        if a**n <= cls.max_joint_actions:
+            return []
+        return [
+            f"agent={cls.name} keeps one weight vector per joint action: "
+            f"{a}^{n} = {a**n}, above {cls.max_joint_actions} "
+            "(N <= 4): use agent=decentral_q, idqn, vdn or qmix"
+        ]
 
     def __init__(self, cfg: LinearSarsaConfig, sim: NomaSimulator, seed: int) -> None:
         self.cfg = cfg
         self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
         self.n_joint = sim.n_actions**sim.n_uavs
-        if self.n_joint > LINEAR_SARSA_MAX_JOINT_ACTIONS:
-            raise ValueError(
-                f"{sim.n_actions}^{sim.n_uavs} = {self.n_joint} joint actions, above "
-                f"{LINEAR_SARSA_MAX_JOINT_ACTIONS}: linear_sarsa is for N <= 4"
-            )
         self.features = StateFeatures(
             sim.nx,
             sim.ny,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from pydantic import BaseModel
 from tensordict.nn import TensorDictModule
 from torchrl.modules import QMixer
 
@@ -29,6 +30,7 @@ class QMIX(ValueDecompositionLearner):
     """
 
     name: ClassVar[str] = "qmix"
+    config_class: ClassVar[type[BaseModel]] = QmixConfig
     cfg: QmixConfig
 
     def _mixer(self, sim: NomaSimulator) -> TensorDictModule:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import ClassVar
 
+from pydantic import BaseModel
 from tensordict.nn import TensorDictModule
 from torchrl.modules import VDNMixer
 
@@ -30,6 +31,7 @@ class VDN(ValueDecompositionLearner):
     """
 
     name: ClassVar[str] = "vdn"
+    config_class: ClassVar[type[BaseModel]] = VdnConfig
     cfg: VdnConfig
 
     def _mixer(self, sim: NomaSimulator) -> TensorDictModule:

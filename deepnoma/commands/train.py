@@ -51,6 +51,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from deepnoma.agents import trainability_problems
 from deepnoma.cli import CliError, main_guard, split_args
 from deepnoma.config import DEFAULT_PRESET, ConfigError, apply_overrides, load_config
 from deepnoma.runtime import resolve_device
@@ -109,7 +110,7 @@ def main(argv: list[str]) -> int:
         if print_cfg:
             print(run_config_yaml(cfg), end="")
             return 0
-        problems = cfg.trainability_problems()
+        problems = trainability_problems(cfg)
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists

@@ -28,11 +28,13 @@ from pydantic import BaseModel, ValidationError
 
 from deepnoma.config.schema import Config
 from deepnoma.errors import ConfigError
+from deepnoma.physics import ChannelParams
 
 __all__ = [
     "ConfigError",
     "apply_overrides",
     "available_presets",
+    "channel_params_from_preset",
     "config_dir",
     "load_config",
     "parse_overrides",
@@ -291,6 +293,24 @@ def load_config(
     return apply_overrides(
         _with_agent_budget(base, overrides, preset), overrides, source=f"config={preset}"
     )
+
+
+# Here rather than a ChannelParams classmethod: the schema imports the physics, so the physics
+# reading presets would be an import circle (tests/test_layers.py keeps the physics a leaf).
+def channel_params_from_preset(name: str, config_dir: str | Path | None = None) -> ChannelParams:
+    """The ``scenario.channel`` section of a preset: the physics parameters of its scenario.
+
+    Args:
+        name: A preset name or a YAML file's path, as for ``load_config``.
+        config_dir: The preset folder; ``config_dir()`` when None.
+
+    Returns:
+        The validated ``ChannelParams`` of the preset.
+
+    Raises:
+        ConfigError: If the preset is missing or invalid.
+    """
+    return load_config(name, config_dir=config_dir).scenario.channel
 
 
 def _folder(directory: str | Path | None) -> Path:

@@ -1,1 +1,1 @@
-"""Evaluation: the paper's test scenario, figures and comparison tables."""
+"""Evaluation: figures and comparison tables over the test scenario (``deepnoma.test_scenario``)."""

@@ -25,13 +25,6 @@ from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import CheckpointError, RunDirError
-from deepnoma.evaluation.test_scenario import (
-    TestResult,
-    common_draws,
-    policy_joint_actions,
-    run_test,
-    static_result,
-)
 from deepnoma.grid import state_number
 from deepnoma.oracles import (
     central_rewards,
@@ -41,6 +34,13 @@ from deepnoma.oracles import (
     optimization_sum_rate,
     oracle_static,
     oracle_vi,
+)
+from deepnoma.test_scenario import (
+    TestResult,
+    common_draws,
+    policy_joint_actions,
+    run_test,
+    static_result,
 )
 from deepnoma.training.run_dir import RunDir
 
@@ -266,10 +266,9 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
         if solution is not None:
             # A joint table is scored by its own greedy choice (ties to the lowest joint
             # action); any other learner by the actions its greedy policy takes everywhere.
-            joint_q = getattr(run.agent, "joint_q", None)
             method.optimality.append(
-                compare_to_optimal(solution, joint_q())
-                if joint_q is not None
+                compare_to_optimal(solution, run.agent.joint_q())
+                if run.agent.has_joint_q
                 else compare_policy_to_optimal(
                     solution, policy_joint_actions(run.agent.greedy_policy(), scenario)
                 )

@@ -2,8 +2,9 @@
 
 * ``optimization`` — the conventional optimization of section II-B-2 (eqs. 10-16): one UAV per
   cluster at the cell of highest expected gain, serving fixed user sets.
-* ``static`` — the best fixed placement under the real association (eqs. 7, 9), by Monte Carlo
-  on common random draws; ``expected_sum_rate`` is the building block of every oracle.
+* ``sum_rate`` — the building block of every oracle: ``expected_sum_rate``, the expected eq. (7)
+  reward of UAVs parked at given cells, by Monte Carlo on common random draws.
+* ``static`` — the best fixed placement under the real association (eqs. 7, 9).
 * ``value_iteration`` — the optimal policy of the centralized joint MDP (small N).
 
 Every reward is computed by ``deepnoma.physics.evaluate``.
@@ -18,13 +19,15 @@ from deepnoma.oracles.optimization import (
 )
 from deepnoma.oracles.static import (
     StaticPlacement,
+    distinct_placements,
+    n_placements,
+    oracle_static,
+)
+from deepnoma.oracles.sum_rate import (
     as_simulator,
     central_rewards,
     default_draws,
-    distinct_placements,
     expected_sum_rate,
-    n_placements,
-    oracle_static,
     sum_rate_moments,
 )
 from deepnoma.oracles.value_iteration import (

@@ -28,7 +28,7 @@ from deepnoma import grid as G
 from deepnoma import physics
 from deepnoma.config.schema import Config, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.oracles.static import (
+from deepnoma.oracles.sum_rate import (
     DEFAULT_CHUNK_ELEMENTS,
     SimOrScenario,
     as_simulator,

@@ -26,7 +26,7 @@ import torch
 
 from deepnoma import grid as G
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.oracles.static import (
+from deepnoma.oracles.sum_rate import (
     DEFAULT_CHUNK_ELEMENTS,
     SimOrScenario,
     as_simulator,
@@ -358,7 +358,7 @@ def compare_policy_to_optimal(
     """Score a deterministic joint policy against the optimum: its value lost and optimal share.
 
     Any learner's greedy policy can be scored this way, tabular or not: evaluate it on every
-    joint state (``deepnoma.evaluation.test_scenario.policy_joint_actions``).
+    joint state (``deepnoma.test_scenario.policy_joint_actions``).
 
     Args:
         solution: The solved MDP.

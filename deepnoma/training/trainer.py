@@ -29,13 +29,13 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from deepnoma.agents import Agent, make_agent
+from deepnoma.agents import Agent, make_agent, trainability_problems
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
 from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
-from deepnoma.evaluation.test_scenario import common_draws, run_test
 from deepnoma.grid import state_number
 from deepnoma.runtime import configure_threads, resolve_device
+from deepnoma.test_scenario import common_draws, run_test
 from deepnoma.training.checkpoint import atomic_save, atomic_write
 from deepnoma.training.logger import FINAL_METRICS, TrainingLogger, make_logger
 from deepnoma.training.run_dir import RunDir, check_resumable, config_hash
@@ -102,7 +102,7 @@ class Trainer:
         argv: list[str] | None = None,
         launcher: str = "local",
     ) -> None:
-        problems = cfg.trainability_problems()
+        problems = trainability_problems(cfg)
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         self.cfg = cfg

@@ -1,0 +1,275 @@
+"""A learner owns its contract: its config class, what it cannot handle, its capabilities.
+
+The registry (``deepnoma.agents.AGENTS``) is checked against the config schema's learner
+sections; each learner's ``check`` gives the messages ``train.py`` prints; ``has_joint_q`` is
+declared by exactly the learners that implement ``joint_q``; and a learner defined here, outside
+the package, shows what adding one takes.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import pytest
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+import deepnoma.agents as agents
+from deepnoma.agents import (
+    AGENTS,
+    DQN,
+    IDQN,
+    LEARNERS,
+    Agent,
+    DeepQLearner,
+    GreedyPolicy,
+    LinearSarsa,
+    make_agent,
+    register_agent,
+    trainability_problems,
+)
+from deepnoma.config import AgentsConfig, ConfigError, load_config
+from deepnoma.config.schema import (
+    DqnConfig,
+    IdqnConfig,
+    LinearSarsaConfig,
+    ScenarioConfig,
+    TrainConfig,
+)
+from deepnoma.envs import UavNomaEnv
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.policies import MaskedRandomPolicy
+
+JOINT_TABLE_LEARNERS = {"central_q", "decentral_q", "independent_q", "linear_sarsa"}
+
+
+# ----------------------------------------------------------------------------- registry vs schema
+def test_every_learner_declares_its_name_and_config_section():
+    assert AGENTS == {cls.name: cls for cls in LEARNERS}
+    assert set(AGENTS) == set(AgentsConfig.model_fields)
+    sections = AgentsConfig()
+    for name, cls in AGENTS.items():
+        assert cls.name == name
+        assert type(getattr(sections, name)) is cls.config_class, name
+
+
+def test_register_agent_refuses_a_broken_contract(monkeypatch):
+    monkeypatch.setattr(agents, "AGENTS", dict(AGENTS))
+    with pytest.raises(TypeError, match="DeepQLearner is not a concrete"):
+        register_agent(DeepQLearner)
+
+    class Taken(IDQN):
+        name: ClassVar[str] = "vdn"
+
+    with pytest.raises(ValueError, match=r"agent name 'vdn' of .*Taken is taken by VDN"):
+        register_agent(Taken)
+
+    class WrongSection(DQN):
+        config_class: ClassVar[type[BaseModel]] = IdqnConfig
+
+    del agents.AGENTS["dqn"]
+    with pytest.raises(
+        TypeError, match=r"config_class is IdqnConfig, but AgentsConfig\.dqn is DqnConfig"
+    ):
+        register_agent(WrongSection)
+    assert "dqn" not in agents.AGENTS
+    register_agent(DQN)  # the real one fits its section again
+    assert agents.AGENTS["dqn"] is DQN
+
+
+# ----------------------------------------------------------------------------- check()
+def _problems(agent: str, preset: str, *overrides: str) -> list[str]:
+    return trainability_problems(load_config(preset, [f"agent={agent}", *overrides]))
+
+
+def test_central_q_refuses_a_joint_table_above_max_table_mib():
+    assert _problems("central_q", "n4_uav") == [
+        "agent=central_q needs a joint table of 1.05e+14 entries (400,000,000 MiB) for 4 UAVs "
+        "on 40x20, above train.max_table_mib=2048: use agent=decentral_q"
+    ]
+    # paper_2uav: 200^2 joint states x 4^2 joint actions x 4 bytes = 2.44 MiB.
+    assert _problems("central_q", "paper_2uav", "train.max_table_mib=2.4") == [
+        "agent=central_q needs a joint table of 6.4e+05 entries (2 MiB) for 2 UAVs on 20x10, "
+        "above train.max_table_mib=2.4: use agent=decentral_q"
+    ]
+    assert _problems("central_q", "paper_2uav", "train.max_table_mib=2.45") == []
+    for per_uav in ("decentral_q", "independent_q"):
+        assert _problems(per_uav, "paper_2uav", "train.max_table_mib=2.4") == [], per_uav
+
+
+def test_joint_action_learners_refuse_five_uavs_with_the_old_messages():
+    train = TrainConfig()
+    five = ScenarioConfig(n_uavs=5)
+    assert DQN.check(five, DqnConfig(), train) == [
+        "agent=dqn needs 4^5 = 1024 joint-action outputs, above 256 (N <= 4): use agent=idqn, "
+        "vdn or qmix"
+    ]
+    assert LinearSarsa.check(five, LinearSarsaConfig(), train) == [
+        "agent=linear_sarsa keeps one weight vector per joint action: 4^5 = 1024, above 625 "
+        "(N <= 4): use agent=decentral_q, idqn, vdn or qmix"
+    ]
+    # The limits themselves are accepted: 4^4 outputs, 5^4 joint actions (hover).
+    assert DQN.check(ScenarioConfig(n_uavs=4), DqnConfig(), train) == []
+    assert LinearSarsa.check(ScenarioConfig(n_uavs=4, hover=True), LinearSarsaConfig(), train) == []
+    assert IDQN.check(five, IdqnConfig(), train) == []
+
+
+@pytest.mark.parametrize("agent", ["vdn", "qmix"])
+def test_value_factorization_refuses_one_uav_and_comes_before_scenario_problems(agent):
+    message = (
+        f"agent={agent} factorizes a team value over several UAVs; with scenario.n_uavs=1 there "
+        "is nothing to factorize: use agent=dqn (or idqn) for one UAV, or set scenario.n_uavs >= 2"
+    )
+    assert _problems(agent, "tiny_1uav") == [message]
+    cfg = load_config("tiny_1uav", [f"agent={agent}", "scenario.test_start=null"])
+    both = [
+        message,
+        "scenario.test_start is null: the test scenario needs start cells, e.g. "
+        "scenario.test_start=[[20,5],[20,6]]",
+    ]
+    assert trainability_problems(cfg) == both
+    assert cfg.trainability_problems() == both
+    assert _problems(agent, "tiny_2uav") == []
+
+
+def test_make_agent_refuses_what_check_refuses():
+    cfg = load_config("tiny_1uav", ["agent=vdn"])
+    with pytest.raises(ConfigError, match=r"cannot build agent=vdn:\n  agent=vdn factorizes"):
+        make_agent(cfg, NomaSimulator(cfg.scenario, batch_size=1), seed=0)
+
+
+# ----------------------------------------------------------------------------- capabilities
+def test_has_joint_q_is_declared_by_the_joint_table_learners_and_holds():
+    assert {name for name, cls in AGENTS.items() if cls.has_joint_q} == JOINT_TABLE_LEARNERS
+    for name in sorted(AGENTS):
+        cfg = load_config("tiny_2uav", [f"agent={name}"])
+        sim = NomaSimulator(cfg.scenario, batch_size=1)
+        agent = make_agent(cfg, sim, seed=0)
+        if agent.has_joint_q:
+            q = agent.joint_q()
+            assert q.shape == (sim.n_cells**sim.n_uavs, sim.n_actions**sim.n_uavs), name
+        else:
+            with pytest.raises(NotImplementedError, match=f"agent={name} declares no joint Q"):
+                agent.joint_q()
+
+
+def test_a_capability_must_be_declared_and_implemented_together():
+    with pytest.raises(TypeError, match="implements joint_q but declares has_joint_q=False"):
+
+        class Undeclared(IDQN):
+            def joint_q(self) -> torch.Tensor:
+                return torch.zeros(1, 1)
+
+    claim = "does not implement joint_q but declares has_joint_q=True"
+    with pytest.raises(TypeError, match=claim):
+
+        class Unimplemented(IDQN):
+            has_joint_q: ClassVar[bool] = True
+
+
+# ----------------------------------------------------------------------------- a new learner
+class RandomWalkConfig(BaseModel):
+    """A learner's config section: frozen and strict like the built-in ones."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    max_uavs: int = Field(4, gt=0)
+
+
+class RandomWalk(Agent):
+    """Every UAV moves uniformly among its allowed moves, from its own generator; learns nothing."""
+
+    name: ClassVar[str] = "random_walk"
+    config_class: ClassVar[type[BaseModel]] = RandomWalkConfig
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        assert isinstance(cfg, RandomWalkConfig)
+        if scenario.n_uavs <= cfg.max_uavs:
+            return []
+        return [
+            f"agent={cls.name} walks at most agents.{cls.name}.max_uavs={cfg.max_uavs} UAVs, "
+            f"scenario.n_uavs={scenario.n_uavs}: raise max_uavs"
+        ]
+
+    def __init__(self, cfg: RandomWalkConfig, sim: NomaSimulator, seed: int) -> None:
+        self.cfg = cfg
+        self.policy = MaskedRandomPolicy(seed, sim.device)
+
+    def set_progress(self, frames: int) -> dict[str, float]:
+        return {}
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        return {}
+
+    def greedy_policy(self) -> TensorDictModuleBase:
+        # The first allowed move of each UAV: deterministic, as an evaluation policy must be.
+        mask = ("agents", "action_mask")
+        return GreedyPolicy(lambda td: td.get(mask).int().argmax(-1), [mask])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self.policy.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.generator.set_state(state["generator"])
+
+
+def test_a_learner_defined_outside_the_package_is_one_class():
+    """Its class is the whole learner; only the config section still lives in the schema."""
+    scenario = load_config("tiny_2uav").scenario
+    assert RandomWalk.check(scenario, RandomWalkConfig(), TrainConfig()) == []
+    assert RandomWalk.check(ScenarioConfig(n_uavs=5), RandomWalkConfig(), TrainConfig()) == [
+        "agent=random_walk walks at most agents.random_walk.max_uavs=4 UAVs, "
+        "scenario.n_uavs=5: raise max_uavs"
+    ]
+    env = UavNomaEnv(scenario, batch_size=8, seed=0)
+    walker = RandomWalk(RandomWalkConfig(), env.sim, seed=3)
+    rollout = env.rollout(6, walker.policy)
+    chosen = rollout["agents", "action"].unsqueeze(-1)
+    assert rollout["agents", "action_mask"].gather(-1, chosen).all()
+    # Its own generator is its whole state: restored, it draws the same moves again.
+    td, state = env.reset(), walker.state_dict()
+    first = walker.policy(td.clone())["agents", "action"]
+    walker.load_state_dict(state)
+    assert torch.equal(walker.policy(td.clone())["agents", "action"], first)
+    # Registering it is one line, but AgentsConfig is a fixed pydantic model: the schema must
+    # still be given its section, and register_agent says exactly which.
+    before = dict(AGENTS)
+    with pytest.raises(TypeError) as err:
+        register_agent(RandomWalk)
+    assert str(err.value) == (
+        "RandomWalk (name='random_walk') has no config section: add "
+        "`random_walk: RandomWalkConfig = Field(default_factory=RandomWalkConfig)` to "
+        "AgentsConfig in deepnoma/config/schema.py"
+    )
+    assert before == AGENTS
+
+
+@pytest.mark.xfail(
+    raises=TypeError,
+    strict=True,
+    reason="AgentsConfig is a fixed pydantic model: a learner's section is not yet derived from "
+    "the registry, so registering one defined outside deepnoma/config/schema.py fails",
+)
+def test_a_registered_learner_trains_and_evaluates_from_the_config(monkeypatch, tmp_path):
+    from deepnoma.training.trainer import Trainer
+
+    monkeypatch.setattr(agents, "AGENTS", dict(AGENTS))
+    register_agent(RandomWalk)
+    cfg = load_config(
+        "tiny_2uav",
+        [
+            "agent=random_walk",
+            "agents.random_walk.max_uavs=2",
+            "train.total_frames=160",
+            "train.envs=8",
+            "train.steps_per_batch=10",
+            "train.progress=false",
+            "train.eval_every=0",
+            "eval.draws=4",
+        ],
+    )
+    assert trainability_problems(cfg) == []
+    metrics = Trainer(cfg, tmp_path / "run").run()
+    assert metrics["test_steady_sum_rate"] > 0
