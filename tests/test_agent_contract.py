@@ -130,7 +130,6 @@ def test_value_factorization_refuses_one_uav_and_comes_before_scenario_problems(
         "scenario.test_start=[[20,5],[20,6]]",
     ]
     assert trainability_problems(cfg) == both
-    assert cfg.trainability_problems() == both
     assert _problems(agent, "tiny_2uav") == []
 
 

@@ -16,6 +16,7 @@ from hypothesis import example, given
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
+from deepnoma.agents import trainability_problems
 from deepnoma.config import (
     AGENT_NAMES,
     Config,
@@ -190,7 +191,7 @@ def test_the_default_users_are_the_papers_and_must_fit_the_grid(tmp_path):
 def test_value_factorization_needs_several_uavs_and_the_others_do_not():
     """VDN and QMIX factorize nothing with one UAV; the independent learners are plain ones."""
     for agent in AGENT_NAMES:
-        problems = load_config("tiny_1uav", [f"agent={agent}"]).trainability_problems()
+        problems = trainability_problems(load_config("tiny_1uav", [f"agent={agent}"]))
         if agent in ("vdn", "qmix"):
             assert problems == [
                 f"agent={agent} factorizes a team value over several UAVs; with "
@@ -199,7 +200,7 @@ def test_value_factorization_needs_several_uavs_and_the_others_do_not():
             ]
         else:
             assert problems == [], agent
-        assert load_config("tiny_2uav", [f"agent={agent}"]).trainability_problems() == [], agent
+        assert trainability_problems(load_config("tiny_2uav", [f"agent={agent}"])) == [], agent
 
 
 # ----------------------------------------------------------------------------- names in paths

@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
-from deepnoma.agents import AGENTS, make_agent
+from deepnoma.agents import AGENTS, make_agent, trainability_problems
 from deepnoma.agents.deep_common import RunningMoments, discount_sum
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
@@ -105,9 +105,9 @@ def test_registry_and_config_sections_list_the_deep_learners():
 
 def test_dqn_rejects_more_joint_actions_than_it_can_output():
     ok = load_config("n4_uav", ["agent=dqn"])
-    assert not ok.trainability_problems()  # 4^4 = 256 outputs
+    assert not trainability_problems(ok)  # 4^4 = 256 outputs
     hover = load_config("n4_uav", ["agent=dqn", "scenario.hover=true"])
-    (problem,) = hover.trainability_problems()
+    (problem,) = trainability_problems(hover)
     assert "5^4 = 625" in problem and "idqn" in problem
     env = UavNomaEnv(hover.scenario, batch_size=1)
     with pytest.raises(ValueError, match="joint-action outputs"):

@@ -3,6 +3,7 @@
 import pytest
 from torchrl.envs.utils import check_env_specs
 
+from deepnoma.agents import trainability_problems
 from deepnoma.config import available_presets, load_config
 from deepnoma.envs import UavNomaEnv
 
@@ -36,19 +37,19 @@ def test_n8_uav_layout():
 def test_n8_uav_default_agent_scales():
     cfg = load_config("n8_uav")
     assert cfg.agent in ("idqn", "vdn", "qmix")
-    assert load_config("n8_uav", ["agent=central_q"]).trainability_problems()
-    assert load_config("n8_uav", ["agent=dqn"]).trainability_problems()
+    assert trainability_problems(load_config("n8_uav", ["agent=central_q"]))
+    assert trainability_problems(load_config("n8_uav", ["agent=dqn"]))
 
 
 @pytest.mark.parametrize("name", available_presets())
 def test_default_agent_is_trainable(name):
-    assert load_config(name).trainability_problems() == []
+    assert trainability_problems(load_config(name)) == []
 
 
 @pytest.mark.parametrize("agent", ["idqn", "vdn", "qmix"])
 def test_n4_uav_has_deep_budgets(agent):
     cfg = load_config("n4_uav", [f"agent={agent}"])
-    assert cfg.trainability_problems() == []
+    assert trainability_problems(cfg) == []
     assert cfg.train != load_config("n4_uav", ["agent=decentral_q"]).train
     assert cfg.train.total_frames * 1.0 / 24_000 < 15 * 60  # ~24k env steps/s measured
 

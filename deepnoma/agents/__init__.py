@@ -24,7 +24,7 @@ from deepnoma.agents.idqn import IDQN
 from deepnoma.agents.linear_sarsa import LinearSarsa
 from deepnoma.agents.qmix import QMIX
 from deepnoma.agents.vdn import VDN
-from deepnoma.config.schema import AGENT_NAMES, AgentsConfig, Config, set_learner_problems
+from deepnoma.config.schema import AGENT_NAMES, AgentsConfig, Config
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import ConfigError
 
@@ -141,9 +141,6 @@ def trainability_problems(cfg: Config) -> list[str]:
         One message per problem.
     """
     return learner_problems(cfg) + cfg.scenario_problems()
-
-
-set_learner_problems(learner_problems)
 
 
 def make_agent(cfg: Config, sim: NomaSimulator, seed: int) -> Agent:

@@ -23,10 +23,8 @@ used in run-folder paths (``scenario.name``) are plain names.
 
 from __future__ import annotations
 
-import importlib
 import math
 import re
-from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 import torch
@@ -47,7 +45,6 @@ __all__ = [
     "EvalConfig",
     "GridConfig",
     "IdqnConfig",
-    "LearnerProblems",
     "LinearSarsaConfig",
     "LoggerConfig",
     "QmixConfig",
@@ -57,7 +54,6 @@ __all__ = [
     "TrainConfig",
     "UserModel",
     "VdnConfig",
-    "set_learner_problems",
 ]
 
 
@@ -687,28 +683,12 @@ class Config(_Section):
             )
         return self
 
-    def trainability_problems(self) -> list[str]:
-        """Why this config cannot be trained as it stands (empty when it can).
-
-        Prefer ``deepnoma.agents.trainability_problems(cfg)``, which this equals: the selected
-        learner's own ``check`` (reached through the hook ``deepnoma.agents`` installs, see
-        ``set_learner_problems``), then ``scenario_problems``. Checked before anything runs,
-        not at load time, so that a scenario can be loaded for env work whatever learner its
-        preset names.
-        """
-        if _learner_problems is None:
-            # Transitional, for callers that never imported the learners: this reaches a layer
-            # up at call time (never at import, so no circle), out of tests/test_layers.py's
-            # sight. It goes with this method once every caller uses deepnoma.agents'.
-            importlib.import_module("deepnoma.agents")
-        if _learner_problems is None:
-            raise RuntimeError("deepnoma.agents did not install its learner_problems hook")
-        return _learner_problems(self) + self.scenario_problems()
-
     def scenario_problems(self) -> list[str]:
         """Why this config cannot be trained whatever the learner (empty when it can).
 
-        The test scenario needs start cells, and the chosen logger its package.
+        The test scenario needs start cells, and the chosen logger its package. The learner's
+        own problems come from its ``check``: ``deepnoma.agents.trainability_problems(cfg)``
+        gives both, and is what the programs ask before anything runs.
         """
         problems = []
         if self.scenario.test_start is None:
@@ -720,22 +700,3 @@ class Config(_Section):
         if missing:
             problems.append(missing)
         return problems
-
-
-LearnerProblems = Callable[[Config], list[str]]
-"""What the selected learner of a config cannot handle: one message per problem."""
-
-_learner_problems: LearnerProblems | None = None
-
-
-def set_learner_problems(hook: LearnerProblems) -> None:
-    """Install the learner part of ``Config.trainability_problems``.
-
-    ``deepnoma.agents`` installs ``deepnoma.agents.learner_problems`` (the selected learner's
-    ``check``) when it is imported; this module cannot import the learners, which import it.
-
-    Args:
-        hook: Maps a config to the problems its selected learner finds.
-    """
-    global _learner_problems
-    _learner_problems = hook
