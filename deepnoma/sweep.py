@@ -33,11 +33,20 @@ from typing import Any
 from deepnoma.config import Config, load_config
 from deepnoma.errors import CliError, ConfigError, UserError
 
-__all__ = ["MULTIRUN_FLAGS", "Job", "expand_sweep", "is_multirun", "run_sweep", "sweep"]
+__all__ = [
+    "MULTIRUN_FLAGS",
+    "SUMMARY",
+    "Job",
+    "expand_sweep",
+    "is_multirun",
+    "read_summary",
+    "run_sweep",
+    "sweep",
+]
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
 _SELECTORS = ("config", "reuse", "runs")
-_SUMMARY = "summary.json"
+SUMMARY = "summary.json"
 
 
 def is_multirun(argv: Sequence[str]) -> bool:
@@ -289,6 +298,24 @@ def find_run(cfg: Config, root: Path) -> Any:
     return pool[-1] if pool else None
 
 
+def read_summary(folder: str | Path) -> list[dict[str, Any]]:
+    """The rows of a sweep's ``summary.json`` (as ``write_summary`` wrote them).
+
+    Raises:
+        RunDirError: If the file is missing or damaged.
+    """
+    from deepnoma.errors import RunDirError
+
+    path = Path(folder) / SUMMARY
+    try:
+        rows = json.loads(path.read_text())
+        if not isinstance(rows, list) or not all("run" in r and "status" in r for r in rows):
+            raise ValueError("not a list of job rows")
+    except (OSError, ValueError) as exc:
+        raise RunDirError(f"{path} is damaged ({exc}); run the sweep again to rewrite it") from None
+    return rows
+
+
 def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
     """``summary.json`` and ``summary.md``: one row per job (status, run folder, metrics)."""
     from deepnoma.training.run_dir import RunDir
@@ -323,7 +350,7 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
             row.update(status=outcome.get("status", "unfinished"), error=outcome.get("error", ""))
         rows.append(row)
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / _SUMMARY).write_text(json.dumps(rows, indent=1))
+    (folder / SUMMARY).write_text(json.dumps(rows, indent=1))
     lines = ["| job | overrides | status | steady sum-rate | env steps | train time (s) | run |"]
     lines.append("|---|---|---|---:|---:|---:|---|")
     for r in rows:

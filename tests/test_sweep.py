@@ -86,8 +86,8 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
     rows = _rows(again)
     assert all(r["reused"] for r in rows)
     assert [Path(r["run"]).name for r in rows] == ["0", "1"]
-    # evaluate.py reads the sweep folder directly.
-    out = run_script("evaluate.py", str(sweep_dir), f"out={tmp_path / 'report'}", "eval.draws=4")
+    # evaluate.py reads a sweep folder directly, the runs its jobs reused included.
+    out = run_script("evaluate.py", str(again), f"out={tmp_path / 'report'}", "eval.draws=4")
     assert out.returncode == 0, out.stderr
     assert "| central_q | 2 |" in (tmp_path / "report" / "table.md").read_text()
 

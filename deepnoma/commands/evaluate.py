@@ -33,12 +33,23 @@ from pathlib import Path
 from deepnoma.cli import CliError, main_guard, split_args
 from deepnoma.config import apply_overrides
 from deepnoma.evaluation.report import evaluate_runs, write_report
+from deepnoma.sweep import SUMMARY, read_summary
 from deepnoma.training.run_dir import RunDir
 
 
 def find_runs(paths: list[str]) -> list[Path]:
-    """Run folders named directly, or the finished runs found under the given folders."""
-    return [run.path for run in RunDir.discover(paths)]
+    """Run folders named directly, a sweep's runs, or the finished runs under the given folders.
+
+    A sweep folder (with ``summary.json``) gives the runs its jobs trained or reused, wherever
+    they live; any other folder is searched for finished runs.
+    """
+    runs: list[Path] = []
+    for path in map(Path, paths):
+        if (path / SUMMARY).is_file():
+            runs.extend(Path(r["run"]) for r in read_summary(path) if r["status"] == "finished")
+        else:
+            runs.extend(run.path for run in RunDir.discover([path]))
+    return list(dict.fromkeys(runs))
 
 
 def _check_out(out: Path) -> None:
