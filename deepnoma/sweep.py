@@ -267,14 +267,14 @@ def train_job(_: Any) -> dict[str, Any]:
             found = find_run(cfg, Path(_flag(overrides, "runs", "runs")))
             if found is not None:
                 folder.record_outcome(
-                    {"status": "reused", "run": str(found.path), "overrides": overrides}
+                    {"status": "reused", "run": str(found.path.resolve()), "overrides": overrides}
                 )
                 if not found.is_finished():
                     Trainer(cfg, found.path, argv=overrides, launcher=launcher).run(resume=True)
-                return {"status": "finished", "run": str(found.path)}
+                return {"status": "finished", "run": str(found.path.resolve())}
         resume = (folder.path / RunDir.CONFIG).is_file()  # a requeued job: its run is here
         Trainer(cfg, folder.path, argv=overrides, launcher=launcher).run(resume=resume)
-        return {"status": "finished", "run": str(folder.path)}
+        return {"status": "finished", "run": str(folder.path.resolve())}
     except UserError as err:
         print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
         folder.record_outcome({"status": "failed", "error": str(err), "overrides": overrides})
@@ -330,7 +330,7 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
         row: dict[str, Any] = {
             "job": num,
             "overrides": " ".join(recorded),
-            "run": str(run.path),
+            "run": str(run.path.resolve()),
         }
         if run.is_finished():
             try:
