@@ -56,3 +56,15 @@ def test_n4_uav_has_deep_budgets(agent):
 
 def test_n8_uav_env_specs():
     check_env_specs(UavNomaEnv("n8_uav", batch_size=2, seed=0))
+
+
+def test_the_decentral_variant_is_the_paper_with_a_longer_horizon():
+    from deepnoma.training.run_dir import learning_differences
+
+    variant, paper = load_config("paper_2uav_decentral"), load_config("paper_2uav")
+    assert variant.agent == "independent_q" and variant.scenario == paper.scenario
+    for agent in ("independent_q", "decentral_q"):
+        a = load_config("paper_2uav_decentral", [f"agent={agent}"])
+        b = load_config("paper_2uav", [f"agent={agent}"])
+        assert learning_differences(a, b) == [f"agents.{agent}.gamma"]
+        assert (a.agent_config.gamma, b.agent_config.gamma) == (0.99, 0.9)

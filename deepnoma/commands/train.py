@@ -25,8 +25,8 @@ Arguments (all key=value, Hydra style):
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
 
-Presets: paper_2uav, n4_uav, n8_uav, small_2uav, small_2uav_det, tiny_1uav, tiny_2uav,
-tiny_2uav_low (deepnoma/configs/), or $DEEPNOMA_CONFIG_DIR.
+Presets: paper_2uav, paper_2uav_decentral, n4_uav, n8_uav, small_2uav, small_2uav_det,
+tiny_1uav, tiny_2uav, tiny_2uav_low (deepnoma/configs/), or $DEEPNOMA_CONFIG_DIR.
 
 Sweeps (-m/--multirun, Hydra): a comma list or range() in any override gives one job per
 combination; every job's config is validated first. Launchers (hydra/launcher=...): joblib
