@@ -1,11 +1,20 @@
 """Env throughput: batched deepnoma env (raw and through a TorchRL Collector) vs a numpy loop.
 
-Prints env-steps/s (one env-step = one copy advancing one slot) for each scenario and batch
-size, next to a plain single-env numpy loop of the same scenario measured in the same run,
-with the ratio. Each figure is the median of ``--repeats`` timed blocks after a warm-up block.
+Prints env-steps/s (one env-step = one copy advancing one slot) for each scenario, batch
+size and key set (``UavNomaEnv(keys="full")``, every key, or ``keys="lean"``, the keys the
+learners and the training loop read), next to a plain single-env numpy loop of the same
+scenario measured in the same run, with the ratios. The Collector is the trainer's
+configuration, measured as is and with ``return_same_td=True`` (the batch is yielded in the
+collector's own buffer instead of a fresh copy). Each figure is the median of ``--repeats``
+timed blocks after a warm-up block.
 
-    python benchmarks/env_throughput.py            # full table (a few minutes)
+    python benchmarks/env_throughput.py            # full table (several minutes)
     python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
+    python benchmarks/env_throughput.py --presets paper_2uav --batch 4096 --keys full lean
+    python benchmarks/env_throughput.py --keys lean joint_index,sum_rate,collision  # any key set
+
+A key set other than ``full`` and ``lean`` is a comma-separated list of keys, nested keys
+joined by dots (``agents.info.cell_index``); the action mask always comes along.
 """
 
 from __future__ import annotations
@@ -39,8 +48,15 @@ def median_rate(block, frames: int, repeats: int) -> float:
     return statistics.median(rates)
 
 
-def raw_rate(preset: str, b: int, steps: int, repeats: int) -> float:
-    env = UavNomaEnv(preset, batch_size=b, seed=0)
+def parse_keys(text: str) -> str | list[tuple[str, ...]]:
+    """``"full"``, ``"lean"``, or ``"a,b.c"`` as the key list ``[("a",), ("b", "c")]``."""
+    if text in ("full", "lean"):
+        return text
+    return [tuple(k.split(".")) for k in text.split(",") if k]
+
+
+def raw_rate(preset: str, b: int, steps: int, repeats: int, keys: str) -> float:
+    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys))
     policy = MaskedRandomPolicy(0)
     state = {"td": env.reset()}
 
@@ -53,11 +69,13 @@ def raw_rate(preset: str, b: int, steps: int, repeats: int) -> float:
     return median_rate(block, b * steps, repeats)
 
 
-def collector_rate(preset: str, b: int, steps: int, repeats: int) -> float:
+def collector_rate(
+    preset: str, b: int, steps: int, repeats: int, keys: str, same_td: bool = False
+) -> float:
     # Batches of at most 100 slots per copy (a TorchRL collector materializes each batch).
     per_batch = min(steps, 100)
     n_batches = max(1, steps // per_batch)
-    env = UavNomaEnv(preset, batch_size=b, seed=0)
+    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys))
     collector = Collector(
         env,
         MaskedRandomPolicy(0),
@@ -65,6 +83,7 @@ def collector_rate(preset: str, b: int, steps: int, repeats: int) -> float:
         total_frames=-1,
         track_traj_ids=False,
         auto_register_policy_transforms=False,
+        return_same_td=same_td,
     )
     it = iter(collector)
 
@@ -88,6 +107,9 @@ def main() -> None:
     )
     parser.add_argument("--presets", nargs="+", default=["paper_2uav", "n4_uav"])
     parser.add_argument("--batch", nargs="+", type=int, default=[1, 256, 4096])
+    parser.add_argument(
+        "--keys", nargs="+", default=["full", "lean"], help="key sets: full, lean or a,b.c"
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="fewer steps per block")
@@ -97,23 +119,27 @@ def main() -> None:
 
     print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, repeats={args.repeats}")
     print(
-        "| scenario | N | B | raw env steps/s | Collector steps/s | numpy loop steps/s "
-        "| raw / numpy | Collector / numpy |"
+        "| scenario | N | B | keys | raw env steps/s | Collector steps/s "
+        "| Collector, same td | numpy loop steps/s | raw / numpy | Collector / numpy "
+        "| same td / numpy |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|")
     for preset in args.presets:
         n = load_config(preset).scenario.n_uavs
         base = numpy_rate(preset, int(min(budget / 20, 20_000)), args.repeats)
         for b in args.batch:
             # B = 1 runs at a few thousand steps/s: a fixed 2,000 slots keeps its blocks short.
             steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))
-            raw = raw_rate(preset, b, steps, args.repeats)
-            col = collector_rate(preset, b, steps, args.repeats)
-            print(
-                f"| {preset} | {n} | {b} | {raw:,.0f} | {col:,.0f} | {base:,.0f} "
-                f"| {raw / base:.1f}x | {col / base:.1f}x |",
-                flush=True,
-            )
+            for keys in args.keys:
+                raw = raw_rate(preset, b, steps, args.repeats, keys)
+                col = collector_rate(preset, b, steps, args.repeats, keys)
+                same = collector_rate(preset, b, steps, args.repeats, keys, same_td=True)
+                print(
+                    f"| {preset} | {n} | {b} | {keys} | {raw:,.0f} | {col:,.0f} | {same:,.0f} "
+                    f"| {base:,.0f} | {raw / base:.1f}x | {col / base:.1f}x "
+                    f"| {same / base:.1f}x |",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

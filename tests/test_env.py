@@ -465,3 +465,25 @@ def test_inactive_rows_stay_put_and_keep_their_streams(seeding):
     sim.slot = torch.tensor([3, scenario.episode_length, 3])
     sim.step(torch.tensor([[grid.UP, grid.DOWN]] * 3), active=active)
     assert sim.slot.tolist() == [4, scenario.episode_length, 4]
+
+
+@pytest.mark.parametrize("preset", ["tiny_1uav", "paper_2uav", "n4_uav"])
+def test_observation_and_state_are_the_normalized_positions(preset):
+    """The one-gather schedule of observation and state equals the per-key recipe."""
+    env = UavNomaEnv(preset, batch_size=6, seed=4)
+    td = rollout(env, 2 * env.sim.episode_length + 1)
+    for part in (td, td["next"]):
+        pos = part["agents", "info", "position"]  # [B, T, N, 2] 1-based
+        b, t, n, _ = pos.shape
+        scale = torch.tensor([env.sim.nx, env.sim.ny], dtype=torch.float32)
+        own = (pos - 1).float() / (scale - 1).clamp(min=1)
+        obs = torch.zeros(b, t, n, 2 + 3 * n)
+        obs[..., :2] = own
+        obs[..., 2 : 2 + 2 * n] = own.reshape(b, t, 1, 2 * n)
+        obs[..., 2 + 2 * n :] = torch.eye(n)
+        got = part["agents", "observation"]
+        assert torch.equal(got.view(torch.int32), obs.view(torch.int32))
+        assert torch.equal(
+            part["state"].view(torch.int32), own.reshape(b, t, 2 * n).view(torch.int32)
+        )
+        assert torch.equal(env.sim.global_state(), env.sim.normalized_positions().reshape(6, -1))

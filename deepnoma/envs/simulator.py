@@ -420,6 +420,7 @@ class NomaSimulator:
         next_index, allowed = G.move_tables(self.nx, self.ny, self.n_actions, dev)
         self._next_flat = next_index.reshape(-1)
         self._allowed_flat = allowed.reshape(-1)
+        self._masked_flat = ~self._allowed_flat  # one gather per step finds the masked moves
         self.allowed = allowed
         self.cells = G.grid_cells(self.nx, self.ny, dev)
         scale = torch.tensor([self.nx, self.ny], device=dev, dtype=torch.float32)
@@ -432,9 +433,8 @@ class NomaSimulator:
         self.user_cells = self.cells[candidate]
         self.user_prob = pmap[candidate].to(dtype)
         self._user_threshold = presence_thresholds(pmap[candidate])
-        # The agent-id part of every observation, filled in once.
-        self._obs_template = torch.zeros(self.n_uavs, 2 + 3 * self.n_uavs, device=dev)
-        self._obs_template[:, 2 + 2 * self.n_uavs :] = torch.eye(self.n_uavs, device=dev)
+        # The one-hot agent-id part of every observation, made once.
+        self._agent_ids = torch.eye(self.n_uavs, device=dev)
         # Association keys of every (UAV slot n, cell g) against every candidate user cell, laid
         # out [N * G, C] so one index_select per step gathers all UAVs' keys ([N, B, C]).
         d2 = physics.squared_cell_distance(self.cells, self.user_cells)  # [G, C]
@@ -717,7 +717,7 @@ class NomaSimulator:
         action = check_actions(action, tuple(self.index.shape), self.n_actions, what)
         action = action.to(self.device)
         flat = self.index * self.n_actions + action
-        invalid = ~self._allowed_flat[flat]
+        invalid = self._masked_flat[flat]
         if active is not None:
             active = active.to(device=self.device, dtype=torch.bool).reshape(self.batch_size)
             invalid = invalid & active.unsqueeze(-1)
@@ -764,27 +764,40 @@ class NomaSimulator:
         """``[B, N, 2]`` int64 1-based UAV cells."""
         return self._per_cell(self.cells)
 
-    def global_state(self) -> torch.Tensor:
-        """``[B, 2N]`` normalized UAV positions ``(x_1, y_1, ..., x_N, y_N)`` in [0, 1]."""
-        return self._per_cell(self.normalized_cells).view(self.batch_size, -1)
+    def normalized_positions(self) -> torch.Tensor:
+        """``[B, N, 2]`` float32 UAV cells mapped to [0, 1] (cell (1, 1) to 0, (Nx, Ny) to 1)."""
+        return self._per_cell(self.normalized_cells)
+
+    def global_state(self, own: torch.Tensor | None = None) -> torch.Tensor:
+        """``[B, 2N]`` normalized UAV positions ``(x_1, y_1, ..., x_N, y_N)`` in [0, 1].
+
+        Args:
+            own: ``normalized_positions()`` of the current cells when already at hand, so that
+                the state and the observations share one gather.
+        """
+        own = self.normalized_positions() if own is None else own
+        return own.reshape(self.batch_size, -1)
 
     @property
     def observation_dim(self) -> int:
         """Size of one UAV's observation: own position, all positions, one-hot id."""
         return 2 + 3 * self.n_uavs
 
-    def agent_observations(self) -> torch.Tensor:
+    def agent_observations(self, own: torch.Tensor | None = None) -> torch.Tensor:
         """``[B, N, 2 + 3N]`` per-UAV observation in [0, 1].
 
         Own normalized position (2), every UAV's normalized position in index order (2N) and
         a one-hot agent id (N). Decentralized UAVs know all positions (paper, section III).
+
+        Args:
+            own: ``normalized_positions()`` of the current cells when already at hand.
         """
         b, n = self.batch_size, self.n_uavs
-        own = self._per_cell(self.normalized_cells)
-        obs = self._obs_template.expand(b, n, -1).clone()
-        obs[..., :2] = own
-        obs[..., 2 : 2 + 2 * n] = own.view(b, 1, 2 * n)
-        return obs
+        own = self.normalized_positions() if own is None else own
+        # One concatenation writes the whole observation (copies only: the values are those
+        # of the gathered cells and the identity).
+        everyone = own.reshape(b, 1, 2 * n).expand(b, n, 2 * n)
+        return torch.cat((own, everyone, self._agent_ids.expand(b, n, n)), dim=-1)
 
     def joint_index(self) -> torch.Tensor:
         """``[B]`` joint tabular state ``sum_i index_i * G^(N-1-i)`` (``G = Nx * Ny``).

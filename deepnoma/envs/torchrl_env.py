@@ -2,20 +2,98 @@
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, Literal
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator, Seeding, SlotOutcome, resolve_scenario
 
-__all__ = ["UavNomaEnv"]
+__all__ = ["FULL_KEYS", "LEAN_KEYS", "UavNomaEnv", "resolve_keys"]
 
 _ACTION = ("agents", "action")
 _WHAT = "UavNomaEnv.step: ('agents', 'action')"
+
+_OBSERVATION = ("agents", "observation")
+_MASK = ("agents", "action_mask")
+_CELL = ("agents", "info", "cell_index")
+_POSITION = ("agents", "info", "position")
+_RATE = ("agents", "info", "rate")
+_INVALID = ("agents", "info", "invalid_move")
+
+FULL_KEYS: tuple[tuple[str, ...], ...] = (
+    _OBSERVATION,
+    _MASK,
+    _CELL,
+    _POSITION,
+    _RATE,
+    _INVALID,
+    ("state",),
+    ("users",),
+    ("assoc",),
+    ("sum_rate",),
+    ("collision",),
+    ("slot",),
+    ("joint_index",),
+)
+"""Every observation key ``UavNomaEnv`` can emit (``joint_index`` only where it fits int64)."""
+
+LEAN_KEYS: tuple[tuple[str, ...], ...] = (
+    _OBSERVATION,
+    _MASK,
+    _CELL,
+    ("state",),
+    ("sum_rate",),
+    ("collision",),
+    ("joint_index",),
+)
+"""The observation keys some learner or the trainer reads (``keys="lean"``).
+
+The learners read ``observation``, ``action_mask``, ``cell_index``, ``state`` and
+``joint_index``; the training loop logs ``sum_rate`` and ``collision``. ``position`` (derived
+from ``cell_index``), ``rate``, ``invalid_move``, ``users``, ``assoc`` and ``slot`` stay out.
+"""
+
+KeySet = Literal["full", "lean"] | Iterable[NestedKey]
+
+_Producer = Callable[[SlotOutcome | None, torch.Tensor | None], torch.Tensor]
+
+
+def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+    return (key,) if isinstance(key, str) else tuple(key)
+
+
+def resolve_keys(keys: KeySet) -> tuple[tuple[str, ...], ...]:
+    """The observation keys of a ``UavNomaEnv(keys=...)`` choice, in ``FULL_KEYS`` order.
+
+    Args:
+        keys: ``"full"`` (``FULL_KEYS``), ``"lean"`` (``LEAN_KEYS``) or an iterable of keys out
+            of ``FULL_KEYS`` (strings or tuples). ``("agents", "action_mask")`` is always
+            included: every policy reads it.
+
+    Returns:
+        The chosen keys as tuples, ordered as in ``FULL_KEYS``.
+
+    Raises:
+        ValueError: If ``keys`` is another string or names a key the env does not have.
+    """
+    if isinstance(keys, str):
+        if keys == "full":
+            return FULL_KEYS
+        if keys == "lean":
+            return LEAN_KEYS
+        raise ValueError(f"keys={keys!r}: use 'full', 'lean' or a list of keys out of FULL_KEYS")
+    chosen = {_as_tuple(k) for k in keys}
+    unknown = chosen.difference(FULL_KEYS)
+    if unknown:
+        names = ", ".join(repr(k) for k in sorted(unknown))
+        raise ValueError(f"UavNomaEnv has no observation key {names}; its keys are {FULL_KEYS}")
+    chosen.add(_MASK)
+    return tuple(k for k in FULL_KEYS if k in chosen)
 
 
 class UavNomaEnv(EnvBase):
@@ -54,6 +132,15 @@ class UavNomaEnv(EnvBase):
     * ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: the task is continuing, so an
       episode ends by truncation at ``episode_length`` and never by termination.
 
+    ## Key sets
+    ``keys="full"`` (the default) emits every key above. ``keys="lean"`` emits ``LEAN_KEYS``,
+    the keys a learner or the training loop reads (``observation``, ``action_mask``,
+    ``cell_index``, ``state``, ``joint_index``, ``sum_rate``, ``collision``), besides rewards and
+    done flags: fewer keys for a collector to stack and copy. An iterable of keys out of
+    ``FULL_KEYS`` picks any other set (e.g. the lean set plus ``"users"``). Every key that is
+    emitted holds the same values whatever the set, and the random streams do not depend on
+    it; the specs list the emitted keys only.
+
     ## Starting state
     Random distinct cells (``scenario.start = None``) or the given cells.
 
@@ -69,7 +156,8 @@ class UavNomaEnv(EnvBase):
     scenario: A ``ScenarioConfig`` or a preset name. batch_size: B. device: torch device.
     seed: Seed of the env's own random state. strict: Raise on a masked move. start_cells:
     Fixed start cells overriding the scenario's. dtype: Floating dtype of rewards and gains.
-    seeding: ``"shared"`` or ``"per_copy"`` (see Seeding).
+    seeding: ``"shared"`` or ``"per_copy"`` (see Seeding). keys: ``"full"``, ``"lean"`` or an
+    iterable of keys (see Key sets).
 
     ## References
     The paper, sections II and III; TorchRL multi-agent conventions (VMAS, BenchMARL).
@@ -87,6 +175,7 @@ class UavNomaEnv(EnvBase):
         start_cells: Any = None,
         dtype: torch.dtype = torch.float32,
         seeding: Seeding = "shared",
+        keys: KeySet = "full",
     ) -> None:
         scenario = resolve_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
@@ -94,8 +183,14 @@ class UavNomaEnv(EnvBase):
         self.sim = NomaSimulator(
             scenario, batch_size, self.device, dtype, seed, strict, start_cells, seeding
         )
+        chosen = resolve_keys(keys)
+        if not self.sim.joint_fits:
+            chosen = tuple(k for k in chosen if k != ("joint_index",))
+        self.key_set: tuple[tuple[str, ...], ...] = chosen
+        """The observation keys this env emits, as tuples in ``FULL_KEYS`` order."""
         self._resume_pending = False
         self._make_specs(dtype)
+        self._make_producers()
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self, dtype: torch.dtype) -> None:
@@ -144,6 +239,12 @@ class UavNomaEnv(EnvBase):
             obs["joint_index"] = Categorical(
                 sim.n_cells**n, shape=(b,), dtype=torch.long, device=dev
             )
+        emitted = set(self.key_set)
+        for key in FULL_KEYS:
+            if key not in emitted and key in obs.keys(True, True):
+                del obs[key]
+        if not any(k[:2] == ("agents", "info") for k in emitted):
+            del obs["agents", "info"]
         self.observation_spec = obs
         self.action_spec = Composite(
             agents=Composite(
@@ -169,50 +270,78 @@ class UavNomaEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------ EnvBase hooks
-    def _observation(self, outcome: SlotOutcome | None) -> TensorDict:
-        sim = self.sim
-        b, n = sim.batch_size, sim.n_uavs
-        if outcome is None:
-            c = sim.user_cells.shape[0]
-            rate = torch.zeros(b, n, dtype=sim.dtype, device=self.device)
-            users = torch.zeros(b, c, dtype=torch.bool, device=self.device)
-            assoc = torch.full((b, c), -1, dtype=torch.int8, device=self.device)
-            invalid = torch.zeros(b, n, dtype=torch.bool, device=self.device)
-            collision = torch.zeros(b, dtype=torch.bool, device=self.device)
-        else:
-            rate, users, assoc = outcome.rewards.rate, outcome.users, outcome.rewards.assoc
-            invalid, collision = outcome.invalid, outcome.rewards.shared.any(-1)
-        info = TensorDict(
-            {
-                "cell_index": sim.index,
-                "position": sim.positions(),
-                "rate": rate,
-                "invalid_move": invalid,
-            },
-            batch_size=(b, n),
-            device=self.device,
-        )
-        agents = TensorDict(
-            {
-                "observation": sim.agent_observations(),
-                "action_mask": sim.action_mask(),
-                "info": info,
-            },
-            batch_size=(b, n),
-            device=self.device,
-        )
-        out = {
-            "agents": agents,
-            "state": sim.global_state(),
-            "users": users,
-            "assoc": assoc,
-            "sum_rate": rate.sum(-1),
-            "collision": collision,
-            "slot": sim.slot,
+    def _make_producers(self) -> None:
+        """For each emitted key, the function computing it from a slot's outcome (None: reset).
+
+        Built once, so a step runs only the producers of its key set.
+        """
+        sim, dev = self.sim, self.device
+        b, n, c = sim.batch_size, sim.n_uavs, sim.user_cells.shape[0]
+
+        def zeros(*shape: int, dtype: torch.dtype) -> torch.Tensor:
+            return torch.zeros(*shape, dtype=dtype, device=dev)
+
+        # Each producer takes the outcome (None after a reset) and the normalized positions
+        # (gathered once per call when the observation or the state is emitted).
+        table: dict[tuple[str, ...], _Producer] = {
+            _OBSERVATION: lambda o, own: sim.agent_observations(own),
+            _MASK: lambda o, own: sim.action_mask(),
+            _CELL: lambda o, own: sim.index,
+            _POSITION: lambda o, own: sim.positions(),
+            _RATE: lambda o, own: zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate,
+            _INVALID: lambda o, own: zeros(b, n, dtype=torch.bool) if o is None else o.invalid,
+            ("state",): lambda o, own: sim.global_state(own),
+            ("users",): lambda o, own: zeros(b, c, dtype=torch.bool) if o is None else o.users,
+            ("assoc",): lambda o, own: (
+                torch.full((b, c), -1, dtype=torch.int8, device=dev)
+                if o is None
+                else o.rewards.assoc
+            ),
+            # The sum of the zero rates of a reset, as the full set always gave.
+            ("sum_rate",): lambda o, own: (
+                zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate
+            ).sum(-1),
+            ("collision",): lambda o, own: (
+                zeros(b, dtype=torch.bool) if o is None else o.rewards.shared.any(-1)
+            ),
+            ("slot",): lambda o, own: sim.slot,
+            ("joint_index",): lambda o, own: sim.joint_index(),
         }
-        if sim.joint_fits:
-            out["joint_index"] = sim.joint_index()
-        return TensorDict(out, batch_size=(b,), device=self.device)
+        self._producers = {
+            group: [(k[-1], table[k]) for k in self.key_set if k[:-1] == group]
+            for group in (("agents", "info"), ("agents",), ())
+        }
+        self._needs_positions = _OBSERVATION in self.key_set or ("state",) in self.key_set
+
+    def _observation(
+        self,
+        outcome: SlotOutcome | None,
+        extra: dict[str, torch.Tensor],
+        agent_reward: torch.Tensor | None = None,
+    ) -> TensorDict:
+        """The emitted keys after ``outcome`` (after a reset when None), ``extra`` at the root.
+
+        Args:
+            outcome: The slot just played, or None after a reset.
+            extra: Root entries to add (rewards, done flags), ``[B, ...]``.
+            agent_reward: ``[B, N, 1]`` ``("agents", "reward")``, or None.
+
+        Returns:
+            A ``[B]`` TensorDict.
+        """
+        sim, dev, make = self.sim, self.device, self._producers
+        bn = (sim.batch_size, sim.n_uavs)
+        own = sim.normalized_positions() if self._needs_positions else None
+        agents: dict[str, Any] = {name: f(outcome, own) for name, f in make[("agents",)]}
+        if make[("agents", "info")]:
+            info = {name: f(outcome, own) for name, f in make[("agents", "info")]}
+            agents["info"] = TensorDict(info, batch_size=bn, device=dev)
+        if agent_reward is not None:
+            agents["reward"] = agent_reward
+        out: dict[str, Any] = {"agents": TensorDict(agents, batch_size=bn, device=dev)}
+        out.update((name, f(outcome, own)) for name, f in make[()])
+        out.update(extra)
+        return TensorDict(out, batch_size=bn[:1], device=dev)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         rows = None
@@ -224,21 +353,25 @@ class UavNomaEnv(EnvBase):
             self._resume_pending = False
         else:
             self.sim.reset(rows)
-        out = self._observation(None)
         false = torch.zeros(self.sim.batch_size, 1, dtype=torch.bool, device=self.device)
-        out.update({"done": false, "terminated": false.clone(), "truncated": false.clone()})
-        return out
+        return self._observation(
+            None, {"done": false, "terminated": false.clone(), "truncated": false.clone()}
+        )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         outcome = self.sim.step(tensordict.get(_ACTION), _WHAT)
-        out = self._observation(outcome)
-        out.set("reward", outcome.rewards.central.unsqueeze(-1))
-        out.set(("agents", "reward"), outcome.rewards.per_uav.unsqueeze(-1))
         trunc = outcome.truncated.unsqueeze(-1)
-        out.update(
-            {"done": trunc, "terminated": torch.zeros_like(trunc), "truncated": trunc.clone()}
+        # One TensorDict build for observations, rewards and flags together.
+        return self._observation(
+            outcome,
+            {
+                "reward": outcome.rewards.central.unsqueeze(-1),
+                "done": trunc,
+                "terminated": torch.zeros_like(trunc),
+                "truncated": trunc.clone(),
+            },
+            outcome.rewards.per_uav.unsqueeze(-1),
         )
-        return out
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(0 if seed is None else seed)
@@ -254,7 +387,7 @@ class UavNomaEnv(EnvBase):
             index: ``[B, N]`` 0-based flat cells (``grid.index_of_cell``); UAVs may share one.
 
         Returns:
-            A ``[B]`` TensorDict with the observation keys of ``reset()``.
+            A ``[B]`` TensorDict with the observation keys of ``reset()`` (``key_set``).
         """
         sim = self.sim
         index = torch.as_tensor(index, dtype=torch.long, device=self.device)
@@ -266,7 +399,7 @@ class UavNomaEnv(EnvBase):
             raise ValueError(f"cells must be in 0..{sim.n_cells - 1}")
         sim.index = index.clone()
         sim.slot = torch.zeros_like(sim.slot)
-        return self._observation(None)
+        return self._observation(None, {})
 
     def replay_users(self, draws: torch.Tensor | None) -> None:
         """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``."""

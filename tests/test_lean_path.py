@@ -1,0 +1,172 @@
+"""The lean key set: its keys hold the full set's values bit for bit and learn the same."""
+
+import pytest
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs.utils import check_env_specs
+
+from deepnoma.agents import AGENTS, make_agent
+from deepnoma.config import load_config
+from deepnoma.envs import UavNomaEnv
+from deepnoma.envs.torchrl_env import FULL_KEYS, LEAN_KEYS, resolve_keys
+from deepnoma.policies import MaskedRandomPolicy
+
+# What a collector batch carries besides the observation keys: the action, rewards and flags.
+_ALWAYS = {
+    ("agents", "action"),
+    ("done",),
+    ("terminated",),
+    ("truncated",),
+    ("next", "reward"),
+    ("next", "agents", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+}
+
+
+def _leaves(td: TensorDictBase) -> dict[tuple[str, ...], torch.Tensor]:
+    return {(k,) if isinstance(k, str) else k: v for k, v in td.items(True, True)}
+
+
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    """The tensor's bits as integers (``torch.equal`` calls -0.0 and 0.0 equal)."""
+    if t.is_floating_point():
+        return t.view({2: torch.int16, 4: torch.int32, 8: torch.int64}[t.element_size()])
+    return t
+
+
+def assert_same_bits(lean: TensorDictBase, full: TensorDictBase, what: str) -> None:
+    """Every leaf of ``lean`` is in ``full`` with the same dtype, shape and bits."""
+    ref = _leaves(full)
+    for key, value in _leaves(lean).items():
+        assert key in ref, (what, key)
+        assert value.dtype == ref[key].dtype and value.shape == ref[key].shape, (what, key)
+        assert torch.equal(_bits(value), _bits(ref[key])), (what, key)
+
+
+def _collector(env: UavNomaEnv, policy, frames: int, same_td: bool = False) -> Collector:
+    # The trainer's configuration (deepnoma/training/trainer.py); return_same_td=True yields
+    # the collector's own buffer instead of a copy of it.
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=frames,
+        total_frames=-1,
+        track_traj_ids=False,
+        auto_register_policy_transforms=False,
+        return_same_td=same_td,
+    )
+
+
+@pytest.mark.parametrize("preset", ["paper_2uav", "n4_uav"])
+@pytest.mark.parametrize("seeding", ["shared", "per_copy"])
+def test_lean_collector_batches_equal_the_full_ones_bit_for_bit(preset, seeding):
+    b, t, batches = 16, 50, 6  # 300 slots: 7 episodes of paper_2uav, 3 of n4_uav
+    full_env = UavNomaEnv(preset, batch_size=b, seed=5, seeding=seeding)
+    lean_env = UavNomaEnv(preset, batch_size=b, seed=5, seeding=seeding, keys="lean")
+    full = iter(_collector(full_env, MaskedRandomPolicy(3), b * t))
+    lean = iter(_collector(lean_env, MaskedRandomPolicy(3), b * t))
+    expected = set(LEAN_KEYS) | {("next", *k) for k in LEAN_KEYS} | _ALWAYS
+    resets = 0
+    for i in range(batches):
+        f, s = next(full), next(lean)
+        assert set(_leaves(s)) == expected
+        assert_same_bits(s, f, f"{preset} {seeding} batch {i}")
+        resets += int(f["next", "done"].sum())
+    assert resets >= 2 * b  # the comparison crossed episode ends and their resets
+
+
+@pytest.mark.parametrize("preset", ["paper_2uav", "n4_uav"])
+def test_lean_steps_and_resets_equal_the_full_ones(preset):
+    full_env = UavNomaEnv(preset, batch_size=8, seed=2, keys="full")
+    lean_env = UavNomaEnv(preset, batch_size=8, seed=2, keys="lean")
+    policy = MaskedRandomPolicy(1)
+    f, s = full_env.reset(), lean_env.reset()
+    assert_same_bits(s, f, "reset")
+    for step in range(2 * full_env.sim.episode_length + 3):
+        action = policy(f.copy()).get(("agents", "action"))
+        f.set(("agents", "action"), action)
+        s.set(("agents", "action"), action.clone())
+        f_out, f = full_env.step_and_maybe_reset(f)
+        s_out, s = lean_env.step_and_maybe_reset(s)
+        assert_same_bits(s_out, f_out, f"step {step}")
+        assert_same_bits(s, f, f"after step {step}")
+
+
+def _train(name: str, keys: str, batches: int, same_td: bool = False) -> dict[str, torch.Tensor]:
+    cfg = load_config("paper_2uav", [f"agent={name}"])
+    torch.manual_seed(11)
+    env = UavNomaEnv(cfg.scenario, batch_size=64, seed=7, keys=keys)
+    agent = make_agent(cfg, env.sim, seed=9)
+    generator = agent.policy.generator
+    before = generator.get_state()
+    collector = _collector(env, agent.policy, 64 * 20, same_td)
+    generator.set_state(before)
+    frames = 0
+    for batch in collector:
+        agent.set_progress(frames)
+        agent.update(batch)
+        frames += batch.numel()
+        if frames >= batches * 64 * 20:
+            break
+    collector.shutdown()
+    return agent.tables()
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa"])
+@pytest.mark.parametrize("same_td", [False, True])
+def test_a_learner_trained_through_the_lean_path_learns_the_identical_table(name, same_td):
+    full = _train(name, "full", 4)
+    lean = _train(name, "lean", 4, same_td)
+    assert full.keys() == lean.keys()
+    for key in full:
+        assert torch.equal(_bits(full[key]), _bits(lean[key])), (name, key)
+    assert any(bool((v != 0).any()) for v in full.values())  # the updates did something
+
+
+@pytest.mark.parametrize("name", sorted(AGENTS))
+def test_every_learner_finds_its_keys_in_a_lean_batch(name):
+    cfg = load_config("paper_2uav", [f"agent={name}"])
+    env = UavNomaEnv(cfg.scenario, batch_size=8, seed=0, keys="lean")
+    agent = make_agent(cfg, env.sim, seed=0)
+    collector = _collector(env, agent.policy, 8 * 4)
+    batch = next(iter(collector))
+    collector.shutdown()
+    agent.set_progress(0)
+    agent.update(batch)  # a missing key raises KeyError
+
+
+@pytest.mark.parametrize("preset", ["tiny_1uav", "paper_2uav", "n4_uav"])
+@pytest.mark.parametrize("keys", ["lean", ["users", ("agents", "info", "position")], []])
+def test_key_sets_have_matching_specs(preset, keys):
+    env = UavNomaEnv(preset, batch_size=3, seed=1, keys=keys)
+    check_env_specs(env)
+    assert ("agents", "action_mask") in env.key_set
+    obs = {(k,) if isinstance(k, str) else k for k in env.observation_spec.keys(True, True)}
+    assert obs == set(env.key_set)
+
+
+def test_key_choices_are_resolved_and_checked():
+    assert resolve_keys("full") == FULL_KEYS
+    assert resolve_keys("lean") == LEAN_KEYS
+    # Any order, strings or tuples; the mask always comes along; FULL_KEYS order out.
+    assert resolve_keys(["users", ("state",)]) == (
+        ("agents", "action_mask"),
+        ("state",),
+        ("users",),
+    )
+    with pytest.raises(ValueError, match="no observation key"):
+        resolve_keys(["user"])
+    with pytest.raises(ValueError, match="'full', 'lean'"):
+        resolve_keys("minimal")
+
+
+def test_lean_env_with_extra_keys_on_request():
+    env = UavNomaEnv("paper_2uav", batch_size=4, seed=0, keys=[*LEAN_KEYS, "users", "assoc"])
+    full = UavNomaEnv("paper_2uav", batch_size=4, seed=0)
+    td = env.rollout(45, MaskedRandomPolicy(0), break_when_any_done=False)
+    ref = full.rollout(45, MaskedRandomPolicy(0), break_when_any_done=False)
+    assert ("next", "users") in td.keys(True) and ("next", "slot") not in td.keys(True)
+    assert_same_bits(td, ref, "rollout")
