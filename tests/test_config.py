@@ -14,7 +14,11 @@ from deepnoma.config import (
 def test_every_preset_loads(name):
     cfg = load_config(name)
     assert isinstance(cfg, Config)
-    assert cfg.scenario.name == name
+    # A preset names its scenario; a variant of a learner's settings (paper_2uav_decentral)
+    # keeps its scenario's name, so its runs compare with that scenario's.
+    assert name == cfg.scenario.name or name.startswith(f"{cfg.scenario.name}_")
+    if name != cfg.scenario.name:
+        assert load_config(cfg.scenario.name).scenario == cfg.scenario
     pmap = cfg.scenario.probability_map()
     assert pmap.shape == (cfg.scenario.grid.nx, cfg.scenario.grid.ny)
     assert 0 < pmap.max() <= 1
