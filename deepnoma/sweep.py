@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import math
 import os
 import sys
 import threading
@@ -45,7 +44,8 @@ __all__ = [
 ]
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
-_SELECTORS = ("config", "reuse", "runs")
+# Keys of a sweep job that are not config keys: how runs are found, not what they learn.
+_JOB_SELECTORS = ("reuse", "runs")
 SUMMARY = "summary.json"
 
 
@@ -64,14 +64,7 @@ class Job:
     @property
     def frames(self) -> int:
         """Env steps it trains: ``train.total_frames`` rounded up to whole batches."""
-        t = self.cfg.train
-        steps = (
-            1
-            if getattr(self.cfg.agent_config, "mode", "batched") == "sequential"
-            else t.steps_per_batch
-        )
-        per_batch = t.envs * steps
-        return math.ceil(t.total_frames / per_batch) * per_batch
+        return self.cfg.planned_frames
 
 
 def _split(argv: Sequence[str]) -> tuple[list[str], list[str], list[str]]:
@@ -140,7 +133,7 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
             key, _, value = item.partition("=")
             if key == "config":
                 preset = value
-            elif key in ("reuse", "runs"):
+            elif key in _JOB_SELECTORS:
                 continue
             elif key in ("resume", "run_dir"):
                 raise CliError(

@@ -138,3 +138,13 @@ def test_presets_can_tune_the_budget_per_agent(tmp_path):
     (tmp_path / "q.yaml").write_text("train_per_agent:\n  dqnn: {envs: 8}\n")
     with pytest.raises(ConfigError, match=r"train_per_agent\.dqnn is not a learner"):
         load_config("q", config_dir=tmp_path)
+
+
+def test_planned_frames_round_up_to_whole_batches():
+    cfg = load_config("paper_2uav")
+    assert (cfg.frames_per_batch, cfg.planned_frames) == (1024 * 40, 30_023_680)
+    seq = load_config(
+        "tiny_1uav",
+        ["agents.central_q.mode=sequential", "train.envs=1", "train.total_frames=10"],
+    )
+    assert (seq.steps_per_batch, seq.frames_per_batch, seq.planned_frames) == (1, 1, 10)

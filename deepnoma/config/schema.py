@@ -662,6 +662,23 @@ class Config(_Section):
     seed: Count = Field(0, ge=0)
 
     @property
+    def steps_per_batch(self) -> int:
+        """Slots each copy advances per collector batch: 1 in sequential mode, else T."""
+        sequential = getattr(self.agent_config, "mode", "batched") == "sequential"
+        return 1 if sequential else self.train.steps_per_batch
+
+    @property
+    def frames_per_batch(self) -> int:
+        """Env steps of one collector batch: ``train.envs * steps_per_batch``."""
+        return self.train.envs * self.steps_per_batch
+
+    @property
+    def planned_frames(self) -> int:
+        """Env steps a run trains: ``train.total_frames`` rounded up to whole batches."""
+        per_batch = self.frames_per_batch
+        return -(-self.train.total_frames // per_batch) * per_batch
+
+    @property
     def agent_config(self) -> BaseModel:
         """Hyper-parameters of the selected learner."""
         return getattr(self.agents, self.agent)

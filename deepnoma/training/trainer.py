@@ -116,8 +116,7 @@ class Trainer:
         # Network initialization and replay sampling draw from torch's global generator; the
         # env and the exploration policies own theirs.
         torch.manual_seed(torch_seed)
-        sequential = getattr(cfg.agent_config, "mode", "batched") == "sequential"
-        self.steps_per_batch = 1 if sequential else cfg.train.steps_per_batch
+        self.steps_per_batch = cfg.steps_per_batch
         self.env = UavNomaEnv(
             cfg.scenario,
             batch_size=cfg.train.envs,
@@ -126,7 +125,7 @@ class Trainer:
             seeding=cfg.train.env_seeding,
         )
         self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
-        self.frames_per_batch = cfg.train.envs * self.steps_per_batch
+        self.frames_per_batch = cfg.frames_per_batch
         self.draws = common_draws(cfg.scenario, cfg.eval)
         self._signal: int | None = None
         self._pending: dict[str, Any] | None = None  # a checkpoint restored in part
@@ -281,7 +280,7 @@ class Trainer:
     def _train(self, run: RunDir, p: _Progress | None, stop_after: int | None) -> dict[str, Any]:
         cfg, t = self.cfg, self.cfg.train
         if t.total_frames % self.frames_per_batch and (p is None or p.frames < t.total_frames):
-            rounded = math.ceil(t.total_frames / self.frames_per_batch) * self.frames_per_batch
+            rounded = cfg.planned_frames
             print(
                 f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
                 f"of {self.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
