@@ -12,6 +12,7 @@ timed blocks after a warm-up block.
     python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
     python benchmarks/env_throughput.py --presets paper_2uav --batch 4096 --keys full lean
     python benchmarks/env_throughput.py --keys lean joint_index,sum_rate,collision  # any key set
+    python benchmarks/env_throughput.py --device cuda --batch 4096 65536 1048576 --keys lean
 
 A key set other than ``full`` and ``lean`` is a comma-separated list of keys, nested keys
 joined by dots (``agents.info.cell_index``); the action mask always comes along.
@@ -55,9 +56,17 @@ def parse_keys(text: str) -> str | list[tuple[str, ...]]:
     return [tuple(k.split(".")) for k in text.split(",") if k]
 
 
-def raw_rate(preset: str, b: int, steps: int, repeats: int, keys: str) -> float:
-    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys))
-    policy = MaskedRandomPolicy(0)
+def synchronize(device: str) -> None:
+    """Wait for queued kernels, so a timed block ends when its work does (CUDA is async)."""
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize()
+
+
+def raw_rate(
+    preset: str, b: int, steps: int, repeats: int, keys: str, device: str = "cpu"
+) -> float:
+    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys), device=device)
+    policy = MaskedRandomPolicy(0, device=device)
     state = {"td": env.reset()}
 
     def block():
@@ -65,20 +74,27 @@ def raw_rate(preset: str, b: int, steps: int, repeats: int, keys: str) -> float:
         for _ in range(steps):
             _, td = env.step_and_maybe_reset(policy(td))
         state["td"] = td
+        synchronize(device)
 
     return median_rate(block, b * steps, repeats)
 
 
 def collector_rate(
-    preset: str, b: int, steps: int, repeats: int, keys: str, same_td: bool = False
+    preset: str,
+    b: int,
+    steps: int,
+    repeats: int,
+    keys: str,
+    same_td: bool = False,
+    device: str = "cpu",
 ) -> float:
     # Batches of at most 100 slots per copy (a TorchRL collector materializes each batch).
     per_batch = min(steps, 100)
     n_batches = max(1, steps // per_batch)
-    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys))
+    env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys), device=device)
     collector = Collector(
         env,
-        MaskedRandomPolicy(0),
+        MaskedRandomPolicy(0, device=device),
         frames_per_batch=b * per_batch,
         total_frames=-1,
         track_traj_ids=False,
@@ -90,6 +106,7 @@ def collector_rate(
     def block():
         for _ in range(n_batches):
             next(it)
+        synchronize(device)
 
     rate = median_rate(block, b * per_batch * n_batches, repeats)
     collector.shutdown()
@@ -113,11 +130,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="fewer steps per block")
+    parser.add_argument("--device", default="cpu", help="torch device of the env, e.g. cuda")
     args = parser.parse_args()
     configure_threads(args.threads)
     budget = 2e5 if args.quick else 2e6  # env-steps per timed block
 
-    print(f"torch {torch.__version__}, threads={torch.get_num_threads()}, repeats={args.repeats}")
+    where = torch.cuda.get_device_name() if args.device.startswith("cuda") else "cpu"
+    print(
+        f"torch {torch.__version__}, device={args.device} ({where}), "
+        f"threads={torch.get_num_threads()}, repeats={args.repeats}"
+    )
     print(
         "| scenario | N | B | keys | raw env steps/s | Collector steps/s "
         "| Collector, same td | numpy loop steps/s | raw / numpy | Collector / numpy "
@@ -131,9 +153,10 @@ def main() -> None:
             # B = 1 runs at a few thousand steps/s: a fixed 2,000 slots keeps its blocks short.
             steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))
             for keys in args.keys:
-                raw = raw_rate(preset, b, steps, args.repeats, keys)
-                col = collector_rate(preset, b, steps, args.repeats, keys)
-                same = collector_rate(preset, b, steps, args.repeats, keys, same_td=True)
+                dev = args.device
+                raw = raw_rate(preset, b, steps, args.repeats, keys, dev)
+                col = collector_rate(preset, b, steps, args.repeats, keys, device=dev)
+                same = collector_rate(preset, b, steps, args.repeats, keys, True, dev)
                 print(
                     f"| {preset} | {n} | {b} | {keys} | {raw:,.0f} | {col:,.0f} | {same:,.0f} "
                     f"| {base:,.0f} | {raw / base:.1f}x | {col / base:.1f}x "

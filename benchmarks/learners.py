@@ -79,10 +79,16 @@ def target_status(scenario: str, agent: str, curves: Any, best: float) -> str:
 
 
 def bench_one(
-    scenario: str, agent: str, frames: int | None, seed: int, evals: int, out: Path
+    scenario: str,
+    agent: str,
+    frames: int | None,
+    seed: int,
+    evals: int,
+    out: Path,
+    extra: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Train one learner and return its metrics, curves and timed update seconds."""
-    overrides = [f"agent={agent}", f"seed={seed}", "train.progress=false"]
+    overrides = [f"agent={agent}", f"seed={seed}", "train.progress=false", *extra]
     if frames is not None:
         overrides.append(f"train.total_frames={frames}")
     cfg = load_config(scenario, overrides)
@@ -125,7 +131,14 @@ def main() -> None:
     parser.add_argument("--evals", type=int, default=10, help="least evaluations per run")
     parser.add_argument("--oracle-draws", type=int, default=1024, help="user draws of oracle")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"), help="run folders")
+    parser.add_argument(
+        "--device", default=None, help="runtime.device of every run (default: the preset's)"
+    )
+    parser.add_argument(
+        "--override", nargs="*", default=[], help="further config overrides, e.g. train.envs=4096"
+    )
     args = parser.parse_args()
+    extra = tuple(args.override) + ((f"runtime.device={args.device}",) if args.device else ())
 
     rows = []
     for scenario in args.scenarios:
@@ -139,7 +152,7 @@ def main() -> None:
             flush=True,
         )
         for agent in args.agents or DEFAULT_AGENTS.get(scenario, [cfg.agent]):
-            r = bench_one(scenario, agent, args.frames, args.seed, args.evals, args.out)
+            r = bench_one(scenario, agent, args.frames, args.seed, args.evals, args.out, extra)
             m, c = r["metrics"], r["curves"]
             rows.append(
                 f"| {agent} | {scenario} | {m['env_steps_per_s']:,.0f} "

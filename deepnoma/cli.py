@@ -2,13 +2,54 @@
 
 from __future__ import annotations
 
+import re
 import sys
+import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from deepnoma.errors import CliError, UserError
+from deepnoma.plugins import load_plugins
 
-__all__ = ["CliError", "main_guard", "split_args"]
+__all__ = ["CliError", "fill_help", "main_guard", "split_args"]
+
+HELP_WIDTH = 96
+"""Width the filled-in parts of a ``--help`` text are wrapped to."""
+
+
+def fill_help(doc: str, **values: str) -> str:
+    """``doc`` with each ``{name}`` replaced by ``values[name]``, the lines holding one rewrapped.
+
+    For choices known only at run time (the registered learners, the presets), so that
+    ``--help`` lists what the program really accepts. A filled-in line wraps at
+    ``HELP_WIDTH``, continuing at its description's column in an argument row
+    (``    key=V     text``), else at its own indentation.
+
+    Args:
+        doc: A help text holding ``{name}`` placeholders (other braces are left alone).
+        **values: The text of each placeholder.
+
+    Returns:
+        The filled-in text.
+    """
+    lines = []
+    for line in doc.splitlines():
+        filled = line
+        for name, value in values.items():
+            filled = filled.replace("{" + name + "}", value)
+        if filled == line:
+            lines.append(line)
+            continue
+        row = re.match(r"\s+\S+\s{2,}", line)
+        indent = " " * (row.end() if row else len(line) - len(line.lstrip()))
+        lines += textwrap.wrap(
+            filled,
+            HELP_WIDTH,
+            subsequent_indent=indent,
+            break_on_hyphens=False,
+            break_long_words=False,
+        )
+    return "\n".join(lines)
 
 
 def split_args(
@@ -47,13 +88,22 @@ def split_args(
     return selected, overrides, positional
 
 
-def main_guard(main: Callable[[list[str]], int], doc: str) -> None:
-    """Run ``main(argv)``: print ``doc`` for ``--help``; bad input exits 2 with its message."""
+def main_guard(main: Callable[[list[str]], int], doc: str | Callable[[], str]) -> None:
+    """Run ``main(argv)``: print ``doc`` for ``--help``; bad input exits 2 with its message.
+
+    The plugins (``deepnoma.plugins``) are imported first.
+
+    Args:
+        main: The program, taking the arguments after its name and returning its exit status.
+        doc: The ``--help`` text, or a function building it (to list choices known at run
+            time, see ``fill_help``).
+    """
     argv = sys.argv[1:]
-    if any(a in ("-h", "--help") for a in argv):
-        print(doc.strip())
-        sys.exit(0)
     try:
+        load_plugins()  # before --help, so that it lists the plugins' learners too
+        if any(a in ("-h", "--help") for a in argv):
+            print((doc if isinstance(doc, str) else doc()).strip())
+            sys.exit(0)
         sys.exit(main(argv))
     except UserError as err:
         print(f"error: {err}", file=sys.stderr)

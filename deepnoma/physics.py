@@ -23,28 +23,38 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
+    "FADING_PEAK",
+    "LOS_ENVIRONMENTS",
     "ChannelParams",
     "RewardBreakdown",
     "association_keys",
     "central_reward",
     "channel_gains",
     "dbm_to_watt",
+    "elevation_deg",
     "evaluate",
+    "evaluate_gains",
     "expected_served_gain",
+    "fading_power",
     "fixed_association_keys",
+    "gain_falls_with_distance",
     "gain_lut",
     "gain_of_distance",
+    "los_mean_gain",
+    "los_probability",
     "per_uav_reward",
     "rate_of_gain",
     "rewards",
+    "serving_uav",
     "shared_cells",
     "squared_cell_distance",
+    "uniform_of_words",
 ]
 
 
@@ -91,6 +101,16 @@ class ChannelParams(BaseModel):
         path_loss_exponent: alpha in h = 1 / d^alpha (the paper, eq. 8: 2).
         collision_penalty: Centralized reward when any two UAVs share a cell (eq. 7: -50).
         local_collision_penalty: Per-UAV reward of a UAV sharing its cell (eq. 20: -5).
+        model: The mean-gain model; this class is the paper's ``"free_space"``. Other models
+            subclass it (``deepnoma.scenario.channels``) and override ``mean_gain``.
+        fading: Small-scale fading on top of the mean gain, drawn per slot and (UAV, user):
+            ``"none"`` (the paper), ``"rayleigh"`` (``|h|^2 ~ Exp(1)``) or ``"rician"`` (K
+            factor ``rician_k``); ``E|h|^2 = 1`` in each, so the mean gain is kept.
+        rician_k: Rician K factor (LoS to scattered power, linear), given with
+            ``fading="rician"`` only (and then required).
+        association: ``"highest_gain"`` (eq. 9 on the gains of the slot, fading included) or
+            ``"highest_mean_gain"`` (on the mean gains: the nearest UAV). The same without
+            fading.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
@@ -105,14 +125,30 @@ class ChannelParams(BaseModel):
     path_loss_exponent: float = Field(2.0, gt=0, le=10.0)
     collision_penalty: float = Field(-50.0, ge=-1e6, le=0.0)
     local_collision_penalty: float = Field(-5.0, ge=-1e6, le=0.0)
+    model: Literal["free_space"] = "free_space"
+    fading: Literal["none", "rayleigh", "rician"] = "none"
+    rician_k: float | None = Field(None, ge=0.0, le=1e4)
+    association: Literal["highest_gain", "highest_mean_gain"] = "highest_gain"
 
     @model_validator(mode="after")
     def _finite_in_float32(self) -> ChannelParams:
-        # In dB, so that the check itself cannot overflow whatever the values.
+        if self.rician_k is not None and self.fading != "rician":
+            raise ValueError(
+                f"rician_k={self.rician_k:g} is the K factor of Rician fading, but "
+                f"fading={self.fading!r}: set fading=rician, or drop rician_k"
+            )
+        if self.rician_k is None and self.fading == "rician":
+            raise ValueError(
+                "fading=rician needs its K factor: give rician_k >= 0 (linear power ratio of "
+                "the line-of-sight to the scattered path; 0 is Rayleigh), e.g. rician_k=3"
+            )
+        # In dB, so that the check itself cannot overflow whatever the values. Fading can
+        # multiply a gain by up to FADING_PEAK (the largest power its uniforms can give).
         peak_db = (
             self.tx_power_dbm
             - self.noise_dbm
             - 10.0 * self.path_loss_exponent * math.log10(self.altitude_m)
+            + (0.0 if self.fading == "none" else 10.0 * math.log10(FADING_PEAK))
         )
         limit_db = 10.0 * math.log10(float(torch.finfo(torch.float32).max) / 2 / self.MAX_USERS)
         if peak_db > limit_db:
@@ -130,6 +166,97 @@ class ChannelParams(BaseModel):
     def snr_scale(self) -> float:
         """P / sigma^2 as a linear ratio (the paper: 1.995e10)."""
         return dbm_to_watt(self.tx_power_dbm) / dbm_to_watt(self.noise_dbm)
+
+    def mean_gain(self, d2_cells: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """Mean power gain at integer squared horizontal cell distances ``[...]`` -> ``[...]``.
+
+        The free-space gain of eqs. (8) and (11), ``gain_of_distance``; channel models override
+        it. It must depend on the distance only (the simulator tabulates it per distance).
+        """
+        return gain_of_distance(d2_cells, self, dtype)
+
+
+FADING_PEAK = 100.0
+"""Bound on a fading power ``|h|^2`` drawn by ``fading_power`` from 53-bit uniforms.
+
+The uniforms are at least ``2^-54``, so ``-ln u`` stays below 38: Rayleigh powers are below
+38, Rician ones below ``(sqrt(K/(K+1)) + sqrt(38/(K+1)))^2``, which is 38 at most (K = 0).
+``ChannelParams`` keeps float32 rates finite under this bound.
+"""
+
+LOS_ENVIRONMENTS: dict[str, tuple[float, float, float, float]] = {
+    "suburban": (4.88, 0.43, 0.1, 21.0),
+    "urban": (9.61, 0.16, 1.0, 20.0),
+    "dense_urban": (12.08, 0.11, 1.6, 23.0),
+    "highrise_urban": (27.23, 0.08, 2.3, 34.0),
+}
+"""``(a, b, eta_los_db, eta_nlos_db)`` of the air-to-ground model of Al-Hourani, Kandeepan and
+Lardner, "Optimal LAP altitude for maximum coverage", IEEE Wireless Commun. Lett., 2014."""
+
+
+def elevation_deg(d2_cells: torch.Tensor, cell_size_m: float, altitude_m: float) -> torch.Tensor:
+    """Elevation angle in degrees of a UAV seen from a user at a squared cell distance.
+
+    ``theta = atan(H / (c * sqrt(d2)))``: 90 degrees directly below the UAV. float64 ``[...]``.
+    """
+    horizontal = d2_cells.to(torch.float64).sqrt() * cell_size_m
+    return torch.rad2deg(torch.atan2(torch.full_like(horizontal, altitude_m), horizontal))
+
+
+def los_probability(theta_deg: torch.Tensor, a: float, b: float) -> torch.Tensor:
+    """Probability of line of sight, ``1 / (1 + a * exp(-b * (theta - a)))`` (Al-Hourani 2014).
+
+    Args:
+        theta_deg: ``[...]`` elevation angles in degrees.
+        a: Environment parameter a (``LOS_ENVIRONMENTS``).
+        b: Environment parameter b.
+
+    Returns:
+        ``[...]`` probabilities, in the dtype of ``theta_deg``.
+    """
+    return 1.0 / (1.0 + a * torch.exp(-b * (theta_deg - a)))
+
+
+def los_mean_gain(
+    d2_cells: torch.Tensor,
+    params: ChannelParams,
+    a: float,
+    b: float,
+    eta_los_db: float,
+    eta_nlos_db: float,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """Mean gain of the probabilistic line-of-sight air-to-ground channel (Al-Hourani 2014).
+
+    ``d^-alpha * (P_LoS * 10^(-eta_LoS/10) + (1 - P_LoS) * 10^(-eta_NLoS/10))``: the free-space
+    gain of the 3-D distance times the expected excess loss, expected over LoS and NLoS, with
+    ``P_LoS`` of the elevation angle (``los_probability``). Computed in float64.
+
+    Args:
+        d2_cells: ``[...]`` integer squared horizontal cell distances.
+        params: Cell size, altitude and path-loss exponent.
+        a: Environment parameter a.
+        b: Environment parameter b.
+        eta_los_db: Mean excess loss with line of sight, dB.
+        eta_nlos_db: Mean excess loss without, dB.
+        dtype: Floating dtype of the result.
+
+    Returns:
+        ``[...]`` mean gains.
+    """
+    p_los = los_probability(elevation_deg(d2_cells, params.cell_size_m, params.altitude_m), a, b)
+    excess = p_los * 10.0 ** (-eta_los_db / 10.0) + (1.0 - p_los) * 10.0 ** (-eta_nlos_db / 10.0)
+    return (gain_of_distance(d2_cells, params, torch.float64) * excess).to(dtype)
+
+
+def gain_falls_with_distance(params: ChannelParams, max_d2: int) -> bool:
+    """Whether the mean gain falls strictly over squared cell distances ``0..max_d2``.
+
+    Then the UAV of highest mean gain is the nearest one, and the integer association keys
+    (``association_keys``) with the ``gain_lut`` table compute eq. (9) exactly.
+    """
+    g = params.mean_gain(torch.arange(max_d2 + 1), torch.float64)
+    return bool((g[1:] < g[:-1]).all())
 
 
 @dataclass(frozen=True)
@@ -199,7 +326,9 @@ def channel_gains(
     params: ChannelParams,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
-    """Gain between every UAV and every user cell, eqs. (8) and (11): ``[..., N, C]``.
+    """Mean gain between every UAV and every user cell, eqs. (8) and (11): ``[..., N, C]``.
+
+    ``params.mean_gain`` of the squared cell distances (free space for the paper).
 
     Args:
         uav_cells: ``[..., N, 2]`` integer 1-based UAV cells.
@@ -207,7 +336,7 @@ def channel_gains(
         params: Channel parameters.
         dtype: Floating dtype of the result.
     """
-    return gain_of_distance(squared_cell_distance(uav_cells, user_cells), params, dtype)
+    return params.mean_gain(squared_cell_distance(uav_cells, user_cells), dtype)
 
 
 def gain_lut(
@@ -215,10 +344,11 @@ def gain_lut(
 ) -> torch.Tensor:
     """Gains of all squared cell distances ``0..max_d2``, shifted by one: ``[max_d2 + 2]``.
 
-    ``lut[0] = 0`` stands for "no user"; ``lut[d2 + 1] = gain_of_distance(d2)``.
+    ``lut[0] = 0`` stands for "no user"; ``lut[d2 + 1] = params.mean_gain(d2)`` (for the
+    paper's free-space channel, ``gain_of_distance(d2)``).
     """
     d2 = torch.arange(max_d2 + 1)
-    return torch.cat([torch.zeros(1, dtype=dtype), gain_of_distance(d2, params, dtype)])
+    return torch.cat([torch.zeros(1, dtype=dtype), params.mean_gain(d2, dtype)])
 
 
 def _radix_bits(n_uavs: int) -> int:
@@ -320,6 +450,108 @@ def evaluate(
     )
 
 
+def serving_uav(keys: torch.Tensor) -> torch.Tensor:
+    """The UAV of highest mean gain (the nearest, ties to the lowest index) of every user.
+
+    Args:
+        keys: ``[..., N, C]`` keys from ``association_keys``.
+
+    Returns:
+        ``[..., C]`` int64 0-based UAV indices.
+    """
+    bits = _radix_bits(keys.shape[-2])
+    return (keys.amin(dim=-2) & ((1 << bits) - 1)).long()
+
+
+def evaluate_gains(
+    gains: torch.Tensor,
+    present: torch.Tensor,
+    cell_index: torch.Tensor,
+    params: ChannelParams,
+    assoc_dtype: torch.dtype = torch.int64,
+    serving: torch.Tensor | None = None,
+) -> RewardBreakdown:
+    """All rewards of one slot from float gains: the general path of ``evaluate``.
+
+    For gains that are not a strictly falling function of the distance (small-scale fading, or
+    a mean-gain model that is not monotone), where the integer keys cannot find the UAV of
+    highest gain. Association (eq. 9): each present user joins the UAV of highest gain, ties
+    to the lowest index (``argmax`` returns the first maximum), unless ``serving`` fixes it
+    (e.g. ``serving_uav`` of the keys for ``association="highest_mean_gain"``). With the
+    free-space gains of a grid this gives exactly what ``evaluate`` gives (tested).
+
+    Args:
+        gains: ``[..., N, C]`` gain between every UAV and every user cell (of this slot).
+        present: ``[..., C]`` bool user presence (leading dims broadcast against the gains').
+        cell_index: ``[..., N]`` integer cell encoding of the UAVs (for collisions).
+        params: Channel parameters (SNR scale, penalties).
+        assoc_dtype: Integer dtype of ``assoc``.
+        serving: ``[..., C]`` int64 serving UAV of every user, or None for highest gain.
+
+    Returns:
+        The ``RewardBreakdown`` of the slot.
+    """
+    n_uavs = gains.shape[-2]
+    nearest = gains.argmax(dim=-2) if serving is None else serving.long()
+    shape = torch.broadcast_shapes(nearest.shape, present.shape)
+    nearest = nearest.expand(shape)
+    present = present.bool().expand(shape)
+    served = gains.expand(*shape[:-1], n_uavs, shape[-1]).gather(-2, nearest.unsqueeze(-2))
+    served = served.squeeze(-2) * present.to(gains.dtype)
+    total = served.new_zeros((*shape[:-1], n_uavs))
+    total.scatter_add_(-1, nearest.contiguous(), served.contiguous())
+    assoc = torch.where(present, nearest, torch.full_like(nearest, -1)).to(assoc_dtype)
+    rate = rate_of_gain(total, params)
+    shared = shared_cells(cell_index)
+    return RewardBreakdown(
+        central=central_reward(rate, shared, params),
+        per_uav=per_uav_reward(rate, shared, params),
+        rate=rate,
+        assoc=assoc,
+        shared=shared,
+    )
+
+
+def uniform_of_words(words: torch.Tensor) -> torch.Tensor:
+    """float64 uniforms in (0, 1) from int64 random words: ``(top 53 bits + 0.5) / 2^53``."""
+    return (((words >> 11) & ((1 << 53) - 1)).to(torch.float64) + 0.5) * 2.0**-53
+
+
+def fading_power(
+    words: torch.Tensor, kind: str, rician_k: float = 1.0, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    """Small-scale fading powers ``|h|^2`` with ``E|h|^2 = 1``, from random int64 words.
+
+    * ``"rayleigh"``: ``h ~ CN(0, 1)``, so ``|h|^2 = -ln u`` (exponential).
+    * ``"rician"``: ``h = sqrt(K / (K + 1)) + sqrt(1 / (K + 1)) * CN(0, 1)``, the complex normal
+      by Box-Muller from two uniforms; K = 0 is Rayleigh.
+
+    Args:
+        words: ``[..., 2]`` int64 words (the second is used by Rician only).
+        kind: ``"rayleigh"`` or ``"rician"``.
+        rician_k: K factor (linear) for Rician.
+        dtype: Floating dtype of the result.
+
+    Returns:
+        ``[...]`` powers.
+
+    Raises:
+        ValueError: For another ``kind``.
+    """
+    u = uniform_of_words(words)
+    if kind == "rayleigh":
+        return (-torch.log(u[..., 0])).to(dtype)
+    if kind == "rician":
+        radius = torch.sqrt(-torch.log(u[..., 0]))  # |CN(0, 1)| is Rayleigh with E r^2 = 1
+        angle = 2.0 * math.pi * u[..., 1]
+        los = math.sqrt(rician_k / (rician_k + 1.0))
+        scatter = math.sqrt(1.0 / (rician_k + 1.0))
+        re = los + scatter * radius * torch.cos(angle)
+        im = scatter * radius * torch.sin(angle)
+        return (re.square() + im.square()).to(dtype)
+    raise ValueError(f"fading kind must be 'rayleigh' or 'rician', got {kind!r}")
+
+
 def shared_cells(cell_index: torch.Tensor) -> torch.Tensor:
     """Which UAVs share their cell with at least one other UAV.
 
@@ -374,6 +606,9 @@ def rewards(
     dtype: torch.dtype = torch.float32,
 ) -> RewardBreakdown:
     """Rewards of UAVs at ``cells`` for the users of a full presence map (eqs. 7-9, 20).
+
+    On the mean gains of ``params`` (its ``mean_gain``, which must fall with distance), without
+    small-scale fading: ``evaluate_gains`` takes drawn gains.
 
     Args:
         cells: ``[..., N, 2]`` int64 1-based UAV cells ``(x, y)``.

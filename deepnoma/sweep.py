@@ -205,11 +205,19 @@ def sweep(
     else:
         folder = Path(sweep_dir or root / "multirun" / datetime.now().strftime("%Y%m%d-%H%M%S-%f"))
         hydra_args.append(f"hydra.sweep.dir={folder}")
-    launcher = _flag([a.removeprefix("hydra/") for a in hydra_args], "launcher", "joblib")
+    groups = [a.lstrip("+").removeprefix("hydra/") for a in hydra_args]
+    launcher = _flag(groups, "launcher", "joblib")
+    sweeper = _flag(groups, "sweeper", "basic")
+    if sweeper == "optuna":
+        jobs = _optuna_trials(jobs, hydra_args)
+        # deepnoma's objective is a sum-rate, and a study is reproducible from its seed.
+        for key, value in (("direction", "maximize"), ("sampler.seed", "0")):
+            if f"hydra.sweeper.{key}" not in given:
+                hydra_args.append(f"hydra.sweeper.{key}={value}")
     if launcher == "joblib" and "hydra.launcher.n_jobs" not in given:
         n_jobs = jobs[0].cfg.runtime.jobs or os.cpu_count() or 1
         hydra_args.append(f"hydra.launcher.n_jobs={min(n_jobs, len(jobs))}")
-    print(f"sweep: {len(jobs)} jobs on launcher {launcher}, in {folder}")
+    print(f"sweep: {len(jobs)} jobs on launcher {launcher}, sweeper {sweeper}, in {folder}")
     monitor = _Progress(folder, jobs)
     monitor.start()
     try:
@@ -217,6 +225,30 @@ def sweep(
     finally:
         monitor.stop()
     return folder, write_summary(folder, jobs)
+
+
+def _optuna_trials(checked: list[Job], hydra_args: list[str]) -> list[Job]:
+    """The jobs an Optuna sweep will run: ``hydra.sweeper.n_trials`` of them, sampled later.
+
+    The configs at the ends of every ``interval()`` and at every ``choice()`` value have been
+    validated; each trial is planned with the largest of their budgets (for the progress bar),
+    and its real overrides are those the job records in its folder.
+    """
+    try:
+        from hydra_plugins.hydra_optuna_sweeper import optuna_sweeper  # noqa: F401
+    except ImportError:
+        raise CliError(
+            "hydra/sweeper=optuna needs the Optuna sweeper: pip install 'deepnoma[optuna]'"
+        ) from None
+    text = _flag([a.lstrip("+") for a in hydra_args], "hydra.sweeper.n_trials", "20")
+    try:
+        n_trials = int(text)
+    except ValueError:
+        n_trials = 0
+    if n_trials < 1:
+        raise CliError(f"hydra.sweeper.n_trials={text!r}: give a whole number of trials >= 1")
+    largest = max(checked, key=lambda j: j.frames)
+    return [Job(["(sampled by optuna)"], largest.cfg) for _ in range(n_trials)]
 
 
 def _launch(hydra_args: list[str], ours: list[str]) -> None:
@@ -234,14 +266,31 @@ def _launch(hydra_args: list[str], ours: list[str]) -> None:
         sys.argv = saved
 
 
-def train_job(_: Any) -> dict[str, Any]:
+def train_job(_: Any) -> dict[str, Any] | float:
     """Hydra's task: train (or reuse, or resume) the run of one job; never raises a UserError.
 
     The job's config is rebuilt from its overrides by deepnoma's loader, exactly as a single
-    ``train.py`` run would be; the run folder is Hydra's job folder.
+    ``train.py`` run would be; the run folder is Hydra's job folder. Under an optimizing
+    sweeper (Optuna) the task returns the objective instead of the job's record: the run's
+    final test steady-state sum-rate (NaN for a failed job, which Optuna marks failed).
     """
     from hydra.core.hydra_config import HydraConfig
 
+    record = _train_job()
+    if "optuna" not in str(HydraConfig.get().sweeper.get("_target_", "")):
+        return record
+    if record["status"] != "finished":
+        return float("nan")
+    from deepnoma.training.run_dir import RunDir
+
+    return float(RunDir(record["run"]).read_metrics()["test_steady_sum_rate"])
+
+
+def _train_job() -> dict[str, Any]:
+    """``train_job``'s work: the job's record, ``{"status": ..., "run" or "error": ...}``."""
+    from hydra.core.hydra_config import HydraConfig
+
+    from deepnoma.plugins import load_plugins
     from deepnoma.training.run_dir import RunDir
     from deepnoma.training.trainer import Trainer
 
@@ -251,6 +300,7 @@ def train_job(_: Any) -> dict[str, Any]:
     launcher = str(hc.launcher.get("_target_", "?")).rsplit(".", 1)[-1]
     folder.record_outcome({"status": "running", "overrides": overrides})
     try:
+        load_plugins()  # a job in a fresh process (loky, submitit, SLURM) imports them anew
         (job,) = _validate([overrides])
         cfg = job.cfg.model_copy(
             update={"train": job.cfg.train.model_copy(update={"progress": False})}

@@ -2,7 +2,9 @@
 
 Policies here depend on UAV positions only, so a method's trajectory is the same in every
 realization; the rewards differ by the users drawn, which are the same for every method
-(common random numbers, ``draw_user_sequence`` with ``eval.seed``).
+(common random numbers, ``draw_user_sequence`` with ``eval.seed``, for every user model: users
+never react to the UAVs). A policy that reads the demand map may move differently in each
+realization; ``TestResult.cells`` then shows realization 0.
 """
 
 from __future__ import annotations
@@ -85,14 +87,29 @@ def run_test(
 
     Returns:
         The ``TestResult``.
+
+    Raises:
+        ValueError: Without start cells; or, for a ``probability`` demand map of a dynamic
+            user model, if ``draws`` are not ``common_draws(scenario, cfg)`` (the map must
+            show the probabilities the replayed users were drawn with).
     """
     draws = common_draws(scenario, cfg) if draws is None else draws
+    probability = None
+    if scenario.observation.demand == "probability" and not scenario.users.is_static:
+        same, probability = draw_user_sequence(
+            scenario, cfg.slots, batch_size=cfg.draws, seed=cfg.seed, with_probability=True
+        )
+        if not torch.equal(same, draws.to(same.device)):
+            raise ValueError(
+                "the probability demand map of a dynamic user model needs the test's own "
+                "draws: pass draws=common_draws(scenario, cfg) or None"
+            )
     start = start_cells if start_cells is not None else scenario.test_start
     if start is None:
         raise ValueError("the test needs start cells: set scenario.test_start")
     test_scenario = scenario.model_copy(update={"episode_length": cfg.slots})
     env = UavNomaEnv(test_scenario, batch_size=draws.shape[1], start_cells=start)
-    env.replay_users(draws)
+    env.replay_users(draws, probability)
     with torch.no_grad():
         td = env.rollout(cfg.slots, policy, break_when_any_done=False)
     cells = torch.cat(

@@ -1,9 +1,10 @@
 """A learner owns its contract: its config class, what it cannot handle, its capabilities.
 
-The registry (``deepnoma.agents.AGENTS``) is checked against the config schema's learner
-sections; each learner's ``check`` gives the messages ``train.py`` prints; ``has_joint_q`` is
-declared by exactly the learners that implement ``joint_q``; and a learner defined here, outside
-the package, shows what adding one takes.
+The registry (``deepnoma.agents.AGENTS``) and the config schema's learner sections
+(``deepnoma.config.sections``) name the same learners; each learner's ``check`` gives the
+messages ``train.py`` prints; ``has_joint_q`` is declared by exactly the learners that implement
+``joint_q``; and a learner defined here, outside the package, shows what adding one takes: its
+class and one ``register_agent`` call, after which it is configured and trained like any other.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any, ClassVar
 
 import pytest
 import torch
+import yaml
 from pydantic import BaseModel, ConfigDict, Field
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -29,14 +31,21 @@ from deepnoma.agents import (
     make_agent,
     register_agent,
     trainability_problems,
+    unregister_agent,
 )
-from deepnoma.config import AgentsConfig, ConfigError, load_config
+from deepnoma.config import Config, ConfigError, load_config
 from deepnoma.config.schema import (
     DqnConfig,
     IdqnConfig,
     LinearSarsaConfig,
     ScenarioConfig,
     TrainConfig,
+)
+from deepnoma.config.sections import (
+    agent_names,
+    agent_sections,
+    register_agent_section,
+    unregister_agent_section,
 )
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
@@ -48,10 +57,11 @@ JOINT_TABLE_LEARNERS = {"central_q", "decentral_q", "independent_q", "linear_sar
 # ----------------------------------------------------------------------------- registry vs schema
 def test_every_learner_declares_its_name_and_config_section():
     assert AGENTS == {cls.name: cls for cls in LEARNERS}
-    assert set(AGENTS) == set(AgentsConfig.model_fields)
-    sections = AgentsConfig()
+    assert agent_names() == tuple(cls.name for cls in LEARNERS)
+    sections = Config().agents
     for name, cls in AGENTS.items():
         assert cls.name == name
+        assert agent_sections()[name] is cls.config_class, name
         assert type(getattr(sections, name)) is cls.config_class, name
 
 
@@ -71,7 +81,9 @@ def test_register_agent_refuses_a_broken_contract(monkeypatch):
 
     del agents.AGENTS["dqn"]
     with pytest.raises(
-        TypeError, match=r"config_class is IdqnConfig, but AgentsConfig\.dqn is DqnConfig"
+        TypeError,
+        match=r"config_class is IdqnConfig, but the config section agents\.dqn is DqnConfig: "
+        "make them the same, or choose another name",
     ):
         register_agent(WrongSection)
     assert "dqn" not in agents.AGENTS
@@ -177,7 +189,10 @@ class RandomWalkConfig(BaseModel):
 
 
 class RandomWalk(Agent):
-    """Every UAV moves uniformly among its allowed moves, from its own generator; learns nothing."""
+    """Every UAV moves uniformly among its allowed moves, from its own generator; learns nothing.
+
+    It counts the env steps it was given to learn from, which shows the trainer fed it.
+    """
 
     name: ClassVar[str] = "random_walk"
     config_class: ClassVar[type[BaseModel]] = RandomWalkConfig
@@ -195,11 +210,15 @@ class RandomWalk(Agent):
     def __init__(self, cfg: RandomWalkConfig, sim: NomaSimulator, seed: int) -> None:
         self.cfg = cfg
         self.policy = MaskedRandomPolicy(seed, sim.device)
+        self.frames = 0
 
     def set_progress(self, frames: int) -> dict[str, float]:
-        return {}
+        # It always explores. The trainer's progress bar reads "epsilon" from every learner
+        # (deepnoma/training/trainer.py), so a learner without one must still report it.
+        return {"epsilon": 1.0}
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
+        self.frames += batch.numel()
         return {}
 
     def greedy_policy(self) -> TensorDictModuleBase:
@@ -208,14 +227,23 @@ class RandomWalk(Agent):
         return GreedyPolicy(lambda td: td.get(mask).int().argmax(-1), [mask])
 
     def state_dict(self) -> dict[str, Any]:
-        return {"generator": self.policy.generator.get_state()}
+        return {"generator": self.policy.generator.get_state(), "frames": self.frames}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.generator.set_state(state["generator"])
+        self.frames = state["frames"]
+
+
+@pytest.fixture
+def random_walk() -> Any:
+    """RandomWalk registered, with one call, for one test only: no other test sees it."""
+    register_agent(RandomWalk)
+    yield RandomWalk
+    unregister_agent(RandomWalk.name)
 
 
 def test_a_learner_defined_outside_the_package_is_one_class():
-    """Its class is the whole learner; only the config section still lives in the schema."""
+    """Its class is the whole learner: its check, its own generator and its state."""
     scenario = load_config("tiny_2uav").scenario
     assert RandomWalk.check(scenario, RandomWalkConfig(), TrainConfig()) == []
     assert RandomWalk.check(ScenarioConfig(n_uavs=5), RandomWalkConfig(), TrainConfig()) == [
@@ -232,43 +260,128 @@ def test_a_learner_defined_outside_the_package_is_one_class():
     first = walker.policy(td.clone())["agents", "action"]
     walker.load_state_dict(state)
     assert torch.equal(walker.policy(td.clone())["agents", "action"], first)
-    # Registering it is one line, but AgentsConfig is a fixed pydantic model: the schema must
-    # still be given its section, and register_agent says exactly which.
-    before = dict(AGENTS)
-    with pytest.raises(TypeError) as err:
-        register_agent(RandomWalk)
-    assert str(err.value) == (
-        "RandomWalk (name='random_walk') has no config section: add "
-        "`random_walk: RandomWalkConfig = Field(default_factory=RandomWalkConfig)` to "
-        "AgentsConfig in deepnoma/config/schema.py"
-    )
-    assert before == AGENTS
 
 
-@pytest.mark.xfail(
-    raises=TypeError,
-    strict=True,
-    reason="AgentsConfig is a fixed pydantic model: a learner's section is not yet derived from "
-    "the registry, so registering one defined outside deepnoma/config/schema.py fails",
-)
-def test_a_registered_learner_trains_and_evaluates_from_the_config(monkeypatch, tmp_path):
+_TINY_RUN = [
+    "agent=random_walk",
+    "train.total_frames=2400",
+    "train.envs=8",
+    "train.steps_per_batch=10",
+    "train.progress=false",
+    "train.eval_every=0",
+    "eval.draws=4",
+]
+
+
+def test_a_registered_learner_trains_and_evaluates_from_the_config(random_walk, tmp_path):
+    from deepnoma.training.run_dir import RunDir
     from deepnoma.training.trainer import Trainer
 
-    monkeypatch.setattr(agents, "AGENTS", dict(AGENTS))
-    register_agent(RandomWalk)
-    cfg = load_config(
-        "tiny_2uav",
-        [
-            "agent=random_walk",
-            "agents.random_walk.max_uavs=2",
-            "train.total_frames=160",
-            "train.envs=8",
-            "train.steps_per_batch=10",
-            "train.progress=false",
-            "train.eval_every=0",
-            "eval.draws=4",
-        ],
-    )
+    # Its section exists with its defaults, and its own hyper-parameter is a config key.
+    assert load_config("tiny_2uav", _TINY_RUN).agent_config == RandomWalkConfig()
+    refused = load_config("tiny_2uav", [*_TINY_RUN, "agents.random_walk.max_uavs=1"])
+    assert trainability_problems(refused) == [
+        "agent=random_walk walks at most agents.random_walk.max_uavs=1 UAVs, "
+        "scenario.n_uavs=2: raise max_uavs"
+    ]
+    cfg = load_config("tiny_2uav", [*_TINY_RUN, "agents.random_walk.max_uavs=2"])
+    assert cfg.agents.random_walk == cfg.agent_config == RandomWalkConfig(max_uavs=2)
+    assert Config.model_validate(cfg.model_dump()) == cfg
     assert trainability_problems(cfg) == []
-    metrics = Trainer(cfg, tmp_path / "run").run()
+
+    trainer = Trainer(cfg, tmp_path / "run")
+    metrics = trainer.run()
+    assert trainer.agent.frames == 2400  # every batch reached its update
     assert metrics["test_steady_sum_rate"] > 0
+    saved = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())
+    assert saved["agent"] == "random_walk"
+    assert saved["agents"] == {"random_walk": {"max_uavs": 2}}  # its section only
+    with RunDir.open(tmp_path / "run") as run:
+        assert run.read_config() == cfg
+
+
+def test_a_registered_learners_section_is_validated_like_a_built_in_one(random_walk, tmp_path):
+    def error(*overrides: str) -> str:
+        with pytest.raises(ConfigError) as err:
+            load_config("tiny_2uav", list(overrides))
+        return str(err.value)
+
+    assert (
+        "agents.random_walk.max_uav: unknown key; did you mean 'max_uavs'? allowed keys here: "
+        "max_uavs"
+    ) in error("agent=random_walk", "agents.random_walk.max_uav=2")
+    assert "agents.random_walk.max_uavs = 0: Input should be greater than 0" in error(
+        "agents.random_walk.max_uavs=0"
+    )
+    assert "agents.random_wak: unknown key; did you mean 'random_walk'?" in error(
+        "agents.random_wak.max_uavs=2"
+    )
+    assert "agent='random_wak' is not a registered learner; did you mean 'random_walk'?" in error(
+        "agent=random_wak"
+    )
+    # A preset may give it a budget of its own, as for a built-in learner.
+    (tmp_path / "p.yaml").write_text("train_per_agent:\n  random_walk: {envs: 8}\n")
+    assert load_config("p", ["agent=random_walk"], config_dir=tmp_path).train.envs == 8
+    assert load_config("p", config_dir=tmp_path).train.envs == 256
+
+
+def test_train_py_help_lists_the_registered_learners(random_walk):
+    from deepnoma.commands.train import usage
+
+    text = " ".join(usage().split())  # as one line, whatever the wrapping
+    assert "agent=NAME a registered learner: " + " | ".join(AGENTS) + " (default" in text
+    assert "| qmix | random_walk (default: the preset's)" in text
+    assert "{learners}" not in text and "{presets}" not in text and "tiny_2uav_low" in text
+
+
+def test_a_registration_ends_with_its_fixture():
+    """After the tests above, random_walk is neither a learner nor a config section."""
+    assert "random_walk" not in AGENTS and "random_walk" not in agent_sections()
+    with pytest.raises(ConfigError, match=r"agent='random_walk' is not a registered learner; "):
+        load_config("tiny_2uav", ["agent=random_walk"])
+    with pytest.raises(
+        ConfigError, match=r"agents\.random_walk: unknown key; the registered learners: central_q"
+    ):
+        load_config("tiny_2uav", ["agents.random_walk.max_uavs=2"])
+    with pytest.raises(KeyError, match="agent=random_walk is not a registered learner"):
+        unregister_agent("random_walk")
+
+
+def test_register_agent_refuses_a_section_that_is_not_a_strict_default_model():
+    class Loose(BaseModel):
+        steps: int = 1
+
+    class LooseWalk(RandomWalk):
+        name: ClassVar[str] = "loose_walk"
+        config_class: ClassVar[type[BaseModel]] = Loose
+
+    with pytest.raises(TypeError, match=r"agents\.loose_walk: .*Loose must refuse unknown keys"):
+        register_agent(LooseWalk)
+
+    class Undefaulted(RandomWalkConfig):
+        steps: int
+
+    class UndefaultedWalk(RandomWalk):
+        name: ClassVar[str] = "undefaulted_walk"
+        config_class: ClassVar[type[BaseModel]] = Undefaulted
+
+    with pytest.raises(TypeError, match=r"Undefaulted\(\) fails \(steps\): give every field"):
+        register_agent(UndefaultedWalk)
+    for name in ("loose_walk", "undefaulted_walk"):  # a refused learner leaves no trace
+        assert name not in AGENTS and name not in agent_sections()
+
+
+def test_a_section_without_a_learner_validates_but_cannot_train():
+    register_agent_section("orphan", RandomWalkConfig)
+    try:
+        cfg = load_config("tiny_2uav", ["agent=orphan"])
+        assert cfg.agent_config == RandomWalkConfig()
+        message = (
+            "agent=orphan has a config section but no learner: register its class with "
+            "deepnoma.agents.register_agent"
+        )
+        assert trainability_problems(cfg) == [message, *cfg.scenario_problems()]
+        with pytest.raises(ConfigError, match=message):
+            make_agent(cfg, NomaSimulator(cfg.scenario, batch_size=1), seed=0)
+    finally:
+        unregister_agent_section("orphan")

@@ -1,4 +1,8 @@
+import hashlib
+import json
+
 import pytest
+from pydantic import ValidationError
 
 from deepnoma.config import (
     Config,
@@ -136,8 +140,44 @@ def test_presets_can_tune_the_budget_per_agent(tmp_path):
     cfg = load_config("p", ["agent=decentral_q", "train.envs=3"], config_dir=tmp_path)
     assert cfg.train.envs == 3
     (tmp_path / "q.yaml").write_text("train_per_agent:\n  dqnn: {envs: 8}\n")
-    with pytest.raises(ConfigError, match=r"train_per_agent\.dqnn is not a learner"):
+    with pytest.raises(
+        ConfigError,
+        match=r"train_per_agent\.dqnn is not a registered learner; did you mean 'dqn'\? "
+        r"choose from \['central_q'",
+    ):
         load_config("q", config_dir=tmp_path)
+
+
+def test_the_learner_sections_are_the_registered_ones_and_dump_as_before():
+    """The sections come from the registry, in the order of the fields AgentsConfig once had.
+
+    Their dump is what it was when they were fields, so run folders' config hashes and saved
+    configs are unchanged: the digest below is that of the hand-written AgentsConfig's dump.
+    """
+    cfg = load_config("paper_2uav")
+    agents = cfg.model_dump()["agents"]
+    assert list(agents) == [
+        "central_q",
+        "decentral_q",
+        "independent_q",
+        "linear_sarsa",
+        "dqn",
+        "idqn",
+        "vdn",
+        "qmix",
+    ]
+    # Keys added since (the deep learners' demand-map encoder) default to what older runs did.
+    later = {"encoder": "mlp", "encoder_features": 32}
+    for name in ("dqn", "idqn", "vdn", "qmix"):
+        assert {k: agents[name].pop(k) for k in later} == later
+    digest = hashlib.sha256(json.dumps(agents, sort_keys=True).encode()).hexdigest()
+    assert digest == "44de3b1644f2fa523a44887e2217c249e6fd9677ecb3a50e718839ec74d1f75d"
+    assert Config.model_validate(cfg.model_dump()) == cfg
+    assert Config.model_validate({"agents": {"dqn": {"lr": 0.5}}}).agents.dqn.lr == 0.5
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.agents.dqn = cfg.agents.idqn
+    with pytest.raises(ValidationError, match="frozen"):
+        cfg.agents.dqn.lr = 0.5
 
 
 def test_planned_frames_round_up_to_whole_batches():

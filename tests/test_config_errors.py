@@ -401,7 +401,7 @@ def test_a_truncated_saved_config_lists_what_is_missing():
     assert msg.startswith(
         "r/config.yaml is damaged or incomplete: missing keys scenario.n_uavs, scenario.channel, "
         "scenario.users, scenario.hover, scenario.episode_length, scenario.start, "
-        "scenario.test_start, agent, agents, train, eval, runtime and "
+        "scenario.test_start, scenario.observation, agent, agents, train, eval and "
     ), msg
     assert "restore the file or start a new run" in msg
     for data, kind in ((None, "it is empty"), ([1, 2], "it is a list, not a mapping")):

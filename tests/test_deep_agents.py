@@ -11,9 +11,15 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
 from deepnoma.agents import AGENTS, make_agent, trainability_problems
-from deepnoma.agents.deep_common import RunningMoments, discount_sum
+from deepnoma.agents.deep_common import (
+    MaskedEGreedy,
+    RunningMoments,
+    discount_sum,
+    init_linear_params_,
+)
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
+from deepnoma.errors import CheckpointError
 from deepnoma.oracles import oracle_static, oracle_vi
 from deepnoma.training.run_dir import RunDir
 from deepnoma.training.trainer import RunInterrupted, Trainer
@@ -58,7 +64,6 @@ def collect(agent, env: UavNomaEnv, frames: int) -> TensorDictBase:
 def build(agent: str, preset: str = "tiny_2uav", *overrides: str, envs: int = 16):
     cfg = load_config(preset, [f"agent={agent}", *overrides])
     env = UavNomaEnv(cfg.scenario, batch_size=envs, seed=1)
-    torch.manual_seed(0)
     return cfg, env, make_agent(cfg, env.sim, seed=2)
 
 
@@ -410,6 +415,170 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
     assert x["agent"]["target_updater"] == y["agent"]["target_updater"]
     for key in ("env_steps", "test_steady_sum_rate", "test_final_cells", "episodes"):
         assert full[key] == resumed[key]
+
+
+# ----------------------------------------------------------------------------- own generators
+@pytest.mark.parametrize("agent", DEEP)
+def test_a_learner_owns_its_generators_and_leaves_the_global_ones_alone(tmp_path, agent):
+    """Weights, exploration and replay depend on the seed alone, never on torch's global RNG."""
+    cfg = small_run(
+        agent, "tiny_2uav", "train.total_frames=3840", f"agents.{agent}.learning_starts=0"
+    )
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    first = Trainer(cfg, tmp_path / "a").run()
+    assert torch.equal(torch.get_rng_state(), before)  # nothing drew from or reseeded it
+    torch.manual_seed(456)  # another global state: the same run
+    second = Trainer(cfg, tmp_path / "b").run()
+    x = torch.load(RunDir(tmp_path / "a").checkpoints()[0], weights_only=False)
+    y = torch.load(RunDir(tmp_path / "b").checkpoints()[0], weights_only=False)
+    assert_same_state(x["agent"], y["agent"])
+    assert first["test_steady_sum_rate"] == second["test_steady_sum_rate"]
+    env = UavNomaEnv(cfg.scenario, batch_size=4, seed=1)
+    other = make_agent(cfg, env.sim, seed=3)
+    assert not torch.equal(
+        next(iter(other.loss.parameters())),
+        next(iter(make_agent(cfg, env.sim, 2).loss.parameters())),
+    )
+
+
+def test_linear_init_draws_torch_defaults_from_the_given_generator():
+    net = torch.nn.Sequential(torch.nn.Linear(400, 300), torch.nn.ReLU(), torch.nn.Linear(300, 2))
+    init_linear_params_(net, torch.Generator().manual_seed(0))
+    w, b = net[0].weight, net[0].bias
+    bound = 1 / math.sqrt(400)
+    assert w.abs().max() <= bound and b.abs().max() <= bound
+    # U(-a, a) has variance a^2 / 3; 120k draws put the estimate within 2%.
+    assert abs(w.var().item() / (bound**2 / 3) - 1) < 0.02
+    assert net[2].weight.abs().max() <= 1 / math.sqrt(300)
+    again = torch.nn.Sequential(torch.nn.Linear(400, 300), torch.nn.ReLU(), torch.nn.Linear(300, 2))
+    init_linear_params_(again, torch.Generator().manual_seed(0))
+    assert all(torch.equal(p, q) for p, q in zip(net.parameters(), again.parameters(), strict=True))
+
+    class Scaled(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.scale = torch.nn.Parameter(torch.ones(3))
+
+    with pytest.raises(TypeError, match=r"'scale'.*not a linear layer's weight or bias"):
+        init_linear_params_(Scaled(), torch.Generator())
+
+
+def test_masked_egreedy_explores_uniformly_among_allowed_actions_from_its_own_stream():
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    mask = torch.tensor([[True, False, True, True]]).expand(30000, 4)
+    td = TensorDict({"a": torch.ones(30000, dtype=torch.long), "m": mask}, [30000])
+    explore = MaskedEGreedy("a", "m", eps=1.0, seed=5, device=torch.device("cpu"))
+    state = explore.generator.get_state()
+    out = explore(td.clone())["a"]
+    counts = torch.bincount(out, minlength=4).double() / 30000
+    assert counts[1] == 0  # masked out, although it is the greedy action
+    assert torch.allclose(
+        counts[[0, 2, 3]], torch.full((3,), 1 / 3, dtype=torch.float64), atol=0.015
+    )
+    explore.generator.set_state(state)
+    explore.eps.fill_(0.25)
+    half = explore(td.clone())["a"]
+    assert abs((half != 1).double().mean().item() - 0.25) < 0.015
+    # The stream advances by the same amount whatever eps is (a resumed run draws alike).
+    explore.eps.fill_(0.0)
+    after = explore.generator.get_state()
+    explore.generator.set_state(state)
+    assert torch.equal(explore(td.clone())["a"], td["a"])
+    assert torch.equal(explore.generator.get_state(), after)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        explore.eps.fill_(1.0)
+        assert torch.equal(explore(td.clone())["a"], td["a"])
+
+
+def test_a_checkpoint_from_the_global_rng_era_is_refused():
+    _, _, learner = build("vdn")
+    state = learner.state_dict()
+    del state["explore_generator"]
+    with pytest.raises(CheckpointError, match=r"older deepnoma.*global generator"):
+        learner.load_state_dict(state)
+
+
+# ----------------------------------------------------------------------------- demand map
+@pytest.mark.parametrize("agent", DEEP)
+@pytest.mark.parametrize("encoder", ["mlp", "cnn"])
+def test_the_demand_map_reaches_the_q_values_and_the_replay(agent, encoder):
+    demand = ["scenario.observation.demand=presence", f"agents.{agent}.encoder={encoder}"]
+    a = f"agents.{agent}"
+    _, env, learner = build(
+        agent, "tiny_2uav", *demand, f"{a}.learning_starts=0", f"{a}.batch_size=32", envs=16
+    )
+    batch = collect(learner, env, 16 * 10)
+    assert batch["demand"].shape == (16, 10, 5, 5)
+    learner.set_progress(0)
+    # The DemandEncoder's parameters: its layers are held as ``net`` inside the value network.
+    before = {n: p.clone() for n, p in learner.loss.named_parameters() if ".module.net." in n}
+    assert before
+    learner.update(batch)
+    sample = learner.replay.sample()
+    assert sample["demand"].shape == sample["next", "demand"].shape == (32, 5, 5)
+    # Two maps, same positions: different Q-values (the map is an input of the network).
+    td = env.reset()
+    td["demand"] = torch.zeros_like(td["demand"])
+    q0 = learner._greedy(td.clone())
+    td["demand"] = torch.ones_like(td["demand"])
+    q1 = learner._greedy(td.clone())
+    key = "joint_action_value" if agent == "dqn" else ("agents", "action_value")
+    assert not torch.allclose(q0[key], q1[key])
+    after = dict(learner.loss.named_parameters())
+    assert all(not torch.equal(after[n], p) for n, p in before.items())  # trained with the rest
+
+
+TRACK = """
+scenario:
+  name: track_1uav
+  grid: {nx: 7, ny: 7}
+  n_uavs: 1
+  hover: true
+  channel: {cell_size_m: 10.0, altitude_m: 10.0}
+  users:
+    model: moving
+    motion: waypoint
+    speed: 1
+    move_every: 2
+    clusters:
+      - {x: [4, 4], y: [4, 4], p: 1.0}
+  episode_length: 40
+  test_start: [[7, 1]]
+agent: dqn
+agents:
+  dqn: {epsilon: {start: 1.0, end: 0.05, decay_frames: 100000}}
+train: {envs: 64, steps_per_batch: 20, total_frames: 200000, eval_every: 0, progress: false}
+eval: {draws: 32, slots: 40, steady_slots: 20}
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_learner_that_sees_the_demand_map_follows_a_moving_user(tmp_path, seed):
+    """One user wanders by random waypoint; only the demand map says where it is.
+
+    Without the map the best a policy can do is wait near the middle of the grid; with it, the
+    UAV follows the user, which is worth more than a bit per slot at this altitude.
+    """
+    (tmp_path / "track.yaml").write_text(TRACK)
+    steady = {}
+    for demand in ("presence", "none"):
+        cfg = load_config(
+            str(tmp_path / "track.yaml"), [f"seed={seed}", f"scenario.observation.demand={demand}"]
+        )
+        steady[demand] = Trainer(cfg, tmp_path / demand).run()["test_steady_sum_rate"]
+    assert steady["presence"] > steady["none"] + 1.0, steady
+
+
+def test_without_a_demand_map_the_networks_are_unchanged():
+    _, _, plain = build("vdn")
+    _, _, other = build("vdn", "tiny_2uav", "agents.vdn.encoder=cnn")
+    assert [tuple(p.shape) for p in plain.loss.parameters()] == [
+        tuple(p.shape) for p in other.loss.parameters()
+    ]
 
 
 # ----------------------------------------------------------------------------- (5) train.py

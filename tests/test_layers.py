@@ -30,8 +30,16 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
         "policies": ("deepnoma.policies",),
         "package": ("deepnoma",),
     },
+    # The scenario's parts: user and channel models (config classes and their batched parts)
+    # and their registries, above the physics they call and below the config that names them.
+    {"scenario": ("deepnoma.scenario",)},
     # Typed configs and presets, and pure functions of a config (threads and devices, schedules).
-    {"config": ("deepnoma.config", "deepnoma.runtime", "deepnoma.schedules")},
+    # Beside them, the plugins every program imports before it reads a config (a peer: it knows
+    # no config, only which modules to import).
+    {
+        "config": ("deepnoma.config", "deepnoma.runtime", "deepnoma.schedules"),
+        "plugins": ("deepnoma.plugins",),
+    },
     # What a run leaves on disk: the run folder and its checkpoint files, known to training,
     # evaluation and sweeps alike.
     {"runs": ("deepnoma.training.run_dir", "deepnoma.training.checkpoint")},

@@ -385,7 +385,7 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
     trainer.run()
     # Sutton & Barto's differential semi-gradient Sarsa box (10.3), written as a plain loop
     # over single env steps, on an env and an exploration stream seeded like the trainer's.
-    env_seed, agent_seed, _ = run_seeds(cfg.seed)
+    env_seed, agent_seed = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
     agent = LinearSarsa(cfg.agent_config, env.sim, seed=agent_seed)
     w, feats, c = agent.w, agent.features.active, cfg.agent_config  # the loop is w's only writer

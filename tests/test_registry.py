@@ -1,11 +1,13 @@
 """Every registered learner solves a tiny problem with a known optimum.
 
-Parametrized over the registry itself, so a learner added to ``deepnoma.agents.AGENTS`` fails
-here until it is given a budget and learns. ``tiny_2uav_low``: two UAVs at 10 m over a 5x5 grid
-of 10 m cells, two one-cell clusters with a user every slot. Without hover a UAV must move
-every slot, so the optimum is a policy, not a placement: value iteration gives the best test
-trajectory, and a learner must match its steady state to 0.01 bit/s/Hz (one UAV a cell further
-off costs about one) on several seeds, or at least come within 2% where stated.
+Parametrized over the registry itself, so a learner added to ``deepnoma.agents.AGENTS`` is
+tested here with no edit of this file: on its budget in ``tiny_2uav_low``'s
+``train_per_agent``, or on the preset's ``train.total_frames`` when it has none. The preset:
+two UAVs at 10 m over a 5x5 grid of 10 m cells, two one-cell clusters with a user every slot.
+Without hover a UAV must move every slot, so the optimum is a policy, not a placement: value
+iteration gives the best test trajectory, and a learner must match its steady state to 0.01
+bit/s/Hz (one UAV a cell further off costs about one) on every seed, or at least come within 2%
+on the seeds ``NOT_EXACT_ON`` names.
 """
 
 from __future__ import annotations
@@ -20,15 +22,9 @@ from deepnoma.oracles.value_iteration import oracle_vi
 from deepnoma.training.trainer import Trainer
 
 SEEDS = (0, 1, 2)
+PRESET = "tiny_2uav_low"
 
-
-def budget(frames: int) -> list[str]:
-    """Overrides for ``frames`` env steps, epsilon decaying over the first half."""
-    return [f"train.total_frames={frames}", f"agents.{{a}}.epsilon.decay_frames={frames // 2}"]
-
-
-# Per learner: a budget that learns tiny_2uav_low in seconds on every seed of SEEDS, and the
-# seeds on which the test asks for the exact optimum (on the others: within 2%).
+# The seeds on which a learner is known to stop short of the exact optimum, each explained.
 #
 # decentral_q settles on the optimum on seeds 0 and 2 only; on seed 1 it keeps a near-optimal
 # alternation (53.35, 98.5%). No budget tried (100k to 800k steps, shorter or longer decays,
@@ -38,37 +34,33 @@ def budget(frames: int) -> list[str]:
 # cell, a weight that the exploration history sets and that is not the team objective.
 # independent_q, the same learner without eq. (21), reaches the optimum on every seed at the
 # same budget.
-TINY_BUDGETS: dict[str, tuple[list[str], tuple[int, ...]]] = {
-    "central_q": (budget(400_000), SEEDS),
-    "decentral_q": (budget(200_000), (0, 2)),
-    "independent_q": (budget(200_000), SEEDS),
-    "linear_sarsa": (budget(400_000), SEEDS),
-    "dqn": (budget(200_000), SEEDS),
-    "idqn": (budget(60_000), SEEDS),
-    "vdn": (budget(100_000), SEEDS),
-    "qmix": (budget(150_000), SEEDS),
-}
+NOT_EXACT_ON: dict[str, tuple[int, ...]] = {"decentral_q": (1,)}
 # Near-optimal: each UAV on or next to (diagonals included) its own user; 66 of the 600 fixed
 # placements get there, none with a UAV two cells off.
 NEAR = 0.98
 
 
-def test_every_registered_learner_has_a_tiny_budget():
-    missing = sorted(set(AGENTS) - set(TINY_BUDGETS))
-    assert not missing, (
-        f"registered learners {missing} have no entry in TINY_BUDGETS (tests/test_registry.py): "
-        "give each a budget that learns tiny_2uav_low on the seeds of SEEDS"
-    )
-    stale = sorted(set(TINY_BUDGETS) - set(AGENTS))
-    assert not stale, f"TINY_BUDGETS names {stale}, which are not registered learners"
-    for agent, (_, exact) in TINY_BUDGETS.items():
+def test_the_exceptions_are_few_and_name_registered_learners():
+    for agent, seeds in NOT_EXACT_ON.items():
+        assert agent in AGENTS, f"NOT_EXACT_ON names {agent}, which is not a registered learner"
         # The exact optimum on at least 2 of the 3 seeds, each exception explained above.
-        assert set(exact) <= set(SEEDS) and len(exact) >= 2, agent
+        assert set(seeds) <= set(SEEDS) and len(seeds) <= 1, agent
+
+
+def budget(agent: str) -> list[str]:
+    """Overrides for ``agent``'s budget: epsilon, when it has one, decays over the first half.
+
+    The budget itself (``train.total_frames``) is the preset's, per learner.
+    """
+    frames = load_config(PRESET, [f"agent={agent}"]).train.total_frames
+    if "epsilon" not in AGENTS[agent].config_class.model_fields:
+        return []
+    return [f"agents.{agent}.epsilon.decay_frames={frames // 2}"]
 
 
 @pytest.fixture(scope="module")
 def optimum() -> float:
-    cfg = load_config("tiny_2uav_low")
+    cfg = load_config(PRESET)
     vi = oracle_vi(cfg.scenario, gamma=0.9, n_draws=16)
     path = vi.trajectory(n_slots=cfg.eval.slots)
     return float(path.expected_reward[-cfg.eval.steady_slots :].mean())
@@ -80,11 +72,8 @@ def optimum() -> float:
 )
 @pytest.mark.parametrize("agent", sorted(AGENTS))
 def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
-    if agent not in TINY_BUDGETS:
-        pytest.fail(f"agent={agent} has no entry in TINY_BUDGETS: give it a tiny budget")
-    overrides, exact = TINY_BUDGETS[agent]
     cfg = load_config(
-        "tiny_2uav_low",
+        PRESET,
         [
             f"agent={agent}",
             f"seed={seed}",
@@ -94,13 +83,17 @@ def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
             "train.eval_every=0",
             "train.checkpoint_every=1000",
             "eval.draws=16",
-            *(o.format(a=agent) for o in overrides),
+            *budget(agent),
         ],
     )
     got = Trainer(cfg, tmp_path).run()["test_steady_sum_rate"]
-    assert got >= NEAR * optimum, (got, optimum)
-    if seed in exact:
-        assert got >= optimum - 0.01, (got, optimum)
+    fix = (
+        f"agent={agent} on {cfg.train.total_frames} env steps: give it a budget on which it "
+        f"learns, train_per_agent.{agent}.total_frames in deepnoma/configs/{PRESET}.yaml"
+    )
+    assert got >= NEAR * optimum, (got, optimum, fix)
+    if seed not in NOT_EXACT_ON.get(agent, ()):
+        assert got >= optimum - 0.01, (got, optimum, fix)
 
 
 def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):

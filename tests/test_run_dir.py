@@ -17,7 +17,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from deepnoma.config import ConfigError, load_config
 from deepnoma.errors import CheckpointError, RunDirError, TrainingDiverged
-from deepnoma.training.run_dir import RunDir, config_hash
+from deepnoma.training.run_dir import RunDir, config_hash, run_config_yaml
 from deepnoma.training.trainer import RunInterrupted, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -408,7 +408,9 @@ def test_damaged_metrics_and_config_are_clear_errors(finished, tmp_path, cli):
     out = cli("evaluate.py", str(finished), "eval.draws=4")
     assert out.returncode == 2 and "metrics.json is damaged" in out.stderr, out.stderr
     config = finished / "config.yaml"
-    config.write_text("\n".join(config.read_text().splitlines()[:30]))
+    lines = config.read_text().splitlines()
+    cut = next(i for i, line in enumerate(lines) if line.startswith("  hover:"))
+    config.write_text("\n".join(lines[:cut]))  # a valid prefix that lacks every later key
     out = cli("train.py", f"resume={finished}")
     assert out.returncode == 2 and "is damaged or incomplete" in out.stderr, out.stderr
 
@@ -477,14 +479,29 @@ def test_total_frames_that_is_not_a_whole_batch_is_rounded_with_a_notice(tmp_pat
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["env_steps"] == 40
 
 
+def test_a_deep_learner_config_saved_before_the_demand_encoder_still_reads(tmp_path):
+    cfg = load_config("tiny_2uav", ["agent=vdn"])
+    data = yaml.safe_load(run_config_yaml(cfg))
+    data["agents"]["vdn"].pop("encoder")
+    data["agents"]["vdn"].pop("encoder_features")
+    (tmp_path / RunDir.CONFIG).write_text(yaml.safe_dump(data))
+    assert RunDir(tmp_path).read_config() == cfg
+
+
 def test_configs_saved_before_later_keys_existed_still_read(finished):
     path = finished / "config.yaml"
     data = yaml.safe_load(path.read_text())
     data.pop("logger", None)
     data["train"].pop("env_seeding")
+    for key in ("model", "fading", "rician_k", "association"):
+        data["scenario"]["channel"].pop(key)
+    data["scenario"]["users"].pop("model")
+    data["scenario"].pop("observation")
     path.write_text(yaml.safe_dump(data))
     cfg = RunDir(finished).read_config()  # the defaults are what those runs did
     assert cfg.logger.backend == "tensorboard" and cfg.train.env_seeding == "shared"
+    assert cfg.scenario.channel.model == "free_space" and cfg.scenario.channel.fading == "none"
+    assert cfg.scenario.users.model == "static" and cfg.scenario.observation.demand == "none"
     data["train"].pop("envs")
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(RunDirError, match=r"damaged or incomplete: 1 keys missing \(train.envs\)"):

@@ -158,12 +158,53 @@ def test_ray_launcher_runs_real_jobs_on_a_local_ray(tmp_path, run_script):
     assert provenance[-1]["launcher"] == "RayLauncher"
 
 
+@pytest.mark.skipif(
+    importlib.util.find_spec("hydra_plugins.hydra_optuna_sweeper") is None,
+    reason="the Optuna sweeper is an optional extra: pip install 'deepnoma[optuna]'",
+)
+def test_optuna_sweeper_maximizes_the_test_sum_rate_over_real_jobs(tmp_path, run_script):
+    sweep_dir = tmp_path / "sweep"
+    out = run_script(
+        str(ROOT / "train.py"),
+        "-m",
+        *TINY,
+        "agent=central_q",
+        "hydra/sweeper=optuna",
+        "hydra.sweeper.n_trials=3",
+        "hydra.sweeper.n_jobs=1",
+        "agents.central_q.alpha=interval(0.05,0.5)",
+        f"hydra.sweep.dir={sweep_dir}",
+        cwd=tmp_path,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = _rows(sweep_dir)
+    assert [r["status"] for r in rows] == ["finished"] * 3
+    alphas = [float(r["overrides"].split("alpha=")[1].split()[0]) for r in rows]
+    assert len(set(alphas)) == 3 and all(0.05 <= a <= 0.5 for a in alphas)
+    best = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
+    # The objective Optuna saw is each run's final test sum-rate; it kept the largest.
+    assert best["best_value"] == max(r["test_steady_sum_rate"] for r in rows)
+    # The ends of the interval were validated before launch: an impossible one stops the sweep.
+    bad = run_script(
+        str(ROOT / "train.py"),
+        "-m",
+        *TINY,
+        "hydra/sweeper=optuna",
+        "agents.central_q.alpha=interval(0.05,1.5)",
+        f"hydra.sweep.dir={tmp_path / 'bad'}",
+        cwd=tmp_path,
+    )
+    assert bad.returncode == 2 and "alpha" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_train_help_lists_every_preset_and_launcher():
     from deepnoma.commands import train
     from deepnoma.config import available_presets
 
+    text = train.usage()
     for preset in available_presets():
-        assert preset in train.__doc__, preset
+        assert preset in text, preset
     launchers = (
         Path(__file__).resolve().parents[1] / "deepnoma" / "hydra_conf" / "hydra" / "launcher"
     )

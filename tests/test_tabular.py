@@ -286,7 +286,7 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
 
     from deepnoma.schedules import epsilon_at
 
-    env_seed, agent_seed, _ = run_seeds(cfg.seed)
+    env_seed, agent_seed = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
     agent = CentralQ(cfg.agent_config, env.sim, seed=agent_seed)
     q = agent.q  # the policy reads this table; the loop below is the only writer

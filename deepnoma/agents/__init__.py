@@ -3,10 +3,10 @@
 A learner is a concrete ``Agent`` subclass that owns its contract: its ``name``, its
 ``config_class``, what it cannot handle (``check``) and its optional capabilities
 (``has_joint_q``). ``LEARNERS`` below lists the built-in ones; ``register_agent`` checks a
-class's contract against the config schema and adds it to ``AGENTS``. The config schema sits
-below this package, so its learner sections (``deepnoma.config.schema.AgentsConfig``) are
-still written there, one field per learner; ``register_agent`` says which field a learner
-without one lacks.
+class's contract, adds it to ``AGENTS`` and registers its config section ``agents.<name>``
+(``deepnoma.config.sections``), from which the config schema, ``agent=``'s choices and the
+programs' help derive. A new learner is one module and one line: an entry in ``LEARNERS``, or
+``register_agent(MyLearner)`` in a module of your own (imported before its config is loaded).
 """
 
 from __future__ import annotations
@@ -24,7 +24,12 @@ from deepnoma.agents.idqn import IDQN
 from deepnoma.agents.linear_sarsa import LinearSarsa
 from deepnoma.agents.qmix import QMIX
 from deepnoma.agents.vdn import VDN
-from deepnoma.config.schema import AGENT_NAMES, AgentsConfig, Config
+from deepnoma.config.schema import AGENT_NAMES, Config
+from deepnoma.config.sections import (
+    agent_sections,
+    register_agent_section,
+    unregister_agent_section,
+)
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import ConfigError
 
@@ -48,6 +53,7 @@ __all__ = [
     "make_agent",
     "register_agent",
     "trainability_problems",
+    "unregister_agent",
 ]
 
 LEARNERS: tuple[type[Agent], ...] = (
@@ -67,19 +73,24 @@ AGENTS: dict[str, type[Agent]] = {}
 
 
 def register_agent(cls: type[Agent]) -> type[Agent]:
-    """Add a learner to ``AGENTS`` once its contract matches the config schema.
+    """Add a learner to ``AGENTS`` and its config section ``agents.<name>`` to the schema.
 
-    Usable as a class decorator.
+    From then on ``agent=<name>`` selects it, ``agents.<name>.<key>=value`` sets its
+    hyper-parameters (a config without the section takes ``config_class``'s defaults) and
+    ``train_per_agent.<name>`` in a preset gives its budget. Registering the same class again
+    does nothing. Usable as a class decorator.
 
     Args:
-        cls: A concrete ``Agent`` subclass declaring ``name`` and ``config_class``.
+        cls: A concrete ``Agent`` subclass declaring ``name`` and ``config_class`` (a frozen,
+            strict pydantic model that refuses unknown keys, every field with a default).
 
     Returns:
         ``cls``, unchanged.
 
     Raises:
         TypeError: If ``cls`` is not a concrete ``Agent``, lacks ``name`` or ``config_class``,
-            or ``AgentsConfig`` has no section ``name`` of type ``config_class``.
+            its ``config_class`` is not such a model, or the section ``agents.<name>`` is
+            registered with another class.
         ValueError: If another learner is registered under the same name.
     """
     what = getattr(cls, "__qualname__", repr(cls))
@@ -93,28 +104,47 @@ def register_agent(cls: type[Agent]) -> type[Agent]:
         raise TypeError(f"{what}.config_class={config_class!r}: declare its pydantic config class")
     if name in AGENTS and AGENTS[name] is not cls:
         raise ValueError(f"agent name {name!r} of {what} is taken by {AGENTS[name].__qualname__}")
-    section = AgentsConfig.model_fields.get(name)
-    if section is None:
-        cc = config_class.__name__
+    section = agent_sections().get(name)
+    if section is not None and section is not config_class:
+        # A built-in name's section is registered by the schema; a learner reusing the name
+        # must take its class, or configs written for one would validate for the other.
         raise TypeError(
-            f"{what} (name={name!r}) has no config section: add "
-            f"`{name}: {cc} = Field(default_factory={cc})` to AgentsConfig in "
-            "deepnoma/config/schema.py"
+            f"{what}.config_class is {config_class.__name__}, but the config section "
+            f"agents.{name} is {section.__name__}: make them the same, or choose another name"
         )
-    if section.annotation is not config_class:
-        raise TypeError(
-            f"{what}.config_class is {config_class.__name__}, but AgentsConfig.{name} is "
-            f"{getattr(section.annotation, '__name__', section.annotation)}: make them the same"
-        )
+    register_agent_section(name, config_class)  # checks config_class before AGENTS changes
     AGENTS[name] = cls
+    return cls
+
+
+def unregister_agent(name: str) -> type[Agent]:
+    """Remove the learner ``name`` and its config section (the inverse of ``register_agent``).
+
+    For code that registers a learner for a while, such as a test (register in a fixture,
+    unregister after it). Configs validated before keep their section.
+
+    Args:
+        name: A registered learner's name.
+
+    Returns:
+        The learner's class.
+
+    Raises:
+        KeyError: If no learner ``name`` is registered.
+    """
+    if name not in AGENTS:
+        raise KeyError(f"agent={name} is not a registered learner; registered: {sorted(AGENTS)}")
+    cls = AGENTS.pop(name)
+    if name in agent_sections():
+        unregister_agent_section(name)
     return cls
 
 
 for _learner in LEARNERS:
     register_agent(_learner)
 
-if set(AGENTS) != set(AGENT_NAMES):  # a config section without a learner
-    raise ImportError(f"agent registry {sorted(AGENTS)} != config sections {sorted(AGENT_NAMES)}")
+if set(AGENT_NAMES) - set(AGENTS):  # a built-in config section without its learner
+    raise ImportError(f"config sections {sorted(set(AGENT_NAMES) - set(AGENTS))} have no learner")
 
 
 def learner_problems(cfg: Config) -> list[str]:
@@ -126,7 +156,13 @@ def learner_problems(cfg: Config) -> list[str]:
     Returns:
         One message per problem; empty when the learner can train this scenario.
     """
-    return AGENTS[cfg.agent].check(cfg.scenario, cfg.agent_config, cfg.train)
+    cls = AGENTS.get(cfg.agent)
+    if cls is None:  # a section registered with register_agent_section alone
+        return [
+            f"agent={cfg.agent} has a config section but no learner: register its class with "
+            "deepnoma.agents.register_agent"
+        ]
+    return cls.check(cfg.scenario, cfg.agent_config, cfg.train)
 
 
 def trainability_problems(cfg: Config) -> list[str]:

@@ -167,6 +167,16 @@ class Agent(ABC):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore ``state_dict()``."""
 
+    def generators(self) -> list[torch.Generator]:
+        """The generators ``policy`` draws from while it explores.
+
+        The trainer restores their states after the collector's first, probing call to the
+        policy, so that a run draws exactly what its seed gives. The default finds
+        ``policy.generator`` when there is one.
+        """
+        generator = getattr(self.policy, "generator", None)
+        return [generator] if isinstance(generator, torch.Generator) else []
+
     def tables(self) -> dict[str, torch.Tensor]:
         """The learned tables, saved beside the run for inspection (tabular learners)."""
         return {}

@@ -1,7 +1,7 @@
 """Machinery shared by the deep Q-learners (``dqn``, ``idqn``, ``vdn``, ``qmix``).
 
 Every learner here is a TorchRL value network (a ``TensorDictSequential`` ending in a masked
-``QValueModule``), an ``EGreedyModule`` for exploration, and a TorchRL loss (``DQNLoss`` or
+``QValueModule``), a ``MaskedEGreedy`` for exploration, and a TorchRL loss (``DQNLoss`` or
 ``QMixerLoss``). ``DeepQLearner`` owns the rest, identical for all four:
 
 * a replay buffer of single transitions (``TensorDictReplayBuffer`` over a ``LazyTensorStorage``
@@ -10,9 +10,12 @@ Every learner here is a TorchRL value network (a ``TensorDictSequential`` ending
   previous batch is part of the checkpoint);
 * reward normalization at the loss input (``RunningMoments`` or a fixed affine map);
 * Adam, gradient-norm clipping, soft or hard target updates (``SoftUpdate`` / ``HardUpdate``);
-* the epsilon schedule (``deepnoma.schedules.epsilon_at``) written into the ``EGreedyModule``'s
+* the epsilon schedule (``deepnoma.schedules.epsilon_at``) written into the ``MaskedEGreedy``'s
   ``eps`` buffer, so epsilon is a pure function of the frames collected;
-* ``state_dict`` with weights, target weights, optimizer, replay contents and generator,
+* its own generators, all seeded from the learner's seed: weight initialization
+  (``init_linear_params_``), exploration and replay sampling. Nothing draws from or reseeds
+  torch's global generator, so a run does not depend on what ran before it in the process;
+* ``state_dict`` with weights, target weights, optimizer, replay contents and generators,
   counters and statistics, so that a resumed run is bit-identical on CPU.
 
 The task is continuing: episodes end by truncation only, ``terminated`` is always False, and
@@ -23,23 +26,29 @@ under ``"next"``). An n-step window stops at a truncation and bootstraps from th
 
 from __future__ import annotations
 
+import math
+import warnings
 from abc import abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from pydantic import BaseModel
 from tensordict import NestedKey, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torchrl.data import Categorical, LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs.transforms import MultiStepTransform
-from torchrl.modules import EGreedyModule, MultiAgentMLP, QValueModule
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import MultiAgentMLP, QValueModule
 from torchrl.objectives import HardUpdate, LossModule, QMixerLoss, SoftUpdate, ValueEstimators
 
 from deepnoma.agents.base import Agent
 from deepnoma.config.schema import DeepQConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.errors import CheckpointError
+from deepnoma.policies import sample_masked
 from deepnoma.schedules import epsilon_at
 
 __all__ = [
@@ -48,12 +57,19 @@ __all__ = [
     "DONE_KEYS",
     "DeepQLearner",
     "DeepQParts",
+    "DemandEncoder",
+    "MaskedEGreedy",
     "OnDevice",
     "RunningMoments",
     "ValueDecompositionLearner",
     "agent_q_network",
+    "concat_module",
+    "demand_encoder",
     "discount_sum",
+    "init_linear_params_",
+    "learner_seeds",
     "next_keys",
+    "with_demand",
 ]
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU}
@@ -76,6 +92,103 @@ def discount_sum(steps: torch.Tensor, gamma: float) -> torch.Tensor:
     return (1.0 - gamma**steps) / (1.0 - gamma)
 
 
+def learner_seeds(seed: int) -> tuple[int, int]:
+    """Seeds of a deep learner's weight-initialization and exploration generators.
+
+    Derived from ``seed`` (which seeds replay sampling itself) through ``np.random.SeedSequence``,
+    so the three streams are independent.
+    """
+    init_seed, explore_seed = np.random.SeedSequence([seed, 1]).generate_state(2)
+    return int(init_seed), int(explore_seed)
+
+
+@torch.no_grad()
+def init_linear_params_(module: nn.Module, generator: torch.Generator) -> None:
+    """Redraw every weight and bias of ``module`` from ``generator``, in place.
+
+    The distribution is torch's default for ``nn.Linear`` and ``nn.Conv*d`` (Kaiming-uniform
+    with ``a = sqrt(5)`` for the weight, which is ``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``, and the
+    same bounds for the bias), so only the source of randomness changes: the learner's own
+    generator instead of torch's global one. TorchRL's networks (``MLP``, ``MultiAgentMLP`` with
+    its stacked parameters ``[..., out, in]``, ``QMixer``'s hypernetworks, dueling heads) and the
+    demand encoders are made of such layers. Parameters are visited in ``named_parameters``
+    order, so the draws are reproducible.
+
+    Args:
+        module: The network; every parameter must be a ``<layer>.weight`` of at least 2 dims or
+            the ``<layer>.bias`` beside one.
+        generator: The generator to draw from (on the parameters' device).
+
+    Raises:
+        TypeError: If a parameter is neither, so that a new kind of layer is not silently given
+            a linear layer's initialization.
+    """
+    params = dict(module.named_parameters())
+    # A convolution's fan-in is its input channels times its kernel, torch's default too.
+    conv_fan_in = {
+        id(p): m.weight[0].numel()
+        for m in module.modules()
+        if isinstance(m, nn.modules.conv._ConvNd)
+        for p in m.parameters(recurse=False)
+    }
+    for name, param in params.items():
+        stem, _, leaf = name.rpartition(".")
+        weight = param if leaf == "weight" else params.get(f"{stem}.weight")
+        if leaf not in ("weight", "bias") or weight is None or weight.ndim < 2:
+            raise TypeError(
+                f"init_linear_params_: parameter {name!r} {tuple(param.shape)} is not a linear "
+                "layer's weight or bias; initialize it explicitly from the learner's generator"
+            )
+        fan_in = conv_fan_in.get(id(param), weight.shape[-1])
+        bound = 1.0 / math.sqrt(fan_in) if fan_in > 0 else 0.0
+        param.uniform_(-bound, bound, generator=generator)
+
+
+class MaskedEGreedy(TensorDictModuleBase):
+    """Epsilon-greedy over the allowed actions, drawing from its own generator.
+
+    TorchRL's ``EGreedyModule`` draws from torch's global generator; this one keeps the same
+    semantics (a unit's greedy action is replaced, with probability ``eps``, by a uniform draw
+    among the actions its mask allows; no exploration under a deterministic interaction type)
+    with a ``torch.Generator`` the learner owns and checkpoints. The numbers drawn per call do
+    not depend on ``eps``.
+
+    Args:
+        action_key: The greedy action ``[...]`` (int64) it overwrites, e.g. ``"joint_action"``
+            ``[B]`` or ``("agents", "action")`` ``[B, N]``.
+        mask_key: Its mask ``[..., A]`` (bool).
+        eps: Initial epsilon (the schedule overwrites the ``eps`` buffer).
+        seed: Seed of the exploration generator.
+        device: Device of the generator and buffer.
+    """
+
+    def __init__(
+        self,
+        action_key: NestedKey,
+        mask_key: NestedKey,
+        eps: float,
+        seed: int,
+        device: torch.device,
+    ) -> None:
+        super().__init__()
+        self.in_keys = [action_key, mask_key]
+        self.out_keys = [action_key]
+        self.action_key, self.mask_key = action_key, mask_key
+        self.register_buffer("eps", torch.tensor(float(eps), device=device))
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Overwrite the explored entries of ``action_key``; returns the same tensordict."""
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return tensordict
+        action = tensordict.get(self.action_key)
+        random = sample_masked(tensordict.get(self.mask_key), self.generator)
+        coin = torch.rand(action.shape, generator=self.generator, device=action.device)
+        tensordict.set(self.action_key, torch.where(coin < self.eps, random, action))
+        return tensordict
+
+
 def _map_tensors(tree: Any, fn: Any) -> Any:
     """``fn`` applied to every tensor of a nested dict, the structure kept."""
     if isinstance(tree, torch.Tensor):
@@ -83,7 +196,8 @@ def _map_tensors(tree: Any, fn: Any) -> Any:
     if isinstance(tree, dict):
         out = type(tree)((k, _map_tensors(v, fn)) for k, v in tree.items())
         # A TensorDict's state_dict keeps its batch size in the dict's ``_metadata`` attribute.
-        out.__dict__.update(getattr(tree, "__dict__", {}))
+        if hasattr(out, "__dict__"):  # a plain dict (an empty buffer's state) has none
+            out.__dict__.update(tree.__dict__)
         return out
     return tree
 
@@ -121,6 +235,105 @@ def next_keys(keys: list[NestedKey]) -> list[NestedKey]:
     return [("next", *_as_tuple(k)) for k in keys]
 
 
+class DemandEncoder(nn.Module):
+    """The demand map ``[..., Nx, Ny]`` to a feature vector ``[..., F]``.
+
+    ``"mlp"``: the flattened map through one linear layer. ``"cnn"``: two 3x3 convolutions
+    (``C = 8`` channels, the second of stride 2, so that a feature sees a 5x5 neighbourhood),
+    then a linear layer. Both end in the activation.
+
+    Args:
+        kind: ``"mlp"`` or ``"cnn"``.
+        nx: Grid width.
+        ny: Grid height.
+        features: ``F``.
+        activation: Activation module class.
+        device: Device of the parameters.
+    """
+
+    def __init__(
+        self,
+        kind: str,
+        nx: int,
+        ny: int,
+        features: int,
+        activation: type[nn.Module],
+        device: torch.device,
+    ) -> None:
+        super().__init__()
+        self.kind, self.nx, self.ny, self.features = kind, nx, ny, features
+        if kind == "mlp":
+            self.net = nn.Sequential(nn.Linear(nx * ny, features, device=device), activation())
+        else:
+            c = 8
+            down = ((nx + 1) // 2) * ((ny + 1) // 2)
+            self.net = nn.Sequential(
+                nn.Conv2d(1, c, 3, padding=1, device=device),
+                activation(),
+                nn.Conv2d(c, c, 3, stride=2, padding=1, device=device),
+                activation(),
+                nn.Flatten(),
+                nn.Linear(c * down, features, device=device),
+                activation(),
+            )
+
+    def forward(self, demand: torch.Tensor) -> torch.Tensor:
+        """``[..., Nx, Ny]`` float to ``[..., F]``."""
+        lead = demand.shape[:-2]
+        x = (
+            demand.reshape(-1, 1, self.nx, self.ny)
+            if self.kind == "cnn"
+            else demand.reshape(-1, self.nx * self.ny)
+        )
+        return self.net(x).reshape(*lead, self.features)
+
+
+class _WithFeatures(nn.Module):
+    """Each UAV's observation ``[..., N, D]`` with the shared features ``[..., F]`` appended."""
+
+    def forward(self, obs: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """``[..., N, D]`` and ``[..., F]`` to ``[..., N, D + F]``."""
+        shared = features.unsqueeze(-2).expand(*obs.shape[:-1], features.shape[-1])
+        return torch.cat([obs, shared], dim=-1)
+
+
+class _Concat(nn.Module):
+    """Two ``[..., D1]`` and ``[..., D2]`` inputs as one ``[..., D1 + D2]``."""
+
+    def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Concatenate along the last dimension."""
+        return torch.cat([a, b], dim=-1)
+
+
+def concat_module(in_keys: list[NestedKey], out_key: NestedKey) -> TensorDictModule:
+    """A module writing ``out_key``, the concatenation of two keys along the last dimension."""
+    return TensorDictModule(_Concat(), in_keys=in_keys, out_keys=[out_key])
+
+
+def demand_encoder(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictModule | None:
+    """The module ``"demand"`` -> ``"demand_features"`` ``[..., F]``, or None without a map.
+
+    The map is in the env's observations when ``scenario.observation.demand`` is not
+    ``"none"``; ``cfg.encoder`` picks the encoder and ``cfg.encoder_features`` its width.
+    """
+    if sim.scenario.observation.demand == "none":
+        return None
+    net = DemandEncoder(
+        cfg.encoder,
+        sim.nx,
+        sim.ny,
+        cfg.encoder_features,
+        ACTIVATIONS[cfg.activation],
+        sim.device,
+    )
+    return TensorDictModule(net, in_keys=["demand"], out_keys=["demand_features"])
+
+
+def with_demand(keys: list[NestedKey], sim: NomaSimulator) -> list[NestedKey]:
+    """``keys`` plus ``"demand"`` when the scenario publishes the demand map."""
+    return [*keys, "demand"] if sim.scenario.observation.demand != "none" else list(keys)
+
+
 def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequential:
     """Per-UAV Q-network with shared parameters and the masked greedy choice.
 
@@ -131,15 +344,21 @@ def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequentia
     ``("agents", "action_mask")`` writes ``("agents", "action")`` ``[..., N]`` and
     ``("agents", "chosen_action_value")`` ``[..., N, 1]`` (the masked max).
 
+    With a demand map in the observations (``scenario.observation.demand``), a
+    ``DemandEncoder`` maps ``"demand"`` ``[..., Nx, Ny]`` to ``F`` features, appended to every
+    UAV's observation before the shared MLP.
+
     Args:
-        cfg: Widths (``hidden``) and ``activation``.
+        cfg: Widths (``hidden``), ``activation`` and the demand encoder's settings.
         sim: The simulator (sizes, device).
 
     Returns:
         The value network, for the loss and (with exploration appended) for the collector.
     """
+    encoder = demand_encoder(cfg, sim)
+    extra = 0 if encoder is None else cfg.encoder_features
     net = MultiAgentMLP(
-        n_agent_inputs=sim.observation_dim,
+        n_agent_inputs=sim.observation_dim + extra,
         n_agent_outputs=sim.n_actions,
         n_agents=sim.n_uavs,
         centralized=False,
@@ -148,10 +367,21 @@ def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequentia
         activation_class=ACTIVATIONS[cfg.activation],
         device=sim.device,
     )
+    inputs: list[TensorDictModule] = []
+    obs_key: NestedKey = ("agents", "observation")
+    if encoder is not None:
+        inputs = [
+            encoder,
+            TensorDictModule(
+                _WithFeatures(),
+                in_keys=[obs_key, "demand_features"],
+                out_keys=[("agents", "features")],
+            ),
+        ]
+        obs_key = ("agents", "features")
     return TensorDictSequential(
-        TensorDictModule(
-            net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")]
-        ),
+        *inputs,
+        TensorDictModule(net, in_keys=[obs_key], out_keys=[("agents", "action_value")]),
         QValueModule(
             action_space="categorical",
             action_value_key=("agents", "action_value"),
@@ -242,7 +472,7 @@ class DeepQParts:
 
     Attributes:
         loss: The TorchRL loss (owns online and target parameters).
-        explore: The ``EGreedyModule`` inside ``policy`` (its ``eps`` is set by the schedule).
+        explore: The ``MaskedEGreedy`` inside ``policy`` (its ``eps`` is set by the schedule).
         policy: Exploring behaviour policy for the collector: writes ``("agents", "action")``.
         greedy: Deterministic policy (no exploration module): writes ``("agents", "action")``.
         keys: Entries of a collector batch the loss needs; only these are stored.
@@ -250,7 +480,7 @@ class DeepQParts:
     """
 
     loss: LossModule
-    explore: EGreedyModule
+    explore: MaskedEGreedy
     policy: TensorDictModuleBase
     greedy: TensorDictModuleBase
     keys: list[NestedKey]
@@ -260,23 +490,30 @@ class DeepQParts:
 class DeepQLearner(Agent):
     """Replay, n-step returns, reward normalization, optimizer and target nets for deep Q.
 
-    Subclasses implement ``_build`` (networks, exploration, loss) and may extend
-    ``_loss_input`` (e.g. per-agent done keys). Network weights are initialized from torch's
-    global generator, which the trainer seeds; replay sampling draws from the buffer's own
-    generator (seeded by ``seed``, checkpointed); ``EGreedyModule`` draws from torch's global
-    generator, which the trainer checkpoints.
+    Subclasses implement ``_build`` (networks, exploration via ``egreedy``, loss) and may
+    extend ``_loss_input`` (e.g. per-agent done keys). Every random number comes from the
+    learner's own generators, seeded from ``seed`` (``learner_seeds``): the weights are redrawn
+    by ``init_linear_params_`` once the loss exists (then copied to the target network), the
+    exploration draws from the ``MaskedEGreedy``'s generator and replay sampling from the
+    buffer's; all three are checkpointed.
 
     Args:
         cfg: Hyper-parameters.
         sim: The simulator the agent acts in (sizes and device).
-        seed: Seed of the replay sampling generator.
+        seed: The learner's seed (replay sampling; initialization and exploration derive
+            theirs from it).
     """
 
     def __init__(self, cfg: DeepQConfig, sim: NomaSimulator, seed: int) -> None:
         self.cfg = cfg
         self.device = sim.device
         self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
-        parts = self._build(sim)
+        init_seed, self._explore_seed = learner_seeds(seed)
+        # torch's layers draw a default initialization from the global generator as they are
+        # built; those draws are discarded (redrawn below) and the global state put back.
+        cuda = [self.device] if self.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=cuda):
+            parts = self._build(sim)
         self.loss = parts.loss
         self.explore = parts.explore
         self.policy = parts.policy
@@ -285,6 +522,11 @@ class DeepQLearner(Agent):
         self.reward_key = parts.reward_key
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
         self._configure_loss()
+        init_generator = torch.Generator(device=self.device)
+        init_generator.manual_seed(init_seed)
+        # The loss holds the online parameters the policy shares (redrawn in place) and
+        # target copies made at its construction, which the target updater's init_ refreshes.
+        init_linear_params_(self.loss, init_generator)
         self.params = [p for p in self.loss.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
         if cfg.target_update == "soft":
@@ -293,6 +535,10 @@ class DeepQLearner(Agent):
             self.target_updater = HardUpdate(
                 self.loss, value_network_update_interval=cfg.hard_update_interval
             )
+        with warnings.catch_warnings():
+            # TorchRL warns that the targets were copied once already; copy the redrawn weights.
+            warnings.filterwarnings("ignore", "Updated already initialized")
+            self.target_updater.init_()
         generator = torch.Generator(device=self.device)
         generator.manual_seed(seed)
         self.replay = TensorDictReplayBuffer(
@@ -379,7 +625,9 @@ class DeepQLearner(Agent):
         data = batch.select(*self.keys)
         self.reward_moments.update(data.get(("next", *_as_tuple(self.reward_key))))
         if self.multistep is not None:
-            data = self.multistep.inv(data)
+            # The transform keeps the batch's last steps for the next call, and the collector
+            # refills its batch in place: hand it a copy.
+            data = self.multistep.inv(data.clone())
             if data is None:  # the first batch is shorter than the window
                 return 0
             data = data.exclude(*_MULTISTEP_EXTRAS)
@@ -441,6 +689,7 @@ class DeepQLearner(Agent):
             "multistep_window": None if window is None else window.clone(),
             "reward_moments": self.reward_moments.state_dict(),
             "explore": self.explore.state_dict(),
+            "explore_generator": self.explore.generator.get_state(),
             "frames": self.frames,
             "gradient_steps": self.gradient_steps,
         }
@@ -456,25 +705,25 @@ class DeepQLearner(Agent):
             self.multistep._buffer = None if window is None else window.to(self.device)
         self.reward_moments.load_state_dict(state["reward_moments"])
         self.explore.load_state_dict(state["explore"])
+        if "explore_generator" not in state:
+            raise CheckpointError(
+                "this checkpoint was written by an older deepnoma whose deep learners explored "
+                "with torch's global generator; it cannot be resumed bit-identically: start a "
+                "new run (or train it with the deepnoma version that wrote it)"
+            )
+        self.explore.generator.set_state(state["explore_generator"])
         self.frames = state["frames"]
         self.gradient_steps = state["gradient_steps"]
 
     # ------------------------------------------------------------------ helpers for builders
-    def egreedy(self, spec: Any, action_key: NestedKey, mask_key: NestedKey) -> EGreedyModule:
-        """An ``EGreedyModule`` drawing among allowed actions; its eps is set by the schedule.
+    def generators(self) -> list[torch.Generator]:
+        """The exploration generator (replay sampling happens in ``update``, not the policy)."""
+        return [self.explore.generator]
 
-        ``annealing_num_steps`` is irrelevant: ``eps`` is overwritten by ``set_progress`` and
-        ``step()`` is never called.
-        """
-        eps = self.cfg.epsilon.start
-        return EGreedyModule(
-            spec,
-            eps_init=eps,
-            eps_end=self.cfg.epsilon.end,
-            annealing_num_steps=1,
-            action_key=action_key,
-            action_mask_key=mask_key,
-            device=self.device,
+    def egreedy(self, action_key: NestedKey, mask_key: NestedKey) -> MaskedEGreedy:
+        """The exploration module, on the learner's exploration generator."""
+        return MaskedEGreedy(
+            action_key, mask_key, self.cfg.epsilon.start, self._explore_seed, self.device
         )
 
 
@@ -516,8 +765,7 @@ class ValueDecompositionLearner(DeepQLearner):
 
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         qnet = agent_q_network(self.cfg, sim)
-        spec = Categorical(sim.n_actions, shape=(sim.n_uavs,), device=self.device)
-        explore = self.egreedy(spec, ("agents", "action"), ("agents", "action_mask"))
+        explore = self.egreedy(("agents", "action"), ("agents", "action_mask"))
         # action_space must be explicit: inference fails on a TensorDictSequential, and the
         # code default of delay_value is True whatever the docstring says, so say it.
         loss = QMixerLoss(
@@ -536,7 +784,7 @@ class ValueDecompositionLearner(DeepQLearner):
             done="done",
             terminated="terminated",
         )
-        obs = [*AGENT_OBS_KEYS, "state"]
+        obs = with_demand([*AGENT_OBS_KEYS, "state"], sim)
         return DeepQParts(
             loss=loss,
             explore=explore,

@@ -24,7 +24,10 @@ from deepnoma.agents.deep_common import (
     DONE_KEYS,
     DeepQLearner,
     DeepQParts,
+    concat_module,
+    demand_encoder,
     next_keys,
+    with_demand,
 )
 from deepnoma.agents.tabular_ops import joint_mask, split_joint
 from deepnoma.config.schema import DqnConfig, ScenarioConfig, TrainConfig
@@ -77,7 +80,7 @@ class DQN(DeepQLearner):
     Args:
         cfg: Hyper-parameters.
         sim: The simulator (sizes, device).
-        seed: Seed of the replay sampling generator.
+        seed: The learner's seed (initialization, exploration and replay sampling).
     """
 
     name: ClassVar[str] = "dqn"
@@ -103,11 +106,18 @@ class DQN(DeepQLearner):
         n_joint = a**n
         spec = Categorical(n_joint, device=dev)
         act = ACTIVATIONS[cfg.activation]
+        # With a demand map, its features are appended to the state the network reads.
+        encoder = demand_encoder(cfg, sim)
+        inputs: list[TensorDictModule] = []
+        state_key, width = "state", 2 * n
+        if encoder is not None:
+            inputs = [encoder, concat_module(["state", "demand_features"], "state_features")]
+            state_key, width = "state_features", 2 * n + cfg.encoder_features
         if cfg.dueling:
             net: nn.Module = DuelingMlpDQNet(
                 n_joint,
                 mlp_kwargs_feature={
-                    "in_features": 2 * n,
+                    "in_features": width,
                     "num_cells": list(cfg.hidden[:-1]),
                     "out_features": cfg.hidden[-1],
                     "activation_class": act,
@@ -122,7 +132,7 @@ class DQN(DeepQLearner):
             )
         else:
             net = MLP(
-                in_features=2 * n,
+                in_features=width,
                 out_features=n_joint,
                 num_cells=list(cfg.hidden),
                 activation_class=act,
@@ -136,7 +146,8 @@ class DQN(DeepQLearner):
                 in_keys=[("agents", "action_mask")],
                 out_keys=["joint_action_mask"],
             ),
-            TensorDictModule(net, in_keys=["state"], out_keys=["joint_action_value"]),
+            *inputs,
+            TensorDictModule(net, in_keys=[state_key], out_keys=["joint_action_value"]),
             QValueModule(
                 action_value_key="joint_action_value",
                 action_mask_key="joint_action_mask",
@@ -147,7 +158,7 @@ class DQN(DeepQLearner):
         decode = TensorDictModule(
             JointActionDecoder(n, a), in_keys=["joint_action"], out_keys=[("agents", "action")]
         )
-        explore = self.egreedy(spec, "joint_action", "joint_action_mask")
+        explore = self.egreedy("joint_action", "joint_action_mask")
         loss = DQNLoss(
             value_net,
             loss_function=cfg.loss,
@@ -163,7 +174,7 @@ class DQN(DeepQLearner):
             done="done",
             terminated="terminated",
         )
-        obs = ["state", ("agents", "action_mask")]
+        obs = with_demand(["state", ("agents", "action_mask")], sim)
         return DeepQParts(
             loss=loss,
             explore=explore,

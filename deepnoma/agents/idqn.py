@@ -13,7 +13,6 @@ from typing import ClassVar
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
-from torchrl.data import Categorical
 from torchrl.objectives import DQNLoss
 
 from deepnoma.agents.deep_common import (
@@ -23,6 +22,7 @@ from deepnoma.agents.deep_common import (
     DeepQParts,
     agent_q_network,
     next_keys,
+    with_demand,
 )
 from deepnoma.config.schema import IdqnConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -46,7 +46,7 @@ class IDQN(DeepQLearner):
     Args:
         cfg: Hyper-parameters.
         sim: The simulator (sizes, device).
-        seed: Seed of the replay sampling generator.
+        seed: The learner's seed (initialization, exploration and replay sampling).
     """
 
     name: ClassVar[str] = "idqn"
@@ -56,8 +56,7 @@ class IDQN(DeepQLearner):
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         cfg = self.cfg
         qnet = agent_q_network(cfg, sim)
-        spec = Categorical(sim.n_actions, shape=(sim.n_uavs,), device=self.device)
-        explore = self.egreedy(spec, ("agents", "action"), ("agents", "action_mask"))
+        explore = self.egreedy(("agents", "action"), ("agents", "action_mask"))
         loss = DQNLoss(
             qnet,
             loss_function=cfg.loss,
@@ -75,7 +74,7 @@ class IDQN(DeepQLearner):
         )
         reward_key = ("agents", "reward") if cfg.reward == "per_uav" else "reward"
         reward_next = next_keys([reward_key])[0]
-        obs = list(AGENT_OBS_KEYS)
+        obs = with_demand(list(AGENT_OBS_KEYS), sim)
         return DeepQParts(
             loss=loss,
             explore=explore,

@@ -26,7 +26,7 @@ class QMIX(ValueDecompositionLearner):
     Args:
         cfg: Hyper-parameters.
         sim: The simulator (sizes, device).
-        seed: Seed of the replay sampling generator.
+        seed: The learner's seed (initialization, exploration and replay sampling).
     """
 
     name: ClassVar[str] = "qmix"

@@ -9,8 +9,7 @@ Usage:
 Arguments (all key=value, Hydra style):
     config=PRESET     a preset name (default: paper_2uav, the paper's scenario), or the path
                       of your own YAML file
-    agent=NAME        central_q | decentral_q | independent_q | linear_sarsa | dqn | idqn |
-                      vdn | qmix (default: the preset's)
+    agent=NAME        a registered learner: {learners} (default: the preset's)
     seed=N            seed of every random stream of the run (default 0)
     key.sub=value     any config key, e.g. agents.central_q.alpha=0.2 train.envs=512
                       scenario.hover=true train.total_frames=2e7 runtime.threads=1
@@ -25,8 +24,7 @@ Arguments (all key=value, Hydra style):
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
 
-Presets: paper_2uav, paper_2uav_decentral, n4_uav, n8_uav, small_2uav, small_2uav_det,
-tiny_1uav, tiny_2uav, tiny_2uav_low (deepnoma/configs/), or $DEEPNOMA_CONFIG_DIR.
+Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 
 Sweeps (-m/--multirun, Hydra): a comma list or range() in any override gives one job per
 combination; every job's config is validated first. Launchers (hydra/launcher=...): joblib
@@ -51,9 +49,15 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from deepnoma.agents import trainability_problems
-from deepnoma.cli import CliError, main_guard, split_args
-from deepnoma.config import DEFAULT_PRESET, ConfigError, apply_overrides, load_config
+from deepnoma.agents import AGENTS, trainability_problems
+from deepnoma.cli import CliError, fill_help, main_guard, split_args
+from deepnoma.config import (
+    DEFAULT_PRESET,
+    ConfigError,
+    apply_overrides,
+    available_presets,
+    load_config,
+)
 from deepnoma.runtime import resolve_device
 from deepnoma.sweep import find_run, is_multirun, run_sweep
 from deepnoma.training.run_dir import RunDir, run_config_yaml
@@ -129,9 +133,16 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+def usage() -> str:
+    """The ``--help`` text: this module's docstring with the registered learners and presets."""
+    return fill_help(
+        __doc__ or "", learners=" | ".join(AGENTS), presets=", ".join(available_presets())
+    )
+
+
 def cli() -> None:
     """Entry point of ``deepnoma-train``: run on ``sys.argv``, exit with its status."""
-    main_guard(main, __doc__)
+    main_guard(main, usage)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,12 @@ from deepnoma.config.schema import (
     TrainConfig,
     UserModel,
 )
+from deepnoma.config.sections import (
+    agent_names,
+    agent_sections,
+    register_agent_section,
+    unregister_agent_section,
+)
 
 __all__ = [
     "AGENT_NAMES",
@@ -46,6 +52,8 @@ __all__ = [
     "TabularQConfig",
     "TrainConfig",
     "UserModel",
+    "agent_names",
+    "agent_sections",
     "apply_overrides",
     "available_presets",
     "channel_params_from_preset",
@@ -53,7 +61,9 @@ __all__ = [
     "load_config",
     "parse_overrides",
     "read_yaml_file",
+    "register_agent_section",
     "resolve_config_path",
+    "unregister_agent_section",
     "validate_complete_config",
     "validate_config",
 ]

@@ -26,7 +26,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
-from deepnoma.config.schema import Config
+from deepnoma.config.schema import AgentsConfig, Config
+from deepnoma.config.sections import agent_names, agent_sections
 from deepnoma.errors import ConfigError
 from deepnoma.physics import ChannelParams
 
@@ -187,6 +188,22 @@ def _unwrap(annotation: Any) -> list[Any]:
     return [annotation]
 
 
+def _keys(model: type[BaseModel]) -> dict[str, Any]:
+    """The keys ``model`` accepts, each with its annotation.
+
+    ``AgentsConfig``'s keys are the registered learner sections, not fields of its own.
+    """
+    if issubclass(model, AgentsConfig):
+        return dict(agent_sections())
+    return {name: field.annotation for name, field in model.model_fields.items()}
+
+
+def _sub_model(annotation: Any) -> type[BaseModel] | None:
+    """The schema model an annotation holds (through Optional, list, ...), if any."""
+    subs = [t for t in _unwrap(annotation) if isinstance(t, type)]
+    return next((t for t in subs if issubclass(t, BaseModel)), None)
+
+
 def _model_at(loc: Sequence[int | str]) -> type[BaseModel] | None:
     """The schema model that owns the last key of ``loc`` (for did-you-mean), if any."""
     model: type[BaseModel] | None = Config
@@ -195,11 +212,10 @@ def _model_at(loc: Sequence[int | str]) -> type[BaseModel] | None:
             return None
         if isinstance(part, int):
             continue
-        field = model.model_fields.get(part)
-        if field is None:
+        keys = _keys(model)
+        if part not in keys:
             return None
-        subs = [t for t in _unwrap(field.annotation) if isinstance(t, type)]
-        model = next((t for t in subs if issubclass(t, BaseModel)), None)
+        model = _sub_model(keys[part])
     return model
 
 
@@ -209,10 +225,12 @@ def _format_error(err: dict[str, Any]) -> str:
     kind, msg, value = err["type"], err["msg"], err.get("input")
     if kind == "extra_forbidden":
         owner = _model_at(loc)
-        allowed = sorted(owner.model_fields) if owner else []
+        allowed = sorted(_keys(owner)) if owner else []
+        # A learner's section exists once the learner is registered: say so where they are.
+        here = "the registered learners" if owner is AgentsConfig else "allowed keys here"
         return (
             f"{path}: unknown key; {_did_you_mean(str(loc[-1]), allowed)}"
-            f"allowed keys here: {', '.join(allowed)}"
+            f"{here}: {', '.join(allowed)}"
         )
     if kind == "value_error":
         return f"{path}: {msg.removeprefix('Value error, ')}"
@@ -335,13 +353,12 @@ def _with_agent_budget(base: DictConfig, overrides: Sequence[str], preset: str) 
     for key, value in parse_overrides(overrides):
         if key == "agent":
             agent = value
-    from deepnoma.config.schema import AGENT_NAMES
-
-    unknown = [k for k in per_agent if k not in AGENT_NAMES]
+    names = agent_names()
+    unknown = [k for k in per_agent if k not in names]
     if unknown:
         raise ConfigError(
-            f"config={preset}: train_per_agent.{unknown[0]} is not a learner; "
-            f"{_did_you_mean(str(unknown[0]), AGENT_NAMES)}choose from {list(AGENT_NAMES)}"
+            f"config={preset}: train_per_agent.{unknown[0]} is not a registered learner; "
+            f"{_did_you_mean(str(unknown[0]), names)}choose from {list(names)}"
         )
     if agent in per_agent:
         base["train"] = OmegaConf.merge(base.get("train", {}), per_agent[agent])
@@ -392,13 +409,12 @@ def _missing_keys(model: type[BaseModel], data: Mapping[str, Any], prefix: str =
     found from the schema, so that it works on data that does not validate.
     """
     missing = []
-    for name, field in model.model_fields.items():
+    for name, annotation in _keys(model).items():
         key = f"{prefix}{name}"
         if name not in data:
             missing.append(key)
             continue
-        subs = [t for t in _unwrap(field.annotation) if isinstance(t, type)]
-        sub = next((t for t in subs if issubclass(t, BaseModel)), None)
+        sub = _sub_model(annotation)
         value = data[name]
         if sub is None:
             continue

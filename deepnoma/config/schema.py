@@ -25,12 +25,31 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import torch
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ModelWrapValidatorHandler,
+    SerializeAsAny,
+    field_validator,
+    model_validator,
+)
 
+from deepnoma.config.sections import agent_names, register_agent_section, sections_model
 from deepnoma.physics import ChannelParams
+from deepnoma.scenario import (
+    CHANNEL_MODELS,
+    USER_MODELS,
+    Cluster,
+    MovingUsers,
+    TimeVaryingUsers,
+    UserModel,
+    UserModelBase,
+)
 
 __all__ = [
     "AGENT_NAMES",
@@ -47,12 +66,16 @@ __all__ = [
     "IdqnConfig",
     "LinearSarsaConfig",
     "LoggerConfig",
+    "MovingUsers",
+    "ObservationConfig",
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
     "TabularQConfig",
+    "TimeVaryingUsers",
     "TrainConfig",
     "UserModel",
+    "UserModelBase",
     "VdnConfig",
 ]
 
@@ -109,52 +132,20 @@ class GridConfig(_Section):
         return self
 
 
-class Cluster(_Section):
-    """A rectangle of cells where a user appears each slot with probability ``p``.
+# Cluster and UserModel (the paper's static users) live in deepnoma.scenario.users, beside the
+# other user models; they are imported above and stay importable from here.
+
+
+class ObservationConfig(_Section):
+    """Optional extra observations of the env.
 
     Attributes:
-        x: Inclusive 1-based range ``[x_min, x_max]``.
-        y: Inclusive 1-based range ``[y_min, y_max]``.
-        p: Per-cell, per-slot presence probability.
+        demand: ``"none"`` (the paper), ``"presence"`` (the users of the slot just played) or
+            ``"probability"`` (the presence probability of the coming slot), published by
+            ``UavNomaEnv`` as ``"demand"`` ``[B, Nx, Ny]`` float32.
     """
 
-    x: Cell
-    y: Cell
-    p: Probability = 0.7
-
-    @model_validator(mode="after")
-    def _ordered(self) -> Cluster:
-        for name in ("x", "y"):
-            lo, hi = getattr(self, name)
-            if lo > hi:
-                raise ValueError(f"{name}=[{lo}, {hi}] is empty: write it as [min, max]")
-        return self
-
-
-class UserModel(_Section):
-    """Where users appear: a list of clusters, or a full per-cell probability map (not both).
-
-    Attributes:
-        clusters: Rectangular clusters, each with its own presence probability.
-        prob_map: ``Nx`` rows of ``Ny`` probabilities; ``prob_map[x-1][y-1]`` is cell (x, y).
-    """
-
-    clusters: list[Cluster] = Field(default_factory=list)
-    prob_map: list[list[Probability]] | None = None
-
-    @model_validator(mode="after")
-    def _one_kind(self) -> UserModel:
-        if self.prob_map is not None and self.clusters:
-            raise ValueError("give either `clusters` or `prob_map`, not both")
-        if self.prob_map is None and not any(c.p > 0 for c in self.clusters):
-            got = "no clusters" if not self.clusters else "every cluster at p=0"
-            raise ValueError(
-                f"no user can ever appear ({got}): give a cluster with p > 0, e.g. "
-                "clusters=[{x: [2, 4], y: [2, 4], p: 0.7}], or a prob_map"
-            )
-        if self.prob_map is not None and not any(p > 0 for row in self.prob_map for p in row):
-            raise ValueError("no user can ever appear: give prob_map a cell with p > 0")
-        return self
+    demand: Literal["none", "presence", "probability"] = "none"
 
 
 def _paper_users() -> UserModel:
@@ -172,23 +163,33 @@ class ScenarioConfig(_Section):
             and ``.``, not leading; at most 64 characters), since it becomes a folder name.
         grid: Grid size.
         n_uavs: Number of UAVs N.
-        channel: Channel and penalty parameters (eqs. 7-11, 20).
-        users: User presence model (default: the paper's two clusters).
+        channel: Channel and penalty parameters (eqs. 7-11, 20); ``channel.model`` picks a
+            registered channel model (``free_space``, the default, or ``los``), see
+            ``deepnoma.scenario``.
+        users: User presence model (default: the paper's two static clusters);
+            ``users.model`` picks a registered user model (``static``, the default when not
+            given, ``moving`` or ``time_varying``).
         hover: Add a fifth "hover" action (the paper has only the four moves).
         episode_length: Slots per episode; episodes end by truncation only (continuing task).
         start: Fixed start cells, one ``[x, y]`` per UAV; random distinct cells when None.
         test_start: Start cells of the evaluation scenario (the paper: UAVs on the right edge).
+        observation: Optional extra observations (the demand map).
     """
 
     name: str = "paper_2uav"
     grid: GridConfig = Field(default_factory=GridConfig)
     n_uavs: Count = Field(2, gt=0)
-    channel: ChannelParams = Field(default_factory=ChannelParams)
-    users: UserModel = Field(default_factory=_paper_users)
+    channel: Annotated[SerializeAsAny[ChannelParams], BeforeValidator(CHANNEL_MODELS.coerce)] = (
+        Field(default_factory=ChannelParams)
+    )
+    users: Annotated[SerializeAsAny[UserModel], BeforeValidator(USER_MODELS.coerce)] = Field(
+        default_factory=_paper_users
+    )
     hover: bool = False
     episode_length: Count = Field(40, gt=0)
     start: list[Cell] | None = None
     test_start: list[Cell] | None = None
+    observation: ObservationConfig = Field(default_factory=ObservationConfig)
 
     @property
     def n_actions(self) -> int:
@@ -207,6 +208,14 @@ class ScenarioConfig(_Section):
         return name
 
     @model_validator(mode="after")
+    def _users_fit_grid(self) -> ScenarioConfig:
+        # A user model's own grid checks (a custom model without clusters, for instance).
+        problems = self.users.grid_problems(self.grid.nx, self.grid.ny)
+        if problems:
+            raise ValueError(f"users: {'; '.join(problems)}")
+        return self
+
+    @model_validator(mode="after")
     def _fits_grid(self) -> ScenarioConfig:
         nx, ny = self.grid.nx, self.grid.ny
         if self.n_uavs > self.grid.n_cells:
@@ -215,7 +224,8 @@ class ScenarioConfig(_Section):
                 f"{nx}x{ny} grid: UAVs need distinct cells"
             )
         seen: dict[tuple[int, int], int] = {}
-        for i, c in enumerate(self.users.clusters):
+        # Every user model with clusters (static, moving, time_varying) is checked the same way.
+        for i, c in enumerate(getattr(self.users, "clusters", [])):
             if not (1 <= c.x[0] and c.x[1] <= nx and 1 <= c.y[0] and c.y[1] <= ny):
                 if "users" not in self.model_fields_set:
                     raise ValueError(
@@ -234,7 +244,7 @@ class ScenarioConfig(_Section):
                             f"({x}, {y}): a cell holds at most one user, clusters must not overlap"
                         )
                     seen[(x, y)] = i
-        pm = self.users.prob_map
+        pm = getattr(self.users, "prob_map", None)
         if pm is not None and (len(pm) != nx or any(len(row) != ny for row in pm)):
             shape = f"{len(pm)}x{sorted({len(r) for r in pm})}"
             raise ValueError(f"users.prob_map has shape {shape}; it must be {nx} rows of {ny}")
@@ -256,13 +266,12 @@ class ScenarioConfig(_Section):
         return self
 
     def probability_map(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
-        """Per-cell user presence probability, ``[Nx, Ny]`` with ``[x-1, y-1]`` for cell (x, y)."""
-        if self.users.prob_map is not None:
-            return torch.tensor(self.users.prob_map, dtype=dtype)
-        pmap = torch.zeros(self.grid.nx, self.grid.ny, dtype=dtype)
-        for c in self.users.clusters:
-            pmap[c.x[0] - 1 : c.x[1], c.y[0] - 1 : c.y[1]] = c.p
-        return pmap
+        """Per-cell user presence probability, ``[Nx, Ny]`` with ``[x-1, y-1]`` for cell (x, y).
+
+        The user model's map (``users.probability_map``): for the static model, the map of
+        every slot; for the dynamic ones, the map of slot 0 of an episode.
+        """
+        return self.users.probability_map(self.grid.nx, self.grid.ny, dtype)
 
 
 class RuntimeConfig(_Section):
@@ -431,6 +440,12 @@ class DeepQConfig(_Section):
             map below), see above.
         reward_shift: Added to every reward when ``reward_norm="fixed"``.
         reward_scale: Multiplies every shifted reward when ``reward_norm="fixed"``.
+        encoder: How the demand map enters the network when the scenario publishes one
+            (``scenario.observation.demand``): "mlp" (the flattened map through one layer) or
+            "cnn" (two 3x3 convolutions, the second of stride 2, then one layer). Its
+            features are appended to every UAV's observation (to the state for dqn). Unused
+            without a demand map; the replay stores the map of every transition.
+        encoder_features: Width of the encoder's output.
     """
 
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
@@ -453,6 +468,8 @@ class DeepQConfig(_Section):
     reward_norm: Literal["running", "fixed"] = "running"
     reward_shift: float = Field(0.0, allow_inf_nan=False)
     reward_scale: float = Field(1.0, gt=0.0, allow_inf_nan=False)
+    encoder: Literal["mlp", "cnn"] = "mlp"
+    encoder_features: Count = Field(32, gt=0)
 
 
 class DqnConfig(DeepQConfig):
@@ -504,8 +521,29 @@ class QmixConfig(DeepQConfig):
     mixing_embed_dim: Count = Field(32, gt=0)
 
 
+# The built-in learners' sections, registered here, in the config layer, so that a config names
+# them without importing deepnoma.agents (which checks each learner's config_class against
+# them). A learner defined anywhere else gets its section from deepnoma.agents.register_agent.
+for _name, _section in (
+    ("central_q", TabularQConfig),
+    ("decentral_q", TabularQConfig),
+    ("independent_q", TabularQConfig),
+    ("linear_sarsa", LinearSarsaConfig),
+    ("dqn", DqnConfig),
+    ("idqn", IdqnConfig),
+    ("vdn", VdnConfig),
+    ("qmix", QmixConfig),
+):
+    register_agent_section(_name, _section)
+
+
 class AgentsConfig(_Section):
-    """Hyper-parameters of every learner; ``Config.agent`` picks the one a run trains.
+    """Hyper-parameters of every registered learner: one section ``agents.<name>`` each.
+
+    The sections are those of the registry ``deepnoma.config.sections`` (filled by
+    ``deepnoma.agents.register_agent``), each validated by its learner's config class: an
+    unknown section or key is refused, a section not given takes its class's defaults, and
+    ``agents.<name>`` is the section. The built-in ones:
 
     Attributes:
         central_q: Centralized joint Q-learning (section II).
@@ -518,17 +556,29 @@ class AgentsConfig(_Section):
         qmix: QMIX (monotonic mixing conditioned on the global state) on the team reward.
     """
 
-    central_q: TabularQConfig = Field(default_factory=TabularQConfig)
-    decentral_q: TabularQConfig = Field(default_factory=TabularQConfig)
-    independent_q: TabularQConfig = Field(default_factory=TabularQConfig)
-    linear_sarsa: LinearSarsaConfig = Field(default_factory=LinearSarsaConfig)
-    dqn: DqnConfig = Field(default_factory=DqnConfig)
-    idqn: IdqnConfig = Field(default_factory=IdqnConfig)
-    vdn: VdnConfig = Field(default_factory=VdnConfig)
-    qmix: QmixConfig = Field(default_factory=QmixConfig)
+    # The sections are held as pydantic "extra" attributes, each already validated by the
+    # registry's model: a field list fixed when this class is defined could not grow when a
+    # learner registers later. Attribute access, equality, dumps and freezing treat them as
+    # fields.
+    model_config = ConfigDict(extra="allow")
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _registered_sections(
+        cls, data: Any, handler: ModelWrapValidatorHandler[AgentsConfig]
+    ) -> AgentsConfig:
+        if isinstance(data, dict):
+            sections = sections_model().model_validate(data)
+            data = {name: getattr(sections, name) for name in type(sections).model_fields}
+        return handler(data)  # an instance passes as it is; anything else is refused here
+
+    if TYPE_CHECKING:
+
+        def __getattr__(self, name: str) -> Any: ...
 
 
-AGENT_NAMES = tuple(AgentsConfig.model_fields)
+AGENT_NAMES = agent_names()
+"""The built-in learners' names (registered above); ``agent_names()`` gives every registered one."""
 
 
 class TrainConfig(_Section):
@@ -685,13 +735,16 @@ class Config(_Section):
 
     @model_validator(mode="after")
     def _consistent(self) -> Config:
-        names = list(AgentsConfig.model_fields)
+        names = list(agent_names())
         if self.agent not in names:
             import difflib
 
             close = difflib.get_close_matches(self.agent, names, n=1, cutoff=0.6)
             hint = f"did you mean '{close[0]}'? " if close else ""
-            raise ValueError(f"agent={self.agent!r} is not a learner; {hint}choose from {names}")
+            raise ValueError(
+                f"agent={self.agent!r} is not a registered learner; {hint}choose from {names} "
+                "(a learner of your own registers with deepnoma.agents.register_agent)"
+            )
         a, t = self.agent_config, self.train
         if getattr(a, "mode", "batched") == "sequential" and t.envs != 1:
             raise ValueError(

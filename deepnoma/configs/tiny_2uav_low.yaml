@@ -14,3 +14,17 @@ scenario:
       - {x: [4, 4], y: [4, 4], p: 1.0}
   episode_length: 20
   test_start: [[5, 1], [5, 2]]
+# The budget on which each learner reaches that optimum on seeds 0, 1 and 2 (64 copies x 20
+# slots a batch; tests/test_registry.py checks it, epsilon decaying over the first half). A
+# learner without an entry gets train.total_frames.
+train:
+  total_frames: 200000
+train_per_agent:
+  central_q: {total_frames: 400000}
+  decentral_q: {total_frames: 200000}
+  independent_q: {total_frames: 200000}
+  linear_sarsa: {total_frames: 400000}
+  dqn: {total_frames: 200000}
+  idqn: {total_frames: 60000}
+  vdn: {total_frames: 150000}
+  qmix: {total_frames: 150000}

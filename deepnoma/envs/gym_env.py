@@ -222,7 +222,7 @@ def info_arrays(
             assoc[rows] = -1
             invalid[rows] = False
             collision[rows] = _numpy(physics.shared_cells(sim.index[fresh]).any(-1))
-    return {
+    out = {
         "action_mask": _numpy(action_mask_of(sim, joint_action)).astype(np.int8),
         "per_uav_reward": per_uav,
         "rate": rate,
@@ -233,6 +233,12 @@ def info_arrays(
         "positions": _numpy(sim.positions()).astype(np.int64),
         "slot": _numpy(sim.slot).astype(np.int64),
     }
+    demand = sim.scenario.observation.demand
+    if demand != "none":
+        # The env's "demand" map [B, Nx, Ny] (see UavNomaEnv), with the users of this info.
+        present = torch.as_tensor(users, device=sim.device)
+        out["demand"] = _numpy(sim.demand_map(present, demand)).astype(np.float32)
+    return out
 
 
 def render_rgb(
@@ -372,6 +378,9 @@ class UavNomaGymEnv(gymnasium.Env):
     * ``"invalid_move"`` ``[N]`` bool: the UAV chose a masked move and stayed in place.
     * ``"positions"`` ``[N, 2]`` int64: 1-based ``(x, y)`` cells.
     * ``"slot"`` int: steps taken in the episode.
+    * ``"demand"`` ``[Nx, Ny]`` float32, only when ``scenario.observation.demand`` is not
+      ``none``: the demand map of ``UavNomaEnv`` (the slot's users, or the presence probability
+      of the coming slot). It stays out of the observation, which keeps its form.
 
     ## Arguments
     * ``scenario``: A ``ScenarioConfig`` or a preset name from ``deepnoma/configs/`` (default

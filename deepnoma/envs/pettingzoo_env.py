@@ -186,7 +186,7 @@ class UavNomaParallelEnv(ParallelEnv):
         n = sim.n_uavs
         rate = [0.0] * n if outcome is None else outcome.rewards.rate[0].tolist()
         invalid = [False] * n if outcome is None else outcome.invalid[0].tolist()
-        return {
+        infos = {
             a: {
                 "action_mask": mask[i].copy(),
                 "rate": float(rate[i]),
@@ -195,3 +195,11 @@ class UavNomaParallelEnv(ParallelEnv):
             }
             for i, a in enumerate(self.possible_agents)
         }
+        demand = sim.scenario.observation.demand
+        if demand != "none":
+            # The env's demand map [Nx, Ny] (see UavNomaEnv), the same for every agent.
+            users = None if outcome is None else outcome.users
+            grid = sim.demand_map(users, demand)[0].cpu().numpy()
+            for info in infos.values():
+                info["demand"] = grid.copy()
+        return infos

@@ -18,6 +18,7 @@ from deepnoma import physics
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
 from deepnoma.errors import ActionError, CheckpointError, ConfigError
+from deepnoma.scenario.base import UserPart, presence_thresholds
 
 __all__ = [
     "SEEDINGS",
@@ -295,14 +296,7 @@ def _uniform_cells(words: torch.Tensor, n_cells: int) -> torch.Tensor:
     return (words & _LOW63) % n_cells
 
 
-def presence_thresholds(prob: torch.Tensor) -> torch.Tensor:
-    """int32 thresholds ``t`` with ``P(w <= t) = ceil(p * 2^32) / 2^32`` for uniform int32 words.
-
-    That is ``p`` to within 2^-32 (``torch.rand`` in float32 resolves only 2^-24), for ``p`` in
-    (0, 1]; ``p = 1`` gives a user every slot.
-    """
-    t = torch.ceil(prob.to(torch.float64) * 2.0**32) - 2.0**31 - 1
-    return t.clamp(-(2.0**31), 2.0**31 - 1).to(torch.int32)
+# presence_thresholds lives with the user models (deepnoma.scenario.base), imported above.
 
 
 def bernoulli_words(
@@ -311,8 +305,9 @@ def bernoulli_words(
     """``[rows, C]`` bool draws, True with the probabilities encoded by ``presence_thresholds``.
 
     One 64-bit random word gives two 32-bit uniforms: half the generator calls of ``rand``.
+    ``thresholds`` is ``[C]`` (the same for every row) or ``[rows, C]``.
     """
-    c = thresholds.shape[0]
+    c = thresholds.shape[-1]
     n = rows * c
     words = torch.randint(
         -(2**63), 2**63 - 1, ((n + 1) // 2,), generator=generator, device=thresholds.device
@@ -369,6 +364,15 @@ class NomaSimulator:
 
     Both layouts put their whole random state in ``get_state``, so a restored simulator goes on
     bit for bit.
+
+    Parts: the user model (``scenario.users``, its batched ``UserPart`` in ``users_part``) gives
+    the candidate cells and each slot's presence probabilities; the channel model
+    (``scenario.channel``) the mean gain of a distance. Beyond the users, a slot may draw more
+    random words per copy from the same stream (the user model's, e.g. waypoints, and the
+    fading of every (UAV, user) pair: ``extra_words``); the paper's scenario draws none, so its
+    streams are what they always were. Moving users' state is in ``get_state`` too. Without
+    fading and with a mean gain that falls with distance, rewards take the integer-key path
+    (``physics.evaluate``); otherwise the float-gain path (``physics.evaluate_gains``).
 
     Args:
         scenario: The scenario config.
@@ -427,11 +431,13 @@ class NomaSimulator:
         # Cell (1, 1) maps to 0 and (Nx, Ny) to 1 (a 1-wide axis maps to 0).
         self.normalized_cells = (self.cells - 1).float() / (scale - 1).clamp(min=1)
 
-        pmap = scenario.probability_map(torch.float64).reshape(-1).to(dev)
-        candidate = torch.nonzero(pmap > 0).squeeze(-1)
+        # The user model's batched part: candidate cells, per-slot probabilities, its state.
+        self.users_part: UserPart = scenario.users.build(self.nx, self.ny, batch_size, dev)
+        candidate = self.users_part.candidate_index
         self.user_index = candidate
         self.user_cells = self.cells[candidate]
-        self.user_prob = pmap[candidate].to(dtype)
+        pmap = scenario.probability_map(torch.float64).reshape(-1).to(dev)
+        self.user_prob = pmap[candidate].to(dtype)  # slot 0's, for dynamic user models
         self._user_threshold = presence_thresholds(pmap[candidate])
         # The one-hot agent-id part of every observation, made once.
         self._agent_ids = torch.eye(self.n_uavs, device=dev)
@@ -443,6 +449,17 @@ class NomaSimulator:
         self._key_offset = torch.arange(self.n_uavs, device=dev) * self.n_cells
         max_d2 = (self.nx - 1) ** 2 + (self.ny - 1) ** 2
         self.gain_lut = physics.gain_lut(max_d2, self.params, dtype).to(dev)
+        # The key/LUT path computes eq. (9) exactly when the mean gain falls strictly with
+        # distance and there is no fading; otherwise the general path on float gains.
+        self.fading = self.params.fading
+        self.monotone = physics.gain_falls_with_distance(self.params, max_d2)
+        self.general_gains = self.fading != "none" or not self.monotone
+        self._mean_gain_table = (
+            self.gain_lut[d2 + 1] if self.general_gains else None
+        )  # [G, C] mean gain of every (UAV cell, user cell)
+        # Random words per copy and slot for the fading of every (UAV, user): Rician two.
+        self._fading_lanes = {"none": 0, "rayleigh": 1, "rician": 2}[self.fading]
+        self._fading_words = self.n_uavs * candidate.shape[0] * self._fading_lanes
 
         self.joint_fits = self.n_cells**self.n_uavs <= _MAX_JOINT
         self._joint_radix = (
@@ -463,6 +480,7 @@ class NomaSimulator:
         self.index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
         self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
         self.replay: torch.Tensor | None = None
+        self.replay_probability: torch.Tensor | None = None  # [T + 1, B, C] float64, replay
         self.reset()
 
     # ------------------------------------------------------------------ seeding and state
@@ -492,6 +510,11 @@ class NomaSimulator:
             "replay": None if self.replay is None else self.replay.clone(),
             "seeding": self.seeding,
         }
+        users = self.users_part.get_state()
+        if users:  # only dynamic user models have a state; static states stay as they were
+            state["users"] = users
+        if self.replay_probability is not None:
+            state["replay_probability"] = self.replay_probability.clone()
         if self.copy_seeds is not None and self._draws is not None:
             state["copy_seeds"] = self.copy_seeds.clone()
             state["draws"] = self._draws.clone()
@@ -524,8 +547,14 @@ class NomaSimulator:
             self._draws = state["draws"].to(self.device).clone()
         replay = state.get("replay")
         self.replay = None if replay is None else replay.to(self.device).clone()
+        if "users" in state:
+            self.users_part.set_state(state["users"])
+        prob = state.get("replay_probability")
+        self.replay_probability = None if prob is None else prob.to(self.device).clone()
 
-    def replay_users(self, draws: torch.Tensor | None) -> None:
+    def replay_users(
+        self, draws: torch.Tensor | None, probability: torch.Tensor | None = None
+    ) -> None:
         """Evaluation mode: replay given user draws instead of sampling them.
 
         Slot ``t`` of every episode (``t = 0`` being the first step after a reset) uses
@@ -535,7 +564,12 @@ class NomaSimulator:
         Args:
             draws: ``[T, C]`` or ``[T, B, C]`` bool, ``T >= episode_length``; see
                 ``draw_user_sequence``.
+            probability: ``[T + 1, C]`` or ``[T + 1, B, C]`` presence probabilities of the
+                replayed slots (``draw_user_sequence(..., with_probability=True)``), for
+                ``presence_probability`` (the ``probability`` demand map) of a dynamic user
+                model; None: the simulator's own model state (exact for static users).
         """
+        self.replay_probability = None
         if draws is None:
             self.replay = None
             return
@@ -554,6 +588,17 @@ class NomaSimulator:
                 f"{self.episode_length}"
             )
         self.replay = draws.contiguous()
+        if probability is not None:
+            prob = probability.to(device=self.device, dtype=torch.float64)
+            if prob.dim() == 2:
+                prob = prob.unsqueeze(1).expand(-1, self.batch_size, -1)
+            if prob.shape != (draws.shape[0] + 1, self.batch_size, c):
+                raise ValueError(
+                    f"replayed probabilities must be [{draws.shape[0] + 1}, {c}] or "
+                    f"[{draws.shape[0] + 1}, {self.batch_size}, {c}] (one slot more than the "
+                    f"draws), got {list(probability.shape)}"
+                )
+            self.replay_probability = prob.contiguous()
 
     # ------------------------------------------------------------------ dynamics
     def start_cells_index(self, cells: Any) -> torch.Tensor:
@@ -612,6 +657,7 @@ class NomaSimulator:
         index[rows] = start
         slot[rows] = 0
         self.index, self.slot = index, slot
+        self.users_part.reset(rows)
 
     def _random_distinct(self, n_rows: int) -> torch.Tensor:
         """``[n_rows, N]`` uniformly random distinct cells, from the simulator's generator."""
@@ -666,6 +712,37 @@ class NomaSimulator:
         """``[B, N, A]`` bool: the moves that stay on the grid from each UAV's cell."""
         return self._per_cell(self.allowed)
 
+    def presence_probability(self) -> torch.Tensor:
+        """``[B, C]`` float64 presence probability of the coming slot of every copy.
+
+        Under replay with probabilities (``replay_users``), those of the replayed sequence.
+        """
+        if self.replay_probability is not None:
+            last = self.replay_probability.shape[0] - 1
+            rows = torch.arange(self.batch_size, device=self.device)
+            return self.replay_probability[self.slot.clamp(max=last), rows]
+        return self.users_part.probability(self.slot).to(torch.float64)
+
+    def demand_map(self, users: torch.Tensor | None, kind: str) -> torch.Tensor:
+        """``[B, Nx, Ny]`` float32 demand map on the grid, ``[b, x-1, y-1]`` for cell (x, y).
+
+        Args:
+            users: ``[B, C]`` bool users of the slot just played (None right after a reset:
+                no users yet).
+            kind: ``"presence"`` (those users, 0/1) or ``"probability"`` (the presence
+                probability of the coming slot, ``presence_probability``).
+        """
+        b = self.batch_size
+        grid = torch.zeros(b, self.n_cells, dtype=torch.float32, device=self.device)
+        if kind == "probability":
+            values = self.presence_probability().to(torch.float32)
+        elif users is None:
+            return grid.view(b, self.nx, self.ny)
+        else:
+            values = users.to(torch.float32)
+        grid[:, self.user_index] = values
+        return grid.view(b, self.nx, self.ny)
+
     def draw_users(self, active: torch.Tensor | None = None) -> torch.Tensor:
         """``[B, C]`` bool users of the coming slot (sampled, or replayed in evaluation mode).
 
@@ -674,20 +751,69 @@ class NomaSimulator:
                 users too (ignored by the caller) but, per copy, keep their draw counters, and
                 with replayed draws they may stand past the end of the sequence.
         """
-        if self.replay is not None:
-            slot = self.slot if active is None else torch.where(active, self.slot, 0)
-            if (slot >= self.replay.shape[0]).any():
-                raise RuntimeError(
-                    "replayed user draws exhausted: give at least episode_length slots"
-                )
-            rows = torch.arange(self.batch_size, device=self.device)
-            return self.replay[slot, rows]
+        users, _ = self._draw_slot(active)
+        return users
+
+    @property
+    def extra_words(self) -> int:
+        """Random int64 words per copy and slot besides the users: the user model's, fading's."""
+        return self.users_part.n_words + self._fading_words
+
+    def _draw_slot(self, active: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The users of the coming slot and the slot's other random words.
+
+        Returns:
+            ``users [B, C]`` bool and ``words [B, extra_words]`` int64 (None when there are
+            none: the paper's scenario draws exactly what it always drew).
+        """
+        extra = self.extra_words
+        if self.replay is not None and not extra:
+            return self._replayed(active), None  # no random state moves, as always
+        part = self.users_part
+        thresholds = self._user_threshold if part.static else part.thresholds(self.slot)
+        c = self.user_index.shape[0]
         if self._stream is not None and self._draws is not None:
-            # The high 32 bits of each word as a signed int32 uniform, as in bernoulli_words.
-            words = counter_words(self._stream, self._draws, self._user_threshold.shape[0])
+            # Per copy: lanes 0..C-1 of the copy's draw are its users, the next ones the rest,
+            # so a copy's words depend on its own stream and counter only. Under replay the
+            # draw still counts (its user lanes unused), since the other words were taken.
+            words = counter_words(self._stream, self._draws, c + extra)
             self._draws = self._draws + (1 if active is None else active.long())
-            return (words >> 32) <= self._user_threshold
-        return bernoulli_words(self._user_threshold, self.batch_size, self.generator)
+            users = (words[:, :c] >> 32) <= thresholds
+            rest = words[:, c:] if extra else None
+        else:
+            users = (
+                None
+                if self.replay is not None
+                else bernoulli_words(thresholds, self.batch_size, self.generator)
+            )
+            rest = (
+                torch.randint(
+                    -(2**63),
+                    2**63 - 1,
+                    (self.batch_size, extra),
+                    generator=self.generator,
+                    device=self.device,
+                )
+                if extra
+                else None
+            )
+        if self.replay is not None:
+            users = self._replayed(active)
+        elif not part.static:
+            support = part.support(self.slot)
+            if support is not None:  # probability 0 there, below what a threshold can say
+                users = users & support
+        assert users is not None
+        return users, rest
+
+    def _replayed(self, active: torch.Tensor | None) -> torch.Tensor:
+        """``[B, C]`` users of the coming slot from the replayed draws."""
+        assert self.replay is not None
+        slot = self.slot if active is None else torch.where(active, self.slot, 0)
+        if (slot >= self.replay.shape[0]).any():
+            raise RuntimeError("replayed user draws exhausted: give at least episode_length slots")
+        rows = torch.arange(self.batch_size, device=self.device)
+        return self.replay[slot, rows]
 
     def step(
         self,
@@ -731,17 +857,53 @@ class NomaSimulator:
                 "move allowed by the action mask, or build the env with strict=False to leave "
                 "the UAV in place"
             )
-        users = self.draw_users(active)
+        users, words = self._draw_slot(active)
         if active is None:
             self.index = self._next_flat[flat]
             self.slot = self.slot + 1
         else:
             self.index = torch.where(active.unsqueeze(-1), self._next_flat[flat], self.index)
             self.slot = self.slot + active.long()
-        outcome = physics.evaluate(
-            self.keys_at(self.index), users, self.index, self.gain_lut, self.params, torch.int8
-        )
+        if self.general_gains:
+            outcome = self._evaluate_general(users, words)
+        else:
+            outcome = physics.evaluate(
+                self.keys_at(self.index), users, self.index, self.gain_lut, self.params, torch.int8
+            )
+        part = self.users_part
+        if not part.static:
+            part.advance(None if words is None else words[:, : part.n_words], active)
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
+
+    def gains_at(self, index: torch.Tensor, words: torch.Tensor | None = None) -> torch.Tensor:
+        """Gains of UAVs at ``index`` (``[B, N]``) to every candidate user: ``[B, N, C]``.
+
+        The mean gains of the channel model, times the fading powers drawn from ``words``
+        (``[B, >= N * C * lanes]`` int64, the slot's fading words) when there is fading.
+        """
+        assert self._mean_gain_table is not None
+        b, n = index.shape
+        mean = self._mean_gain_table.index_select(0, index.reshape(-1)).view(b, n, -1)
+        if words is None or not self._fading_lanes:
+            return mean
+        c = mean.shape[-1]
+        lanes = words[:, : n * c * self._fading_lanes].reshape(b, n, c, self._fading_lanes)
+        k = self.params.rician_k or 0.0
+        power = physics.fading_power(lanes, self.fading, k, mean.dtype)
+        return mean * power
+
+    def _evaluate_general(
+        self, users: torch.Tensor, words: torch.Tensor | None
+    ) -> physics.RewardBreakdown:
+        """The slot's rewards on float gains (fading, or a non-monotone mean gain)."""
+        fading_words = None if words is None else words[:, self.users_part.n_words :]
+        gains = self.gains_at(self.index, fading_words)
+        serving = None
+        if self.params.association == "highest_mean_gain" and self.monotone:
+            serving = physics.serving_uav(self.keys_at(self.index))
+        elif self.params.association == "highest_mean_gain":
+            serving = self.gains_at(self.index).argmax(-2)
+        return physics.evaluate_gains(gains, users, self.index, self.params, torch.int8, serving)
 
     def keys_at(self, index: torch.Tensor) -> torch.Tensor:
         """Association keys (``physics.association_keys``) of UAVs at given cells.
@@ -816,8 +978,13 @@ def draw_user_sequence(
     batch_size: int | None = None,
     seed: int = 0,
     device: torch.device | str = "cpu",
-) -> torch.Tensor:
+    with_probability: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """A reproducible user-draw sequence for ``NomaSimulator.replay_users``.
+
+    Works for every user model: users never react to the UAVs, so one sequence serves every
+    policy (common random numbers). Dynamic models (moving clusters, time-varying presence)
+    start from slot 0 of an episode; the candidate cells are ``NomaSimulator.user_cells``.
 
     Args:
         scenario: The scenario.
@@ -825,13 +992,50 @@ def draw_user_sequence(
         batch_size: Copies B; None gives ``[T, C]`` shared by all copies.
         seed: Seed of a dedicated generator.
         device: torch device.
+        with_probability: Also return the presence probabilities of slots ``0..T`` (one more
+            than the draws: the last is that of the slot after), ``[T + 1, C]`` or
+            ``[T + 1, B, C]`` float64, for ``replay_users(draws, probability)``. The draws are
+            the same either way.
 
     Returns:
-        ``[T, C]`` or ``[T, B, C]`` bool.
+        ``[T, C]`` or ``[T, B, C]`` bool; with ``with_probability``, the pair.
     """
-    pmap = scenario.probability_map(torch.float64).reshape(-1)
-    thresholds = presence_thresholds(pmap[pmap > 0]).to(device)
     g = torch.Generator(device=device)
     g.manual_seed(seed)
-    draws = bernoulli_words(thresholds, n_slots * (batch_size or 1), g)
-    return draws.view(n_slots, -1) if batch_size is None else draws.view(n_slots, batch_size, -1)
+    if scenario.users.is_static:
+        pmap = scenario.probability_map(torch.float64).reshape(-1)
+        thresholds = presence_thresholds(pmap[pmap > 0]).to(device)
+        draws = bernoulli_words(thresholds, n_slots * (batch_size or 1), g)
+        if batch_size is None:
+            draws = draws.view(n_slots, -1)
+        else:
+            draws = draws.view(n_slots, batch_size, -1)
+        if not with_probability:
+            return draws
+        prob = pmap[pmap > 0].to(device)
+        return draws, prob.expand(n_slots + 1, *draws.shape[1:]).clone()
+    # A dynamic user model: its own part steps slot by slot with the sequence's generator,
+    # from the configured start of an episode (slot t of the sequence is slot t of one).
+    rows = batch_size or 1
+    dev = torch.device(device)
+    part = scenario.users.build(scenario.grid.nx, scenario.grid.ny, rows, dev)
+    slot = torch.zeros(rows, dtype=torch.long, device=dev)
+    out, prob = [], []
+    for _ in range(n_slots):
+        if with_probability:
+            prob.append(part.probability(slot).to(torch.float64))
+        drawn = bernoulli_words(part.thresholds(slot), rows, g)
+        support = part.support(slot)
+        out.append(drawn if support is None else drawn & support)
+        words = (
+            torch.randint(-(2**63), 2**63 - 1, (rows, part.n_words), generator=g, device=dev)
+            if part.n_words
+            else None
+        )
+        part.advance(words, None)
+        slot = slot + 1
+    draws = torch.stack(out)
+    if not with_probability:
+        return draws[:, 0] if batch_size is None else draws
+    probs = torch.stack([*prob, part.probability(slot).to(torch.float64)])
+    return (draws[:, 0], probs[:, 0]) if batch_size is None else (draws, probs)

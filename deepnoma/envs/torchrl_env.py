@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator, Seeding, SlotOutcome, resolve_scenario
 
-__all__ = ["FULL_KEYS", "LEAN_KEYS", "UavNomaEnv", "resolve_keys"]
+__all__ = ["DEMAND_KEY", "FULL_KEYS", "LEAN_KEYS", "UavNomaEnv", "resolve_keys"]
 
 _ACTION = ("agents", "action")
 _WHAT = "UavNomaEnv.step: ('agents', 'action')"
@@ -24,6 +24,8 @@ _CELL = ("agents", "info", "cell_index")
 _POSITION = ("agents", "info", "position")
 _RATE = ("agents", "info", "rate")
 _INVALID = ("agents", "info", "invalid_move")
+DEMAND_KEY = ("demand",)
+"""The demand map's key, emitted when ``scenario.observation.demand`` is not ``none``."""
 
 FULL_KEYS: tuple[tuple[str, ...], ...] = (
     _OBSERVATION,
@@ -39,8 +41,10 @@ FULL_KEYS: tuple[tuple[str, ...], ...] = (
     ("collision",),
     ("slot",),
     ("joint_index",),
+    ("demand",),
 )
-"""Every observation key ``UavNomaEnv`` can emit (``joint_index`` only where it fits int64)."""
+"""Every observation key ``UavNomaEnv`` can emit (``joint_index`` only where it fits int64,
+``demand`` only when ``scenario.observation.demand`` is not ``none``)."""
 
 LEAN_KEYS: tuple[tuple[str, ...], ...] = (
     _OBSERVATION,
@@ -56,6 +60,8 @@ LEAN_KEYS: tuple[tuple[str, ...], ...] = (
 The learners read ``observation``, ``action_mask``, ``cell_index``, ``state`` and
 ``joint_index``; the training loop logs ``sum_rate`` and ``collision``. ``position`` (derived
 from ``cell_index``), ``rate``, ``invalid_move``, ``users``, ``assoc`` and ``slot`` stay out.
+When the scenario enables the demand map (``scenario.observation.demand``), ``keys="lean"``
+adds ``demand`` (``DEMAND_KEY``).
 """
 
 KeySet = Literal["full", "lean"] | Iterable[NestedKey]
@@ -129,14 +135,18 @@ class UavNomaEnv(EnvBase):
     * ``users`` ``[B, C]`` bool drawn users, ``assoc`` ``[B, C]`` int8 serving UAV (-1: none),
       ``sum_rate`` ``[B]`` sum of rates even under collision, ``collision`` ``[B]`` bool,
       ``slot`` ``[B]`` int64 slots elapsed in the episode.
+    * ``demand`` ``[B, Nx, Ny]`` float32, ``[b, x-1, y-1]`` for cell (x, y), only when
+      ``scenario.observation.demand`` is ``"presence"`` (the users of the slot just played, 0/1;
+      zeros after a reset) or ``"probability"`` (the presence probability of the coming slot).
     * ``done`` / ``terminated`` / ``truncated`` ``[B, 1]``: the task is continuing, so an
       episode ends by truncation at ``episode_length`` and never by termination.
 
     ## Key sets
     ``keys="full"`` (the default) emits every key above. ``keys="lean"`` emits ``LEAN_KEYS``,
     the keys a learner or the training loop reads (``observation``, ``action_mask``,
-    ``cell_index``, ``state``, ``joint_index``, ``sum_rate``, ``collision``), besides rewards and
-    done flags: fewer keys for a collector to stack and copy. An iterable of keys out of
+    ``cell_index``, ``state``, ``joint_index``, ``sum_rate``, ``collision``, and ``demand`` when
+    the scenario enables it), besides rewards and done flags: fewer keys for a collector to
+    stack and copy. An iterable of keys out of
     ``FULL_KEYS`` picks any other set (e.g. the lean set plus ``"users"``). Every key that is
     emitted holds the same values whatever the set, and the random streams do not depend on
     it; the specs list the emitted keys only.
@@ -186,6 +196,11 @@ class UavNomaEnv(EnvBase):
         chosen = resolve_keys(keys)
         if not self.sim.joint_fits:
             chosen = tuple(k for k in chosen if k != ("joint_index",))
+        self.demand = scenario.observation.demand
+        if self.demand == "none":
+            chosen = tuple(k for k in chosen if k != DEMAND_KEY)
+        elif keys == "lean":
+            chosen = (*chosen, DEMAND_KEY)  # a learner of this scenario reads it
         self.key_set: tuple[tuple[str, ...], ...] = chosen
         """The observation keys this env emits, as tuples in ``FULL_KEYS`` order."""
         self._resume_pending = False
@@ -238,6 +253,10 @@ class UavNomaEnv(EnvBase):
         if sim.joint_fits:
             obs["joint_index"] = Categorical(
                 sim.n_cells**n, shape=(b,), dtype=torch.long, device=dev
+            )
+        if self.demand != "none":
+            obs["demand"] = Bounded(
+                0.0, 1.0, shape=(b, sim.nx, sim.ny), dtype=torch.float32, device=dev
             )
         emitted = set(self.key_set)
         for key in FULL_KEYS:
@@ -306,6 +325,7 @@ class UavNomaEnv(EnvBase):
             ),
             ("slot",): lambda o, own: sim.slot,
             ("joint_index",): lambda o, own: sim.joint_index(),
+            ("demand",): lambda o, own: sim.demand_map(None if o is None else o.users, self.demand),
         }
         self._producers = {
             group: [(k[-1], table[k]) for k in self.key_set if k[:-1] == group]
@@ -401,9 +421,11 @@ class UavNomaEnv(EnvBase):
         sim.slot = torch.zeros_like(sim.slot)
         return self._observation(None, {})
 
-    def replay_users(self, draws: torch.Tensor | None) -> None:
+    def replay_users(
+        self, draws: torch.Tensor | None, probability: torch.Tensor | None = None
+    ) -> None:
         """Evaluation mode with common random numbers; see ``NomaSimulator.replay_users``."""
-        self.sim.replay_users(draws)
+        self.sim.replay_users(draws, probability)
 
     def get_extra_state(self) -> dict[str, Any]:
         """The simulator state, so that ``env.state_dict()`` checkpoints the env fully."""

@@ -319,7 +319,11 @@ def plot_trajectories(
         _draw_paths(ax, traj, ny, cell_in)
         ax.set_title(f"{method}  (T = {traj.shape[0] - 1} slots)", fontsize=tick_fs + 2.5)
     cbar = fig.colorbar(mesh, ax=list(axes), shrink=0.9, aspect=25 * nrows, pad=0.01)
-    cbar.set_label("user presence probability", fontsize=tick_fs + 1.5)
+    # Moving or time-varying users: the map shown is that of an episode's first slot.
+    label = "user presence probability"
+    if not scenario.users.is_static:
+        label += f" (slot 0; users {scenario.users.model})"
+    cbar.set_label(label, fontsize=tick_fs + 1.5)
     cbar.ax.tick_params(labelsize=tick_fs)
     handles = [
         Line2D([], [], color=_colour(u), marker="o", markersize=5, label=f"UAV {u + 1}")

@@ -2,7 +2,9 @@
 
 ``evaluate_runs`` loads run folders, runs every learner's greedy policy and every baseline on
 the same user draws, and scores them against ``oracle_static`` (the best fixed placement) and
-``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve).
+``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve). Where
+those are not exact (moving or time-varying users, fading), they are skipped and the table
+holds ``per_slot_bound`` instead, labelled as an upper bound (kind ``bound``).
 ``write_report`` turns the result into a markdown and a CSV table, JSON and the paper's figures.
 """
 
@@ -27,13 +29,18 @@ from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import CheckpointError, RunDirError
 from deepnoma.grid import state_number
 from deepnoma.oracles import (
+    BOUND_LABEL,
+    EVEN_SPLIT_LABEL,
     central_rewards,
     compare_policy_to_optimal,
     compare_to_optimal,
+    even_split_bound,
+    exactness_problems,
     optimization_placement,
     optimization_sum_rate,
     oracle_static,
     oracle_vi,
+    per_slot_bound,
 )
 from deepnoma.test_scenario import (
     TestResult,
@@ -156,7 +163,7 @@ class MethodResult:
     """One method on the test: a learner over its seeds, or a baseline (one "seed")."""
 
     name: str
-    kind: str  # "learner" or "baseline"
+    kind: str  # "learner", "baseline" (exact oracles) or "bound" (a labelled upper bound)
     results: list[TestResult]
     runs: list[LoadedRun] = field(default_factory=list)
     optimality: list[dict[str, float]] = field(default_factory=list)
@@ -176,12 +183,17 @@ class Report:
     eval: EvalConfig
     methods: dict[str, MethodResult]
     reference: dict[str, float]
+    notes: list[str] = field(default_factory=list)
+    """Lines on references that are not methods (e.g. a loose bound)."""
 
 
 def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
-    """One UAV above each cluster at the end of the test (None when clusters != UAVs)."""
-    clusters = scenario.users.clusters
-    if len(clusters) != scenario.n_uavs:
+    """One UAV above each cluster at the end of the test (None when clusters != UAVs).
+
+    None too for users that move or vary: the configured clusters are not where users are.
+    """
+    clusters = getattr(scenario.users, "clusters", [])
+    if len(clusters) != scenario.n_uavs or not scenario.users.is_static:
         return None
     inside = [
         sum(c.x[0] <= x <= c.x[1] and c.y[0] <= y <= c.y[1] for x, y in cells.tolist())
@@ -192,10 +204,39 @@ def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
 
 def _baselines(
     scenario: ScenarioConfig, cfg: EvalConfig, draws: torch.Tensor, gamma: float | None
-) -> tuple[dict[str, MethodResult], Any]:
+) -> tuple[dict[str, MethodResult], Any, dict[str, tuple[float, str]]]:
+    """The baselines on the test draws, the VI solution (or None) and references by name.
+
+    References that are no method (``even_split_bound``) come as ``name -> (steady value,
+    label)``.
+    """
     sim = NomaSimulator(scenario, batch_size=1)
     methods: dict[str, MethodResult] = {}
     flat = draws.reshape(-1, draws.shape[-1])
+    problems = exactness_problems(sim)
+    if problems:
+        print(f"exact baselines skipped ({'; '.join(problems)}); computing per_slot_bound")
+        try:
+            bound = per_slot_bound(sim, draws)
+        except ConfigError as err:
+            print(f"per_slot_bound skipped: {err}")
+            try:
+                loose = even_split_bound(sim, draws)
+            except ConfigError as err2:
+                print(f"even_split_bound skipped: {err2}")
+                return methods, None, {}
+            steady = float(loose.mean(0)[-cfg.steady_slots :].mean())
+            return methods, None, {"even_split_bound": (steady, EVEN_SPLIT_LABEL)}
+        cells = torch.cat([bound.cells[:1], bound.cells]).numpy()
+        result = TestResult(
+            reward=bound.per_draw.numpy(),
+            cells=cells,
+            collisions=np.zeros(cfg.slots, dtype=bool),
+            steady_slots=cfg.steady_slots,
+        )
+        note = f"{BOUND_LABEL}; bounds every policy (cells: best single placement per slot)"
+        methods["per_slot_bound"] = MethodResult("per_slot_bound", "bound", [result], note=note)
+        return methods, None, {}
     try:
         placement = optimization_placement(sim)
         reward = optimization_sum_rate(sim, draws, placement)
@@ -227,7 +268,7 @@ def _baselines(
                 [run_test(policy, scenario, cfg, draws)],
                 note=f"optimal policy of the joint MDP (value iteration, gamma={gamma:g})",
             )
-    return methods, solution
+    return methods, solution, {}
 
 
 def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None) -> Report:
@@ -257,7 +298,7 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
     if len(gammas) > 1:
         print(f"runs use several discounts {sorted(gammas)}; oracle_vi uses gamma={gamma}")
     print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
-    methods, solution = _baselines(scenario, cfg, draws, gamma)
+    methods, solution, extra = _baselines(scenario, cfg, draws, gamma)
     for run in tqdm(runs, desc="scoring runs", unit="run", disable=len(runs) < 2):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
@@ -275,10 +316,14 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
             )
     reference = {
         k: methods[k].results[0].steady_state
-        for k in ("oracle_static", "oracle_vi")
+        for k in ("oracle_static", "oracle_vi", "per_slot_bound")
         if k in methods
     }
-    return Report(scenario, cfg, methods, reference)
+    notes = []
+    for name, (value, label) in extra.items():
+        reference[name] = value
+        notes.append(f"{name}: {label} (steady state {value:.3f}; not a method)")
+    return Report(scenario, cfg, methods, reference, notes)
 
 
 def _cells_text(result: TestResult, ny: int) -> str:
@@ -292,7 +337,7 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
     rows = []
     for m in report.methods.values():
         mean, half = ci95(m.steady)
-        if m.kind == "baseline":
+        if m.kind != "learner":
             half = 1.96 * m.results[0].steady_state_std_error
         finals = Counter(_cells_text(r, ny) for r in m.results)
         cells, count = finals.most_common(1)[0]
@@ -351,7 +396,8 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
         cells = [
-            row["method"],
+            # A bound is not a method anyone can run: say so where its number is read.
+            f"{row['method']} (upper bound)" if row["kind"] == "bound" else row["method"],
             str(row["seeds"]),
             row["final_states"],
             f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f}",
@@ -381,6 +427,7 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
     for m in report.methods.values():
         if m.note:
             lines.append(f"- {m.name}: {m.note}")
+    lines.extend(f"- {note}" for note in report.notes)
     return "\n".join(lines) + "\n"
 
 

@@ -6,10 +6,23 @@
   reward of UAVs parked at given cells, by Monte Carlo on common random draws.
 * ``static`` — the best fixed placement under the real association (eqs. 7, 9).
 * ``value_iteration`` — the optimal policy of the centralized joint MDP (small N).
+* ``bound`` — ``per_slot_bound`` (exhaustive) and ``even_split_bound`` (loose, for large
+  grids): labelled upper bounds where the others are not exact.
+
+The oracles are exact for static users and a deterministic mean channel (free space or
+line-of-sight); for moving or time-varying users or small-scale fading they refuse with a
+``ConfigError`` naming the model (``require_exact``), and the bounds stand in for them.
 
 Every reward is computed by ``deepnoma.physics.evaluate``.
 """
 
+from deepnoma.oracles.bound import (
+    BOUND_LABEL,
+    EVEN_SPLIT_LABEL,
+    PerSlotBound,
+    even_split_bound,
+    per_slot_bound,
+)
 from deepnoma.oracles.optimization import (
     OptimizationPlacement,
     cluster_owner,
@@ -27,7 +40,9 @@ from deepnoma.oracles.sum_rate import (
     as_simulator,
     central_rewards,
     default_draws,
+    exactness_problems,
     expected_sum_rate,
+    require_exact,
     sum_rate_moments,
 )
 from deepnoma.oracles.value_iteration import (
@@ -42,9 +57,12 @@ from deepnoma.oracles.value_iteration import (
 )
 
 __all__ = [
+    "BOUND_LABEL",
+    "EVEN_SPLIT_LABEL",
     "GreedyTrajectory",
     "JointMDPSolution",
     "OptimizationPlacement",
+    "PerSlotBound",
     "StaticPlacement",
     "as_simulator",
     "central_rewards",
@@ -53,6 +71,8 @@ __all__ = [
     "compare_to_optimal",
     "default_draws",
     "distinct_placements",
+    "even_split_bound",
+    "exactness_problems",
     "expected_sum_rate",
     "joint_states",
     "joint_transitions",
@@ -62,6 +82,8 @@ __all__ = [
     "optimization_sum_rate",
     "oracle_static",
     "oracle_vi",
+    "per_slot_bound",
     "policy_value",
+    "require_exact",
     "sum_rate_moments",
 ]

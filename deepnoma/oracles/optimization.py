@@ -34,6 +34,7 @@ from deepnoma.oracles.sum_rate import (
     as_simulator,
     central_rewards,
     default_draws,
+    require_exact,
     sum_rate_moments,
 )
 
@@ -107,8 +108,10 @@ def optimization_placement(
 
     Raises:
         ValueError: If the scenario has no clusters, or not exactly one cluster per UAV.
+        ConfigError: For moving or time-varying users or fading (``require_exact``).
     """
     scenario = _scenario(sim_or_scenario)
+    require_exact(scenario, "the optimization baseline (eq. 14)")
     _check_clusters(scenario)
     nx, ny = scenario.grid.nx, scenario.grid.ny
     cells = G.grid_cells(nx, ny)

@@ -31,6 +31,7 @@ from deepnoma.oracles.sum_rate import (
     check_draws,
     default_draws,
     expected_sum_rate,
+    require_exact,
     sum_rate_moments,
 )
 
@@ -205,11 +206,15 @@ def oracle_static(
 
     Raises:
         ValueError: For an unknown ``neighbourhood``.
+        ConfigError: For moving or time-varying users or fading, where no fixed placement's
+            expectation is what the oracle computes (``require_exact``); see
+            ``per_slot_bound`` for a labelled bound.
     """
     if neighbourhood not in ("any", "adjacent"):
         raise ValueError(f"neighbourhood must be 'any' or 'adjacent', got {neighbourhood!r}")
     t0 = time.perf_counter()
     sim = as_simulator(sim_or_scenario)
+    require_exact(sim, "oracle_static")
     draws = default_draws(sim, n_draws, seed) if draws is None else check_draws(sim, draws)
     m = draws.shape[0]
     total = n_placements(sim.n_cells, sim.n_uavs)

@@ -16,6 +16,7 @@ import torch
 from deepnoma import physics
 from deepnoma.config.schema import Config, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator, draw_user_sequence
+from deepnoma.errors import ConfigError
 
 __all__ = [
     "DEFAULT_CHUNK_ELEMENTS",
@@ -24,7 +25,9 @@ __all__ = [
     "central_rewards",
     "check_draws",
     "default_draws",
+    "exactness_problems",
     "expected_sum_rate",
+    "require_exact",
     "sum_rate_moments",
 ]
 
@@ -56,6 +59,45 @@ def as_simulator(sim_or_scenario: SimOrScenario) -> NomaSimulator:
     raise TypeError(
         f"expected a NomaSimulator, ScenarioConfig or Config, got {type(sim_or_scenario).__name__}"
     )
+
+
+def exactness_problems(sim_or_scenario: SimOrScenario) -> list[str]:
+    """Why the oracles are not exact for a scenario (empty when they are).
+
+    The oracles (``oracle_static``, ``oracle_vi``, the ``optimization`` baseline) take the
+    expectation of the reward over i.i.d. user draws with fixed probabilities and a
+    deterministic mean channel. Users that move or whose presence varies from slot to slot
+    break the first; small-scale fading the second (its random gains are not in the tables).
+
+    Args:
+        sim_or_scenario: The scenario or its simulator.
+
+    Returns:
+        One message per reason, naming the model.
+    """
+    scenario = as_simulator(sim_or_scenario).scenario
+    problems = []
+    if not scenario.users.is_static:
+        problems.append(
+            f"scenario.users.model={scenario.users.model!r} changes the users from slot to slot"
+        )
+    if scenario.channel.fading != "none":
+        problems.append(f"scenario.channel.fading={scenario.channel.fading!r} makes gains random")
+    return problems
+
+
+def require_exact(sim_or_scenario: SimOrScenario, what: str) -> None:
+    """Refuse a scenario for which the oracle ``what`` would not be exact.
+
+    Raises:
+        ConfigError: Naming the models that break exactness and the labelled alternative.
+    """
+    problems = exactness_problems(sim_or_scenario)
+    if problems:
+        raise ConfigError(
+            f"{what} is exact only for static users and a channel without fading, and "
+            f"{'; '.join(problems)}: use oracles.per_slot_bound for a labelled upper bound"
+        )
 
 
 def _lut64(sim: NomaSimulator) -> torch.Tensor:
@@ -132,7 +174,18 @@ def central_rewards(
 
     Returns:
         ``[P, M]`` float64 rewards: the sum-rate, or ``collision_penalty`` when UAVs share a cell.
+
+    Raises:
+        ConfigError: Under fading (its random gains are not in the table), see
+            ``require_exact``; any user model is fine, since the draws are given.
     """
+    if sim.params.fading != "none":
+        require_exact(sim, "central_rewards")
+    if not sim.monotone:
+        raise ConfigError(
+            f"the mean gain of channel model {sim.params.model!r} does not fall with distance: "
+            "the oracles' nearest-UAV tables do not apply"
+        )
     lut = _lut64(sim) if lut is None else lut
     p, n = index.shape
     m, c = draws.shape
@@ -176,8 +229,12 @@ def sum_rate_moments(
     Returns:
         ``(mean, std_error)``, both ``[...]`` float64; ``std_error`` is ``s / sqrt(M)`` with the
         unbiased sample deviation ``s`` (0 when M = 1).
+
+    Raises:
+        ConfigError: For moving or time-varying users or fading (``require_exact``).
     """
     sim = as_simulator(sim_or_scenario)
+    require_exact(sim, "the expected sum-rate of fixed placements")
     index = _check_index(sim, index)
     draws = default_draws(sim, n_draws, seed) if draws is None else check_draws(sim, draws)
     lead = index.shape[:-1]

@@ -31,6 +31,7 @@ from deepnoma.oracles.sum_rate import (
     SimOrScenario,
     as_simulator,
     default_draws,
+    require_exact,
     sum_rate_moments,
 )
 
@@ -435,11 +436,16 @@ def oracle_vi(
 
     Raises:
         ValueError: If ``gamma`` is not in ``[0, 1)`` or the MDP is too large.
+        ConfigError: For moving or time-varying users or fading (``require_exact``): the joint
+            MDP over UAV cells alone is then not Markov in the users (unless ``reward`` is
+            given, for which the solution is exact).
         RuntimeError: If the sweeps do not converge in ``max_iter``.
     """
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1) for the continuing task, got {gamma}")
     sim = as_simulator(sim_or_scenario)
+    if reward is None:
+        require_exact(sim, "oracle_vi")
     next_state, allowed = joint_transitions(sim)
     n_s, n_a = next_state.shape
     t0 = time.perf_counter()

@@ -76,7 +76,17 @@ _NOT_LEARNING = (
 )
 # Keys added to the schema after run folders existed; their defaults are what older runs did,
 # so a config.yaml without them is complete.
-_ADDED_LATER = ("logger.", "train.env_seeding")
+_ADDED_LATER = (
+    "logger.",
+    "train.env_seeding",
+    *(f"agents.{name}.encoder" for name in ("dqn", "idqn", "vdn", "qmix")),
+    "scenario.channel.model",
+    "scenario.channel.fading",
+    "scenario.channel.rician_k",
+    "scenario.channel.association",
+    "scenario.users.model",
+    "scenario.observation.",
+)
 # Of those, the keys that change a finished run's numbers (the budget and the test).
 _RESULT = ("train.total_frames", "train.eval_every", "eval.")
 

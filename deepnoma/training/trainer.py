@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import io
 import math
-import random
 import signal
 import sys
 import threading
@@ -50,10 +49,15 @@ __all__ = [
 PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
 
 
-def run_seeds(seed: int) -> tuple[int, int, int]:
-    """The seeds of a run's env, exploration and torch global generators, from ``seed``."""
-    env_seed, agent_seed, torch_seed = np.random.SeedSequence(seed).generate_state(3)
-    return int(env_seed), int(agent_seed), int(torch_seed)
+def run_seeds(seed: int) -> tuple[int, int]:
+    """The seeds of a run's env and learner, from ``seed``.
+
+    Each component seeds its own generators from these (the learner derives its exploration,
+    initialization and replay streams from its seed); nothing seeds torch's, numpy's or
+    Python's global generators.
+    """
+    env_seed, agent_seed, _ = np.random.SeedSequence(seed).generate_state(3)
+    return int(env_seed), int(agent_seed)
 
 
 class RunInterrupted(RuntimeError):
@@ -81,6 +85,14 @@ class _Progress:
     waves: list[list[float]] = field(default_factory=list)  # per wave: mean, min, max, collisions
     evals: list[list[float]] = field(default_factory=list)  # frames, wall, steady, final
     final: dict[str, Any] | None = None  # the test at the last batch: steady, last, cells
+
+
+def _postfix(episode_return: float, schedule: dict[str, float]) -> dict[str, str]:
+    """The progress bar's last return and, for an epsilon-greedy learner, its epsilon."""
+    shown = {"ret": f"{episode_return:.1f}"}
+    if "epsilon" in schedule:
+        shown["eps"] = f"{schedule['epsilon']:.2f}"
+    return shown
 
 
 class Trainer:
@@ -112,10 +124,7 @@ class Trainer:
         self.launcher = launcher
         self.device = resolve_device(cfg.runtime.device)
         configure_threads(cfg.runtime.threads)
-        env_seed, agent_seed, torch_seed = run_seeds(cfg.seed)
-        # Network initialization and replay sampling draw from torch's global generator; the
-        # env and the exploration policies own theirs.
-        torch.manual_seed(torch_seed)
+        env_seed, agent_seed = run_seeds(cfg.seed)
         self.steps_per_batch = cfg.steps_per_batch
         self.env = UavNomaEnv(
             cfg.scenario,
@@ -123,6 +132,7 @@ class Trainer:
             device=self.device,
             seed=env_seed,
             seeding=cfg.train.env_seeding,
+            keys="lean",  # only what learners and this loop read travels through the collector
         )
         self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
         self.frames_per_batch = cfg.frames_per_batch
@@ -143,9 +153,6 @@ class Trainer:
                 "progress": p.__dict__,
                 "agent": self.agent.state_dict(),
                 "env": self.env.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "numpy_rng": np.random.get_state(),
-                "python_rng": random.getstate(),
             },
             p.frames,
             keep=self.cfg.train.keep_checkpoints,
@@ -168,8 +175,7 @@ class Trainer:
             raise ConfigError(
                 f"{path} does not fit this learner ({type(exc).__name__}: {exc})"
             ) from None
-        # The env and the global generators are restored once the collector exists: building
-        # it resets the env and may draw from them.
+        # The env is restored once the collector exists: building it resets the env.
         self._pending = ckpt
         print(f"resuming {run.path} from {path.name} ({progress.frames:,} env steps)")
         return progress
@@ -289,8 +295,8 @@ class Trainer:
             )
         # The collector runs the policy once to learn its outputs: keep that call from
         # consuming the exploration stream, so the run draws exactly what its seed gives.
-        generator = getattr(self.agent.policy, "generator", None)
-        before = generator.get_state() if generator is not None else None
+        generators = self.agent.generators()
+        before = [g.get_state() for g in generators]
         collector = Collector(
             self.env,
             self.agent.policy,
@@ -298,9 +304,12 @@ class Trainer:
             total_frames=-1,
             track_traj_ids=False,
             auto_register_policy_transforms=False,
+            # One batch buffer, refilled in place: every learner reads a batch within its
+            # update (those that keep data, the deep learners' replay, copy it).
+            return_same_td=True,
         )
-        if generator is not None:
-            generator.set_state(before)
+        for generator, state in zip(generators, before, strict=True):
+            generator.set_state(state)
         fresh = p is None
         if p is None:
             b = cfg.train.envs
@@ -311,9 +320,6 @@ class Trainer:
         else:
             ckpt, self._pending = self._pending, None
             self.env.load_state_dict(ckpt["env"])
-            torch.set_rng_state(ckpt["torch_rng"])
-            np.random.set_state(ckpt["numpy_rng"])
-            random.setstate(ckpt["python_rng"])
             collector.reset()  # the restored env continues its episodes on this reset
         logger = make_logger(cfg, run.path, resume_from=None if fresh else p.frames)
         if fresh:
@@ -393,7 +399,7 @@ class Trainer:
                 if p.waves:
                     logs["train/episode_return"] = p.waves[-1][0]
                     logs["train/collisions_per_episode"] = p.waves[-1][3]
-                    bar.set_postfix(ret=f"{p.waves[-1][0]:.1f}", eps=f"{schedule['epsilon']:.2f}")
+                    bar.set_postfix(_postfix(p.waves[-1][0], schedule))
                 logger.log_scalars(logs, p.frames)
             if (t.eval_every and p.batches % t.eval_every == 0) or last:
                 steady, last_slot, cells = self.evaluate()

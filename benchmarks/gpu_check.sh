@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The GPU checks in one go (a few minutes on one card): the CUDA tests, then the env and learner
+# benchmarks on the card, with the CPU baseline of the env benchmark measured in the same run.
+#
+#   bash benchmarks/gpu_check.sh            # writes gpu_check/ beside the checkout (or $OUT)
+#
+# Needs an environment with deepnoma installed (pip install -e ".[test]") and a CUDA build of
+# torch. Every step's output lands in the output folder, so a step that fails or runs out of
+# time leaves the ones before it; the README's GPU table is filled from gpu_check/*.md.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+out="${OUT:-gpu_check}"
+mkdir -p "$out"
+py="${PYTHON:-python}"
+
+"$py" - <<'EOF' | tee "$out/device.txt"
+import torch
+assert torch.cuda.is_available(), "no CUDA device: this script is for a GPU machine"
+p = torch.cuda.get_device_properties(0)
+print(f"{p.name}, {p.total_memory / 2**30:.0f} GiB, torch {torch.__version__}, CUDA {torch.version.cuda}")
+EOF
+[ "${PIPESTATUS[0]}" -eq 0 ] || exit 1
+
+# 1. Correctness on the card: every test marked gpu (env against the CPU, every learner's update
+#    against the CPU, two end-to-end runs to the tiny optimum).
+timeout 300 "$py" -m pytest -q -m gpu tests/test_gpu.py 2>&1 | tee "$out/tests.txt"
+
+# 2. Env steps/s on the card at large batches (raw and through the Collector), lean keys, with
+#    the numpy loop of the same run as the baseline of the ratios.
+timeout 240 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav n4_uav \
+    --batch 4096 65536 1048576 --keys lean --repeats 3 2>&1 | tee "$out/env_cuda.md"
+
+# 3. Learner throughput on the card: the tabular learner and a value-decomposition learner with
+#    many env copies per batch.
+timeout 240 "$py" benchmarks/learners.py --device cuda --scenarios paper_2uav \
+    --agents central_q vdn --evals 2 --oracle-draws 256 --out "$out/runs" \
+    --override train.envs=16384 2>&1 | tee "$out/learners_cuda.md"
