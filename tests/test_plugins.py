@@ -15,20 +15,7 @@ from deepnoma.plugins import ENV_VAR, load_plugins
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PLUGIN = '''
-from typing import ClassVar
-
-from deepnoma.agents import CentralQ, register_agent
-
-
-class PluginQ(CentralQ):
-    """The joint Q-table under another name: enough to show a plugin's learner at work."""
-
-    name: ClassVar[str] = "plugin_q"
-
-
-register_agent(PluginQ)
-'''
+PLUGIN = (ROOT / "examples" / "plugin_learner.py").read_text()  # the README's example
 TINY = [
     "config=tiny_2uav",
     "agent=plugin_q",
@@ -55,13 +42,14 @@ def plugin(tmp_path: Path) -> Path:
 
 
 def test_a_plugin_learner_trains_through_train_py_and_is_listed_by_help(tmp_path, plugin):
-    out = run("train.py", "--help", plugins=str(plugin))
+    out = run("train.py", "--help", plugins="examples/plugin_learner.py")  # as in the README
     assert out.returncode == 0, out.stderr
     assert "plugin_q" in out.stdout
     out = run(
         "train.py",
         *TINY,
         "agents.plugin_q.alpha=0.25",
+        "agents.plugin_q.note=from-a-plugin",
         f"run_dir={tmp_path / 'r'}",
         plugins=str(plugin),
     )
@@ -69,7 +57,7 @@ def test_a_plugin_learner_trains_through_train_py_and_is_listed_by_help(tmp_path
     metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
     assert metrics["env_steps"] == 2560
     saved = (tmp_path / "r" / "config.yaml").read_text()
-    assert "plugin_q:" in saved and "alpha: 0.25" in saved
+    assert "plugin_q:" in saved and "alpha: 0.25" in saved and "note: from-a-plugin" in saved
     # Without the plugin the learner is unknown: a clear error naming the registered ones.
     out = run("train.py", *TINY, f"run_dir={tmp_path / 'x'}", plugins="")
     assert out.returncode == 2 and "plugin_q" in out.stderr and "central_q" in out.stderr
