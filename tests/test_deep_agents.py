@@ -418,7 +418,9 @@ def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, agent):
 
 
 # ----------------------------------------------------------------------------- own generators
-@pytest.mark.parametrize("agent", DEEP)
+@pytest.mark.parametrize(
+    "agent", ["dqn", "vdn", *(pytest.param(a, marks=pytest.mark.slow) for a in ("idqn", "qmix"))]
+)
 def test_a_learner_owns_its_generators_and_leaves_the_global_ones_alone(tmp_path, agent):
     """Weights, exploration and replay depend on the seed alone, never on torch's global RNG."""
     cfg = small_run(

@@ -97,22 +97,29 @@ def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
 
 
 def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
-    """Each learner through train.py on a tiny budget, then all of them through evaluate.py."""
+    """Each learner trained on a tiny budget, then all of them through evaluate.py.
+
+    Two learners (a table and a network) go through train.py itself; the others through the
+    ``Trainer`` it calls, in this process, which spares a torch import per learner.
+    """
     runs = tmp_path / "runs"
+    args = [
+        "config=tiny_2uav",
+        "train.total_frames=2560",
+        "train.envs=64",
+        "train.steps_per_batch=20",
+        "train.progress=false",
+        "eval.draws=8",
+    ]
     for agent in sorted(AGENTS):
-        out = run_script(
-            "train.py",
-            "config=tiny_2uav",
-            f"agent={agent}",
-            "train.total_frames=2560",
-            "train.envs=64",
-            "train.steps_per_batch=20",
-            "train.progress=false",
-            "eval.draws=8",
-            f"run_dir={runs / agent}",
-            timeout=120,
-        )
-        assert out.returncode == 0, (agent, out.stderr[-3000:])
+        if agent in ("central_q", "vdn"):
+            out = run_script(
+                "train.py", *args, f"agent={agent}", f"run_dir={runs / agent}", timeout=120
+            )
+            assert out.returncode == 0, (agent, out.stderr[-3000:])
+        else:
+            cfg = load_config("tiny_2uav", [*args[1:], f"agent={agent}"])
+            Trainer(cfg, runs / agent).run()
     report = tmp_path / "report"
     out = run_script("evaluate.py", str(runs), f"out={report}", timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
