@@ -439,6 +439,13 @@ def evaluate(
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
     total.scatter_add_(-1, nearest.long(), served)
+    return _breakdown(total, assoc, cell_index, params)
+
+
+def _breakdown(
+    total: torch.Tensor, assoc: torch.Tensor, cell_index: torch.Tensor, params: ChannelParams
+) -> RewardBreakdown:
+    """Rates, collisions and eqs. (7) and (20) from each UAV's served gain ``[..., N]``."""
     rate = rate_of_gain(total, params)
     shared = shared_cells(cell_index)
     return RewardBreakdown(
@@ -501,15 +508,7 @@ def evaluate_gains(
     total = served.new_zeros((*shape[:-1], n_uavs))
     total.scatter_add_(-1, nearest.contiguous(), served.contiguous())
     assoc = torch.where(present, nearest, torch.full_like(nearest, -1)).to(assoc_dtype)
-    rate = rate_of_gain(total, params)
-    shared = shared_cells(cell_index)
-    return RewardBreakdown(
-        central=central_reward(rate, shared, params),
-        per_uav=per_uav_reward(rate, shared, params),
-        rate=rate,
-        assoc=assoc,
-        shared=shared,
-    )
+    return _breakdown(total, assoc, cell_index, params)
 
 
 def uniform_of_words(words: torch.Tensor) -> torch.Tensor:

@@ -56,7 +56,7 @@ def run_seeds(seed: int) -> tuple[int, int]:
     initialization and replay streams from its seed); nothing seeds torch's, numpy's or
     Python's global generators.
     """
-    env_seed, agent_seed, _ = np.random.SeedSequence(seed).generate_state(3)
+    env_seed, agent_seed = np.random.SeedSequence(seed).generate_state(2)
     return int(env_seed), int(agent_seed)
 
 
