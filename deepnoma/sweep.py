@@ -214,6 +214,8 @@ def sweep(
         for key, value in (("direction", "maximize"), ("sampler.seed", "0")):
             if f"hydra.sweeper.{key}" not in given:
                 hydra_args.append(f"hydra.sweeper.{key}={value}")
+    if sweeper == "basic":
+        _check_job_folders(folder, jobs)
     if launcher == "joblib" and "hydra.launcher.n_jobs" not in given:
         n_jobs = jobs[0].cfg.runtime.jobs or os.cpu_count() or 1
         hydra_args.append(f"hydra.launcher.n_jobs={min(n_jobs, len(jobs))}")
@@ -225,6 +227,43 @@ def sweep(
     finally:
         monitor.stop()
     return folder, write_summary(folder, jobs)
+
+
+def _check_job_folders(folder: Path, jobs: list[Job]) -> None:
+    """Refuse a sweep folder whose job folders hold other jobs' runs (nothing is launched).
+
+    Hydra names job folders by job number, so a sweep with other values or in another order
+    than the one that wrote ``folder`` would send job ``k`` into a folder holding a different
+    run. A requeued or repeated sweep finds its own runs there and continues them.
+
+    Raises:
+        CliError: Naming the first clashing job folders, and the fix.
+    """
+    from deepnoma.training.run_dir import RunDir, learning_differences
+
+    clashes = []
+    for k, job in enumerate(jobs):
+        run = RunDir(folder / str(k))
+        if not run.config_path.is_file():
+            continue  # an empty folder, or a job that reused a run found elsewhere
+        try:
+            saved = run.read_config()
+        except UserError:
+            clashes.append(f"{run.path}: its config.yaml cannot be read")
+            continue
+        differs = learning_differences(saved, job.cfg)
+        if differs:
+            clashes.append(
+                f"{run.path} holds another run (differs in {', '.join(differs[:3])}) but is "
+                f"where job {k} ({' '.join(job.overrides)}) would go"
+            )
+    if clashes:
+        shown = "\n  ".join(clashes[:5]) + ("\n  ..." if len(clashes) > 5 else "")
+        raise CliError(
+            f"the sweep folder {folder} holds runs of another sweep (Hydra numbers job folders "
+            f"by position in the sweep):\n  {shown}\nchoose a new hydra.sweep.dir=; with "
+            "reuse=true the finished runs of the earlier sweep are still found and reused"
+        )
 
 
 def _optuna_trials(checked: list[Job], hydra_args: list[str]) -> list[Job]:

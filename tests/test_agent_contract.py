@@ -9,7 +9,7 @@ class and one ``register_agent`` call, after which it is configured and trained 
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import pytest
 import torch
@@ -323,6 +323,34 @@ def test_a_registered_learners_section_is_validated_like_a_built_in_one(random_w
     (tmp_path / "p.yaml").write_text("train_per_agent:\n  random_walk: {envs: 8}\n")
     assert load_config("p", ["agent=random_walk"], config_dir=tmp_path).train.envs == 8
     assert load_config("p", config_dir=tmp_path).train.envs == 256
+
+
+def test_step_by_step_mode_is_a_declared_capability_of_a_section():
+    """A section runs sequentially only if it declares ``SequentialMode``; a field is not enough."""
+    from deepnoma.config.sections import SequentialMode
+
+    class Stepwise(RandomWalkConfig, SequentialMode):
+        mode: Literal["batched", "sequential"] = "batched"
+
+    class Undeclared(RandomWalkConfig):
+        mode: Literal["batched", "sequential"] = "batched"
+
+    for name, section in (("stepwise", Stepwise), ("undeclared", Undeclared)):
+        register_agent_section(name, section)
+    try:
+        seq = ["agent=stepwise", "agents.stepwise.mode=sequential", "train.envs=1"]
+        cfg = load_config("tiny_2uav", [*seq, "train.steps_per_batch=7"])
+        assert cfg.sequential and cfg.steps_per_batch == 1 and cfg.frames_per_batch == 1
+        with pytest.raises(ConfigError, match=r"agents\.stepwise\.mode=sequential runs one copy"):
+            load_config("tiny_2uav", [*seq[:2], "train.envs=4"])
+        other = ["agent=undeclared", "agents.undeclared.mode=sequential", "train.envs=4"]
+        cfg = load_config("tiny_2uav", [*other, "train.steps_per_batch=7"])
+        assert not cfg.sequential and cfg.steps_per_batch == 7
+        built_in = load_config("tiny_2uav", ["agent=dqn"])
+        assert not built_in.sequential
+    finally:
+        for name in ("stepwise", "undeclared"):
+            unregister_agent_section(name)
 
 
 def test_train_py_help_lists_the_registered_learners(random_walk):

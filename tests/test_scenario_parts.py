@@ -271,6 +271,42 @@ def test_time_varying_presence_follows_the_profile():
     assert torch.allclose(freq_sim.double().mean((1, 2)), expected, atol=0.01)
 
 
+def test_cluster_profiles_move_demand_between_clusters():
+    """Each cluster follows its own profile (times the common one), slot by slot."""
+    west, east = [1.0, 0.0, 0.5], [0.0, 1.0, 0.5]
+    sc = _scenario(
+        "tiny_2uav",
+        "scenario.users.model=time_varying",
+        "scenario.users.profile=[1.0, 0.5]",
+        f"scenario.users.cluster_profiles=[{west}, {east}]",
+        "scenario.users.clusters=[{x: [1, 2], y: [1, 5], p: 0.8}, {x: [4, 5], y: [1, 5], p: 0.6}]",
+    )
+    draws = draw_user_sequence(sc, 12, batch_size=400, seed=0).double()  # [T, R, C]
+    cells = sc.users.probability_map(5, 5).reshape(-1) > 0
+    x_of = torch.arange(25)[cells] // 5  # 0-based x of each candidate cell
+    for t in range(12):
+        common = [1.0, 0.5][t % 2]
+        for xs, p, prof in (((0, 1), 0.8, west), ((3, 4), 0.6, east)):
+            inside = (x_of == xs[0]) | (x_of == xs[1])
+            expected = p * common * prof[t % 3]
+            assert draws[t][:, inside].mean().item() == pytest.approx(expected, abs=0.03)
+    assert sc.users.slot_factors(5, 5).shape == (6, 5, 5)  # lcm(2, 3) slots
+    with pytest.raises(ConfigError, match="cluster_profiles gives 1 profiles for 2 clusters"):
+        _scenario(
+            "paper_2uav",
+            "scenario.users.model=time_varying",
+            "scenario.users.profile=[1.0]",
+            "scenario.users.cluster_profiles=[[1.0, 0.0]]",
+        )
+    with pytest.raises(ConfigError, match=r"cluster_profiles have lengths \[1, 2\]"):
+        _scenario(
+            "paper_2uav",
+            "scenario.users.model=time_varying",
+            "scenario.users.profile=[1.0]",
+            "scenario.users.cluster_profiles=[[1.0], [0.0, 1.0]]",
+        )
+
+
 _DYNAMIC = [
     ("scenario.users.model=moving", "scenario.channel.fading=rayleigh"),
     ("scenario.users.model=moving", "scenario.users.motion=drift"),
@@ -498,7 +534,7 @@ def test_the_report_puts_a_labelled_bound_in_place_of_the_oracles_for_moving_use
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset", ["paper_2uav_los", "n4_uav_moving"])
+@pytest.mark.parametrize("preset", ["paper_2uav_los", "n4_uav_moving", "paper_2uav_daily"])
 def test_the_new_presets_train_and_evaluate_end_to_end(preset, tmp_path):
     from deepnoma.evaluation.report import evaluate_runs, summary_rows
     from deepnoma.training.trainer import Trainer

@@ -90,6 +90,17 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
     out = run_script("evaluate.py", str(again), f"out={tmp_path / 'report'}", "eval.draws=4")
     assert out.returncode == 0, out.stderr
     assert "| central_q | 2 |" in (tmp_path / "report" / "table.md").read_text()
+    # Other values in the first sweep's folder would send job 0 (seed 2) into the folder of
+    # seed 0's run: refused before anything runs, and that run is untouched.
+    before = (sweep_dir / "0" / "config.yaml").read_text()
+    out = run_script(
+        str(ROOT / "train.py"), *args[:-2], "seed=2,0", f"hydra.sweep.dir={sweep_dir}", cwd=tmp_path
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"{sweep_dir / '0'} holds another run (differs in seed)" in out.stderr
+    assert "choose a new hydra.sweep.dir=" in out.stderr
+    assert (sweep_dir / "0" / "config.yaml").read_text() == before
+    assert not (sweep_dir / "2").exists()
 
 
 def test_submitit_local_launcher_runs_real_jobs(tmp_path, run_script):

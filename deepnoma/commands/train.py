@@ -5,6 +5,7 @@ Usage:
     python train.py resume=RUN_DIR [train.total_frames=N ...]
     python train.py -m [hydra/launcher=NAME] agent=A,B 'seed=range(5)' [key.sub=v1,v2 ...]
     python train.py --cfg job [config=PRESET] [agent=NAME] [key.sub=value ...]
+    eval "$(python train.py --shell-completion bash)"    (tab completion in this shell)
 
 Arguments (all key=value, Hydra style):
     config=PRESET     a preset name (default: paper_2uav, the paper's scenario), or the path
@@ -33,6 +34,8 @@ slurm (an example SLURM config), ray (pip install 'deepnoma[ray]'); hydra.launch
 sets a launcher option, hydra.sweep.dir=PATH the sweep folder (default runs/multirun/<time>).
 Each job trains into <sweep folder>/<job number>; summary.json and summary.md list them, and
 python evaluate.py <sweep folder> compares them. --cfg job prints the resolved config.
+--shell-completion bash prints a bash script that completes presets, learners, launchers and
+every config key (print it again after adding a plugin).
 
 A run folder holds config.yaml, provenance.json, checkpoints/ (the train.keep_checkpoints
 newest), tb/ (TensorBoard: tensorboard --logdir runs; csv/, wandb/ or mlflow/ with another
@@ -51,6 +54,7 @@ from pathlib import Path
 
 from deepnoma.agents import AGENTS, trainability_problems
 from deepnoma.cli import CliError, fill_help, main_guard, split_args
+from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
     ConfigError,
@@ -79,6 +83,9 @@ _RESUMABLE = (
 
 def main(argv: list[str]) -> int:
     """Parse ``argv``, train (one run, or a sweep with ``-m``), print the final metrics."""
+    if argv[:1] == ["--shell-completion"]:
+        print(shell_completion(argv[1:]), end="")
+        return 0
     if is_multirun(argv):
         return run_sweep(argv)
     print_cfg = False

@@ -39,7 +39,12 @@ from pydantic import (
     model_validator,
 )
 
-from deepnoma.config.sections import agent_names, register_agent_section, sections_model
+from deepnoma.config.sections import (
+    SequentialMode,
+    agent_names,
+    register_agent_section,
+    sections_model,
+)
 from deepnoma.physics import ChannelParams
 from deepnoma.scenario import (
     CHANNEL_MODELS,
@@ -314,7 +319,7 @@ class EpsilonSchedule(_Section):
         return self
 
 
-class TabularQConfig(_Section):
+class TabularQConfig(_Section, SequentialMode):
     """Hyper-parameters of the tabular Q-learners (the paper gives none).
 
     Attributes:
@@ -345,7 +350,7 @@ class TabularQConfig(_Section):
     dtype: Literal["float32", "float64"] = "float32"
 
 
-class LinearSarsaConfig(_Section):
+class LinearSarsaConfig(_Section, SequentialMode):
     """Hyper-parameters of centralized linear semi-gradient Sarsa (``agents.linear_sarsa``).
 
     Attributes:
@@ -714,8 +719,13 @@ class Config(_Section):
     @property
     def steps_per_batch(self) -> int:
         """Slots each copy advances per collector batch: 1 in sequential mode, else T."""
-        sequential = getattr(self.agent_config, "mode", "batched") == "sequential"
-        return 1 if sequential else self.train.steps_per_batch
+        return 1 if self.sequential else self.train.steps_per_batch
+
+    @property
+    def sequential(self) -> bool:
+        """Whether the learner runs step by step (a ``SequentialMode`` section in that mode)."""
+        a = self.agent_config
+        return isinstance(a, SequentialMode) and a.sequential
 
     @property
     def frames_per_batch(self) -> int:
@@ -745,8 +755,8 @@ class Config(_Section):
                 f"agent={self.agent!r} is not a registered learner; {hint}choose from {names} "
                 "(a learner of your own registers with deepnoma.agents.register_agent)"
             )
-        a, t = self.agent_config, self.train
-        if getattr(a, "mode", "batched") == "sequential" and t.envs != 1:
+        t = self.train
+        if self.sequential and t.envs != 1:
             raise ValueError(
                 f"agents.{self.agent}.mode=sequential runs one copy step by step: "
                 f"set train.envs=1 (got {t.envs}) or use mode=batched"

@@ -17,12 +17,34 @@ from types import MappingProxyType
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
 __all__ = [
+    "SequentialMode",
     "agent_names",
     "agent_sections",
     "register_agent_section",
     "sections_model",
     "unregister_agent_section",
 ]
+
+
+
+class SequentialMode:
+    """Capability of a learner section that can also run the textbook algorithm step by step.
+
+    A section class that inherits it declares a field
+    ``mode: Literal["batched", "sequential"] = "batched"``. In sequential mode a run has one env
+    copy (``train.envs=1``, checked by the config) and one slot per collector batch, so the
+    learner updates after every env step; in batched mode the copies advance
+    ``train.steps_per_batch`` slots between updates. A section without this capability is
+    always batched.
+    """
+
+    __slots__ = ()
+
+    @property
+    def sequential(self) -> bool:
+        """True when ``mode`` is ``"sequential"``."""
+        return self.mode == "sequential"  # type: ignore[attr-defined]
+
 
 _SECTIONS: dict[str, type[BaseModel]] = {}
 # The pydantic model with one field per registered section, rebuilt after the registry changes.

@@ -7,11 +7,14 @@
   by drift (a constant velocity, bouncing off the edges); users are drawn each slot inside the
   rectangles where they are. Every episode starts from the configured rectangles.
 * ``time_varying`` (``TimeVaryingUsers``): the static model with every probability scaled in
-  slot ``t`` by ``profile[t % len(profile)]`` (e.g. a daily profile, one entry per slot).
+  slot ``t`` by ``profile[t % len(profile)]`` (e.g. a daily profile, one entry per slot), and
+  optionally each cluster's by a profile of its own (``cluster_profiles``: demand that moves
+  between clusters over the day).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 import torch
@@ -172,21 +175,63 @@ class TimeVaryingUsers(UserModel):
 
     In slot ``t`` of an episode (``t = 0`` the first) every probability is multiplied by
     ``profile[t % len(profile)]``: a daily profile of 24 hourly values, for instance, with one
-    slot an hour. The candidate cells are those of the static model.
+    slot an hour. With ``cluster_profiles`` the cells of cluster ``k`` are multiplied, in
+    addition, by ``cluster_profiles[k][t % L]`` (a cell in several clusters takes the last
+    one's, as its probability does), so demand can move from one cluster to another over the
+    day. The candidate cells are those of the static model.
 
     Attributes:
         model: ``"time_varying"``.
-        profile: Factors in [0, 1], at least one above 0.
+        profile: Factors in [0, 1] applied to every cell, at least one above 0.
+        cluster_profiles: None, or one list of factors in [0, 1] per cluster, all of one
+            length ``L``; with ``profile`` of another length the pattern repeats every
+            ``lcm(len(profile), L)`` slots.
     """
 
     model: Literal["time_varying"] = "time_varying"  # type: ignore[assignment]
     profile: list[Probability] = Field(min_length=1, max_length=10**6)
+    cluster_profiles: list[list[Probability]] | None = None
 
     @model_validator(mode="after")
     def _some_presence(self) -> TimeVaryingUsers:
         if not any(f > 0 for f in self.profile):
             raise ValueError("profile is zero in every slot: no user would ever appear")
+        rows = self.cluster_profiles
+        if rows is None:
+            return self
+        if self.prob_map is not None or len(rows) != len(self.clusters):
+            given = "a prob_map" if self.prob_map is not None else f"{len(self.clusters)} clusters"
+            raise ValueError(
+                f"cluster_profiles gives {len(rows)} profiles for {given}: give one list of "
+                "factors per cluster (or drop cluster_profiles)"
+            )
+        lengths = sorted({len(r) for r in rows})
+        if lengths[0] == 0 or len(lengths) > 1:
+            raise ValueError(
+                f"cluster_profiles have lengths {lengths}: give every cluster a profile of the "
+                "same length >= 1 (one factor per slot)"
+            )
+        period = math.lcm(len(self.profile), lengths[0])
+        if period > 10**6:
+            raise ValueError(
+                f"profile ({len(self.profile)} slots) and cluster_profiles ({lengths[0]}) repeat "
+                f"every {period} slots, above 10^6: give them lengths with a small common multiple"
+            )
         return self
+
+    def slot_factors(self, nx: int, ny: int) -> torch.Tensor:
+        """``[P, Nx, Ny]`` float64 factor of each cell in each slot of the period ``P``."""
+        base = torch.tensor(self.profile, dtype=torch.float64)
+        if self.cluster_profiles is None:
+            return base[:, None, None].expand(-1, nx, ny)
+        rows = torch.tensor(self.cluster_profiles, dtype=torch.float64)  # [K, L]
+        period = math.lcm(base.shape[0], rows.shape[1])
+        t = torch.arange(period)
+        factors = base[t % base.shape[0]][:, None, None].repeat(1, nx, ny)
+        for k, c in enumerate(self.clusters):
+            cells = (slice(None), slice(c.x[0] - 1, c.x[1]), slice(c.y[0] - 1, c.y[1]))
+            factors[cells] = (base[t % base.shape[0]] * rows[k, t % rows.shape[1]])[:, None, None]
+        return factors
 
     @property
     def is_static(self) -> bool:
@@ -199,7 +244,7 @@ class TimeVaryingUsers(UserModel):
 
 
 class TimeVaryingPart(StaticPart):
-    """Batched part of ``TimeVaryingUsers``: a ``[L, C]`` table of thresholds, one row a slot."""
+    """Batched part of ``TimeVaryingUsers``: a ``[P, C]`` table of thresholds, one row a slot."""
 
     static = False
 
@@ -207,8 +252,8 @@ class TimeVaryingPart(StaticPart):
         self, cfg: TimeVaryingUsers, nx: int, ny: int, batch_size: int, device: torch.device
     ) -> None:
         super().__init__(cfg.probability_map(nx, ny), batch_size, device)
-        factor = torch.tensor(cfg.profile, dtype=torch.float64, device=device)
-        self.table = factor.unsqueeze(-1) * self.prob  # [L, C]
+        factor = cfg.slot_factors(nx, ny).reshape(-1, nx * ny).to(device)
+        self.table = factor[:, self.candidate_index] * self.prob  # [P, C]
         self._table_thresholds = presence_thresholds(self.table)
 
     def probability(self, slot: torch.Tensor) -> torch.Tensor:

@@ -85,6 +85,7 @@ _ADDED_LATER = (
     "scenario.channel.rician_k",
     "scenario.channel.association",
     "scenario.users.model",
+    "scenario.users.cluster_profiles",
     "scenario.observation.",
 )
 # Of those, the keys that change a finished run's numbers (the budget and the test).
