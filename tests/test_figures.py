@@ -1,17 +1,25 @@
 """The figure functions: each writes a readable PNG and draws what its inputs say."""
 
+import xml.etree.ElementTree as ET
+
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from matplotlib.collections import LineCollection, PathCollection
 from matplotlib.figure import Figure
 
 from deepnoma.config import load_config
 from deepnoma.config.schema import Cluster, GridConfig, ScenarioConfig, UserModel
 from deepnoma.evaluation.figures import (
+    FIGURE_FORMATS,
+    method_label,
+    parse_formats,
     plot_episode_returns,
     plot_learning_curves,
     plot_slot_rewards,
     plot_trajectories,
+    save_figure,
+    scenario_title,
 )
 
 
@@ -46,7 +54,24 @@ def n4():
 
 
 def texts(fig):
-    return [t.get_text() for ax in fig.axes for t in ax.texts]
+    """Every text of the axes but the (empty) direction arrows."""
+    return [t.get_text() for ax in fig.axes for t in ax.texts if t.get_gid() != "direction"]
+
+
+def arrows(ax):
+    return [t for t in ax.texts if t.get_gid() == "direction"]
+
+
+def uav_path(ax, u):
+    """UAV u's drawn path: its LineCollection and its cell scatter (1-based u)."""
+    (lines,) = [c for c in ax.collections if c.get_label() == f"UAV {u}"]
+    (dots,) = [c for c in ax.collections if c.get_label() == f"UAV {u} cells"]
+    assert isinstance(lines, LineCollection) and isinstance(dots, PathCollection)
+    return lines, dots
+
+
+def lightness(rgba):
+    return float(np.mean(np.asarray(rgba)[:3]))
 
 
 def legend_texts(fig):
@@ -81,10 +106,124 @@ def test_paper_trajectories_png_annotations_and_legend(paper, tmp_path):
     s2 = (traj[-1, 1, 0] - 1) * 10 + traj[-1, 1, 1]
     assert sorted(texts(fig)) == sorted(["s=45", f"s={s2}"])
     assert {"UAV 1", "UAV 2"} <= set(legend_texts(fig))
-    # Each UAV path goes through T+1 cells (within the small per-UAV display shift).
-    path_lines = [ln for ln in grid_ax.get_lines() if len(ln.get_xdata()) == 40]
-    assert len(path_lines) == 2
-    np.testing.assert_allclose(path_lines[0].get_xdata(), traj[:, 0, 0], atol=0.25)
+    # Each UAV path goes through its T+1 cells (within the small per-UAV display shift): T
+    # segments from cell t to cell t+1, and one dot per cell.
+    for u in (1, 2):
+        lines, dots = uav_path(grid_ax, u)
+        segments = np.array(lines.get_segments())
+        assert segments.shape == (39, 2, 2)
+        np.testing.assert_allclose(segments[:, 0], traj[:-1, u - 1], atol=0.25)
+        np.testing.assert_allclose(segments[:, 1], traj[1:, u - 1], atol=0.25)
+        np.testing.assert_allclose(dots.get_offsets(), traj[:, u - 1], atol=0.25)
+    assert "direction (light: early, full: late)" in legend_texts(fig)
+
+
+def test_paths_ramp_along_time_and_arrows_follow_the_moves(paper):
+    traj = paths(paper.test_start, [(5, 5), (15, 5)], 39)
+    fig = plot_trajectories(paper, {"m": traj})
+    ax = fig.axes[0]
+    for u in (1, 2):
+        lines, dots = uav_path(ax, u)
+        seg_light = [lightness(c) for c in lines.get_colors()]
+        dot_light = [lightness(c) for c in dots.get_facecolors()]
+        # Light at slot 0, full colour at the end, never lighter later: time reads along it.
+        assert len(seg_light) == 39 and len(dot_light) == 40
+        assert np.all(np.diff(seg_light) <= 1e-12) and np.all(np.diff(dot_light) <= 1e-12)
+        assert dot_light[0] - dot_light[-1] > 0.2
+    # Every arrow points along a real move of the trajectory: its tail sits halfway along the
+    # move and its tip 78% along it, so the move's cells are recovered from the two.
+    moves = {(u, *traj[t, u], *traj[t + 1, u]) for u in range(2) for t in range(39)}
+    shifts = (-0.18, 0.18)  # the per-UAV display shift of two UAVs
+    heads = arrows(ax)
+    assert len(heads) >= 4
+    for head in heads:
+        tail, tip = np.array(head.xyann), np.array(head.xy)
+        move = (tip - tail) / 0.28
+        assert np.count_nonzero(np.abs(move) > 1e-9) == 1  # along one axis, as UAVs move
+        found = []
+        for u in range(2):
+            a = np.round(tail - 0.5 * move - shifts[u]).astype(int)
+            found.append((u, *a, *(a + np.round(move).astype(int))) in moves)
+        assert any(found), (tail, tip)
+    # The first and the last move of each UAV carry an arrow.
+    for u in range(2):
+        for t in (0, 38):
+            a, b = traj[t, u] + shifts[u], traj[t + 1, u] + shifts[u]
+            assert any(np.allclose(h.xy, a + 0.78 * (b - a)) for h in heads), (u, t)
+
+
+def test_an_oscillating_uav_gets_one_arrow_per_direction_not_one_per_slot(paper):
+    # Two moves, then 30 slots back and forth between (18, 5) and (17, 5): four distinct moves.
+    cells = np.array([(20, 5), (19, 5), (18, 5)] + [(17, 5), (18, 5)] * 15)
+    traj = np.stack([cells, cells + np.array([0, 3])], axis=1)
+    heads = arrows(plot_trajectories(paper, {"m": traj}).axes[0])
+    drawn = [(tuple(np.round(h.xyann, 3)), tuple(np.round(h.xy, 3))) for h in heads]
+    assert len(drawn) == len(set(drawn))  # no move marked twice
+    assert 2 * 2 <= len(drawn) <= 2 * 4  # first and last move at least, four moves at most
+
+
+# ---------------------------------------------------------------- formats and titles
+
+
+def test_figures_are_written_as_png_pdf_and_svg(paper, tmp_path):
+    traj = paths(paper.test_start, [(5, 5), (15, 5)], 10)
+    plot_trajectories(paper, {"m": traj}, path=tmp_path / "fig1.png", formats=FIGURE_FORMATS)
+    png, pdf, svg = (tmp_path / f"fig1.{ext}" for ext in ("png", "pdf", "svg"))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert pdf.read_bytes().startswith(b"%PDF") and b"%%EOF" in pdf.read_bytes()[-64:]
+    root = ET.parse(svg).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    assert float(root.get("width").removesuffix("pt")) > 300  # a real page, not an empty one
+    # Without formats a path is written as a PNG, whatever its suffix (as before).
+    plot_slot_rewards({"m": {"expected": np.ones(5)}}, path=tmp_path / "fig3.pdf")
+    assert (tmp_path / "fig3.pdf").read_bytes()[:4] == b"\x89PNG"
+    # One format, no suffix: the suffix is the format's.
+    written = save_figure(Figure(), tmp_path / "plain", ["svg"])
+    assert written == [tmp_path / "plain.svg"] and ET.parse(written[0]).getroot() is not None
+
+
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        ("png", ("png",)),
+        ("png,pdf,svg", ("png", "pdf", "svg")),
+        (" PDF , png,pdf", ("pdf", "png")),
+        (["svg"], ("svg",)),
+    ],
+)
+def test_parse_formats_accepts_lists(spec, expected):
+    assert parse_formats(spec) == expected
+
+
+@pytest.mark.parametrize(("spec", "fragment"), [("png,tiff", "'tiff'"), ("", "empty"), (",", "")])
+def test_parse_formats_names_the_bad_value_and_the_allowed_ones(spec, fragment, tmp_path):
+    with pytest.raises(ValueError, match="png, pdf, svg") as err:
+        parse_formats(spec)
+    assert fragment in str(err.value) and f"formats={spec!r}" in str(err.value)
+    with pytest.raises(ValueError, match="tiff"):
+        save_figure(Figure(), tmp_path / "x", ["png", "tiff"])
+    assert list(tmp_path.iterdir()) == []  # refused before anything is written
+
+
+def test_titles_describe_the_scenario_in_words():
+    def title(preset, *overrides):
+        return scenario_title(load_config(preset, list(overrides)).scenario)
+
+    assert title("paper_2uav") == "Two UAVs, paper scenario (20x10 grid)"
+    assert title("paper_2uav_los") == "Two UAVs, paper scenario (20x10 grid, line-of-sight channel)"
+    assert title("paper_2uav", "scenario.channel.cell_size_m=100") == (
+        "Two UAVs, paper scenario (20x10 grid, 100 m cells)"
+    )
+    assert title("n4_uav") == "Four UAVs, four user clusters (40x20 grid)"
+    assert title("n4_uav_moving") == "Four UAVs, four moving user clusters (40x20 grid)"
+    assert title("tiny_1uav") == "One UAV, one user cluster (5x5 grid)"
+    assert "paper_2uav" not in title("paper_2uav")
+
+
+def test_method_labels_are_readable_and_unknown_names_pass_through():
+    assert method_label("central_q") == "Centralized Q-learning"
+    assert method_label("decentral_q") == "Decentralized Q-learning"
+    assert method_label("my_plugin_learner") == "my_plugin_learner"
 
 
 def test_several_methods_get_one_panel_each(n4, tmp_path):

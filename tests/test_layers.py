@@ -55,7 +55,14 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     # Seeds-by-configs sweeps over the trainer, and Hydra's config folder they run from.
     {"sweep": ("deepnoma.sweep", "deepnoma.hydra_conf")},
     # The command-line programs and their shared argument handling.
-    {"commands": ("deepnoma.commands", "deepnoma.cli", "deepnoma.random_rollout")},
+    {
+        "commands": (
+            "deepnoma.commands",
+            "deepnoma.cli",
+            "deepnoma.completion",
+            "deepnoma.random_rollout",
+        )
+    },
 )
 
 # The leaves that hold the model itself import nothing of deepnoma but each other.

@@ -207,3 +207,6 @@ def test_help_explains_itself(cli):
         assert out.returncode == 0 and "Usage" in out.stdout, script
     out = cli("evaluate.py")
     assert out.returncode == 2 and "give run folders" in out.stderr
+    out = cli("reproduce.py", "formats=png,tif")  # refused before anything trains
+    assert out.returncode == 2 and "unknown format 'tif'" in out.stderr
+    assert "Traceback" not in out.stderr

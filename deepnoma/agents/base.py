@@ -91,6 +91,8 @@ class Agent(ABC):
       ``agents.<name>``;
     * ``config_class``: the pydantic model of that section (the type of
       ``AgentsConfig.<name>``), which the constructor receives as ``cfg``;
+    * ``label`` (optional): its name for people, in figure legends and titles (``name`` when
+      empty);
     * ``has_joint_q``: True when it implements ``joint_q``, a joint-state, joint-action table
       (the report scores such a table by its own greedy choice against the oracle's Q*).
       Declaring it and implementing ``joint_q`` go together: a subclass that does one without
@@ -104,6 +106,7 @@ class Agent(ABC):
 
     name: ClassVar[str]
     config_class: ClassVar[type[BaseModel]]
+    label: ClassVar[str] = ""
     has_joint_q: ClassVar[bool] = False
     policy: TensorDictModuleBase
 

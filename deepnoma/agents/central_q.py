@@ -63,6 +63,7 @@ class CentralQ(TabularAgent):
     """
 
     name: ClassVar[str] = "central_q"
+    label: ClassVar[str] = "Centralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
     has_joint_q: ClassVar[bool] = True
 

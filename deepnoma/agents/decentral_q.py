@@ -117,6 +117,7 @@ class DecentralQ(TabularAgent):
     """
 
     name: ClassVar[str] = "decentral_q"
+    label: ClassVar[str] = "Decentralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
     has_joint_q: ClassVar[bool] = True
     scale_reward: ClassVar[bool] = True
@@ -198,4 +199,5 @@ class IndependentQ(DecentralQ):
     """Decentralized Q-learning on the plain eq. (20) reward: the eq. (21) ablation."""
 
     name: ClassVar[str] = "independent_q"
+    label: ClassVar[str] = "Independent Q-learning (no eq. 21)"
     scale_reward: ClassVar[bool] = False

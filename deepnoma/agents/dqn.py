@@ -84,6 +84,7 @@ class DQN(DeepQLearner):
     """
 
     name: ClassVar[str] = "dqn"
+    label: ClassVar[str] = "Joint-action DQN"
     config_class: ClassVar[type[BaseModel]] = DqnConfig
     max_joint_actions: ClassVar[int] = 4**4
     """Most joint-action outputs ``A^N`` it accepts (N <= 4 with four moves)."""

@@ -50,6 +50,7 @@ class IDQN(DeepQLearner):
     """
 
     name: ClassVar[str] = "idqn"
+    label: ClassVar[str] = "Independent DQN"
     config_class: ClassVar[type[BaseModel]] = IdqnConfig
     cfg: IdqnConfig
 

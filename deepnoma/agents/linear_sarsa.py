@@ -287,6 +287,7 @@ class LinearSarsa(Agent):
     """
 
     name: ClassVar[str] = "linear_sarsa"
+    label: ClassVar[str] = "Linear Sarsa"
     config_class: ClassVar[type[BaseModel]] = LinearSarsaConfig
     has_joint_q: ClassVar[bool] = True
     max_joint_actions: ClassVar[int] = 5**4

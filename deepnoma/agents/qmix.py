@@ -30,6 +30,7 @@ class QMIX(ValueDecompositionLearner):
     """
 
     name: ClassVar[str] = "qmix"
+    label: ClassVar[str] = "QMIX"
     config_class: ClassVar[type[BaseModel]] = QmixConfig
     cfg: QmixConfig
 

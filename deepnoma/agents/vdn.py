@@ -31,6 +31,7 @@ class VDN(ValueDecompositionLearner):
     """
 
     name: ClassVar[str] = "vdn"
+    label: ClassVar[str] = "VDN"
     config_class: ClassVar[type[BaseModel]] = VdnConfig
     cfg: VdnConfig
 

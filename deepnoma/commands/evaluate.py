@@ -1,7 +1,8 @@
 """Compare trained runs and the baselines on the paper's test scenario.
 
 Usage:
-    python evaluate.py RUN_DIR [RUN_DIR ...] [out=PATH] [eval.key=value ...]
+    python evaluate.py RUN_DIR [RUN_DIR ...] [out=PATH] [formats=png] [animation=true]
+                       [eval.key=value ...]
 
 Each RUN_DIR is a run folder written by train.py, or any folder above run folders (for example
 runs/paper_2uav), which is searched for finished runs. All runs must be of one scenario.
@@ -19,10 +20,20 @@ runs/<scenario>/report/<time>):
     results.json           the same rows plus per-slot expected sum-rates and trajectories
     fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per
                            episode (2, 5), sum-rate per slot (3, 6), and learning curves
-    tb/                    the figures and the table as TensorBoard images and text
+                           (one file per format of formats=: .png, .pdf, .svg)
+    animation_<method>.gif each learner's test episode (its best seed): the UAVs flying over
+                           the demand map, one frame per slot, with trails, the slot and its
+                           sum-rate (and .mp4 beside it where ffmpeg is installed)
+    tb/                    the figures and the table as TensorBoard images and text, and the
+                           animations as animated images (tensorboard --logdir OUT/tb)
 
-Options (key=value): out=PATH; eval.draws=N (user-draw realizations, default the runs'),
-eval.slots=N, eval.steady_slots=N, eval.seed=N.
+Options (key=value):
+    out=PATH               the report folder (the run folders are only read)
+    formats=LIST           figure formats, comma-separated, from png, pdf, svg (default png;
+                           e.g. formats=png,pdf,svg adds vector copies for papers)
+    animation=BOOL         write the animations (true, the default, or false)
+    eval.draws=N           user-draw realizations (default the runs'); also eval.slots=N,
+                           eval.steady_slots=N, eval.seed=N
 """
 
 from __future__ import annotations
@@ -63,15 +74,35 @@ def _check_out(out: Path) -> None:
             break
 
 
+def _parse_bool(key: str, value: str) -> bool:
+    """``true``/``false`` (any case) as a bool, or a CliError naming ``key`` and the value."""
+    lowered = value.strip().lower()
+    if lowered not in ("true", "false"):
+        raise CliError(f"{key}={value!r}: give true or false")
+    return lowered == "true"
+
+
 def main(argv: list[str]) -> int:
     """Evaluate, write the report, print the table."""
-    selected, overrides, positional = split_args(argv, ("out",))
+    selected, overrides, positional = split_args(argv, ("out", "formats", "animation"))
+    # Every argument is checked before any work, so a typo writes nothing. (figures imports
+    # matplotlib: only here, as write_report does, so that --help and errors stay quick.)
+    from deepnoma.evaluation.figures import parse_formats
+
+    try:
+        formats = parse_formats(selected.get("formats", "png"))
+    except ValueError as err:
+        raise CliError(str(err)) from None
+    animation = _parse_bool("animation", selected.get("animation", "true"))
     if not positional:
         raise CliError("give run folders: python evaluate.py runs/paper_2uav (see --help)")
     for item in overrides:
         key = item.partition("=")[0]
         if not key.startswith("eval."):
-            raise CliError(f"unknown argument {key!r}: evaluate.py takes out= and eval.KEY=VALUE")
+            raise CliError(
+                f"unknown argument {key!r}: evaluate.py takes out=, formats=, animation= and "
+                "eval.KEY=VALUE"
+            )
     if "out" in selected:
         _check_out(Path(selected["out"]))
     runs = find_runs(positional)
@@ -91,7 +122,7 @@ def main(argv: list[str]) -> int:
             / datetime.now().strftime("%Y%m%d-%H%M%S")
         )
     )
-    files = write_report(report, out)
+    files = write_report(report, out, formats=formats, animations=animation)
     print(Path(files["table.md"]).read_text())
     print(f"report written to {out}")
     return 0

@@ -2,7 +2,7 @@
 
 Usage:
     python reproduce.py [seeds=5] [learners=central_q,decentral_q,independent_q] [out=PATH]
-                        [runs=runs] [hydra/launcher=joblib] [key.sub=value ...]
+                        [formats=png] [runs=runs] [hydra/launcher=joblib] [key.sub=value ...]
 
 Trains every learner of the paper on the paper_2uav preset for seeds 0..seeds-1 as one sweep
 (train.py -m through Hydra's launcher: local jobs on every core by default, runtime.jobs at
@@ -11,7 +11,8 @@ resuming unfinished ones, then runs evaluate.py's comparison on all of them: the
 Figs 1-6 and a check of each claim of the paper. Overrides (key.sub=value) apply to every
 training run, e.g. train.total_frames=2e7; hydra.* and hydra/launcher=... choose the launcher.
 Output: runs/paper_2uav/reproduce/<time>/ (the sweep, one run folder per job) and out
-(default runs/paper_2uav/report/reproduction).
+(default runs/paper_2uav/report/reproduction). formats=png,pdf,svg writes every figure in
+each listed format (default png; pdf and svg are vector copies for papers).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
 from deepnoma.sweep import sweep
 
 PRESET = "paper_2uav"
-_SELECTORS = ("seeds", "learners", "out", "runs")
+_SELECTORS = ("seeds", "learners", "out", "runs", "formats")
 
 
 def main(argv: list[str]) -> int:
@@ -41,6 +42,12 @@ def main(argv: list[str]) -> int:
             raise CliError(f"{key}= is set by reproduce.py; use seeds= and learners=")
         else:
             passed.append(arg)
+    from deepnoma.evaluation.figures import parse_formats
+
+    try:  # checked before anything trains
+        formats = parse_formats(selected.get("formats", "png"))
+    except ValueError as err:
+        raise CliError(str(err)) from None
     seeds = selected.get("seeds", "5")
     if not seeds.isdigit() or int(seeds) < 1:
         raise CliError(f"seeds={seeds!r}: give a positive integer, e.g. seeds=5")
@@ -66,7 +73,7 @@ def main(argv: list[str]) -> int:
     print(f"evaluating {len(rows)} runs and the baselines")
     report = evaluate_runs([r["run"] for r in rows])
     out = Path(selected.get("out", root / PRESET / "report" / "reproduction"))
-    files = write_report(report, out)
+    files = write_report(report, out, formats=formats)
     print(Path(files["table.md"]).read_text())
     claims = check_claims(report)
     (out / "claims.json").write_text(json.dumps(claims, indent=1))

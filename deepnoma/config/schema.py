@@ -230,7 +230,7 @@ class ScenarioConfig(_Section):
             )
         seen: dict[tuple[int, int], int] = {}
         # Every user model with clusters (static, moving, time_varying) is checked the same way.
-        for i, c in enumerate(getattr(self.users, "clusters", [])):
+        for i, c in enumerate(self.users.clusters):
             if not (1 <= c.x[0] and c.x[1] <= nx and 1 <= c.y[0] and c.y[1] <= ny):
                 if "users" not in self.model_fields_set:
                     raise ValueError(
@@ -249,7 +249,7 @@ class ScenarioConfig(_Section):
                             f"({x}, {y}): a cell holds at most one user, clusters must not overlap"
                         )
                     seen[(x, y)] = i
-        pm = getattr(self.users, "prob_map", None)
+        pm = self.users.prob_map
         if pm is not None and (len(pm) != nx or any(len(row) != ny for row in pm)):
             shape = f"{len(pm)}x{sorted({len(r) for r in pm})}"
             raise ValueError(f"users.prob_map has shape {shape}; it must be {nx} rows of {ny}")

@@ -26,7 +26,6 @@ __all__ = [
 ]
 
 
-
 class SequentialMode:
     """Capability of a learner section that can also run the textbook algorithm step by step.
 

@@ -6,21 +6,28 @@
 * ``plot_learning_curves`` — a learner comparison: a test metric against env steps and wall time.
 
 Every function builds a fresh ``matplotlib.figure.Figure`` (pyplot is never imported, so nothing
-is registered in pyplot's global state and no GUI backend is needed), saves it as a PNG when a
-``path`` is given, and returns it, e.g. for ``SummaryWriter.add_figure``. Cells are 1-based
+is registered in pyplot's global state and no GUI backend is needed), saves it when a ``path`` is
+given (a PNG by default; ``formats=("png", "pdf", "svg")`` writes each format beside it, see
+``save_figure``), and returns it, e.g. for ``SummaryWriter.add_figure``. Cells are 1-based
 ``(x, y)`` and annotated with the paper's state number ``s = (x - 1) * Ny + y``.
+
+Titles are for people: ``scenario_title`` describes a scenario in words ("Two UAVs, paper
+scenario (20x10 grid)") and ``method_label`` names a method ("Centralized Q-learning"), falling
+back to the raw name for methods it does not know (plugin learners, for instance).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import textwrap
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import matplotlib
 import numpy as np
 import torch
+from matplotlib.collections import LineCollection
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -35,10 +42,17 @@ if TYPE_CHECKING:
     from deepnoma.config.schema import ScenarioConfig
 
 __all__ = [
+    "FIGURE_FORMATS",
+    "METHOD_LABELS",
+    "method_label",
+    "parse_formats",
     "plot_episode_returns",
     "plot_learning_curves",
     "plot_slot_rewards",
     "plot_trajectories",
+    "save_figure",
+    "scenario_title",
+    "time_ramp",
 ]
 
 Band = Literal["minmax", "std"]
@@ -70,13 +84,191 @@ def _colour(i: int) -> tuple[float, float, float, float]:
     return cmap(i % cmap.N)
 
 
-def _save(fig: Figure, path: Path | str | None) -> None:
-    """Write ``fig`` as a PNG to ``path`` (parents created) unless ``path`` is None."""
+FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
+"""The file formats a figure can be written in: a raster PNG and two vector formats."""
+
+
+def parse_formats(spec: str | Iterable[str]) -> tuple[str, ...]:
+    """The figure formats named by ``spec``, validated, in order and without repeats.
+
+    Args:
+        spec: A comma-separated list (``"png,pdf,svg"``, as ``evaluate.py formats=`` takes it)
+            or an iterable of names; case and surrounding blanks are ignored.
+
+    Returns:
+        A non-empty tuple of names from ``FIGURE_FORMATS``, e.g. ``("png", "pdf")``.
+
+    Raises:
+        ValueError: For an empty list or a name outside ``FIGURE_FORMATS``, naming the value
+            and the allowed ones.
+    """
+    items = spec.split(",") if isinstance(spec, str) else list(spec)
+    names = [str(item).strip().lower() for item in items]
+    allowed = ", ".join(FIGURE_FORMATS)
+    bad = [n for n in names if n not in FIGURE_FORMATS]
+    if bad or not any(names):
+        shown = ",".join(map(str, items)) if not isinstance(spec, str) else spec
+        what = f"unknown format {bad[0]!r}" if bad and bad[0] else "an empty format"
+        raise ValueError(
+            f"formats={shown!r}: {what}; give one or more of {allowed}, comma-separated "
+            "(e.g. formats=png,pdf)"
+        )
+    return tuple(dict.fromkeys(names))
+
+
+def _format_paths(path: Path, formats: Sequence[str]) -> list[Path]:
+    """One path per format: ``path`` with its figure suffix (if any) replaced by each format's."""
+    stem = path.with_suffix("") if path.suffix.lower().lstrip(".") in FIGURE_FORMATS else path
+    return [stem.with_name(f"{stem.name}.{fmt}") for fmt in formats]
+
+
+def save_figure(
+    fig: Figure,
+    path: Path | str,
+    formats: Iterable[str] = ("png",),
+    dpi: float = DPI,
+    **savefig_kwargs: object,
+) -> list[Path]:
+    """Write ``fig`` once per format beside ``path`` (parents created).
+
+    ``path`` names the file without caring for its figure suffix: ``out/fig1.png`` and
+    ``out/fig1`` both give ``out/fig1.png``, ``out/fig1.pdf``, ... for the formats asked.
+    PNG is rendered at ``dpi``; PDF and SVG are vector formats (text stays text-sized at any
+    zoom; the PNG's ``dpi`` only sets the resolution of rasterized parts, of which these
+    figures have none).
+
+    Args:
+        fig: The figure.
+        path: Where to write; the suffix of each file is its format's.
+        formats: Names from ``FIGURE_FORMATS`` (validated by ``parse_formats``).
+        dpi: Resolution of the PNG.
+        **savefig_kwargs: Passed on to ``Figure.savefig`` (e.g. ``bbox_inches="tight"``).
+
+    Returns:
+        The paths written, in the order of ``formats``.
+
+    Raises:
+        ValueError: For an unknown format (before anything is written).
+    """
+    fmts = parse_formats(formats)
+    paths = _format_paths(Path(path), fmts)
+    paths[0].parent.mkdir(parents=True, exist_ok=True)
+    for fmt, out in zip(fmts, paths, strict=True):
+        # A fixed metadata date would make PDFs reproducible, but matplotlib's default (now)
+        # is what a reader expects to see; SVGs carry none of their own beyond matplotlib's.
+        fig.savefig(out, dpi=dpi, format=fmt, **savefig_kwargs)
+    return paths
+
+
+def _save(fig: Figure, path: Path | str | None, formats: Iterable[str] | None = None) -> None:
+    """Write ``fig`` to ``path`` unless it is None.
+
+    Without ``formats``: a PNG at exactly ``path``, whatever its suffix (the historical
+    behaviour). With ``formats``: one file per format beside it (``save_figure``).
+    """
     if path is None:
         return
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, format="png")
+    if formats is None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=DPI, format="png")
+        return
+    save_figure(fig, path, formats)
+
+
+# --------------------------------------------------------------------------------------------
+# Titles and labels for people
+# --------------------------------------------------------------------------------------------
+
+METHOD_LABELS: dict[str, str] = {
+    "optimization": "Optimization (eq. 14)",
+    "oracle_static": "Best fixed placement",
+    "oracle_vi": "Optimal policy (value iteration)",
+    "per_slot_bound": "Per-slot upper bound",
+    "even_split_bound": "Even-split upper bound",
+}
+"""Readable names of the baselines and bounds; a learner's comes from its ``label``."""
+
+
+def method_label(name: str) -> str:
+    """A readable name for method ``name``: ``"central_q"`` -> ``"Centralized Q-learning"``.
+
+    A registered learner's ``label`` (``Agent.label``), a baseline's entry of
+    ``METHOD_LABELS``; other names (a learner without a label, panel keys the caller built)
+    come back unchanged.
+    """
+    from deepnoma.agents import AGENTS
+
+    learner = AGENTS.get(name)
+    if learner is not None and learner.label:
+        return learner.label
+    return METHOD_LABELS.get(name, name)
+
+
+_COUNT_WORDS = ("no", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine")
+
+
+def _count(n: int, noun: str) -> str:
+    """``"two UAVs"``, ``"one user cluster"``, ``"12 UAVs"``: a count in words up to nine."""
+    word = _COUNT_WORDS[n] if 0 <= n < len(_COUNT_WORDS) else str(n)
+    return f"{word} {noun}{'' if n == 1 else 's'}"
+
+
+def _channel_notes(scenario: ScenarioConfig, reference: ScenarioConfig) -> list[str]:
+    """What sets the scenario's channel apart from the paper's, in words (may be empty)."""
+    ch, ref = scenario.channel, reference.channel
+    notes = []
+    model = ch.model
+    if model == "los":
+        notes.append("line-of-sight channel")
+    elif model != "free_space":
+        notes.append(f"{model} channel")
+    fading = ch.fading
+    if fading not in (None, "none"):
+        notes.append(f"{fading} fading")
+    if ch.cell_size_m != ref.cell_size_m:
+        notes.append(f"{ch.cell_size_m:g} m cells")
+    if ch.altitude_m != ref.altitude_m:
+        notes.append(f"UAVs at {ch.altitude_m:g} m")
+    return notes
+
+
+def _users_words(scenario: ScenarioConfig) -> str:
+    """The user model in words: ``"four user clusters"``, ``"four moving user clusters"``."""
+    users = scenario.users
+    model = users.model
+    adjective = {"static": "", "moving": "moving ", "time_varying": "time-varying "}
+    if model not in adjective:
+        return f"{model} users"  # a registered model of someone else's: its own name
+    if users.prob_map is not None:
+        return f"a {adjective[model]}user presence map"
+    return _count(len(users.clusters), f"{adjective[model]}user cluster")
+
+
+def scenario_title(scenario: ScenarioConfig) -> str:
+    """A scenario in words, for figure titles: ``"Two UAVs, paper scenario (20x10 grid)"``.
+
+    The paper's geometry (its 20x10 grid and two clusters) is called the paper scenario; any
+    other is described by its users (``"Four UAVs, four moving user clusters (40x20 grid)"``).
+    Differences in the channel from the paper's (model, fading, cell size, altitude) and a
+    hover action are named inside the brackets.
+
+    Args:
+        scenario: The scenario.
+
+    Returns:
+        One line, capitalized, without a final full stop.
+    """
+    from deepnoma.config.schema import ScenarioConfig
+
+    paper = ScenarioConfig()  # the defaults are the paper's scenario (section III-A)
+    is_paper = scenario.grid == paper.grid and scenario.users == paper.users
+    what = "paper scenario" if is_paper else _users_words(scenario)
+    inside = [f"{scenario.grid.nx}x{scenario.grid.ny} grid", *_channel_notes(scenario, paper)]
+    if scenario.hover:
+        inside.append("with hover")
+    uavs = _count(scenario.n_uavs, "UAV")
+    return f"{uavs[0].upper()}{uavs[1:]}, {what} ({', '.join(inside)})"
 
 
 def _require_methods(data: Mapping, what: str) -> None:
@@ -164,6 +356,20 @@ def _check_trajectory(traj: object, method: str, scenario: ScenarioConfig) -> np
     return arr
 
 
+def _fit_title(text: str, suffix: str, width_in: float, fontsize: float) -> str:
+    """``text`` and ``suffix`` on one line if they fit ``width_in`` inches, else wrapped.
+
+    Readable method names are longer than registry names; on a small grid a panel is only a
+    few inches wide, so the title wraps rather than run into the colorbar.
+    """
+    chars = max(12, int(width_in * 72.0 / (0.5 * fontsize)))  # ~0.5 em per character
+    line = f"{text}  {suffix}" if suffix else text
+    if len(line) <= chars:
+        return line
+    wrapped = textwrap.fill(text, chars, break_on_hyphens=False)
+    return f"{wrapped}\n{suffix}" if suffix else wrapped
+
+
 def _trajectory_layout(nx: int, ny: int, m: int) -> tuple[int, int, float]:
     """Rows, columns and the side of one cell in inches for ``m`` panels of an ``nx x ny`` grid."""
     cell_in = float(np.clip(min(9.0 / nx, 6.0 / ny), 0.16, 0.42))
@@ -212,36 +418,120 @@ _LABEL_OFFSETS = (
 )
 
 
+def time_ramp(colour: Sequence[float], n: int, lightest: float = 0.35) -> np.ndarray:
+    """``n`` RGBA colours along time: a light tint of ``colour`` first, ``colour`` itself last.
+
+    The tint mixes with white (not transparency), so overlapping paths do not darken each other.
+
+    Args:
+        colour: An RGB or RGBA colour.
+        n: How many colours (one per slot or segment).
+        lightest: Share of ``colour`` in the first entry (0: white, 1: no ramp).
+
+    Returns:
+        ``[n, 4]`` float RGBA in [0, 1], opaque.
+    """
+    rgb = np.asarray(colour, dtype=np.float64)[:3]
+    strength = np.linspace(lightest, 1.0, n) if n > 1 else np.ones(max(n, 0))
+    out = np.ones((max(n, 0), 4))
+    out[:, :3] = 1.0 - strength[:, None] * (1.0 - rgb)
+    return out
+
+
+def _arrow_slots(traj_u: np.ndarray, max_arrows: int = 10) -> list[int]:
+    """Slots ``t`` whose move ``t -> t + 1`` of one UAV's ``traj_u`` ``[T+1, 2]`` gets an arrow.
+
+    About ``max_arrows`` moves evenly spread over the test, the first and the last move always
+    among them; a move already marked (same cells, same direction: a UAV oscillating between two
+    cells) and a hover are skipped, so arrows do not pile up where the UAV stays.
+    """
+    n_moves = traj_u.shape[0] - 1
+    if n_moves < 1:
+        return []
+    step = max(1, math.ceil(n_moves / max_arrows))
+    wanted = sorted({*range(0, n_moves, step), n_moves - 1})
+    seen: set[tuple[int, ...]] = set()
+    slots = []
+    for t in wanted:
+        a, b = traj_u[t], traj_u[t + 1]
+        key = (*a.tolist(), *b.tolist())
+        if np.array_equal(a, b) or key in seen:
+            continue
+        seen.add(key)
+        slots.append(t)
+    return slots
+
+
 def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
-    """Draw every UAV's path of ``traj`` ``[T+1, N, 2]`` on ``ax``, with start, end and label."""
+    """Draw every UAV's path of ``traj`` ``[T+1, N, 2]`` on ``ax``, with start, end and label.
+
+    Each path is a ``LineCollection`` of its ``T`` moves and a scatter of its ``T + 1`` cells,
+    both coloured along time (light at slot 0, full at slot T, ``time_ramp``), with arrowheads
+    (``ax.annotate`` with ``gid="direction"``) on moves spread over the test.
+    """
     n = traj.shape[1]
+    steps = traj.shape[0]
     cell_pt = cell_in * 72.0
     # A small diagonal shift per UAV keeps paths that share cells apart (axis-aligned moves).
     shifts = (np.arange(n) - (n - 1) / 2) * (0.36 / max(n - 1, 1)) if n > 1 else np.zeros(1)
     finals = state_number(torch.as_tensor(traj[-1]), ny).tolist()
+    width = max(1.0, cell_pt * 0.08)
     for u in range(n):
         colour = _colour(u)
         x = traj[:, u, 0] + shifts[u]
         y = traj[:, u, 1] + shifts[u]
-        ax.plot(
+        points = np.stack([x, y], axis=-1)  # [T+1, 2]
+        ramp = time_ramp(colour, steps)
+        if steps > 1:
+            segments = np.stack([points[:-1], points[1:]], axis=1)  # [T, 2, 2]
+            ax.add_collection(
+                LineCollection(
+                    segments,
+                    colors=ramp[1:],
+                    linewidths=width,
+                    capstyle="round",
+                    label=f"UAV {u + 1}",
+                    zorder=3,
+                ),
+                autolim=False,
+            )
+        ax.scatter(
             x,
             y,
-            "-o",
-            color=colour,
-            linewidth=max(1.0, cell_pt * 0.08),
-            markersize=max(2.5, cell_pt * 0.22),
-            alpha=0.85,
-            label=f"UAV {u + 1}",
-            zorder=3,
+            s=max(2.5, cell_pt * 0.22) ** 2,
+            c=ramp,
+            edgecolors="none",
+            zorder=3.5,
+            label=f"UAV {u + 1} cells",
         )
+        for t in _arrow_slots(traj[:, u]):
+            # The head sits past the middle of the move, clear of both cells' dots.
+            a, b = points[t], points[t + 1]
+            ax.annotate(
+                "",
+                xy=a + 0.78 * (b - a),
+                xytext=a + 0.5 * (b - a),
+                arrowprops={
+                    # A dark edge keeps the light early heads visible on the grey clusters.
+                    "arrowstyle": "-|>,head_length=0.6,head_width=0.35",
+                    "fc": ramp[t + 1],
+                    "ec": "0.15",
+                    "lw": 0.6,
+                    "mutation_scale": max(8.0, cell_pt * 0.55),
+                    "shrinkA": 0,
+                    "shrinkB": 0,
+                },
+                gid="direction",
+                zorder=4,
+            )
         ax.plot(
             x[0],
             y[0],
             "s",
-            color=colour,
+            color=ramp[0],
             markeredgecolor="black",
             markersize=max(5.0, cell_pt * 0.5),
-            zorder=4,
+            zorder=4.5,
         )
         ax.plot(
             x[-1],
@@ -273,24 +563,33 @@ def plot_trajectories(
     trajectories: Mapping[str, np.ndarray],
     path: Path | str | None = None,
     title: str | None = None,
+    *,
+    formats: Iterable[str] | None = None,
 ) -> Figure:
     """The followed path of every UAV after learning (the paper's Fig. 1 and Fig. 4).
 
     One panel per method on the ``Nx x Ny`` grid, cells shaded by their user presence
-    probability. Each UAV's path has its own colour and a dot per visited cell; its start is a
-    square, its end a star labelled with the paper's state number ``s = (x - 1) * Ny + y``
-    (e.g. ``s=45`` for cell (5, 5) on the 20x10 grid). Paths are shifted slightly per UAV so that
-    shared cells stay readable. The figure grows with the grid and the number of methods.
+    probability. Each UAV's path has its own colour and a dot per visited cell, both ramping
+    from a light tint at slot 0 to the full colour at the last slot, so that time reads along
+    the path; arrowheads on moves spread over the test show the direction of flight. Its start
+    is a square (in the lightest tint), its end a star (in the full colour) labelled with the
+    paper's state number ``s = (x - 1) * Ny + y`` (e.g. ``s=45`` for cell (5, 5) on the 20x10
+    grid). Paths are shifted slightly per UAV so that shared cells stay readable. The figure
+    grows with the grid and the number of methods.
 
     Args:
         scenario: The scenario; its grid, ``n_uavs`` and ``probability_map()`` are used.
         trajectories: Method name to an integer array ``[T+1, N, 2]`` of 1-based ``(x, y)``
             cells, slot 0 being the start; ``N`` must equal ``scenario.n_uavs``.
-        path: Where to save the PNG; nothing is saved when None.
+        path: Where to save the figure; nothing is saved when None.
         title: Figure title (each panel is titled with its method name).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
-        The figure: ``len(trajectories)`` grid axes followed by one colorbar axes.
+        The figure: ``len(trajectories)`` grid axes followed by one colorbar axes. On a grid
+        axes, UAV ``u``'s path is the ``LineCollection`` labelled ``"UAV u"`` (``T`` segments)
+        and its cells the scatter labelled ``"UAV u cells"`` (``T + 1`` points, shifted by less
+        than a quarter cell); direction arrows are the annotations with ``gid="direction"``.
 
     Raises:
         ValueError: If ``trajectories`` is empty, or a trajectory is not ``[T+1, N, 2]`` with
@@ -302,7 +601,7 @@ def plot_trajectories(
     pmap = scenario.probability_map().detach().cpu().numpy()
     nrows, ncols, cell_in = _trajectory_layout(nx, ny, len(checked))
     tick_fs = float(np.clip(cell_in * 19.0, 5.0, 8.5))
-    legend_in = 0.45 * math.ceil((n + 2) / 6) + 0.2
+    legend_in = 0.45 * math.ceil((n + 3) / 6) + 0.2
     fig = Figure(
         figsize=(ncols * nx * cell_in + 1.6, nrows * (ny * cell_in + 0.75) + legend_in + 0.4),
         layout="constrained",
@@ -317,7 +616,12 @@ def plot_trajectories(
     for ax, (method, traj) in zip(axes, checked.items(), strict=True):
         mesh = _draw_grid(ax, pmap, cmap, tick_fs)
         _draw_paths(ax, traj, ny, cell_in)
-        ax.set_title(f"{method}  (T = {traj.shape[0] - 1} slots)", fontsize=tick_fs + 2.5)
+        ax.set_title(
+            _fit_title(
+                method, f"(T = {traj.shape[0] - 1} slots)", nx * cell_in + 0.3, tick_fs + 2.5
+            ),
+            fontsize=tick_fs + 2.5,
+        )
     cbar = fig.colorbar(mesh, ax=list(axes), shrink=0.9, aspect=25 * nrows, pad=0.01)
     # Moving or time-varying users: the map shown is that of an episode's first slot.
     label = "user presence probability"
@@ -334,6 +638,14 @@ def plot_trajectories(
         Line2D(
             [], [], ls="", marker="*", color="white", mec="black", ms=11, label="end (s = state)"
         ),
+        Line2D(
+            [],
+            [],
+            color="0.3",
+            marker=">",
+            markersize=5,
+            label="direction (light: early, full: late)",
+        ),
     ]
     fig.legend(
         handles=handles,
@@ -343,8 +655,9 @@ def plot_trajectories(
         frameon=False,
     )
     if title:
-        fig.suptitle(title, fontsize=tick_fs + 4)
-    _save(fig, path)
+        width_in = fig.get_size_inches()[0]
+        fig.suptitle(_fit_title(title, "", width_in, tick_fs + 4), fontsize=tick_fs + 4)
+    _save(fig, path, formats)
     return fig
 
 
@@ -381,6 +694,8 @@ def plot_episode_returns(
     title: str | None = None,
     smooth: int = 1,
     band: Band = "minmax",
+    *,
+    formats: Iterable[str] | None = None,
 ) -> Figure:
     """Cumulative reward of each training episode (the paper's Fig. 2 and Fig. 5).
 
@@ -390,10 +705,11 @@ def plot_episode_returns(
 
     Args:
         curves: Method name to a list over seeds of ``(episode_index [E], return [E])``.
-        path: Where to save the PNG; nothing is saved when None.
+        path: Where to save the figure; nothing is saved when None.
         title: Axes title.
         smooth: Trailing moving-average window in episodes (1: no smoothing).
         band: ``"minmax"`` (min to max over seeds) or ``"std"`` (mean ± 1 std over seeds).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
         The figure, one axes with one mean line per method (in ``curves`` order).
@@ -422,7 +738,7 @@ def plot_episode_returns(
     ax.xaxis.set_major_formatter(EngFormatter(sep=""))
     if title:
         ax.set_title(title)
-    _save(fig, path)
+    _save(fig, path, formats)
     return fig
 
 
@@ -459,6 +775,8 @@ def plot_slot_rewards(
     results: Mapping[str, Mapping[str, np.ndarray]],
     path: Path | str | None = None,
     title: str | None = None,
+    *,
+    formats: Iterable[str] | None = None,
 ) -> Figure:
     """Instantaneous sum-rate of each time slot of the test (the paper's Fig. 3 and Fig. 6).
 
@@ -471,8 +789,9 @@ def plot_slot_rewards(
         results: Method name to a dict with ``"expected"`` ``[T]`` (expected sum-rate per slot),
             optionally ``"std_error"`` ``[T]`` (its standard error) and ``"realization"``
             ``[T]`` (the sum-rate of one user realization). ``T`` may differ between methods.
-        path: Where to save the PNG; nothing is saved when None.
+        path: Where to save the figure; nothing is saved when None.
         title: Figure title.
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
         The figure with two axes: expected (left) and one realization (right), one line per
@@ -541,7 +860,7 @@ def plot_slot_rewards(
     )
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    _save(fig, path, formats)
     return fig
 
 
@@ -592,6 +911,8 @@ def plot_learning_curves(
     reference: Mapping[str, float] | None = None,
     band: Band = "minmax",
     ylabel: str = "test sum-rate (bit/s/Hz)",
+    *,
+    formats: Iterable[str] | None = None,
 ) -> Figure:
     """A test metric of several learners against env steps and against wall time.
 
@@ -604,12 +925,13 @@ def plot_learning_curves(
         curves: Method name to a list over seeds of dicts with ``"frames"`` ``[K]`` (env steps,
             non-decreasing), ``"wall_time"`` ``[K]`` (seconds, non-decreasing) and ``"value"``
             ``[K]`` (e.g. the test-scenario steady-state sum-rate). ``K`` may differ by seed.
-        path: Where to save the PNG; nothing is saved when None.
+        path: Where to save the figure; nothing is saved when None.
         title: Figure title.
         reference: Label to value of horizontal reference lines, e.g.
             ``{"oracle_static": 48.54}``.
         band: ``"minmax"`` (min to max over seeds) or ``"std"`` (mean ± 1 std over seeds).
         ylabel: Label of the value axis.
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
         The figure with two axes, value vs env steps (left) and vs wall time (right), each with
@@ -660,5 +982,5 @@ def plot_learning_curves(
     )
     if title:
         fig.suptitle(title)
-    _save(fig, path)
+    _save(fig, path, formats)
     return fig

@@ -5,7 +5,8 @@ the same user draws, and scores them against ``oracle_static`` (the best fixed p
 ``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve). Where
 those are not exact (moving or time-varying users, fading), they are skipped and the table
 holds ``per_slot_bound`` instead, labelled as an upper bound (kind ``bound``).
-``write_report`` turns the result into a markdown and a CSV table, JSON and the paper's figures.
+``write_report`` turns the result into a markdown and a CSV table, JSON, the paper's figures (PNG,
+and PDF or SVG on request) and, on request, an animation of each learner's test episode.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import csv
 import json
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -192,7 +194,7 @@ def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
 
     None too for users that move or vary: the configured clusters are not where users are.
     """
-    clusters = getattr(scenario.users, "clusters", [])
+    clusters = scenario.users.clusters
     if len(clusters) != scenario.n_uavs or not scenario.users.is_static:
         return None
     inside = [
@@ -431,14 +433,53 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> dict[str, Path]:
-    """Write ``table.md``, ``table.csv``, ``results.json`` and the figures into ``out``.
+def _labels(names: list[str]) -> dict[str, str]:
+    """Each method's readable label (``figures.method_label``), its raw name where two clash."""
+    from deepnoma.evaluation.figures import method_label
+
+    labels = {n: method_label(n) for n in names}
+    clashes = {label for label in labels.values() if list(labels.values()).count(label) > 1}
+    return {n: (n if label in clashes else label) for n, label in labels.items()}
+
+
+def write_report(
+    report: Report,
+    out: str | Path,
+    tensorboard: bool = True,
+    formats: Sequence[str] = ("png",),
+    animations: bool = False,
+) -> dict[str, Path]:
+    """Write ``table.md``, ``table.csv``, ``results.json``, the figures and animations into ``out``.
+
+    Figures are titled for people (``figures.scenario_title``, ``figures.method_label``) and
+    written once per format of ``formats``; with ``animations``, each learner's test episode
+    (its best seed's, as in its trajectory figure) is also written as
+    ``animation_<method>.gif`` (and ``.mp4`` where ffmpeg is installed), see
+    ``deepnoma.evaluation.animation``. With ``tensorboard``, ``out/tb`` gets the figures as
+    images, the table as text and each animation as an animated image
+    (``animation/<method>``). Nothing outside ``out`` is written: the run folders the report
+    was made from are only read.
+
+    Args:
+        report: What ``evaluate_runs`` returned.
+        out: The folder (created).
+        tensorboard: Also write ``out/tb``.
+        formats: Figure formats, from ``figures.FIGURE_FORMATS`` (``("png", "pdf", "svg")``);
+            the default, PNG only, is what ``reproduce.py`` writes.
+        animations: Write one animation per learner (``evaluate.py`` does by default;
+            ``write_report``'s default keeps ``reproduce.py``'s output as it was).
 
     Returns:
-        Name -> path of every file written.
+        Name -> path of every file written: ``"table.md"``, ..., each figure's PNG by its name
+        (``"fig1_trajectory_central_q"``) and its other formats as ``"<name>.<format>"``, each
+        animation as ``"animation_<method>"`` (and ``"animation_<method>.mp4"``).
+
+    Raises:
+        ValueError: For an unknown format in ``formats`` (before anything is written).
     """
     from deepnoma.evaluation import figures
 
+    fmts = figures.parse_formats(formats)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = summary_rows(report)
@@ -460,6 +501,8 @@ def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> d
     files["results.json"].write_text(json.dumps({"rows": rows, "per_slot": per_slot}, indent=1))
 
     s, methods = report.scenario, report.methods
+    scenario = figures.scenario_title(s)
+    label = _labels([*methods, *report.reference])
     figs: dict[str, Any] = {}
     paper = {"central_q": ("fig1", "fig2"), "decentral_q": ("fig4", "fig5")}
     for name, m in methods.items():
@@ -469,13 +512,14 @@ def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> d
         best = int(np.argmax(m.steady))
         figs[f"{traj_fig}trajectory_{name}"] = figures.plot_trajectories(
             s,
-            {f"{name} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
-            title=f"{s.name}: path after learning, {name}",
+            {f"{label[name]} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
+            title=f"{scenario}: path after learning, {label[name]}",
         )
         curves = [(r.curves["episode"], r.curves["episode_return"]) for r in m.runs]
         if all(len(c[0]) for c in curves):
             figs[f"{ret_fig}returns_{name}"] = figures.plot_episode_returns(
-                {name: curves}, title=f"{s.name}: cumulative reward per episode, {name}"
+                {label[name]: curves},
+                title=f"{scenario}: cumulative reward per episode, {label[name]}",
             )
 
     def slot_panel(names: list[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -483,20 +527,20 @@ def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> d
         for n in names:
             if n in methods:
                 res = methods[n].results
-                panel[n] = {
+                panel[label[n]] = {
                     "expected": np.mean([r.expected for r in res], 0),
                     "realization": res[0].reward[0],
                 }
         return panel
 
     figs["fig3_sum_rate_central_vs_optimization"] = figures.plot_slot_rewards(
-        slot_panel(["central_q", "optimization"]), title=f"{s.name}: sum-rate per slot"
+        slot_panel(["central_q", "optimization"]), title=f"{scenario}: sum-rate per slot"
     )
     figs["fig6_sum_rate_all_methods"] = figures.plot_slot_rewards(
-        slot_panel(list(methods)), title=f"{s.name}: sum-rate per slot, all methods"
+        slot_panel(list(methods)), title=f"{scenario}: sum-rate per slot, all methods"
     )
     learning = {
-        name: [
+        label[name]: [
             {
                 "frames": r.curves["eval_frames"],
                 "wall_time": r.curves["eval_wall_time"],
@@ -508,21 +552,64 @@ def write_report(report: Report, out: str | Path, tensorboard: bool = True) -> d
         if m.runs and all(len(r.curves["eval_frames"]) > 1 for r in m.runs)
     }
     if learning:
+        # References keep their registry name too: the table's gap columns are named by it.
         figs["learning_curves"] = figures.plot_learning_curves(
             learning,
-            title=f"{s.name}: test steady-state sum-rate while training",
-            reference=report.reference,
+            title=f"{scenario}: test steady-state sum-rate while training",
+            reference={
+                (k if label[k] == k else f"{label[k]} ({k})"): v
+                for k, v in report.reference.items()
+            },
         )
     for name, fig in figs.items():
-        path = out / f"{name}.png"
-        fig.savefig(path, dpi=110, bbox_inches="tight")
-        files[name] = path
+        written = figures.save_figure(fig, out / name, fmts, dpi=110, bbox_inches="tight")
+        for fmt, path in zip(fmts, written, strict=True):
+            files[name if fmt == "png" else f"{name}.{fmt}"] = path
+    gifs = _write_animations(report, out, label, scenario, files) if animations else {}
     if tensorboard:
         from torch.utils.tensorboard import SummaryWriter
+
+        from deepnoma.evaluation.animation import add_gif
 
         writer = SummaryWriter(log_dir=str(out / "tb"))
         for name, fig in figs.items():
             writer.add_figure(f"report/{name}", fig, global_step=0)
         writer.add_text("report/table", files["table.md"].read_text())
+        for name, gif in gifs.items():
+            add_gif(writer, f"animation/{name}", gif.read_bytes(), global_step=0)
         writer.close()
     return files
+
+
+def _write_animations(
+    report: Report, out: Path, label: dict[str, str], scenario: str, files: dict[str, Path]
+) -> dict[str, Path]:
+    """One animation per learner (its best seed) into ``out``; adds them to ``files``.
+
+    Returns:
+        Learner name -> its GIF.
+    """
+    from deepnoma.evaluation.animation import slot_demand_maps, write_animation
+
+    s = report.scenario
+    learners = {n: m for n, m in report.methods.items() if m.kind == "learner"}
+    if not learners:
+        return {}
+    maps = slot_demand_maps(s, report.eval)  # shared: every method saw the same users
+    gifs = {}
+    for name, m in learners.items():
+        best = int(np.argmax(m.steady))
+        result = m.results[best]
+        written = write_animation(
+            s,
+            result.cells,
+            out / f"animation_{name}.gif",
+            sum_rate=result.expected,
+            demand=maps,
+            collisions=result.collisions,
+            title=f"{scenario}: {label[name]} (seed {m.runs[best].cfg.seed}), test episode",
+        )
+        files[f"animation_{name}"] = gifs[name] = written.gif
+        if written.mp4 is not None:
+            files[f"animation_{name}.mp4"] = written.mp4
+    return gifs

@@ -176,9 +176,8 @@ class TimeVaryingUsers(UserModel):
     In slot ``t`` of an episode (``t = 0`` the first) every probability is multiplied by
     ``profile[t % len(profile)]``: a daily profile of 24 hourly values, for instance, with one
     slot an hour. With ``cluster_profiles`` the cells of cluster ``k`` are multiplied, in
-    addition, by ``cluster_profiles[k][t % L]`` (a cell in several clusters takes the last
-    one's, as its probability does), so demand can move from one cluster to another over the
-    day. The candidate cells are those of the static model.
+    addition, by ``cluster_profiles[k][t % L]``, so demand can move from one cluster to
+    another over the day. The candidate cells are those of the static model.
 
     Attributes:
         model: ``"time_varying"``.
