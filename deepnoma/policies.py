@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["MaskedRandomPolicy", "sample_masked"]
+__all__ = ["TABLE_MAX_ACTIONS", "MaskedRandomPolicy", "sample_masked"]
 
 
 _TABLES: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
@@ -28,12 +28,22 @@ def _pattern_table(n_actions: int, device: torch.device) -> tuple[torch.Tensor, 
     return _TABLES[key]
 
 
+TABLE_MAX_ACTIONS = 16
+"""Widest mask ``sample_masked`` serves from a table of all ``2^A`` bit patterns (8 MiB at 16)."""
+
+
 def sample_masked(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """A uniform draw among the allowed entries of each ``[..., A]`` mask row: ``[...]`` int64.
 
-    Rows with nothing allowed give 0. One uniform number per row, from ``generator``.
+    Rows with nothing allowed give 0. One uniform number ``u`` per row, from ``generator``: the
+    row's ``floor(u * count)``-th allowed entry in index order. Up to ``TABLE_MAX_ACTIONS``
+    entries it is looked up in a table of every bit pattern; wider masks (a joint action of
+    several UAVs) count their allowed entries instead, which picks the same entry for the same
+    ``u``.
     """
     a = mask.shape[-1]
+    if a > TABLE_MAX_ACTIONS:
+        return _sample_by_count(mask, generator)
     count, order, weights = _pattern_table(a, mask.device)
     # The mask's bit pattern indexes a table of the allowed moves: a uniform draw of rank
     # r < count picks the r-th of them (argmax over random keys is 3x slower on CPU).
@@ -41,6 +51,17 @@ def sample_masked(mask: torch.Tensor, generator: torch.Generator) -> torch.Tenso
     u = torch.rand(code.shape, generator=generator, device=mask.device)
     rank = (u * count.index_select(0, code)).long()
     return order.index_select(0, code * a + rank).view(mask.shape[:-1])
+
+
+def _sample_by_count(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """``sample_masked`` without a table: the first entry past the drawn rank of allowed ones."""
+    a = mask.shape[-1]
+    flat = mask.reshape(-1, a)
+    count = flat.sum(-1).float()
+    u = torch.rand(count.shape, generator=generator, device=mask.device)
+    rank = (u * count).long()
+    past = (flat.long().cumsum(-1) > rank.unsqueeze(-1)) & flat
+    return past.int().argmax(-1).view(mask.shape[:-1])
 
 
 class MaskedRandomPolicy(TensorDictModuleBase):

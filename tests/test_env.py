@@ -487,3 +487,31 @@ def test_observation_and_state_are_the_normalized_positions(preset):
             part["state"].view(torch.int32), own.reshape(b, t, 2 * n).view(torch.int32)
         )
         assert torch.equal(env.sim.global_state(), env.sim.normalized_positions().reshape(6, -1))
+
+
+@pytest.mark.parametrize("a", [1, 2, 4, 5, 9, 16])
+def test_wide_masks_sample_the_entry_the_table_would(a):
+    """The counting path picks exactly the table's entry from the same uniform number."""
+    from deepnoma.policies import _sample_by_count, sample_masked
+
+    g = torch.Generator().manual_seed(a)
+    mask = torch.rand(4000, a, generator=g) < 0.6
+    mask[:5] = False  # rows with nothing allowed give 0
+    table = sample_masked(mask, torch.Generator().manual_seed(7))
+    counted = _sample_by_count(mask, torch.Generator().manual_seed(7))
+    assert torch.equal(table, counted)
+    assert (table[:5] == 0).all()
+
+
+def test_a_joint_action_of_four_uavs_is_sampled_uniformly_among_the_allowed():
+    """256 joint actions (dqn on n4_uav): above the table's width, still uniform and masked."""
+    from deepnoma.policies import TABLE_MAX_ACTIONS, sample_masked
+
+    mask = torch.zeros(20000, 256, dtype=torch.bool)
+    allowed = torch.tensor([3, 77, 200, 255])
+    mask[:, allowed] = True
+    assert mask.shape[-1] > TABLE_MAX_ACTIONS
+    picks = sample_masked(mask, torch.Generator().manual_seed(0))
+    assert set(picks.unique().tolist()) == set(allowed.tolist())
+    share = torch.bincount(picks, minlength=256)[allowed].double() / picks.numel()
+    assert torch.allclose(share, torch.full((4,), 0.25, dtype=torch.float64), atol=0.02)

@@ -34,6 +34,8 @@ agents:
   linear_sarsa:
     # Tile coding generalizes across the 800 cells; the one-hot cells reached only 78.0 in 5M.
     features: tiles
+  dqn:
+    epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   idqn:
     epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   vdn:
@@ -42,6 +44,7 @@ agents:
     epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
 train_per_agent:
   linear_sarsa: {total_frames: 8000000}
+  dqn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
   idqn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
   vdn: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
   qmix: {envs: 256, steps_per_batch: 40, total_frames: 10000000, eval_every: 25}
