@@ -47,7 +47,7 @@ def test_bash_completes_values_after_the_equals_sign(tmp_path):
 source {script}
 t() {{ COMP_WORDS=("$@"); COMP_CWORD=$((${{#COMP_WORDS[@]}}-1)); COMPREPLY=()
       _deepnoma_train 2>/dev/null; echo "${{COMPREPLY[*]}}"; }}
-t python train.py config = paper_2uav_d
+t python train.py config = paper_2uav_de
 t deepnoma-train agent =
 t train.py agents.central_q.alpha_s
 t python train.py hydra/launcher = submitit_s
