@@ -4,6 +4,7 @@ import io
 
 import numpy as np
 import pytest
+from helpers import paths
 from PIL import Image
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from torch.utils.tensorboard import SummaryWriter
@@ -18,25 +19,6 @@ from deepnoma.evaluation.animation import (
     slot_demand_maps,
     write_animation,
 )
-
-
-def walk(start, target, n_slots):
-    """A [n_slots+1, 2] path: x first, then y, towards target, then oscillate left/right."""
-    cells = [tuple(start)]
-    x, y = start
-    for _ in range(n_slots):
-        if x != target[0]:
-            x += 1 if target[0] > x else -1
-        elif y != target[1]:
-            y += 1 if target[1] > y else -1
-        else:
-            x += 1 if (x, y) == tuple(target) else -1
-        cells.append((x, y))
-    return np.array(cells, dtype=np.int64)
-
-
-def paths(starts, targets, n_slots):
-    return np.stack([walk(s, t, n_slots) for s, t in zip(starts, targets, strict=True)], axis=1)
 
 
 @pytest.fixture(scope="module")

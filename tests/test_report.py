@@ -2,9 +2,9 @@ import contextlib
 import io
 import sys
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import pytest
+from helpers import snapshot as _snapshot
 from PIL import Image
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -68,14 +68,6 @@ def finished_run(tmp_path_factory):
     )
     Trainer(cfg, run).run()
     return run
-
-
-def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file() and p.name != ".lock"
-    }
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from helpers import snapshot as _snapshot
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from deepnoma.config import ConfigError, load_config
@@ -80,14 +81,6 @@ def cli(monkeypatch, tmp_path):
         )
 
     return run
-
-
-def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {
-        str(p.relative_to(folder)): p.read_bytes()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file() and p.name != ".lock"
-    }
 
 
 @pytest.fixture(scope="module")

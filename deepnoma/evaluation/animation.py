@@ -4,8 +4,8 @@
   slot: the static map for static user models, and for moving or time-varying users the map of
   realization 0 of the test's common draws (the realization ``TestResult.cells`` shows), slot by
   slot, from ``draw_user_sequence(..., with_probability=True)`` with the test's own seed and
-  number of draws (so it is exactly the map those users came from; about half a second for
-  ``n4_uav_moving``, nothing for static users).
+  number of draws (so it is exactly the map those users came from; nothing to compute for
+  static users).
 * ``TrajectoryAnimation`` — the figure and its per-frame artists: the grid shaded by the demand
   map, each UAV at its slot-``t`` cell with a fading trail of its last moves, its start cell, and
   the slot number and the slot's expected sum-rate in the title.
@@ -60,7 +60,7 @@ __all__ = [
 GIF_DPI = 72
 """Resolution of the animation frames: about 400 px wide, a small file, fast to encode."""
 FPS = 6
-"""Frames (slots) per second: the paper's 40-slot test plays in about 7 s."""
+"""Frames (slots) per second of the GIF and the MP4."""
 TRAIL = 6
 """Moves of each UAV's trail, fading from its current cell backwards."""
 MAX_FRAMES = 200
@@ -82,10 +82,10 @@ def slot_demand_maps(
     start, before any users) repeats slot 1's. Static user models give their one map in every
     entry; moving and time-varying models give realization 0 of the common draws
     (``common_draws(scenario, cfg)``: the same seed and number of draws, so the same users),
-    which ``draw_user_sequence`` computes for all ``cfg.draws`` realizations at once: about
-    0.5 s and 130 MB for ``n4_uav_moving``'s 80 slots, 256 draws and 800 cells. Where that
-    would exceed ``max_bytes``, the map of slot 0 is given for every slot instead (the one
-    ``scenario.probability_map()`` returns); tell by ``np.ptp(maps, axis=0).max() == 0``.
+    which ``draw_user_sequence`` computes for all ``cfg.draws`` realizations at once
+    (``[T + 1, R, C]`` float64). Where that would exceed ``max_bytes``, the map of slot 0 is
+    given for every slot instead (the one ``scenario.probability_map()`` returns); tell by
+    ``np.ptp(maps, axis=0).max() == 0``.
 
     Args:
         scenario: The scenario.
@@ -485,9 +485,9 @@ class _FramePillowWriter(mpl_animation.PillowWriter):
     """matplotlib's ``PillowWriter`` fed ready frames (``add_frame``) instead of a savefig each.
 
     ``setup``, ``saving`` and the GIF encoding (Pillow, looping forever) are PillowWriter's;
-    ``finish`` first maps every frame onto one shared palette, which is about three times
-    faster than Pillow's per-frame adaptive palettes, keeps colours from flickering between
-    frames and makes the file smaller (the frames are flat graphics: no dithering).
+    ``finish`` first maps every frame onto one shared palette, which saves Pillow's
+    per-frame adaptive palettes, keeps colours from flickering between frames and makes the
+    file smaller (the frames are flat graphics: no dithering).
     """
 
     _PALETTE_FRAMES = 6  # frames the shared palette is taken from, evenly spread
@@ -556,7 +556,7 @@ def write_animation(
     """Write the test episode as a GIF at ``path`` (and an MP4 beside it where ffmpeg is).
 
     One frame per slot ``0..T`` (``TrajectoryAnimation``): 41 frames for the paper's 40-slot
-    test, under half a second to render and encode on one core at the default size.
+    test.
 
     Args:
         scenario: The scenario.

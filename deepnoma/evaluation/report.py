@@ -176,6 +176,11 @@ class MethodResult:
         """Steady-state expected sum-rate of each seed."""
         return [r.steady_state for r in self.results]
 
+    @property
+    def best(self) -> int:
+        """Index of the seed with the highest steady state (the one figures show)."""
+        return int(np.argmax(self.steady))
+
 
 @dataclass
 class Report:
@@ -509,7 +514,7 @@ def write_report(
         if m.kind != "learner":
             continue
         traj_fig, ret_fig = (f"{fig}_" for fig in paper[name]) if name in paper else ("", "")
-        best = int(np.argmax(m.steady))
+        best = m.best
         figs[f"{traj_fig}trajectory_{name}"] = figures.plot_trajectories(
             s,
             {f"{label[name]} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
@@ -598,7 +603,7 @@ def _write_animations(
     maps = slot_demand_maps(s, report.eval)  # shared: every method saw the same users
     gifs = {}
     for name, m in learners.items():
-        best = int(np.argmax(m.steady))
+        best = m.best
         result = m.results[best]
         written = write_animation(
             s,
