@@ -145,6 +145,12 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
         try:
             cfg = load_config(preset, rest)
             issues = trainability_problems(cfg)
+            if cfg.train.seeds > 1:
+                issues.append(
+                    f"train.seeds={cfg.train.seeds} is for one stacked run, not a sweep's jobs "
+                    "(each job trains one run folder): sweep the seeds with 'seed=range(K)', "
+                    "or run python train.py train.seeds=K ... without -m"
+                )
             if issues:
                 raise ConfigError("cannot train this config:\n  " + "\n  ".join(issues))
             resolve_device(cfg.runtime.device)

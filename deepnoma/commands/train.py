@@ -24,6 +24,10 @@ Arguments (all key=value, Hydra style):
                       checkpoint (from step 0 if it stopped before its first); only budgets
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
+    train.seeds=K     train seeds seed..seed+K-1 in this one process, their env copies stepped
+                      as one batch (needs train.env_seeding=per_copy); one run folder per seed
+                      (<run_dir>/s<seed> with run_dir=), each exactly the run that seed trains
+                      alone; reuse=true continues or reports them
 
 Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 
@@ -51,20 +55,24 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from deepnoma.agents import AGENTS, trainability_problems
 from deepnoma.cli import CliError, fill_help, main_guard, split_args
 from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
+    Config,
     ConfigError,
     apply_overrides,
     available_presets,
     load_config,
 )
+from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
 from deepnoma.sweep import find_run, is_multirun, run_sweep
 from deepnoma.training.run_dir import RunDir, run_config_yaml
+from deepnoma.training.stacked import StackedTrainer, member_configs
 from deepnoma.training.trainer import Trainer
 
 _RESUMABLE = (
@@ -128,6 +136,10 @@ def main(argv: list[str]) -> int:
         reuse = selected.get("reuse", "false").lower()
         if reuse not in ("true", "false"):
             raise CliError(f"reuse={selected['reuse']!r}: give reuse=true or reuse=false")
+        if cfg.train.seeds > 1:
+            stacked = train_stacked(cfg, selected.get("run_dir"), reuse == "true", argv)
+            print(json.dumps(stacked, indent=2))
+            return 0
         found = find_run(cfg, Path("runs")) if reuse == "true" else None
         if found is not None and found.is_finished():
             print(f"reusing the finished run {found.path}")
@@ -138,6 +150,98 @@ def main(argv: list[str]) -> int:
             metrics = Trainer(cfg, selected.get("run_dir"), argv=argv).run()
     print(json.dumps(metrics, indent=2))
     return 0
+
+
+def plan_stack(
+    cfg: Config, run_dir: str | None, reuse: bool, runs_root: Path = Path("runs")
+) -> tuple[list[dict[str, Any] | None], list[Path | None], list[bool]]:
+    """What each seed of ``cfg`` needs: its finished metrics, or a folder and a resume flag.
+
+    With ``run_dir`` the runs go to ``<run_dir>/s<seed>``; ``reuse`` takes finished runs as
+    they are and continues unfinished ones (found under ``runs_root``, or in those folders).
+
+    Returns:
+        Per seed: the metrics of a finished run to reuse (else None), the folder to train in
+        (None: the default), and whether to resume it.
+
+    Raises:
+        RunDirError: If a ``<run_dir>/s<seed>`` folder holds a run and ``reuse`` is off.
+    """
+    finished: list[dict[str, Any] | None] = []
+    folders: list[Path | None] = []
+    resume: list[bool] = []
+    for member in member_configs(cfg):
+        path = None if run_dir is None else Path(run_dir) / f"s{member.seed}"
+        found: RunDir | None = None
+        if path is not None and (path / RunDir.CONFIG).is_file():
+            if not reuse:
+                raise RunDirError(
+                    f"{path} already holds a run: give another run_dir=, or reuse=true to "
+                    "continue it (a finished run is reported as it is)"
+                )
+            found = RunDir(path)
+        elif path is not None and path.exists() and any(path.iterdir()):
+            raise RunDirError(f"{path} exists and is not empty: give another run_dir=")
+        elif path is None and reuse:
+            found = find_run(member, runs_root)
+        if found is not None and found.is_finished():
+            print(f"reusing the finished run {found.path}")
+            finished.append(found.read_metrics())
+            folders.append(found.path)
+            resume.append(False)
+        else:
+            finished.append(None)
+            folders.append(found.path if found is not None else path)
+            resume.append(found is not None)
+    return finished, folders, resume
+
+
+def train_stacked(
+    cfg: Config, run_dir: str | None, reuse: bool, argv: list[str]
+) -> list[dict[str, Any]]:
+    """Train (or reuse) the K seeds of ``cfg``; returns every seed's metrics, in seed order.
+
+    The seeds that need training stack together when they stand at the same env steps and
+    are consecutive; otherwise (a stack resumed beside new seeds, or some seeds reused) each
+    such group trains as its own stack, in turn.
+    """
+    finished, folders, resume = plan_stack(cfg, run_dir, reuse)
+    groups: dict[int, list[int]] = {}
+    for k, metrics in enumerate(finished):
+        if metrics is None:
+            groups.setdefault(_frames_done(folders[k]) if resume[k] else 0, []).append(k)
+    results = list(finished)
+    for ks in groups.values():
+        for run in _consecutive(ks):
+            sub = cfg.model_copy(
+                update={
+                    "seed": cfg.seed + run[0],
+                    "train": cfg.train.model_copy(update={"seeds": len(run)}),
+                }
+            )
+            trainer = StackedTrainer(sub, [folders[k] for k in run], [resume[k] for k in run], argv)
+            for k, metrics in zip(run, trainer.run(), strict=True):
+                results[k] = metrics
+    return [m for m in results if m is not None]
+
+
+def _consecutive(ks: list[int]) -> list[list[int]]:
+    """``ks`` (ascending) cut into runs of consecutive numbers."""
+    runs: list[list[int]] = []
+    for k in ks:
+        if runs and runs[-1][-1] == k - 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
+
+
+def _frames_done(folder: Path | None) -> int:
+    """Env steps of a run's newest checkpoint, from its name (0 when it has none)."""
+    if folder is None:
+        return 0
+    checkpoints = RunDir(folder).checkpoints()
+    return int(checkpoints[0].stem.split("_")[-1]) if checkpoints else 0
 
 
 def usage() -> str:

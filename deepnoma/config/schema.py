@@ -606,6 +606,9 @@ class TrainConfig(_Section):
         keep_checkpoints: Checkpoints kept in the run folder (the newest); when the newest
             fails to load, a resume falls back to the one before.
         progress: Show a progress bar.
+        seeds: Train this many seeds, ``seed .. seed + seeds - 1``, in one process with their
+            env copies stepped as one batch (one run folder each, every run as it would be
+            alone); needs ``env_seeding="per_copy"``. See ``deepnoma.training.stacked``.
     """
 
     envs: Count = Field(256, gt=0)
@@ -618,6 +621,16 @@ class TrainConfig(_Section):
     env_seeding: Literal["shared", "per_copy"] = "shared"
     keep_checkpoints: Count = Field(2, gt=0, le=100)
     progress: bool = True
+    seeds: Count = Field(1, gt=0, le=1024)
+
+    @model_validator(mode="after")
+    def _stack_per_copy(self) -> TrainConfig:
+        if self.seeds > 1 and self.env_seeding != "per_copy":
+            raise ValueError(
+                f"seeds={self.seeds} steps the seeds' env copies as one batch, which keeps each "
+                "run's draws its own only with per-copy streams: add train.env_seeding=per_copy"
+            )
+        return self
 
 
 class DebugConfig(_Section):

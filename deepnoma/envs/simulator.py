@@ -222,11 +222,6 @@ _MIX2 = _int64(0x94D049BB133111EB)
 _LOW63 = 2**63 - 1
 
 
-def _shift_right(z: torch.Tensor, k: int) -> torch.Tensor:
-    """Logical right shift of int64 bits (torch's ``>>`` on int64 copies the sign bit)."""
-    return (z >> k) & ((1 << (64 - k)) - 1)
-
-
 def mix64(z: torch.Tensor) -> torch.Tensor:
     """The splitmix64 finalizer on int64 tensors: a bijective mix of the 64 bits of each entry.
 
@@ -239,9 +234,14 @@ def mix64(z: torch.Tensor) -> torch.Tensor:
     Returns:
         int64 tensor of the same shape.
     """
-    z = (z ^ _shift_right(z, 30)) * _MIX1
-    z = (z ^ _shift_right(z, 27)) * _MIX2
-    return z ^ _shift_right(z, 31)
+    # (z ^ (z >>> 30)) * MIX1, (z ^ (z >>> 27)) * MIX2, z ^ (z >>> 31), with the logical
+    # shift as an arithmetic one whose copied sign bits are cleared; in place on two buffers.
+    out = torch.bitwise_right_shift(z, 30)
+    out.bitwise_and_((1 << 34) - 1).bitwise_xor_(z).mul_(_MIX1)
+    tmp = torch.bitwise_right_shift(out, 27)
+    out.bitwise_xor_(tmp.bitwise_and_((1 << 37) - 1)).mul_(_MIX2)
+    torch.bitwise_right_shift(out, 31, out=tmp)
+    return out.bitwise_xor_(tmp.bitwise_and_((1 << 33) - 1))
 
 
 def counter_words(
@@ -500,6 +500,34 @@ class NomaSimulator:
             self.copy_seeds = copy_seeds(seed, self.batch_size, self.device)
             self._stream = mix64(self.copy_seeds)
             self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
+
+    def set_copy_seeds(self, seeds: torch.Tensor) -> None:
+        """Give the B per-copy streams these seeds and start anew (``per_copy`` only).
+
+        The draw counters go back to zero and every copy starts a new episode, as in a
+        simulator built with these seeds, so copy b then goes on exactly as a one-copy
+        simulator seeded ``seeds[b]`` would from its construction; the concatenation of
+        several simulators' ``copy_seeds`` makes one simulator whose slices are those
+        simulators, bit for bit (``deepnoma.training.stacked`` trains several seeds so).
+
+        Args:
+            seeds: ``[B]`` int64 seeds in ``0 .. 2^63 - 1``.
+
+        Raises:
+            ConfigError: Under ``seeding="shared"``.
+            ValueError: If ``seeds`` is not ``[B]`` or holds a seed out of range.
+        """
+        if self.seeding != "per_copy":
+            raise ConfigError("per-copy seeds need seeding='per_copy' (train.env_seeding=per_copy)")
+        seeds = torch.as_tensor(seeds, dtype=torch.long, device=self.device)
+        if seeds.shape != (self.batch_size,):
+            raise ValueError(f"seeds must be [{self.batch_size}], got {list(seeds.shape)}")
+        if bool((seeds < 0).any()):
+            raise ValueError("copy seeds must be in 0..2^63-1")
+        self.copy_seeds = seeds.clone()
+        self._stream = mix64(self.copy_seeds)
+        self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
+        self.reset()
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically: cells, slots, random state, replay."""

@@ -69,6 +69,7 @@ _NOT_LEARNING = (
     "train.keep_checkpoints",
     "train.max_table_mib",
     "train.progress",
+    "train.seeds",
     "runtime.",
     "eval.",
     "debug.",

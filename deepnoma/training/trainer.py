@@ -43,6 +43,7 @@ __all__ = [
     "RunInterrupted",
     "RunPreempted",
     "Trainer",
+    "make_training_env",
     "run_seeds",
 ]
 
@@ -58,6 +59,23 @@ def run_seeds(seed: int) -> tuple[int, int]:
     """
     env_seed, agent_seed = np.random.SeedSequence(seed).generate_state(2)
     return int(env_seed), int(agent_seed)
+
+
+def make_training_env(
+    cfg: Config, seed: int, device: torch.device, batch_size: int | None = None
+) -> UavNomaEnv:
+    """The env a run collects from: ``train.envs`` copies (or ``batch_size``), lean keys.
+
+    Only what learners and the training loop read travels through the collector.
+    """
+    return UavNomaEnv(
+        cfg.scenario,
+        batch_size=cfg.train.envs if batch_size is None else batch_size,
+        device=device,
+        seed=seed,
+        seeding=cfg.train.env_seeding,
+        keys="lean",
+    )
 
 
 class RunInterrupted(RuntimeError):
@@ -87,6 +105,14 @@ class _Progress:
     final: dict[str, Any] | None = None  # the test at the last batch: steady, last, cells
 
 
+@dataclass
+class _LogClock:
+    """Env steps and wall time at the last scalar log, for the logged rate."""
+
+    frames: int
+    wall: float
+
+
 def _postfix(episode_return: float, schedule: dict[str, float]) -> dict[str, str]:
     """The progress bar's last return and, for an epsilon-greedy learner, its epsilon."""
     shown = {"ret": f"{episode_return:.1f}"}
@@ -105,6 +131,8 @@ class Trainer:
             a new ``runs/<scenario>/<agent>/<time>_s<seed>``.
         argv: The command line, recorded in the run's provenance.
         launcher: What started the run ("local", a Hydra launcher, ...), for the provenance.
+        env: The env to collect from (default: a new one for ``cfg``; ``StackedTrainer``
+            passes one env shared by several runs).
     """
 
     def __init__(
@@ -113,10 +141,17 @@ class Trainer:
         run_dir: str | Path | RunDir | None = None,
         argv: list[str] | None = None,
         launcher: str = "local",
+        env: UavNomaEnv | None = None,
     ) -> None:
         problems = trainability_problems(cfg)
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
+        if cfg.train.seeds != 1:
+            raise ConfigError(
+                f"train.seeds={cfg.train.seeds}: a Trainer trains one seed; several train "
+                "together through deepnoma.training.stacked.StackedTrainer (python train.py "
+                "does so)"
+            )
         self.cfg = cfg
         self.folder = run_dir if isinstance(run_dir, RunDir) else None
         self.run_dir = None if run_dir is None else Path(run_dir)
@@ -126,14 +161,7 @@ class Trainer:
         configure_threads(cfg.runtime.threads)
         env_seed, agent_seed = run_seeds(cfg.seed)
         self.steps_per_batch = cfg.steps_per_batch
-        self.env = UavNomaEnv(
-            cfg.scenario,
-            batch_size=cfg.train.envs,
-            device=self.device,
-            seed=env_seed,
-            seeding=cfg.train.env_seeding,
-            keys="lean",  # only what learners and this loop read travels through the collector
-        )
+        self.env = env if env is not None else make_training_env(cfg, env_seed, self.device)
         self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
         self.frames_per_batch = cfg.frames_per_batch
         self.draws = common_draws(cfg.scenario, cfg.eval)
@@ -141,6 +169,10 @@ class Trainer:
         self._pending: dict[str, Any] | None = None  # a checkpoint restored in part
 
     # ------------------------------------------------------------------ state
+    def env_state(self) -> dict[str, Any]:
+        """The env state this run's checkpoint holds (``env.state_dict()``)."""
+        return self.env.state_dict()
+
     def _checkpoint(self, run: RunDir, p: _Progress, logger: TrainingLogger) -> None:
         problem = self.agent.nonfinite()
         if problem is not None:
@@ -152,7 +184,7 @@ class Trainer:
                 "config_hash": config_hash(self.cfg),
                 "progress": p.__dict__,
                 "agent": self.agent.state_dict(),
-                "env": self.env.state_dict(),
+                "env": self.env_state(),
             },
             p.frames,
             keep=self.cfg.train.keep_checkpoints,
@@ -362,75 +394,122 @@ class Trainer:
         bar: tqdm,
         stop_after: int | None,
     ) -> None:
-        t = self.cfg.train
         batches = iter(collector)
-        frames_at_log, time_at_log = p.frames, time.perf_counter()
-        while p.frames < t.total_frames:
+        clock = _LogClock(p.frames, p.wall_time)
+        while p.frames < self.cfg.train.total_frames:
             start = time.perf_counter()
             schedule = self.agent.set_progress(p.frames)
             batch = next(batches)
             collected = time.perf_counter()
-            try:
-                metrics = self.agent.update(batch)
-            except RuntimeError as exc:
-                if not self.cfg.debug.detect_anomaly:
-                    raise
-                # detect_anomaly's report: the backward operation that produced the NaN.
-                self._diverged(run, p, f"gradient ({str(exc).splitlines()[0]})")
-            p.wall_time += time.perf_counter() - start
-            p.frames += batch.numel()
-            p.batches += 1
-            bad = [k for k, v in metrics.items() if not math.isfinite(v)]
-            if bad:
-                self._diverged(run, p, f"{bad[0]} ({metrics[bad[0]]})")
-            if not torch.isfinite(batch["next", "reward"]).all():
-                self._diverged(run, p, "reward")
-            self._episodes(p, batch)
+            metrics = self.learn(run, p, batch)
+            now = time.perf_counter()
+            self.account(
+                run, p, batch, metrics, schedule, now - start, now - collected, logger, clock
+            )
             bar.update(batch.numel())
-            last = p.frames >= t.total_frames
-            if p.batches % t.log_every == 0 or last:
-                now = time.perf_counter()
-                rate = (p.frames - frames_at_log) / max(now - time_at_log, 1e-9)
-                frames_at_log, time_at_log = p.frames, now
-                logs = {f"train/{k}": v for k, v in {**schedule, **metrics}.items()}
-                logs["train/slot_sum_rate"] = batch["next", "sum_rate"].double().mean().item()
-                logs["perf/env_steps_per_s"] = rate
-                logs["perf/updates_per_s"] = batch.numel() / max(now - collected, 1e-9)
-                if p.waves:
-                    logs["train/episode_return"] = p.waves[-1][0]
-                    logs["train/collisions_per_episode"] = p.waves[-1][3]
-                    bar.set_postfix(_postfix(p.waves[-1][0], schedule))
-                logger.log_scalars(logs, p.frames)
-            if (t.eval_every and p.batches % t.eval_every == 0) or last:
-                steady, last_slot, cells = self.evaluate()
-                if not (math.isfinite(steady) and math.isfinite(last_slot)):
-                    self._diverged(run, p, "test sum-rate")
-                if t.eval_every and (p.batches % t.eval_every == 0 or last):
-                    p.evals.append([p.frames, p.wall_time, steady, last_slot])
-                    logger.log_scalars(
-                        {
-                            "eval/test_steady_sum_rate": steady,
-                            "eval/test_last_slot_sum_rate": last_slot,
-                        },
-                        p.frames,
-                    )
-                if last:
-                    p.final = {"steady": steady, "last": last_slot, "cells": cells}
-                    logger.log_scalars(
-                        dict(zip(FINAL_METRICS, (steady, last_slot), strict=True)), p.frames
-                    )
-            stopping = self._signal is not None
-            if p.batches % t.checkpoint_every == 0 or last or stopping:
-                self._checkpoint(run, p, logger)
-            if stopping:
-                name = signal.Signals(self._signal).name
-                raise RunPreempted(
-                    f"{name} received: checkpoint written at env step {p.frames:,}; continue "
-                    f"with python train.py resume={run.path}",
-                    self._signal,
+            if p.waves and p.batches % self.cfg.train.log_every == 0:
+                bar.set_postfix(_postfix(p.waves[-1][0], schedule))
+            self.stop_if_asked(run, p, stop_after)
+
+    def learn(self, run: RunDir, p: _Progress, batch: Any) -> dict[str, float]:
+        """One update of the learner on ``batch`` ``[B, T]``; returns its metrics."""
+        try:
+            return self.agent.update(batch)
+        except RuntimeError as exc:
+            if not self.cfg.debug.detect_anomaly:
+                raise
+            # detect_anomaly's report: the backward operation that produced the NaN.
+            self._diverged(run, p, f"gradient ({str(exc).splitlines()[0]})")
+            raise  # not reached: _diverged raises
+
+    def account(
+        self,
+        run: RunDir,
+        p: _Progress,
+        batch: Any,
+        metrics: dict[str, float],
+        schedule: dict[str, float],
+        elapsed: float,
+        update_time: float,
+        logger: TrainingLogger,
+        clock: _LogClock,
+    ) -> None:
+        """Everything after an update: counters, divergence checks, logs, tests, checkpoint.
+
+        Args:
+            run: The run folder.
+            p: The run's counters and curves.
+            batch: The batch the learner saw, ``[B, T]``.
+            metrics: The update's scalar metrics.
+            schedule: The schedules' values for this batch (e.g. epsilon).
+            elapsed: Seconds this batch took, collection and update (the run's wall time).
+            update_time: Seconds of the update alone.
+            logger: The run's logger.
+            clock: Where the last scalars were logged, for the env-steps rate.
+        """
+        t = self.cfg.train
+        p.wall_time += elapsed
+        p.frames += batch.numel()
+        p.batches += 1
+        bad = [k for k, v in metrics.items() if not math.isfinite(v)]
+        if bad:
+            self._diverged(run, p, f"{bad[0]} ({metrics[bad[0]]})")
+        if not torch.isfinite(batch["next", "reward"]).all():
+            self._diverged(run, p, "reward")
+        self._episodes(p, batch)
+        last = p.frames >= t.total_frames
+        if p.batches % t.log_every == 0 or last:
+            rate = (p.frames - clock.frames) / max(p.wall_time - clock.wall, 1e-9)
+            clock.frames, clock.wall = p.frames, p.wall_time
+            logs = {f"train/{k}": v for k, v in {**schedule, **metrics}.items()}
+            logs["train/slot_sum_rate"] = batch["next", "sum_rate"].double().mean().item()
+            logs["perf/env_steps_per_s"] = rate
+            logs["perf/updates_per_s"] = batch.numel() / max(update_time, 1e-9)
+            if p.waves:
+                logs["train/episode_return"] = p.waves[-1][0]
+                logs["train/collisions_per_episode"] = p.waves[-1][3]
+            logger.log_scalars(logs, p.frames)
+        if (t.eval_every and p.batches % t.eval_every == 0) or last:
+            steady, last_slot, cells = self.evaluate()
+            if not (math.isfinite(steady) and math.isfinite(last_slot)):
+                self._diverged(run, p, "test sum-rate")
+            if t.eval_every and (p.batches % t.eval_every == 0 or last):
+                p.evals.append([p.frames, p.wall_time, steady, last_slot])
+                logger.log_scalars(
+                    {
+                        "eval/test_steady_sum_rate": steady,
+                        "eval/test_last_slot_sum_rate": last_slot,
+                    },
+                    p.frames,
                 )
-            if stop_after is not None and p.batches >= stop_after:
-                raise RunInterrupted(f"stopped after batch {p.batches} (checkpoint written)")
+            if last:
+                p.final = {"steady": steady, "last": last_slot, "cells": cells}
+                logger.log_scalars(
+                    dict(zip(FINAL_METRICS, (steady, last_slot), strict=True)), p.frames
+                )
+        if p.batches % t.checkpoint_every == 0 or last or self._signal is not None:
+            self._checkpoint(run, p, logger)
+
+    def stop_if_asked(self, run: RunDir, p: _Progress, stop_after: int | None) -> None:
+        """After a batch's checkpoint: stop on a caught signal or at ``stop_after`` batches.
+
+        Raises:
+            RunPreempted: After a termination signal.
+            RunInterrupted: At ``stop_after`` batches.
+        """
+        if self._signal is not None:
+            name = signal.Signals(self._signal).name
+            raise RunPreempted(
+                f"{name} received: checkpoint written at env step {p.frames:,}; continue "
+                f"with {self.resume_command(run)}",
+                self._signal,
+            )
+        if stop_after is not None and p.batches >= stop_after:
+            raise RunInterrupted(f"stopped after batch {p.batches} (checkpoint written)")
+
+    def resume_command(self, run: RunDir) -> str:
+        """The command that continues this run."""
+        return f"python train.py resume={run.path}"
 
     def _finish(self, run: RunDir, p: _Progress) -> dict[str, Any]:
         if p.final is None:  # a checkpoint from before the final test (older format)

@@ -1,0 +1,99 @@
+"""Stacked seeds against one run per seed: the same K runs, trained both ways in one process.
+
+For each learner, trains seeds ``0 .. K-1`` one after another (``Trainer``, one env of B
+copies each) and then as one stack (``train.seeds=K``: one env of ``K x B`` copies), with
+``train.env_seeding=per_copy`` in both, and prints a markdown row per learner: the summed env
+steps per second of training wall time each way (collection and updates; evaluations and
+checkpoints excluded, as in ``metrics.json``), their ratio, and whether every seed's final
+test result is the same both ways (it must be: the stack is bit-identical on CPU).
+
+    python benchmarks/stacked_seeds.py                       # central_q, decentral_q, linear_sarsa
+    python benchmarks/stacked_seeds.py --agents vdn --scenario tiny_2uav --frames 40960
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from deepnoma.config import load_config
+from deepnoma.runtime import configure_threads
+from deepnoma.training.stacked import StackedTrainer
+from deepnoma.training.trainer import Trainer
+
+
+def bench(
+    scenario: str, agent: str, seeds: int, frames: int, envs: int, extra: list[str], out: Path
+) -> str:
+    """Train ``seeds`` runs both ways; returns the table row."""
+    base = [
+        f"agent={agent}",
+        f"train.envs={envs}",
+        f"train.total_frames={frames}",
+        "train.eval_every=0",
+        "train.checkpoint_every=100000",
+        "train.progress=false",
+        "train.env_seeding=per_copy",
+        *extra,
+    ]
+    single_wall, single_result = 0.0, []
+    start = time.perf_counter()
+    for seed in range(seeds):
+        cfg = load_config(scenario, [*base, f"seed={seed}"])
+        m = Trainer(cfg, out / f"{agent}_single{seed}").run()
+        single_wall += m["wall_time_s"]
+        single_result.append(m["test_steady_sum_rate"])
+    single_elapsed = time.perf_counter() - start
+    cfg = load_config(scenario, [*base, "seed=0", f"train.seeds={seeds}"])
+    start = time.perf_counter()
+    stacked = StackedTrainer(cfg, [out / f"{agent}_stack{k}" for k in range(seeds)]).run()
+    stacked_elapsed = time.perf_counter() - start
+    stacked_wall = stacked[0]["wall_time_s"]  # every run of a stack records the stack's time
+    total = sum(m["env_steps"] for m in stacked)
+    same = [m["test_steady_sum_rate"] for m in stacked] == single_result
+    return (
+        f"| {scenario} | {agent} | {seeds} | {envs} | {frames:,} "
+        f"| {total / single_wall:,.0f} | {total / stacked_wall:,.0f} "
+        f"| {single_wall / stacked_wall:.2f}x | {single_elapsed:.0f} s / {stacked_elapsed:.0f} s "
+        f"| {'yes' if same else 'NO'} |"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--scenario", default="paper_2uav")
+    parser.add_argument("--agents", nargs="+", default=["central_q", "decentral_q", "linear_sarsa"])
+    parser.add_argument("--seeds", type=int, default=4, help="K")
+    parser.add_argument("--frames", type=int, default=409_600, help="env steps per seed")
+    parser.add_argument("--envs", type=int, default=1024, help="B, copies per seed")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--override", nargs="*", default=[], help="further config overrides")
+    args = parser.parse_args()
+    configure_threads(args.threads)
+    out = Path(tempfile.mkdtemp(prefix="deepnoma_stacked_"))
+    rows = []
+    try:
+        for agent in args.agents:
+            rows.append(
+                bench(args.scenario, agent, args.seeds, args.frames, args.envs, args.override, out)
+            )
+            print(rows[-1], flush=True)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    print()
+    print(
+        "| scenario | agent | seeds K | copies B per seed | env steps per seed "
+        "| one run per seed: env steps/s | stacked: env steps/s | stacked / one per seed "
+        "| elapsed (both ways) | same results |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()

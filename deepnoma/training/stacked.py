@@ -1,0 +1,373 @@
+"""Several seeds of one config trained in one process: their env copies stepped as one batch.
+
+``train.seeds=K`` trains seeds ``seed .. seed + K - 1``. The K runs share one env of ``K x B``
+copies whose per-copy streams (``train.env_seeding=per_copy``) are the concatenation of the
+K runs' own ``copy_seeds``, so slice k of every batch is exactly what run k alone would
+collect. Each run keeps its own learner (tables or networks, generators), run folder, logger,
+curves and checkpoints; the collector calls the K behaviour policies on their slices.
+
+Every run folder is an ordinary run: its ``config.yaml`` is the single-seed config
+(``seed = seed + k``, ``train.seeds = 1``), and its checkpoints hold the env slice of its own
+copies in the layout a single run saves, so ``resume=<run>`` continues one seed alone and
+``evaluate.py`` reads the runs as any others. On CPU each run ends bit-identical to training
+that seed by itself, tables, curves and TensorBoard scalars included (wall times aside).
+
+What is shared is the env step: one call for the K x B copies instead of K calls of B. The
+learners still update one after another, each on its own slice.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from tqdm import tqdm
+
+from deepnoma.config import Config, ConfigError
+from deepnoma.envs.simulator import copy_seeds
+from deepnoma.errors import RunDirError
+from deepnoma.runtime import resolve_device
+from deepnoma.training.logger import TrainingLogger, make_logger
+from deepnoma.training.run_dir import RunDir
+from deepnoma.training.trainer import (
+    PREEMPTION_SIGNALS,
+    RunPreempted,
+    Trainer,
+    _LogClock,
+    _Progress,
+    make_training_env,
+    run_seeds,
+)
+
+__all__ = [
+    "StackedPolicy",
+    "StackedTrainer",
+    "member_configs",
+    "merge_env_states",
+    "slice_env_state",
+]
+
+_PER_COPY = ("index", "slot", "copy_seeds", "draws")
+
+
+def member_configs(cfg: Config) -> list[Config]:
+    """The K single-seed configs of ``cfg``: seeds ``seed .. seed + K - 1``, ``train.seeds=1``."""
+    return [
+        cfg.model_copy(
+            update={
+                "seed": cfg.seed + k,
+                "train": cfg.train.model_copy(update={"seeds": 1}),
+            }
+        )
+        for k in range(cfg.train.seeds)
+    ]
+
+
+def slice_env_state(
+    state: dict[str, Any], k: int, batch_size: int, env_seed: int, device: torch.device
+) -> dict[str, Any]:
+    """Run k's part of a stacked env's ``state_dict``, as its own single-run env would save it.
+
+    Per-copy tensors (cells, slots, copy seeds and draw counters, the user model's state, all
+    with the copies first) are cut to copies ``k B .. (k + 1) B - 1``; the shared generator,
+    which per-copy streams never draw from, is the freshly seeded one a single run holds.
+    """
+    extra = dict(state["_extra_state"])
+    rows = slice(k * batch_size, (k + 1) * batch_size)
+    for key in _PER_COPY:
+        extra[key] = extra[key][rows].clone()
+    if "users" in extra:
+        extra["users"] = {name: v[rows].clone() for name, v in extra["users"].items()}
+    generator = torch.Generator(device=device)
+    generator.manual_seed(env_seed)
+    extra["generator"] = generator.get_state()
+    return {**state, "_extra_state": extra}
+
+
+def merge_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
+    """The stacked env's ``state_dict`` from its runs' own (``slice_env_state``'s inverse)."""
+    first = dict(states[0]["_extra_state"])
+    parts = [s["_extra_state"] for s in states]
+    for key in _PER_COPY:
+        first[key] = torch.cat([p[key] for p in parts])
+    if "users" in first:
+        first["users"] = {
+            name: torch.cat([p["users"][name] for p in parts]) for name in first["users"]
+        }
+    return {**states[0], "_extra_state": first}
+
+
+class StackedPolicy(TensorDictModuleBase):
+    """K behaviour policies, each acting on its own ``B`` rows of a ``[K * B]`` tensordict.
+
+    Args:
+        policies: The runs' exploring policies, in stacking order (all of one learner).
+        batch_size: B, the copies of each run.
+    """
+
+    def __init__(self, policies: list[TensorDictModuleBase], batch_size: int) -> None:
+        super().__init__()
+        self.policies = torch.nn.ModuleList(policies)
+        self.batch_size = batch_size
+        self.in_keys = list(policies[0].in_keys)
+        self.out_keys = list(policies[0].out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write every policy's ``out_keys`` for its rows; returns the same tensordict."""
+        b = self.batch_size
+        parts = [policy(tensordict[k * b : (k + 1) * b]) for k, policy in enumerate(self.policies)]
+        for key in self.out_keys:
+            tensordict.set(key, torch.cat([part.get(key) for part in parts]))
+        return tensordict
+
+
+class _Member(Trainer):
+    """One run of a stack: a ``Trainer`` whose env is a slice of the stack's."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: str | Path | RunDir | None,
+        argv: list[str],
+        launcher: str,
+        env: Any,
+        index: int,
+    ) -> None:
+        super().__init__(cfg, run_dir, argv, launcher, env=env)
+        self.index = index
+        self.env_seed = run_seeds(cfg.seed)[0]
+
+    def env_state(self) -> dict[str, Any]:
+        """This run's copies of the stacked env, in a single run's layout."""
+        return slice_env_state(
+            self.env.state_dict(), self.index, self.cfg.train.envs, self.env_seed, self.device
+        )
+
+
+@dataclass
+class _Slot:
+    """A member's open run folder, counters, logger and log clock during training."""
+
+    run: RunDir
+    progress: _Progress
+    logger: TrainingLogger | None = None
+    clock: _LogClock | None = None
+
+
+class StackedTrainer:
+    """Trains the K seeds of ``cfg`` (``train.seeds = K``) as one batch, one folder per seed.
+
+    Args:
+        cfg: The resolved config, ``train.seeds = K`` and ``train.env_seeding = per_copy``.
+        run_dirs: One entry per seed, as ``Trainer``'s ``run_dir`` (None: the default folder).
+        resume: Per seed, whether to continue the run in its folder.
+        argv: The command line, recorded in each run's provenance.
+        launcher: What started the runs, for the provenance.
+
+    Raises:
+        ConfigError: If ``cfg`` cannot be trained or its seeds cannot be stacked.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        run_dirs: list[str | Path | RunDir | None] | None = None,
+        resume: list[bool] | None = None,
+        argv: list[str] | None = None,
+        launcher: str = "local",
+    ) -> None:
+        if cfg.train.env_seeding != "per_copy":  # the schema refuses it; configs built by hand
+            raise ConfigError("stacked seeds need train.env_seeding=per_copy")
+        configs = member_configs(cfg)
+        k, b = len(configs), cfg.train.envs
+        self.cfg = cfg
+        self.batch_size = b
+        self.resume = list(resume) if resume is not None else [False] * k
+        dirs = list(run_dirs) if run_dirs is not None else [None] * k
+        if len(dirs) != k or len(self.resume) != k:
+            raise ValueError(f"give one run folder and one resume flag per seed ({k})")
+        device = resolve_device(cfg.runtime.device)
+        env_seeds = [run_seeds(c.seed)[0] for c in configs]
+        self.env = make_training_env(cfg, env_seeds[0], device, batch_size=k * b)
+        self.env.sim.set_copy_seeds(torch.cat([copy_seeds(s, b, device) for s in env_seeds]))
+        argv = list(argv) if argv is not None else sys.argv[1:]
+        self.members = [
+            _Member(c, d, argv, launcher, self.env, i)
+            for i, (c, d) in enumerate(zip(configs, dirs, strict=True))
+        ]
+        self.argv, self.launcher = argv, launcher
+        self._signal: int | None = None
+
+    @property
+    def seeds(self) -> list[int]:
+        """The runs' seeds, in stacking order."""
+        return [m.cfg.seed for m in self.members]
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._signal = signum
+
+    def run(self, stop_after: int | None = None) -> list[dict[str, Any]]:
+        """Train every seed to ``train.total_frames``; returns their final metrics, in order.
+
+        Raises:
+            RunDirError: If resumed runs stand at different env steps (resume them alone).
+            RunDirError, ConfigError, TrainingDiverged, RunPreempted: As ``Trainer.run``.
+        """
+        handlers = (
+            {s: signal.signal(s, self._on_signal) for s in PREEMPTION_SIGNALS}
+            if threading.current_thread() is threading.main_thread()
+            else {}
+        )
+        slots: list[_Slot] = []
+        try:
+            for member, resume in zip(self.members, self.resume, strict=True):
+                run, p = member._open(resume)
+                slots.append(_Slot(run, p))  # type: ignore[arg-type]
+            done = {s.progress.frames if s.progress else 0 for s in slots}
+            if len(done) > 1:
+                shown = ", ".join(
+                    f"{s.run.path} at {s.progress.frames if s.progress else 0:,}" for s in slots
+                )
+                raise RunDirError(
+                    f"cannot train these runs together: they stand at different env steps "
+                    f"({shown}); resume each alone with python train.py resume=<run>"
+                )
+            for slot in slots:
+                slot.run.record_provenance(self.argv, self.launcher)
+            return self._train(slots, stop_after)
+        finally:
+            for signum, handler in handlers.items():
+                signal.signal(signum, handler)
+            for member in self.members:
+                if member.folder is not None:
+                    member.folder.release()
+
+    def _train(self, slots: list[_Slot], stop_after: int | None) -> list[dict[str, Any]]:
+        cfg, b = self.cfg, self.batch_size
+        members = self.members
+        lead = members[0]
+        t = cfg.train
+        generators = [g for m in members for g in m.agent.generators()]
+        before = [g.get_state() for g in generators]
+        collector = Collector(
+            self.env,
+            StackedPolicy([m.agent.policy for m in members], b),
+            frames_per_batch=lead.frames_per_batch * len(members),
+            total_frames=-1,
+            track_traj_ids=False,
+            auto_register_policy_transforms=False,
+            return_same_td=True,
+        )
+        for generator, state in zip(generators, before, strict=True):
+            generator.set_state(state)
+        fresh = slots[0].progress is None
+        if fresh:
+            for slot in slots:
+                slot.progress = _Progress(
+                    running_return=torch.zeros(b, dtype=torch.float64),
+                    running_collisions=torch.zeros(b, dtype=torch.long),
+                )
+        else:
+            pending = [m._pending for m in members]
+            for m in members:
+                m._pending = None
+            self.env.load_state_dict(merge_env_states([c["env"] for c in pending]))  # type: ignore[index]
+            collector.reset()
+        for m, slot in zip(members, slots, strict=True):
+            p = slot.progress
+            assert p is not None
+            slot.logger = make_logger(m.cfg, slot.run.path, resume_from=None if fresh else p.frames)
+            slot.clock = _LogClock(p.frames, p.wall_time)
+            if fresh:
+                dump = m.cfg.model_dump()
+                slot.logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
+        if t.total_frames % lead.frames_per_batch and slots[0].progress.frames < t.total_frames:  # type: ignore[union-attr]
+            print(
+                f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
+                f"of {lead.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
+                f"training {cfg.planned_frames:,} per seed",
+                file=sys.stderr,
+            )
+        seeds = self.seeds
+        bar = tqdm(
+            total=t.total_frames * len(members),
+            initial=sum(min(s.progress.frames, t.total_frames) for s in slots),  # type: ignore[union-attr]
+            disable=not t.progress,
+            unit="step",
+            unit_scale=True,
+            desc=f"{cfg.scenario.name}/{cfg.agent} s{seeds[0]}-s{seeds[-1]}",
+        )
+        anomaly = (
+            torch.autograd.detect_anomaly(check_nan=True)
+            if cfg.debug.detect_anomaly
+            else nullcontext()
+        )
+        try:
+            with anomaly:
+                self._loop(slots, collector, bar, stop_after)
+        finally:
+            bar.close()
+            for slot in slots:
+                if slot.logger is not None:
+                    slot.logger.close()
+            collector.shutdown()
+        return [m._finish(s.run, s.progress) for m, s in zip(members, slots, strict=True)]  # type: ignore[arg-type]
+
+    def _loop(
+        self, slots: list[_Slot], collector: Collector, bar: tqdm, stop_after: int | None
+    ) -> None:
+        b, members = self.batch_size, self.members
+        batches = iter(collector)
+        total = self.cfg.train.total_frames
+        while slots[0].progress.frames < total:  # type: ignore[union-attr]
+            start = time.perf_counter()
+            schedules = [
+                m.agent.set_progress(s.progress.frames)  # type: ignore[union-attr]
+                for m, s in zip(members, slots, strict=True)
+            ]
+            batch = next(batches)
+            parts, results, update_times = [], [], []
+            for k, (m, s) in enumerate(zip(members, slots, strict=True)):
+                part = batch[k * b : (k + 1) * b]
+                began = time.perf_counter()
+                results.append(m.learn(s.run, s.progress, part))  # type: ignore[arg-type]
+                update_times.append(time.perf_counter() - began)
+                parts.append(part)
+            elapsed = time.perf_counter() - start
+            caught = self._signal  # the same decision for every run of this batch
+            for k, (m, s) in enumerate(zip(members, slots, strict=True)):
+                m._signal = caught
+                m.account(
+                    s.run,
+                    s.progress,  # type: ignore[arg-type]
+                    parts[k],
+                    results[k],
+                    schedules[k],
+                    elapsed,
+                    update_times[k],
+                    s.logger,  # type: ignore[arg-type]
+                    s.clock,  # type: ignore[arg-type]
+                )
+            bar.update(batch.numel())
+            p0 = slots[0].progress
+            if p0.waves and p0.batches % self.cfg.train.log_every == 0:  # type: ignore[union-attr]
+                bar.set_postfix({"ret": f"{p0.waves[-1][0]:.1f}"})  # type: ignore[union-attr]
+            if caught is not None:
+                raise RunPreempted(
+                    f"{signal.Signals(caught).name} received: checkpoints written at env step "
+                    f"{p0.frames:,} of seeds {self.seeds}; continue them together with the same "  # type: ignore[union-attr]
+                    "command and reuse=true, or each alone with python train.py resume=<run>",
+                    caught,
+                )
+            for m, s in zip(members, slots, strict=True):
+                m.stop_if_asked(s.run, s.progress, stop_after)  # type: ignore[arg-type]

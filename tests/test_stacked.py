@@ -1,0 +1,201 @@
+"""Stacked seeds (train.seeds=K): each run of a stack is exactly the run its seed trains alone."""
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from deepnoma.config import ConfigError, load_config
+from deepnoma.envs import UavNomaEnv
+from deepnoma.envs.simulator import copy_seeds
+from deepnoma.errors import RunDirError
+from deepnoma.training.stacked import StackedTrainer, merge_env_states, slice_env_state
+from deepnoma.training.trainer import RunInterrupted, Trainer, run_seeds
+
+TINY = [
+    "train.envs=16",
+    "train.steps_per_batch=10",
+    "train.total_frames=9600",
+    "train.eval_every=4",
+    "train.checkpoint_every=3",
+    "train.log_every=2",
+    "train.progress=false",
+    "train.env_seeding=per_copy",
+    "eval.draws=32",
+]
+
+
+def _config(agent: str, seed: int, *extra: str, preset: str = "paper_2uav"):
+    return load_config(preset, [f"agent={agent}", f"seed={seed}", *TINY, *extra])
+
+
+def _equal_trees(a, b, path: str = "") -> None:
+    """Every tensor and value of two checkpoint trees equal (wall-clock times aside)."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            if key != "wall_time":
+                _equal_trees(a[key], b[key], f"{path}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            if not path.endswith(".evals"):  # [frames, wall time, steady, last]
+                _equal_trees(x, y, f"{path}[{i}]")
+            else:
+                assert x[0] == y[0] and x[2:] == y[2:], path
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    else:
+        assert a == b, path
+
+
+def _scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
+    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {
+        tag: [(e.step, e.value) for e in acc.Scalars(tag)]
+        for tag in acc.Tags()["scalars"]
+        if not tag.startswith("perf/")  # timings
+    }
+
+
+def _same_run(stacked: Path, single: Path) -> None:
+    """Two run folders hold the same training: tables, curves, checkpoints, scalars."""
+    a, b = torch.load(stacked / "tables.pt"), torch.load(single / "tables.pt")
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    with np.load(stacked / "curves.npz") as x, np.load(single / "curves.npz") as y:
+        assert x.files == y.files
+        for key in x.files:
+            if key != "eval_wall_time":
+                assert np.array_equal(x[key], y[key]), key
+    names = sorted(p.name for p in (stacked / "checkpoints").iterdir())
+    assert names == sorted(p.name for p in (single / "checkpoints").iterdir())
+    for name in names:
+        ca = torch.load(stacked / "checkpoints" / name, weights_only=False)
+        cb = torch.load(single / "checkpoints" / name, weights_only=False)
+        _equal_trees(ca["env"], cb["env"], "env")
+        _equal_trees(ca["agent"], cb["agent"], "agent")
+        _equal_trees(ca["progress"], cb["progress"], "progress")
+    assert _scalars(stacked) == _scalars(single)
+    ma = json.loads((stacked / "metrics.json").read_text())
+    mb = json.loads((single / "metrics.json").read_text())
+    for key in ("env_steps", "test_steady_sum_rate", "test_final_cells", "episodes", "seed"):
+        assert ma[key] == mb[key], key
+
+
+@pytest.mark.parametrize(
+    ("agent", "preset", "extra"),
+    [
+        ("central_q", "paper_2uav", ()),
+        ("decentral_q", "paper_2uav", ("scenario.users.model=moving",)),
+        ("linear_sarsa", "paper_2uav", ()),
+        # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
+        ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
+    ],
+)
+def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset, extra):
+    k, seed = 3, 5
+    cfg = _config(agent, seed, f"train.seeds={k}", *extra, preset=preset)
+    stacked = StackedTrainer(cfg, [tmp_path / f"stack{i}" for i in range(k)]).run()
+    assert [m["seed"] for m in stacked] == [5, 6, 7]
+    for i in range(k):
+        Trainer(_config(agent, seed + i, *extra, preset=preset), tmp_path / f"single{i}").run()
+        _same_run(tmp_path / f"stack{i}", tmp_path / f"single{i}")
+    # The seeds really differ: no run of the stack copied another's learner.
+    last = sorted((tmp_path / "stack0" / "checkpoints").iterdir())[-1].name
+    learners = [
+        torch.load(tmp_path / f"stack{i}" / "checkpoints" / last, weights_only=False)["agent"]
+        for i in (0, 1)
+    ]
+    with pytest.raises(AssertionError):
+        _equal_trees(*learners)
+
+
+def test_a_stack_resumes_together_and_each_run_resumes_alone(tmp_path):
+    cfg = _config("central_q", 0, "train.seeds=2")
+    with pytest.raises(RunInterrupted):
+        StackedTrainer(cfg, [tmp_path / "s0", tmp_path / "s1"]).run(stop_after=4)
+    alone = tmp_path / "alone1"
+    shutil.copytree(tmp_path / "s1", alone)
+    (alone / ".lock").unlink(missing_ok=True)
+    StackedTrainer(cfg, [tmp_path / "s0", tmp_path / "s1"], resume=[True, True]).run()
+    Trainer(_config("central_q", 1), alone).run(resume=True)
+    for i in range(2):
+        Trainer(_config("central_q", i), tmp_path / f"single{i}").run()
+        _same_run(tmp_path / f"s{i}", tmp_path / f"single{i}")
+    _same_run(alone, tmp_path / "single1")
+
+
+def test_runs_at_different_steps_are_not_stacked(tmp_path):
+    cfg = _config("central_q", 0, "train.seeds=2")
+    with pytest.raises(RunInterrupted):
+        StackedTrainer(cfg, [tmp_path / "s0", tmp_path / "s1"]).run(stop_after=3)
+    Trainer(_config("central_q", 1), tmp_path / "s1").run(resume=True)  # s1 finishes alone
+    bigger = _config("central_q", 0, "train.seeds=2", "train.total_frames=19200")
+    with pytest.raises(RunDirError, match="different env steps"):
+        StackedTrainer(bigger, [tmp_path / "s0", tmp_path / "s1"], resume=[True, True]).run()
+
+
+def test_env_slices_round_trip_and_match_a_single_env():
+    cfg = _config("decentral_q", 0, "scenario.users.model=moving")
+    b, seeds = 4, [run_seeds(s)[0] for s in (3, 4)]
+    stacked = UavNomaEnv(cfg.scenario, batch_size=2 * b, seed=seeds[0], seeding="per_copy")
+    stacked.sim.set_copy_seeds(torch.cat([copy_seeds(s, b) for s in seeds]))
+    single = UavNomaEnv(cfg.scenario, batch_size=b, seed=seeds[1], seeding="per_copy")
+    action = torch.zeros(2 * b, cfg.scenario.n_uavs, dtype=torch.long)
+    for _ in range(7):
+        stacked.sim.step(action)
+        single.sim.step(action[:b])
+    state = stacked.state_dict()
+    parts = [slice_env_state(state, i, b, seeds[i], torch.device("cpu")) for i in range(2)]
+    _equal_trees(parts[1], single.state_dict())
+    _equal_trees(
+        merge_env_states(parts)["_extra_state"],
+        {**state["_extra_state"], "generator": parts[0]["_extra_state"]["generator"]},
+    )
+
+
+def test_stacking_needs_per_copy_streams():
+    with pytest.raises(ConfigError, match=r"train\.env_seeding=per_copy"):
+        load_config("paper_2uav", ["train.seeds=2"])
+    env = UavNomaEnv("paper_2uav", batch_size=2)
+    with pytest.raises(ConfigError, match="per_copy"):
+        env.sim.set_copy_seeds(torch.tensor([1, 2]))
+    with pytest.raises(ConfigError, match="StackedTrainer"):
+        Trainer(_config("central_q", 0, "train.seeds=2"))
+
+
+def test_train_py_stacks_seeds_into_one_folder_each(tmp_path, run_script):
+    args = [
+        "train.py",
+        "config=small_2uav_det",
+        "agent=decentral_q",
+        "seed=3",
+        "train.envs=16",
+        "train.total_frames=3200",
+        "train.progress=false",
+        "train.seeds=2",
+        "train.env_seeding=per_copy",
+        f"run_dir={tmp_path / 'stack'}",
+    ]
+    out = run_script(*args)
+    assert out.returncode == 0, out.stderr
+    metrics = json.loads(out.stdout[out.stdout.index("[") :])
+    assert [m["seed"] for m in metrics] == [3, 4]
+    assert sorted(p.name for p in (tmp_path / "stack").iterdir()) == ["s3", "s4"]
+    saved = load_config(str(tmp_path / "stack" / "s4" / "config.yaml"))
+    assert saved.seed == 4 and saved.train.seeds == 1  # an ordinary single-seed run
+    again = run_script(*args)
+    assert again.returncode == 2 and "s3 already holds a run" in again.stderr
+    reused = run_script(*args, "reuse=true")
+    assert reused.returncode == 0, reused.stderr
+    assert "reusing the finished run" in reused.stdout
+    bad = run_script("train.py", "train.seeds=2", f"run_dir={tmp_path / 'bad'}")
+    assert bad.returncode == 2 and "train.env_seeding=per_copy" in bad.stderr
+    assert not (tmp_path / "bad").exists()
