@@ -8,10 +8,10 @@ import textwrap
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from deepnoma.errors import CliError, UserError
+from deepnoma.errors import CliError, UserError, parse_bool
 from deepnoma.plugins import load_plugins
 
-__all__ = ["CliError", "fill_help", "main_guard", "split_args"]
+__all__ = ["CliError", "fill_help", "main_guard", "parse_bool", "split_args"]
 
 HELP_WIDTH = 96
 """Width the filled-in parts of a ``--help`` text are wrapped to."""

@@ -117,12 +117,17 @@ def shell_completion(argv: list[str]) -> str:
     """The script ``--shell-completion SHELL`` prints (``argv``: the words after the option).
 
     Raises:
-        CliError: For a missing or unsupported shell.
+        CliError: For a missing or unsupported shell, or words after it.
     """
     shell = argv[0] if argv else ""
     if shell not in SHELLS:
         raise CliError(
             f"--shell-completion {shell or '(no shell)'}: supported shells are "
             f'{", ".join(SHELLS)}; use: eval "$(python train.py --shell-completion bash)"'
+        )
+    if len(argv) > 1:
+        raise CliError(
+            f"--shell-completion {shell} takes nothing after the shell, got {argv[1]!r}; use: "
+            'eval "$(python train.py --shell-completion bash)"'
         )
     return bash_script()

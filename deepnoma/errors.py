@@ -15,6 +15,7 @@ __all__ = [
     "RunDirError",
     "TrainingDiverged",
     "UserError",
+    "parse_bool",
 ]
 
 
@@ -53,3 +54,17 @@ class ActionError(UserError, ValueError):
 
     Not integers, the wrong shape, out of range, or a masked move in strict mode.
     """
+
+
+def parse_bool(key: str, value: str) -> bool:
+    """A ``key=true`` / ``key=false`` command-line value (any case) as a bool.
+
+    The one rule every program and the sweep apply.
+
+    Raises:
+        CliError: Naming the key, the value and the fix, for anything else.
+    """
+    lowered = value.strip().lower()
+    if lowered not in ("true", "false"):
+        raise CliError(f"{key}={value!r}: give {key}=true or {key}=false")
+    return lowered == "true"

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from deepnoma.config import Config, load_config
-from deepnoma.errors import CliError, ConfigError, UserError
+from deepnoma.errors import CliError, ConfigError, UserError, parse_bool
 
 __all__ = [
     "MULTIRUN_FLAGS",
@@ -133,6 +133,8 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
             key, _, value = item.partition("=")
             if key == "config":
                 preset = value
+            elif key == "reuse":
+                parse_bool(key, value)  # a typo stops the sweep before it launches
             elif key in _JOB_SELECTORS:
                 continue
             elif key in ("resume", "run_dir"):
@@ -350,7 +352,7 @@ def _train_job() -> dict[str, Any]:
         cfg = job.cfg.model_copy(
             update={"train": job.cfg.train.model_copy(update={"progress": False})}
         )
-        reuse = _flag(overrides, "reuse", "false").lower() in ("true", "1", "yes")
+        reuse = parse_bool("reuse", _flag(overrides, "reuse", "false"))
         if reuse:
             found = find_run(cfg, Path(_flag(overrides, "runs", "runs")))
             if found is not None:

@@ -37,6 +37,8 @@ def test_every_key_of_a_saved_config_is_offered(preset, agent):
 def test_an_unknown_shell_is_a_clear_error():
     with pytest.raises(CliError, match="supported shells are bash"):
         shell_completion(["fish"])
+    with pytest.raises(CliError, match="takes nothing after the shell, got 'zsh'"):
+        shell_completion(["bash", "zsh"])
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")

@@ -41,7 +41,7 @@ from __future__ import annotations
 from datetime import datetime
 from pathlib import Path
 
-from deepnoma.cli import CliError, main_guard, split_args
+from deepnoma.cli import CliError, main_guard, parse_bool, split_args
 from deepnoma.config import apply_overrides
 from deepnoma.evaluation.report import evaluate_runs, write_report
 from deepnoma.sweep import SUMMARY, read_summary
@@ -74,14 +74,6 @@ def _check_out(out: Path) -> None:
             break
 
 
-def _parse_bool(key: str, value: str) -> bool:
-    """``true``/``false`` (any case) as a bool, or a CliError naming ``key`` and the value."""
-    lowered = value.strip().lower()
-    if lowered not in ("true", "false"):
-        raise CliError(f"{key}={value!r}: give true or false")
-    return lowered == "true"
-
-
 def main(argv: list[str]) -> int:
     """Evaluate, write the report, print the table."""
     selected, overrides, positional = split_args(argv, ("out", "formats", "animation"))
@@ -93,7 +85,7 @@ def main(argv: list[str]) -> int:
         formats = parse_formats(selected.get("formats", "png"))
     except ValueError as err:
         raise CliError(str(err)) from None
-    animation = _parse_bool("animation", selected.get("animation", "true"))
+    animation = parse_bool("animation", selected.get("animation", "true"))
     if not positional:
         raise CliError("give run folders: python evaluate.py runs/paper_2uav (see --help)")
     for item in overrides:

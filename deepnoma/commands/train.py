@@ -58,7 +58,7 @@ from pathlib import Path
 from typing import Any
 
 from deepnoma.agents import AGENTS, trainability_problems
-from deepnoma.cli import CliError, fill_help, main_guard, split_args
+from deepnoma.cli import CliError, fill_help, main_guard, parse_bool, split_args
 from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
@@ -133,14 +133,12 @@ def main(argv: list[str]) -> int:
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists
-        reuse = selected.get("reuse", "false").lower()
-        if reuse not in ("true", "false"):
-            raise CliError(f"reuse={selected['reuse']!r}: give reuse=true or reuse=false")
+        reuse = parse_bool("reuse", selected.get("reuse", "false"))
         if cfg.train.seeds > 1:
-            stacked = train_stacked(cfg, selected.get("run_dir"), reuse == "true", argv)
+            stacked = train_stacked(cfg, selected.get("run_dir"), reuse, argv)
             print(json.dumps(stacked, indent=2))
             return 0
-        found = find_run(cfg, Path("runs")) if reuse == "true" else None
+        found = find_run(cfg, Path("runs")) if reuse else None
         if found is not None and found.is_finished():
             print(f"reusing the finished run {found.path}")
             metrics = found.read_metrics()
