@@ -9,6 +9,7 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from deepnoma.commands.train import train_stacked
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import copy_seeds
@@ -124,7 +125,8 @@ def test_a_stack_resumes_together_and_each_run_resumes_alone(tmp_path):
     alone = tmp_path / "alone1"
     shutil.copytree(tmp_path / "s1", alone)
     (alone / ".lock").unlink(missing_ok=True)
-    StackedTrainer(cfg, [tmp_path / "s0", tmp_path / "s1"], resume=[True, True]).run()
+    # What python train.py ... run_dir=<tmp_path> reuse=true does: resume both, together.
+    train_stacked(cfg, str(tmp_path), True, [])
     Trainer(_config("central_q", 1), alone).run(resume=True)
     for i in range(2):
         Trainer(_config("central_q", i), tmp_path / f"single{i}").run()
@@ -140,6 +142,11 @@ def test_runs_at_different_steps_are_not_stacked(tmp_path):
     bigger = _config("central_q", 0, "train.seeds=2", "train.total_frames=19200")
     with pytest.raises(RunDirError, match="different env steps"):
         StackedTrainer(bigger, [tmp_path / "s0", tmp_path / "s1"], resume=[True, True]).run()
+    assert (tmp_path / "s1" / "metrics.json").is_file()  # refused before anything changed
+    # train.py's planning trains them as separate stacks instead: each to the new budget.
+    metrics = train_stacked(bigger, str(tmp_path), True, [])
+    assert [m["env_steps"] for m in metrics] == [19200, 19200]
+    assert [m["seed"] for m in metrics] == [0, 1]
 
 
 def test_env_slices_round_trip_and_match_a_single_env():

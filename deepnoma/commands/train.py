@@ -71,8 +71,13 @@ from deepnoma.config import (
 from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
 from deepnoma.sweep import find_run, is_multirun, run_sweep
-from deepnoma.training.run_dir import RunDir, run_config_yaml
-from deepnoma.training.stacked import StackedTrainer, member_configs
+from deepnoma.training.run_dir import (
+    RunDir,
+    learning_differences,
+    result_differences,
+    run_config_yaml,
+)
+from deepnoma.training.stacked import StackedTrainer, checkpoint_frames, member_configs
 from deepnoma.training.trainer import Trainer
 
 _RESUMABLE = (
@@ -155,15 +160,17 @@ def plan_stack(
 ) -> tuple[list[dict[str, Any] | None], list[Path | None], list[bool]]:
     """What each seed of ``cfg`` needs: its finished metrics, or a folder and a resume flag.
 
-    With ``run_dir`` the runs go to ``<run_dir>/s<seed>``; ``reuse`` takes finished runs as
-    they are and continues unfinished ones (found under ``runs_root``, or in those folders).
+    With ``run_dir`` the runs go to ``<run_dir>/s<seed>``; ``reuse`` takes finished runs of
+    the same result as they are and continues the others (found under ``runs_root``, or in
+    those folders: a run there may differ only in its budget, which then grows).
 
     Returns:
         Per seed: the metrics of a finished run to reuse (else None), the folder to train in
         (None: the default), and whether to resume it.
 
     Raises:
-        RunDirError: If a ``<run_dir>/s<seed>`` folder holds a run and ``reuse`` is off.
+        RunDirError: If a ``<run_dir>/s<seed>`` folder holds a run and ``reuse`` is off, or
+            holds a run of a config that learns differently.
     """
     finished: list[dict[str, Any] | None] = []
     folders: list[Path | None] = []
@@ -178,11 +185,23 @@ def plan_stack(
                     "continue it (a finished run is reported as it is)"
                 )
             found = RunDir(path)
+            diff = learning_differences(found.read_config(), member)
+            if diff:
+                raise RunDirError(
+                    f"{path} holds a run of another config (it differs in "
+                    f"{', '.join(diff[:4])}): give another run_dir="
+                )
         elif path is not None and path.exists() and any(path.iterdir()):
             raise RunDirError(f"{path} exists and is not empty: give another run_dir=")
         elif path is None and reuse:
             found = find_run(member, runs_root)
-        if found is not None and found.is_finished():
+        done = (
+            found is not None
+            and found.is_finished()
+            and not result_differences(found.read_config(), member)
+        )
+        if done:
+            assert found is not None
             print(f"reusing the finished run {found.path}")
             finished.append(found.read_metrics())
             folders.append(found.path)
@@ -207,7 +226,7 @@ def train_stacked(
     groups: dict[int, list[int]] = {}
     for k, metrics in enumerate(finished):
         if metrics is None:
-            groups.setdefault(_frames_done(folders[k]) if resume[k] else 0, []).append(k)
+            groups.setdefault(checkpoint_frames(folders[k]) if resume[k] else 0, []).append(k)
     results = list(finished)
     for ks in groups.values():
         for run in _consecutive(ks):
@@ -232,14 +251,6 @@ def _consecutive(ks: list[int]) -> list[list[int]]:
         else:
             runs.append([k])
     return runs
-
-
-def _frames_done(folder: Path | None) -> int:
-    """Env steps of a run's newest checkpoint, from its name (0 when it has none)."""
-    if folder is None:
-        return 0
-    checkpoints = RunDir(folder).checkpoints()
-    return int(checkpoints[0].stem.split("_")[-1]) if checkpoints else 0
 
 
 def usage() -> str:

@@ -230,18 +230,20 @@ class StackedTrainer:
         )
         slots: list[_Slot] = []
         try:
+            # Before any folder changes (a resume may discard a finished run's results).
+            self._check_same_progress(
+                [
+                    (Path(m.run_dir), checkpoint_frames(m.run_dir)) if r else (m.run_dir, 0)
+                    for m, r in zip(self.members, self.resume, strict=True)
+                ]
+            )
             for member, resume in zip(self.members, self.resume, strict=True):
                 run, p = member._open(resume)
                 slots.append(_Slot(run, p))  # type: ignore[arg-type]
-            done = {s.progress.frames if s.progress else 0 for s in slots}
-            if len(done) > 1:
-                shown = ", ".join(
-                    f"{s.run.path} at {s.progress.frames if s.progress else 0:,}" for s in slots
-                )
-                raise RunDirError(
-                    f"cannot train these runs together: they stand at different env steps "
-                    f"({shown}); resume each alone with python train.py resume=<run>"
-                )
+            # Again as restored: a damaged newest checkpoint falls back to the one before.
+            self._check_same_progress(
+                [(s.run.path, s.progress.frames if s.progress else 0) for s in slots]
+            )
             for slot in slots:
                 slot.run.record_provenance(self.argv, self.launcher)
             return self._train(slots, stop_after)
@@ -251,6 +253,15 @@ class StackedTrainer:
             for member in self.members:
                 if member.folder is not None:
                     member.folder.release()
+
+    @staticmethod
+    def _check_same_progress(progress: list[tuple[Path | None, int]]) -> None:
+        if len({frames for _, frames in progress}) > 1:
+            shown = ", ".join(f"{path or 'new run'} at {frames:,}" for path, frames in progress)
+            raise RunDirError(
+                f"cannot train these runs together: they stand at different env steps "
+                f"({shown}); resume each alone with python train.py resume=<run>"
+            )
 
     def _train(self, slots: list[_Slot], stop_after: int | None) -> list[dict[str, Any]]:
         cfg, b = self.cfg, self.batch_size
@@ -371,3 +382,11 @@ class StackedTrainer:
                 )
             for m, s in zip(members, slots, strict=True):
                 m.stop_if_asked(s.run, s.progress, stop_after)  # type: ignore[arg-type]
+
+
+def checkpoint_frames(folder: str | Path | None) -> int:
+    """Env steps of a run's newest checkpoint, from its name (0 without one or a folder)."""
+    if folder is None:
+        return 0
+    checkpoints = RunDir(folder).checkpoints()
+    return int(checkpoints[0].stem.split("_")[-1]) if checkpoints else 0
