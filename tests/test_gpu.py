@@ -112,3 +112,33 @@ def test_a_cuda_run_reaches_the_tiny_optimum(tmp_path, name, frames):
     saved = json.loads((tmp_path / name / "metrics.json").read_text())
     assert saved["test_steady_sum_rate"] == metrics["test_steady_sum_rate"]
     assert metrics["test_steady_sum_rate"] >= 0.98 * optimum
+
+
+@pytest.mark.parametrize("name", ["central_q", "vdn"])
+def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name):
+    """A stack's runs against the same seeds alone, on the card.
+
+    On the CPU they are bit-identical (tests/test_stacked.py); on CUDA a kernel may round a
+    K x B batch differently from a B batch, which this finds out by comparing the results.
+    """
+    from deepnoma.training.stacked import StackedTrainer
+
+    base = [
+        f"agent={name}",
+        "runtime.device=cuda",
+        "train.envs=64",
+        "train.steps_per_batch=20",
+        "train.total_frames=25600",
+        "train.env_seeding=per_copy",
+        "eval.draws=16",
+        *FAST,
+    ]
+    stacked = StackedTrainer(
+        load_config("tiny_2uav", [*base, "train.seeds=2"]),
+        [tmp_path / "s0", tmp_path / "s1"],
+    ).run()
+    for seed in range(2):
+        alone = Trainer(load_config("tiny_2uav", [*base, f"seed={seed}"]), tmp_path / f"a{seed}")
+        single = alone.run()
+        assert single["test_steady_sum_rate"] == stacked[seed]["test_steady_sum_rate"]
+        assert single["test_final_cells"] == stacked[seed]["test_final_cells"]
