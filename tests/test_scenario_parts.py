@@ -569,3 +569,10 @@ def test_replayed_probabilities_are_those_the_replayed_users_were_drawn_with():
     static = _scenario("paper_2uav")
     d, p = draw_user_sequence(static, 3, seed=0, with_probability=True)
     assert torch.equal(d, draw_user_sequence(static, 3, seed=0)) and p.shape == (4, 30)
+    # One realization's probabilities: the same draws, the first rows of the full ones.
+    for scenario in (sc, static):
+        full = draw_user_sequence(scenario, 40, batch_size=4, seed=1, with_probability=True)
+        first = draw_user_sequence(
+            scenario, 40, batch_size=4, seed=1, with_probability=True, probability_rows=1
+        )
+        assert torch.equal(first[0], full[0]) and torch.equal(first[1], full[1][:, :1])

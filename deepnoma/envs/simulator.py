@@ -1007,6 +1007,7 @@ def draw_user_sequence(
     seed: int = 0,
     device: torch.device | str = "cpu",
     with_probability: bool = False,
+    probability_rows: int | None = None,
 ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
     """A reproducible user-draw sequence for ``NomaSimulator.replay_users``.
 
@@ -1024,10 +1025,14 @@ def draw_user_sequence(
             than the draws: the last is that of the slot after), ``[T + 1, C]`` or
             ``[T + 1, B, C]`` float64, for ``replay_users(draws, probability)``. The draws are
             the same either way.
+        probability_rows: With ``batch_size``, keep the probabilities of the first this many
+            copies only (``[T + 1, probability_rows, C]``): what one realization needs, without
+            the memory of all B (the draws are the same either way).
 
     Returns:
         ``[T, C]`` or ``[T, B, C]`` bool; with ``with_probability``, the pair.
     """
+    keep = None if batch_size is None else (probability_rows or batch_size)
     g = torch.Generator(device=device)
     g.manual_seed(seed)
     if scenario.users.is_static:
@@ -1041,7 +1046,8 @@ def draw_user_sequence(
         if not with_probability:
             return draws
         prob = pmap[pmap > 0].to(device)
-        return draws, prob.expand(n_slots + 1, *draws.shape[1:]).clone()
+        shape = draws.shape[1:] if keep is None else (keep, draws.shape[-1])
+        return draws, prob.expand(n_slots + 1, *shape).clone()
     # A dynamic user model: its own part steps slot by slot with the sequence's generator,
     # from the configured start of an episode (slot t of the sequence is slot t of one).
     rows = batch_size or 1
@@ -1051,7 +1057,7 @@ def draw_user_sequence(
     out, prob = [], []
     for _ in range(n_slots):
         if with_probability:
-            prob.append(part.probability(slot).to(torch.float64))
+            prob.append(part.probability(slot)[:keep].to(torch.float64))
         drawn = bernoulli_words(part.thresholds(slot), rows, g)
         support = part.support(slot)
         out.append(drawn if support is None else drawn & support)
@@ -1065,5 +1071,5 @@ def draw_user_sequence(
     draws = torch.stack(out)
     if not with_probability:
         return draws[:, 0] if batch_size is None else draws
-    probs = torch.stack([*prob, part.probability(slot).to(torch.float64)])
+    probs = torch.stack([*prob, part.probability(slot)[:keep].to(torch.float64)])
     return (draws[:, 0], probs[:, 0]) if batch_size is None else (draws, probs)

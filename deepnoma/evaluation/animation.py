@@ -72,25 +72,19 @@ _LEFT, _RIGHT, _BOTTOM, _LEGEND, _TOP = 0.42, 0.78, 0.36, 0.26, 0.62  # margins 
 _FS = 7.0  # font size of the frame's text, in points
 
 
-def slot_demand_maps(
-    scenario: ScenarioConfig, cfg: EvalConfig, max_bytes: int = 512 * 2**20
-) -> np.ndarray:
+def slot_demand_maps(scenario: ScenarioConfig, cfg: EvalConfig) -> np.ndarray:
     """The user presence probability of each slot of the test, aligned with its cells.
 
     Entry ``k`` is the map the users of slot ``k`` were drawn from, i.e. the users served at
     ``TestResult.cells[k]`` and counted in ``TestResult.reward[:, k - 1]``; entry 0 (the
     start, before any users) repeats slot 1's. Static user models give their one map in every
     entry; moving and time-varying models give realization 0 of the common draws
-    (``common_draws(scenario, cfg)``: the same seed and number of draws, so the same users),
-    which ``draw_user_sequence`` computes for all ``cfg.draws`` realizations at once
-    (``[T + 1, R, C]`` float64). Where that would exceed ``max_bytes``, the map of slot 0 is
-    given for every slot instead (the one ``scenario.probability_map()`` returns); tell by
-    ``np.ptp(maps, axis=0).max() == 0``.
+    (``common_draws(scenario, cfg)``: the same seed and number of draws, so the same users;
+    ``draw_user_sequence`` keeps that one realization's probabilities).
 
     Args:
         scenario: The scenario.
         cfg: The test (``slots``, ``draws`` and ``seed`` are used).
-        max_bytes: Most memory the per-realization probabilities may take.
 
     Returns:
         ``[T + 1, Nx, Ny]`` float64 in [0, 1], ``[k, x - 1, y - 1]`` for cell ``(x, y)``, with
@@ -98,14 +92,17 @@ def slot_demand_maps(
     """
     nx, ny, slots = scenario.grid.nx, scenario.grid.ny, cfg.slots
     pmap = scenario.probability_map(torch.float64).cpu().numpy()
-    index = scenario.users.build(nx, ny, 1, torch.device("cpu")).candidate_index.cpu().numpy()
-    # draw_user_sequence returns every realization's probabilities, [T + 1, R, C] float64;
-    # beyond max_bytes the map of slot 0 stands in (said by the caller's colorbar label).
-    if scenario.users.is_static or (slots + 1) * cfg.draws * index.size * 8 > max_bytes:
+    if scenario.users.is_static:
         return np.broadcast_to(pmap, (slots + 1, nx, ny))
+    index = scenario.users.build(nx, ny, 1, torch.device("cpu")).candidate_index.cpu().numpy()
     _, prob = draw_user_sequence(
-        scenario, slots, batch_size=cfg.draws, seed=cfg.seed, with_probability=True
-    )  # prob: [T + 1, R, C] over the candidate cells; row t drew the users of step t
+        scenario,
+        slots,
+        batch_size=cfg.draws,
+        seed=cfg.seed,
+        with_probability=True,
+        probability_rows=1,
+    )  # prob: [T + 1, 1, C] over the candidate cells; row t drew the users of step t
     grid = np.zeros((slots + 1, nx * ny))
     grid[:, index] = prob[:, 0].cpu().numpy()
     # The users served at cells[k] (k >= 1) came from step k - 1's probabilities.
