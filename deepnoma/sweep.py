@@ -63,8 +63,21 @@ class Job:
 
     @property
     def frames(self) -> int:
-        """Env steps it trains: ``train.total_frames`` rounded up to whole batches."""
-        return self.cfg.planned_frames
+        """Env steps it trains: ``train.total_frames`` rounded up to whole batches, per seed."""
+        return self.cfg.planned_frames * self.cfg.train.seeds
+
+    def run_folders(self, folder: Path) -> list[Path]:
+        """Where its runs go in job folder ``folder``: itself, or ``s<seed>`` per stacked seed."""
+        k = self.cfg.train.seeds
+        if k == 1:
+            return [folder]
+        return [folder / f"s{self.cfg.seed + i}" for i in range(k)]
+
+    def member_configs(self) -> list[Config]:
+        """The single-seed config of each of its runs (one, unless ``train.seeds`` stacks)."""
+        from deepnoma.training.stacked import member_configs
+
+        return member_configs(self.cfg) if self.cfg.train.seeds > 1 else [self.cfg]
 
 
 def _split(argv: Sequence[str]) -> tuple[list[str], list[str], list[str]]:
@@ -147,12 +160,6 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
         try:
             cfg = load_config(preset, rest)
             issues = trainability_problems(cfg)
-            if cfg.train.seeds > 1:
-                issues.append(
-                    f"train.seeds={cfg.train.seeds} is for one stacked run, not a sweep's jobs "
-                    "(each job trains one run folder): sweep the seeds with 'seed=range(K)', "
-                    "or run python train.py train.seeds=K ... without -m"
-                )
             if issues:
                 raise ConfigError("cannot train this config:\n  " + "\n  ".join(issues))
             resolve_device(cfg.runtime.device)
@@ -251,20 +258,29 @@ def _check_job_folders(folder: Path, jobs: list[Job]) -> None:
 
     clashes = []
     for k, job in enumerate(jobs):
-        run = RunDir(folder / str(k))
-        if not run.config_path.is_file():
-            continue  # an empty folder, or a job that reused a run found elsewhere
-        try:
-            saved = run.read_config()
-        except UserError:
-            clashes.append(f"{run.path}: its config.yaml cannot be read")
-            continue
-        differs = learning_differences(saved, job.cfg)
-        if differs:
+        stacked = job.cfg.train.seeds > 1
+        if stacked and (folder / str(k) / RunDir.CONFIG).is_file():
             clashes.append(
-                f"{run.path} holds another run (differs in {', '.join(differs[:3])}) but is "
-                f"where job {k} ({' '.join(job.overrides)}) would go"
+                f"{folder / str(k)} holds a single run but is where job {k} "
+                f"({' '.join(job.overrides)}) would stack {job.cfg.train.seeds} seeds"
             )
+        for path, member in zip(
+            job.run_folders(folder / str(k)), job.member_configs(), strict=True
+        ):
+            run = RunDir(path)
+            if not run.config_path.is_file():
+                continue  # an empty folder, or a job that reused a run found elsewhere
+            try:
+                saved = run.read_config()
+            except UserError:
+                clashes.append(f"{run.path}: its config.yaml cannot be read")
+                continue
+            differs = learning_differences(saved, member)
+            if differs:
+                clashes.append(
+                    f"{run.path} holds another run (differs in {', '.join(differs[:3])}) but "
+                    f"is where job {k} ({' '.join(job.overrides)}) would go"
+                )
     if clashes:
         shown = "\n  ".join(clashes[:5]) + ("\n  ..." if len(clashes) > 5 else "")
         raise CliError(
@@ -330,7 +346,10 @@ def train_job(_: Any) -> dict[str, Any] | float:
         return float("nan")
     from deepnoma.training.run_dir import RunDir
 
-    return float(RunDir(record["run"]).read_metrics()["test_steady_sum_rate"])
+    # A trial of stacked seeds (train.seeds=K) is scored by its seeds' mean.
+    runs = record.get("runs", [record.get("run")])
+    rates = [RunDir(r).read_metrics()["test_steady_sum_rate"] for r in runs]
+    return float(sum(rates) / len(rates))
 
 
 def _train_job() -> dict[str, Any]:
@@ -353,8 +372,26 @@ def _train_job() -> dict[str, Any]:
             update={"train": job.cfg.train.model_copy(update={"progress": False})}
         )
         reuse = parse_bool("reuse", _flag(overrides, "reuse", "false"))
+        if cfg.train.seeds > 1:
+            from deepnoma.training.stacked import train_stacked
+
+            # Runs in <job>/s<seed>; a requeued job continues its own, reuse= finds others.
+            runs = [
+                str(path.resolve())
+                for path, _ in train_stacked(
+                    cfg,
+                    folder.path,
+                    reuse,
+                    overrides,
+                    launcher,
+                    runs_root=_flag(overrides, "runs", "runs"),
+                    continue_own=True,
+                )
+            ]
+            folder.record_outcome({"status": "finished", "runs": runs, "overrides": overrides})
+            return {"status": "finished", "runs": runs}
         if reuse:
-            found = find_run(cfg, Path(_flag(overrides, "runs", "runs")))
+            found = RunDir.find(cfg, Path(_flag(overrides, "runs", "runs")))
             if found is not None:
                 folder.record_outcome(
                     {"status": "reused", "run": str(found.path.resolve()), "overrides": overrides}
@@ -369,23 +406,6 @@ def _train_job() -> dict[str, Any]:
         print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
         folder.record_outcome({"status": "failed", "error": str(err), "overrides": overrides})
         return {"status": "failed", "error": str(err)}
-
-
-def find_run(cfg: Config, root: Path) -> Any:
-    """The newest run under ``root`` giving ``cfg``'s result (finished first), or None."""
-    from deepnoma.training.run_dir import RunDir, result_differences
-
-    matches = []
-    for run in RunDir.candidates(cfg, root):
-        try:
-            saved = run.read_config()
-        except UserError:
-            continue
-        if not result_differences(saved, cfg):
-            matches.append(run)
-    finished = [r for r in matches if r.is_finished()]
-    pool = finished or matches
-    return pool[-1] if pool else None
 
 
 def read_summary(folder: str | Path) -> list[dict[str, Any]]:
@@ -414,31 +434,40 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
     for num, job in enumerate(jobs):
         job_dir = RunDir(folder / str(num))
         outcome = job_dir.read_outcome()
-        run = RunDir(outcome["run"]) if "run" in outcome else job_dir
+        if "runs" in outcome:  # stacked seeds: one row per run
+            runs = [RunDir(r) for r in outcome["runs"]]
+        elif "run" in outcome:
+            runs = [RunDir(outcome["run"])]
+        else:
+            runs = [RunDir(p) for p in job.run_folders(job_dir.path)]
         # The job's own record of its overrides (the launcher numbered it), else the expansion.
         recorded = [o for o in outcome.get("overrides", job.overrides) if not o.startswith("runs=")]
-        row: dict[str, Any] = {
-            "job": num,
-            "overrides": " ".join(recorded),
-            "run": str(run.path.resolve()),
-        }
-        if run.is_finished():
-            try:
-                m = run.read_metrics()
+        for run in runs:
+            row: dict[str, Any] = {
+                "job": num,
+                "overrides": " ".join(recorded),
+                "run": str(run.path.resolve()),
+            }
+            if run.is_finished():
+                try:
+                    m = run.read_metrics()
+                    row.update(
+                        status="finished",
+                        reused=outcome.get("status") == "reused"
+                        or not run.path.resolve().is_relative_to(job_dir.path.resolve()),
+                        agent=m["agent"],
+                        seed=m["seed"],
+                        env_steps=m["env_steps"],
+                        wall_time_s=m["wall_time_s"],
+                        test_steady_sum_rate=m["test_steady_sum_rate"],
+                    )
+                except UserError as err:
+                    row.update(status="damaged", error=str(err))
+            else:
                 row.update(
-                    status="finished",
-                    reused=outcome.get("status") == "reused",
-                    agent=m["agent"],
-                    seed=m["seed"],
-                    env_steps=m["env_steps"],
-                    wall_time_s=m["wall_time_s"],
-                    test_steady_sum_rate=m["test_steady_sum_rate"],
+                    status=outcome.get("status", "unfinished"), error=outcome.get("error", "")
                 )
-            except UserError as err:
-                row.update(status="damaged", error=str(err))
-        else:
-            row.update(status=outcome.get("status", "unfinished"), error=outcome.get("error", ""))
-        rows.append(row)
+            rows.append(row)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / SUMMARY).write_text(json.dumps(rows, indent=1))
     lines = ["| job | overrides | status | steady sum-rate | env steps | train time (s) | run |"]
@@ -479,13 +508,19 @@ class _Progress:
 
         frames = finished = 0
         for num, job in enumerate(self.jobs):
-            run = RunDir(self.folder / str(num))
-            outcome = run.read_outcome() if run.path.is_dir() else {}
-            if "run" in outcome:
-                run = RunDir(outcome["run"])
-            if run.is_finished() or outcome.get("status") == "failed":
+            job_dir = RunDir(self.folder / str(num))
+            outcome = job_dir.read_outcome() if job_dir.path.is_dir() else {}
+            if outcome.get("status") == "failed" or (
+                "runs" in outcome and outcome.get("status") == "finished"
+            ):
                 frames, finished = frames + job.frames, finished + 1
-            else:
+                continue
+            paths = [outcome["run"]] if "run" in outcome else job.run_folders(job_dir.path)
+            runs = [RunDir(p) for p in paths]
+            if all(run.is_finished() for run in runs):
+                frames, finished = frames + job.frames, finished + 1
+                continue
+            for run in runs:
                 newest = run.checkpoints()
                 frames += int(newest[0].stem.removeprefix("step_")) if newest else 0
         return frames, finished

@@ -9,12 +9,16 @@ import pytest
 import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from deepnoma.commands.train import train_stacked
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
-from deepnoma.training.stacked import StackedTrainer, merge_env_states, slice_env_state
+from deepnoma.training.stacked import (
+    StackedTrainer,
+    merge_env_states,
+    slice_env_state,
+    train_stacked,
+)
 from deepnoma.training.trainer import RunInterrupted, Trainer, run_seeds
 
 TINY = [
@@ -144,9 +148,10 @@ def test_runs_at_different_steps_are_not_stacked(tmp_path):
         StackedTrainer(bigger, [tmp_path / "s0", tmp_path / "s1"], resume=[True, True]).run()
     assert (tmp_path / "s1" / "metrics.json").is_file()  # refused before anything changed
     # train.py's planning trains them as separate stacks instead: each to the new budget.
-    metrics = train_stacked(bigger, str(tmp_path), True, [])
-    assert [m["env_steps"] for m in metrics] == [19200, 19200]
-    assert [m["seed"] for m in metrics] == [0, 1]
+    runs = train_stacked(bigger, str(tmp_path), True, [])
+    assert [path.name for path, _ in runs] == ["s0", "s1"]
+    assert [m["env_steps"] for _, m in runs] == [19200, 19200]
+    assert [m["seed"] for _, m in runs] == [0, 1]
 
 
 def test_env_slices_round_trip_and_match_a_single_env():

@@ -165,10 +165,6 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
         (["reuse=yes"], "reuse='yes': give reuse=true or reuse=false"),
         (["-m", "reuse=yes", "seed=0,1"], "reuse='yes': give reuse=true or reuse=false"),
         (["train.seeds=2"], "add train.env_seeding=per_copy"),
-        (
-            ["-m", "train.seeds=2", "train.env_seeding=per_copy", "seed=0,1"],
-            "is for one stacked run, not a sweep's jobs",
-        ),
     ],
 )
 def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli):

@@ -55,29 +55,21 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
 
 from deepnoma.agents import AGENTS, trainability_problems
 from deepnoma.cli import CliError, fill_help, main_guard, parse_bool, split_args
 from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
-    Config,
     ConfigError,
     apply_overrides,
     available_presets,
     load_config,
 )
-from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
-from deepnoma.sweep import find_run, is_multirun, run_sweep
-from deepnoma.training.run_dir import (
-    RunDir,
-    learning_differences,
-    result_differences,
-    run_config_yaml,
-)
-from deepnoma.training.stacked import StackedTrainer, checkpoint_frames, member_configs
+from deepnoma.sweep import is_multirun, run_sweep
+from deepnoma.training.run_dir import RunDir, run_config_yaml
+from deepnoma.training.stacked import train_stacked
 from deepnoma.training.trainer import Trainer
 
 _RESUMABLE = (
@@ -141,9 +133,9 @@ def main(argv: list[str]) -> int:
         reuse = parse_bool("reuse", selected.get("reuse", "false"))
         if cfg.train.seeds > 1:
             stacked = train_stacked(cfg, selected.get("run_dir"), reuse, argv)
-            print(json.dumps(stacked, indent=2))
+            print(json.dumps([metrics for _, metrics in stacked], indent=2))
             return 0
-        found = find_run(cfg, Path("runs")) if reuse else None
+        found = RunDir.find(cfg, Path("runs")) if reuse else None
         if found is not None and found.is_finished():
             print(f"reusing the finished run {found.path}")
             metrics = found.read_metrics()
@@ -153,104 +145,6 @@ def main(argv: list[str]) -> int:
             metrics = Trainer(cfg, selected.get("run_dir"), argv=argv).run()
     print(json.dumps(metrics, indent=2))
     return 0
-
-
-def plan_stack(
-    cfg: Config, run_dir: str | None, reuse: bool, runs_root: Path = Path("runs")
-) -> tuple[list[dict[str, Any] | None], list[Path | None], list[bool]]:
-    """What each seed of ``cfg`` needs: its finished metrics, or a folder and a resume flag.
-
-    With ``run_dir`` the runs go to ``<run_dir>/s<seed>``; ``reuse`` takes finished runs of
-    the same result as they are and continues the others (found under ``runs_root``, or in
-    those folders: a run there may differ only in its budget, which then grows).
-
-    Returns:
-        Per seed: the metrics of a finished run to reuse (else None), the folder to train in
-        (None: the default), and whether to resume it.
-
-    Raises:
-        RunDirError: If a ``<run_dir>/s<seed>`` folder holds a run and ``reuse`` is off, or
-            holds a run of a config that learns differently.
-    """
-    finished: list[dict[str, Any] | None] = []
-    folders: list[Path | None] = []
-    resume: list[bool] = []
-    for member in member_configs(cfg):
-        path = None if run_dir is None else Path(run_dir) / f"s{member.seed}"
-        found: RunDir | None = None
-        if path is not None and (path / RunDir.CONFIG).is_file():
-            if not reuse:
-                raise RunDirError(
-                    f"{path} already holds a run: give another run_dir=, or reuse=true to "
-                    "continue it (a finished run is reported as it is)"
-                )
-            found = RunDir(path)
-            diff = learning_differences(found.read_config(), member)
-            if diff:
-                raise RunDirError(
-                    f"{path} holds a run of another config (it differs in "
-                    f"{', '.join(diff[:4])}): give another run_dir="
-                )
-        elif path is not None and path.exists() and any(path.iterdir()):
-            raise RunDirError(f"{path} exists and is not empty: give another run_dir=")
-        elif path is None and reuse:
-            found = find_run(member, runs_root)
-        done = (
-            found is not None
-            and found.is_finished()
-            and not result_differences(found.read_config(), member)
-        )
-        if done:
-            assert found is not None
-            print(f"reusing the finished run {found.path}")
-            finished.append(found.read_metrics())
-            folders.append(found.path)
-            resume.append(False)
-        else:
-            finished.append(None)
-            folders.append(found.path if found is not None else path)
-            resume.append(found is not None)
-    return finished, folders, resume
-
-
-def train_stacked(
-    cfg: Config, run_dir: str | None, reuse: bool, argv: list[str]
-) -> list[dict[str, Any]]:
-    """Train (or reuse) the K seeds of ``cfg``; returns every seed's metrics, in seed order.
-
-    The seeds that need training stack together when they stand at the same env steps and
-    are consecutive; otherwise (a stack resumed beside new seeds, or some seeds reused) each
-    such group trains as its own stack, in turn.
-    """
-    finished, folders, resume = plan_stack(cfg, run_dir, reuse)
-    groups: dict[int, list[int]] = {}
-    for k, metrics in enumerate(finished):
-        if metrics is None:
-            groups.setdefault(checkpoint_frames(folders[k]) if resume[k] else 0, []).append(k)
-    results = list(finished)
-    for ks in groups.values():
-        for run in _consecutive(ks):
-            sub = cfg.model_copy(
-                update={
-                    "seed": cfg.seed + run[0],
-                    "train": cfg.train.model_copy(update={"seeds": len(run)}),
-                }
-            )
-            trainer = StackedTrainer(sub, [folders[k] for k in run], [resume[k] for k in run], argv)
-            for k, metrics in zip(run, trainer.run(), strict=True):
-                results[k] = metrics
-    return [m for m in results if m is not None]
-
-
-def _consecutive(ks: list[int]) -> list[list[int]]:
-    """``ks`` (ascending) cut into runs of consecutive numbers."""
-    runs: list[list[int]] = []
-    for k in ks:
-        if runs and runs[-1][-1] == k - 1:
-            runs[-1].append(k)
-        else:
-            runs.append([k])
-    return runs
 
 
 def usage() -> str:

@@ -40,7 +40,7 @@ from omegaconf import OmegaConf
 
 from deepnoma.config import Config
 from deepnoma.config.loader import read_yaml_file, validate_config
-from deepnoma.errors import CheckpointError, ConfigError, RunDirError
+from deepnoma.errors import CheckpointError, ConfigError, RunDirError, UserError
 from deepnoma.training.checkpoint import (
     atomic_save,
     atomic_write_text,
@@ -583,6 +583,24 @@ class RunDir:
                 found.append((path.stat().st_mtime, path.parent))
         for _, folder in sorted(found):
             yield cls(folder)
+
+    @classmethod
+    def find(cls, cfg: Config, root: str | Path = "runs") -> RunDir | None:
+        """The newest run under ``root`` giving ``cfg``'s result (finished first), or None.
+
+        What ``reuse=true`` reuses (finished) or continues (unfinished).
+        """
+        matches = []
+        for run in cls.candidates(cfg, root):
+            try:
+                saved = run.read_config()
+            except UserError:
+                continue
+            if not result_differences(saved, cfg):
+                matches.append(run)
+        finished = [r for r in matches if r.is_finished()]
+        pool = finished or matches
+        return pool[-1] if pool else None
 
     # ------------------------------------------------------------------ sweep jobs
     def record_outcome(self, outcome: dict[str, Any]) -> None:

@@ -38,7 +38,7 @@ from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
 from deepnoma.training.logger import TrainingLogger, make_logger
-from deepnoma.training.run_dir import RunDir
+from deepnoma.training.run_dir import RunDir, learning_differences, result_differences
 from deepnoma.training.trainer import (
     PREEMPTION_SIGNALS,
     RunPreempted,
@@ -54,7 +54,9 @@ __all__ = [
     "StackedTrainer",
     "member_configs",
     "merge_env_states",
+    "plan_stack",
     "slice_env_state",
+    "train_stacked",
 ]
 
 _PER_COPY = ("index", "slot", "copy_seeds", "draws")
@@ -390,3 +392,122 @@ def checkpoint_frames(folder: str | Path | None) -> int:
         return 0
     checkpoints = RunDir(folder).checkpoints()
     return int(checkpoints[0].stem.split("_")[-1]) if checkpoints else 0
+
+
+def plan_stack(
+    cfg: Config,
+    run_dir: str | Path | None,
+    reuse: bool,
+    runs_root: str | Path = "runs",
+    continue_own: bool | None = None,
+) -> tuple[list[dict[str, Any] | None], list[Path | None], list[bool]]:
+    """What each seed of ``cfg`` needs: its finished metrics, or a folder and a resume flag.
+
+    With ``run_dir`` the runs go to ``<run_dir>/s<seed>``. A run already there is continued
+    when ``continue_own`` (default: ``reuse``; a requeued sweep job always continues its own);
+    it may differ from ``cfg`` only in its budget, which then grows. ``reuse`` also takes a
+    finished run of the same result found under ``runs_root`` as it is, and continues an
+    unfinished one.
+
+    Returns:
+        Per seed: the metrics of a finished run to reuse (else None), the folder to train in
+        (None: the default), and whether to resume it.
+
+    Raises:
+        RunDirError: If a ``<run_dir>/s<seed>`` folder holds a run that is not to be
+            continued, or a run of a config that learns differently.
+    """
+    own = reuse if continue_own is None else continue_own
+    finished: list[dict[str, Any] | None] = []
+    folders: list[Path | None] = []
+    resume: list[bool] = []
+    for member in member_configs(cfg):
+        path = None if run_dir is None else Path(run_dir) / f"s{member.seed}"
+        found: RunDir | None = None
+        if path is not None and (path / RunDir.CONFIG).is_file():
+            if not own:
+                raise RunDirError(
+                    f"{path} already holds a run: give another run_dir=, or reuse=true to "
+                    "continue it (a finished run is reported as it is)"
+                )
+            found = RunDir(path)
+            diff = learning_differences(found.read_config(), member)
+            if diff:
+                raise RunDirError(
+                    f"{path} holds a run of another config (it differs in "
+                    f"{', '.join(diff[:4])}): give another run_dir="
+                )
+        elif path is not None and path.exists() and any(path.iterdir()):
+            raise RunDirError(f"{path} exists and is not empty: give another run_dir=")
+        if found is None and reuse:
+            found = RunDir.find(member, runs_root)
+        done = (
+            found is not None
+            and found.is_finished()
+            and not result_differences(found.read_config(), member)
+        )
+        if done:
+            assert found is not None
+            print(f"reusing the finished run {found.path}")
+            finished.append(found.read_metrics())
+            folders.append(found.path)
+            resume.append(False)
+        else:
+            finished.append(None)
+            folders.append(found.path if found is not None else path)
+            resume.append(found is not None)
+    return finished, folders, resume
+
+
+def train_stacked(
+    cfg: Config,
+    run_dir: str | Path | None,
+    reuse: bool,
+    argv: list[str],
+    launcher: str = "local",
+    runs_root: str | Path = "runs",
+    continue_own: bool | None = None,
+) -> list[tuple[Path, dict[str, Any]]]:
+    """Train (or reuse) the K seeds of ``cfg`` (see ``plan_stack`` for the arguments).
+
+    The seeds that need training stack together when they stand at the same env steps and
+    are consecutive; otherwise (a stack resumed beside new seeds, or some seeds reused) each
+    such group trains as its own stack, in turn.
+
+    Returns:
+        Per seed, in seed order: its run folder and final metrics.
+    """
+    finished, folders, resume = plan_stack(cfg, run_dir, reuse, runs_root, continue_own)
+    groups: dict[int, list[int]] = {}
+    for k, metrics in enumerate(finished):
+        if metrics is None:
+            groups.setdefault(checkpoint_frames(folders[k]) if resume[k] else 0, []).append(k)
+    results: list[tuple[Path, dict[str, Any]] | None] = [
+        None if m is None else (Path(folders[k] or ""), m) for k, m in enumerate(finished)
+    ]
+    for ks in groups.values():
+        for run in _consecutive(ks):
+            sub = cfg.model_copy(
+                update={
+                    "seed": cfg.seed + run[0],
+                    "train": cfg.train.model_copy(update={"seeds": len(run)}),
+                }
+            )
+            trainer = StackedTrainer(
+                sub, [folders[k] for k in run], [resume[k] for k in run], argv, launcher
+            )
+            for k, member, metrics in zip(run, trainer.members, trainer.run(), strict=True):
+                assert member.run_dir is not None
+                results[k] = (member.run_dir, metrics)
+    return [r for r in results if r is not None]
+
+
+def _consecutive(ks: list[int]) -> list[list[int]]:
+    """``ks`` (ascending) cut into runs of consecutive numbers."""
+    runs: list[list[int]] = []
+    for k in ks:
+        if runs and runs[-1][-1] == k - 1:
+            runs[-1].append(k)
+        else:
+            runs.append([k])
+    return runs
