@@ -26,8 +26,8 @@ Arguments (all key=value, Hydra style):
                       runtime keys may change
     train.seeds=K     train seeds seed..seed+K-1 in this one process, their env copies stepped
                       as one batch (needs train.env_seeding=per_copy); one run folder per seed
-                      (<run_dir>/s<seed> with run_dir=), each exactly the run that seed trains
-                      alone; reuse=true continues or reports them
+                      (<run_dir>/s<seed> with run_dir=, <job>/s<seed> in a sweep), each
+                      exactly the run that seed trains alone; reuse=true continues or reports
 
 Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 

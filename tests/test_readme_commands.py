@@ -1,0 +1,62 @@
+"""Every ``python train.py`` command of the README gives valid configs, as written.
+
+Each command is parsed the way ``train.py`` parses it, and every config it would train (each
+job of a sweep) goes through the strict loader and the learners' own checks, in process and
+without training: a renamed key, a preset or learner that no longer exists, or a sweep value
+the loader refuses makes this fail before a reader meets it.
+"""
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+import torch
+
+from deepnoma.agents import trainability_problems
+from deepnoma.cli import split_args
+from deepnoma.config import DEFAULT_PRESET, load_config
+from deepnoma.sweep import _split, _validate, expand_sweep, is_multirun
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _commands() -> list[str]:
+    """The ``python train.py`` command lines of the README's bash blocks (continuations joined)."""
+    text = (ROOT / "README.md").read_text()
+    found = []
+    for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        for line in block.replace("\\\n", " ").splitlines():
+            line = line.split(" # ", 1)[0].strip()
+            # Shell substitutions aside, and plugin commands (tests/test_plugins.py runs them).
+            if line.startswith("python train.py") and "$" not in line:
+                found.append(line)
+    return found
+
+
+COMMANDS = _commands()
+
+
+def test_the_readme_has_train_commands():
+    assert len(COMMANDS) >= 30
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_a_readme_train_command_gives_valid_configs(command):
+    argv = shlex.split(command)[2:]  # after "python train.py"
+    if not torch.cuda.is_available():  # the rest of a GPU command is still checked
+        argv = [a.replace("runtime.device=cuda", "runtime.device=cpu") for a in argv]
+    if is_multirun(argv):
+        _, ours, flags = _split(argv)
+        assert not flags, flags
+        jobs = _validate(expand_sweep(ours))  # raises ConfigError naming the bad job
+        assert jobs
+        return
+    if argv[:2] == ["--cfg", "job"]:
+        argv = argv[2:]
+    selected, overrides, positional = split_args(argv, ("config", "resume", "run_dir", "reuse"))
+    assert not positional, positional
+    if "resume" in selected:
+        return  # names a run folder of the reader's
+    cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+    assert trainability_problems(cfg) == []
