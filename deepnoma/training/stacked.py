@@ -157,13 +157,21 @@ class _Member(Trainer):
 
 
 @dataclass
+class _Opened:
+    """A member's run folder, opened, and its restored counters (None: a fresh run)."""
+
+    run: RunDir
+    progress: _Progress | None
+
+
+@dataclass
 class _Slot:
-    """A member's open run folder, counters, logger and log clock during training."""
+    """A member's run folder, counters, logger and log clock while the stack trains."""
 
     run: RunDir
     progress: _Progress
-    logger: TrainingLogger | None = None
-    clock: _LogClock | None = None
+    logger: TrainingLogger
+    clock: _LogClock
 
 
 class StackedTrainer:
@@ -230,7 +238,7 @@ class StackedTrainer:
             if threading.current_thread() is threading.main_thread()
             else {}
         )
-        slots: list[_Slot] = []
+        opened: list[_Opened] = []
         try:
             # Before any folder changes (a resume may discard a finished run's results).
             self._check_same_progress(
@@ -240,15 +248,14 @@ class StackedTrainer:
                 ]
             )
             for member, resume in zip(self.members, self.resume, strict=True):
-                run, p = member._open(resume)
-                slots.append(_Slot(run, p))  # type: ignore[arg-type]
+                opened.append(_Opened(*member._open(resume)))
             # Again as restored: a damaged newest checkpoint falls back to the one before.
             self._check_same_progress(
-                [(s.run.path, s.progress.frames if s.progress else 0) for s in slots]
+                [(o.run.path, o.progress.frames if o.progress else 0) for o in opened]
             )
-            for slot in slots:
-                slot.run.record_provenance(self.argv, self.launcher)
-            return self._train(slots, stop_after)
+            for o in opened:
+                o.run.record_provenance(self.argv, self.launcher)
+            return self._train(opened, stop_after)
         finally:
             for signum, handler in handlers.items():
                 signal.signal(signum, handler)
@@ -265,7 +272,7 @@ class StackedTrainer:
                 f"({shown}); resume each alone with python train.py resume=<run>"
             )
 
-    def _train(self, slots: list[_Slot], stop_after: int | None) -> list[dict[str, Any]]:
+    def _train(self, opened: list[_Opened], stop_after: int | None) -> list[dict[str, Any]]:
         cfg, b = self.cfg, self.batch_size
         members = self.members
         lead = members[0]
@@ -283,28 +290,25 @@ class StackedTrainer:
         )
         for generator, state in zip(generators, before, strict=True):
             generator.set_state(state)
-        fresh = slots[0].progress is None
-        if fresh:
-            for slot in slots:
-                slot.progress = _Progress(
-                    running_return=torch.zeros(b, dtype=torch.float64),
-                    running_collisions=torch.zeros(b, dtype=torch.long),
-                )
-        else:
+        fresh = opened[0].progress is None
+        if not fresh:
             pending = [m._pending for m in members]
             for m in members:
                 m._pending = None
-            self.env.load_state_dict(merge_env_states([c["env"] for c in pending]))  # type: ignore[index]
+            self.env.load_state_dict(merge_env_states([c["env"] for c in pending if c]))
             collector.reset()
-        for m, slot in zip(members, slots, strict=True):
-            p = slot.progress
-            assert p is not None
-            slot.logger = make_logger(m.cfg, slot.run.path, resume_from=None if fresh else p.frames)
-            slot.clock = _LogClock(p.frames, p.wall_time)
+        slots = []
+        for m, o in zip(members, opened, strict=True):
+            p = o.progress or _Progress(
+                running_return=torch.zeros(b, dtype=torch.float64),
+                running_collisions=torch.zeros(b, dtype=torch.long),
+            )
+            logger = make_logger(m.cfg, o.run.path, resume_from=None if fresh else p.frames)
             if fresh:
                 dump = m.cfg.model_dump()
-                slot.logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
-        if t.total_frames % lead.frames_per_batch and slots[0].progress.frames < t.total_frames:  # type: ignore[union-attr]
+                logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
+            slots.append(_Slot(o.run, p, logger, _LogClock(p.frames, p.wall_time)))
+        if t.total_frames % lead.frames_per_batch and slots[0].progress.frames < t.total_frames:
             print(
                 f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
                 f"of {lead.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
@@ -314,7 +318,7 @@ class StackedTrainer:
         seeds = self.seeds
         bar = tqdm(
             total=t.total_frames * len(members),
-            initial=sum(min(s.progress.frames, t.total_frames) for s in slots),  # type: ignore[union-attr]
+            initial=sum(min(s.progress.frames, t.total_frames) for s in slots),
             disable=not t.progress,
             unit="step",
             unit_scale=True,
@@ -331,10 +335,9 @@ class StackedTrainer:
         finally:
             bar.close()
             for slot in slots:
-                if slot.logger is not None:
-                    slot.logger.close()
+                slot.logger.close()
             collector.shutdown()
-        return [m._finish(s.run, s.progress) for m, s in zip(members, slots, strict=True)]  # type: ignore[arg-type]
+        return [m._finish(s.run, s.progress) for m, s in zip(members, slots, strict=True)]
 
     def _loop(
         self, slots: list[_Slot], collector: Collector, bar: tqdm, stop_after: int | None
@@ -342,18 +345,17 @@ class StackedTrainer:
         b, members = self.batch_size, self.members
         batches = iter(collector)
         total = self.cfg.train.total_frames
-        while slots[0].progress.frames < total:  # type: ignore[union-attr]
+        while slots[0].progress.frames < total:
             start = time.perf_counter()
             schedules = [
-                m.agent.set_progress(s.progress.frames)  # type: ignore[union-attr]
-                for m, s in zip(members, slots, strict=True)
+                m.agent.set_progress(s.progress.frames) for m, s in zip(members, slots, strict=True)
             ]
             batch = next(batches)
             parts, results, update_times = [], [], []
             for k, (m, s) in enumerate(zip(members, slots, strict=True)):
                 part = batch[k * b : (k + 1) * b]
                 began = time.perf_counter()
-                results.append(m.learn(s.run, s.progress, part))  # type: ignore[arg-type]
+                results.append(m.learn(s.run, s.progress, part))
                 update_times.append(time.perf_counter() - began)
                 parts.append(part)
             elapsed = time.perf_counter() - start
@@ -362,28 +364,28 @@ class StackedTrainer:
                 m._signal = caught
                 m.account(
                     s.run,
-                    s.progress,  # type: ignore[arg-type]
+                    s.progress,
                     parts[k],
                     results[k],
                     schedules[k],
                     elapsed,
                     update_times[k],
-                    s.logger,  # type: ignore[arg-type]
-                    s.clock,  # type: ignore[arg-type]
+                    s.logger,
+                    s.clock,
                 )
             bar.update(batch.numel())
             p0 = slots[0].progress
-            if p0.waves and p0.batches % self.cfg.train.log_every == 0:  # type: ignore[union-attr]
-                bar.set_postfix({"ret": f"{p0.waves[-1][0]:.1f}"})  # type: ignore[union-attr]
+            if p0.waves and p0.batches % self.cfg.train.log_every == 0:
+                bar.set_postfix({"ret": f"{p0.waves[-1][0]:.1f}"})
             if caught is not None:
                 raise RunPreempted(
                     f"{signal.Signals(caught).name} received: checkpoints written at env step "
-                    f"{p0.frames:,} of seeds {self.seeds}; continue them together with the same "  # type: ignore[union-attr]
+                    f"{p0.frames:,} of seeds {self.seeds}; continue them together with the same "
                     "command and reuse=true, or each alone with python train.py resume=<run>",
                     caught,
                 )
             for m, s in zip(members, slots, strict=True):
-                m.stop_if_asked(s.run, s.progress, stop_after)  # type: ignore[arg-type]
+                m.stop_if_asked(s.run, s.progress, stop_after)
 
 
 def checkpoint_frames(folder: str | Path | None) -> int:
