@@ -486,6 +486,7 @@ def test_configs_saved_before_later_keys_existed_still_read(finished):
     data = yaml.safe_load(path.read_text())
     data.pop("logger", None)
     data["train"].pop("env_seeding")
+    data["train"].pop("seeds")
     for key in ("model", "fading", "rician_k", "association"):
         data["scenario"]["channel"].pop(key)
     data["scenario"]["users"].pop("model")
@@ -493,6 +494,7 @@ def test_configs_saved_before_later_keys_existed_still_read(finished):
     path.write_text(yaml.safe_dump(data))
     cfg = RunDir(finished).read_config()  # the defaults are what those runs did
     assert cfg.logger.backend == "tensorboard" and cfg.train.env_seeding == "shared"
+    assert cfg.train.seeds == 1
     assert cfg.scenario.channel.model == "free_space" and cfg.scenario.channel.fading == "none"
     assert cfg.scenario.users.model == "static" and cfg.scenario.observation.demand == "none"
     data["train"].pop("envs")

@@ -507,7 +507,7 @@ def test_the_registries_refuse_unusable_classes():
 
 
 def test_the_report_puts_a_labelled_bound_in_place_of_the_oracles_for_moving_users(tmp_path):
-    from deepnoma.evaluation.report import _markdown, evaluate_runs, summary_rows
+    from deepnoma.evaluation.report import _markdown, evaluate_runs, summary_rows, write_report
     from deepnoma.training.trainer import Trainer
 
     overrides = [
@@ -531,6 +531,11 @@ def test_the_report_puts_a_labelled_bound_in_place_of_the_oracles_for_moving_use
     rows = {r["method"]: r for r in summary_rows(report)}
     assert rows["central_q"]["gap_per_slot_bound"] >= 0  # the bound is above the learner
     assert "| per_slot_bound (upper bound) |" in _markdown(list(rows.values()), report)
+    # Without the paper's learner and baseline there is no Figure 3; the rest is written.
+    Trainer(load_config("tiny_2uav", [*overrides, "agent=decentral_q"]), tmp_path / "d").run()
+    written = write_report(evaluate_runs([tmp_path / "d"]), tmp_path / "report", False)
+    assert "fig3_sum_rate_central_vs_optimization" not in written
+    assert "fig6_sum_rate_all_methods" in written and (tmp_path / "report" / "table.md").is_file()
 
 
 @pytest.mark.slow

@@ -538,9 +538,11 @@ def write_report(
                 }
         return panel
 
-    figs["fig3_sum_rate_central_vs_optimization"] = figures.plot_slot_rewards(
-        slot_panel(["central_q", "optimization"]), title=f"{scenario}: sum-rate per slot"
-    )
+    fig3 = slot_panel(["central_q", "optimization"])
+    if fig3:  # neither the paper's learner nor its baseline is here on some scenarios
+        figs["fig3_sum_rate_central_vs_optimization"] = figures.plot_slot_rewards(
+            fig3, title=f"{scenario}: sum-rate per slot"
+        )
     figs["fig6_sum_rate_all_methods"] = figures.plot_slot_rewards(
         slot_panel(list(methods)), title=f"{scenario}: sum-rate per slot, all methods"
     )

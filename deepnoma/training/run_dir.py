@@ -80,6 +80,7 @@ _NOT_LEARNING = (
 _ADDED_LATER = (
     "logger.",
     "train.env_seeding",
+    "train.seeds",
     *(f"agents.{name}.encoder" for name in ("dqn", "idqn", "vdn", "qmix")),
     "scenario.channel.model",
     "scenario.channel.fading",
