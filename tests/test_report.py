@@ -75,7 +75,7 @@ def finished_run(tmp_path_factory):
     [
         ("formats=png,tiff", ["formats='png,tiff'", "'tiff'", "png, pdf, svg"]),
         ("formats=", ["formats=''", "png, pdf, svg"]),
-        ("animation=maybe", ["animation='maybe'", "true or false"]),
+        ("animation=maybe", ["animation='maybe'", "give animation=true or animation=false"]),
     ],
 )
 def test_a_bad_format_or_animation_flag_exits_2_and_writes_nothing(
