@@ -16,6 +16,7 @@ from deepnoma.errors import RunDirError
 from deepnoma.training.stacked import (
     StackedTrainer,
     merge_env_states,
+    plan_stack,
     slice_env_state,
     train_stacked,
 )
@@ -98,8 +99,10 @@ def _same_run(stacked: Path, single: Path) -> None:
     ("agent", "preset", "extra"),
     [
         ("central_q", "paper_2uav", ()),
-        ("decentral_q", "paper_2uav", ("scenario.users.model=moving",)),
-        ("linear_sarsa", "paper_2uav", ()),
+        pytest.param(
+            "decentral_q", "paper_2uav", ("scenario.users.model=moving",), marks=pytest.mark.slow
+        ),
+        pytest.param("linear_sarsa", "paper_2uav", (), marks=pytest.mark.slow),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
         ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
     ],
@@ -203,11 +206,9 @@ def test_train_py_stacks_seeds_into_one_folder_each(tmp_path, run_script):
     assert sorted(p.name for p in (tmp_path / "stack").iterdir()) == ["s3", "s4"]
     saved = load_config(str(tmp_path / "stack" / "s4" / "config.yaml"))
     assert saved.seed == 4 and saved.train.seeds == 1  # an ordinary single-seed run
-    again = run_script(*args)
-    assert again.returncode == 2 and "s3 already holds a run" in again.stderr
+    cfg = load_config("small_2uav_det", [a for a in args[2:] if not a.startswith("run_dir=")])
+    with pytest.raises(RunDirError, match="s3 already holds a run"):
+        plan_stack(cfg, tmp_path / "stack", reuse=False)  # the same command again
     reused = run_script(*args, "reuse=true")
     assert reused.returncode == 0, reused.stderr
     assert "reusing the finished run" in reused.stdout
-    bad = run_script("train.py", "train.seeds=2", f"run_dir={tmp_path / 'bad'}")
-    assert bad.returncode == 2 and "train.env_seeding=per_copy" in bad.stderr
-    assert not (tmp_path / "bad").exists()

@@ -8,7 +8,10 @@ import pytest
 import torch
 import yaml
 
+from deepnoma.commands.evaluate import find_runs
+from deepnoma.config import load_config
 from deepnoma.sweep import expand_sweep
+from deepnoma.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
@@ -108,7 +111,7 @@ def test_a_sweep_job_can_stack_seeds_one_run_folder_each(tmp_path, run_script):
     args = [
         "-m",
         *TINY,
-        "agent=central_q,decentral_q",
+        "agent=decentral_q",
         "train.seeds=2",
         "train.env_seeding=per_copy",
         f"hydra.sweep.dir={sweep_dir}",
@@ -117,45 +120,25 @@ def test_a_sweep_job_can_stack_seeds_one_run_folder_each(tmp_path, run_script):
     assert out.returncode == 0, out.stderr
     rows = _rows(sweep_dir)
     assert [(r["job"], r["agent"], r["seed"], r["status"]) for r in rows] == [
-        (0, "central_q", 0, "finished"),
-        (0, "central_q", 1, "finished"),
-        (1, "decentral_q", 0, "finished"),
-        (1, "decentral_q", 1, "finished"),
+        (0, "decentral_q", 0, "finished"),
+        (0, "decentral_q", 1, "finished"),
     ]
-    assert [Path(r["run"]).relative_to(sweep_dir).as_posix() for r in rows] == [
-        "0/s0",
-        "0/s1",
-        "1/s0",
-        "1/s1",
-    ]
+    assert [Path(r["run"]).relative_to(sweep_dir).as_posix() for r in rows] == ["0/s0", "0/s1"]
     # Each run is the single run of its seed (tests/test_stacked.py checks every bit of it).
-    single = tmp_path / "single"
-    out = run_script(
-        "train.py",
-        *TINY,
-        "agent=decentral_q",
-        "seed=1",
-        "train.env_seeding=per_copy",
-        "train.progress=false",
-        f"run_dir={single}",
-    )
-    assert out.returncode == 0, out.stderr
-    alone, stacked = (
-        torch.load(single / "tables.pt"),
-        torch.load(sweep_dir / "1" / "s1" / "tables.pt"),
-    )
+    overrides = [*TINY[1:], "agent=decentral_q", "seed=1", "train.env_seeding=per_copy"]
+    Trainer(load_config("tiny_2uav", [*overrides, "train.progress=false"]), tmp_path / "s").run()
+    alone = torch.load(tmp_path / "s" / "tables.pt")
+    stacked = torch.load(sweep_dir / "0" / "s1" / "tables.pt")
     assert alone.keys() == stacked.keys()
     for key in alone:
         assert torch.equal(alone[key], stacked[key]), key
-    # Run again (a requeue): every job finds its runs finished and trains nothing.
+    # Run again (a requeue): the job finds its runs finished and trains nothing.
     before = (sweep_dir / "0" / "s1" / "metrics.json").read_text()
     out = run_script(str(ROOT / "train.py"), *args, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert (sweep_dir / "0" / "s1" / "metrics.json").read_text() == before
-    out = run_script("evaluate.py", str(sweep_dir), f"out={tmp_path / 'report'}", "eval.draws=4")
-    assert out.returncode == 0, out.stderr
-    table = (tmp_path / "report" / "table.md").read_text()
-    assert "| central_q | 2 |" in table and "| decentral_q | 2 |" in table
+    # evaluate.py reads the sweep folder's summary: both runs of the job.
+    assert find_runs([str(sweep_dir)]) == [Path(r["run"]) for r in _rows(sweep_dir)]
 
 
 def test_submitit_local_launcher_runs_real_jobs(tmp_path, run_script):

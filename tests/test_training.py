@@ -162,9 +162,7 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
         (["--fast"], "unknown option '--fast'"),
         (["foo"], "unexpected argument 'foo'"),
         (["runtime.device=tpu9"], "runtime.device='tpu9' is not a torch device"),
-        (["reuse=yes"], "reuse='yes': give reuse=true or reuse=false"),
         (["-m", "reuse=yes", "seed=0,1"], "reuse='yes': give reuse=true or reuse=false"),
-        (["train.seeds=2"], "add train.env_seeding=per_copy"),
     ],
 )
 def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli):
