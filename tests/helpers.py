@@ -32,3 +32,19 @@ def snapshot(folder: Path) -> dict[str, bytes]:
         for p in sorted(folder.rglob("*"))
         if p.is_file() and p.name != ".lock"
     }
+
+
+def tb_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
+    """Every scalar of a run's TensorBoard events as (step, value), as TensorBoard shows them.
+
+    The ``perf/`` throughput tags are left out: wall-clock, not part of the result.
+    """
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {
+        tag: [(e.step, e.value) for e in acc.Scalars(tag)]
+        for tag in acc.Tags()["scalars"]
+        if not tag.startswith("perf/")
+    }

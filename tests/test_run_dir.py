@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 from helpers import snapshot as _snapshot
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from helpers import tb_scalars
 
 from deepnoma.config import ConfigError, load_config
 from deepnoma.errors import CheckpointError, RunDirError, TrainingDiverged
@@ -45,17 +45,6 @@ TINY = [
 
 def _cfg(*extra: str):
     return load_config("paper_2uav", [*TINY, *extra])
-
-
-def _scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
-    """Every scalar of a run's TensorBoard events as (step, value), as TensorBoard shows them."""
-    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
-    acc.Reload()
-    return {
-        tag: [(e.step, e.value) for e in acc.Scalars(tag)]
-        for tag in acc.Tags()["scalars"]
-        if not tag.startswith("perf/")  # throughput: wall-clock, not part of the result
-    }
 
 
 @pytest.fixture
@@ -295,10 +284,10 @@ def test_tensorboard_after_a_crash_and_resume_equals_the_uninterrupted_run(tmp_p
     with pytest.raises(RunInterrupted):
         # Batch 7 is logged after the checkpoint of batch 6: the crash loses it.
         Trainer(_cfg(), tmp_path / "cut").run(stop_after=7)
-    cut = _scalars(tmp_path / "cut")
+    cut = tb_scalars(tmp_path / "cut")
     assert max(s for s, _ in cut["train/epsilon"]) == 7 * 640
     Trainer(_cfg(), tmp_path / "cut").run(resume=True)
-    full, resumed = _scalars(tmp_path / "full"), _scalars(tmp_path / "cut")
+    full, resumed = tb_scalars(tmp_path / "full"), tb_scalars(tmp_path / "cut")
     assert full == resumed
     assert "eval/test_steady_sum_rate" in full and "final/test_steady_sum_rate" in full
     # One TensorBoard run per run folder (no tb/<timestamp> folder for the hparams).
@@ -339,7 +328,7 @@ def test_killed_train_py_resumes_to_the_uninterrupted_run_tensorboard_included(t
     proc.wait()
     resumed = cli("train.py", f"resume={run}")
     assert resumed.returncode == 0, resumed.stderr
-    assert _scalars(run) == _scalars(tmp_path / "ref")
+    assert tb_scalars(run) == tb_scalars(tmp_path / "ref")
     a = torch.load(tmp_path / "ref" / "tables.pt")["q"]
     assert torch.equal(a, torch.load(run / "tables.pt")["q"])
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+from helpers import tb_scalars
 
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
@@ -59,16 +59,6 @@ def _equal_trees(a, b, path: str = "") -> None:
         assert a == b, path
 
 
-def _scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
-    acc = EventAccumulator(str(run / "tb"), size_guidance={"scalars": 0})
-    acc.Reload()
-    return {
-        tag: [(e.step, e.value) for e in acc.Scalars(tag)]
-        for tag in acc.Tags()["scalars"]
-        if not tag.startswith("perf/")  # timings
-    }
-
-
 def _same_run(stacked: Path, single: Path) -> None:
     """Two run folders hold the same training: tables, curves, checkpoints, scalars."""
     a, b = torch.load(stacked / "tables.pt"), torch.load(single / "tables.pt")
@@ -88,7 +78,7 @@ def _same_run(stacked: Path, single: Path) -> None:
         _equal_trees(ca["env"], cb["env"], "env")
         _equal_trees(ca["agent"], cb["agent"], "agent")
         _equal_trees(ca["progress"], cb["progress"], "progress")
-    assert _scalars(stacked) == _scalars(single)
+    assert tb_scalars(stacked) == tb_scalars(single)
     ma = json.loads((stacked / "metrics.json").read_text())
     mb = json.loads((single / "metrics.json").read_text())
     for key in ("env_steps", "test_steady_sum_rate", "test_final_cells", "episodes", "seed"):

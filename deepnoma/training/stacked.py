@@ -22,7 +22,6 @@ import signal
 import sys
 import threading
 import time
-from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,7 @@ from deepnoma.config import Config, ConfigError
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
-from deepnoma.training.logger import TrainingLogger, make_logger
+from deepnoma.training.logger import TrainingLogger
 from deepnoma.training.run_dir import RunDir, learning_differences, result_differences
 from deepnoma.training.trainer import (
     PREEMPTION_SIGNALS,
@@ -45,7 +44,12 @@ from deepnoma.training.trainer import (
     Trainer,
     _LogClock,
     _Progress,
+    anomaly_guard,
     make_training_env,
+    new_progress,
+    note_rounding,
+    open_logger,
+    probed_collector,
     run_seeds,
 )
 
@@ -277,19 +281,12 @@ class StackedTrainer:
         members = self.members
         lead = members[0]
         t = cfg.train
-        generators = [g for m in members for g in m.agent.generators()]
-        before = [g.get_state() for g in generators]
-        collector = Collector(
+        collector = probed_collector(
             self.env,
             StackedPolicy([m.agent.policy for m in members], b),
-            frames_per_batch=lead.frames_per_batch * len(members),
-            total_frames=-1,
-            track_traj_ids=False,
-            auto_register_policy_transforms=False,
-            return_same_td=True,
+            lead.frames_per_batch * len(members),
+            [g for m in members for g in m.agent.generators()],
         )
-        for generator, state in zip(generators, before, strict=True):
-            generator.set_state(state)
         fresh = opened[0].progress is None
         if not fresh:
             pending = [m._pending for m in members]
@@ -299,22 +296,10 @@ class StackedTrainer:
             collector.reset()
         slots = []
         for m, o in zip(members, opened, strict=True):
-            p = o.progress or _Progress(
-                running_return=torch.zeros(b, dtype=torch.float64),
-                running_collisions=torch.zeros(b, dtype=torch.long),
-            )
-            logger = make_logger(m.cfg, o.run.path, resume_from=None if fresh else p.frames)
-            if fresh:
-                dump = m.cfg.model_dump()
-                logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
+            p = o.progress or new_progress(b)
+            logger = open_logger(m.cfg, o.run.path, resume_from=None if fresh else p.frames)
             slots.append(_Slot(o.run, p, logger, _LogClock(p.frames, p.wall_time)))
-        if t.total_frames % lead.frames_per_batch and slots[0].progress.frames < t.total_frames:
-            print(
-                f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
-                f"of {lead.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
-                f"training {cfg.planned_frames:,} per seed",
-                file=sys.stderr,
-            )
+        note_rounding(cfg, lead.frames_per_batch, slots[0].progress.frames, " per seed")
         seeds = self.seeds
         bar = tqdm(
             total=t.total_frames * len(members),
@@ -324,11 +309,7 @@ class StackedTrainer:
             unit_scale=True,
             desc=f"{cfg.scenario.name}/{cfg.agent} s{seeds[0]}-s{seeds[-1]}",
         )
-        anomaly = (
-            torch.autograd.detect_anomaly(check_nan=True)
-            if cfg.debug.detect_anomaly
-            else nullcontext()
-        )
+        anomaly = anomaly_guard(cfg)
         try:
             with anomaly:
                 self._loop(slots, collector, bar, stop_after)

@@ -121,6 +121,67 @@ def _postfix(episode_return: float, schedule: dict[str, float]) -> dict[str, str
     return shown
 
 
+def note_rounding(cfg: Config, frames_per_batch: int, frames_done: int, per: str = "") -> None:
+    """Say on stderr when ``train.total_frames`` is not whole batches (and is still ahead)."""
+    t = cfg.train
+    if t.total_frames % frames_per_batch and frames_done < t.total_frames:
+        print(
+            f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
+            f"of {frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
+            f"training {cfg.planned_frames:,}{per}",
+            file=sys.stderr,
+        )
+
+
+def probed_collector(
+    env: UavNomaEnv, policy: Any, frames_per_batch: int, generators: list[torch.Generator]
+) -> Collector:
+    """The trainer's Collector, its probing call kept off the exploration ``generators``.
+
+    The collector runs the policy once to learn its outputs: restoring the generators after
+    that call makes a run draw exactly what its seed gives.
+    """
+    before = [g.get_state() for g in generators]
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=-1,
+        track_traj_ids=False,
+        auto_register_policy_transforms=False,
+        # One batch buffer, refilled in place: every learner reads a batch within its
+        # update (those that keep data, the deep learners' replay, copy it).
+        return_same_td=True,
+    )
+    for generator, state in zip(generators, before, strict=True):
+        generator.set_state(state)
+    return collector
+
+
+def new_progress(batch_size: int) -> _Progress:
+    """The counters of a run at step 0, for ``batch_size`` env copies."""
+    return _Progress(
+        running_return=torch.zeros(batch_size, dtype=torch.float64),
+        running_collisions=torch.zeros(batch_size, dtype=torch.long),
+    )
+
+
+def open_logger(cfg: Config, folder: Path, resume_from: int | None) -> TrainingLogger:
+    """The run's logger; a fresh run (``resume_from`` None) logs its config first."""
+    logger = make_logger(cfg, folder, resume_from=resume_from)
+    if resume_from is None:
+        dump = cfg.model_dump()
+        logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
+    return logger
+
+
+def anomaly_guard(cfg: Config) -> Any:
+    """``torch.autograd.detect_anomaly`` under ``debug.detect_anomaly``, else a no-op."""
+    if cfg.debug.detect_anomaly:
+        return torch.autograd.detect_anomaly(check_nan=True)
+    return nullcontext()
+
+
 class Trainer:
     """Trains ``cfg.agent`` on ``cfg.scenario`` into a run folder.
 
@@ -317,46 +378,18 @@ class Trainer:
 
     def _train(self, run: RunDir, p: _Progress | None, stop_after: int | None) -> dict[str, Any]:
         cfg, t = self.cfg, self.cfg.train
-        if t.total_frames % self.frames_per_batch and (p is None or p.frames < t.total_frames):
-            rounded = cfg.planned_frames
-            print(
-                f"note: train.total_frames={t.total_frames:,} is not a whole number of batches "
-                f"of {self.frames_per_batch:,} env steps (train.envs x train.steps_per_batch): "
-                f"training {rounded:,}",
-                file=sys.stderr,
-            )
-        # The collector runs the policy once to learn its outputs: keep that call from
-        # consuming the exploration stream, so the run draws exactly what its seed gives.
-        generators = self.agent.generators()
-        before = [g.get_state() for g in generators]
-        collector = Collector(
-            self.env,
-            self.agent.policy,
-            frames_per_batch=self.frames_per_batch,
-            total_frames=-1,
-            track_traj_ids=False,
-            auto_register_policy_transforms=False,
-            # One batch buffer, refilled in place: every learner reads a batch within its
-            # update (those that keep data, the deep learners' replay, copy it).
-            return_same_td=True,
+        note_rounding(cfg, self.frames_per_batch, 0 if p is None else p.frames)
+        collector = probed_collector(
+            self.env, self.agent.policy, self.frames_per_batch, self.agent.generators()
         )
-        for generator, state in zip(generators, before, strict=True):
-            generator.set_state(state)
         fresh = p is None
         if p is None:
-            b = cfg.train.envs
-            p = _Progress(
-                running_return=torch.zeros(b, dtype=torch.float64),
-                running_collisions=torch.zeros(b, dtype=torch.long),
-            )
+            p = new_progress(cfg.train.envs)
         else:
             ckpt, self._pending = self._pending, None
             self.env.load_state_dict(ckpt["env"])
             collector.reset()  # the restored env continues its episodes on this reset
-        logger = make_logger(cfg, run.path, resume_from=None if fresh else p.frames)
-        if fresh:
-            dump = cfg.model_dump()
-            logger.log_config({**dump, "agents": {cfg.agent: dump["agents"][cfg.agent]}})
+        logger = open_logger(cfg, run.path, resume_from=None if fresh else p.frames)
         bar = tqdm(
             total=t.total_frames,
             initial=min(p.frames, t.total_frames),
@@ -365,11 +398,7 @@ class Trainer:
             unit_scale=True,
             desc=f"{cfg.scenario.name}/{cfg.agent} s{cfg.seed}",
         )
-        anomaly = (
-            torch.autograd.detect_anomaly(check_nan=True)
-            if cfg.debug.detect_anomaly
-            else nullcontext()
-        )
+        anomaly = anomaly_guard(cfg)
         try:
             with anomaly:
                 self._loop(run, p, collector, logger, bar, stop_after)
