@@ -425,8 +425,11 @@ def evaluate(
     bits = _radix_bits(n_uavs)
     best = keys.amin(dim=-2)
     # Presence may carry more leading dims than the keys (many draws for one placement).
-    shape = torch.broadcast_shapes(best.shape, present.shape)
-    best = best.expand(shape)
+    if best.shape == present.shape:  # one slot of one env: no broadcasting to work out
+        shape = best.shape
+    else:
+        shape = torch.broadcast_shapes(best.shape, present.shape)
+        best = best.expand(shape)
     present = present.bool().expand(shape).contiguous()
     nearest = best & ((1 << bits) - 1)
     # Arithmetic masking (a bool viewed as int8 is 0/1) instead of torch.where or masked_fill:
@@ -560,6 +563,9 @@ def shared_cells(cell_index: torch.Tensor) -> torch.Tensor:
     Returns:
         ``[..., N]`` bool.
     """
+    if cell_index.shape[-1] == 2:  # two UAVs share a cell with each other or not at all
+        same = cell_index[..., 0] == cell_index[..., 1]
+        return torch.stack((same, same), dim=-1)
     # Compare with the UAV axes in front and the batch innermost: broadcasting over two tiny
     # trailing axes is an order of magnitude slower on CPU.
     lead = cell_index.movedim(-1, 0).contiguous()

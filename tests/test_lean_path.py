@@ -11,6 +11,8 @@ from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.torchrl_env import FULL_KEYS, LEAN_KEYS, resolve_keys
 from deepnoma.policies import MaskedRandomPolicy
+from deepnoma.training.trainer import LOGGED_KEYS as LOGGED
+from deepnoma.training.trainer import training_keys
 
 # What a collector batch carries besides the observation keys: the action, rewards and flags.
 _ALWAYS = {
@@ -126,10 +128,13 @@ def test_a_learner_trained_through_the_lean_path_learns_the_identical_table(name
     assert any(bool((v != 0).any()) for v in full.values())  # the updates did something
 
 
+@pytest.mark.parametrize("own_keys", [False, True])
 @pytest.mark.parametrize("name", sorted(AGENTS))
-def test_every_learner_finds_its_keys_in_a_lean_batch(name):
+def test_every_learner_finds_its_keys_in_a_lean_batch(name, own_keys):
+    # In the lean set, and in the trainer's env for it (the keys it declares it reads).
     cfg = load_config("paper_2uav", [f"agent={name}"])
-    env = UavNomaEnv(cfg.scenario, batch_size=8, seed=0, keys="lean")
+    keys = training_keys(cfg) if own_keys else "lean"
+    env = UavNomaEnv(cfg.scenario, batch_size=8, seed=0, keys=keys)
     agent = make_agent(cfg, env.sim, seed=0)
     collector = _collector(env, agent.policy, 8 * 4)
     batch = next(iter(collector))
@@ -170,3 +175,60 @@ def test_lean_env_with_extra_keys_on_request():
     ref = full.rollout(45, MaskedRandomPolicy(0), break_when_any_done=False)
     assert ("next", "users") in td.keys(True) and ("next", "slot") not in td.keys(True)
     assert_same_bits(td, ref, "rollout")
+
+
+def _structure(td: TensorDictBase) -> dict[tuple[str, ...], tuple]:
+    """Every leaf's key, dtype and shape, and every sub-tensordict's batch size."""
+    out = {}
+    for key, value in td.items(True):
+        key = (key,) if isinstance(key, str) else key
+        out[key] = value.batch_size if isinstance(value, TensorDictBase) else value.dtype
+    return out
+
+
+@pytest.mark.parametrize(
+    ("name", "keys"),
+    [("central_q", "lean"), ("decentral_q", "full"), ("dqn", "lean"), ("qmix", "lean")],
+)
+def test_the_lean_step_returns_what_torchrl_generic_step_returns(name, keys):
+    # UavNomaEnv.step_and_maybe_reset skips TorchRL's generic bookkeeping on slots that end
+    # no episode: both outputs must be the generic path's, structure and bits, over episode
+    # ends (which take the generic path) and with each learner's policy writing its keys.
+    cfg = load_config("paper_2uav", [f"agent={name}", "scenario.episode_length=7"])
+    pair = [UavNomaEnv(cfg.scenario, batch_size=6, seed=4, keys=keys) for _ in range(2)]
+    agents = [make_agent(cfg, env.sim, 2) for env in pair]
+    tds = [agent.policy(env.reset()) for agent, env in zip(agents, pair, strict=True)]
+    generic = type(pair[0]).__mro__[1].step_and_maybe_reset  # EnvBase's
+    for t in range(20):
+        assert pair[0]._lean_step_applies(tds[0])  # the lean path is the one under test
+        lean_step, lean_next = pair[0].step_and_maybe_reset(tds[0])
+        ref_step, ref_next = generic(pair[1], tds[1])
+        for a, b, what in ((lean_step, ref_step, "step"), (lean_next, ref_next, "next root")):
+            assert _structure(a) == _structure(b), (t, what)
+            assert_same_bits(a, b, f"{what} {t}")
+        tds = [agent.policy(td) for agent, td in zip(agents, (lean_next, ref_next), strict=True)]
+
+
+def test_the_lean_step_leaves_unusual_inputs_to_torchrl():
+    env = UavNomaEnv("paper_2uav", batch_size=3, seed=0, keys="lean")
+    td = MaskedRandomPolicy(0)(env.reset())
+    assert env._lean_step_applies(td)
+    td.set("_step", torch.ones(3, dtype=torch.bool))
+    assert not env._lean_step_applies(td)
+    td.del_("_step")
+    env.step(td)  # now carries "next": a second step must see it (TorchRL's rule)
+    assert not env._lean_step_applies(td)
+
+
+def test_a_learner_reading_a_key_the_env_lacks_is_refused_when_defined():
+    from deepnoma.agents import CentralQ
+
+    with pytest.raises(TypeError, match=r"reads names \('joint',\), which the env does not"):
+        type("Bad", (CentralQ,), {"reads": (("joint",),)})
+
+
+def test_the_tabular_trainers_env_emits_only_what_they_read():
+    cfg = load_config("paper_2uav", ["agent=central_q"])
+    env = UavNomaEnv(cfg.scenario, batch_size=2, seed=0, keys=training_keys(cfg))
+    assert set(env.key_set) == {("joint_index",), ("agents", "action_mask"), *LOGGED}
+    assert training_keys(load_config("paper_2uav", ["agent=vdn"])) == "lean"

@@ -10,8 +10,10 @@ from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     joint_action,
     joint_mask,
+    joint_state_mask,
     occurrence_rank,
     split_joint,
+    stable_sort,
 )
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
@@ -54,6 +56,23 @@ def test_occurrence_rank_counts_earlier_equal_keys():
     rank, unique, inverse = occurrence_rank(torch.tensor([7, 3, 7, 7, 3, 9]))
     assert rank.tolist() == [0, 0, 1, 2, 1, 0]
     assert unique[inverse].tolist() == [7, 3, 7, 7, 3, 9]
+
+
+@given(st.lists(st.integers(0, 50), min_size=1, max_size=200), st.sampled_from([None, 51, 2**31]))
+def test_occurrence_rank_is_a_sequential_count_and_torch_unique(keys, bound):
+    k = torch.tensor(keys)
+    rank, unique, inverse = occurrence_rank(k, bound)
+    seen: dict[int, int] = {}
+    expected = []
+    for key in keys:
+        expected.append(seen.get(key, 0))
+        seen[key] = seen.get(key, 0) + 1
+    assert rank.tolist() == expected
+    ref_unique, ref_inverse = torch.unique(k, return_inverse=True)
+    assert torch.equal(unique, ref_unique) and torch.equal(inverse, ref_inverse)
+    values, order = stable_sort(k, bound)
+    ref = torch.sort(k, stable=True)
+    assert torch.equal(values, ref.values) and torch.equal(order, ref.indices)
 
 
 def test_joint_action_encoding_round_trips_and_masks_are_products():
@@ -304,3 +323,25 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
         target = nxt["reward"].item() + a_cfg.gamma * best
         q[s, a] += a_cfg.alpha * (target - q[s, a])
     assert torch.allclose(trainer.agent.q, q, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("preset", "overrides"), [("paper_2uav", []), ("small_2uav", ["scenario.hover=true"])]
+)
+def test_joint_masks_by_state_are_the_env_masks(preset, overrides):
+    # CentralQ gathers its masks by joint state instead of combining the observed per-UAV
+    # masks: the two must agree at every joint state the env can be in.
+    sc = load_config(preset, overrides).scenario
+    g = sc.grid.n_cells
+    sim = NomaSimulator(sc, batch_size=g**2, seed=0)
+    every = torch.arange(g**2)
+    sim.index = torch.stack((every // g, every % g), dim=-1)
+    by_state = joint_state_mask(sim.allowed, 2)
+    assert torch.equal(by_state[sim.joint_index()], joint_mask(sim.action_mask()))
+
+
+@given(st.integers(1, 4), st.integers(2, 6), st.integers(0, 10**6))
+def test_split_joint_table_equals_the_division(n, a, seed):
+    joint = torch.randint(a**n, (7, 3), generator=torch.Generator().manual_seed(seed))
+    radix = a ** torch.arange(n - 1, -1, -1)
+    assert torch.equal(split_joint(joint, n, a), (joint.unsqueeze(-1) // radix) % a)

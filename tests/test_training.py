@@ -5,12 +5,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.training.checkpoint import CheckpointError, atomic_save, load_checkpoint
-from deepnoma.training.trainer import RunInterrupted, Trainer
+from deepnoma.training.trainer import RunInterrupted, Trainer, accumulate_episodes, new_progress
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
@@ -211,3 +213,33 @@ def test_help_explains_itself(cli):
     out = cli("reproduce.py", "formats=png,tif")  # refused before anything trains
     assert out.returncode == 2 and "unknown format 'tif'" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def _episodes_slot_by_slot(p, reward, done, collision):
+    """The per-slot loop the trainer's bookkeeping must equal."""
+    for t in range(reward.shape[1]):
+        p.running_return += reward[:, t].double()
+        p.running_collisions += collision[:, t].long()
+        ended = done[:, t]
+        if ended.any():
+            r = p.running_return[ended]
+            c = p.running_collisions[ended].double()
+            p.waves.append([r.mean().item(), r.min().item(), r.max().item(), c.mean().item()])
+            p.running_return[ended] = 0.0
+            p.running_collisions[ended] = 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 12), st.integers(0, 2**31), st.floats(0.0, 1.0))
+def test_episode_bookkeeping_equals_the_slot_loop_bit_for_bit(b, t, seed, p_end):
+    g = torch.Generator().manual_seed(seed)
+    fast, slow = new_progress(b), new_progress(b)
+    for _ in range(3):  # several batches: the running sums carry over
+        reward = (torch.randn(b, t, generator=g) * 1e3).float()
+        done = torch.rand(b, t, generator=g) < p_end
+        collision = torch.rand(b, t, generator=g) < 0.3
+        accumulate_episodes(fast, reward, done, collision)
+        _episodes_slot_by_slot(slow, reward, done, collision)
+        assert torch.equal(fast.running_return, slow.running_return)
+        assert torch.equal(fast.running_collisions, slow.running_collisions)
+        assert fast.waves == slow.waves

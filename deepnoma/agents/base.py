@@ -13,6 +13,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from deepnoma.agents.tabular_ops import visit_step_sizes
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
+from deepnoma.envs.torchrl_env import FULL_KEYS
 from deepnoma.policies import sample_masked
 from deepnoma.schedules import epsilon_at
 
@@ -97,6 +98,11 @@ class Agent(ABC):
       (the report scores such a table by its own greedy choice against the oracle's Q*).
       Declaring it and implementing ``joint_q`` go together: a subclass that does one without
       the other is refused when it is defined.
+    * ``reads`` (optional): the observation keys of the env (``UavNomaEnv.key_set`` names)
+      that its policy and its updates read, besides the action, rewards and done flags. The
+      trainer's env emits only these (and what the training loop logs), so nothing else is
+      built and copied per step; None, the default, emits the whole lean set
+      (``deepnoma.envs.LEAN_KEYS``).
 
     and overrides ``check`` when some scenarios are beyond it. It builds ``policy`` (the
     exploring behaviour policy handed to the collector) and implements the abstract methods.
@@ -108,6 +114,7 @@ class Agent(ABC):
     config_class: ClassVar[type[BaseModel]]
     label: ClassVar[str] = ""
     has_joint_q: ClassVar[bool] = False
+    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = None
     policy: TensorDictModuleBase
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
@@ -118,6 +125,13 @@ class Agent(ABC):
                 f"{cls.__qualname__} {'implements' if implements else 'does not implement'} "
                 f"joint_q but declares has_joint_q={cls.has_joint_q}: set "
                 f"has_joint_q={implements} (or {'drop' if implements else 'add'} joint_q)"
+            )
+        unknown = [key for key in cls.reads or () if key not in FULL_KEYS]
+        if unknown:
+            raise TypeError(
+                f"{cls.__qualname__}.reads names {unknown[0]!r}, which the env does not emit: "
+                f"use keys of deepnoma.envs.FULL_KEYS, as tuples (e.g. {FULL_KEYS[1]!r}), or "
+                "None for the whole lean set"
             )
 
     @classmethod

@@ -18,6 +18,7 @@ from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     joint_action,
     joint_mask,
+    joint_state_mask,
     masked_argmax,
     masked_max,
     split_joint,
@@ -66,6 +67,10 @@ class CentralQ(TabularAgent):
     label: ClassVar[str] = "Centralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
     has_joint_q: ClassVar[bool] = True
+    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
+        ("joint_index",),
+        ("agents", "action_mask"),
+    )
 
     @classmethod
     def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
@@ -88,10 +93,15 @@ class CentralQ(TabularAgent):
         self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
         self.n_states = sim.n_cells**sim.n_uavs
         self.n_joint = sim.n_actions**sim.n_uavs
+        self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
         self._init_table(cfg, (self.n_states, self.n_joint), self._greedy, _KEYS, False, seed)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
-        return joint_greedy(self.q, td, self.n_uavs, self.n_actions)
+        # The same choice as joint_greedy, with the masks gathered by state: an env's action
+        # mask is a function of the UAVs' cells (tested).
+        s = td.get("joint_index")
+        best = masked_argmax(self.q.index_select(0, s), self._allowed.index_select(0, s))
+        return split_joint(best, self.n_uavs, self.n_actions)
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One Q-learning step per transition of a ``[B, T]`` batch, applied as sequential ones.
@@ -103,9 +113,9 @@ class CentralQ(TabularAgent):
         a = joint_action(time_major(batch.get(("agents", "action"))), self.n_actions)
         r = time_major(nxt.get("reward"))[:, 0].to(self.q.dtype)
         s2 = time_major(nxt.get("joint_index"))
-        allowed2 = joint_mask(time_major(nxt.get(("agents", "action_mask"))))
+        allowed2 = self._allowed.index_select(0, s2)
         cont = (~time_major(nxt.get("terminated"))[:, 0]).to(self.q.dtype)
-        target = r + self.cfg.gamma * cont * masked_max(self.q[s2], allowed2)
+        target = r + self.cfg.gamma * cont * masked_max(self.q.index_select(0, s2), allowed2)
         flat = s * self.n_joint + a
         td_error = target - self.q.view(-1)[flat]
         apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))

@@ -70,7 +70,7 @@ class JointVisitCounter:
         increment (step 2.iii before 2.iv).
         """
         key = self.encode(cells)
-        rank, unique, inverse = occurrence_rank(key)
+        rank, unique, inverse = occurrence_rank(key, self.n_cells**self.n_uavs)
         batch_counts = torch.bincount(inverse, minlength=unique.numel())
         if self.dense:
             before = self.counts[unique]
@@ -120,6 +120,10 @@ class DecentralQ(TabularAgent):
     label: ClassVar[str] = "Decentralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
     has_joint_q: ClassVar[bool] = True
+    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
+        ("agents", "info", "cell_index"),
+        ("agents", "action_mask"),
+    )
     scale_reward: ClassVar[bool] = True
 
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
@@ -141,7 +145,7 @@ class DecentralQ(TabularAgent):
         """Eq. (21) for ``[M, N]`` rewards at next cells ``[M, N]``, counts updated in order."""
         joint = self.visits.add(s2)  # F_i(s_i', s_bar') for every i: [M]
         flat = (self._uav * self.n_cells + s2).reshape(-1)  # per-UAV cell, row-major in order
-        rank, unique, inverse = occurrence_rank(flat)
+        rank, unique, inverse = occurrence_rank(flat, self.marginal.numel())
         before = self.marginal.view(-1)[unique]
         self.marginal.view(-1).index_add_(0, unique, torch.bincount(inverse))
         marginal = (before[inverse] + rank + 1).view_as(s2)

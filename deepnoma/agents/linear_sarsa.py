@@ -290,6 +290,10 @@ class LinearSarsa(Agent):
     label: ClassVar[str] = "Linear Sarsa"
     config_class: ClassVar[type[BaseModel]] = LinearSarsaConfig
     has_joint_q: ClassVar[bool] = True
+    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
+        ("agents", "info", "cell_index"),
+        ("agents", "action_mask"),
+    )
     max_joint_actions: ClassVar[int] = 5**4
     """Most joint actions ``A^N`` it accepts (N <= 4, hover included): one weight row each."""
 

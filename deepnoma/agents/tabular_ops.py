@@ -13,10 +13,12 @@ __all__ = [
     "apply_sequentially",
     "joint_action",
     "joint_mask",
+    "joint_state_mask",
     "masked_argmax",
     "masked_max",
     "occurrence_rank",
     "split_joint",
+    "stable_sort",
     "visit_step_sizes",
 ]
 
@@ -28,10 +30,43 @@ def joint_action(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
     return (actions.long() * radix).sum(-1)
 
 
-def split_joint(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
-    """Per-UAV actions ``[..., N]`` of joint action indices ``[...]``; undoes ``joint_action``."""
+_SPLIT_TABLES: dict[tuple[int, int, str], torch.Tensor] = {}
+_SPLIT_TABLE_MAX = 1 << 16  # joint actions looked up rather than divided (512 KiB at most)
+
+
+def _split_arithmetic(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
     radix = n_actions ** torch.arange(n_uavs - 1, -1, -1, device=joint.device)
     return (joint.unsqueeze(-1) // radix) % n_actions
+
+
+def split_joint(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
+    """Per-UAV actions ``[..., N]`` of joint action indices ``[...]``; undoes ``joint_action``.
+
+    Up to ``2^16`` joint actions, one gather from a table of every joint action's digits
+    (made once per size and device) instead of N divisions.
+    """
+    n_joint = n_actions**n_uavs
+    if n_joint > _SPLIT_TABLE_MAX:
+        return _split_arithmetic(joint, n_uavs, n_actions)
+    key = (n_uavs, n_actions, str(joint.device))
+    table = _SPLIT_TABLES.get(key)
+    if table is None:
+        every = torch.arange(n_joint, device=joint.device)
+        table = _SPLIT_TABLES[key] = _split_arithmetic(every, n_uavs, n_actions)
+    return table.index_select(0, joint.reshape(-1)).view(*joint.shape, n_uavs)
+
+
+def joint_state_mask(allowed: torch.Tensor, n_uavs: int) -> torch.Tensor:
+    """``joint_mask`` of every joint state: ``[G^N, A^N]`` bool from per-cell masks ``[G, A]``.
+
+    Row ``sum_i c_i * G^(N-1-i)`` (the joint state of UAVs at cells ``c_i``) holds the allowed
+    joint actions there, so a learner over joint states gathers its masks by state.
+    """
+    g, a = allowed.shape
+    out = allowed
+    for _ in range(1, n_uavs):
+        out = (out[:, None, :, None] & allowed[None, :, None, :]).reshape(-1, out.shape[1] * a)
+    return out
 
 
 def joint_mask(mask: torch.Tensor) -> torch.Tensor:
@@ -56,22 +91,47 @@ def masked_argmax(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return values.masked_fill(~mask, float("-inf")).argmax(-1)
 
 
-def occurrence_rank(keys: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``torch.sort(keys, stable=True)``: the sorted keys and the order that sorts them.
+
+    Args:
+        keys: ``[M]`` int64 keys.
+        bound: An exclusive upper bound of the (non-negative) keys when known: up to ``2^31``
+            the sort runs on int32 copies, which is about twice as fast on CPU and gives the
+            same order (a stable sort's order depends on the values only).
+
+    Returns:
+        ``(sorted_keys [M] int64, order [M] int64)``.
+    """
+    if bound is not None and bound <= 2**31 and keys.dtype == torch.int64:
+        values, order = torch.sort(keys.to(torch.int32), stable=True)
+        return values.long(), order
+    return torch.sort(keys, stable=True)
+
+
+def occurrence_rank(
+    keys: torch.Tensor, bound: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """For each element, how many earlier elements (in order) carry the same key.
 
     Args:
         keys: ``[M]`` int64 keys, in the order the updates would be applied.
+        bound: An exclusive upper bound of the keys when known (see ``stable_sort``).
 
     Returns:
         ``(rank, unique, inverse)``: ``rank [M]`` 0-based occurrence number, ``unique [U]`` the
-        distinct keys and ``inverse [M]`` the position of each key in ``unique``.
+        distinct keys in increasing order and ``inverse [M]`` the position of each key in
+        ``unique`` (what ``torch.unique`` gives, from the one stable sort).
     """
-    order = torch.sort(keys, stable=True).indices
-    unique, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+    sorted_keys, order = stable_sort(keys, bound)
+    unique, counts = torch.unique_consecutive(sorted_keys, return_counts=True)
+    group = torch.repeat_interleave(torch.arange(unique.numel(), device=keys.device), counts)
     starts = torch.cumsum(counts, 0) - counts
-    rank_sorted = torch.arange(keys.numel(), device=keys.device) - starts.repeat_interleave(counts)
+    rank_sorted = torch.arange(keys.numel(), device=keys.device) - starts.index_select(0, group)
     rank = torch.empty_like(rank_sorted)
     rank[order] = rank_sorted
+    inverse = torch.empty_like(group)
+    inverse[order] = group
     return rank, unique, inverse
 
 
@@ -100,19 +160,22 @@ def apply_sequentially(
     if index.numel() == 0:
         return
     dtype = torch.float64
-    order = torch.sort(index, stable=True).indices
-    unique, counts = torch.unique_consecutive(index[order], return_counts=True)
+    # Gathers by index_select (the same values as indexing, faster on 1-D tensors).
+    sorted_index, order = stable_sort(index, table.numel())
+    unique, counts = torch.unique_consecutive(sorted_index, return_counts=True)
     group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
-    step = torch.as_tensor(alpha, dtype=dtype, device=table.device).expand(index.shape)[order]
+    step = torch.as_tensor(alpha, dtype=dtype, device=table.device)
+    step = step.expand(index.shape) if step.dim() == 0 else step.index_select(0, order)
     log_keep = torch.log1p(-step.clamp(max=1.0 - 1e-15))
     running = torch.cumsum(log_keep, 0)
-    end = running[torch.cumsum(counts, 0) - 1]
-    after = end[group] - running  # sum of log(1 - alpha) over the entry's later updates
+    end = running.index_select(0, torch.cumsum(counts, 0) - 1)
+    after = end.index_select(0, group) - running  # sum of log(1 - alpha) over later updates
     group_total = end - torch.cat([end.new_zeros(1), end[:-1]])  # over all its updates
     weight = step * torch.exp(after)
     mixed = torch.zeros(unique.numel(), dtype=dtype, device=table.device)
-    mixed.index_add_(0, group, weight * target[order].to(dtype))
-    table[unique] = (torch.exp(group_total) * table[unique].to(dtype) + mixed).to(table.dtype)
+    mixed.index_add_(0, group, weight * target.index_select(0, order).to(dtype))
+    kept = torch.exp(group_total) * table.index_select(0, unique).to(dtype)
+    table[unique] = (kept + mixed).to(table.dtype)
 
 
 def visit_step_sizes(
@@ -133,7 +196,7 @@ def visit_step_sizes(
     Returns:
         ``[M]`` float64 step sizes.
     """
-    rank, unique, inverse = occurrence_rank(index)
+    rank, unique, inverse = occurrence_rank(index, visits.numel())
     n = visits[unique][inverse] + rank + 1
     visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
     return (alpha * n.double().pow(-power)).clamp(min=floor)

@@ -7,6 +7,7 @@ It also holds the one action rule of every face (``check_actions``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -90,8 +91,13 @@ def check_actions(value: Any, shape: tuple[int, ...], n_actions: int, what: str)
     Raises:
         ActionError: If the values are not integers, the shape differs or a value is out of range.
     """
-    moves = ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions))
-    return _check_integers(value, shape, n_actions, what, f"({moves})")
+    return _check_integers(
+        value,
+        shape,
+        n_actions,
+        what,
+        lambda: "(" + ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions)) + ")",
+    )
 
 
 def check_joint_actions(
@@ -117,22 +123,28 @@ def check_joint_actions(
         ActionError: If the values are not integers, the shape differs or a value is out of range.
     """
     code = f"(sum_i a_i * {n_actions}^(N-1-i) over the UAVs' moves a_i, UAV 0 first, N = {n_uavs})"
-    return _check_integers(value, shape, n_actions**n_uavs, what, code)
+    return _check_integers(value, shape, n_actions**n_uavs, what, lambda: code)
 
 
 def _check_integers(
-    value: Any, shape: tuple[int, ...], n: int, what: str, meaning: str
+    value: Any, shape: tuple[int, ...], n: int, what: str, meaning: Callable[[], str]
 ) -> torch.Tensor:
-    """Integers of ``shape`` in ``0..n-1``, as an int64 tensor; see ``check_actions``."""
-    expected = (
-        f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
-        f"{meaning} of shape {list(shape)}"
-    )
+    """Integers of ``shape`` in ``0..n-1``, as an int64 tensor; see ``check_actions``.
+
+    ``meaning`` gives the values' meaning for messages (made only when one is raised).
+    """
+
+    def expected() -> str:
+        return (
+            f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
+            f"{meaning()} of shape {list(shape)}"
+        )
+
     shown: torch.Tensor | np.ndarray
     if isinstance(value, torch.Tensor):
         if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
             raise ActionError(
-                f"{what} is a {value.dtype} tensor {_short(value)}: {expected}, as an integer "
+                f"{what} is a {value.dtype} tensor {_short(value)}: {expected()}, as an integer "
                 "tensor (e.g. torch.long)"
             )
         t = shown = value
@@ -142,18 +154,18 @@ def _check_integers(
         except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
             arr = None
         if arr is None or arr.dtype.kind not in "iu":
-            raise ActionError(f"{what}={_short(value)} is not made of integers: {expected}")
+            raise ActionError(f"{what}={_short(value)} is not made of integers: {expected()}")
         shown = arr
         # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
         clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
         t = torch.as_tensor(clipped.astype(np.int64))
     if tuple(t.shape) != tuple(shape):
-        raise ActionError(f"{what} has shape {list(t.shape)}: {expected}")
+        raise ActionError(f"{what} has shape {list(t.shape)}: {expected()}")
     lo, hi = torch.stack(torch.aminmax(t)).tolist()
     if lo < 0 or hi >= n:
         bad = tuple(torch.nonzero((t < 0) | (t >= n))[0].tolist())
         where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
-        raise ActionError(f"{what}{where} = {int(shown[bad])} is not a move: {expected}")
+        raise ActionError(f"{what}{where} = {int(shown[bad])} is not a move: {expected()}")
     return t.long()
 
 

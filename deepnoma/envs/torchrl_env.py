@@ -102,6 +102,53 @@ def resolve_keys(keys: KeySet) -> tuple[tuple[str, ...], ...]:
     return tuple(k for k in FULL_KEYS if k in chosen)
 
 
+_Drop = dict[str, Any]
+"""A key tree: ``{name: None}`` drops an entry, ``{name: {...}}`` drops inside a sub-group."""
+
+
+def _drop_tree(keys: Iterable[NestedKey]) -> _Drop:
+    """The tree of ``keys`` (``("agents", "reward")`` gives ``{"agents": {"reward": None}}``)."""
+    tree: _Drop = {}
+    for key in keys:
+        key = _as_tuple(key)
+        level = tree
+        for name in key[:-1]:
+            level = level.setdefault(name, {})
+        level[key[-1]] = None
+    return tree
+
+
+def _carry_over(
+    root: TensorDictBase | None, nxt: TensorDictBase | None, drop_root: _Drop, drop_next: _Drop
+) -> TensorDictBase:
+    """The union of ``root`` and ``nxt`` (``nxt`` wins) without their ``drop_*`` trees.
+
+    Sub-tensordicts merge level by level and keep their own batch sizes: ``step_mdp``'s
+    result for a slot that ends no episode, when ``drop_root`` holds ``"next"``, the rewards
+    and the done flags and ``drop_next`` the rewards.
+    """
+    base = nxt if nxt is not None else root
+    assert base is not None
+    entries: dict[str, Any] = {}
+    groups: dict[str, list[TensorDictBase | None]] = {}
+    for side, (source, drop) in enumerate(((root, drop_root), (nxt, drop_next))):
+        if source is None:
+            continue
+        for name, value in source.items():
+            rule = drop.get(name, False)
+            if rule is None:
+                continue
+            if isinstance(value, TensorDictBase):
+                groups.setdefault(name, [None, None])[side] = value
+            else:
+                entries[name] = value
+    for name, (from_root, from_next) in groups.items():
+        entries[name] = _carry_over(
+            from_root, from_next, drop_root.get(name) or {}, drop_next.get(name) or {}
+        )
+    return TensorDict(entries, batch_size=base.batch_size, device=base.device)
+
+
 class UavNomaEnv(EnvBase):
     """Multi-UAV uplink NOMA grid world, ``B`` copies stepped together.
 
@@ -204,6 +251,7 @@ class UavNomaEnv(EnvBase):
         self.key_set: tuple[tuple[str, ...], ...] = chosen
         """The observation keys this env emits, as tuples in ``FULL_KEYS`` order."""
         self._resume_pending = False
+        self._carry_trees: tuple[_Drop, _Drop] | None = None
         self._make_specs(dtype)
         self._make_producers()
 
@@ -392,6 +440,53 @@ class UavNomaEnv(EnvBase):
             },
             outcome.rewards.per_uav.unsqueeze(-1),
         )
+
+    def step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        """``EnvBase.step_and_maybe_reset`` with one TensorDict build per slot.
+
+        Returns what TorchRL's generic path returns, key for key and bit for bit (tested
+        against it): ``tensordict`` with ``"next"`` set, and the root of the coming step
+        (``step_mdp``: the root's entries but rewards, done flags and ``"next"``, overlaid with
+        ``"next"``'s observations and done flags). The generic path's shape and spec checks
+        guard against envs whose ``_step`` may emit anything; this env's outputs are built to
+        its specs, so a slot costs the simulator step and one dict merge. Slots that end an
+        episode, inputs carrying ``"_step"`` or ``"next"``, another device, and envs with
+        TorchRL step hooks or compilation take the generic path.
+        """
+        if not self._lean_step_applies(tensordict):
+            return super().step_and_maybe_reset(tensordict)
+        nxt = self._step(tensordict)
+        tensordict.set("next", nxt)
+        if nxt.get("done").any():  # the host read TorchRL's maybe_reset makes too
+            return tensordict, self.maybe_reset(self._step_mdp(tensordict))
+        return tensordict, _carry_over(tensordict, nxt, *self._carry_drop)
+
+    def _lean_step_applies(self, tensordict: TensorDictBase) -> bool:
+        """Whether ``step_and_maybe_reset`` may skip TorchRL's generic bookkeeping."""
+        return (
+            tensordict.device == self.device
+            and "_step" not in tensordict.keys()
+            and "next" not in tensordict.keys()
+            and self._post_step_mdp_hooks is None
+            and not self.run_type_checks
+            and not self.__dict__.get("_torchrl_native_autoreset", False)
+            and self.__dict__.get("_compiled_step_and_maybe_reset") is None
+        )
+
+    @property
+    def _carry_drop(self) -> tuple[_Drop, _Drop]:
+        """What ``step_mdp`` leaves behind: of the root, ``"next"``, rewards, done flags and
+        ``_reset``; of ``"next"``, the rewards.
+        """
+        if self._carry_trees is None:
+            rewards = list(self.reward_keys)
+            self._carry_trees = (
+                _drop_tree(["next", *rewards, *self.done_keys, *self.reset_keys]),
+                _drop_tree(rewards),
+            )
+        return self._carry_trees
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(0 if seed is None else seed)

@@ -28,7 +28,7 @@ import torch
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from deepnoma.agents import Agent, make_agent, trainability_problems
+from deepnoma.agents import AGENTS, Agent, make_agent, trainability_problems
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
 from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
@@ -40,11 +40,13 @@ from deepnoma.training.logger import FINAL_METRICS, TrainingLogger, make_logger
 from deepnoma.training.run_dir import RunDir, check_resumable, config_hash
 
 __all__ = [
+    "LOGGED_KEYS",
     "RunInterrupted",
     "RunPreempted",
     "Trainer",
     "make_training_env",
     "run_seeds",
+    "training_keys",
 ]
 
 PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
@@ -64,9 +66,10 @@ def run_seeds(seed: int) -> tuple[int, int]:
 def make_training_env(
     cfg: Config, seed: int, device: torch.device, batch_size: int | None = None
 ) -> UavNomaEnv:
-    """The env a run collects from: ``train.envs`` copies (or ``batch_size``), lean keys.
+    """The env a run collects from: ``train.envs`` copies (or ``batch_size``).
 
-    Only what learners and the training loop read travels through the collector.
+    Only what the learner reads (``Agent.reads``; the lean set when it declares nothing) and
+    what the training loop logs travel through the collector.
     """
     return UavNomaEnv(
         cfg.scenario,
@@ -74,8 +77,18 @@ def make_training_env(
         device=device,
         seed=seed,
         seeding=cfg.train.env_seeding,
-        keys="lean",
+        keys=training_keys(cfg),
     )
+
+
+LOGGED_KEYS: tuple[tuple[str, ...], ...] = (("sum_rate",), ("collision",))
+"""The env keys the training loop itself reads (its curves and logs)."""
+
+
+def training_keys(cfg: Config) -> str | tuple[tuple[str, ...], ...]:
+    """The env keys of ``cfg``'s training env: the learner's ``reads`` and ``LOGGED_KEYS``."""
+    reads = AGENTS[cfg.agent].reads
+    return "lean" if reads is None else (*reads, *LOGGED_KEYS)
 
 
 class RunInterrupted(RuntimeError):
@@ -164,6 +177,42 @@ def new_progress(batch_size: int) -> _Progress:
         running_return=torch.zeros(batch_size, dtype=torch.float64),
         running_collisions=torch.zeros(batch_size, dtype=torch.long),
     )
+
+
+def accumulate_episodes(
+    p: _Progress, reward: torch.Tensor, done: torch.Tensor, collision: torch.Tensor
+) -> None:
+    """Add a batch's slots to the running returns; record a wave where episodes end.
+
+    Slot by slot in effect (the sums are sequential, as a loop over the slots would make
+    them), with one host read per batch: the slots where some copy's episode ends.
+
+    Args:
+        p: The run's counters (``running_return`` ``[B]`` float64, ``running_collisions``
+            ``[B]`` int64, ``waves``), updated in place.
+        reward: ``[B, T]`` centralized rewards.
+        done: ``[B, T]`` bool episode ends.
+        collision: ``[B, T]`` bool collisions.
+    """
+    assert p.running_return is not None and p.running_collisions is not None
+    reward = reward.double()
+    ends = torch.nonzero(done.any(0)).flatten().tolist()
+    start = 0
+    for end in [*ends, reward.shape[1] - 1]:
+        if end < start:
+            break
+        part = torch.cat((p.running_return.unsqueeze(1), reward[:, start : end + 1]), dim=1)
+        p.running_return.copy_(part.cumsum(1)[:, -1])  # ((r + x_0) + x_1) + ...
+        p.running_collisions += collision[:, start : end + 1].long().sum(1)
+        if ends and end == ends[0]:
+            ends.pop(0)
+            ended = done[:, end]
+            r = p.running_return[ended]
+            c = p.running_collisions[ended].double()
+            p.waves.append([r.mean().item(), r.min().item(), r.max().item(), c.mean().item()])
+            p.running_return[ended] = 0.0
+            p.running_collisions[ended] = 0
+        start = end + 1
 
 
 def open_logger(cfg: Config, folder: Path, resume_from: int | None) -> TrainingLogger:
@@ -286,19 +335,12 @@ class Trainer:
     # ------------------------------------------------------------------ loop
     def _episodes(self, p: _Progress, batch: Any) -> None:
         """Accumulate returns per copy; record a wave when the copies' episodes end."""
-        reward = batch["next", "reward"][..., 0].double()  # [B, T]
-        done = batch["next", "done"][..., 0]
-        collision = batch["next", "collision"]
-        for t in range(reward.shape[1]):
-            p.running_return += reward[:, t]
-            p.running_collisions += collision[:, t].long()
-            ended = done[:, t]
-            if ended.any():
-                r = p.running_return[ended]
-                c = p.running_collisions[ended].double()
-                p.waves.append([r.mean().item(), r.min().item(), r.max().item(), c.mean().item()])
-                p.running_return[ended] = 0.0
-                p.running_collisions[ended] = 0
+        accumulate_episodes(
+            p,
+            batch["next", "reward"][..., 0],
+            batch["next", "done"][..., 0],
+            batch["next", "collision"],
+        )
 
     def evaluate(self) -> tuple[float, float, list[list[int]]]:
         """The test scenario with the current greedy policy: steady, last-slot, final cells."""
