@@ -33,6 +33,7 @@ __all__ = [
     "LOS_ENVIRONMENTS",
     "ChannelParams",
     "RewardBreakdown",
+    "association",
     "association_keys",
     "central_reward",
     "channel_gains",
@@ -40,6 +41,7 @@ __all__ = [
     "elevation_deg",
     "evaluate",
     "evaluate_gains",
+    "evaluate_served",
     "expected_served_gain",
     "fading_power",
     "fixed_association_keys",
@@ -407,7 +409,8 @@ def evaluate(
 ) -> RewardBreakdown:
     """All rewards of one slot: association (eq. 9), rates, eqs. (7) and (20).
 
-    This is the one place a reward is made; ``rewards`` and every env call it.
+    This is the one place a reward is made; ``rewards`` and every env call it (or, with the
+    serving UAVs and gains of the placements made ahead, ``evaluate_served``, its second half).
 
     Args:
         keys: ``[..., N, C]`` association keys from ``association_keys`` (any memory layout).
@@ -421,24 +424,65 @@ def evaluate(
     Returns:
         The ``RewardBreakdown`` of the slot.
     """
-    n_uavs = keys.shape[-2]
-    bits = _radix_bits(n_uavs)
+    nearest, gain = association(keys, lut)
+    return evaluate_served(nearest, gain, present, cell_index, params, assoc_dtype)
+
+
+def association(keys: torch.Tensor, lut: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first half of ``evaluate``, eq. (9): each user cell's serving UAV and its gain.
+
+    Both depend on the UAVs' cells only (not on who is present), so a simulator can make them
+    once for every placement and gather them per slot.
+
+    Args:
+        keys: ``[..., N, C]`` association keys from ``association_keys``.
+        lut: Gain table from ``gain_lut``.
+
+    Returns:
+        ``nearest [..., C]`` 0-based serving UAV (the keys' integer dtype) and
+        ``gain [..., C]`` its mean gain to the cell (``lut``'s dtype).
+    """
+    bits = _radix_bits(keys.shape[-2])
     best = keys.amin(dim=-2)
-    # Presence may carry more leading dims than the keys (many draws for one placement).
-    if best.shape == present.shape:  # one slot of one env: no broadcasting to work out
-        shape = best.shape
+    gain = lut.index_select(0, (best >> bits).reshape(-1)).view(best.shape)
+    return best & ((1 << bits) - 1), gain
+
+
+def evaluate_served(
+    nearest: torch.Tensor,
+    gain: torch.Tensor,
+    present: torch.Tensor,
+    cell_index: torch.Tensor,
+    params: ChannelParams,
+    assoc_dtype: torch.dtype = torch.int64,
+) -> RewardBreakdown:
+    """The second half of ``evaluate``: the slot's rewards once ``serving`` is known.
+
+    Args:
+        nearest: ``[..., C]`` integer serving UAV of every user cell (``association``).
+        gain: ``[..., C]`` its gain (``association``).
+        present: ``[..., C]`` bool user presence (leading dims broadcast as in ``evaluate``).
+        cell_index: ``[..., N]`` integer cell encoding of the UAVs (for collisions).
+        params: Channel parameters.
+        assoc_dtype: Integer dtype of ``assoc``.
+
+    Returns:
+        The ``RewardBreakdown`` of the slot.
+    """
+    n_uavs = cell_index.shape[-1]
+    # Presence may carry more leading dims than the placements (many draws for one placement).
+    if nearest.shape == present.shape:  # one slot of one env: no broadcasting to work out
+        shape = nearest.shape
     else:
-        shape = torch.broadcast_shapes(best.shape, present.shape)
-        best = best.expand(shape)
+        shape = torch.broadcast_shapes(nearest.shape, present.shape)
+        nearest, gain = nearest.expand(shape), gain.expand(shape)
     present = present.bool().expand(shape).contiguous()
-    nearest = best & ((1 << bits) - 1)
     # Arithmetic masking (a bool viewed as int8 is 0/1) instead of torch.where or masked_fill:
     # several times faster on CPU at these sizes.
     small = torch.int8 if n_uavs < 128 else torch.int32
     flag = present.view(torch.int8) if small is torch.int8 else present.to(small)
     assoc = ((nearest.to(small) + 1) * flag - 1).to(assoc_dtype)
-    lut_index = (best >> bits) * present.to(best.dtype)  # 0, the "no user" entry, if absent
-    served = lut.index_select(0, lut_index.reshape(-1)).view(shape)
+    served = gain * present  # an absent user's gain is +0.0, the lut's "no user" entry
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
     total.scatter_add_(-1, nearest.long(), served)

@@ -515,3 +515,32 @@ def test_a_joint_action_of_four_uavs_is_sampled_uniformly_among_the_allowed():
     assert set(picks.unique().tolist()) == set(allowed.tolist())
     share = torch.bincount(picks, minlength=256)[allowed].double() / picks.numel()
     assert torch.allclose(share, torch.full((4,), 0.25, dtype=torch.float64), atol=0.02)
+
+
+@pytest.mark.parametrize(
+    ("preset", "overrides"),
+    [
+        ("paper_2uav", []),
+        ("small_2uav", ["scenario.hover=true"]),
+        ("tiny_1uav", []),
+        ("paper_2uav_daily", []),
+    ],
+)
+def test_association_tables_give_the_keys_results_bit_for_bit(preset, overrides):
+    # A large batch gathers eq. (9)'s serving UAV and gain from tables of every placement;
+    # the same simulator without them computes both from the association keys per slot.
+    sc = load_config(preset, overrides).scenario
+    pair = [NomaSimulator(sc, batch_size=64, seed=9) for _ in range(2)]
+    assert pair[0]._tabulate
+    pair[1]._tabulate = False
+    g = torch.Generator().manual_seed(0)
+    for _ in range(2 * sc.episode_length):
+        a = torch.randint(sc.n_actions, (64, sc.n_uavs), generator=g)
+        tabled, keyed = (sim.step(a) for sim in pair)
+        for field in ("central", "per_uav", "rate", "assoc", "shared"):
+            x, y = getattr(tabled.rewards, field), getattr(keyed.rewards, field)
+            assert x.dtype == y.dtype and torch.equal(x, y), field
+        for sim, out in zip(pair, (tabled, keyed), strict=True):
+            if out.truncated.any():
+                sim.reset(out.truncated)
+    assert pair[0]._placed is not None and pair[1]._placed is None

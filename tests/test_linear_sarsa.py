@@ -430,3 +430,16 @@ def test_more_than_four_uavs_is_refused_with_a_message(tmp_path):
     cfg = load_config("n8_uav", ["agent=linear_sarsa"])
     with pytest.raises(ConfigError, match="one weight vector per joint action"):
         Trainer(cfg, tmp_path)
+
+
+@pytest.mark.parametrize(
+    ("features", "clip", "regions"), [("onehot", 2, 0), ("tiles", 2, 5), ("tiles", 0, 3)]
+)
+def test_feature_table_gives_the_computed_features(features, clip, regions):
+    # Small joint spaces gather the active features from a table made by the same function.
+    f = StateFeatures(7, 5, 2, features, clip, 3, 2, regions)
+    assert f._table is not None
+    cells = torch.randint(35, (50, 3, 2), generator=torch.Generator().manual_seed(1))
+    assert torch.equal(f.active(cells), f._active(cells))
+    big = StateFeatures(40, 20, 4, features, clip, 3, 2, regions)
+    assert big._table is None  # 800^4 joint states: computed per call

@@ -24,6 +24,7 @@ from deepnoma.agents.tabular_ops import (
     joint_mask,
     masked_argmax,
     split_joint,
+    unique_counts,
 )
 from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -32,6 +33,7 @@ from deepnoma.schedules import epsilon_at
 __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 
 _KEYS = [("agents", "info", "cell_index"), ("agents", "action_mask")]
+_FEATURE_TABLE_MAX = 2**22  # active-feature indices tabulated by joint state (32 MiB at most)
 # joint_q() builds a dense [G^N, A^N] table: the size value iteration accepts.
 _MAX_JOINT_Q = 50_000_000
 
@@ -135,6 +137,13 @@ class StateFeatures:
         self._pair_offset = self.pair_base + torch.arange(pairs.shape[0], device=device) * (
             self.pair_size
         )
+        # The active features of every joint state, when few enough: one gather per call.
+        g = nx * ny
+        self._radix = g ** torch.arange(n_uavs - 1, -1, -1, device=device)
+        self._table: torch.Tensor | None = None
+        if g**n_uavs * self.n_active <= _FEATURE_TABLE_MAX:
+            every = torch.arange(g**n_uavs, device=device)
+            self._table = self._active((every.unsqueeze(-1) // self._radix) % g)
 
     def active(self, cells: torch.Tensor) -> torch.Tensor:
         """Indices of the active features of joint states.
@@ -146,6 +155,13 @@ class StateFeatures:
             ``[..., n_active]`` int64 distinct feature indices in ``0..F-1``: cells (UAV by
             UAV), pair offsets, pair regions, bias.
         """
+        if self._table is None:
+            return self._active(cells)
+        joint = (cells * self._radix).sum(-1)
+        return self._table.index_select(0, joint.reshape(-1)).view(*joint.shape, self.n_active)
+
+    def _active(self, cells: torch.Tensor) -> torch.Tensor:
+        """``active`` computed from the cells (what the table holds, and the large-grid path)."""
         lead = cells.shape[:-1]
         per_cell = self.cell_table[cells] + self._uav_offset  # [..., N, K_cell]
         per_cell = per_cell.reshape(*lead, per_cell.shape[-2] * per_cell.shape[-1])
@@ -167,7 +183,7 @@ class StateFeatures:
 
 
 def repeat_aware_increments(
-    index: torch.Tensor, value: torch.Tensor, step: float
+    index: torch.Tensor, value: torch.Tensor, step: float, bound: int | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Increments of parameters that several transitions of one synchronous step touch.
 
@@ -184,11 +200,12 @@ def repeat_aware_increments(
         index: ``[K]`` int64 parameter indices.
         value: ``[K]`` corrections (float).
         step: Per-occurrence step in (0, 1].
+        bound: The number of parameters, when known (a faster sort; see ``stable_sort``).
 
     Returns:
         ``(unique [U], increment [U])``: the distinct parameters and their float64 increments.
     """
-    unique, inverse, counts = torch.unique(index, return_inverse=True, return_counts=True)
+    unique, inverse, counts, _, _ = unique_counts(index, bound)
     total = torch.zeros(unique.numel(), dtype=torch.float64, device=index.device)
     total.index_add_(0, inverse, value.to(torch.float64))
     c = counts.to(torch.float64)
@@ -396,7 +413,7 @@ class LinearSarsa(Agent):
         flat = (self.features.active(cells) * self.n_joint + action.unsqueeze(-1)).reshape(-1)
         per_weight = (delta / n).repeat_interleave(n)
         if cfg.batch_step == "repeat_aware":
-            unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha)
+            unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha, self.w.numel())
             self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
             if cfg.variant == "differential":  # one parameter touched by all M transitions
                 m = torch.tensor(float(delta.numel()), dtype=torch.float64)

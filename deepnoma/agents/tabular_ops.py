@@ -19,6 +19,7 @@ __all__ = [
     "occurrence_rank",
     "split_joint",
     "stable_sort",
+    "unique_counts",
     "visit_step_sizes",
 ]
 
@@ -62,7 +63,7 @@ def joint_state_mask(allowed: torch.Tensor, n_uavs: int) -> torch.Tensor:
     Row ``sum_i c_i * G^(N-1-i)`` (the joint state of UAVs at cells ``c_i``) holds the allowed
     joint actions there, so a learner over joint states gathers its masks by state.
     """
-    g, a = allowed.shape
+    a = allowed.shape[1]
     out = allowed
     for _ in range(1, n_uavs):
         out = (out[:, None, :, None] & allowed[None, :, None, :]).reshape(-1, out.shape[1] * a)
@@ -109,6 +110,27 @@ def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Ten
     return torch.sort(keys, stable=True)
 
 
+def unique_counts(
+    keys: torch.Tensor, bound: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``torch.unique(keys, return_inverse=True, return_counts=True)`` from one stable sort.
+
+    Args:
+        keys: ``[M]`` int64 keys.
+        bound: An exclusive upper bound of the keys when known (see ``stable_sort``).
+
+    Returns:
+        ``(unique [U], inverse [M], counts [U], order [M], group [M])``: what ``torch.unique``
+        gives, the stable order that sorts ``keys`` and the group of each sorted element.
+    """
+    sorted_keys, order = stable_sort(keys, bound)
+    unique, counts = torch.unique_consecutive(sorted_keys, return_counts=True)
+    group = torch.repeat_interleave(torch.arange(unique.numel(), device=keys.device), counts)
+    inverse = torch.empty_like(group)
+    inverse[order] = group
+    return unique, inverse, counts, order, group
+
+
 def occurrence_rank(
     keys: torch.Tensor, bound: int | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -121,17 +143,13 @@ def occurrence_rank(
     Returns:
         ``(rank, unique, inverse)``: ``rank [M]`` 0-based occurrence number, ``unique [U]`` the
         distinct keys in increasing order and ``inverse [M]`` the position of each key in
-        ``unique`` (what ``torch.unique`` gives, from the one stable sort).
+        ``unique`` (what ``torch.unique`` gives).
     """
-    sorted_keys, order = stable_sort(keys, bound)
-    unique, counts = torch.unique_consecutive(sorted_keys, return_counts=True)
-    group = torch.repeat_interleave(torch.arange(unique.numel(), device=keys.device), counts)
+    unique, inverse, counts, order, group = unique_counts(keys, bound)
     starts = torch.cumsum(counts, 0) - counts
     rank_sorted = torch.arange(keys.numel(), device=keys.device) - starts.index_select(0, group)
     rank = torch.empty_like(rank_sorted)
     rank[order] = rank_sorted
-    inverse = torch.empty_like(group)
-    inverse[order] = group
     return rank, unique, inverse
 
 

@@ -40,6 +40,10 @@ __all__ = [
 
 # A joint index over G^N cells must fit int64 with room for the action digits.
 _MAX_JOINT = 2**62
+# Association tables of every placement (G^N rows of C user cells, int8 + float each): up to
+# 4M entries (20 MiB in float32), for batches where one gather per slot pays for the table.
+_TABLE_MAX_ENTRIES = 2**22
+_TABLE_MIN_BATCH = 64
 
 SEEDINGS = ("shared", "per_copy")
 """The random-stream layouts of ``NomaSimulator(seeding=...)``."""
@@ -481,6 +485,15 @@ class NomaSimulator:
             if self.joint_fits
             else None
         )
+        # Eq. (9)'s serving UAV and gain of every user cell for every placement, made at the
+        # first step of a large batch (``_association_tables``): one gather per slot then.
+        self._placed: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._tabulate = (
+            not self.general_gains
+            and self.joint_fits
+            and batch_size >= _TABLE_MIN_BATCH
+            and self.n_cells**self.n_uavs * candidate.shape[0] <= _TABLE_MAX_ENTRIES
+        )
         self.start_index: torch.Tensor | None = None
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
@@ -907,8 +920,9 @@ class NomaSimulator:
         if self.general_gains:
             outcome = self._evaluate_general(users, words)
         else:
-            outcome = physics.evaluate(
-                self.keys_at(self.index), users, self.index, self.gain_lut, self.params, torch.int8
+            nearest, gain = self._association(self.index)
+            outcome = physics.evaluate_served(
+                nearest, gain, users, self.index, self.params, torch.int8
             )
         part = self.users_part
         if not part.static:
@@ -944,6 +958,30 @@ class NomaSimulator:
         elif self.params.association == "highest_mean_gain":
             serving = self.gains_at(self.index).argmax(-2)
         return physics.evaluate_gains(gains, users, self.index, self.params, torch.int8, serving)
+
+    def _association(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``physics.association`` of UAVs at ``index`` ``[B, N]``: ``[B, C]`` each.
+
+        Gathered by joint state from tables of every placement when the simulator keeps them
+        (the same function, evaluated ahead), else from the association keys.
+        """
+        if self._tabulate and self._placed is None:
+            self._placed = self._association_tables()
+        if self._placed is None:
+            return physics.association(self.keys_at(index), self.gain_lut)
+        assert self._joint_radix is not None
+        state = (index * self._joint_radix).sum(-1)
+        nearest, gain = self._placed
+        return nearest.index_select(0, state), gain.index_select(0, state)
+
+    def _association_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``physics.association`` of every placement: ``[G^N, C]`` int8 UAVs and gains."""
+        g, n = self.n_cells, self.n_uavs
+        state = torch.arange(g**n, device=self.device)
+        digits = (state.unsqueeze(-1) // self._joint_radix) % g  # [G^N, N] cells
+        nearest, gain = physics.association(self.keys_at(digits), self.gain_lut)
+        small = torch.int8 if n < 128 else nearest.dtype
+        return nearest.to(small).contiguous(), gain.contiguous()
 
     def keys_at(self, index: torch.Tensor) -> torch.Tensor:
         """Association keys (``physics.association_keys``) of UAVs at given cells.

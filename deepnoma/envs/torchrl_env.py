@@ -477,8 +477,10 @@ class UavNomaEnv(EnvBase):
 
     @property
     def _carry_drop(self) -> tuple[_Drop, _Drop]:
-        """What ``step_mdp`` leaves behind: of the root, ``"next"``, rewards, done flags and
-        ``_reset``; of ``"next"``, the rewards.
+        """The key trees ``step_mdp`` leaves behind, of the root and of ``"next"``.
+
+        Of the root: ``"next"``, the rewards, the done flags and ``_reset``; of ``"next"``, the
+        rewards.
         """
         if self._carry_trees is None:
             rewards = list(self.reward_keys)
