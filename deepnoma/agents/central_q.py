@@ -117,7 +117,7 @@ class CentralQ(TabularAgent):
         cont = (~time_major(nxt.get("terminated"))[:, 0]).to(self.q.dtype)
         target = r + self.cfg.gamma * cont * masked_max(self.q.index_select(0, s2), allowed2)
         flat = s * self.n_joint + a
-        td_error = target - self.q.view(-1)[flat]
+        td_error = target - self.q.view(-1).index_select(0, flat)
         apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))
         self.updates += flat.numel()
         return {"td_error_abs": td_error.abs().mean().item()}

@@ -73,7 +73,7 @@ class JointVisitCounter:
         rank, unique, inverse = occurrence_rank(key, self.n_cells**self.n_uavs)
         batch_counts = torch.bincount(inverse, minlength=unique.numel())
         if self.dense:
-            before = self.counts[unique]
+            before = self.counts.index_select(0, unique)
             self.counts.index_add_(0, unique, batch_counts)
         else:
             found = torch.zeros_like(unique, dtype=torch.bool)
@@ -88,7 +88,7 @@ class JointVisitCounter:
                 counts = torch.cat([self.counts, batch_counts[~found]])
                 order = torch.argsort(keys)
                 self.keys, self.counts = keys[order], counts[order]
-        return before[inverse] + rank + 1
+        return before.index_select(0, inverse) + rank + 1
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """Counts (and keys when sparse)."""
@@ -138,17 +138,21 @@ class DecentralQ(TabularAgent):
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Each UAV's greedy move among its possible ones: ``[..., N]``."""
         cells = td.get(("agents", "info", "cell_index"))
-        q = self.q[self._uav, cells]  # [..., N, A]
-        return masked_argmax(q, td.get(("agents", "action_mask")))
+        return masked_argmax(self._rows(cells), td.get(("agents", "action_mask")))
+
+    def _rows(self, cells: torch.Tensor) -> torch.Tensor:
+        """``Q_i(s_i, .)`` of every UAV at ``[..., N]`` cells: ``[..., N, A]`` (one gather)."""
+        flat = (self._uav * self.n_cells + cells).reshape(-1)
+        return self.q.view(-1, self.n_actions).index_select(0, flat).view(*cells.shape, -1)
 
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """Eq. (21) for ``[M, N]`` rewards at next cells ``[M, N]``, counts updated in order."""
         joint = self.visits.add(s2)  # F_i(s_i', s_bar') for every i: [M]
         flat = (self._uav * self.n_cells + s2).reshape(-1)  # per-UAV cell, row-major in order
         rank, unique, inverse = occurrence_rank(flat, self.marginal.numel())
-        before = self.marginal.view(-1)[unique]
+        before = self.marginal.view(-1).index_select(0, unique)
         self.marginal.view(-1).index_add_(0, unique, torch.bincount(inverse))
-        marginal = (before[inverse] + rank + 1).view_as(s2)
+        marginal = (before.index_select(0, inverse) + rank + 1).view_as(s2)
         return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
@@ -162,10 +166,10 @@ class DecentralQ(TabularAgent):
         cont = (~time_major(nxt.get("terminated"))).to(self.q.dtype)  # [M, 1]
         if self.scale_reward:
             r = self._scaled_rewards(r, s2)
-        best_next = masked_max(self.q[self._uav, s2], allowed2)  # [M, N]
+        best_next = masked_max(self._rows(s2), allowed2)  # [M, N]
         target = r + self.cfg.gamma * cont * best_next
         flat = ((self._uav * self.n_cells + s) * self.n_actions + a).reshape(-1)
-        td_error = target.reshape(-1) - self.q.view(-1)[flat]
+        td_error = target.reshape(-1) - self.q.view(-1).index_select(0, flat)
         apply_sequentially(self.q.view(-1), flat, target.reshape(-1), self._step_sizes(flat))
         self.updates += flat.numel()
         return {
