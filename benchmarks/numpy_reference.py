@@ -75,3 +75,96 @@ def masked_random_steps(env: NumpyUavNoma, steps: int, seed: int = 0) -> float:
         if done:
             env.reset()
     return total / steps
+
+
+class NumpyBatchedQ:
+    """Centralized joint Q-learning over B copies in lock-step, in plain numpy.
+
+    The learner a researcher would write straight from the equations, without torch or TorchRL:
+    B episodes stepped together as arrays, epsilon-greedy over the allowed joint moves, and one
+    vectorized update per slot, ``Q[s, a] += alpha * (r + gamma * max_a' Q[s', a'] - Q[s, a])``
+    over the B transitions, where repeated pairs in a slot overwrite each other (simpler than
+    deepnoma's sequential-equivalent update). The reward is ``NumpyUavNoma``'s, vectorized over
+    the copies. The baseline of ``benchmarks/numpy_learner.py``.
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        batch_size: int,
+        alpha: float = 0.3,
+        gamma: float = 0.9,
+        init_q: float = 485.0,
+        epsilon: float = 0.1,
+        seed: int = 0,
+    ) -> None:
+        self.ref = NumpyUavNoma(scenario, seed)
+        self.s, self.b = scenario, batch_size
+        self.rng = np.random.default_rng(seed)
+        g, n, a = scenario.grid, scenario.n_uavs, scenario.n_actions
+        self.n_cells, self.n_uavs, self.n_actions = g.nx * g.ny, n, a
+        self.q = np.full((self.n_cells**n, a**n), init_q)
+        self.alpha, self.gamma, self.epsilon = alpha, gamma, epsilon
+        self.radix = self.n_cells ** np.arange(n - 1, -1, -1)
+        self.digits = a ** np.arange(n - 1, -1, -1)
+        self.reset()
+
+    def reset(self) -> None:
+        g = self.s.grid
+        keys = self.rng.random((self.b, self.n_cells))
+        flat = np.argsort(keys, axis=1)[:, : self.n_uavs]  # distinct cells per copy
+        self.pos = np.stack([flat // g.ny + 1, flat % g.ny + 1], -1)  # [B, N, 2]
+        self.t = 0
+
+    def state(self) -> np.ndarray:
+        g = self.s.grid
+        cell = (self.pos[..., 0] - 1) * g.ny + self.pos[..., 1] - 1
+        return (cell * self.radix).sum(-1)
+
+    def mask(self) -> np.ndarray:
+        """``[B, A^N]`` allowed joint moves."""
+        g = self.s.grid
+        nxt = self.pos[:, :, None, :] + self.ref.moves[None, None]
+        ok = (nxt[..., 0] >= 1) & (nxt[..., 0] <= g.nx) & (nxt[..., 1] >= 1) & (nxt[..., 1] <= g.ny)
+        out = ok[:, 0]
+        for i in range(1, self.n_uavs):
+            out = (out[:, :, None] & ok[:, i, None, :]).reshape(self.b, -1)
+        return out
+
+    def rewards(self, present: np.ndarray) -> np.ndarray:
+        """``[B]`` eq. (7) for users ``[B, C]``: ``NumpyUavNoma.reward`` over the copies."""
+        c = self.s.channel
+        diff = self.pos[:, :, None, :] - self.ref.user_xy[None, None]
+        d2 = (diff**2).sum(-1) * c.cell_size_m**2  # [B, N, C]
+        h = (d2 + c.altitude_m**2) ** (-c.path_loss_exponent / 2)
+        serving = h.argmax(1)  # [B, C]
+        served = np.take_along_axis(h, serving[:, None], 1)[:, 0] * present
+        total = np.zeros((self.b, self.n_uavs))
+        for i in range(self.n_uavs):
+            total[:, i] = (served * (serving == i)).sum(-1)
+        rate = np.log2(1 + self.ref.snr * total).sum(-1)
+        g = self.s.grid
+        cell = (self.pos[..., 0] - 1) * g.ny + self.pos[..., 1] - 1
+        shared = (np.sort(cell, axis=1)[:, 1:] == np.sort(cell, axis=1)[:, :-1]).any(-1)
+        return np.where(shared, c.collision_penalty, rate)
+
+    def train(self, frames: int) -> float:
+        """Train for ``frames`` env steps (B per slot); returns the mean reward seen."""
+        total, steps = 0.0, max(1, frames // self.b)
+        for _ in range(steps):
+            s, allowed = self.state(), self.mask()
+            greedy = np.where(allowed, self.q[s], -np.inf).argmax(-1)
+            rand = (self.rng.random(allowed.shape) + allowed).argmax(-1)
+            a = np.where(self.rng.random(self.b) < self.epsilon, rand, greedy)
+            moves = (a[:, None] // self.digits) % self.n_actions  # [B, N], all allowed
+            self.pos = self.pos + self.ref.moves[moves]
+            present = self.rng.random((self.b, len(self.ref.user_p))) < self.ref.user_p
+            r = self.rewards(present)
+            self.t += 1
+            s2, allowed2 = self.state(), self.mask()
+            target = r + self.gamma * np.where(allowed2, self.q[s2], -np.inf).max(-1)
+            self.q[s, a] += self.alpha * (target - self.q[s, a])
+            total += r.mean()
+            if self.t >= self.s.episode_length:
+                self.reset()
+        return total / steps
