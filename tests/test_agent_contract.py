@@ -413,3 +413,28 @@ def test_a_section_without_a_learner_validates_but_cannot_train():
             make_agent(cfg, NomaSimulator(cfg.scenario, batch_size=1), seed=0)
     finally:
         unregister_agent_section("orphan")
+
+
+@pytest.mark.parametrize("name", sorted(agents.AGENTS))
+def test_every_learner_keeps_its_tensors_on_the_envs_device(name):
+    # A learner must make every tensor on its simulator's device (runtime.device=cuda puts the
+    # env on the card). Built and run with "meta" as the default device, any tensor made
+    # without an explicit device lands on meta and the first op mixing it with the env's CPU
+    # tensors fails: the CPU stand-in for a CUDA run.
+    from deepnoma.training.trainer import make_training_env, probed_collector
+
+    cfg = load_config("paper_2uav", [f"agent={name}", "train.envs=8"])
+    env = make_training_env(cfg, 0, torch.device("cpu"))
+    collector = probed_collector(env, agents.make_agent(cfg, env.sim, 1).policy, 8 * 4, [])
+    it = iter(collector)
+    batches = [next(it).clone(), next(it).clone()]
+    collector.shutdown()
+    td = env.reset()
+    with torch.device("meta"):
+        agent = agents.make_agent(cfg, env.sim, 1)
+        agent.set_progress(0)
+        action = agent.policy(td.clone()).get(("agents", "action"))
+        for batch in batches:
+            agent.update(batch)
+        greedy = agent.greedy_policy()(td.clone()).get(("agents", "action"))
+    assert action.device.type == greedy.device.type == "cpu"

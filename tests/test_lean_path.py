@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from tensordict import TensorDictBase
+from tensordict import NonTensorData, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
@@ -232,3 +232,19 @@ def test_the_tabular_trainers_env_emits_only_what_they_read():
     env = UavNomaEnv(cfg.scenario, batch_size=2, seed=0, keys=training_keys(cfg))
     assert set(env.key_set) == {("joint_index",), ("agents", "action_mask"), *LOGGED}
     assert training_keys(load_config("paper_2uav", ["agent=vdn"])) == "lean"
+
+
+def test_the_lean_step_carries_what_a_policy_writes_as_torchrl_does():
+    # A policy may write more than the action (a non-tensor note, an extra tensor): the next
+    # root keeps them, as TorchRL's step_mdp does.
+    pair = [UavNomaEnv("paper_2uav", batch_size=3, seed=1, keys="lean") for _ in range(2)]
+    generic = type(pair[0]).__mro__[1].step_and_maybe_reset
+    outs = []
+    for env, step in zip(pair, (type(pair[0]).step_and_maybe_reset, generic), strict=True):
+        td = MaskedRandomPolicy(0)(env.reset())
+        td.set(("agents", "logits"), torch.ones(3, 2, 4))
+        td.set("note", NonTensorData("explore", batch_size=[3]))
+        outs.append(step(env, td)[1])
+    assert _structure(outs[0]) == _structure(outs[1])
+    assert outs[0]["note"] == outs[1]["note"] == "explore"
+    assert torch.equal(outs[0]["agents", "logits"], outs[1]["agents", "logits"])

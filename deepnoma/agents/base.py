@@ -32,6 +32,7 @@ class EpsilonGreedy(TensorDictModuleBase):
         in_keys: Keys ``greedy`` reads (for TorchRL's bookkeeping).
         per_uav: Explore each UAV independently (decentralized learners).
         seed: Seed of the exploration generator.
+        device: Device of the generator (the env's: its tensordicts' device).
     """
 
     def __init__(
@@ -40,6 +41,7 @@ class EpsilonGreedy(TensorDictModuleBase):
         in_keys: list[Any],
         per_uav: bool,
         seed: int,
+        device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
         self.in_keys = list(in_keys)
@@ -47,7 +49,7 @@ class EpsilonGreedy(TensorDictModuleBase):
         self.greedy = greedy
         self.per_uav = per_uav
         self.epsilon = 1.0
-        self.generator = torch.Generator()
+        self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -56,7 +58,8 @@ class EpsilonGreedy(TensorDictModuleBase):
         greedy = self.greedy(tensordict)
         random = sample_masked(mask, self.generator)
         coin_shape = mask.shape[:-1] if self.per_uav else mask.shape[:-2]
-        explore = torch.rand(coin_shape, generator=self.generator) < self.epsilon
+        explore = torch.rand(coin_shape, generator=self.generator, device=mask.device)
+        explore = explore < self.epsilon
         if not self.per_uav:
             explore = explore.unsqueeze(-1)
         tensordict.set(("agents", "action"), torch.where(explore, random, greedy))
@@ -243,13 +246,14 @@ class TabularAgent(Agent):
         in_keys: list[Any],
         per_uav: bool,
         seed: int,
+        device: torch.device | str = "cpu",
     ) -> None:
         self.cfg = cfg
         dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-        self.q = torch.full(shape, cfg.init_q, dtype=dtype)
-        self.policy = EpsilonGreedy(greedy, in_keys, per_uav=per_uav, seed=seed)
+        self.q = torch.full(shape, cfg.init_q, dtype=dtype, device=device)
+        self.policy = EpsilonGreedy(greedy, in_keys, per_uav=per_uav, seed=seed, device=device)
         self.updates = 0
-        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long)
+        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long, device=device)
 
     def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
         """The step size of each update of ``flat`` (entries in application order)."""

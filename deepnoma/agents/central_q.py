@@ -94,7 +94,8 @@ class CentralQ(TabularAgent):
         self.n_states = sim.n_cells**sim.n_uavs
         self.n_joint = sim.n_actions**sim.n_uavs
         self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
-        self._init_table(cfg, (self.n_states, self.n_joint), self._greedy, _KEYS, False, seed)
+        shape = (self.n_states, self.n_joint)
+        self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         # The same choice as joint_greedy, with the masks gathered by state: an env's action

@@ -43,15 +43,17 @@ class JointVisitCounter:
     Args:
         n_cells: Grid cells G.
         n_uavs: N.
+        device: Device of the counts (the env's).
     """
 
-    def __init__(self, n_cells: int, n_uavs: int) -> None:
+    def __init__(self, n_cells: int, n_uavs: int, device: torch.device | str = "cpu") -> None:
         self.n_cells, self.n_uavs = n_cells, n_uavs
         size = n_cells**n_uavs
         self.dense = size <= _DENSE_LIMIT
-        self.counts = torch.zeros(size if self.dense else 0, dtype=torch.long)
-        self.keys = torch.zeros(0, dtype=torch.long)  # sparse: sorted visited joint states
-        self._radix = n_cells ** torch.arange(n_uavs - 1, -1, -1)
+        self.counts = torch.zeros(size if self.dense else 0, dtype=torch.long, device=device)
+        # sparse: the sorted visited joint states
+        self.keys = torch.zeros(0, dtype=torch.long, device=device)
+        self._radix = n_cells ** torch.arange(n_uavs - 1, -1, -1, device=device)
         if size >= 2**63:
             raise ValueError(f"{n_cells}^{n_uavs} joint states do not fit int64 keys")
 
@@ -128,12 +130,13 @@ class DecentralQ(TabularAgent):
 
     def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
         self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
-        self._uav = torch.arange(self.n_uavs)
+        dev = sim.device
+        self._uav = torch.arange(self.n_uavs, device=dev)
         shape = (self.n_uavs, self.n_cells, self.n_actions)
-        self._init_table(cfg, shape, self._greedy, _KEYS, True, seed)
-        self.visits = JointVisitCounter(self.n_cells, self.n_uavs)
+        self._init_table(cfg, shape, self._greedy, _KEYS, True, seed, dev)
+        self.visits = JointVisitCounter(self.n_cells, self.n_uavs, dev)
         # sum over s_bar of F_i(s_i, s_bar): how often UAV i has been at each cell.
-        self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long)
+        self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long, device=dev)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Each UAV's greedy move among its possible ones: ``[..., N]``."""
@@ -195,7 +198,7 @@ class DecentralQ(TabularAgent):
         Masks are products of per-UAV masks, so maximizing the sum is maximizing each term.
         """
         g, n, a = self.n_cells, self.n_uavs, self.n_actions
-        total = torch.zeros((1,) * (2 * n), dtype=torch.float64)
+        total = torch.zeros((1,) * (2 * n), dtype=torch.float64, device=self.q.device)
         for i in range(n):
             shape = [1] * (2 * n)
             shape[i], shape[n + i] = g, a

@@ -339,11 +339,13 @@ class LinearSarsa(Agent):
             cfg.tile_width,
             cfg.n_tilings,
             cfg.pair_regions,
+            sim.device,
         )
         dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-        self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype)
-        self.avg_reward = torch.zeros((), dtype=torch.float64)
-        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed)
+        dev = sim.device
+        self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype, device=dev)
+        self.avg_reward = torch.zeros((), dtype=torch.float64, device=dev)
+        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed, device=dev)
         self.updates = 0
         # Transitions of the previous batch's last slot awaiting their next action.
         self.pending: dict[str, torch.Tensor] | None = None
@@ -416,7 +418,7 @@ class LinearSarsa(Agent):
             unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha, self.w.numel())
             self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
             if cfg.variant == "differential":  # one parameter touched by all M transitions
-                m = torch.tensor(float(delta.numel()), dtype=torch.float64)
+                m = torch.tensor(float(delta.numel()), dtype=torch.float64, device=delta.device)
                 self.avg_reward += _repeat_gain(m, cfg.beta) * delta.mean()
         else:
             self.w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(self.w.dtype))
@@ -529,6 +531,7 @@ class LinearSarsa(Agent):
         g, n = self.n_cells, self.n_uavs
         if g**n * self.n_joint > _MAX_JOINT_Q:
             raise ValueError(f"{g}^{n} x {self.n_joint} joint entries are too many for a table")
-        radix = g ** torch.arange(n - 1, -1, -1)
-        cells = (torch.arange(g**n).unsqueeze(-1) // radix) % g
+        dev = self.w.device
+        radix = g ** torch.arange(n - 1, -1, -1, device=dev)
+        cells = (torch.arange(g**n, device=dev).unsqueeze(-1) // radix) % g
         return self.q_values(cells).to(torch.float64)

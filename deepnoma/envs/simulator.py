@@ -896,7 +896,8 @@ class NomaSimulator:
         action = check_actions(action, tuple(self.index.shape), self.n_actions, what)
         action = action.to(self.device)
         flat = self.index * self.n_actions + action
-        invalid = self._masked_flat[flat]
+        # 1-D gathers by index_select: the values of indexing, faster on CPU.
+        invalid = self._masked_flat.index_select(0, flat.view(-1)).view(flat.shape)
         if active is not None:
             active = active.to(device=self.device, dtype=torch.bool).reshape(self.batch_size)
             invalid = invalid & active.unsqueeze(-1)
@@ -911,11 +912,12 @@ class NomaSimulator:
                 "the UAV in place"
             )
         users, words = self._draw_slot(active)
+        moved = self._next_flat.index_select(0, flat.view(-1)).view(flat.shape)
         if active is None:
-            self.index = self._next_flat[flat]
+            self.index = moved
             self.slot = self.slot + 1
         else:
-            self.index = torch.where(active.unsqueeze(-1), self._next_flat[flat], self.index)
+            self.index = torch.where(active.unsqueeze(-1), moved, self.index)
             self.slot = self.slot + active.long()
         if self.general_gains:
             outcome = self._evaluate_general(users, words)

@@ -6,7 +6,7 @@ from collections.abc import Callable, Iterable
 from typing import Any, Literal
 
 import torch
-from tensordict import NestedKey, TensorDict, TensorDictBase
+from tensordict import NestedKey, TensorDict, TensorDictBase, is_non_tensor
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
@@ -138,7 +138,7 @@ def _carry_over(
             rule = drop.get(name, False)
             if rule is None:
                 continue
-            if isinstance(value, TensorDictBase):
+            if isinstance(value, TensorDictBase) and not is_non_tensor(value):
                 groups.setdefault(name, [None, None])[side] = value
             else:
                 entries[name] = value
