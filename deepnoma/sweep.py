@@ -485,8 +485,8 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
 class _Progress:
     """An overall progress bar of a sweep: env steps over all jobs, runs done, ETA.
 
-    Reads only what the jobs write anyway (their newest checkpoint's step and ``metrics.json``),
-    so it works with every launcher whose jobs share the file system.
+    Reads only what the jobs write anyway (their ``progress.json``, newest checkpoint's step and
+    ``metrics.json``), so it works with every launcher whose jobs share the file system.
     """
 
     def __init__(self, folder: Path, jobs: list[Job], every: float = 1.0) -> None:
@@ -522,7 +522,8 @@ class _Progress:
                 continue
             for run in runs:
                 newest = run.checkpoints()
-                frames += int(newest[0].stem.removeprefix("step_")) if newest else 0
+                saved = int(newest[0].stem.removeprefix("step_")) if newest else 0
+                frames += max(saved, run.read_progress())
         return frames, finished
 
     def _watch(self) -> None:

@@ -490,3 +490,26 @@ def test_configs_saved_before_later_keys_existed_still_read(finished):
     path.write_text(yaml.safe_dump(data))
     with pytest.raises(RunDirError, match=r"damaged or incomplete: 1 keys missing \(train.envs\)"):
         RunDir(finished).read_config()
+
+
+def test_a_run_reports_its_progress_between_checkpoints(tmp_path, monkeypatch):
+    # progress.json is refreshed about once a second and at the end; a sweep's bar reads it.
+    import deepnoma.training.trainer as trainer_module
+
+    monkeypatch.setattr(trainer_module, "PROGRESS_EVERY_S", 0.0)  # every batch
+    seen = []
+    real = RunDir.record_progress
+
+    def spy(self, frames):
+        real(self, frames)
+        seen.append(self.read_progress())
+
+    monkeypatch.setattr(RunDir, "record_progress", spy)
+    Trainer(_cfg("train.checkpoint_every=1000"), tmp_path).run()  # no checkpoint until the end
+    assert seen == sorted(seen) and seen[0] > 0 and seen[-1] == 12800
+    assert len(seen) == len(set(seen))  # one per batch
+    run = RunDir(tmp_path)
+    (run.path / run.PROGRESS).write_text("{damaged")
+    assert run.read_progress() == 0
+    run.discard_progress()
+    assert not (run.path / run.PROGRESS).exists()

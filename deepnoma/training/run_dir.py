@@ -207,6 +207,7 @@ class RunDir:
     CURVES = "curves.npz"
     LOCK = ".lock"
     OUTCOME = "outcome.json"
+    PROGRESS = "progress.json"
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -496,6 +497,7 @@ class RunDir:
         """Remove checkpoints, TensorBoard events and results: the run restarts from step 0."""
         for name in (self.CHECKPOINTS, self.TB, self.CSV):
             shutil.rmtree(self.path / name, ignore_errors=True)
+        (self.path / self.PROGRESS).unlink(missing_ok=True)
         self.discard_results()
 
     def discard_results(self) -> None:
@@ -604,6 +606,22 @@ class RunDir:
         return pool[-1] if pool else None
 
     # ------------------------------------------------------------------ sweep jobs
+    def record_progress(self, frames: int) -> None:
+        """Write ``progress.json``: the env steps trained so far, for a sweep's progress bar.
+
+        Between checkpoints too (the trainer writes it about once a second), so that a watcher
+        sees a run move before its first checkpoint; it never decides anything about the run.
+        """
+        atomic_write_text(json.dumps({"frames": int(frames)}), self.path / self.PROGRESS)
+
+    def read_progress(self) -> int:
+        """The env steps of ``progress.json`` (0 when there is none or it cannot be read)."""
+        try:
+            frames = json.loads((self.path / self.PROGRESS).read_text())["frames"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return 0
+        return frames if isinstance(frames, int) and frames >= 0 else 0
+
     def record_outcome(self, outcome: dict[str, Any]) -> None:
         """Write ``outcome.json``: what a sweep job did here (failed, or reused another run)."""
         atomic_write_text(json.dumps(outcome, indent=1), self.path / self.OUTCOME)

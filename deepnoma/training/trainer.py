@@ -50,6 +50,7 @@ __all__ = [
 ]
 
 PREEMPTION_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
+PROGRESS_EVERY_S = 1.0  # how often a run refreshes its progress.json
 
 
 def run_seeds(seed: int) -> tuple[int, int]:
@@ -276,6 +277,7 @@ class Trainer:
         self.frames_per_batch = cfg.frames_per_batch
         self.draws = common_draws(cfg.scenario, cfg.eval)
         self._signal: int | None = None
+        self._progress_written = -math.inf  # time.monotonic() of the last progress.json
         self._pending: dict[str, Any] | None = None  # a checkpoint restored in part
 
     # ------------------------------------------------------------------ state
@@ -529,6 +531,7 @@ class Trainer:
             self._diverged(run, p, "reward")
         self._episodes(p, batch)
         last = p.frames >= t.total_frames
+        self._note_progress(run, p.frames, last)
         if p.batches % t.log_every == 0 or last:
             rate = (p.frames - clock.frames) / max(p.wall_time - clock.wall, 1e-9)
             clock.frames, clock.wall = p.frames, p.wall_time
@@ -560,6 +563,17 @@ class Trainer:
                 )
         if p.batches % t.checkpoint_every == 0 or last or self._signal is not None:
             self._checkpoint(run, p, logger)
+
+    def _note_progress(self, run: RunDir, frames: int, now_anyway: bool) -> None:
+        """``progress.json`` about once a second (and at the end): what a sweep's bar reads."""
+        now = time.monotonic()
+        if not now_anyway and now - self._progress_written < PROGRESS_EVERY_S:
+            return
+        try:
+            run.record_progress(frames)
+        except OSError:
+            return  # a display aid only: a full disk is the checkpoint's to report
+        self._progress_written = now
 
     def stop_if_asked(self, run: RunDir, p: _Progress, stop_after: int | None) -> None:
         """After a batch's checkpoint: stop on a caught signal or at ``stop_after`` batches.
