@@ -21,6 +21,7 @@ eq. (14) the cluster centres (5, 5) and (15, 5) named in the paper; see ``Channe
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
@@ -273,6 +274,8 @@ class RewardBreakdown:
             present (for ``rewards`` the user cells are the grid cells in flat order, so
             ``assoc.reshape(..., Nx, Ny)`` is the map).
         shared: ``[..., N]`` True where the UAV shares its cell with another UAV.
+        sum_rate: ``[...]`` sum of the UAV rates, whether or not UAVs collide.
+        collision: ``[...]`` True where some UAVs share a cell (``shared.any(-1)``).
     """
 
     central: torch.Tensor
@@ -280,11 +283,8 @@ class RewardBreakdown:
     rate: torch.Tensor
     assoc: torch.Tensor
     shared: torch.Tensor
-
-    @property
-    def sum_rate(self) -> torch.Tensor:
-        """``[...]`` sum of the UAV rates, whether or not UAVs collide."""
-        return self.rate.sum(-1)
+    sum_rate: torch.Tensor
+    collision: torch.Tensor
 
 
 def squared_cell_distance(uav_cells: torch.Tensor, user_cells: torch.Tensor) -> torch.Tensor:
@@ -495,12 +495,15 @@ def _breakdown(
     """Rates, collisions and eqs. (7) and (20) from each UAV's served gain ``[..., N]``."""
     rate = rate_of_gain(total, params)
     shared = shared_cells(cell_index)
+    sum_rate, collision = rate.sum(-1), shared.any(-1)
     return RewardBreakdown(
-        central=central_reward(rate, shared, params),
+        central=_central_reward(sum_rate, collision, params),
         per_uav=per_uav_reward(rate, shared, params),
         rate=rate,
         assoc=assoc,
         shared=shared,
+        sum_rate=sum_rate,
+        collision=collision,
     )
 
 
@@ -630,8 +633,14 @@ def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelPara
     Returns:
         ``[...]`` reward.
     """
-    penalty = torch.full_like(rate[..., 0], params.collision_penalty)
-    return torch.where(shared.any(-1), penalty, rate.sum(-1))
+    return _central_reward(rate.sum(-1), shared.any(-1), params)
+
+
+def _central_reward(
+    sum_rate: torch.Tensor, collision: torch.Tensor, params: ChannelParams
+) -> torch.Tensor:
+    """Eq. (7) from the summed rates ``[...]`` and the collisions ``[...]``."""
+    return sum_rate.masked_fill(collision, params.collision_penalty)
 
 
 def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelParams) -> torch.Tensor:
@@ -645,7 +654,7 @@ def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelPara
     Returns:
         ``[..., N]`` reward of each UAV.
     """
-    return torch.where(shared, torch.full_like(rate, params.local_collision_penalty), rate)
+    return rate.masked_fill(shared, params.local_collision_penalty)
 
 
 def rewards(
@@ -697,13 +706,7 @@ def rewards(
         lut,
         params,
     )
-    return RewardBreakdown(
-        central=out.central,
-        per_uav=out.per_uav,
-        rate=out.rate,
-        assoc=out.assoc.reshape(*lead, nx, ny),
-        shared=out.shared,
-    )
+    return dataclasses.replace(out, assoc=out.assoc.reshape(*lead, nx, ny))
 
 
 def expected_served_gain(

@@ -213,7 +213,7 @@ def info_arrays(
         users = _numpy(outcome.users).astype(bool)
         assoc = _numpy(r.assoc).astype(np.int64)
         invalid = _numpy(outcome.invalid).astype(bool)
-        collision = _numpy(r.shared.any(-1)).astype(bool)
+        collision = _numpy(r.collision).astype(bool)
         if fresh is not None and bool(fresh.any()):
             rows = _numpy(fresh).astype(bool)
             per_uav[rows] = 0.0

@@ -366,10 +366,10 @@ class UavNomaEnv(EnvBase):
             ),
             # The sum of the zero rates of a reset, as the full set always gave.
             ("sum_rate",): lambda o, own: (
-                zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate
-            ).sum(-1),
+                zeros(b, n, dtype=sim.dtype).sum(-1) if o is None else o.rewards.sum_rate
+            ),
             ("collision",): lambda o, own: (
-                zeros(b, dtype=torch.bool) if o is None else o.rewards.shared.any(-1)
+                zeros(b, dtype=torch.bool) if o is None else o.rewards.collision
             ),
             ("slot",): lambda o, own: sim.slot,
             ("joint_index",): lambda o, own: sim.joint_index(),
