@@ -438,3 +438,20 @@ def test_every_learner_keeps_its_tensors_on_the_envs_device(name):
             agent.update(batch)
         greedy = agent.greedy_policy()(td.clone()).get(("agents", "action"))
     assert action.device.type == greedy.device.type == "cpu"
+
+
+def test_a_learner_whose_policy_reads_an_undeclared_key_is_refused_before_training(tmp_path):
+    from deepnoma.training.trainer import Trainer
+
+    class NarrowCentral(agents.CentralQ):
+        name: ClassVar[str] = "narrow_central"
+        reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (("agents", "action_mask"),)
+
+    register_agent(NarrowCentral)
+    try:
+        cfg = load_config("tiny_2uav", ["agent=narrow_central"])
+        with pytest.raises(ConfigError, match=r"reads \('joint_index',\), which its training env"):
+            Trainer(cfg, tmp_path / "run")
+        assert not (tmp_path / "run").exists()  # nothing was written
+    finally:
+        unregister_agent(NarrowCentral.name)

@@ -180,6 +180,23 @@ def new_progress(batch_size: int) -> _Progress:
     )
 
 
+def check_policy_keys(agent: Agent, env: UavNomaEnv) -> None:
+    """Refuse a learner whose exploring policy reads keys the training env does not emit.
+
+    Raises:
+        ConfigError: Naming the learner, the key and the fix (its ``reads``).
+    """
+    emitted = {*env.key_set, ("agents", "action")}
+    for key in getattr(agent.policy, "in_keys", ()):
+        key = (key,) if isinstance(key, str) else tuple(key)
+        if key not in emitted:
+            raise ConfigError(
+                f"agent={agent.name}'s policy reads {key!r}, which its training env does not "
+                f"emit (it emits {sorted(env.key_set)}): add the key to "
+                f"{type(agent).__name__}.reads, or set reads = None for the whole lean set"
+            )
+
+
 def accumulate_episodes(
     p: _Progress, reward: torch.Tensor, done: torch.Tensor, collision: torch.Tensor
 ) -> None:
@@ -274,6 +291,7 @@ class Trainer:
         self.steps_per_batch = cfg.steps_per_batch
         self.env = env if env is not None else make_training_env(cfg, env_seed, self.device)
         self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
+        check_policy_keys(self.agent, self.env)
         self.frames_per_batch = cfg.frames_per_batch
         self.draws = common_draws(cfg.scenario, cfg.eval)
         self._signal: int | None = None
