@@ -118,6 +118,7 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
             "config.yaml",
             "curves.npz",
             "metrics.json",
+            "progress.json",
             "provenance.json",
             "tables.pt",
             "tb",
