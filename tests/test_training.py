@@ -1,5 +1,6 @@
 import errno
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,34 @@ TINY = [
 @pytest.fixture
 def cli(run_script):
     return run_script
+
+
+@pytest.fixture
+def in_process(monkeypatch, tmp_path):
+    """A program's ``main`` under ``main_guard`` in this process: (exit status, stderr).
+
+    What the bad-input checks need (the message and the exit status) without a new Python
+    process per case; ``test_train_py_exits_2_in_its_own_process`` keeps the real process.
+    """
+    import contextlib
+    import io
+
+    from deepnoma import random_rollout
+    from deepnoma.cli import main_guard
+    from deepnoma.commands import train
+
+    monkeypatch.chdir(tmp_path)
+
+    def run(program: str, *args: str) -> tuple[int, str]:
+        module = {"train.py": train, "random_rollout": random_rollout}[program]
+        monkeypatch.setattr(sys, "argv", [program, *args])
+        err = io.StringIO()
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(err):
+            with pytest.raises(SystemExit) as exit_info:
+                main_guard(module.main, module.__doc__ or "")
+        return exit_info.value.code, err.getvalue()
+
+    return run
 
 
 @pytest.mark.parametrize("agent", ["central_q", "decentral_q", "independent_q"])
@@ -168,10 +197,18 @@ def test_train_and_evaluate_end_to_end(tmp_path, cli):
         (["-m", "reuse=yes", "seed=0,1"], "reuse='yes': give reuse=true or reuse=false"),
     ],
 )
-def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli):
-    out = cli(str(ROOT / "train.py"), *args, cwd=tmp_path)
+def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, in_process):
+    code, stderr = in_process("train.py", *args)
+    assert code == 2
+    assert fragment in stderr, stderr
+    assert "Traceback" not in stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_train_py_exits_2_in_its_own_process(tmp_path, cli):
+    out = cli(str(ROOT / "train.py"), "agent=centrl_q", cwd=tmp_path)
     assert out.returncode == 2
-    assert fragment in out.stderr, out.stderr
+    assert "did you mean 'central_q'" in out.stderr and "Traceback" not in out.stderr
     assert not (tmp_path / "runs").exists()
 
 
@@ -185,10 +222,11 @@ def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, cli
         (["runtime.device=tpu9"], "is not a torch device"),
     ],
 )
-def test_random_rollout_rejects_bad_input(args, fragment, cli):
-    out = cli("-m", "deepnoma.random_rollout", *args)
-    assert out.returncode == 2
-    assert fragment in out.stderr, out.stderr
+def test_random_rollout_rejects_bad_input(args, fragment, in_process):
+    code, stderr = in_process("random_rollout", *args)
+    assert code == 2
+    assert fragment in stderr, stderr
+    assert "Traceback" not in stderr
 
 
 def test_random_rollout_reports_the_env_mean_sum_rate(cli):
