@@ -116,10 +116,12 @@ class NumpyBatchedQ:
         self.pos = np.stack([flat // g.ny + 1, flat % g.ny + 1], -1)  # [B, N, 2]
         self.t = 0
 
+    def cells(self) -> np.ndarray:
+        """``[B, N]`` 0-based flat cells of the UAVs."""
+        return (self.pos[..., 0] - 1) * self.s.grid.ny + self.pos[..., 1] - 1
+
     def state(self) -> np.ndarray:
-        g = self.s.grid
-        cell = (self.pos[..., 0] - 1) * g.ny + self.pos[..., 1] - 1
-        return (cell * self.radix).sum(-1)
+        return (self.cells() * self.radix).sum(-1)
 
     def mask(self) -> np.ndarray:
         """``[B, A^N]`` allowed joint moves."""
@@ -143,9 +145,8 @@ class NumpyBatchedQ:
         for i in range(self.n_uavs):
             total[:, i] = (served * (serving == i)).sum(-1)
         rate = np.log2(1 + self.ref.snr * total).sum(-1)
-        g = self.s.grid
-        cell = (self.pos[..., 0] - 1) * g.ny + self.pos[..., 1] - 1
-        shared = (np.sort(cell, axis=1)[:, 1:] == np.sort(cell, axis=1)[:, :-1]).any(-1)
+        cell = np.sort(self.cells(), axis=1)
+        shared = (cell[:, 1:] == cell[:, :-1]).any(-1)
         return np.where(shared, c.collision_penalty, rate)
 
     def train(self, frames: int) -> float:

@@ -456,7 +456,7 @@ def evaluate_served(
     params: ChannelParams,
     assoc_dtype: torch.dtype = torch.int64,
 ) -> RewardBreakdown:
-    """The second half of ``evaluate``: the slot's rewards once ``serving`` is known.
+    """The second half of ``evaluate``: the slot's rewards once ``association`` is known.
 
     Args:
         nearest: ``[..., C]`` integer serving UAV of every user cell (``association``).

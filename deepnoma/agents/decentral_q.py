@@ -17,6 +17,7 @@ from deepnoma.agents.base import TabularAgent
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
+    from_digits,
     masked_argmax,
     masked_max,
     occurrence_rank,
@@ -53,13 +54,12 @@ class JointVisitCounter:
         self.counts = torch.zeros(size if self.dense else 0, dtype=torch.long, device=device)
         # sparse: the sorted visited joint states
         self.keys = torch.zeros(0, dtype=torch.long, device=device)
-        self._radix = n_cells ** torch.arange(n_uavs - 1, -1, -1, device=device)
         if size >= 2**63:
             raise ValueError(f"{n_cells}^{n_uavs} joint states do not fit int64 keys")
 
     def encode(self, cells: torch.Tensor) -> torch.Tensor:
         """Joint key of ``[..., N]`` per-UAV cells: ``[...]``."""
-        return (cells * self._radix).sum(-1)
+        return from_digits(cells, self.n_cells)
 
     def __len__(self) -> int:
         """Number of distinct joint states counted so far."""

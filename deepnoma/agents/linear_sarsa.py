@@ -20,10 +20,12 @@ from tensordict.nn import TensorDictModuleBase
 from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
+    from_digits,
     joint_action,
     joint_mask,
     masked_argmax,
     split_joint,
+    to_digits,
     unique_counts,
 )
 from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
@@ -139,11 +141,10 @@ class StateFeatures:
         )
         # The active features of every joint state, when few enough: one gather per call.
         g = nx * ny
-        self._radix = g ** torch.arange(n_uavs - 1, -1, -1, device=device)
         self._table: torch.Tensor | None = None
         if g**n_uavs * self.n_active <= _FEATURE_TABLE_MAX:
             every = torch.arange(g**n_uavs, device=device)
-            self._table = self._active((every.unsqueeze(-1) // self._radix) % g)
+            self._table = self._active(to_digits(every, n_uavs, g))
 
     def active(self, cells: torch.Tensor) -> torch.Tensor:
         """Indices of the active features of joint states.
@@ -157,7 +158,7 @@ class StateFeatures:
         """
         if self._table is None:
             return self._active(cells)
-        joint = (cells * self._radix).sum(-1)
+        joint = from_digits(cells, self.nx * self.ny)
         return self._table.index_select(0, joint.reshape(-1)).view(*joint.shape, self.n_active)
 
     def _active(self, cells: torch.Tensor) -> torch.Tensor:
@@ -531,7 +532,5 @@ class LinearSarsa(Agent):
         g, n = self.n_cells, self.n_uavs
         if g**n * self.n_joint > _MAX_JOINT_Q:
             raise ValueError(f"{g}^{n} x {self.n_joint} joint entries are too many for a table")
-        dev = self.w.device
-        radix = g ** torch.arange(n - 1, -1, -1, device=dev)
-        cells = (torch.arange(g**n, device=dev).unsqueeze(-1) // radix) % g
+        cells = to_digits(torch.arange(g**n, device=self.w.device), n, g)
         return self.q_values(cells).to(torch.float64)

@@ -11,6 +11,7 @@ import torch
 
 __all__ = [
     "apply_sequentially",
+    "from_digits",
     "joint_action",
     "joint_mask",
     "joint_state_mask",
@@ -19,25 +20,35 @@ __all__ = [
     "occurrence_rank",
     "split_joint",
     "stable_sort",
+    "to_digits",
     "unique_counts",
     "visit_step_sizes",
 ]
 
 
+def from_digits(digits: torch.Tensor, base: int) -> torch.Tensor:
+    """``sum_i d_i * base^(N-1-i)`` of ``[..., N]`` digits (the first most significant): ``[...]``.
+
+    The numbering of joint actions (``base = A``) and of joint states (``base = G``, the cells).
+    """
+    n = digits.shape[-1]
+    radix = base ** torch.arange(n - 1, -1, -1, device=digits.device)
+    return (digits.long() * radix).sum(-1)
+
+
+def to_digits(value: torch.Tensor, n_digits: int, base: int) -> torch.Tensor:
+    """The ``[..., n_digits]`` digits of ``[...]`` values in ``base``; undoes ``from_digits``."""
+    radix = base ** torch.arange(n_digits - 1, -1, -1, device=value.device)
+    return (value.unsqueeze(-1) // radix) % base
+
+
 def joint_action(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
     """Joint action index ``sum_i a_i * A^(N-1-i)`` of ``[..., N]`` per-UAV actions (eq. 4)."""
-    n = actions.shape[-1]
-    radix = n_actions ** torch.arange(n - 1, -1, -1, device=actions.device)
-    return (actions.long() * radix).sum(-1)
+    return from_digits(actions, n_actions)
 
 
 _SPLIT_TABLES: dict[tuple[int, int, str], torch.Tensor] = {}
 _SPLIT_TABLE_MAX = 1 << 16  # joint actions looked up rather than divided (512 KiB at most)
-
-
-def _split_arithmetic(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
-    radix = n_actions ** torch.arange(n_uavs - 1, -1, -1, device=joint.device)
-    return (joint.unsqueeze(-1) // radix) % n_actions
 
 
 def split_joint(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
@@ -48,12 +59,12 @@ def split_joint(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tenso
     """
     n_joint = n_actions**n_uavs
     if n_joint > _SPLIT_TABLE_MAX:
-        return _split_arithmetic(joint, n_uavs, n_actions)
+        return to_digits(joint, n_uavs, n_actions)
     key = (n_uavs, n_actions, str(joint.device))
     table = _SPLIT_TABLES.get(key)
     if table is None:
         every = torch.arange(n_joint, device=joint.device)
-        table = _SPLIT_TABLES[key] = _split_arithmetic(every, n_uavs, n_actions)
+        table = _SPLIT_TABLES[key] = to_digits(every, n_uavs, n_actions)
     return table.index_select(0, joint.reshape(-1)).view(*joint.shape, n_uavs)
 
 
@@ -98,8 +109,8 @@ def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Ten
     Args:
         keys: ``[M]`` int64 keys.
         bound: An exclusive upper bound of the (non-negative) keys when known: up to ``2^31``
-            the sort runs on int32 copies, which is about twice as fast on CPU and gives the
-            same order (a stable sort's order depends on the values only).
+            the sort runs on int32 copies, which is faster on CPU and gives the same order (a
+            stable sort's order depends on the values only).
 
     Returns:
         ``(sorted_keys [M] int64, order [M] int64)``.

@@ -978,11 +978,8 @@ class NomaSimulator:
 
     def _association_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``physics.association`` of every placement: ``[G^N, C]`` int8 UAVs and gains."""
-        g, n = self.n_cells, self.n_uavs
-        state = torch.arange(g**n, device=self.device)
-        digits = (state.unsqueeze(-1) // self._joint_radix) % g  # [G^N, N] cells
-        nearest, gain = physics.association(self.keys_at(digits), self.gain_lut)
-        small = torch.int8 if n < 128 else nearest.dtype
+        nearest, gain = physics.association(self.keys_at(self.joint_states()), self.gain_lut)
+        small = torch.int8 if self.n_uavs < 128 else nearest.dtype
         return nearest.to(small).contiguous(), gain.contiguous()
 
     def keys_at(self, index: torch.Tensor) -> torch.Tensor:
@@ -1040,6 +1037,19 @@ class NomaSimulator:
         # of the gathered cells and the identity).
         everyone = own.reshape(b, 1, 2 * n).expand(b, n, 2 * n)
         return torch.cat((own, everyone, self._agent_ids.expand(b, n, n)), dim=-1)
+
+    def joint_states(self) -> torch.Tensor:
+        """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64, row ``s`` for state ``s``.
+
+        Undoes ``joint_index``: ``joint_states()[joint_index()]`` is ``index``.
+
+        Raises:
+            ValueError: If ``G^N`` does not fit in int64.
+        """
+        if self._joint_radix is None:
+            raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
+        state = torch.arange(self.n_cells**self.n_uavs, device=self.device)
+        return (state.unsqueeze(-1) // self._joint_radix) % self.n_cells
 
     def joint_index(self) -> torch.Tensor:
         """``[B]`` joint tabular state ``sum_i index_i * G^(N-1-i)`` (``G = Nx * Ny``).

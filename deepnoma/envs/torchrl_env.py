@@ -251,9 +251,15 @@ class UavNomaEnv(EnvBase):
         self.key_set: tuple[tuple[str, ...], ...] = chosen
         """The observation keys this env emits, as tuples in ``FULL_KEYS`` order."""
         self._resume_pending = False
-        self._carry_trees: tuple[_Drop, _Drop] | None = None
         self._make_specs(dtype)
         self._make_producers()
+        # What step_mdp leaves behind: of the root "next", the rewards, the done flags and
+        # _reset; of "next", the rewards (see step_and_maybe_reset).
+        rewards = list(self.reward_keys)
+        self._carry_drop = (
+            _drop_tree(["next", *rewards, *self.done_keys, *self.reset_keys]),
+            _drop_tree(rewards),
+        )
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self, dtype: torch.dtype) -> None:
@@ -474,21 +480,6 @@ class UavNomaEnv(EnvBase):
             and not self.__dict__.get("_torchrl_native_autoreset", False)
             and self.__dict__.get("_compiled_step_and_maybe_reset") is None
         )
-
-    @property
-    def _carry_drop(self) -> tuple[_Drop, _Drop]:
-        """The key trees ``step_mdp`` leaves behind, of the root and of ``"next"``.
-
-        Of the root: ``"next"``, the rewards, the done flags and ``_reset``; of ``"next"``, the
-        rewards.
-        """
-        if self._carry_trees is None:
-            rewards = list(self.reward_keys)
-            self._carry_trees = (
-                _drop_tree(["next", *rewards, *self.done_keys, *self.reset_keys]),
-                _drop_tree(rewards),
-            )
-        return self._carry_trees
 
     def _set_seed(self, seed: int | None) -> None:
         self.sim.seed(0 if seed is None else seed)

@@ -50,11 +50,8 @@ _MAX_STATE_ACTIONS = 50_000_000
 
 
 def joint_states(sim: NomaSimulator) -> torch.Tensor:
-    """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64, row ``s`` for state ``s``."""
-    n, g = sim.n_uavs, sim.n_cells
-    radix = torch.tensor([g ** (n - 1 - i) for i in range(n)], device=sim.device)
-    s = torch.arange(g**n, device=sim.device)
-    return (s.unsqueeze(-1) // radix) % g
+    """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64 (``sim.joint_states()``)."""
+    return sim.joint_states()
 
 
 def joint_transitions(sim: NomaSimulator) -> tuple[torch.Tensor, torch.Tensor]:

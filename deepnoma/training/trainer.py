@@ -44,6 +44,8 @@ __all__ = [
     "RunInterrupted",
     "RunPreempted",
     "Trainer",
+    "accumulate_episodes",
+    "check_policy_keys",
     "make_training_env",
     "run_seeds",
     "training_keys",
