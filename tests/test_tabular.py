@@ -2,15 +2,18 @@ import pytest
 import torch
 from hypothesis import given
 from hypothesis import strategies as st
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from deepnoma import grid
 from deepnoma.agents import CentralQ, DecentralQ, IndependentQ, JointVisitCounter, make_agent
+from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     joint_action,
     joint_mask,
     joint_state_mask,
+    masked_argmax,
     occurrence_rank,
     split_joint,
     stable_sort,
@@ -345,3 +348,77 @@ def test_split_joint_table_equals_the_division(n, a, seed):
     joint = torch.randint(a**n, (7, 3), generator=torch.Generator().manual_seed(seed))
     radix = a ** torch.arange(n - 1, -1, -1)
     assert torch.equal(split_joint(joint, n, a), (joint.unsqueeze(-1) // radix) % a)
+
+
+def _direct_greedy(agent, td):
+    """A tabular learner's greedy actions computed row by row from the observed masks."""
+    cells, mask = td["agents", "info", "cell_index"], td["agents", "action_mask"]
+    n, a = agent.n_uavs, agent.n_actions
+    if agent.name == "central_q":
+        return joint_greedy(agent.q, td, n, a)
+    if agent.name == "linear_sarsa":
+        return split_joint(masked_argmax(agent.q_values(cells), joint_mask(mask)), n, a)
+    return masked_argmax(agent.q[torch.arange(n), cells], mask)
+
+
+def _values(agent):
+    return agent.w if agent.name == "linear_sarsa" else agent.q
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa"])
+def test_the_greedy_table_of_every_state_follows_every_change_of_the_values(name):
+    # The policies gather the greedy action of every state from a table made once per change
+    # of the values: after an update's in-place write, a restore's copy and a new tensor, it
+    # must give what the row-by-row masked argmax gives (ties to the lowest action).
+    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+    g = cfg.scenario.grid.n_cells
+    sim = NomaSimulator(cfg.scenario, batch_size=g**2, seed=0)
+    every = torch.arange(g**2)
+    sim.index = torch.stack((every // g, every % g), dim=-1)  # every joint state once
+    td = TensorDict(
+        {
+            "joint_index": sim.joint_index(),
+            "agents": {"action_mask": sim.action_mask(), "info": {"cell_index": sim.index}},
+        },
+        batch_size=[g**2],
+    )
+    agent, other = make_agent(cfg, sim, 0), make_agent(cfg, sim, 1)
+    policy = agent.greedy_policy()
+    gen = torch.Generator().manual_seed(0)
+    # Few distinct values, so that ties are everywhere.
+    _values(agent).copy_(torch.randint(0, 3, _values(agent).shape, generator=gen))
+    _values(other).copy_(torch.randint(0, 3, _values(other).shape, generator=gen))
+    changes = [
+        lambda: _values(agent).view(-1)[::7].add_(1.0),  # an update's in-place write
+        lambda: agent.load_state_dict(other.state_dict()),  # a restore
+        lambda: setattr(agent, "w" if name == "linear_sarsa" else "q", -_values(agent)),
+    ]
+    for change in [lambda: None, *changes]:
+        change()
+        for _ in range(2):  # a fresh table, then the kept one
+            chosen = policy(td.clone())["agents", "action"]
+            assert agent._by_state._table is not None  # the table path is the one tested
+            assert torch.equal(chosen, _direct_greedy(agent, td))
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q"])
+def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
+    # With no more states than transitions, the updates take each state's max once and
+    # gather it: the same values as the masked max over the gathered rows and observed masks.
+    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+    g = cfg.scenario.grid.n_cells
+    sim = NomaSimulator(cfg.scenario, batch_size=g**2, seed=0)
+    every = torch.arange(g**2)
+    sim.index = torch.stack((every // g, every % g), dim=-1)
+    agent = make_agent(cfg, sim, 0)
+    agent.q.copy_(torch.randn(agent.q.shape, generator=torch.Generator().manual_seed(0)))
+    mask = sim.action_mask()  # [G^2, 2, A]
+    if name == "central_q":
+        s2 = sim.joint_index()
+        expected = (agent.q[s2].masked_fill(~joint_mask(mask), float("-inf"))).amax(-1)
+        assert torch.equal(agent._best_next(s2), expected)
+    else:
+        s2 = sim.index
+        rows = agent.q[torch.arange(2), s2]  # [G^2, 2, A]
+        expected = rows.masked_fill(~mask, float("-inf")).amax(-1)
+        assert torch.equal(agent._best_next(s2, mask), expected)

@@ -15,6 +15,7 @@ from tensordict import TensorDictBase
 
 from deepnoma.agents.base import GreedyPolicy, TabularAgent
 from deepnoma.agents.tabular_ops import (
+    GreedyByState,
     apply_sequentially,
     joint_action,
     joint_mask,
@@ -96,11 +97,20 @@ class CentralQ(TabularAgent):
         self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
         shape = (self.n_states, self.n_joint)
         self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
+        self._by_state = GreedyByState(lambda: self.q, self._every_greedy, self.n_states)
+
+    def _every_greedy(self) -> torch.Tensor:
+        """The greedy per-UAV actions of every joint state: ``[G^N, N]``."""
+        best = masked_argmax(self.q, self._allowed)
+        return split_joint(best, self.n_uavs, self.n_actions)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         # The same choice as joint_greedy, with the masks gathered by state: an env's action
         # mask is a function of the UAVs' cells (tested).
         s = td.get("joint_index")
+        table = self._by_state.table(s.numel())
+        if table is not None:
+            return table.index_select(0, s.reshape(-1)).view(*s.shape, self.n_uavs)
         best = masked_argmax(self.q.index_select(0, s), self._allowed.index_select(0, s))
         return split_joint(best, self.n_uavs, self.n_actions)
 
@@ -114,14 +124,23 @@ class CentralQ(TabularAgent):
         a = joint_action(time_major(batch.get(("agents", "action"))), self.n_actions)
         r = time_major(nxt.get("reward"))[:, 0].to(self.q.dtype)
         s2 = time_major(nxt.get("joint_index"))
-        allowed2 = self._allowed.index_select(0, s2)
         cont = (~time_major(nxt.get("terminated"))[:, 0]).to(self.q.dtype)
-        target = r + self.cfg.gamma * cont * masked_max(self.q.index_select(0, s2), allowed2)
+        target = r + self.cfg.gamma * cont * self._best_next(s2)
         flat = s * self.n_joint + a
         td_error = target - self.q.view(-1).index_select(0, flat)
         apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))
         self.updates += flat.numel()
         return {"td_error_abs": td_error.abs().mean().item()}
+
+    def _best_next(self, s2: torch.Tensor) -> torch.Tensor:
+        """``max_{a' possible} Q(s', a')`` of ``[M]`` next joint states: ``[M]``.
+
+        With no more joint states than transitions, the max of every state gathered by state
+        (the same values: a max is exact) instead of a masked max over M gathered rows.
+        """
+        if self.n_states <= s2.numel():
+            return masked_max(self.q, self._allowed).index_select(0, s2)
+        return masked_max(self.q.index_select(0, s2), self._allowed.index_select(0, s2))
 
     def tables(self) -> dict[str, torch.Tensor]:
         """``q`` ``[G^N, A^N]``: rows are joint states (``joint_index``), columns joint actions."""

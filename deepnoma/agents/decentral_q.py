@@ -16,6 +16,7 @@ from tensordict import TensorDictBase
 from deepnoma.agents.base import TabularAgent
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
+    GreedyByState,
     apply_sequentially,
     from_digits,
     masked_argmax,
@@ -134,19 +135,44 @@ class DecentralQ(TabularAgent):
         self._uav = torch.arange(self.n_uavs, device=dev)
         shape = (self.n_uavs, self.n_cells, self.n_actions)
         self._init_table(cfg, shape, self._greedy, _KEYS, True, seed, dev)
+        self._cell_allowed = sim.allowed  # [G, A]: an env's action mask at each cell
+        self._by_state = GreedyByState(
+            lambda: self.q, self._every_greedy, self.n_uavs * self.n_cells
+        )
         self.visits = JointVisitCounter(self.n_cells, self.n_uavs, dev)
         # sum over s_bar of F_i(s_i, s_bar): how often UAV i has been at each cell.
         self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long, device=dev)
 
+    def _every_greedy(self) -> torch.Tensor:
+        """Each UAV's greedy move at every cell, flat: ``[N * G]`` (UAV-major)."""
+        return masked_argmax(self.q, self._cell_allowed.unsqueeze(0)).reshape(-1)
+
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Each UAV's greedy move among its possible ones: ``[..., N]``."""
         cells = td.get(("agents", "info", "cell_index"))
+        table = self._by_state.table(cells.numel())
+        if table is not None:
+            flat = (self._uav * self.n_cells + cells).reshape(-1)
+            return table.index_select(0, flat).view(cells.shape)
         return masked_argmax(self._rows(cells), td.get(("agents", "action_mask")))
 
     def _rows(self, cells: torch.Tensor) -> torch.Tensor:
         """``Q_i(s_i, .)`` of every UAV at ``[..., N]`` cells: ``[..., N, A]`` (one gather)."""
         flat = (self._uav * self.n_cells + cells).reshape(-1)
         return self.q.view(-1, self.n_actions).index_select(0, flat).view(*cells.shape, -1)
+
+    def _best_next(self, s2: torch.Tensor, allowed2: torch.Tensor) -> torch.Tensor:
+        """``max_{a' possible} Q_i(s_i', a')`` of ``[M, N]`` next cells (masks ``[M, N, A]``).
+
+        With fewer (UAV, cell) pairs than next cells, each pair's max gathered by cell (the
+        same values: a max is exact, and an env's mask is a function of the cell) instead of
+        a masked max over the gathered rows.
+        """
+        if self.n_uavs * self.n_cells <= s2.numel():
+            best = masked_max(self.q, self._cell_allowed.unsqueeze(0)).reshape(-1)  # [N * G]
+            flat = (self._uav * self.n_cells + s2).reshape(-1)
+            return best.index_select(0, flat).view(s2.shape)
+        return masked_max(self._rows(s2), allowed2)
 
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """Eq. (21) for ``[M, N]`` rewards at next cells ``[M, N]``, counts updated in order."""
@@ -169,7 +195,7 @@ class DecentralQ(TabularAgent):
         cont = (~time_major(nxt.get("terminated"))).to(self.q.dtype)  # [M, 1]
         if self.scale_reward:
             r = self._scaled_rewards(r, s2)
-        best_next = masked_max(self._rows(s2), allowed2)  # [M, N]
+        best_next = self._best_next(s2, allowed2)  # [M, N]
         target = r + self.cfg.gamma * cont * best_next
         flat = ((self._uav * self.n_cells + s) * self.n_actions + a).reshape(-1)
         td_error = target.reshape(-1) - self.q.view(-1).index_select(0, flat)

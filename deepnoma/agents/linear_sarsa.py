@@ -20,9 +20,11 @@ from tensordict.nn import TensorDictModuleBase
 from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
+    GreedyByState,
     from_digits,
     joint_action,
     joint_mask,
+    joint_state_mask,
     masked_argmax,
     split_joint,
     to_digits,
@@ -37,6 +39,7 @@ __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 _KEYS = [("agents", "info", "cell_index"), ("agents", "action_mask")]
 _FEATURE_TABLE_MAX = 2**22  # active-feature indices tabulated by joint state (32 MiB at most)
 # joint_q() builds a dense [G^N, A^N] table: the size value iteration accepts.
+_GREEDY_TABLE_MAX = 2**24  # joint-state masks kept for the greedy table (16 MiB at most)
 _MAX_JOINT_Q = 50_000_000
 
 
@@ -347,6 +350,11 @@ class LinearSarsa(Agent):
         self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype, device=dev)
         self.avg_reward = torch.zeros((), dtype=torch.float64, device=dev)
         self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed, device=dev)
+        self._joint_allowed: torch.Tensor | None = None
+        n_states = self.n_cells**self.n_uavs
+        if n_states * self.n_joint <= _GREEDY_TABLE_MAX:
+            self._joint_allowed = joint_state_mask(sim.allowed, self.n_uavs)  # [G^N, A^N]
+        self._by_state = GreedyByState(lambda: self.w, self._every_greedy, n_states)
         self.updates = 0
         # Transitions of the previous batch's last slot awaiting their next action.
         self.pending: dict[str, torch.Tensor] | None = None
@@ -374,9 +382,23 @@ class LinearSarsa(Agent):
         eps = self.policy.epsilon
         return (1.0 - eps) * best + eps * mean
 
+    def _every_greedy(self) -> torch.Tensor:
+        """Greedy per-UAV actions of every joint state (rows as ``joint_index``): ``[G^N, N]``."""
+        assert self._joint_allowed is not None
+        g, n = self.n_cells, self.n_uavs
+        q = self.q_values(to_digits(torch.arange(g**n, device=self.w.device), n, g))
+        return split_joint(masked_argmax(q, self._joint_allowed), n, self.n_actions)
+
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         """Greedy joint action among the allowed ones, as per-UAV actions ``[..., N]``."""
-        q = self.q_values(td.get(("agents", "info", "cell_index")))
+        cells = td.get(("agents", "info", "cell_index"))
+        lead = cells.shape[:-1]
+        table = None if self._joint_allowed is None else self._by_state.table(lead.numel())
+        if table is not None:
+            # The env's masks are functions of the cells (as central_q's; tested).
+            joint = from_digits(cells, self.n_cells).reshape(-1)
+            return table.index_select(0, joint).view(*lead, self.n_uavs)
+        q = self.q_values(cells)
         best = masked_argmax(q, joint_mask(td.get(("agents", "action_mask"))))
         return split_joint(best, self.n_uavs, self.n_actions)
 

@@ -7,9 +7,12 @@ repeats inside a batch must move its entry as k sequential updates would, not k 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 __all__ = [
+    "GreedyByState",
     "apply_sequentially",
     "from_digits",
     "joint_action",
@@ -101,6 +104,60 @@ def masked_max(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 def masked_argmax(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Index of the max over the last dim among allowed entries; ties go to the lowest index."""
     return values.masked_fill(~mask, float("-inf")).argmax(-1)
+
+
+class GreedyByState:
+    """The greedy action of every state, computed again only after the values change.
+
+    A behaviour policy asks for the greedy actions of B states per slot, and the values change
+    once per update (every T slots). When the states asked between two changes are about as
+    many as the states there are, computing every state's choice once per change and gathering
+    B rows per call is the same choice (row by row, the same argmax over the same values) for
+    less work. Whether it pays is learned from the calls: the table is built once the states
+    asked since the last change reach half the states, or at once when the calls between the
+    previous two changes did. Otherwise callers compute their rows directly.
+
+    A change is any in-place write to the values (an update, ``load_state_dict``'s copy) or a
+    new values tensor: both are seen through the tensor's version counter and identity.
+
+    Args:
+        values: Returns the learner's current values tensor (whose changes are watched).
+        every_state: Computes the greedy actions of every state from the values: ``[S, ...]``.
+        n_states: S.
+    """
+
+    def __init__(
+        self,
+        values: Callable[[], torch.Tensor],
+        every_state: Callable[[], torch.Tensor],
+        n_states: int,
+    ) -> None:
+        self._values, self._every_state, self.n_states = values, every_state, n_states
+        self._table: torch.Tensor | None = None
+        # The values tensor and version the counts and table belong to (held, so that its
+        # identity cannot pass to a new tensor).
+        self._seen: tuple[torch.Tensor, int] | None = None
+        self._asked = 0  # states asked since the values last changed
+        self._asked_before = 0  # states asked between the previous two changes
+
+    def table(self, n_asked: int) -> torch.Tensor | None:
+        """The ``[S, ...]`` greedy actions of every state, or None when it does not pay (yet).
+
+        Args:
+            n_asked: How many states the caller wants the greedy actions of.
+        """
+        values = self._values()
+        seen = self._seen
+        if seen is None or seen[0] is not values or seen[1] != values._version:
+            self._seen = (values, values._version)
+            self._asked_before, self._asked, self._table = self._asked, 0, None
+        self._asked += n_asked
+        if self._table is None:
+            worth = max(self._asked, self._asked_before) >= self.n_states // 2
+            if not worth:
+                return None
+            self._table = self._every_state()
+        return self._table
 
 
 def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
