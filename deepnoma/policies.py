@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["TABLE_MAX_ACTIONS", "MaskedRandomPolicy", "sample_masked"]
+__all__ = ["TABLE_MAX_ACTIONS", "MaskedRandomPolicy", "pick_masked", "sample_masked"]
 
 
 _TABLES: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
@@ -35,31 +35,44 @@ TABLE_MAX_ACTIONS = 16
 def sample_masked(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """A uniform draw among the allowed entries of each ``[..., A]`` mask row: ``[...]`` int64.
 
-    Rows with nothing allowed give 0. One uniform number ``u`` per row, from ``generator``: the
-    row's ``floor(u * count)``-th allowed entry in index order. Up to ``TABLE_MAX_ACTIONS``
-    entries it is looked up in a table of every bit pattern; wider masks (a joint action of
-    several UAVs) count their allowed entries instead, which picks the same entry for the same
-    ``u``.
+    Rows with nothing allowed give 0. One uniform number ``u`` per row, from ``generator``
+    (``pick_masked`` makes the choice from them).
+    """
+    rows = mask.shape[:-1].numel()
+    return pick_masked(mask, torch.rand(rows, generator=generator, device=mask.device))
+
+
+def pick_masked(mask: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
+    """The ``floor(u * count)``-th allowed entry (in index order) of each ``[..., A]`` mask row.
+
+    Rows with nothing allowed give 0. Up to ``TABLE_MAX_ACTIONS`` entries it is looked up in a
+    table of every bit pattern; wider masks (a joint action of several UAVs) count their
+    allowed entries instead, which picks the same entry for the same ``u``.
+
+    Args:
+        mask: ``[..., A]`` bool.
+        uniform: ``[rows]`` float32 uniforms in ``[0, 1)``, one per mask row (row-major).
+
+    Returns:
+        ``[...]`` int64 entries.
     """
     a = mask.shape[-1]
     if a > TABLE_MAX_ACTIONS:
-        return _sample_by_count(mask, generator)
+        return _pick_by_count(mask, uniform)
     count, order, weights = _pattern_table(a, mask.device)
     # The mask's bit pattern indexes a table of the allowed moves: a uniform draw of rank
     # r < count picks the r-th of them (argmax over random keys is 3x slower on CPU).
     code = (mask.reshape(-1, a).to(torch.int32) * weights).sum(-1)
-    u = torch.rand(code.shape, generator=generator, device=mask.device)
-    rank = (u * count.index_select(0, code)).long()
+    rank = (uniform * count.index_select(0, code)).long()
     return order.index_select(0, code * a + rank).view(mask.shape[:-1])
 
 
-def _sample_by_count(mask: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """``sample_masked`` without a table: the first entry past the drawn rank of allowed ones."""
+def _pick_by_count(mask: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
+    """``pick_masked`` without a table: the first entry past the drawn rank of allowed ones."""
     a = mask.shape[-1]
     flat = mask.reshape(-1, a)
     count = flat.sum(-1).float()
-    u = torch.rand(count.shape, generator=generator, device=mask.device)
-    rank = (u * count).long()
+    rank = (uniform * count).long()
     past = (flat.long().cumsum(-1) > rank.unsqueeze(-1)) & flat
     return past.int().argmax(-1).view(mask.shape[:-1])
 

@@ -492,13 +492,13 @@ def test_observation_and_state_are_the_normalized_positions(preset):
 @pytest.mark.parametrize("a", [1, 2, 4, 5, 9, 16])
 def test_wide_masks_sample_the_entry_the_table_would(a):
     """The counting path picks exactly the table's entry from the same uniform number."""
-    from deepnoma.policies import _sample_by_count, sample_masked
+    from deepnoma.policies import _pick_by_count, sample_masked
 
     g = torch.Generator().manual_seed(a)
     mask = torch.rand(4000, a, generator=g) < 0.6
     mask[:5] = False  # rows with nothing allowed give 0
     table = sample_masked(mask, torch.Generator().manual_seed(7))
-    counted = _sample_by_count(mask, torch.Generator().manual_seed(7))
+    counted = _pick_by_count(mask, torch.rand(4000, generator=torch.Generator().manual_seed(7)))
     assert torch.equal(table, counted)
     assert (table[:5] == 0).all()
 

@@ -35,6 +35,13 @@ TINY = [
 ]
 
 
+_FUSING = ("central_q", "decentral_q", "independent_q")  # Agent.fuse gives one learner
+
+
+def _VISITS(agent: str) -> tuple[str, ...]:
+    return (f"agents.{agent}.alpha_schedule=visits", f"agents.{agent}.alpha_power=0.7")
+
+
 def _config(agent: str, seed: int, *extra: str, preset: str = "paper_2uav"):
     return load_config(preset, [f"agent={agent}", f"seed={seed}", *TINY, *extra])
 
@@ -93,6 +100,22 @@ def _same_run(stacked: Path, single: Path) -> None:
             "decentral_q", "paper_2uav", ("scenario.users.model=moving",), marks=pytest.mark.slow
         ),
         pytest.param("linear_sarsa", "paper_2uav", (), marks=pytest.mark.slow),
+        # Fused tabular learners (one policy call and one update for the stack) with step
+        # sizes by visit counts (a power: its rounding depends on an element's position) and
+        # M = B T not a multiple of any vector width; on a small grid, where the bootstrap
+        # max and the greedy choice come from tables of every state.
+        (
+            "independent_q",
+            "paper_2uav",
+            ("train.envs=13", *_VISITS("independent_q")),
+        ),
+        ("central_q", "small_2uav", ("train.envs=41", *_VISITS("central_q"))),
+        pytest.param(
+            "decentral_q",
+            "small_2uav",
+            ("train.envs=41", "train.total_frames=12300"),
+            marks=pytest.mark.slow,
+        ),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
         ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
     ],
@@ -100,7 +123,9 @@ def _same_run(stacked: Path, single: Path) -> None:
 def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset, extra):
     k, seed = 3, 5
     cfg = _config(agent, seed, f"train.seeds={k}", *extra, preset=preset)
-    stacked = StackedTrainer(cfg, [tmp_path / f"stack{i}" for i in range(k)]).run()
+    trainer = StackedTrainer(cfg, [tmp_path / f"stack{i}" for i in range(k)])
+    stacked = trainer.run()
+    assert (trainer.fused is not None) == (agent in _FUSING)
     assert [m["seed"] for m in stacked] == [5, 6, 7]
     for i in range(k):
         Trainer(_config(agent, seed + i, *extra, preset=preset), tmp_path / f"single{i}").run()

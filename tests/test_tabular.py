@@ -23,7 +23,7 @@ from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.oracles import oracle_vi
 from deepnoma.test_scenario import run_test
-from deepnoma.training.trainer import Trainer, run_seeds
+from deepnoma.training.trainer import Trainer, probed_collector, run_seeds
 
 
 def sequential_loop(table, index, target, alpha):
@@ -422,3 +422,47 @@ def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
         rows = agent.q[torch.arange(2), s2]  # [G^2, 2, A]
         expected = rows.masked_fill(~mask, float("-inf")).amax(-1)
         assert torch.equal(agent._best_next(s2, mask), expected)
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "independent_q"])
+def test_fused_seeds_act_and_learn_as_each_seed_alone(name):
+    # Agent.fuse: K learners' tables in one tensor, one policy call over K x B rows and one
+    # update. Each member must draw, choose and learn exactly what its twin does alone,
+    # also after a restore that replaces a member's tensors behind the fused learner's back.
+    k, b, t = 3, 7, 5
+    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+    env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
+    fused_members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
+    twins = [make_agent(cfg, env.sim, seed) for seed in range(k)]
+    fused = type(fused_members[0]).fuse(fused_members, b)
+    assert fused is not None
+    for m in fused_members + twins:
+        m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))  # both branches
+    generators = [g for m in fused_members for g in m.generators()]
+    collector = probed_collector(env, fused.policy, k * b * t, generators)
+    for i, batch in zip(range(4), collector, strict=False):
+        for j, twin in enumerate(twins):  # member j's rows: its twin's choices, slot by slot
+            rows = batch[j * b : (j + 1) * b]
+            for slot in range(t):
+                seen = rows[:, slot].exclude(("agents", "action"), "next")
+                chosen = twin.policy(seen)["agents", "action"]
+                assert torch.equal(chosen, rows[:, slot]["agents", "action"]), (i, j, slot)
+        metrics = fused.update(batch)
+        for j, twin in enumerate(twins):
+            assert metrics[j] == twin.update(batch[j * b : (j + 1) * b]), (i, j)
+            _assert_same_state(fused_members[j].state_dict(), twin.state_dict())
+        if i == 1:  # a restore replacing member 0's tensors (as JointVisitCounter's does)
+            state = twins[1].state_dict()
+            fused_members[0].load_state_dict(state)
+            twins[0].load_state_dict(state)
+
+
+def _assert_same_state(a, b, path=""):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            _assert_same_state(a[key], b[key], f"{path}.{key}")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), path
+    else:
+        assert a == b, path

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from pydantic import BaseModel
@@ -14,10 +14,13 @@ from tensordict.nn import TensorDictModuleBase
 from deepnoma.agents.tabular_ops import visit_step_sizes
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.torchrl_env import FULL_KEYS
-from deepnoma.policies import sample_masked
+from deepnoma.policies import pick_masked
 from deepnoma.schedules import epsilon_at
 
-__all__ = ["Agent", "EpsilonGreedy", "GreedyPolicy", "TabularAgent"]
+if TYPE_CHECKING:
+    from deepnoma.agents.fused import FusedLearners
+
+__all__ = ["Agent", "EpsilonGreedy", "GreedyPolicy", "TabularAgent", "explore_or_exploit"]
 
 
 class EpsilonGreedy(TensorDictModuleBase):
@@ -52,18 +55,52 @@ class EpsilonGreedy(TensorDictModuleBase):
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
 
+    def draws(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One call's random numbers for ``[..., N, A]`` masks, in the order they are drawn.
+
+        Returns:
+            ``uniform [rows]`` (one per UAV row of the mask: the random moves) and ``coin``
+            (``[..., N]`` per UAV or ``[...]`` per joint action: whether to explore).
+        """
+        rows = mask.shape[:-1].numel()
+        uniform = torch.rand(rows, generator=self.generator, device=mask.device)
+        coin_shape = mask.shape[:-1] if self.per_uav else mask.shape[:-2]
+        coin = torch.rand(coin_shape, generator=self.generator, device=mask.device)
+        return uniform, coin
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``("agents", "action")`` ``[..., N]``; returns the same tensordict."""
         mask = tensordict.get(("agents", "action_mask"))
         greedy = self.greedy(tensordict)
-        random = sample_masked(mask, self.generator)
-        coin_shape = mask.shape[:-1] if self.per_uav else mask.shape[:-2]
-        explore = torch.rand(coin_shape, generator=self.generator, device=mask.device)
-        explore = explore < self.epsilon
-        if not self.per_uav:
-            explore = explore.unsqueeze(-1)
-        tensordict.set(("agents", "action"), torch.where(explore, random, greedy))
+        uniform, coin = self.draws(mask)
+        action = explore_or_exploit(mask, greedy, uniform, coin, self.epsilon, self.per_uav)
+        tensordict.set(("agents", "action"), action)
         return tensordict
+
+
+def explore_or_exploit(
+    mask: torch.Tensor,
+    greedy: torch.Tensor,
+    uniform: torch.Tensor,
+    coin: torch.Tensor,
+    epsilon: float,
+    per_uav: bool,
+) -> torch.Tensor:
+    """Epsilon-greedy actions ``[..., N]`` from ``EpsilonGreedy.draws``' numbers.
+
+    Args:
+        mask: ``[..., N, A]`` allowed moves.
+        greedy: ``[..., N]`` greedy moves.
+        uniform: ``[rows]`` uniforms picking the random moves (``pick_masked``).
+        coin: ``[..., N]`` (``per_uav``) or ``[...]`` uniforms: explore where below epsilon.
+        epsilon: The exploration probability.
+        per_uav: Whether each UAV explores on its own coin.
+    """
+    random = pick_masked(mask, uniform)
+    explore = coin < epsilon
+    if not per_uav:
+        explore = explore.unsqueeze(-1)
+    return torch.where(explore, random, greedy)
 
 
 class GreedyPolicy(TensorDictModuleBase):
@@ -154,6 +191,21 @@ class Agent(ABC):
             The problems, in the order they should be shown.
         """
         return []
+
+    @classmethod
+    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+        """The K ``members`` (the seeds of one stack) as one learner, or None (the default).
+
+        A learner that can act and learn for K seeds at once returns a
+        ``deepnoma.agents.fused.FusedLearners``: one policy over the ``[K * B]`` rows and one
+        update of the ``[K * B, T]`` batch, each member's result bit-identical to its run
+        alone. With None, ``StackedTrainer`` calls the members' policies and updates in turn.
+
+        Args:
+            members: Learners of this class, one per seed, in stacking order.
+            batch_size: B, each member's env copies.
+        """
+        return None
 
     def joint_q(self) -> torch.Tensor:
         """The learned values as one ``[G^N, A^N]`` joint-state, joint-action table.

@@ -7,13 +7,13 @@ over the possible joint actions only, and the target's max runs over possible ac
 
 from __future__ import annotations
 
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
-from deepnoma.agents.base import GreedyPolicy, TabularAgent
+from deepnoma.agents.base import Agent, GreedyPolicy, TabularAgent
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
     apply_sequentially,
@@ -26,6 +26,9 @@ from deepnoma.agents.tabular_ops import (
 )
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
+
+if TYPE_CHECKING:
+    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["CentralQ", "joint_greedy", "joint_table_policy", "time_major"]
 
@@ -98,6 +101,13 @@ class CentralQ(TabularAgent):
         shape = (self.n_states, self.n_joint)
         self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
         self._by_state = GreedyByState(lambda: self.q, self._every_greedy, self.n_states)
+
+    @classmethod
+    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedCentralQ``."""
+        from deepnoma.agents.fused import FusedCentralQ
+
+        return FusedCentralQ([m for m in members if isinstance(m, CentralQ)], batch_size)
 
     def _every_greedy(self) -> torch.Tensor:
         """The greedy per-UAV actions of every joint state: ``[G^N, N]``."""

@@ -7,13 +7,13 @@ other UAVs have been where they now are, given where UAV i is (eq. 21), with the
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
-from deepnoma.agents.base import TabularAgent
+from deepnoma.agents.base import Agent, TabularAgent
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
@@ -25,6 +25,9 @@ from deepnoma.agents.tabular_ops import (
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
+
+if TYPE_CHECKING:
+    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["DecentralQ", "IndependentQ", "JointVisitCounter"]
 
@@ -142,6 +145,14 @@ class DecentralQ(TabularAgent):
         self.visits = JointVisitCounter(self.n_cells, self.n_uavs, dev)
         # sum over s_bar of F_i(s_i, s_bar): how often UAV i has been at each cell.
         self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long, device=dev)
+
+    @classmethod
+    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+        """The seeds of a stack as one learner (``FusedDecentralQ``) when their counts are dense."""
+        from deepnoma.agents.fused import FusedDecentralQ
+
+        mine = [m for m in members if isinstance(m, DecentralQ)]
+        return FusedDecentralQ(mine, batch_size) if FusedDecentralQ.fits(mine) else None
 
     def _every_greedy(self) -> torch.Tensor:
         """Each UAV's greedy move at every cell, flat: ``[N * G]`` (UAV-major)."""

@@ -4,7 +4,7 @@
 copies whose per-copy streams (``train.env_seeding=per_copy``) are the concatenation of the
 K runs' own ``copy_seeds``, so slice k of every batch is exactly what run k alone would
 collect. Each run keeps its own learner (tables or networks, generators), run folder, logger,
-curves and checkpoints; the collector calls the K behaviour policies on their slices.
+curves and checkpoints.
 
 Every run folder is an ordinary run: its ``config.yaml`` is the single-seed config
 (``seed = seed + k``, ``train.seeds = 1``), and its checkpoints hold the env slice of its own
@@ -12,8 +12,10 @@ copies in the layout a single run saves, so ``resume=<run>`` continues one seed 
 ``evaluate.py`` reads the runs as any others. On CPU each run ends bit-identical to training
 that seed by itself, tables, curves and TensorBoard scalars included (wall times aside).
 
-What is shared is the env step: one call for the K x B copies instead of K calls of B. The
-learners still update one after another, each on its own slice.
+What is shared is the env step, one call for the K x B copies instead of K calls of B, and,
+for learners that fuse (``Agent.fuse``: the tabular Q-learners), the policy call and the
+update: their K tables live in one tensor and one call of each serves every seed
+(``deepnoma.agents.fused``). Other learners act on their slices and update one after another.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
+from deepnoma.agents.fused import FusedLearners
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
@@ -221,6 +224,7 @@ class StackedTrainer:
         ]
         self.argv, self.launcher = argv, launcher
         self._signal: int | None = None
+        self.fused: FusedLearners | None = None  # set when training starts
 
     @property
     def seeds(self) -> list[int]:
@@ -281,9 +285,17 @@ class StackedTrainer:
         members = self.members
         lead = members[0]
         t = cfg.train
+        # Learners that fuse act and learn for the K seeds in one call (after the restores:
+        # fusing moves the members' restored tables into the stacked tensors).
+        self.fused = type(lead.agent).fuse([m.agent for m in members], b)
+        policy = (
+            self.fused.policy
+            if self.fused is not None
+            else StackedPolicy([m.agent.policy for m in members], b)
+        )
         collector = probed_collector(
             self.env,
-            StackedPolicy([m.agent.policy for m in members], b),
+            policy,
             lead.frames_per_batch * len(members),
             [g for m in members for g in m.agent.generators()],
         )
@@ -332,13 +344,18 @@ class StackedTrainer:
                 m.agent.set_progress(s.progress.frames) for m, s in zip(members, slots, strict=True)
             ]
             batch = next(batches)
-            parts, results, update_times = [], [], []
-            for k, (m, s) in enumerate(zip(members, slots, strict=True)):
-                part = batch[k * b : (k + 1) * b]
+            parts = [batch[k * b : (k + 1) * b] for k in range(len(members))]
+            if self.fused is not None:
                 began = time.perf_counter()
-                results.append(m.learn(s.run, s.progress, part))
-                update_times.append(time.perf_counter() - began)
-                parts.append(part)
+                results = self.fused.update(batch)
+                # Each member's share of the one update, for its updates/s scalar.
+                update_times = [(time.perf_counter() - began) / len(members)] * len(members)
+            else:
+                results, update_times = [], []
+                for m, s, part in zip(members, slots, parts, strict=True):
+                    began = time.perf_counter()
+                    results.append(m.learn(s.run, s.progress, part))
+                    update_times.append(time.perf_counter() - began)
             elapsed = time.perf_counter() - start
             caught = self._signal  # the same decision for every run of this batch
             for k, (m, s) in enumerate(zip(members, slots, strict=True)):

@@ -1,0 +1,411 @@
+"""K tabular learners of one kind trained as one: the seeds of a stack in one set of tensors.
+
+``StackedTrainer`` trains K seeds on the K slices of one ``[K * B]`` env batch. Learners that
+fuse (``central_q``, ``decentral_q``, ``independent_q``) then keep their tables and counters
+in tensors with a leading seed axis (each member's own tensors become views of them), act on
+all ``K * B`` rows in one policy call and apply the K updates as one: a batch costs each
+operation once instead of K times.
+
+Each member stays exactly the learner it is alone. Its exploration numbers come from its own
+generator, in the order it draws them alone; its updates touch its own slice (the seed axis
+offsets every index); and every step that could round differently when the members' elements
+sit side by side runs per member: transcendental functions (vectorized and scalar code can
+round differently, so an element's position matters), means and running sums. The rest is
+exact whatever the layout (integer work, maxima, gathers, element-wise arithmetic). On CPU
+each member's tables, counters, generator states and metrics are bit-identical to its single
+run (``tests/test_stacked.py``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from deepnoma.agents.base import EpsilonGreedy, explore_or_exploit
+from deepnoma.agents.tabular_ops import (
+    GreedyByState,
+    from_digits,
+    joint_action,
+    masked_argmax,
+    masked_max,
+    occurrence_rank,
+    split_joint,
+    stable_sort,
+)
+
+if TYPE_CHECKING:
+    from deepnoma.agents.central_q import CentralQ
+    from deepnoma.agents.decentral_q import DecentralQ
+
+__all__ = ["FusedCentralQ", "FusedDecentralQ", "FusedLearners", "apply_sequentially_per_member"]
+
+
+def per_member_time_major(x: torch.Tensor, k: int) -> torch.Tensor:
+    """``[K * B, T, ...]`` to ``[K, T * B, ...]``: each member's ``time_major`` order."""
+    b, t = x.shape[0] // k, x.shape[1]
+    return x.view(k, b, t, *x.shape[2:]).transpose(1, 2).reshape(k, t * b, *x.shape[2:])
+
+
+def per_member(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """``fn`` applied to each row of ``[K, M]`` on its own (as each member computes it alone)."""
+    return torch.stack([fn(row) for row in x.unbind(0)])
+
+
+def apply_sequentially_per_member(
+    table: torch.Tensor,
+    index: torch.Tensor,
+    target: torch.Tensor,
+    alpha: float | torch.Tensor,
+    entries_per_member: int,
+) -> None:
+    """``tabular_ops.apply_sequentially`` of K members at once, each as it would run alone.
+
+    Member k's entries are ``k * E .. (k + 1) * E - 1`` of the flat ``table``, and its M
+    updates row k of ``index``. Because the members' keys
+    are disjoint and equally many, the stable sort of all keys lays member k's sorted updates
+    at positions ``k M .. (k + 1) M - 1``, in its own sorted order; the running sums restart
+    per member, and the logarithms and exponentials run per member.
+
+    Args:
+        table: Flat ``[K * E]`` tables, updated in place.
+        index: ``[K, M]`` int64 entries (already offset by ``k * E``), in application order.
+        target: ``[K, M]`` TD targets.
+        alpha: Step size, or ``[K, M]`` step sizes.
+        entries_per_member: E, the entries of one member's table.
+    """
+    k, m = index.shape
+    if index.numel() == 0:
+        return
+    dtype = torch.float64
+    sorted_index, order = stable_sort(index.reshape(-1), table.numel())
+    unique, counts = torch.unique_consecutive(sorted_index, return_counts=True)
+    group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
+    step = torch.as_tensor(alpha, dtype=dtype, device=table.device)
+    if step.dim() == 0:
+        # Every member's steps are the same scalar expanded to M: one member's logs serve all.
+        one = step.expand(m)
+        log_keep = torch.log1p(-one.clamp(max=1.0 - 1e-15)).repeat(k)
+        step = step.expand(k * m)
+    else:
+        step = step.reshape(-1).index_select(0, order)
+        log_keep = per_member(
+            lambda s: torch.log1p(-s.clamp(max=1.0 - 1e-15)), step.view(k, m)
+        ).view(-1)
+    running = log_keep.view(k, m).cumsum(1).view(-1)
+    end = running.index_select(0, torch.cumsum(counts, 0) - 1)
+    after = end.index_select(0, group) - running
+    member = torch.div(unique, entries_per_member, rounding_mode="floor")
+    first = torch.ones_like(member, dtype=torch.bool)
+    first[1:] = member[1:] != member[:-1]  # a member's first entry: nothing before it
+    before = torch.cat([end.new_zeros(1), end[:-1]]).masked_fill_(first, 0.0)
+    group_total = end - before
+    weight = step * per_member(torch.exp, after.view(k, m)).view(-1)
+    mixed = torch.zeros(unique.numel(), dtype=dtype, device=table.device)
+    mixed.index_add_(0, group, weight * target.reshape(-1).index_select(0, order).to(dtype))
+    sizes = torch.bincount(member, minlength=k).tolist()
+    kept_factor = torch.cat([torch.exp(part) for part in group_total.split(sizes)])
+    kept = kept_factor * table.index_select(0, unique).to(dtype)
+    table[unique] = (kept + mixed).to(table.dtype)
+
+
+class FusedLearners(ABC):
+    """K learners of one class acting and learning as one on ``[K * B]`` batches.
+
+    Args:
+        members: The K learners, in stacking order (row block k of a batch is member k's).
+        batch_size: B, the env copies of each member.
+    """
+
+    policy: TensorDictModuleBase
+
+    def __init__(self, members: list[Any], batch_size: int) -> None:
+        self.members = list(members)
+        self.k, self.batch_size = len(members), batch_size
+
+    @abstractmethod
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Every member's update on its rows of a ``[K * B, T]`` batch; their metrics."""
+
+
+class FusedEpsilonGreedy(TensorDictModuleBase):
+    """The K members' ``EpsilonGreedy`` policies in one call over ``[K * B]`` rows.
+
+    Each member draws its numbers from its own generator as it does alone; the choice is made
+    for all rows at once. Members whose epsilons differ (never in a stack: they share their
+    schedule and progress) are served one by one.
+
+    Args:
+        policies: The members' policies.
+        greedy: Greedy actions ``[K * B, N]`` of a ``[K * B]`` tensordict.
+        batch_size: B.
+    """
+
+    def __init__(
+        self,
+        policies: list[EpsilonGreedy],
+        greedy: Callable[[TensorDictBase], torch.Tensor],
+        batch_size: int,
+    ) -> None:
+        super().__init__()
+        self.policies = policies
+        self.greedy = greedy
+        self.batch_size = batch_size
+        self.in_keys = list(policies[0].in_keys)
+        self.out_keys = list(policies[0].out_keys)
+        self.per_uav = policies[0].per_uav
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write ``("agents", "action")`` ``[K * B, N]``; returns the same tensordict."""
+        b = self.batch_size
+        epsilons = {p.epsilon for p in self.policies}
+        if len(epsilons) > 1:
+            parts = [p(tensordict[i * b : (i + 1) * b]) for i, p in enumerate(self.policies)]
+            action = torch.cat([part.get(("agents", "action")) for part in parts])
+            tensordict.set(("agents", "action"), action)
+            return tensordict
+        mask = tensordict.get(("agents", "action_mask"))
+        greedy = self.greedy(tensordict)
+        drawn = [p.draws(mask[i * b : (i + 1) * b]) for i, p in enumerate(self.policies)]
+        uniform = torch.cat([u for u, _ in drawn])
+        coin = torch.cat([c for _, c in drawn])
+        action = explore_or_exploit(mask, greedy, uniform, coin, epsilons.pop(), self.per_uav)
+        tensordict.set(("agents", "action"), action)
+        return tensordict
+
+
+class _Stacked:
+    """One tensor ``[K, ...]`` holding an attribute of every member, theirs being views of it.
+
+    A member whose attribute is no longer its view (a restore that replaced the tensor) is
+    copied back in and given its view again by ``sync``.
+    """
+
+    def __init__(self, owners: list[Any], get: Callable[[Any], torch.Tensor], name: str):
+        self.owners, self.get, self.name = owners, get, name
+        self.data = torch.stack([get(o) for o in owners])
+        self._set_views()
+
+    def _set_views(self) -> None:
+        for i, owner in enumerate(self.owners):
+            setattr(owner, self.name, self.data[i])
+
+    def sync(self) -> None:
+        """Take back the members' tensors that are not views of ``data`` any more."""
+        for i, owner in enumerate(self.owners):
+            mine = self.get(owner)
+            if mine.data_ptr() != self.data[i].data_ptr() or mine.shape != self.data[i].shape:
+                self.data[i].copy_(mine)
+                setattr(owner, self.name, self.data[i])
+
+
+class FusedCentralQ(FusedLearners):
+    """K ``CentralQ`` seeds as one: tables ``[K, G^N, A^N]``, one policy call, one update."""
+
+    members: list[CentralQ]
+
+    def __init__(self, members: list[CentralQ], batch_size: int) -> None:
+        super().__init__(members, batch_size)
+        lead = members[0]
+        self.n_states, self.n_joint = lead.n_states, lead.n_joint
+        self.n_uavs, self.n_actions = lead.n_uavs, lead.n_actions
+        self.allowed = lead._allowed  # [G^N, A^N], the same for every member
+        self.q = _Stacked(members, lambda m: m.q, "q")
+        self.entry_updates = _Stacked(members, lambda m: m.entry_updates, "entry_updates")
+        device = self.q.data.device
+        # Row offset of each copy's member in the stacked states: [K * B].
+        self._state_offset = (
+            torch.arange(self.k, device=device).repeat_interleave(batch_size) * self.n_states
+        )
+        self._by_state = GreedyByState(
+            lambda: self.q.data, self._every_greedy, self.k * self.n_states
+        )
+        self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
+
+    def _every_greedy(self) -> torch.Tensor:
+        best = masked_argmax(self.q.data, self.allowed.unsqueeze(0)).reshape(-1)
+        return split_joint(best, self.n_uavs, self.n_actions)  # [K * G^N, N]
+
+    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
+        self.q.sync()
+        s = td.get("joint_index")
+        rows = s + self._state_offset
+        table = self._by_state.table(s.numel())
+        if table is not None:
+            return table.index_select(0, rows).view(*s.shape, self.n_uavs)
+        q = self.q.data.view(-1, self.n_joint).index_select(0, rows)
+        best = masked_argmax(q, self.allowed.index_select(0, s))
+        return split_joint(best, self.n_uavs, self.n_actions)
+
+    def _best_next(self, s2: torch.Tensor) -> torch.Tensor:
+        """``CentralQ._best_next`` of every member: ``[K, M]`` next states to ``[K, M]``."""
+        q = self.q.data
+        if self.n_states <= s2.shape[1]:
+            best = masked_max(q, self.allowed.unsqueeze(0)).view(-1)  # [K * G^N]
+            offset = torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states
+            return best.index_select(0, (s2 + offset).view(-1)).view(s2.shape)
+        rows = q.view(-1, self.n_joint).index_select(
+            0, (s2 + torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states).view(-1)
+        )
+        return masked_max(rows, self.allowed.index_select(0, s2.view(-1))).view(s2.shape)
+
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """``CentralQ.update`` of every member on its rows of a ``[K * B, T]`` batch."""
+        self.q.sync()
+        self.entry_updates.sync()
+        lead, k = self.members[0], self.k
+        cfg = lead.cfg
+        tm = per_member_time_major
+        nxt = batch.get("next")
+        q = self.q.data
+        s = tm(batch.get("joint_index"), k)  # [K, M]
+        a = joint_action(tm(batch.get(("agents", "action")), k), self.n_actions)
+        r = tm(nxt.get("reward"), k)[..., 0].to(q.dtype)
+        s2 = tm(nxt.get("joint_index"), k)
+        cont = (~tm(nxt.get("terminated"), k)[..., 0]).to(q.dtype)
+        target = r + cfg.gamma * cont * self._best_next(s2)
+        entries = self.n_states * self.n_joint
+        offset = torch.arange(k, device=q.device).unsqueeze(-1) * entries
+        flat = s * self.n_joint + a + offset  # [K, M]
+        td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
+        steps = _step_sizes_per_member(cfg, self.entry_updates.data.view(-1), flat)
+        apply_sequentially_per_member(q.view(-1), flat, target, steps, entries)
+        for member in self.members:
+            member.updates += flat.shape[1]
+        errors = torch.stack([row.abs().mean() for row in td_error.unbind(0)]).tolist()
+        return [{"td_error_abs": e} for e in errors]
+
+
+def _step_sizes_per_member(
+    cfg: Any, visits: torch.Tensor, flat: torch.Tensor
+) -> float | torch.Tensor:
+    """``TabularAgent._step_sizes`` of every member: ``[K, M]`` entries (offset per member)."""
+    if cfg.alpha_schedule == "constant":
+        index = flat.reshape(-1)
+        visits.index_add_(0, index, torch.ones_like(index))
+        return cfg.alpha
+    rank, unique, inverse = occurrence_rank(flat.reshape(-1), visits.numel())
+    n = visits[unique][inverse] + rank + 1
+    visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
+    n = n.double().view(flat.shape)
+    return per_member(
+        lambda row: (cfg.alpha * row.pow(-cfg.alpha_power)).clamp(min=cfg.alpha_min), n
+    )
+
+
+class FusedDecentralQ(FusedLearners):
+    """K ``DecentralQ`` (or ``IndependentQ``) seeds as one: tables ``[K, N, G, A]``."""
+
+    members: list[DecentralQ]
+
+    def __init__(self, members: list[DecentralQ], batch_size: int) -> None:
+        super().__init__(members, batch_size)
+        lead = members[0]
+        self.n_uavs, self.n_cells, self.n_actions = lead.n_uavs, lead.n_cells, lead.n_actions
+        self.scale_reward = lead.scale_reward
+        self.cell_allowed = lead._cell_allowed  # [G, A]
+        self.q = _Stacked(members, lambda m: m.q, "q")
+        self.entry_updates = _Stacked(members, lambda m: m.entry_updates, "entry_updates")
+        self.marginal = _Stacked(members, lambda m: m.marginal, "marginal")
+        self.visits = _Stacked([m.visits for m in members], lambda v: v.counts, "counts")
+        device = self.q.data.device
+        self._uav = torch.arange(self.n_uavs, device=device)
+        self._members = torch.arange(self.k, device=device)
+        pairs = self.n_uavs * self.n_cells
+        # (member, UAV) row offset of each copy's UAVs in the stacked per-UAV tables: [K*B, N].
+        self._pair_offset = (
+            self._members.repeat_interleave(batch_size).unsqueeze(-1) * pairs
+            + self._uav * self.n_cells
+        )
+        self._by_state = GreedyByState(lambda: self.q.data, self._every_greedy, self.k * pairs)
+        self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
+
+    @staticmethod
+    def fits(members: list[DecentralQ]) -> bool:
+        """Whether the members' joint visit counts are dense (the sparse ones do not fuse)."""
+        return all(m.visits.dense for m in members)
+
+    def _every_greedy(self) -> torch.Tensor:
+        return masked_argmax(self.q.data, self.cell_allowed).reshape(-1)  # [K * N * G]
+
+    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
+        self.q.sync()
+        cells = td.get(("agents", "info", "cell_index"))  # [K * B, N]
+        rows = (cells + self._pair_offset).reshape(-1)
+        table = self._by_state.table(cells.numel())
+        if table is not None:
+            return table.index_select(0, rows).view(cells.shape)
+        q = self.q.data.view(-1, self.n_actions).index_select(0, rows).view(*cells.shape, -1)
+        return masked_argmax(q, td.get(("agents", "action_mask")))
+
+    def _pairs(self, cells: torch.Tensor) -> torch.Tensor:
+        """Flat (member, UAV, cell) rows of ``[K, M, N]`` cells: ``[K, M, N]``."""
+        pairs = self.n_uavs * self.n_cells
+        return cells + self._uav * self.n_cells + self._members.view(-1, 1, 1) * pairs
+
+    def _count(self, counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+        """Add ``keys`` (flat, in order) to ``counts``; each one's count including itself."""
+        rank, unique, inverse = occurrence_rank(keys, counts.numel())
+        before = counts.index_select(0, unique)
+        counts.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
+        return before.index_select(0, inverse) + rank + 1
+
+    def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+        """``DecentralQ._scaled_rewards`` of every member: ``[K, M, N]``."""
+        k, m, _ = s2.shape
+        joint_states = self.n_cells**self.n_uavs
+        keys = from_digits(s2, self.n_cells) + self._members.unsqueeze(-1) * joint_states
+        joint = self._count(self.visits.data.view(-1), keys.view(-1)).view(k, m)
+        pairs = self._pairs(s2)
+        marginal = self._count(self.marginal.data.view(-1), pairs.view(-1)).view_as(s2)
+        return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
+
+    def _best_next(self, s2: torch.Tensor, allowed2: torch.Tensor) -> torch.Tensor:
+        """``DecentralQ._best_next`` of every member: ``[K, M, N]``."""
+        rows = self._pairs(s2).view(-1)
+        if self.n_uavs * self.n_cells <= s2[0].numel():
+            best = masked_max(self.q.data, self.cell_allowed).reshape(-1)
+            return best.index_select(0, rows).view(s2.shape)
+        q = self.q.data.view(-1, self.n_actions).index_select(0, rows).view(*s2.shape, -1)
+        return masked_max(q, allowed2)
+
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """``DecentralQ.update`` of every member on its rows of a ``[K * B, T]`` batch."""
+        for part in (self.q, self.entry_updates, self.marginal, self.visits):
+            part.sync()
+        lead, k = self.members[0], self.k
+        cfg = lead.cfg
+        tm = per_member_time_major
+        nxt = batch.get("next")
+        q = self.q.data
+        s = tm(batch.get(("agents", "info", "cell_index")), k)  # [K, M, N]
+        a = tm(batch.get(("agents", "action")), k)
+        r = tm(nxt.get(("agents", "reward")), k)[..., 0].to(q.dtype)
+        s2 = tm(nxt.get(("agents", "info", "cell_index")), k)
+        allowed2 = tm(nxt.get(("agents", "action_mask")), k)  # [K, M, N, A]
+        cont = (~tm(nxt.get("terminated"), k)).to(q.dtype)  # [K, M, 1]
+        if self.scale_reward:
+            r = self._scaled_rewards(r, s2)
+        target = r + cfg.gamma * cont * self._best_next(s2, allowed2)
+        entries = self.n_uavs * self.n_cells * self.n_actions
+        flat = (self._pairs(s) * self.n_actions + a).reshape(k, -1)  # [K, M * N]
+        target = target.reshape(k, -1)
+        td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
+        steps = _step_sizes_per_member(cfg, self.entry_updates.data.view(-1), flat)
+        apply_sequentially_per_member(q.view(-1), flat, target, steps, entries)
+        for member in self.members:
+            member.updates += flat.shape[1]
+        means = [
+            torch.stack([row.abs().mean() for row in td_error.unbind(0)]),
+            torch.stack([row.mean() for row in r.unbind(0)]),
+            (self.visits.data > 0).sum(-1).double(),
+        ]
+        errors, scaled, seen = (v.tolist() for v in means)
+        return [
+            {"td_error_abs": e, "scaled_reward": sr, "joint_states_seen": float(n)}
+            for e, sr, n in zip(errors, scaled, seen, strict=True)
+        ]
