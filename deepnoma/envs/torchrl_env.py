@@ -146,7 +146,17 @@ def _carry_over(
         entries[name] = _carry_over(
             from_root, from_next, drop_root.get(name) or {}, drop_next.get(name) or {}
         )
-    return TensorDict(entries, batch_size=base.batch_size, device=base.device)
+    return _built(entries, base.batch_size, base.device)
+
+
+def _built(
+    entries: dict[str, Any], batch_size: torch.Size, device: torch.device | None
+) -> TensorDict:
+    """A TensorDict of entries the env made to its specs, without TensorDict's entry checks.
+
+    The entries are tensors and TensorDicts of ``batch_size`` (leading dims) on ``device``.
+    """
+    return TensorDict._new_unsafe(entries, batch_size=batch_size, device=device, nested=False)
 
 
 class UavNomaEnv(EnvBase):
@@ -404,18 +414,18 @@ class UavNomaEnv(EnvBase):
             A ``[B]`` TensorDict.
         """
         sim, dev, make = self.sim, self.device, self._producers
-        bn = (sim.batch_size, sim.n_uavs)
+        bn = torch.Size((sim.batch_size, sim.n_uavs))
         own = sim.normalized_positions() if self._needs_positions else None
         agents: dict[str, Any] = {name: f(outcome, own) for name, f in make[("agents",)]}
         if make[("agents", "info")]:
             info = {name: f(outcome, own) for name, f in make[("agents", "info")]}
-            agents["info"] = TensorDict(info, batch_size=bn, device=dev)
+            agents["info"] = _built(info, bn, dev)
         if agent_reward is not None:
             agents["reward"] = agent_reward
-        out: dict[str, Any] = {"agents": TensorDict(agents, batch_size=bn, device=dev)}
+        out: dict[str, Any] = {"agents": _built(agents, bn, dev)}
         out.update((name, f(outcome, own)) for name, f in make[()])
         out.update(extra)
-        return TensorDict(out, batch_size=bn[:1], device=dev)
+        return _built(out, bn[:1], dev)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         rows = None
