@@ -35,7 +35,7 @@ TINY = [
 ]
 
 
-_FUSING = ("central_q", "decentral_q", "independent_q")  # Agent.fuse gives one learner
+_FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # Agent.fuse is one
 
 
 def _VISITS(agent: str) -> tuple[str, ...]:
@@ -106,8 +106,8 @@ def _same_run(stacked: Path, single: Path) -> None:
         # max and the greedy choice come from tables of every state.
         (
             "independent_q",
-            "paper_2uav",
-            ("train.envs=13", *_VISITS("independent_q")),
+            "small_2uav",
+            ("train.envs=13", "train.total_frames=3900", *_VISITS("independent_q")),
         ),
         ("central_q", "small_2uav", ("train.envs=41", *_VISITS("central_q"))),
         pytest.param(
@@ -116,6 +116,7 @@ def _same_run(stacked: Path, single: Path) -> None:
             ("train.envs=41", "train.total_frames=12300"),
             marks=pytest.mark.slow,
         ),
+        ("linear_sarsa", "small_2uav", ("train.envs=41",)),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
         ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
     ],

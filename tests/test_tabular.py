@@ -424,13 +424,24 @@ def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
         assert torch.equal(agent._best_next(s2, mask), expected)
 
 
-@pytest.mark.parametrize("name", ["central_q", "decentral_q", "independent_q"])
-def test_fused_seeds_act_and_learn_as_each_seed_alone(name):
+@pytest.mark.parametrize(
+    ("name", "extra", "b", "t"),
+    [
+        ("central_q", (), 7, 5),
+        ("decentral_q", (), 7, 5),
+        ("decentral_q", (), 3, 2),  # fewer next cells than (UAV, cell) pairs
+        ("independent_q", (), 7, 5),
+        ("linear_sarsa", (), 7, 5),
+        ("linear_sarsa", ("agents.linear_sarsa.variant=discounted",), 7, 5),
+        ("linear_sarsa", ("agents.linear_sarsa.batch_step=sum",), 7, 5),
+    ],
+)
+def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t):
     # Agent.fuse: K learners' tables in one tensor, one policy call over K x B rows and one
     # update. Each member must draw, choose and learn exactly what its twin does alone,
     # also after a restore that replaces a member's tensors behind the fused learner's back.
-    k, b, t = 3, 7, 5
-    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+    k = 3
+    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true", *extra])
     env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
     fused_members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
     twins = [make_agent(cfg, env.sim, seed) for seed in range(k)]
@@ -440,7 +451,7 @@ def test_fused_seeds_act_and_learn_as_each_seed_alone(name):
         m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))  # both branches
     generators = [g for m in fused_members for g in m.generators()]
     collector = probed_collector(env, fused.policy, k * b * t, generators)
-    for i, batch in zip(range(4), collector, strict=False):
+    for i, batch in zip(range(6), collector, strict=False):
         for j, twin in enumerate(twins):  # member j's rows: its twin's choices, slot by slot
             rows = batch[j * b : (j + 1) * b]
             for slot in range(t):
@@ -452,7 +463,12 @@ def test_fused_seeds_act_and_learn_as_each_seed_alone(name):
             assert metrics[j] == twin.update(batch[j * b : (j + 1) * b]), (i, j)
             _assert_same_state(fused_members[j].state_dict(), twin.state_dict())
         if i == 1:  # a restore replacing member 0's tensors (as JointVisitCounter's does)
-            state = twins[1].state_dict()
+            if name == "linear_sarsa":  # its pending transitions belong to its own copies
+                state = twins[0].state_dict()
+                state["w"] += 0.5
+                fused_members[0].w = state["w"].clone()
+            else:
+                state = twins[1].state_dict()
             fused_members[0].load_state_dict(state)
             twins[0].load_state_dict(state)
 

@@ -1,10 +1,10 @@
-"""K tabular learners of one kind trained as one: the seeds of a stack in one set of tensors.
+"""K tabular and linear learners of one kind trained as one: a stack's seeds in one set of tensors.
 
 ``StackedTrainer`` trains K seeds on the K slices of one ``[K * B]`` env batch. Learners that
-fuse (``central_q``, ``decentral_q``, ``independent_q``) then keep their tables and counters
-in tensors with a leading seed axis (each member's own tensors become views of them), act on
-all ``K * B`` rows in one policy call and apply the K updates as one: a batch costs each
-operation once instead of K times.
+fuse (``central_q``, ``decentral_q``, ``independent_q``, ``linear_sarsa``) then keep their
+tables, weights and counters in tensors with a leading seed axis (each member's own tensors
+become views of them), act on all ``K * B`` rows in one policy call and apply the K updates as
+one: a batch costs each operation once instead of K times.
 
 Each member stays exactly the learner it is alone. Its exploration numbers come from its own
 generator, in the order it draws them alone; its updates touch its own slice (the seed axis
@@ -23,6 +23,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import torch
+import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
@@ -31,18 +32,28 @@ from deepnoma.agents.tabular_ops import (
     GreedyByState,
     from_digits,
     joint_action,
+    joint_mask,
     masked_argmax,
     masked_max,
     occurrence_rank,
     split_joint,
     stable_sort,
+    to_digits,
+    unique_counts,
 )
 
 if TYPE_CHECKING:
     from deepnoma.agents.central_q import CentralQ
     from deepnoma.agents.decentral_q import DecentralQ
+    from deepnoma.agents.linear_sarsa import LinearSarsa
 
-__all__ = ["FusedCentralQ", "FusedDecentralQ", "FusedLearners", "apply_sequentially_per_member"]
+__all__ = [
+    "FusedCentralQ",
+    "FusedDecentralQ",
+    "FusedLearners",
+    "FusedLinearSarsa",
+    "apply_sequentially_per_member",
+]
 
 
 def per_member_time_major(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -409,3 +420,216 @@ class FusedDecentralQ(FusedLearners):
             {"td_error_abs": e, "scaled_reward": sr, "joint_states_seen": float(n)}
             for e, sr, n in zip(errors, scaled, seen, strict=True)
         ]
+
+
+class FusedLinearSarsa(FusedLearners):
+    """K ``LinearSarsa`` seeds as one: weights ``[K, F, A^N]``, one policy call, one update.
+
+    The two synchronous steps of a batch (the transitions carried from the previous batch,
+    then the batch's own) each run once for all members; a member's transitions are the ones
+    it steps alone, in its order, and its weights, average reward and pending transitions
+    change exactly as alone.
+    """
+
+    members: list[LinearSarsa]
+
+    def __init__(self, members: list[LinearSarsa], batch_size: int) -> None:
+        super().__init__(members, batch_size)
+        lead = members[0]
+        self.cfg = lead.cfg
+        self.features = lead.features
+        self.n_uavs, self.n_cells, self.n_actions = lead.n_uavs, lead.n_cells, lead.n_actions
+        self.n_joint = lead.n_joint
+        self.w = _Stacked(members, lambda m: m.w, "w")
+        self.avg_reward = _Stacked(members, lambda m: m.avg_reward, "avg_reward")
+        device = self.w.data.device
+        self.n_features = self.w.data.shape[1]
+        self._members = torch.arange(self.k, device=device)
+        self._row_member = self._members.repeat_interleave(batch_size)  # [K * B]
+        self.n_states = self.n_cells**self.n_uavs
+        self.joint_allowed = lead._joint_allowed
+        self._by_state = GreedyByState(
+            lambda: self.w.data, self._every_greedy, self.k * self.n_states
+        )
+        self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
+
+    # ------------------------------------------------------------------ values
+    def _q_values(self, cells: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
+        """``q(s, .)`` ``[M, A^N]`` of ``[M, N]`` cells, each from its member's weights."""
+        active = self.features.active(cells) + (member * self.n_features).unsqueeze(-1)
+        return F.embedding_bag(active, self.w.data.view(-1, self.n_joint), mode="sum")
+
+    def _q_taken(self, cells: torch.Tensor, action: torch.Tensor, member: torch.Tensor):
+        """``LinearSarsa._q_taken`` per member: ``[M]`` float64."""
+        return self.w.data.view(-1)[self._flat(cells, action, member)].to(torch.float64).sum(-1)
+
+    def _flat(self, cells: torch.Tensor, action: torch.Tensor, member: torch.Tensor):
+        """Flat weight indices ``[M, n_active]`` of the active features and actions."""
+        offset = member * (self.n_features * self.n_joint) + action
+        return self.features.active(cells) * self.n_joint + offset.unsqueeze(-1)
+
+    def _expected_value(self, cells: torch.Tensor, mask: torch.Tensor, member: torch.Tensor):
+        """``LinearSarsa._expected_value`` per member: ``[M]`` float64."""
+        q = self._q_values(cells, member).to(torch.float64)
+        allowed = joint_mask(mask)
+        best = q.masked_fill(~allowed, float("-inf")).amax(-1)
+        mean = (q * allowed).sum(-1) / allowed.sum(-1)
+        eps = [m.policy.epsilon for m in self.members]
+        keep = torch.tensor([1.0 - e for e in eps], dtype=torch.float64, device=q.device)
+        explore = torch.tensor(eps, dtype=torch.float64, device=q.device)
+        return keep[member] * best + explore[member] * mean
+
+    # ------------------------------------------------------------------ policy
+    def _every_greedy(self) -> torch.Tensor:
+        assert self.joint_allowed is not None
+        g, n = self.n_cells, self.n_uavs
+        cells = to_digits(torch.arange(self.n_states, device=self.w.data.device), n, g)
+        member = self._members.repeat_interleave(self.n_states)
+        q = self._q_values(cells.repeat(self.k, 1), member)
+        allowed = self.joint_allowed.repeat(self.k, 1)
+        return split_joint(masked_argmax(q, allowed), n, self.n_actions)  # [K * G^N, N]
+
+    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
+        self.w.sync()
+        cells = td.get(("agents", "info", "cell_index"))  # [K * B, N]
+        rows = cells.shape[0]
+        table = None if self.joint_allowed is None else self._by_state.table(rows)
+        if table is not None:
+            joint = from_digits(cells, self.n_cells) + self._row_member * self.n_states
+            return table.index_select(0, joint).view(rows, self.n_uavs)
+        q = self._q_values(cells, self._row_member)
+        best = masked_argmax(q, joint_mask(td.get(("agents", "action_mask"))))
+        return split_joint(best, self.n_uavs, self.n_actions)
+
+    # ------------------------------------------------------------------ learning
+    def _step(
+        self,
+        cells: torch.Tensor,
+        action: torch.Tensor,
+        reward: torch.Tensor,
+        next_value: torch.Tensor,
+        member: torch.Tensor,
+    ) -> torch.Tensor:
+        """``LinearSarsa._step`` of every member's ``[M_k]`` transitions (member-major)."""
+        from deepnoma.agents.linear_sarsa import _repeat_gain
+
+        if action.numel() == 0:
+            return reward.new_zeros(0)
+        cfg, n = self.cfg, self.features.n_active
+        w, avg = self.w.data, self.avg_reward.data
+        q = self._q_taken(cells, action, member)
+        if cfg.variant == "differential":
+            delta = reward - avg.index_select(0, member) + next_value - q
+        else:
+            delta = reward + cfg.gamma * next_value - q
+        flat = self._flat(cells, action, member).reshape(-1)
+        per_weight = (delta / n).repeat_interleave(n)
+        sizes = torch.bincount(member, minlength=self.k).tolist()
+        deltas = delta.split(sizes)
+        if cfg.batch_step == "repeat_aware":
+            unique, inverse, counts, _, _ = unique_counts(flat, w.numel())
+            total = torch.zeros(unique.numel(), dtype=torch.float64, device=flat.device)
+            total.index_add_(0, inverse, per_weight.to(torch.float64))
+            c = counts.to(torch.float64)
+            owner = torch.div(unique, w[0].numel(), rounding_mode="floor")
+            parts = c.split(torch.bincount(owner, minlength=self.k).tolist())
+            gain = torch.cat([_repeat_gain(part, cfg.alpha) for part in parts])
+            w.view(-1).index_add_(0, unique, (gain * total / c).to(w.dtype))
+            if cfg.variant == "differential":
+                for i, d in enumerate(deltas):
+                    if d.numel():
+                        m = torch.tensor(float(d.numel()), dtype=torch.float64, device=d.device)
+                        avg[i] += _repeat_gain(m, cfg.beta) * d.mean()
+        else:
+            w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(w.dtype))
+            if cfg.variant == "differential":
+                for i, d in enumerate(deltas):
+                    if d.numel():
+                        avg[i] += cfg.beta * d.sum()
+        for m, size in zip(self.members, sizes, strict=True):
+            m.updates += size
+        return delta
+
+    def _pending(self, cells: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The members' carried transitions, stacked: cells, action, reward, bootstrap, member.
+
+        A member with none carries no rows. Raises as ``LinearSarsa.update`` does when a
+        batch does not continue the previous one.
+        """
+        b = self.batch_size
+        rows = torch.zeros(self.k * b, dtype=torch.bool, device=cells.device)
+        p_cells = torch.zeros_like(cells[:, 0])
+        p_action = torch.zeros_like(act[:, 0])
+        p_reward = torch.zeros(self.k * b, dtype=torch.float64, device=cells.device)
+        for i, member in enumerate(self.members):
+            p = member.pending
+            if p is None:
+                continue
+            part = slice(i * b, (i + 1) * b)
+            if not torch.equal(p["next_cells"], cells[part, 0]):
+                raise RuntimeError(
+                    "this batch does not continue the previous one: the pending transitions "
+                    "need the same env copies, stepped on (one collector, B and T unchanged)"
+                )
+            rows[part], p_cells[part] = p["rows"], p["cells"]
+            p_action[part], p_reward[part] = p["action"], p["reward"]
+        nv = self._q_taken(cells[rows, 0], act[rows, 0], self._row_member[rows])
+        return p_cells[rows], p_action[rows], p_reward[rows], nv, self._row_member[rows]
+
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """``LinearSarsa.update`` of every member on its rows of a ``[K * B, T]`` batch."""
+        self.w.sync()
+        self.avg_reward.sync()
+        k, b = self.k, self.batch_size
+        nxt = batch.get("next")
+        cells = batch.get(("agents", "info", "cell_index"))  # [K * B, T, N]
+        act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [K * B, T]
+        reward = nxt.get("reward")[..., 0].to(torch.float64)
+        cells2 = nxt.get(("agents", "info", "cell_index"))
+        mask2 = nxt.get(("agents", "action_mask"))
+        done = nxt.get("done")[..., 0]
+        cont = (~nxt.get("terminated")[..., 0]).to(torch.float64)
+        t = batch.shape[1]
+        member = self._row_member.unsqueeze(-1).expand(-1, t)  # [K * B, T]
+        pending = self._pending(cells, act)
+        carried, carried_member = self._step(*pending), pending[-1]
+        next_act = torch.roll(act, -1, dims=1)
+        next_value = torch.zeros_like(reward)
+        on = ~done
+        on[:, -1] = False
+        next_value[on] = self._q_taken(cells2[on], next_act[on], member[on])
+        next_value[done] = self._expected_value(cells2[done], mask2[done], member[done])
+        ready = done.clone()
+        ready[:, : t - 1] = True
+        tm = per_member_time_major
+        rows = tm(ready, k)
+        own_member = tm(member, k)[rows]
+        own = self._step(
+            tm(cells, k)[rows],
+            tm(act, k)[rows],
+            tm(reward, k)[rows],
+            tm(next_value * cont, k)[rows],
+            own_member,
+        )
+        last = ~done[:, -1]
+        for i, m in enumerate(self.members):
+            part = slice(i * b, (i + 1) * b)
+            m.pending = {
+                "cells": cells[part, -1].clone(),
+                "action": act[part, -1].clone(),
+                "reward": reward[part, -1].clone(),
+                "next_cells": cells2[part, -1].clone(),
+                "rows": last[part].clone(),
+            }
+            if not bool(last[part].any()):
+                m.pending = None
+        metrics = []
+        for i in range(k):
+            delta = torch.cat([carried[carried_member == i], own[own_member == i]])
+            metrics.append(
+                {
+                    "td_error_abs": delta.abs().mean().item() if delta.numel() else 0.0,
+                    "avg_reward": float(self.avg_reward.data[i]),
+                }
+            )
+        return metrics

@@ -9,7 +9,7 @@ active binary features of the joint state.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -33,6 +33,9 @@ from deepnoma.agents.tabular_ops import (
 from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.schedules import epsilon_at
+
+if TYPE_CHECKING:
+    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 
@@ -358,6 +361,14 @@ class LinearSarsa(Agent):
         self.updates = 0
         # Transitions of the previous batch's last slot awaiting their next action.
         self.pending: dict[str, torch.Tensor] | None = None
+
+    @classmethod
+    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedLinearSarsa``."""
+        from deepnoma.agents.fused import FusedLinearSarsa
+
+        mine = [m for m in members if isinstance(m, LinearSarsa)]
+        return FusedLinearSarsa(mine, batch_size)
 
     # ------------------------------------------------------------------ values
     def q_values(self, cells: torch.Tensor) -> torch.Tensor:
