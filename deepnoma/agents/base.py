@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import torch
 from pydantic import BaseModel
@@ -17,10 +17,14 @@ from deepnoma.envs.torchrl_env import FULL_KEYS
 from deepnoma.policies import pick_masked
 from deepnoma.schedules import epsilon_at
 
-if TYPE_CHECKING:
-    from deepnoma.agents.fused import FusedLearners
-
-__all__ = ["Agent", "EpsilonGreedy", "GreedyPolicy", "TabularAgent", "explore_or_exploit"]
+__all__ = [
+    "Agent",
+    "EpsilonGreedy",
+    "FusedLearners",
+    "GreedyPolicy",
+    "TabularAgent",
+    "explore_or_exploit",
+]
 
 
 class EpsilonGreedy(TensorDictModuleBase):
@@ -121,6 +125,29 @@ class GreedyPolicy(TensorDictModuleBase):
         """Write the greedy ``("agents", "action")``; returns the same tensordict."""
         tensordict.set(("agents", "action"), self.greedy(tensordict))
         return tensordict
+
+
+class FusedLearners(ABC):
+    """K learners of one class acting and learning as one on ``[K * B]`` batches.
+
+    What ``Agent.fuse`` returns: ``policy`` acts for every member on its rows, ``update``
+    learns for every member from its rows, each member bit-identical to its run alone (see
+    ``deepnoma.agents.fused`` for the tabular and linear learners' versions).
+
+    Args:
+        members: The K learners, in stacking order (row block k of a batch is member k's).
+        batch_size: B, the env copies of each member.
+    """
+
+    policy: TensorDictModuleBase
+
+    def __init__(self, members: list[Any], batch_size: int) -> None:
+        self.members = list(members)
+        self.k, self.batch_size = len(members), batch_size
+
+    @abstractmethod
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Every member's update on its rows of a ``[K * B, T]`` batch; their metrics."""
 
 
 class Agent(ABC):

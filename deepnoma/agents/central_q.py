@@ -7,13 +7,13 @@ over the possible joint actions only, and the target's max runs over possible ac
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
-from deepnoma.agents.base import Agent, GreedyPolicy, TabularAgent
+from deepnoma.agents.base import Agent, FusedLearners, GreedyPolicy, TabularAgent
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
     apply_sequentially,
@@ -26,9 +26,6 @@ from deepnoma.agents.tabular_ops import (
 )
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
-
-if TYPE_CHECKING:
-    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["CentralQ", "joint_greedy", "joint_table_policy", "time_major"]
 

@@ -7,13 +7,13 @@ other UAVs have been where they now are, given where UAV i is (eq. 21), with the
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
-from deepnoma.agents.base import Agent, TabularAgent
+from deepnoma.agents.base import Agent, FusedLearners, TabularAgent
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
@@ -25,9 +25,6 @@ from deepnoma.agents.tabular_ops import (
 )
 from deepnoma.config.schema import TabularQConfig
 from deepnoma.envs.simulator import NomaSimulator
-
-if TYPE_CHECKING:
-    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["DecentralQ", "IndependentQ", "JointVisitCounter"]
 

@@ -18,16 +18,15 @@ run (``tests/test_stacked.py``).
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import EpsilonGreedy, explore_or_exploit
+from deepnoma.agents.base import EpsilonGreedy, FusedLearners, explore_or_exploit
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
     from_digits,
@@ -36,21 +35,16 @@ from deepnoma.agents.tabular_ops import (
     masked_argmax,
     masked_max,
     occurrence_rank,
+    repeat_gain,
     split_joint,
     stable_sort,
     to_digits,
     unique_counts,
 )
 
-if TYPE_CHECKING:
-    from deepnoma.agents.central_q import CentralQ
-    from deepnoma.agents.decentral_q import DecentralQ
-    from deepnoma.agents.linear_sarsa import LinearSarsa
-
 __all__ = [
     "FusedCentralQ",
     "FusedDecentralQ",
-    "FusedLearners",
     "FusedLinearSarsa",
     "apply_sequentially_per_member",
 ]
@@ -122,25 +116,6 @@ def apply_sequentially_per_member(
     kept_factor = torch.cat([torch.exp(part) for part in group_total.split(sizes)])
     kept = kept_factor * table.index_select(0, unique).to(dtype)
     table[unique] = (kept + mixed).to(table.dtype)
-
-
-class FusedLearners(ABC):
-    """K learners of one class acting and learning as one on ``[K * B]`` batches.
-
-    Args:
-        members: The K learners, in stacking order (row block k of a batch is member k's).
-        batch_size: B, the env copies of each member.
-    """
-
-    policy: TensorDictModuleBase
-
-    def __init__(self, members: list[Any], batch_size: int) -> None:
-        self.members = list(members)
-        self.k, self.batch_size = len(members), batch_size
-
-    @abstractmethod
-    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
-        """Every member's update on its rows of a ``[K * B, T]`` batch; their metrics."""
 
 
 class FusedEpsilonGreedy(TensorDictModuleBase):
@@ -217,9 +192,7 @@ class _Stacked:
 class FusedCentralQ(FusedLearners):
     """K ``CentralQ`` seeds as one: tables ``[K, G^N, A^N]``, one policy call, one update."""
 
-    members: list[CentralQ]
-
-    def __init__(self, members: list[CentralQ], batch_size: int) -> None:
+    def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
         lead = members[0]
         self.n_states, self.n_joint = lead.n_states, lead.n_joint
@@ -311,9 +284,7 @@ def _step_sizes_per_member(
 class FusedDecentralQ(FusedLearners):
     """K ``DecentralQ`` (or ``IndependentQ``) seeds as one: tables ``[K, N, G, A]``."""
 
-    members: list[DecentralQ]
-
-    def __init__(self, members: list[DecentralQ], batch_size: int) -> None:
+    def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
         lead = members[0]
         self.n_uavs, self.n_cells, self.n_actions = lead.n_uavs, lead.n_cells, lead.n_actions
@@ -336,7 +307,7 @@ class FusedDecentralQ(FusedLearners):
         self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
 
     @staticmethod
-    def fits(members: list[DecentralQ]) -> bool:
+    def fits(members: list[Any]) -> bool:
         """Whether the members' joint visit counts are dense (the sparse ones do not fuse)."""
         return all(m.visits.dense for m in members)
 
@@ -431,9 +402,7 @@ class FusedLinearSarsa(FusedLearners):
     change exactly as alone.
     """
 
-    members: list[LinearSarsa]
-
-    def __init__(self, members: list[LinearSarsa], batch_size: int) -> None:
+    def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
         lead = members[0]
         self.cfg = lead.cfg
@@ -511,8 +480,6 @@ class FusedLinearSarsa(FusedLearners):
         member: torch.Tensor,
     ) -> torch.Tensor:
         """``LinearSarsa._step`` of every member's ``[M_k]`` transitions (member-major)."""
-        from deepnoma.agents.linear_sarsa import _repeat_gain
-
         if action.numel() == 0:
             return reward.new_zeros(0)
         cfg, n = self.cfg, self.features.n_active
@@ -533,13 +500,13 @@ class FusedLinearSarsa(FusedLearners):
             c = counts.to(torch.float64)
             owner = torch.div(unique, w[0].numel(), rounding_mode="floor")
             parts = c.split(torch.bincount(owner, minlength=self.k).tolist())
-            gain = torch.cat([_repeat_gain(part, cfg.alpha) for part in parts])
+            gain = torch.cat([repeat_gain(part, cfg.alpha) for part in parts])
             w.view(-1).index_add_(0, unique, (gain * total / c).to(w.dtype))
             if cfg.variant == "differential":
                 for i, d in enumerate(deltas):
                     if d.numel():
                         m = torch.tensor(float(d.numel()), dtype=torch.float64, device=d.device)
-                        avg[i] += _repeat_gain(m, cfg.beta) * d.mean()
+                        avg[i] += repeat_gain(m, cfg.beta) * d.mean()
         else:
             w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(w.dtype))
             if cfg.variant == "differential":

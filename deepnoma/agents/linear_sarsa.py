@@ -8,8 +8,7 @@ active binary features of the joint state.
 
 from __future__ import annotations
 
-import math
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import torch
 import torch.nn.functional as F
@@ -17,7 +16,7 @@ from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.base import Agent, EpsilonGreedy, FusedLearners, GreedyPolicy
 from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
@@ -26,6 +25,7 @@ from deepnoma.agents.tabular_ops import (
     joint_mask,
     joint_state_mask,
     masked_argmax,
+    repeat_gain,
     split_joint,
     to_digits,
     unique_counts,
@@ -33,9 +33,6 @@ from deepnoma.agents.tabular_ops import (
 from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.schedules import epsilon_at
-
-if TYPE_CHECKING:
-    from deepnoma.agents.fused import FusedLearners
 
 __all__ = ["LinearSarsa", "StateFeatures", "repeat_aware_increments"]
 
@@ -216,18 +213,7 @@ def repeat_aware_increments(
     total = torch.zeros(unique.numel(), dtype=torch.float64, device=index.device)
     total.index_add_(0, inverse, value.to(torch.float64))
     c = counts.to(torch.float64)
-    return unique, _repeat_gain(c, step) * total / c
-
-
-def _repeat_gain(count: torch.Tensor, step: float) -> torch.Tensor:
-    """``1 - (1 - step)^count`` (float64, like ``count``), exactly ``step`` where ``count = 1``.
-
-    Exactness at one occurrence keeps sequential mode equal to the textbook step, rounding
-    included.
-    """
-    if step >= 1.0:
-        return torch.ones_like(count)
-    return torch.where(count == 1, step, -torch.expm1(count * math.log1p(-step)))
+    return unique, repeat_gain(c, step) * total / c
 
 
 class LinearSarsa(Agent):
@@ -453,7 +439,7 @@ class LinearSarsa(Agent):
             self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
             if cfg.variant == "differential":  # one parameter touched by all M transitions
                 m = torch.tensor(float(delta.numel()), dtype=torch.float64, device=delta.device)
-                self.avg_reward += _repeat_gain(m, cfg.beta) * delta.mean()
+                self.avg_reward += repeat_gain(m, cfg.beta) * delta.mean()
         else:
             self.w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(self.w.dtype))
             if cfg.variant == "differential":

@@ -7,6 +7,7 @@ repeats inside a batch must move its entry as k sequential updates would, not k 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -21,6 +22,7 @@ __all__ = [
     "masked_argmax",
     "masked_max",
     "occurrence_rank",
+    "repeat_gain",
     "split_joint",
     "stable_sort",
     "to_digits",
@@ -262,6 +264,17 @@ def apply_sequentially(
     mixed.index_add_(0, group, weight * target.index_select(0, order).to(dtype))
     kept = torch.exp(group_total) * table.index_select(0, unique).to(dtype)
     table[unique] = (kept + mixed).to(table.dtype)
+
+
+def repeat_gain(count: torch.Tensor, step: float) -> torch.Tensor:
+    """``1 - (1 - step)^count`` (float64, like ``count``), exactly ``step`` where ``count = 1``.
+
+    Exactness at one occurrence keeps sequential mode equal to the textbook step, rounding
+    included.
+    """
+    if step >= 1.0:
+        return torch.ones_like(count)
+    return torch.where(count == 1, step, -torch.expm1(count * math.log1p(-step)))
 
 
 def visit_step_sizes(

@@ -34,7 +34,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from deepnoma.agents.fused import FusedLearners
+from deepnoma.agents.base import FusedLearners
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
