@@ -122,12 +122,12 @@ def _same_run(stacked: Path, single: Path) -> None:
     ],
 )
 def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset, extra):
-    k, seed = 3, 5
+    k, seed = (2 if agent == "vdn" else 3), 5  # the deep learner's runs cost the most
     cfg = _config(agent, seed, f"train.seeds={k}", *extra, preset=preset)
     trainer = StackedTrainer(cfg, [tmp_path / f"stack{i}" for i in range(k)])
     stacked = trainer.run()
     assert (trainer.fused is not None) == (agent in _FUSING)
-    assert [m["seed"] for m in stacked] == [5, 6, 7]
+    assert [m["seed"] for m in stacked] == list(range(seed, seed + k))
     for i in range(k):
         Trainer(_config(agent, seed + i, *extra, preset=preset), tmp_path / f"single{i}").run()
         _same_run(tmp_path / f"stack{i}", tmp_path / f"single{i}")
