@@ -71,10 +71,10 @@ def apply_sequentially_per_member(
     """``tabular_ops.apply_sequentially`` of K members at once, each as it would run alone.
 
     Member k's entries are ``k * E .. (k + 1) * E - 1`` of the flat ``table``, and its M
-    updates row k of ``index``. Because the members' keys
-    are disjoint and equally many, the stable sort of all keys lays member k's sorted updates
-    at positions ``k M .. (k + 1) M - 1``, in its own sorted order; the running sums restart
-    per member, and the logarithms and exponentials run per member.
+    updates row k of ``index``. Because the members' keys are disjoint and equally many, the
+    stable sort of all keys lays member k's sorted updates at positions ``k M .. (k + 1) M - 1``,
+    in its own sorted order; the running sums restart per member, and the logarithms and
+    exponentials run per member.
 
     Args:
         table: Flat ``[K * E]`` tables, updated in place.
