@@ -13,7 +13,7 @@ copies in the layout a single run saves, so ``resume=<run>`` continues one seed 
 that seed by itself, tables, curves and TensorBoard scalars included (wall times aside).
 
 What is shared is the env step, one call for the K x B copies instead of K calls of B, and,
-for learners that fuse (``Agent.fuse``: the tabular Q-learners), the policy call and the
+for learners that fuse (``Agent.fuse``: the tabular and linear ones), the policy call and the
 update: their K tables live in one tensor and one call of each serves every seed
 (``deepnoma.agents.fused``). Other learners act on their slices and update one after another.
 """
