@@ -482,3 +482,18 @@ def _assert_same_state(a, b, path=""):
         assert torch.equal(a, b), path
     else:
         assert a == b, path
+
+
+def test_a_subclass_of_a_fusing_learner_is_fused_only_if_it_says_so():
+    # A subclass may update or act otherwise: the parent's fused version would silently train
+    # it as the parent, so stacks of it run member by member unless it overrides fuse.
+    class Variant(CentralQ):
+        pass
+
+    cfg = load_config("small_2uav", ["agent=central_q"])
+    sim = NomaSimulator(cfg.scenario, batch_size=8, seed=0)
+    own = [CentralQ(cfg.agent_config, sim, s) for s in range(2)]
+    variants = [Variant(cfg.agent_config, sim, s) for s in range(2)]
+    assert CentralQ.fuse(own, 4) is not None
+    assert Variant.fuse(variants, 4) is None
+    assert CentralQ.fuse([own[0], variants[0]], 4) is None

@@ -101,10 +101,16 @@ class CentralQ(TabularAgent):
 
     @classmethod
     def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
-        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedCentralQ``."""
+        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedCentralQ``.
+
+        Only ``CentralQ`` itself: a subclass may learn or act otherwise (it fuses by
+        overriding this), so its seeds run one after another.
+        """
         from deepnoma.agents.fused import FusedCentralQ
 
-        return FusedCentralQ([m for m in members if isinstance(m, CentralQ)], batch_size)
+        if cls is not CentralQ or any(type(m) is not CentralQ for m in members):
+            return None
+        return FusedCentralQ(members, batch_size)
 
     def _every_greedy(self) -> torch.Tensor:
         """The greedy per-UAV actions of every joint state: ``[G^N, N]``."""

@@ -145,11 +145,15 @@ class DecentralQ(TabularAgent):
 
     @classmethod
     def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
-        """The seeds of a stack as one learner (``FusedDecentralQ``) when their counts are dense."""
+        """The seeds of a stack as one learner (``FusedDecentralQ``) when their counts are dense.
+
+        Only ``DecentralQ`` and ``IndependentQ`` themselves (see ``CentralQ.fuse``).
+        """
         from deepnoma.agents.fused import FusedDecentralQ
 
-        mine = [m for m in members if isinstance(m, DecentralQ)]
-        return FusedDecentralQ(mine, batch_size) if FusedDecentralQ.fits(mine) else None
+        if cls not in (DecentralQ, IndependentQ) or any(type(m) is not cls for m in members):
+            return None
+        return FusedDecentralQ(members, batch_size) if FusedDecentralQ.fits(members) else None
 
     def _every_greedy(self) -> torch.Tensor:
         """Each UAV's greedy move at every cell, flat: ``[N * G]`` (UAV-major)."""

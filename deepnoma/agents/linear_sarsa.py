@@ -350,11 +350,15 @@ class LinearSarsa(Agent):
 
     @classmethod
     def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
-        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedLinearSarsa``."""
+        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedLinearSarsa``.
+
+        Only ``LinearSarsa`` itself (see ``CentralQ.fuse``).
+        """
         from deepnoma.agents.fused import FusedLinearSarsa
 
-        mine = [m for m in members if isinstance(m, LinearSarsa)]
-        return FusedLinearSarsa(mine, batch_size)
+        if cls is not LinearSarsa or any(type(m) is not LinearSarsa for m in members):
+            return None
+        return FusedLinearSarsa(members, batch_size)
 
     # ------------------------------------------------------------------ values
     def q_values(self, cells: torch.Tensor) -> torch.Tensor:
