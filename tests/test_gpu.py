@@ -114,7 +114,7 @@ def test_a_cuda_run_reaches_the_tiny_optimum(tmp_path, name, frames):
     assert metrics["test_steady_sum_rate"] >= 0.98 * optimum
 
 
-@pytest.mark.parametrize("name", ["central_q", "vdn"])
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa", "vdn"])
 def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name):
     """A stack's runs against the same seeds alone, on the card.
 
