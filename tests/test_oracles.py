@@ -370,3 +370,28 @@ def test_paper_oracles_agree_with_the_paper(paper):
     for t in range(20, 41):
         assert (traj.cells[t, 0] - torch.tensor([5, 5])).abs().sum() <= 1
         assert (traj.cells[t, 1] - torch.tensor([15, 5])).abs().sum() <= 1
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_oracle_rewards_make_the_association_once_per_placement(fixed):
+    # central_rewards runs physics.evaluate in its two halves, the association once per
+    # placement and broadcast over the draws: the same bits as evaluating the keys expanded
+    # over every draw (its old schedule), with the real (eq. 9) and fixed (eqs. 15-16) sets.
+    from deepnoma.oracles.sum_rate import _lut64, central_rewards
+
+    sim = NomaSimulator(load_config("paper_2uav").scenario, batch_size=1)
+    g = torch.Generator().manual_seed(3)
+    index = torch.randint(0, sim.n_cells, (37, 2), generator=g)
+    index[:3, 1] = index[:3, 0]  # shared cells: the collision penalty
+    draws = torch.rand(50, sim.user_cells.shape[0], generator=g) < 0.4
+    c = sim.user_cells.shape[0]
+    owner = torch.randint(0, 2, (c,), generator=g) if fixed else None
+    if fixed:
+        d2 = physics.squared_cell_distance(sim.cells[index], sim.user_cells)
+        keys = physics.fixed_association_keys(d2, owner)
+    else:
+        keys = sim.keys_at(index)
+    p, m = index.shape[0], draws.shape[0]
+    expanded = keys.transpose(0, 1).unsqueeze(2).expand(2, p, m, c).permute(1, 2, 0, 3)
+    old = physics.evaluate(expanded, draws, index.unsqueeze(1), _lut64(sim), sim.params)
+    assert torch.equal(central_rewards(sim, index, draws, owner), old.central)

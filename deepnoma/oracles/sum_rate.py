@@ -161,8 +161,8 @@ def central_rewards(
 ) -> torch.Tensor:
     """Centralized reward (eq. 7) of every placement under every draw, in one ``evaluate`` call.
 
-    No chunking: the keys tensor is ``[P, M, N, C]`` (an expanded view; ``evaluate`` materializes
-    ``[P, M, C]`` intermediates). Use ``sum_rate_moments`` for large inputs.
+    No chunking: the rewards are made from ``[P, M, C]`` intermediates. Use ``sum_rate_moments``
+    for large inputs.
 
     Args:
         sim: The simulator (its key table and user cells).
@@ -187,16 +187,19 @@ def central_rewards(
             "the oracles' nearest-UAV tables do not apply"
         )
     lut = _lut64(sim) if lut is None else lut
-    p, n = index.shape
-    m, c = draws.shape
+    p, m = index.shape[0], draws.shape[0]
     if owner is None:
         keys = sim.keys_at(index)  # [P, N, C]
     else:
         d2 = physics.squared_cell_distance(sim.cells[index], sim.user_cells)
         keys = physics.fixed_association_keys(d2, owner.to(sim.device))
-    # UAV axis outermost in memory: the min over UAVs in `evaluate` is then fastest.
-    keys = keys.transpose(0, 1).unsqueeze(2).expand(n, p, m, c).permute(1, 2, 0, 3)
-    out = physics.evaluate(keys, draws, index.unsqueeze(1), lut, sim.params)
+    # `evaluate` in its two halves: the association depends on the placement only, so it is
+    # made once per placement and broadcast over the draws (the same values as evaluating the
+    # keys expanded over the draws, tested).
+    nearest, gain = physics.association(keys, lut)  # [P, C]
+    out = physics.evaluate_served(
+        nearest.unsqueeze(1), gain.unsqueeze(1), draws, index.unsqueeze(1), sim.params
+    )
     return out.central.expand(p, m)
 
 
