@@ -1,11 +1,13 @@
-"""Stacked seeds against one run per seed: the same K runs, trained both ways in one process.
+"""Stacked seeds against one run per seed: the same K runs, trained three ways in one process.
 
 For each learner, trains seeds ``0 .. K-1`` one after another (``Trainer``, one env of B
-copies each) and then as one stack (``train.seeds=K``: one env of ``K x B`` copies), with
-``train.env_seeding=per_copy`` in both, and prints a markdown row per learner: the summed env
-steps per second of training wall time each way (collection and updates; evaluations and
-checkpoints excluded, as in ``metrics.json``), their ratio, and whether every seed's final
-test result is the same both ways (it must be: the stack is bit-identical on CPU).
+copies each), then as one stack (``train.seeds=K``: one env of ``K x B`` copies) whose members
+act and learn one after another, then as the same stack with its learners fused when they
+fuse (``Agent.fuse``: one policy call and one update for the K seeds), with
+``train.env_seeding=per_copy`` throughout, and prints a markdown row per learner: the summed
+env steps per second of training wall time each way (collection and updates; evaluations and
+checkpoints excluded, as in ``metrics.json``), the ratios, and whether every seed's final test
+result is the same all three ways (it must be: a stack is bit-identical on CPU).
 
     python benchmarks/stacked_seeds.py                       # central_q, decentral_q, linear_sarsa
     python benchmarks/stacked_seeds.py --agents vdn --scenario tiny_2uav --frames 40960
@@ -48,17 +50,27 @@ def bench(
         single_result.append(m["test_steady_sum_rate"])
     single_elapsed = time.perf_counter() - start
     cfg = load_config(scenario, [*base, "seed=0", f"train.seeds={seeds}"])
-    start = time.perf_counter()
-    stacked = StackedTrainer(cfg, [out / f"{agent}_stack{k}" for k in range(seeds)]).run()
-    stacked_elapsed = time.perf_counter() - start
-    stacked_wall = stacked[0]["wall_time_s"]  # every run of a stack records the stack's time
+    walls, results, fused = {}, {}, False
+    for fuse in (True, False):  # fused (if the learner fuses), then its members in turn
+        if not fuse and not fused:  # the same path twice
+            walls[False], results[False] = walls[True], results[True]
+            break
+        trainer = StackedTrainer(
+            cfg, [out / f"{agent}_stack{int(fuse)}_{k}" for k in range(seeds)], fuse=fuse
+        )
+        stacked = trainer.run()
+        fused = fused or trainer.fused is not None
+        walls[fuse] = stacked[0]["wall_time_s"]  # every run of a stack records its time
+        results[fuse] = [m["test_steady_sum_rate"] for m in stacked]
+    stacked_wall = walls[True]
     total = sum(m["env_steps"] for m in stacked)
-    same = [m["test_steady_sum_rate"] for m in stacked] == single_result
+    same = results[True] == single_result and results[False] == single_result
     return (
         f"| {scenario} | {agent} | {seeds} | {envs} | {frames:,} "
-        f"| {total / single_wall:,.0f} | {total / stacked_wall:,.0f} "
-        f"| {single_wall / stacked_wall:.2f}x | {single_elapsed:.0f} s / {stacked_elapsed:.0f} s "
-        f"| {'yes' if same else 'NO'} |"
+        f"| {total / single_wall:,.0f} | {total / walls[False]:,.0f} "
+        f"| {total / stacked_wall:,.0f} {'(fused)' if fused else '(not fused)'} "
+        f"| {single_wall / stacked_wall:.2f}x | {walls[False] / stacked_wall:.2f}x "
+        f"| {single_elapsed:.0f} s | {'yes' if same else 'NO'} |"
     )
 
 
@@ -88,10 +100,11 @@ def main() -> None:
     print()
     print(
         "| scenario | agent | seeds K | copies B per seed | env steps per seed "
-        "| one run per seed: env steps/s | stacked: env steps/s | stacked / one per seed "
-        "| elapsed (both ways) | same results |"
+        "| one run per seed: env steps/s | stacked, members in turn: env steps/s "
+        "| stacked: env steps/s | stacked / one per seed | stacked / members in turn "
+        "| elapsed one per seed | same results |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     print("\n".join(rows))
 
 

@@ -228,3 +228,14 @@ def test_train_py_stacks_seeds_into_one_folder_each(tmp_path, run_script):
     reused = run_script(*args, "reuse=true")
     assert reused.returncode == 0, reused.stderr
     assert "reusing the finished run" in reused.stdout
+
+
+def test_a_stack_with_its_members_in_turn_equals_the_fused_stack(tmp_path):
+    # fuse=False (the benchmark's baseline) calls the members' policies and updates in turn.
+    cfg = _config("linear_sarsa", 0, "train.seeds=2", "train.envs=41", preset="small_2uav")
+    for fuse in (True, False):
+        trainer = StackedTrainer(cfg, [tmp_path / f"{fuse}{i}" for i in range(2)], fuse=fuse)
+        trainer.run()
+        assert (trainer.fused is not None) == fuse
+    for i in range(2):
+        _same_run(tmp_path / f"True{i}", tmp_path / f"False{i}")

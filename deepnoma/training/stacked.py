@@ -190,6 +190,8 @@ class StackedTrainer:
         resume: Per seed, whether to continue the run in its folder.
         argv: The command line, recorded in each run's provenance.
         launcher: What started the runs, for the provenance.
+        fuse: Let a learner that fuses act and learn for the K seeds as one (``Agent.fuse``);
+            False calls the members one after another (the same results: for comparisons).
 
     Raises:
         ConfigError: If ``cfg`` cannot be trained or its seeds cannot be stacked.
@@ -202,6 +204,7 @@ class StackedTrainer:
         resume: list[bool] | None = None,
         argv: list[str] | None = None,
         launcher: str = "local",
+        fuse: bool = True,
     ) -> None:
         if cfg.train.env_seeding != "per_copy":  # the schema refuses it; configs built by hand
             raise ConfigError("stacked seeds need train.env_seeding=per_copy")
@@ -224,6 +227,7 @@ class StackedTrainer:
         ]
         self.argv, self.launcher = argv, launcher
         self._signal: int | None = None
+        self.fuse = fuse
         self.fused: FusedLearners | None = None  # set when training starts
 
     @property
@@ -287,7 +291,8 @@ class StackedTrainer:
         t = cfg.train
         # Learners that fuse act and learn for the K seeds in one call (after the restores:
         # fusing moves the members' restored tables into the stacked tensors).
-        self.fused = type(lead.agent).fuse([m.agent for m in members], b)
+        agents = [m.agent for m in members]
+        self.fused = type(lead.agent).fuse(agents, b) if self.fuse else None
         policy = (
             self.fused.policy
             if self.fused is not None
