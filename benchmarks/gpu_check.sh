@@ -36,7 +36,7 @@ timeout 240 "$py" benchmarks/learners.py --device cuda --scenarios paper_2uav \
     --agents central_q vdn --evals 2 --oracle-draws 256 --out "$out/runs" \
     --override train.envs=16384 2>&1 | tee "$out/learners_cuda.md"
 
-# 4. Stacked seeds on the card: K seeds one after another against one stack of K x B copies
-#    (central_q, 8 seeds of 16384 copies each).
+# 4. Stacked seeds on the card: K seeds one after another against one stack of K x B copies,
+#    its members in turn and fused (central_q, 8 seeds of 16384 copies each).
 timeout 240 "$py" benchmarks/stacked_seeds.py --agents central_q --seeds 8 --envs 16384 \
-    --frames 6553600 --override runtime.device=cuda 2>&1 | tee "$out/stacked_cuda.md"
+    --frames 3276800 --override runtime.device=cuda 2>&1 | tee "$out/stacked_cuda.md"
