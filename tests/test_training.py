@@ -243,15 +243,31 @@ def test_random_rollout_reports_the_env_mean_sum_rate(cli):
     assert f"mean sum-rate per slot: {total / (30 * 16):.3f} bit/s/Hz" in out.stdout
 
 
-def test_help_explains_itself(cli):
-    for script in ("train.py", "evaluate.py", "reproduce.py"):
-        out = cli(script, "--help")
-        assert out.returncode == 0 and "Usage" in out.stdout, script
-    out = cli("evaluate.py")
-    assert out.returncode == 2 and "give run folders" in out.stderr
-    out = cli("reproduce.py", "formats=png,tif")  # refused before anything trains
-    assert out.returncode == 2 and "unknown format 'tif'" in out.stderr
-    assert "Traceback" not in out.stderr
+def test_help_explains_itself(cli, monkeypatch):
+    out = cli("train.py", "--help")  # one real process: the script's own entry point
+    assert out.returncode == 0 and "Usage" in out.stdout
+    # The other programs' help and first refusals through their cli(), in this process.
+    import contextlib
+    import io
+
+    from deepnoma.commands import evaluate, reproduce
+
+    def run(module, *args):
+        monkeypatch.setattr(sys, "argv", ["prog", *args])
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            with pytest.raises(SystemExit) as exit_info:
+                module.cli()
+        return exit_info.value.code, out.getvalue(), err.getvalue()
+
+    for module in (evaluate, reproduce):
+        code, stdout, _ = run(module, "--help")
+        assert code == 0 and "Usage" in stdout, module.__name__
+    code, _, stderr = run(evaluate)
+    assert code == 2 and "give run folders" in stderr
+    code, _, stderr = run(reproduce, "formats=png,tif")  # refused before anything trains
+    assert code == 2 and "unknown format 'tif'" in stderr
+    assert "Traceback" not in stderr
 
 
 def _episodes_slot_by_slot(p, reward, done, collision):
