@@ -24,6 +24,7 @@ __all__ = [
     "GreedyPolicy",
     "TabularAgent",
     "explore_or_exploit",
+    "step_sizes",
 ]
 
 
@@ -307,6 +308,26 @@ def _first_nonfinite(tree: Any, path: str) -> str | None:
     return None
 
 
+def step_sizes(
+    cfg: TabularQConfig, visits: torch.Tensor, flat: torch.Tensor
+) -> float | torch.Tensor:
+    """The step size of each update of ``flat`` under ``cfg``'s schedule; counts the updates.
+
+    Args:
+        cfg: The learner's hyper-parameters (``alpha`` and its schedule).
+        visits: ``[E]`` int64 update counts per table entry, updated in place.
+        flat: ``[M]`` (or ``[K, M]``, K learners' offset) entries, in application order.
+
+    Returns:
+        ``alpha`` for a constant schedule, else float64 step sizes shaped as ``flat``.
+    """
+    if cfg.alpha_schedule == "constant":
+        index = flat.reshape(-1)
+        visits.index_add_(0, index, torch.ones_like(index))
+        return cfg.alpha
+    return visit_step_sizes(visits, flat, cfg.alpha, cfg.alpha_power, cfg.alpha_min)
+
+
 class TabularAgent(Agent):
     """What the Q-table learners share: the table, its step sizes, exploration and state.
 
@@ -336,11 +357,7 @@ class TabularAgent(Agent):
 
     def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
         """The step size of each update of ``flat`` (entries in application order)."""
-        c = self.cfg
-        if c.alpha_schedule == "constant":
-            self.entry_updates.index_add_(0, flat, torch.ones_like(flat))
-            return c.alpha
-        return visit_step_sizes(self.entry_updates, flat, c.alpha, c.alpha_power, c.alpha_min)
+        return step_sizes(self.cfg, self.entry_updates, flat)
 
     def set_progress(self, frames: int) -> dict[str, float]:
         """Set epsilon for ``frames`` env steps collected."""

@@ -18,6 +18,7 @@ from deepnoma.agents.central_q import time_major
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
     apply_sequentially,
+    count_in_order,
     from_digits,
     masked_argmax,
     masked_max,
@@ -73,24 +74,22 @@ class JointVisitCounter:
         increment (step 2.iii before 2.iv).
         """
         key = self.encode(cells)
+        if self.dense:
+            return count_in_order(self.counts, key)
         rank, unique, inverse = occurrence_rank(key, self.n_cells**self.n_uavs)
         batch_counts = torch.bincount(inverse, minlength=unique.numel())
-        if self.dense:
-            before = self.counts.index_select(0, unique)
-            self.counts.index_add_(0, unique, batch_counts)
-        else:
-            found = torch.zeros_like(unique, dtype=torch.bool)
-            before = torch.zeros_like(unique)
-            if self.keys.numel():
-                pos = torch.searchsorted(self.keys, unique).clamp(max=self.keys.numel() - 1)
-                found = self.keys[pos] == unique
-                before = torch.where(found, self.counts[pos], 0)
-                self.counts.index_add_(0, pos[found], batch_counts[found])
-            if not found.all():
-                keys = torch.cat([self.keys, unique[~found]])
-                counts = torch.cat([self.counts, batch_counts[~found]])
-                order = torch.argsort(keys)
-                self.keys, self.counts = keys[order], counts[order]
+        found = torch.zeros_like(unique, dtype=torch.bool)
+        before = torch.zeros_like(unique)
+        if self.keys.numel():
+            pos = torch.searchsorted(self.keys, unique).clamp(max=self.keys.numel() - 1)
+            found = self.keys[pos] == unique
+            before = torch.where(found, self.counts[pos], 0)
+            self.counts.index_add_(0, pos[found], batch_counts[found])
+        if not found.all():
+            keys = torch.cat([self.keys, unique[~found]])
+            counts = torch.cat([self.counts, batch_counts[~found]])
+            order = torch.argsort(keys)
+            self.keys, self.counts = keys[order], counts[order]
         return before.index_select(0, inverse) + rank + 1
 
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -190,10 +189,7 @@ class DecentralQ(TabularAgent):
         """Eq. (21) for ``[M, N]`` rewards at next cells ``[M, N]``, counts updated in order."""
         joint = self.visits.add(s2)  # F_i(s_i', s_bar') for every i: [M]
         flat = (self._uav * self.n_cells + s2).reshape(-1)  # per-UAV cell, row-major in order
-        rank, unique, inverse = occurrence_rank(flat, self.marginal.numel())
-        before = self.marginal.view(-1).index_select(0, unique)
-        self.marginal.view(-1).index_add_(0, unique, torch.bincount(inverse))
-        marginal = (before.index_select(0, inverse) + rank + 1).view_as(s2)
+        marginal = count_in_order(self.marginal.view(-1), flat).view_as(s2)
         return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:

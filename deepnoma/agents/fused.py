@@ -11,7 +11,9 @@ generator, in the order it draws them alone; its updates touch its own slice (th
 offsets every index); and every step that could round differently when the members' elements
 sit side by side runs per member: transcendental functions (vectorized and scalar code can
 round differently, so an element's position matters), means and running sums. The rest is
-exact whatever the layout (integer work, maxima, gathers, element-wise arithmetic). On CPU
+exact whatever the layout (integer work, maxima, gathers, element-wise arithmetic). The shared
+pieces (``tabular_ops.apply_sequentially``, ``visit_step_sizes`` and ``count_in_order``) take
+``[K, M]`` updates themselves; one learner is the case K = 1. On CPU
 each member's tables, counters, generator states and metrics are bit-identical to its single
 run (``tests/test_stacked.py``).
 """
@@ -26,28 +28,23 @@ import torch.nn.functional as F
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import EpsilonGreedy, FusedLearners, explore_or_exploit
+from deepnoma.agents.base import EpsilonGreedy, FusedLearners, explore_or_exploit, step_sizes
 from deepnoma.agents.tabular_ops import (
     GreedyByState,
+    apply_sequentially,
+    count_in_order,
     from_digits,
     joint_action,
     joint_mask,
     masked_argmax,
     masked_max,
-    occurrence_rank,
     repeat_gain,
     split_joint,
-    stable_sort,
     to_digits,
     unique_counts,
 )
 
-__all__ = [
-    "FusedCentralQ",
-    "FusedDecentralQ",
-    "FusedLinearSarsa",
-    "apply_sequentially_per_member",
-]
+__all__ = ["FusedCentralQ", "FusedDecentralQ", "FusedLinearSarsa"]
 
 
 def per_member_time_major(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -56,74 +53,12 @@ def per_member_time_major(x: torch.Tensor, k: int) -> torch.Tensor:
     return x.view(k, b, t, *x.shape[2:]).transpose(1, 2).reshape(k, t * b, *x.shape[2:])
 
 
-def per_member(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-    """``fn`` applied to each row of ``[K, M]`` on its own (as each member computes it alone)."""
-    return torch.stack([fn(row) for row in x.unbind(0)])
-
-
-def apply_sequentially_per_member(
-    table: torch.Tensor,
-    index: torch.Tensor,
-    target: torch.Tensor,
-    alpha: float | torch.Tensor,
-    entries_per_member: int,
-) -> None:
-    """``tabular_ops.apply_sequentially`` of K members at once, each as it would run alone.
-
-    Member k's entries are ``k * E .. (k + 1) * E - 1`` of the flat ``table``, and its M
-    updates row k of ``index``. Because the members' keys are disjoint and equally many, the
-    stable sort of all keys lays member k's sorted updates at positions ``k M .. (k + 1) M - 1``,
-    in its own sorted order; the running sums restart per member, and the logarithms and
-    exponentials run per member.
-
-    Args:
-        table: Flat ``[K * E]`` tables, updated in place.
-        index: ``[K, M]`` int64 entries (already offset by ``k * E``), in application order.
-        target: ``[K, M]`` TD targets.
-        alpha: Step size, or ``[K, M]`` step sizes.
-        entries_per_member: E, the entries of one member's table.
-    """
-    k, m = index.shape
-    if index.numel() == 0:
-        return
-    dtype = torch.float64
-    sorted_index, order = stable_sort(index.reshape(-1), table.numel())
-    unique, counts = torch.unique_consecutive(sorted_index, return_counts=True)
-    group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
-    step = torch.as_tensor(alpha, dtype=dtype, device=table.device)
-    if step.dim() == 0:
-        # Every member's steps are the same scalar expanded to M: one member's logs serve all.
-        one = step.expand(m)
-        log_keep = torch.log1p(-one.clamp(max=1.0 - 1e-15)).repeat(k)
-        step = step.expand(k * m)
-    else:
-        step = step.reshape(-1).index_select(0, order)
-        log_keep = per_member(
-            lambda s: torch.log1p(-s.clamp(max=1.0 - 1e-15)), step.view(k, m)
-        ).view(-1)
-    running = log_keep.view(k, m).cumsum(1).view(-1)
-    end = running.index_select(0, torch.cumsum(counts, 0) - 1)
-    after = end.index_select(0, group) - running
-    member = torch.div(unique, entries_per_member, rounding_mode="floor")
-    first = torch.ones_like(member, dtype=torch.bool)
-    first[1:] = member[1:] != member[:-1]  # a member's first entry: nothing before it
-    before = torch.cat([end.new_zeros(1), end[:-1]]).masked_fill_(first, 0.0)
-    group_total = end - before
-    weight = step * per_member(torch.exp, after.view(k, m)).view(-1)
-    mixed = torch.zeros(unique.numel(), dtype=dtype, device=table.device)
-    mixed.index_add_(0, group, weight * target.reshape(-1).index_select(0, order).to(dtype))
-    sizes = torch.bincount(member, minlength=k).tolist()
-    kept_factor = torch.cat([torch.exp(part) for part in group_total.split(sizes)])
-    kept = kept_factor * table.index_select(0, unique).to(dtype)
-    table[unique] = (kept + mixed).to(table.dtype)
-
-
 class FusedEpsilonGreedy(TensorDictModuleBase):
     """The K members' ``EpsilonGreedy`` policies in one call over ``[K * B]`` rows.
 
     Each member draws its numbers from its own generator as it does alone; the choice is made
-    for all rows at once. Members whose epsilons differ (never in a stack: they share their
-    schedule and progress) are served one by one.
+    for all rows at once, with the members' one epsilon (a stack's members share their
+    schedule and their progress).
 
     Args:
         policies: The members' policies.
@@ -150,10 +85,7 @@ class FusedEpsilonGreedy(TensorDictModuleBase):
         b = self.batch_size
         epsilons = {p.epsilon for p in self.policies}
         if len(epsilons) > 1:
-            parts = [p(tensordict[i * b : (i + 1) * b]) for i, p in enumerate(self.policies)]
-            action = torch.cat([part.get(("agents", "action")) for part in parts])
-            tensordict.set(("agents", "action"), action)
-            return tensordict
+            raise RuntimeError(f"fused members explore with different epsilons {epsilons}")
         mask = tensordict.get(("agents", "action_mask"))
         greedy = self.greedy(tensordict)
         drawn = [p.draws(mask[i * b : (i + 1) * b]) for i, p in enumerate(self.policies)]
@@ -174,11 +106,8 @@ class _Stacked:
     def __init__(self, owners: list[Any], get: Callable[[Any], torch.Tensor], name: str):
         self.owners, self.get, self.name = owners, get, name
         self.data = torch.stack([get(o) for o in owners])
-        self._set_views()
-
-    def _set_views(self) -> None:
-        for i, owner in enumerate(self.owners):
-            setattr(owner, self.name, self.data[i])
+        for i, owner in enumerate(owners):
+            setattr(owner, name, self.data[i])
 
     def sync(self) -> None:
         """Take back the members' tensors that are not views of ``data`` any more."""
@@ -228,14 +157,12 @@ class FusedCentralQ(FusedLearners):
     def _best_next(self, s2: torch.Tensor) -> torch.Tensor:
         """``CentralQ._best_next`` of every member: ``[K, M]`` next states to ``[K, M]``."""
         q = self.q.data
+        rows = (s2 + torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states).view(-1)
         if self.n_states <= s2.shape[1]:
             best = masked_max(q, self.allowed.unsqueeze(0)).view(-1)  # [K * G^N]
-            offset = torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states
-            return best.index_select(0, (s2 + offset).view(-1)).view(s2.shape)
-        rows = q.view(-1, self.n_joint).index_select(
-            0, (s2 + torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states).view(-1)
-        )
-        return masked_max(rows, self.allowed.index_select(0, s2.view(-1))).view(s2.shape)
+            return best.index_select(0, rows).view(s2.shape)
+        q_rows = q.view(-1, self.n_joint).index_select(0, rows)
+        return masked_max(q_rows, self.allowed.index_select(0, s2.view(-1))).view(s2.shape)
 
     def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
         """``CentralQ.update`` of every member on its rows of a ``[K * B, T]`` batch."""
@@ -256,29 +183,12 @@ class FusedCentralQ(FusedLearners):
         offset = torch.arange(k, device=q.device).unsqueeze(-1) * entries
         flat = s * self.n_joint + a + offset  # [K, M]
         td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
-        steps = _step_sizes_per_member(cfg, self.entry_updates.data.view(-1), flat)
-        apply_sequentially_per_member(q.view(-1), flat, target, steps, entries)
+        steps = step_sizes(cfg, self.entry_updates.data.view(-1), flat)
+        apply_sequentially(q.view(-1), flat, target, steps, entries)
         for member in self.members:
             member.updates += flat.shape[1]
         errors = torch.stack([row.abs().mean() for row in td_error.unbind(0)]).tolist()
         return [{"td_error_abs": e} for e in errors]
-
-
-def _step_sizes_per_member(
-    cfg: Any, visits: torch.Tensor, flat: torch.Tensor
-) -> float | torch.Tensor:
-    """``TabularAgent._step_sizes`` of every member: ``[K, M]`` entries (offset per member)."""
-    if cfg.alpha_schedule == "constant":
-        index = flat.reshape(-1)
-        visits.index_add_(0, index, torch.ones_like(index))
-        return cfg.alpha
-    rank, unique, inverse = occurrence_rank(flat.reshape(-1), visits.numel())
-    n = visits[unique][inverse] + rank + 1
-    visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
-    n = n.double().view(flat.shape)
-    return per_member(
-        lambda row: (cfg.alpha * row.pow(-cfg.alpha_power)).clamp(min=cfg.alpha_min), n
-    )
 
 
 class FusedDecentralQ(FusedLearners):
@@ -329,21 +239,14 @@ class FusedDecentralQ(FusedLearners):
         pairs = self.n_uavs * self.n_cells
         return cells + self._uav * self.n_cells + self._members.view(-1, 1, 1) * pairs
 
-    def _count(self, counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
-        """Add ``keys`` (flat, in order) to ``counts``; each one's count including itself."""
-        rank, unique, inverse = occurrence_rank(keys, counts.numel())
-        before = counts.index_select(0, unique)
-        counts.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
-        return before.index_select(0, inverse) + rank + 1
-
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """``DecentralQ._scaled_rewards`` of every member: ``[K, M, N]``."""
         k, m, _ = s2.shape
         joint_states = self.n_cells**self.n_uavs
         keys = from_digits(s2, self.n_cells) + self._members.unsqueeze(-1) * joint_states
-        joint = self._count(self.visits.data.view(-1), keys.view(-1)).view(k, m)
+        joint = count_in_order(self.visits.data.view(-1), keys.view(-1)).view(k, m)
         pairs = self._pairs(s2)
-        marginal = self._count(self.marginal.data.view(-1), pairs.view(-1)).view_as(s2)
+        marginal = count_in_order(self.marginal.data.view(-1), pairs.view(-1)).view_as(s2)
         return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
 
     def _best_next(self, s2: torch.Tensor, allowed2: torch.Tensor) -> torch.Tensor:
@@ -377,8 +280,8 @@ class FusedDecentralQ(FusedLearners):
         flat = (self._pairs(s) * self.n_actions + a).reshape(k, -1)  # [K, M * N]
         target = target.reshape(k, -1)
         td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
-        steps = _step_sizes_per_member(cfg, self.entry_updates.data.view(-1), flat)
-        apply_sequentially_per_member(q.view(-1), flat, target, steps, entries)
+        steps = step_sizes(cfg, self.entry_updates.data.view(-1), flat)
+        apply_sequentially(q.view(-1), flat, target, steps, entries)
         for member in self.members:
             member.updates += flat.shape[1]
         means = [

@@ -15,6 +15,7 @@ import torch
 __all__ = [
     "GreedyByState",
     "apply_sequentially",
+    "count_in_order",
     "from_digits",
     "joint_action",
     "joint_mask",
@@ -22,6 +23,7 @@ __all__ = [
     "masked_argmax",
     "masked_max",
     "occurrence_rank",
+    "per_member",
     "repeat_gain",
     "split_joint",
     "stable_sort",
@@ -223,11 +225,21 @@ def occurrence_rank(
     return rank, unique, inverse
 
 
+def per_member(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    """``fn`` applied to each row of ``[K, M]`` on its own, as each of K learners alone would.
+
+    For what may round differently beside other rows' elements: a transcendental function's
+    vectorized and scalar code can give different bits, so an element's position matters.
+    """
+    return torch.stack([fn(row) for row in x.unbind(0)])
+
+
 def apply_sequentially(
     table: torch.Tensor,
     index: torch.Tensor,
     target: torch.Tensor,
     alpha: float | torch.Tensor,
+    entries_per_member: int | None = None,
 ) -> None:
     """Apply ``table[i] += alpha_m * (target_m - table[i])`` for every pair m, in order, in place.
 
@@ -239,31 +251,71 @@ def apply_sequentially(
     entry); otherwise the targets are those of the table before the batch (a synchronous,
     Jacobi-style sweep of the same asynchronous Q-learning).
 
+    ``[K, M]`` updates are K learners' (the seeds of a stack, ``deepnoma.agents.fused``), each
+    with its own ``E = entries_per_member`` entries ``k E .. (k + 1) E - 1`` of ``table``, and
+    each computed as it would be alone: their keys being disjoint and equally many, the stable
+    sort of all keys lays member k's sorted updates at ``k M .. (k + 1) M - 1`` in its own
+    order, the running sums restart per member and the logarithms and exponentials run per
+    member.
+
     Args:
-        table: Flat ``[K]`` table, updated in place.
-        index: ``[M]`` int64 entries, in application order.
-        target: ``[M]`` TD targets.
-        alpha: Step size in (0, 1], or ``[M]`` step sizes (one per update, in order).
+        table: Flat ``[K * E]`` table(s), updated in place.
+        index: ``[M]`` (one learner) or ``[K, M]`` int64 entries, in application order.
+        target: TD targets, shaped as ``index``.
+        alpha: Step size in (0, 1], or step sizes shaped as ``index`` (one per update, in order).
+        entries_per_member: E for ``[K, M]`` updates (the whole table for ``[M]``).
     """
     if index.numel() == 0:
         return
+    if index.dim() == 1:
+        index, target = index.unsqueeze(0), target.unsqueeze(0)
+        if isinstance(alpha, torch.Tensor) and alpha.dim() == 1:
+            alpha = alpha.unsqueeze(0)
+        entries_per_member = table.numel()
+    assert entries_per_member is not None, "give entries_per_member for [K, M] updates"
+    k, m = index.shape
     dtype = torch.float64
     # Gathers by index_select (the same values as indexing, faster on 1-D tensors).
-    sorted_index, order = stable_sort(index, table.numel())
+    sorted_index, order = stable_sort(index.reshape(-1), table.numel())
     unique, counts = torch.unique_consecutive(sorted_index, return_counts=True)
     group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
     step = torch.as_tensor(alpha, dtype=dtype, device=table.device)
-    step = step.expand(index.shape) if step.dim() == 0 else step.index_select(0, order)
-    log_keep = torch.log1p(-step.clamp(max=1.0 - 1e-15))
-    running = torch.cumsum(log_keep, 0)
+    if step.dim() == 0:
+        # Every member's steps are the same scalar expanded to M: one member's logs serve all.
+        one = step.expand(m)
+        log_keep = torch.log1p(-one.clamp(max=1.0 - 1e-15)).repeat(k)
+        step = step.expand(k * m)
+    else:
+        step = step.reshape(-1).index_select(0, order)
+        log_keep = per_member(
+            lambda s: torch.log1p(-s.clamp(max=1.0 - 1e-15)), step.view(k, m)
+        ).view(-1)
+    running = log_keep.view(k, m).cumsum(1).view(-1)
     end = running.index_select(0, torch.cumsum(counts, 0) - 1)
     after = end.index_select(0, group) - running  # sum of log(1 - alpha) over later updates
-    group_total = end - torch.cat([end.new_zeros(1), end[:-1]])  # over all its updates
-    weight = step * torch.exp(after)
+    member = torch.div(unique, entries_per_member, rounding_mode="floor")
+    first = torch.ones_like(member, dtype=torch.bool)
+    first[1:] = member[1:] != member[:-1]  # a member's first entry: nothing before it
+    before = torch.cat([end.new_zeros(1), end[:-1]]).masked_fill_(first, 0.0)
+    group_total = end - before  # over all of an entry's updates
+    weight = step * per_member(torch.exp, after.view(k, m)).view(-1)
     mixed = torch.zeros(unique.numel(), dtype=dtype, device=table.device)
-    mixed.index_add_(0, group, weight * target.index_select(0, order).to(dtype))
-    kept = torch.exp(group_total) * table.index_select(0, unique).to(dtype)
+    mixed.index_add_(0, group, weight * target.reshape(-1).index_select(0, order).to(dtype))
+    sizes = torch.bincount(member, minlength=k).tolist() if k > 1 else [unique.numel()]
+    kept_factor = torch.cat([torch.exp(part) for part in group_total.split(sizes)])
+    kept = kept_factor * table.index_select(0, unique).to(dtype)
     table[unique] = (kept + mixed).to(table.dtype)
+
+
+def count_in_order(counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+    """Add ``[M]`` keys, in order, to the flat ``counts``; each one's count including itself.
+
+    The m-th value is what a sequential counter would read right after its own increment.
+    """
+    rank, unique, inverse = occurrence_rank(keys, counts.numel())
+    before = counts.index_select(0, unique)
+    counts.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
+    return before.index_select(0, inverse) + rank + 1
 
 
 def repeat_gain(count: torch.Tensor, step: float) -> torch.Tensor:
@@ -286,16 +338,21 @@ def visit_step_sizes(
     the schedule is the one a sequential learner would follow. ``visits`` is updated in place.
 
     Args:
-        visits: ``[K]`` int64 update counts per entry.
-        index: ``[M]`` int64 entries, in application order.
+        visits: ``[E]`` int64 update counts per entry.
+        index: ``[M]`` (or ``[K, M]``, K learners' offset entries) int64, in application order.
         alpha: Step size of the first visit.
         power: Decay exponent (1 gives sample averages when alpha = 1).
         floor: Smallest step size.
 
     Returns:
-        ``[M]`` float64 step sizes.
+        float64 step sizes shaped as ``index`` (rows of ``[K, M]`` entries as K learners alone:
+        the power runs per row).
     """
-    rank, unique, inverse = occurrence_rank(index, visits.numel())
+    if index.numel() == 0:
+        return torch.zeros(index.shape, dtype=torch.float64, device=index.device)
+    rank, unique, inverse = occurrence_rank(index.reshape(-1), visits.numel())
     n = visits[unique][inverse] + rank + 1
     visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
-    return (alpha * n.double().pow(-power)).clamp(min=floor)
+    rows = n.double().view(-1, index.shape[-1])
+    steps = per_member(lambda row: (alpha * row.pow(-power)).clamp(min=floor), rows)
+    return steps.view(index.shape)
