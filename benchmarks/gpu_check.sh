@@ -40,3 +40,8 @@ timeout 240 "$py" benchmarks/learners.py --device cuda --scenarios paper_2uav \
 #    its members in turn and fused (central_q, 8 seeds of 16384 copies each).
 timeout 240 "$py" benchmarks/stacked_seeds.py --agents central_q --seeds 8 --envs 16384 \
     --frames 3276800 --override runtime.device=cuda 2>&1 | tee "$out/stacked_cuda.md"
+
+# 5. A deep learner's stacked seeds on the card: 16 vdn seeds one after another, in turn, and
+#    as one vmapped ensemble (train.fuse_networks=true).
+timeout 240 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 \
+    --frames 102400 --override runtime.device=cuda 2>&1 | tee "$out/stacked_vdn_cuda.md"

@@ -3,14 +3,16 @@
 For each learner, trains seeds ``0 .. K-1`` one after another (``Trainer``, one env of B
 copies each), then as one stack (``train.seeds=K``: one env of ``K x B`` copies) whose members
 act and learn one after another, then as the same stack with its learners fused when they
-fuse (``Agent.fuse``: one policy call and one update for the K seeds), with
+fuse (``Agent.fuse``: one policy call and one update for the K seeds; for the deep learners
+their networks as one vmapped ensemble, ``train.fuse_networks=true``), with
 ``train.env_seeding=per_copy`` throughout, and prints a markdown row per learner: the summed
 env steps per second of training wall time each way (collection and updates; evaluations and
 checkpoints excluded, as in ``metrics.json``), the ratios, and whether every seed's final test
-result is the same all three ways (it must be: a stack is bit-identical on CPU).
+result is the same each way (it must be, on CPU, for the members in turn and for an exact
+fusion; a vmapped ensemble's runs drift within rounding, and the largest gap is shown).
 
     python benchmarks/stacked_seeds.py                       # central_q, decentral_q, linear_sarsa
-    python benchmarks/stacked_seeds.py --agents vdn --scenario tiny_2uav --frames 40960
+    python benchmarks/stacked_seeds.py --agents vdn dqn --seeds 8 --envs 64 --frames 40960
 """
 
 from __future__ import annotations
@@ -49,8 +51,11 @@ def bench(
         single_wall += m["wall_time_s"]
         single_result.append(m["test_steady_sum_rate"])
     single_elapsed = time.perf_counter() - start
-    cfg = load_config(scenario, [*base, "seed=0", f"train.seeds={seeds}"])
-    walls, results, fused = {}, {}, False
+    # The deep learners fuse only inexactly (train.fuse_networks); the others ignore it.
+    cfg = load_config(
+        scenario, [*base, "seed=0", f"train.seeds={seeds}", "train.fuse_networks=true"]
+    )
+    walls, results, fused, exact = {}, {}, False, True
     for fuse in (True, False):  # fused (if the learner fuses), then its members in turn
         if not fuse and not fused:  # the same path twice
             walls[False], results[False] = walls[True], results[True]
@@ -59,18 +64,27 @@ def bench(
             cfg, [out / f"{agent}_stack{int(fuse)}_{k}" for k in range(seeds)], fuse=fuse
         )
         stacked = trainer.run()
-        fused = fused or trainer.fused is not None
+        if trainer.fused is not None:
+            fused, exact = True, trainer.fused.exact
         walls[fuse] = stacked[0]["wall_time_s"]  # every run of a stack records its time
         results[fuse] = [m["test_steady_sum_rate"] for m in stacked]
     stacked_wall = walls[True]
     total = sum(m["env_steps"] for m in stacked)
-    same = results[True] == single_result and results[False] == single_result
+    if exact:
+        same = "yes" if results[True] == single_result == results[False] else "NO"
+    else:  # a vmapped ensemble rounds differently: its runs drift from the runs alone
+        gap = max(abs(a - b) for a, b in zip(results[True], single_result, strict=True))
+        same = (
+            f"{'yes' if results[False] == single_result else 'NO'} in turn; fused within "
+            f"{gap:.3f} bit/s/Hz"
+        )
+    how = "not fused" if not fused else "fused" if exact else "vmapped"
     return (
         f"| {scenario} | {agent} | {seeds} | {envs} | {frames:,} "
         f"| {total / single_wall:,.0f} | {total / walls[False]:,.0f} "
-        f"| {total / stacked_wall:,.0f} {'(fused)' if fused else '(not fused)'} "
+        f"| {total / stacked_wall:,.0f} ({how}) "
         f"| {single_wall / stacked_wall:.2f}x | {walls[False] / stacked_wall:.2f}x "
-        f"| {single_elapsed:.0f} s | {'yes' if same else 'NO'} |"
+        f"| {single_elapsed:.0f} s | {same} |"
     )
 
 

@@ -142,3 +142,11 @@ def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name)
         single = alone.run()
         assert single["test_steady_sum_rate"] == stacked[seed]["test_steady_sum_rate"]
         assert single["test_final_cells"] == stacked[seed]["test_final_cells"]
+
+
+@pytest.mark.parametrize("name", ["dqn", "qmix"])
+def test_a_vmapped_ensemble_on_cuda_updates_as_each_seed_alone_within_rounding(name):
+    """tests/test_fused_deep.py's check of ``train.fuse_networks`` on the card."""
+    from test_fused_deep import check_ensemble_against_twins
+
+    check_ensemble_against_twins(name, (), "cuda")

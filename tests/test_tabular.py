@@ -6,7 +6,14 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from deepnoma import grid
-from deepnoma.agents import CentralQ, DecentralQ, IndependentQ, JointVisitCounter, make_agent
+from deepnoma.agents import (
+    CentralQ,
+    DecentralQ,
+    IndependentQ,
+    JointVisitCounter,
+    decentral_q,
+    make_agent,
+)
 from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
@@ -424,29 +431,39 @@ def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
         assert torch.equal(agent._best_next(s2, mask), expected)
 
 
+SPARSE = "sparse joint counts"
+
+
 @pytest.mark.parametrize(
     ("name", "extra", "b", "t"),
     [
         ("central_q", (), 7, 5),
         ("decentral_q", (), 7, 5),
         ("decentral_q", (), 3, 2),  # fewer next cells than (UAV, cell) pairs
+        ("decentral_q", (SPARSE,), 7, 5),  # each member's own sparse joint counts
         ("independent_q", (), 7, 5),
         ("linear_sarsa", (), 7, 5),
         ("linear_sarsa", ("agents.linear_sarsa.variant=discounted",), 7, 5),
         ("linear_sarsa", ("agents.linear_sarsa.batch_step=sum",), 7, 5),
     ],
 )
-def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t):
+def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t, monkeypatch):
     # Agent.fuse: K learners' tables in one tensor, one policy call over K x B rows and one
     # update. Each member must draw, choose and learn exactly what its twin does alone,
     # also after a restore that replaces a member's tensors behind the fused learner's back.
     k = 3
+    sparse = SPARSE in extra
+    if sparse:  # the counts of more than 2^24 joint states (n4_uav), on a small grid
+        monkeypatch.setattr(decentral_q, "_DENSE_LIMIT", 0)
+        extra = tuple(e for e in extra if e != SPARSE)
     cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true", *extra])
     env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
     fused_members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
     twins = [make_agent(cfg, env.sim, seed) for seed in range(k)]
     fused = type(fused_members[0]).fuse(fused_members, b)
     assert fused is not None
+    if name == "decentral_q":
+        assert fused.dense == (not sparse) == fused_members[0].visits.dense
     for m in fused_members + twins:
         m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))  # both branches
     generators = [g for m in fused_members for g in m.generators()]

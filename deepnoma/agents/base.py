@@ -132,8 +132,9 @@ class FusedLearners(ABC):
     """K learners of one class acting and learning as one on ``[K * B]`` batches.
 
     What ``Agent.fuse`` returns: ``policy`` acts for every member on its rows, ``update``
-    learns for every member from its rows, each member bit-identical to its run alone (see
-    ``deepnoma.agents.fused`` for the tabular and linear learners' versions).
+    learns for every member from its rows. With ``exact`` each member is bit-identical to its
+    run alone (``deepnoma.agents.fused``, the tabular and linear learners); otherwise equal
+    within float rounding (``deepnoma.agents.fused_deep``, the deep learners' ensembles).
 
     Args:
         members: The K learners, in stacking order (row block k of a batch is member k's).
@@ -141,6 +142,8 @@ class FusedLearners(ABC):
     """
 
     policy: TensorDictModuleBase
+    exact: ClassVar[bool] = True
+    """Whether each member stays bit-identical (on CPU) to its run alone."""
 
     def __init__(self, members: list[Any], batch_size: int) -> None:
         self.members = list(members)
@@ -221,17 +224,23 @@ class Agent(ABC):
         return []
 
     @classmethod
-    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+    def fuse(
+        cls, members: list[Agent], batch_size: int, exact: bool = True
+    ) -> FusedLearners | None:
         """The K ``members`` (the seeds of one stack) as one learner, or None (the default).
 
-        A learner that can act and learn for K seeds at once returns a
-        ``deepnoma.agents.fused.FusedLearners``: one policy over the ``[K * B]`` rows and one
-        update of the ``[K * B, T]`` batch, each member's result bit-identical to its run
-        alone. With None, ``StackedTrainer`` calls the members' policies and updates in turn.
+        A learner that can act and learn for K seeds at once returns a ``FusedLearners``: one
+        policy over the ``[K * B]`` rows and one update of the ``[K * B, T]`` batch. With
+        ``exact`` (the default) only a fusion whose members stay bit-identical to their runs
+        alone qualifies (the tabular and linear learners', ``deepnoma.agents.fused``); with
+        ``exact=False`` (``train.fuse_networks``) one that rounds differently may be returned
+        too (the deep learners' vmapped ensembles, ``deepnoma.agents.fused_deep``). With
+        None, ``StackedTrainer`` calls the members' policies and updates in turn.
 
         Args:
             members: Learners of this class, one per seed, in stacking order.
             batch_size: B, each member's env copies.
+            exact: Whether the fused members must be bit-identical to their runs alone.
         """
         return None
 

@@ -100,7 +100,9 @@ class CentralQ(TabularAgent):
         self._by_state = GreedyByState(lambda: self.q, self._every_greedy, self.n_states)
 
     @classmethod
-    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+    def fuse(
+        cls, members: list[Agent], batch_size: int, exact: bool = True
+    ) -> FusedLearners | None:
         """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedCentralQ``.
 
         Only ``CentralQ`` itself: a subclass may learn or act otherwise (it fuses by

@@ -143,8 +143,10 @@ class DecentralQ(TabularAgent):
         self.marginal = torch.zeros(self.n_uavs, self.n_cells, dtype=torch.long, device=dev)
 
     @classmethod
-    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
-        """The seeds of a stack as one learner (``FusedDecentralQ``) when their counts are dense.
+    def fuse(
+        cls, members: list[Agent], batch_size: int, exact: bool = True
+    ) -> FusedLearners | None:
+        """The seeds of a stack as one learner (``FusedDecentralQ``).
 
         Only ``DecentralQ`` and ``IndependentQ`` themselves (see ``CentralQ.fuse``).
         """
@@ -152,7 +154,7 @@ class DecentralQ(TabularAgent):
 
         if cls not in (DecentralQ, IndependentQ) or any(type(m) is not cls for m in members):
             return None
-        return FusedDecentralQ(members, batch_size) if FusedDecentralQ.fits(members) else None
+        return FusedDecentralQ(members, batch_size)
 
     def _every_greedy(self) -> torch.Tensor:
         """Each UAV's greedy move at every cell, flat: ``[N * G]`` (UAV-major)."""

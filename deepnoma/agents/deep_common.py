@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import warnings
 from abc import abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -44,7 +45,8 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MultiAgentMLP, QValueModule
 from torchrl.objectives import HardUpdate, LossModule, QMixerLoss, SoftUpdate, ValueEstimators
 
-from deepnoma.agents.base import Agent
+from deepnoma.agents.base import Agent, FusedLearners
+from deepnoma.agents.fused_deep import FusedDeepQ
 from deepnoma.config.schema import DeepQConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import CheckpointError
@@ -200,6 +202,11 @@ def _map_tensors(tree: Any, fn: Any) -> Any:
             out.__dict__.update(tree.__dict__)
         return out
     return tree
+
+
+def _own_storage(t: torch.Tensor) -> torch.Tensor:
+    """``t``, copied when it is a view of a larger storage (so that saving it saves ``t`` only)."""
+    return t.clone() if t.untyped_storage().nbytes() > t.nbytes else t
 
 
 def _trim_replay_state(state: dict[str, Any]) -> dict[str, Any]:
@@ -470,19 +477,27 @@ class OnDevice(TensorDictModuleBase):
 class DeepQParts:
     """What a concrete learner builds; ``DeepQLearner`` wires the rest around it.
 
+    The loss is built by ``make_loss`` from ``networks`` so that the same loss can be built
+    again around other copies of them: ``deepnoma.agents.fused_deep`` builds it around the
+    K seeds' networks stacked into one vmapped ensemble.
+
     Attributes:
-        loss: The TorchRL loss (owns online and target parameters).
-        explore: The ``MaskedEGreedy`` inside ``policy`` (its ``eps`` is set by the schedule).
-        policy: Exploring behaviour policy for the collector: writes ``("agents", "action")``.
-        greedy: Deterministic policy (no exploration module): writes ``("agents", "action")``.
+        networks: The value networks the loss trains, in ``make_loss``'s argument order; the
+            first acts: it writes the greedy action (the key ``explore`` overwrites).
+        make_loss: Builds the TorchRL loss (its keys set) around networks given in that
+            order; it owns their online parameters and makes the target copies.
+        explore: The ``MaskedEGreedy`` after the acting network (its ``eps`` is set by the
+            schedule).
+        decode: Parameter-free modules after exploration that turn its action into
+            ``("agents", "action")`` (empty when the acting network writes it already).
         keys: Entries of a collector batch the loss needs; only these are stored.
         reward_key: The reward the learner optimizes (under ``"next"``), e.g. ``"reward"``.
     """
 
-    loss: LossModule
+    networks: tuple[TensorDictModuleBase, ...]
+    make_loss: Callable[..., LossModule]
     explore: MaskedEGreedy
-    policy: TensorDictModuleBase
-    greedy: TensorDictModuleBase
+    decode: tuple[TensorDictModuleBase, ...]
     keys: list[NestedKey]
     reward_key: NestedKey
 
@@ -514,14 +529,16 @@ class DeepQLearner(Agent):
         cuda = [self.device] if self.device.type == "cuda" else []
         with torch.random.fork_rng(devices=cuda):
             parts = self._build(sim)
-        self.loss = parts.loss
+        self.parts = parts
+        self.loss = parts.make_loss(*parts.networks)
         self.explore = parts.explore
-        self.policy = parts.policy
-        self._greedy = parts.greedy
+        acting = parts.networks[0]
+        self.policy = TensorDictSequential(acting, parts.explore, *parts.decode)
+        self._greedy = TensorDictSequential(acting, *parts.decode) if parts.decode else acting
         self.keys = list(parts.keys)
         self.reward_key = parts.reward_key
         self.loss.make_value_estimator(ValueEstimators.TD0, gamma=cfg.gamma)
-        self._configure_loss()
+        self._configure_loss(self.loss)
         init_generator = torch.Generator(device=self.device)
         init_generator.manual_seed(init_seed)
         # The loss holds the online parameters the policy shares (redrawn in place) and
@@ -529,12 +546,7 @@ class DeepQLearner(Agent):
         init_linear_params_(self.loss, init_generator)
         self.params = [p for p in self.loss.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
-        if cfg.target_update == "soft":
-            self.target_updater: SoftUpdate | HardUpdate = SoftUpdate(self.loss, tau=cfg.tau)
-        else:
-            self.target_updater = HardUpdate(
-                self.loss, value_network_update_interval=cfg.hard_update_interval
-            )
+        self.target_updater = self.target_updater_for(self.loss)
         with warnings.catch_warnings():
             # TorchRL warns that the targets were copied once already; copy the redrawn weights.
             warnings.filterwarnings("ignore", "Updated already initialized")
@@ -561,8 +573,8 @@ class DeepQLearner(Agent):
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         """Networks, exploration module and loss for ``sim``."""
 
-    def _configure_loss(self) -> None:
-        """Adjust the loss after its value estimator exists (default: nothing)."""
+    def _configure_loss(self, loss: LossModule) -> None:
+        """Adjust a loss of ``make_loss`` once its value estimator exists (default: nothing)."""
 
     def _loss_input(self, sample: TensorDictBase) -> TensorDictBase:
         """Turn a replay sample ``[M]`` into the loss input: normalize the reward in place."""
@@ -610,6 +622,24 @@ class DeepQLearner(Agent):
         return ((reward.to(torch.float64) - shift) * scale).to(reward.dtype)
 
     # ------------------------------------------------------------------ Agent API
+    @classmethod
+    def fuse(
+        cls, members: list[Agent], batch_size: int, exact: bool = True
+    ) -> FusedLearners | None:
+        """With ``exact=False``: the seeds of a stack as one vmapped ensemble (``FusedDeepQ``).
+
+        Its members equal their runs alone only within float rounding, so an exact fusion is
+        refused (None). A subclass fuses when it customizes what the ensemble calls (its
+        ``_build``, ``_loss_input``, ``_configure_loss``) and not the storing, updating or
+        saving, which the ensemble does in its place.
+        """
+        own = ("store", "update", "state_dict", "load_state_dict", "set_progress")
+        if exact or any(getattr(cls, name) is not getattr(DeepQLearner, name) for name in own):
+            return None
+        if any(type(m) is not cls for m in members):
+            return None
+        return FusedDeepQ(members, batch_size)
+
     def set_progress(self, frames: int) -> dict[str, float]:
         """Set epsilon for ``frames`` env steps collected."""
         eps = epsilon_at(self.cfg.epsilon, frames)
@@ -682,8 +712,10 @@ class DeepQLearner(Agent):
         """
         window = None if self.multistep is None else self.multistep._buffer
         return {
-            "loss": self.loss.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
+            # A stack's fused members hold views of the ensemble's tensors (fused_deep):
+            # saved as they are, each would carry every seed's storage.
+            "loss": _map_tensors(self.loss.state_dict(), _own_storage),
+            "optimizer": _map_tensors(self.optimizer.state_dict(), _own_storage),
             "target_updater": self.target_updater.state_dict(),
             "replay": _trim_replay_state(self.replay.state_dict()),
             "multistep_window": None if window is None else window.clone(),
@@ -716,6 +748,16 @@ class DeepQLearner(Agent):
         self.gradient_steps = state["gradient_steps"]
 
     # ------------------------------------------------------------------ helpers for builders
+    def target_updater_for(self, loss: LossModule) -> SoftUpdate | HardUpdate:
+        """The target-network updater ``cfg.target_update`` names, over ``loss``'s targets.
+
+        TorchRL's updaters copy the online parameters into the targets as they are built.
+        """
+        cfg = self.cfg
+        if cfg.target_update == "soft":
+            return SoftUpdate(loss, tau=cfg.tau)
+        return HardUpdate(loss, value_network_update_interval=cfg.hard_update_interval)
+
     def generators(self) -> list[torch.Generator]:
         """The exploration generator (replay sampling happens in ``update``, not the policy)."""
         return [self.explore.generator]
@@ -764,32 +806,35 @@ class ValueDecompositionLearner(DeepQLearner):
         """
 
     def _build(self, sim: NomaSimulator) -> DeepQParts:
-        qnet = agent_q_network(self.cfg, sim)
-        explore = self.egreedy(("agents", "action"), ("agents", "action_mask"))
-        # action_space must be explicit: inference fails on a TensorDictSequential, and the
-        # code default of delay_value is True whatever the docstring says, so say it.
-        loss = QMixerLoss(
-            qnet,
-            self._mixer(sim),
-            loss_function=self.cfg.loss,
-            delay_value=True,
-            action_space="categorical",
-        )
-        loss.set_keys(
-            action=("agents", "action"),
-            action_value=("agents", "action_value"),
-            local_value=("agents", "chosen_action_value"),
-            global_value="chosen_action_value",
-            reward="reward",
-            done="done",
-            terminated="terminated",
-        )
+        cfg = self.cfg
+
+        def make_loss(qnet: TensorDictModuleBase, mixer: TensorDictModuleBase) -> QMixerLoss:
+            # action_space must be explicit: inference fails on a TensorDictSequential, and
+            # the code default of delay_value is True whatever the docstring says, so say it.
+            loss = QMixerLoss(
+                qnet,
+                mixer,
+                loss_function=cfg.loss,
+                delay_value=True,
+                action_space="categorical",
+            )
+            loss.set_keys(
+                action=("agents", "action"),
+                action_value=("agents", "action_value"),
+                local_value=("agents", "chosen_action_value"),
+                global_value="chosen_action_value",
+                reward="reward",
+                done="done",
+                terminated="terminated",
+            )
+            return loss
+
         obs = with_demand([*AGENT_OBS_KEYS, "state"], sim)
         return DeepQParts(
-            loss=loss,
-            explore=explore,
-            policy=TensorDictSequential(qnet, explore),
-            greedy=qnet,
+            networks=(agent_q_network(cfg, sim), self._mixer(sim)),
+            make_loss=make_loss,
+            explore=self.egreedy(("agents", "action"), ("agents", "action_mask")),
+            decode=(),
             keys=[*obs, ("agents", "action"), *next_keys(obs), ("next", "reward"), *DONE_KEYS],
             reward_key="reward",
         )

@@ -12,7 +12,7 @@ from typing import ClassVar
 
 import torch
 from pydantic import BaseModel
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.data import Categorical
 from torchrl.modules import MLP, QValueModule
@@ -159,28 +159,32 @@ class DQN(DeepQLearner):
         decode = TensorDictModule(
             JointActionDecoder(n, a), in_keys=["joint_action"], out_keys=[("agents", "action")]
         )
-        explore = self.egreedy("joint_action", "joint_action_mask")
-        loss = DQNLoss(
-            value_net,
-            loss_function=cfg.loss,
-            delay_value=True,
-            double_dqn=cfg.double_dqn,
-            action_space=spec,
-        )
-        loss.set_keys(
-            action="joint_action",
-            action_value="joint_action_value",
-            value="joint_chosen_action_value",
-            reward="reward",
-            done="done",
-            terminated="terminated",
-        )
+        double_dqn, loss_function = cfg.double_dqn, cfg.loss
+
+        def make_loss(value_net: TensorDictModuleBase) -> DQNLoss:
+            loss = DQNLoss(
+                value_net,
+                loss_function=loss_function,
+                delay_value=True,
+                double_dqn=double_dqn,
+                action_space=spec,
+            )
+            loss.set_keys(
+                action="joint_action",
+                action_value="joint_action_value",
+                value="joint_chosen_action_value",
+                reward="reward",
+                done="done",
+                terminated="terminated",
+            )
+            return loss
+
         obs = with_demand(["state", ("agents", "action_mask")], sim)
         return DeepQParts(
-            loss=loss,
-            explore=explore,
-            policy=TensorDictSequential(value_net, explore, decode),
-            greedy=TensorDictSequential(value_net, decode),
+            networks=(value_net,),
+            make_loss=make_loss,
+            explore=self.egreedy("joint_action", "joint_action_mask"),
+            decode=(decode,),
             keys=[*obs, "joint_action", *next_keys(obs), ("next", "reward"), *DONE_KEYS],
             reward_key="reward",
         )

@@ -203,7 +203,14 @@ class FusedDecentralQ(FusedLearners):
         self.q = _Stacked(members, lambda m: m.q, "q")
         self.entry_updates = _Stacked(members, lambda m: m.entry_updates, "entry_updates")
         self.marginal = _Stacked(members, lambda m: m.marginal, "marginal")
-        self.visits = _Stacked([m.visits for m in members], lambda v: v.counts, "counts")
+        # Dense joint counts stack; sparse ones (more than 2^24 joint states) grow by merging
+        # in new keys, so each member counts in its own (``JointVisitCounter.add``).
+        self.dense = all(m.visits.dense for m in members)
+        self.visits = (
+            _Stacked([m.visits for m in members], lambda v: v.counts, "counts")
+            if self.dense
+            else None
+        )
         device = self.q.data.device
         self._uav = torch.arange(self.n_uavs, device=device)
         self._members = torch.arange(self.k, device=device)
@@ -215,11 +222,6 @@ class FusedDecentralQ(FusedLearners):
         )
         self._by_state = GreedyByState(lambda: self.q.data, self._every_greedy, self.k * pairs)
         self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
-
-    @staticmethod
-    def fits(members: list[Any]) -> bool:
-        """Whether the members' joint visit counts are dense (the sparse ones do not fuse)."""
-        return all(m.visits.dense for m in members)
 
     def _every_greedy(self) -> torch.Tensor:
         return masked_argmax(self.q.data, self.cell_allowed).reshape(-1)  # [K * N * G]
@@ -242,9 +244,12 @@ class FusedDecentralQ(FusedLearners):
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
         """``DecentralQ._scaled_rewards`` of every member: ``[K, M, N]``."""
         k, m, _ = s2.shape
-        joint_states = self.n_cells**self.n_uavs
-        keys = from_digits(s2, self.n_cells) + self._members.unsqueeze(-1) * joint_states
-        joint = count_in_order(self.visits.data.view(-1), keys.view(-1)).view(k, m)
+        if self.visits is not None:
+            joint_states = self.n_cells**self.n_uavs
+            keys = from_digits(s2, self.n_cells) + self._members.unsqueeze(-1) * joint_states
+            joint = count_in_order(self.visits.data.view(-1), keys.view(-1)).view(k, m)
+        else:
+            joint = torch.stack([mb.visits.add(s2[i]) for i, mb in enumerate(self.members)])
         pairs = self._pairs(s2)
         marginal = count_in_order(self.marginal.data.view(-1), pairs.view(-1)).view_as(s2)
         return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
@@ -261,7 +266,8 @@ class FusedDecentralQ(FusedLearners):
     def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
         """``DecentralQ.update`` of every member on its rows of a ``[K * B, T]`` batch."""
         for part in (self.q, self.entry_updates, self.marginal, self.visits):
-            part.sync()
+            if part is not None:
+                part.sync()
         lead, k = self.members[0], self.k
         cfg = lead.cfg
         tm = per_member_time_major
@@ -287,9 +293,13 @@ class FusedDecentralQ(FusedLearners):
         means = [
             torch.stack([row.abs().mean() for row in td_error.unbind(0)]),
             torch.stack([row.mean() for row in r.unbind(0)]),
-            (self.visits.data > 0).sum(-1).double(),
         ]
-        errors, scaled, seen = (v.tolist() for v in means)
+        errors, scaled = (v.tolist() for v in means)
+        seen = (
+            (self.visits.data > 0).sum(-1).tolist()
+            if self.visits is not None
+            else [len(mb.visits) for mb in self.members]
+        )
         return [
             {"td_error_abs": e, "scaled_reward": sr, "joint_states_seen": float(n)}
             for e, sr, n in zip(errors, scaled, seen, strict=True)

@@ -12,8 +12,8 @@ from typing import ClassVar
 
 from pydantic import BaseModel
 from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
-from torchrl.objectives import DQNLoss
+from tensordict.nn import TensorDictModuleBase
+from torchrl.objectives import DQNLoss, LossModule
 
 from deepnoma.agents.deep_common import (
     AGENT_OBS_KEYS,
@@ -56,38 +56,40 @@ class IDQN(DeepQLearner):
 
     def _build(self, sim: NomaSimulator) -> DeepQParts:
         cfg = self.cfg
-        qnet = agent_q_network(cfg, sim)
-        explore = self.egreedy(("agents", "action"), ("agents", "action_mask"))
-        loss = DQNLoss(
-            qnet,
-            loss_function=cfg.loss,
-            delay_value=True,
-            double_dqn=cfg.double_dqn,
-            action_space="categorical",
-        )
-        loss.set_keys(
-            action=("agents", "action"),
-            action_value=("agents", "action_value"),
-            value=("agents", "chosen_action_value"),
-            reward=("agents", "reward"),
-            done=("agents", "done"),
-            terminated=("agents", "terminated"),
-        )
+
+        def make_loss(qnet: TensorDictModuleBase) -> DQNLoss:
+            loss = DQNLoss(
+                qnet,
+                loss_function=cfg.loss,
+                delay_value=True,
+                double_dqn=cfg.double_dqn,
+                action_space="categorical",
+            )
+            loss.set_keys(
+                action=("agents", "action"),
+                action_value=("agents", "action_value"),
+                value=("agents", "chosen_action_value"),
+                reward=("agents", "reward"),
+                done=("agents", "done"),
+                terminated=("agents", "terminated"),
+            )
+            return loss
+
         reward_key = ("agents", "reward") if cfg.reward == "per_uav" else "reward"
         reward_next = next_keys([reward_key])[0]
         obs = with_demand(list(AGENT_OBS_KEYS), sim)
         return DeepQParts(
-            loss=loss,
-            explore=explore,
-            policy=TensorDictSequential(qnet, explore),
-            greedy=qnet,
+            networks=(agent_q_network(cfg, sim),),
+            make_loss=make_loss,
+            explore=self.egreedy(("agents", "action"), ("agents", "action_mask")),
+            decode=(),
             keys=[*obs, ("agents", "action"), *next_keys(obs), reward_next, *DONE_KEYS],
             reward_key=reward_key,
         )
 
-    def _configure_loss(self) -> None:
+    def _configure_loss(self, loss: LossModule) -> None:
         # n-step sums carry their own discount exponent; per agent, like the reward.
-        self.loss.value_estimator.set_keys(steps_to_next_obs=("agents", "steps_to_next_obs"))
+        loss.value_estimator.set_keys(steps_to_next_obs=("agents", "steps_to_next_obs"))
 
     def _loss_input(self, sample: TensorDictBase) -> TensorDictBase:
         """Normalize the reward, then give every agent its reward, done flags and n-step m."""

@@ -349,7 +349,9 @@ class LinearSarsa(Agent):
         self.pending: dict[str, torch.Tensor] | None = None
 
     @classmethod
-    def fuse(cls, members: list[Agent], batch_size: int) -> FusedLearners | None:
+    def fuse(
+        cls, members: list[Agent], batch_size: int, exact: bool = True
+    ) -> FusedLearners | None:
         """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedLinearSarsa``.
 
         Only ``LinearSarsa`` itself (see ``CentralQ.fuse``).

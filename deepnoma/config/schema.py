@@ -609,6 +609,12 @@ class TrainConfig(_Section):
         seeds: Train this many seeds, ``seed .. seed + seeds - 1``, in one process with their
             env copies stepped as one batch (one run folder each, every run as it would be
             alone); needs ``env_seeding="per_copy"``. See ``deepnoma.training.stacked``.
+        fuse_networks: With ``seeds > 1`` and a deep learner, train the seeds' networks as one
+            vmapped ensemble (one forward and backward pass for every seed; see
+            ``deepnoma.agents.fused_deep``). Faster, but each seed then equals its run alone
+            only within float rounding (its first update agrees to about 1e-6; the runs
+            drift apart after), where the default keeps every seed bit-identical on CPU.
+            The tabular and linear learners always fuse exactly and ignore it.
     """
 
     envs: Count = Field(256, gt=0)
@@ -622,6 +628,7 @@ class TrainConfig(_Section):
     keep_checkpoints: Count = Field(2, gt=0, le=100)
     progress: bool = True
     seeds: Count = Field(1, gt=0, le=1024)
+    fuse_networks: bool = False
 
     @model_validator(mode="after")
     def _stack_per_copy(self) -> TrainConfig:

@@ -81,6 +81,7 @@ _ADDED_LATER = (
     "logger.",
     "train.env_seeding",
     "train.seeds",
+    "train.fuse_networks",
     *(f"agents.{name}.encoder" for name in ("dqn", "idqn", "vdn", "qmix")),
     "scenario.channel.model",
     "scenario.channel.fading",

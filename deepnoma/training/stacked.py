@@ -15,7 +15,10 @@ that seed by itself, tables, curves and TensorBoard scalars included (wall times
 What is shared is the env step, one call for the K x B copies instead of K calls of B, and,
 for learners that fuse (``Agent.fuse``: the tabular and linear ones), the policy call and the
 update: their K tables live in one tensor and one call of each serves every seed
-(``deepnoma.agents.fused``). Other learners act on their slices and update one after another.
+(``deepnoma.agents.fused``). Other learners act on their slices and update one after another,
+unless ``train.fuse_networks`` asks the deep learners to run their K networks as one vmapped
+ensemble (``deepnoma.agents.fused_deep``), whose runs equal their runs alone only within float
+rounding.
 """
 
 from __future__ import annotations
@@ -292,7 +295,8 @@ class StackedTrainer:
         # Learners that fuse act and learn for the K seeds in one call (after the restores:
         # fusing moves the members' restored tables into the stacked tensors).
         agents = [m.agent for m in members]
-        self.fused = type(lead.agent).fuse(agents, b) if self.fuse else None
+        exact = not cfg.train.fuse_networks
+        self.fused = type(lead.agent).fuse(agents, b, exact=exact) if self.fuse else None
         policy = (
             self.fused.policy
             if self.fused is not None
