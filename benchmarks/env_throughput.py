@@ -13,6 +13,11 @@ timed blocks after a warm-up block.
     python benchmarks/env_throughput.py --presets paper_2uav --batch 4096 --keys full lean
     python benchmarks/env_throughput.py --keys lean joint_index,sum_rate,collision  # any key set
     python benchmarks/env_throughput.py --device cuda --batch 4096 65536 1048576 --keys lean
+    python benchmarks/env_throughput.py --compile --presets paper_2uav --batch 256 4096 --keys lean
+
+``--compile`` prints a second table: the raw env eager against the same env with
+``runtime.compile``'s physics (``NomaSimulator.compile_physics``), in the same run, with the
+compile time (a second run of the same shapes loads inductor's cache instead).
 
 A key set other than ``full`` and ``lean`` is a comma-separated list of keys, nested keys
 joined by dots (``agents.info.cell_index``); the action mask always comes along.
@@ -62,10 +67,16 @@ def synchronize(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def raw_rate(
-    preset: str, b: int, steps: int, repeats: int, keys: str, device: str = "cpu"
-) -> float:
+def make_env(preset: str, b: int, keys: str, device: str, compiled: bool = False) -> UavNomaEnv:
+    """The benchmarked env; with ``compiled``, its physics through ``runtime.compile``."""
     env = UavNomaEnv(preset, batch_size=b, seed=0, keys=parse_keys(keys), device=device)
+    if compiled:
+        env.sim.compile_physics()
+    return env
+
+
+def raw_rate(env: UavNomaEnv, steps: int, repeats: int, device: str = "cpu") -> float:
+    b = env.batch_size.numel()
     policy = MaskedRandomPolicy(0, device=device)
     state = {"td": env.reset()}
 
@@ -131,6 +142,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="fewer steps per block")
     parser.add_argument("--device", default="cpu", help="torch device of the env, e.g. cuda")
+    parser.add_argument(
+        "--compile", action="store_true", help="also time the raw env with runtime.compile"
+    )
     args = parser.parse_args()
     configure_threads(args.threads)
     budget = 2e5 if args.quick else 2e6  # env-steps per timed block
@@ -146,6 +160,7 @@ def main() -> None:
         "| same td / numpy |"
     )
     print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    compiled: list[str] = []
     for preset in args.presets:
         n = load_config(preset).scenario.n_uavs
         base = numpy_rate(preset, int(min(budget / 20, 20_000)), args.repeats)
@@ -154,7 +169,7 @@ def main() -> None:
             steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))
             for keys in args.keys:
                 dev = args.device
-                raw = raw_rate(preset, b, steps, args.repeats, keys, dev)
+                raw = raw_rate(make_env(preset, b, keys, dev), steps, args.repeats, dev)
                 col = collector_rate(preset, b, steps, args.repeats, keys, device=dev)
                 same = collector_rate(preset, b, steps, args.repeats, keys, True, dev)
                 print(
@@ -163,6 +178,21 @@ def main() -> None:
                     f"| {same / base:.1f}x |",
                     flush=True,
                 )
+                if args.compile:
+                    env = make_env(preset, b, keys, dev, compiled=True)
+                    fast = raw_rate(env, steps, args.repeats, dev)
+                    compiled.append(
+                        f"| {preset} | {n} | {b} | {keys} | {raw:,.0f} | {fast:,.0f} "
+                        f"| {fast / raw:.2f}x | {env.sim.compile_seconds:.1f} s |"
+                    )
+    if compiled:
+        print()
+        print(
+            "| scenario | N | B | keys | raw env steps/s, eager | raw, runtime.compile "
+            "| compiled / eager | compile time |"
+        )
+        print("|---|---:|---:|---|---:|---:|---:|---:|")
+        print("\n".join(compiled))
 
 
 if __name__ == "__main__":

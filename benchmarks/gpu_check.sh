@@ -43,5 +43,10 @@ timeout 240 "$py" benchmarks/stacked_seeds.py --agents central_q --seeds 8 --env
 
 # 5. A deep learner's stacked seeds on the card: 16 vdn seeds one after another, in turn, and
 #    as one vmapped ensemble (train.fuse_networks=true).
-timeout 240 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 \
-    --frames 102400 --override runtime.device=cuda 2>&1 | tee "$out/stacked_vdn_cuda.md"
+timeout 180 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 \
+    --frames 51200 --override runtime.device=cuda 2>&1 | tee "$out/stacked_vdn_cuda.md"
+
+# 6. runtime.compile on the card (Triton): the raw env eager against the compiled physics,
+#    with the compile time, in one run.
+timeout 180 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav \
+    --batch 65536 1048576 --keys lean --repeats 3 --compile 2>&1 | tee "$out/env_compile_cuda.md"

@@ -1,12 +1,20 @@
-"""Process-wide runtime settings: torch threads and devices."""
+"""Process-wide runtime settings: torch threads, devices and compilation."""
 
 from __future__ import annotations
+
+import getpass
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import torch
 
 from deepnoma.config.loader import ConfigError
 
-__all__ = ["configure_threads", "resolve_device"]
+__all__ = ["TimedCompile", "compile_cache_dir", "configure_threads", "resolve_device"]
 
 
 def configure_threads(threads: int) -> None:
@@ -40,3 +48,35 @@ def resolve_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"runtime.device={name!r} but CUDA is not available; use 'cpu'")
     return device
+
+
+def compile_cache_dir() -> Path:
+    """Where inductor keeps compiled kernels for later runs (``runtime.compile``).
+
+    Inductor's own choice: ``TORCHINDUCTOR_CACHE_DIR`` when set, else ``torchinductor_<user>``
+    in the temporary directory. A later process compiling the same graph (same scenario,
+    batch size and device) loads it from there instead of compiling again.
+    """
+    default = Path(tempfile.gettempdir()) / f"torchinductor_{getpass.getuser()}"
+    return Path(os.environ.get("TORCHINDUCTOR_CACHE_DIR") or default)
+
+
+class TimedCompile:
+    """``torch.compile(fn, dynamic=False)``, with the time its first call took (the compile).
+
+    Args:
+        fn: A tensor function (here: a slot's physics).
+    """
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        self.fn = torch.compile(fn, dynamic=False)
+        self.seconds: float | None = None
+
+    def __call__(self, *args: Any) -> Any:
+        """``fn(*args)``, compiled (at the first call, which is timed)."""
+        if self.seconds is not None:
+            return self.fn(*args)
+        start = time.perf_counter()
+        out = self.fn(*args)
+        self.seconds = time.perf_counter() - start
+        return out

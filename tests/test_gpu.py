@@ -150,3 +150,11 @@ def test_a_vmapped_ensemble_on_cuda_updates_as_each_seed_alone_within_rounding(n
     from test_fused_deep import check_ensemble_against_twins
 
     check_ensemble_against_twins(name, (), "cuda")
+
+
+def test_runtime_compile_on_cuda_steps_as_eager_within_rounding():
+    """tests/test_compile.py's check of ``runtime.compile`` on the card (Triton kernels)."""
+    from test_compile import assert_agree, step_both
+
+    for eager, compiled in step_both("paper_2uav", device="cuda"):
+        assert_agree(eager, compiled)

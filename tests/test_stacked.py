@@ -118,7 +118,12 @@ def _same_run(stacked: Path, single: Path) -> None:
         ),
         ("linear_sarsa", "small_2uav", ("train.envs=41",)),
         # Sparse joint counts (4 UAVs: 200^4 joint states), which each member keeps itself.
-        ("decentral_q", "n4_uav", ("train.envs=24", "train.total_frames=4800")),
+        pytest.param(  # fused exactly in tests/test_tabular.py too
+            "decentral_q",
+            "n4_uav",
+            ("train.envs=24", "train.total_frames=4800"),
+            marks=pytest.mark.slow,
+        ),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
         ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
     ],

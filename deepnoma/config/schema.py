@@ -288,11 +288,19 @@ class RuntimeConfig(_Section):
         device: torch device of the env and learners ("cpu", "cuda", "cuda:1", ...).
         jobs: Jobs a local multirun (``train.py -m``, joblib launcher) runs at once; None: the
             number of cores. Each job uses ``threads`` threads.
+        compile: Run the training env's per-slot physics (from the association to the
+            rewards) through ``torch.compile`` (inductor: C++ on CPU, Triton on CUDA). The
+            first slot compiles (its time is printed and saved as ``env_compile_time_s`` in
+            ``metrics.json``); inductor's on-disk cache (``TORCHINDUCTOR_CACHE_DIR``, by
+            default in the temporary directory) shortens later runs' compiles. Rates and rewards
+            then agree with eager's within float rounding, not bit for bit, and on the
+            project's 2-core CPU it is slower than eager (README, Benchmarks): off by default.
     """
 
     threads: Count = Field(1, gt=0)
     device: str = "cpu"
     jobs: Count | None = Field(None, gt=0)
+    compile: bool = False
 
 
 class EpsilonSchedule(_Section):

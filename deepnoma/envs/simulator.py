@@ -19,6 +19,7 @@ from deepnoma import physics
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
 from deepnoma.errors import ActionError, CheckpointError, ConfigError
+from deepnoma.runtime import TimedCompile
 from deepnoma.scenario.base import UserPart, presence_thresholds
 
 __all__ = [
@@ -494,6 +495,11 @@ class NomaSimulator:
             and batch_size >= _TABLE_MIN_BATCH
             and self.n_cells**self.n_uavs * candidate.shape[0] <= _TABLE_MAX_ENTRIES
         )
+        # A slot's physics from the association on: physics' own functions, or their
+        # torch.compile'd versions (compile_physics).
+        self._served: Callable[..., physics.RewardBreakdown] = physics.evaluate_served
+        self._gains: Callable[..., physics.RewardBreakdown] = physics.evaluate_gains
+        self.compiled: list[TimedCompile] = []
         self.start_index: torch.Tensor | None = None
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
@@ -679,6 +685,57 @@ class NomaSimulator:
         if physics.shared_cells(index).any():
             raise ValueError(f"start_cells={t.tolist()} puts two UAVs in one cell")
         return index.to(self.device)
+
+    def compile_physics(self) -> None:
+        """Step through ``torch.compile``'d physics from now on (``runtime.compile``).
+
+        From the association on (the served gains, rates, collisions and rewards:
+        ``physics.evaluate_served``, or ``evaluate_gains`` with fading or a non-monotone
+        gain) a slot runs as one inductor graph: generated C++ on CPU, Triton on CUDA. Moves,
+        user draws and the association itself stay eager, so cells, users and who serves
+        whom are eager's bits; the rates and rewards agree within float rounding (inductor
+        schedules ``log2`` and the sums its own way). The first slot compiles (``compiled``
+        holds the timed functions); inductor's on-disk cache (``compile_cache_dir``) makes
+        the compile of a later run with the same shapes short.
+
+        It compiles here, on a slot with no user present (a pure function of the state, which
+        it does not change), so that a platform where inductor cannot compile fails before a
+        run starts, and the first slot of training is not the one that pays.
+
+        Raises:
+            ConfigError: If inductor fails to compile (no C++ compiler on CPU, no Triton on
+                CUDA), naming ``runtime.compile``.
+        """
+        if self.compiled:
+            return
+        served, gains = TimedCompile(physics.evaluate_served), TimedCompile(physics.evaluate_gains)
+        self.compiled = [served, gains]
+        self._served, self._gains = served, gains
+        nobody = torch.zeros(
+            self.batch_size, self.user_cells.shape[0], dtype=torch.bool, device=self.device
+        )
+        try:
+            if self.general_gains:
+                self._evaluate_general(nobody, None)
+            else:
+                nearest, gain = self._association(self.index)
+                self._served(nearest, gain, nobody, self.index, self.params, torch.int8)
+        except Exception as exc:  # inductor's failures have no common type
+            self.compiled = []
+            self._served, self._gains = physics.evaluate_served, physics.evaluate_gains
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ConfigError(
+                f"runtime.compile=true: torch.compile could not compile the env's physics on "
+                f"{self.device} ({type(exc).__name__}: {first}); set runtime.compile=false "
+                "(eager, the default) or install what inductor needs (a C++ compiler on CPU, "
+                "Triton on CUDA)"
+            ) from exc
+
+    @property
+    def compile_seconds(self) -> float | None:
+        """Seconds the compiled physics took to compile (None: not compiled, or not yet)."""
+        times = [c.seconds for c in self.compiled if c.seconds is not None]
+        return sum(times) if times else None
 
     def set_start_cells(self, cells: Any) -> None:
         """Start every later episode from ``cells`` (``[N, 2]``, 1-based), or at random if None."""
@@ -923,9 +980,7 @@ class NomaSimulator:
             outcome = self._evaluate_general(users, words)
         else:
             nearest, gain = self._association(self.index)
-            outcome = physics.evaluate_served(
-                nearest, gain, users, self.index, self.params, torch.int8
-            )
+            outcome = self._served(nearest, gain, users, self.index, self.params, torch.int8)
         part = self.users_part
         if not part.static:
             part.advance(None if words is None else words[:, : part.n_words], active)
@@ -959,7 +1014,7 @@ class NomaSimulator:
             serving = physics.serving_uav(self.keys_at(self.index))
         elif self.params.association == "highest_mean_gain":
             serving = self.gains_at(self.index).argmax(-2)
-        return physics.evaluate_gains(gains, users, self.index, self.params, torch.int8, serving)
+        return self._gains(gains, users, self.index, self.params, torch.int8, serving)
 
     def _association(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``physics.association`` of UAVs at ``index`` ``[B, N]``: ``[B, C]`` each.

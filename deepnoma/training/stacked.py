@@ -53,6 +53,7 @@ from deepnoma.training.trainer import (
     anomaly_guard,
     make_training_env,
     new_progress,
+    note_compile,
     note_rounding,
     open_logger,
     probed_collector,
@@ -347,12 +348,15 @@ class StackedTrainer:
         b, members = self.batch_size, self.members
         batches = iter(collector)
         total = self.cfg.train.total_frames
+        noted = not self.cfg.runtime.compile
         while slots[0].progress.frames < total:
             start = time.perf_counter()
             schedules = [
                 m.agent.set_progress(s.progress.frames) for m, s in zip(members, slots, strict=True)
             ]
             batch = next(batches)
+            if not noted:
+                noted = note_compile(self.env.sim, bar)
             parts = [batch[k * b : (k + 1) * b] for k in range(len(members))]
             if self.fused is not None:
                 began = time.perf_counter()

@@ -33,7 +33,7 @@ from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
 from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
 from deepnoma.grid import state_number
-from deepnoma.runtime import configure_threads, resolve_device
+from deepnoma.runtime import compile_cache_dir, configure_threads, resolve_device
 from deepnoma.test_scenario import common_draws, run_test
 from deepnoma.training.checkpoint import atomic_save, atomic_write
 from deepnoma.training.logger import FINAL_METRICS, TrainingLogger, make_logger
@@ -74,7 +74,7 @@ def make_training_env(
     Only what the learner reads (``Agent.reads``; the lean set when it declares nothing) and
     what the training loop logs travel through the collector.
     """
-    return UavNomaEnv(
+    env = UavNomaEnv(
         cfg.scenario,
         batch_size=cfg.train.envs if batch_size is None else batch_size,
         device=device,
@@ -82,6 +82,21 @@ def make_training_env(
         seeding=cfg.train.env_seeding,
         keys=training_keys(cfg),
     )
+    if cfg.runtime.compile:
+        env.sim.compile_physics()
+    return env
+
+
+def note_compile(sim: Any, bar: tqdm) -> bool:
+    """Print how long ``runtime.compile`` took, once it has compiled; whether it printed."""
+    seconds = sim.compile_seconds
+    if seconds is None:
+        return False
+    bar.write(
+        f"runtime.compile: the env's physics compiled in {seconds:.1f} s "
+        f"(inductor cache: {compile_cache_dir()})"
+    )
+    return True
 
 
 LOGGED_KEYS: tuple[tuple[str, ...], ...] = (("sum_rate",), ("collision",))
@@ -489,11 +504,14 @@ class Trainer:
     ) -> None:
         batches = iter(collector)
         clock = _LogClock(p.frames, p.wall_time)
+        noted = not self.cfg.runtime.compile
         while p.frames < self.cfg.train.total_frames:
             start = time.perf_counter()
             schedule = self.agent.set_progress(p.frames)
             batch = next(batches)
             collected = time.perf_counter()
+            if not noted:
+                noted = note_compile(self.env.sim, bar)
             metrics = self.learn(run, p, batch)
             now = time.perf_counter()
             self.account(
@@ -658,5 +676,7 @@ class Trainer:
             "config_hash": config_hash(self.cfg),
             "complete": True,
         }
+        if self.env.sim.compile_seconds is not None:  # runtime.compile, this process's compile
+            metrics["env_compile_time_s"] = self.env.sim.compile_seconds
         run.write_json(run.METRICS, metrics)
         return metrics
