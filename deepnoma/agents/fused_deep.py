@@ -198,11 +198,10 @@ class FusedDeepQ(FusedLearners):
         self._stacked_from: dict[int, list[torch.Tensor]] = {}
         for net in networks:
             self._record_stacks(net)
-        self._alias_targets()
+        self._alias_members()
         self.params = [p for p in self.loss.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.lr)
         self._adopt_moments()
-        self._alias_parameters()
         self.policy = FusedDeepPolicy(networks[0], members, batch_size)
 
     # ------------------------------------------------------------------ wiring the members
@@ -239,21 +238,20 @@ class FusedDeepQ(FusedLearners):
             if name.endswith("_params") and not name.startswith("target_")
         ]
 
-    def _alias_targets(self) -> None:
-        """Copy the members' target weights in, then make them views of the stacked ones."""
+    def _alias_members(self) -> None:
+        """Make every member's online and target weights views of the stacked ones.
+
+        The online ones were stacked from the members; the targets are copied in first (the
+        target updater's construction set them to the online weights).
+        """
         with torch.no_grad():
             for name in self._param_names():
-                for stacked, owners in self._pairs(f"target_{name}"):
-                    for k, owner in enumerate(owners):
-                        stacked.data[k].copy_(owner)
-                        owner.data = stacked.data[k]
-
-    def _alias_parameters(self) -> None:
-        """Make every member's online parameters views of the stacked ones."""
-        for name in self._param_names():
-            for stacked, owners in self._pairs(name):
-                for k, owner in enumerate(owners):
-                    owner.data = stacked.data[k]
+                for target in (False, True):
+                    for stacked, owners in self._pairs(f"target_{name}" if target else name):
+                        for k, owner in enumerate(owners):
+                            if target:
+                                stacked.data[k].copy_(owner)
+                            owner.data = stacked.data[k]
 
     def _adopt_moments(self) -> None:
         """Start the ensemble's Adam from the members' moments (a resumed stack has some)."""
@@ -326,7 +324,7 @@ class FusedDeepQ(FusedLearners):
             self.optimizer.step()
             self.target_updater.step()
             losses.append(loss.detach())
-        self._share_moments()
+        self._share_moments()  # Adam makes its state at its first step (in place after)
         updater = self.target_updater.state_dict()
         mean_loss = torch.stack(losses).mean(0).tolist()
         mean_norm = torch.stack(norms).mean(0).tolist() if norms else None
