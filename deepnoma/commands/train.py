@@ -28,6 +28,12 @@ Arguments (all key=value, Hydra style):
                       as one batch (needs train.env_seeding=per_copy); one run folder per seed
                       (<run_dir>/s<seed> with run_dir=, <job>/s<seed> in a sweep), each
                       exactly the run that seed trains alone; reuse=true continues or reports
+    train.fuse_networks=true
+                      with train.seeds=K and a deep learner: its K networks as one vmapped
+                      ensemble, faster, each seed equal to its run alone within rounding only
+    runtime.compile=true
+                      the env's per-slot physics through torch.compile (opt-in; slower than
+                      eager on small CPUs, meant for GPUs; rewards equal within rounding)
 
 Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 
