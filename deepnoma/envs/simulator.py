@@ -694,13 +694,14 @@ class NomaSimulator:
         gain) a slot runs as one inductor graph: generated C++ on CPU, Triton on CUDA. Moves,
         user draws and the association itself stay eager, so cells, users and who serves
         whom are eager's bits; the rates and rewards agree within float rounding (inductor
-        schedules ``log2`` and the sums its own way). The first slot compiles (``compiled``
-        holds the timed functions); inductor's on-disk cache (``compile_cache_dir``) makes
-        the compile of a later run with the same shapes short.
+        schedules ``log2`` and the sums its own way). Inductor's on-disk cache
+        (``deepnoma.runtime.compile_cache_dir``) makes the compile of a later run with the
+        same shapes short.
 
         It compiles here, on a slot with no user present (a pure function of the state, which
         it does not change), so that a platform where inductor cannot compile fails before a
-        run starts, and the first slot of training is not the one that pays.
+        run starts, and the first slot of training is not the one that pays; ``compiled``
+        holds the timed functions (``compile_seconds``).
 
         Raises:
             ConfigError: If inductor fails to compile (no C++ compiler on CPU, no Triton on
