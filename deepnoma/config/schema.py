@@ -620,7 +620,7 @@ class TrainConfig(_Section):
         fuse_networks: With ``seeds > 1`` and a deep learner, train the seeds' networks as one
             vmapped ensemble (one forward and backward pass for every seed; see
             ``deepnoma.agents.fused_deep``). Faster, but each seed then equals its run alone
-            only within float rounding (its first update agrees to about 1e-6; the runs
+            only within float rounding (its first update agrees within rounding; the runs
             drift apart after), where the default keeps every seed bit-identical on CPU.
             The tabular and linear learners always fuse exactly and ignore it.
     """
