@@ -6,7 +6,8 @@
 #
 # Needs an environment with deepnoma installed (pip install -e ".[test]") and a CUDA build of
 # torch. Every step's output lands in the output folder, so a step that fails or runs out of
-# time leaves the ones before it; the README's GPU table is filled from gpu_check/*.md.
+# time leaves the ones before it; the README's GPU table is filled from gpu_check/*.md. The
+# steps' timeouts add up to 9 minutes, so that the whole script fits one 10-minute call.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-gpu_check}"
@@ -23,30 +24,30 @@ EOF
 
 # 1. Correctness on the card: every test marked gpu (env against the CPU, every learner's update
 #    against the CPU, two end-to-end runs to the tiny optimum).
-timeout 300 "$py" -m pytest -q -m gpu tests/test_gpu.py 2>&1 | tee "$out/tests.txt"
+timeout 200 "$py" -m pytest -q -m gpu tests/test_gpu.py 2>&1 | tee "$out/tests.txt"
 
 # 2. Env steps/s on the card at large batches (raw and through the Collector), lean keys, with
 #    the numpy loop of the same run as the baseline of the ratios.
-timeout 240 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav n4_uav \
+timeout 90 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav n4_uav \
     --batch 4096 65536 1048576 --keys lean --repeats 3 2>&1 | tee "$out/env_cuda.md"
 
 # 3. Learner throughput on the card: the tabular learner and a value-decomposition learner with
 #    many env copies per batch.
-timeout 240 "$py" benchmarks/learners.py --device cuda --scenarios paper_2uav \
+timeout 80 "$py" benchmarks/learners.py --device cuda --scenarios paper_2uav \
     --agents central_q vdn --evals 2 --oracle-draws 256 --out "$out/runs" \
     --override train.envs=16384 2>&1 | tee "$out/learners_cuda.md"
 
 # 4. Stacked seeds on the card: K seeds one after another against one stack of K x B copies,
 #    its members in turn and fused (central_q, 8 seeds of 16384 copies each).
-timeout 240 "$py" benchmarks/stacked_seeds.py --agents central_q --seeds 8 --envs 16384 \
+timeout 50 "$py" benchmarks/stacked_seeds.py --agents central_q --seeds 8 --envs 16384 \
     --frames 3276800 --override runtime.device=cuda 2>&1 | tee "$out/stacked_cuda.md"
 
 # 5. A deep learner's stacked seeds on the card: 16 vdn seeds one after another, in turn, and
 #    as one vmapped ensemble (train.fuse_networks=true).
-timeout 180 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 \
+timeout 60 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 \
     --frames 51200 --override runtime.device=cuda 2>&1 | tee "$out/stacked_vdn_cuda.md"
 
 # 6. runtime.compile on the card (Triton): the raw env eager against the compiled physics,
 #    with the compile time, in one run.
-timeout 180 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav \
+timeout 60 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav \
     --batch 65536 1048576 --keys lean --repeats 3 --compile 2>&1 | tee "$out/env_compile_cuda.md"
