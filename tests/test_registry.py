@@ -66,11 +66,25 @@ def optimum() -> float:
     return float(path.expected_reward[-cfg.eval.steady_slots :].mean())
 
 
-# Seed 0 in the default suite; the other seeds of SEEDS run with -m slow.
-@pytest.mark.parametrize(
-    "seed", [s if s == 0 else pytest.param(s, marks=pytest.mark.slow) for s in SEEDS]
-)
-@pytest.mark.parametrize("agent", sorted(AGENTS))
+# Seed 0 in the default suite, the other seeds of SEEDS with -m slow; so are all seeds of the
+# two slowest learners here, whose learning the default suite sees elsewhere: dqn's in
+# tests/test_deep_agents.py (tiny_1uav), qmix's sibling value decomposition in vdn's seed 0.
+SLOW_EVEN_AT_SEED_0 = ("dqn", "qmix")
+
+
+def _cases() -> list:
+    return [
+        pytest.param(
+            agent,
+            seed,
+            marks=[pytest.mark.slow] if seed != 0 or agent in SLOW_EVEN_AT_SEED_0 else [],
+        )
+        for seed in SEEDS
+        for agent in sorted(AGENTS)
+    ]
+
+
+@pytest.mark.parametrize(("agent", "seed"), _cases())
 def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
     cfg = load_config(
         PRESET,
