@@ -1,11 +1,14 @@
 """The deep learners' vmapped ensembles (``train.fuse_networks``): K seeds' networks as one."""
 
+import importlib.util
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDictBase
 from test_registry import NEAR, PRESET, SEEDS, budget
 
-from deepnoma.agents import make_agent
+from deepnoma.agents import make_agent, unregister_agent
 from deepnoma.agents.dqn import DQN
 from deepnoma.agents.fused_deep import FusedDeepQ, StackedModule
 from deepnoma.agents.vdn import VDN
@@ -265,3 +268,16 @@ def test_a_fused_stack_learns_the_tiny_optimum_on_its_seeds(tmp_path, name, opti
     # the optimum, most on it (test_registry.py's allowance for its learners).
     assert all(g >= NEAR * optimum for g in got), (got, optimum)
     assert sum(g >= optimum - 0.01 for g in got) >= len(SEEDS) - 1, (got, optimum)
+
+
+def test_a_plugin_deep_learner_fuses_as_written():
+    # examples/plugin_deep_learner.py is a DeepQLearner of its own _build (a network per UAV,
+    # vmapped inside over the UAVs): it fuses with no code of its own, nested vmap and all.
+    path = Path(__file__).resolve().parents[1] / "examples" / "plugin_deep_learner.py"
+    spec = importlib.util.spec_from_file_location("plugin_deep_learner", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # registers idqn_own
+    try:
+        check_ensemble_against_twins("idqn_own", (), "cpu")
+    finally:
+        unregister_agent("idqn_own")

@@ -98,3 +98,27 @@ def test_a_broken_plugin_exits_2_without_a_traceback(tmp_path):
     out = run("train.py", "--help", plugins=str(bad))
     assert out.returncode == 2
     assert "my plugin is broken" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_deep_plugin_of_the_readme_trains_a_fused_stack(tmp_path):
+    # examples/plugin_deep_learner.py through train.py as the README runs it (a smaller budget).
+    out = run(
+        "train.py",
+        "config=tiny_2uav",
+        "agent=idqn_own",
+        "train.seeds=2",
+        "train.env_seeding=per_copy",
+        "train.fuse_networks=true",
+        "train.total_frames=2560",
+        "train.envs=64",
+        "train.steps_per_batch=20",
+        "agents.idqn_own.learning_starts=640",
+        "train.progress=false",
+        "eval.draws=8",
+        f"run_dir={tmp_path / 'stack'}",
+        plugins="examples/plugin_deep_learner.py",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    for seed in (0, 1):
+        metrics = json.loads((tmp_path / "stack" / f"s{seed}" / "metrics.json").read_text())
+        assert metrics["agent"] == "idqn_own" and metrics["env_steps"] == 2560
