@@ -17,10 +17,10 @@ from typing import ClassVar
 
 from pydantic import BaseModel
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.modules import MultiAgentMLP, QValueModule
+from torchrl.modules import MultiAgentMLP
 
 from deepnoma.agents import register_agent
-from deepnoma.agents.deep_common import ACTIVATIONS, DeepQParts
+from deepnoma.agents.deep_common import ACTIVATIONS, DeepQParts, agent_greedy
 from deepnoma.agents.idqn import IDQN
 from deepnoma.config.schema import IdqnConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -60,16 +60,7 @@ class IdqnOwn(IDQN):
             TensorDictModule(
                 net, in_keys=[("agents", "observation")], out_keys=[("agents", "action_value")]
             ),
-            QValueModule(
-                action_space="categorical",
-                action_value_key=("agents", "action_value"),
-                action_mask_key=("agents", "action_mask"),
-                out_keys=[
-                    ("agents", "action"),
-                    ("agents", "action_value"),
-                    ("agents", "chosen_action_value"),
-                ],
-            ),
+            agent_greedy(),
         )
         return dataclasses.replace(parts, networks=(qnet,))
 

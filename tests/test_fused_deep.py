@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDictBase
-from test_registry import NEAR, PRESET, SEEDS, budget
+from test_registry import NEAR, PRESET, RUN, SEEDS, budget, tiny_optimum
 
 from deepnoma.agents import make_agent, unregister_agent
 from deepnoma.agents.dqn import DQN
@@ -14,7 +14,6 @@ from deepnoma.agents.fused_deep import FusedDeepQ, StackedModule
 from deepnoma.agents.vdn import VDN
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
-from deepnoma.oracles.value_iteration import oracle_vi
 from deepnoma.training.stacked import StackedPolicy, StackedTrainer
 from deepnoma.training.trainer import probed_collector
 
@@ -232,34 +231,16 @@ def test_a_stacked_module_runs_each_copy_on_its_own_slice():
 
 @pytest.fixture(scope="module")
 def optimum() -> float:
-    """tests/test_registry.py's optimum: value iteration's steady test reward."""
-    cfg = load_config(PRESET)
-    path = oracle_vi(cfg.scenario, gamma=0.9, n_draws=16).trajectory(n_slots=cfg.eval.slots)
-    return float(path.expected_reward[-cfg.eval.steady_slots :].mean())
+    return tiny_optimum()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["dqn", "idqn", "vdn", "qmix"])
 def test_a_fused_stack_learns_the_tiny_optimum_on_its_seeds(tmp_path, name, optimum):
     # Learning, not only agreement: tests/test_registry.py's problem and budget, its three
-    # seeds trained as one vmapped stack, every seed's greedy policy at the optimum.
-    cfg = load_config(
-        PRESET,
-        [
-            f"agent={name}",
-            f"seed={SEEDS[0]}",
-            f"train.seeds={len(SEEDS)}",
-            "train.env_seeding=per_copy",
-            "train.fuse_networks=true",
-            "train.envs=64",
-            "train.steps_per_batch=20",
-            "train.progress=false",
-            "train.eval_every=0",
-            "train.checkpoint_every=1000",
-            "eval.draws=16",
-            *budget(name),
-        ],
-    )
+    # seeds trained as one vmapped stack, every seed's greedy policy near the optimum.
+    stack = [f"train.seeds={len(SEEDS)}", "train.env_seeding=per_copy", "train.fuse_networks=true"]
+    cfg = load_config(PRESET, [f"agent={name}", f"seed={SEEDS[0]}", *stack, *RUN, *budget(name)])
     trainer = StackedTrainer(cfg, [tmp_path / f"s{s}" for s in SEEDS])
     results = trainer.run()
     assert trainer.fused is not None and not trainer.fused.exact

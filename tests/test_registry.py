@@ -58,12 +58,28 @@ def budget(agent: str) -> list[str]:
     return [f"agents.{agent}.epsilon.decay_frames={frames // 2}"]
 
 
-@pytest.fixture(scope="module")
-def optimum() -> float:
+# How every run here trains and is tested, besides its learner, seed and budget.
+RUN = (
+    "train.envs=64",
+    "train.steps_per_batch=20",
+    "train.progress=false",
+    "train.eval_every=0",
+    "train.checkpoint_every=1000",
+    "eval.draws=16",
+)
+
+
+def tiny_optimum() -> float:
+    """Value iteration's steady test reward on ``PRESET``: the optimum a learner must reach."""
     cfg = load_config(PRESET)
     vi = oracle_vi(cfg.scenario, gamma=0.9, n_draws=16)
     path = vi.trajectory(n_slots=cfg.eval.slots)
     return float(path.expected_reward[-cfg.eval.steady_slots :].mean())
+
+
+@pytest.fixture(scope="module")
+def optimum() -> float:
+    return tiny_optimum()
 
 
 # Seed 0 in the default suite, the other seeds of SEEDS with -m slow; so are all seeds of the
@@ -86,20 +102,7 @@ def _cases() -> list:
 
 @pytest.mark.parametrize(("agent", "seed"), _cases())
 def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
-    cfg = load_config(
-        PRESET,
-        [
-            f"agent={agent}",
-            f"seed={seed}",
-            "train.envs=64",
-            "train.steps_per_batch=20",
-            "train.progress=false",
-            "train.eval_every=0",
-            "train.checkpoint_every=1000",
-            "eval.draws=16",
-            *budget(agent),
-        ],
-    )
+    cfg = load_config(PRESET, [f"agent={agent}", f"seed={seed}", *RUN, *budget(agent)])
     got = Trainer(cfg, tmp_path).run()["test_steady_sum_rate"]
     fix = (
         f"agent={agent} on {cfg.train.total_frames} env steps: give it a budget on which it "

@@ -64,6 +64,7 @@ __all__ = [
     "OnDevice",
     "RunningMoments",
     "ValueDecompositionLearner",
+    "agent_greedy",
     "agent_q_network",
     "concat_module",
     "demand_encoder",
@@ -389,16 +390,25 @@ def agent_q_network(cfg: DeepQConfig, sim: NomaSimulator) -> TensorDictSequentia
     return TensorDictSequential(
         *inputs,
         TensorDictModule(net, in_keys=[obs_key], out_keys=[("agents", "action_value")]),
-        QValueModule(
-            action_space="categorical",
-            action_value_key=("agents", "action_value"),
-            action_mask_key=("agents", "action_mask"),
-            out_keys=[
-                ("agents", "action"),
-                ("agents", "action_value"),
-                ("agents", "chosen_action_value"),
-            ],
-        ),
+        agent_greedy(),
+    )
+
+
+def agent_greedy() -> QValueModule:
+    """Each UAV's masked greedy choice over ``("agents", "action_value")`` ``[..., N, A]``.
+
+    Writes ``("agents", "action")`` ``[..., N]`` and ``("agents", "chosen_action_value")``
+    ``[..., N, 1]``, among the moves ``("agents", "action_mask")`` allows.
+    """
+    return QValueModule(
+        action_space="categorical",
+        action_value_key=("agents", "action_value"),
+        action_mask_key=("agents", "action_mask"),
+        out_keys=[
+            ("agents", "action"),
+            ("agents", "action_value"),
+            ("agents", "chosen_action_value"),
+        ],
     )
 
 
