@@ -4,8 +4,9 @@ For each learner, trains seeds ``0 .. K-1`` one after another (``Trainer``, one 
 copies each), then as one stack (``train.seeds=K``: one env of ``K x B`` copies) whose members
 act and learn one after another, then as the same stack with its learners fused when they
 fuse (``Agent.fuse``: one policy call and one update for the K seeds; for the deep learners
-their networks as one vmapped ensemble, ``train.fuse_networks=true``), with
-``train.env_seeding=per_copy`` throughout, and prints a markdown row per learner: the summed
+their networks as one vmapped ensemble, ``train.fuse_networks=true``), with one
+``train.env_seeding`` throughout (``--seeding``: the default shared streams, one generator per
+seed in a stack, or per copy), and prints a markdown row per learner: the summed
 env steps per second of training wall time each way (collection and updates; evaluations and
 checkpoints excluded, as in ``metrics.json``), the ratios, and whether every seed's final test
 result is the same each way (it must be, on CPU, for the members in turn and for an exact
@@ -30,7 +31,14 @@ from deepnoma.training.trainer import Trainer
 
 
 def bench(
-    scenario: str, agent: str, seeds: int, frames: int, envs: int, extra: list[str], out: Path
+    scenario: str,
+    agent: str,
+    seeds: int,
+    frames: int,
+    envs: int,
+    extra: list[str],
+    out: Path,
+    seeding: str = "shared",
 ) -> str:
     """Train ``seeds`` runs both ways; returns the table row."""
     base = [
@@ -40,7 +48,7 @@ def bench(
         "train.eval_every=0",
         "train.checkpoint_every=100000",
         "train.progress=false",
-        "train.env_seeding=per_copy",
+        f"train.env_seeding={seeding}",
         *extra,
     ]
     single_wall, single_result = 0.0, []
@@ -98,6 +106,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=409_600, help="env steps per seed")
     parser.add_argument("--envs", type=int, default=1024, help="B, copies per seed")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--seeding", choices=["shared", "per_copy"], default="shared", help="train.env_seeding"
+    )
     parser.add_argument("--override", nargs="*", default=[], help="further config overrides")
     args = parser.parse_args()
     configure_threads(args.threads)
@@ -106,7 +117,16 @@ def main() -> None:
     try:
         for agent in args.agents:
             rows.append(
-                bench(args.scenario, agent, args.seeds, args.frames, args.envs, args.override, out)
+                bench(
+                    args.scenario,
+                    agent,
+                    args.seeds,
+                    args.frames,
+                    args.envs,
+                    args.override,
+                    out,
+                    args.seeding,
+                )
             )
             print(rows[-1], flush=True)
     finally:

@@ -346,6 +346,54 @@ def test_per_copy_seeding_copy_b_is_the_one_copy_sim_seeded_with_its_seed(preset
         assert torch.equal(one_users[0], users[b]), b
 
 
+@pytest.mark.parametrize(
+    ("preset", "overrides"),
+    [
+        ("small_2uav", []),  # rejection-sampled starts, with repeats on 18 cells
+        ("tiny_2uav", ["scenario.n_uavs=3", "scenario.test_start=null"]),  # permutation starts
+        # Moving users and fading: a slot's words beyond the users, from the same streams.
+        (
+            "small_2uav",
+            [
+                "scenario.users.model=moving",
+                "scenario.channel.fading=rician",
+                "scenario.channel.rician_k=3",
+            ],
+        ),
+    ],
+)
+def test_shared_blocks_are_the_simulators_seeded_with_their_seeds(preset, overrides):
+    s = load_config(preset, overrides).scenario
+    seeds, b = [11, 4, 2**40 + 7], 3
+    big = NomaSimulator(s, len(seeds) * b, seed=123)
+    big.set_block_seeds(seeds)
+    starts, users = _own_state_rollout(big, 50)
+    saved = big.get_state()
+    after = _own_state_rollout(big, 9)
+    for k, seed in enumerate(seeds):
+        one = NomaSimulator(s, b, seed=seed)
+        one_starts, one_users = _own_state_rollout(one, 50)
+        rows = slice(k * b, (k + 1) * b)
+        assert torch.equal(one_starts, starts[rows]), k
+        assert torch.equal(one_users, users[rows]), k
+    assert not torch.equal(starts[:b], starts[b : 2 * b])  # the blocks differ
+    # The state holds every block's generator: a restored simulator goes on as the original,
+    # and one reseeded draws from its one generator again.
+    other = NomaSimulator(s, len(seeds) * b, seed=0)
+    other.set_state(saved)
+    assert all(torch.equal(x, y) for x, y in zip(_own_state_rollout(other, 9), after, strict=True))
+    other.seed(123)
+    assert other.block_generators is None and "block_generators" not in other.get_state()
+
+
+def test_shared_blocks_refuse_what_they_cannot_be():
+    s = load_config("small_2uav").scenario
+    with pytest.raises(ValueError, match="3 blocks do not divide 4 copies"):
+        NomaSimulator(s, 4).set_block_seeds([1, 2, 3])
+    with pytest.raises(ConfigError, match="seeding='shared'; per copy, use set_copy_seeds"):
+        NomaSimulator(s, 4, seeding="per_copy").set_block_seeds([1, 2])
+
+
 def test_per_copy_env_rows_equal_one_copy_envs_through_torchrl():
     def policy(td):
         cells = td["agents", "info", "cell_index"]

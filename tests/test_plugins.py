@@ -107,7 +107,6 @@ def test_the_deep_plugin_of_the_readme_trains_a_fused_stack(tmp_path):
         "config=tiny_2uav",
         "agent=idqn_own",
         "train.seeds=2",
-        "train.env_seeding=per_copy",
         "train.fuse_networks=true",
         "train.total_frames=2560",
         "train.envs=64",

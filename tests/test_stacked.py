@@ -30,9 +30,9 @@ TINY = [
     "train.checkpoint_every=3",
     "train.log_every=2",
     "train.progress=false",
-    "train.env_seeding=per_copy",
     "eval.draws=32",
 ]
+PER_COPY = ("train.env_seeding=per_copy",)  # the default is shared: one generator per seed
 
 
 _FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # Agent.fuse is one
@@ -95,11 +95,18 @@ def _same_run(stacked: Path, single: Path) -> None:
 @pytest.mark.parametrize(
     ("agent", "preset", "extra"),
     [
-        ("central_q", "paper_2uav", ()),
+        ("central_q", "paper_2uav", ()),  # the reproduction's runs, stacked
+        ("central_q", "paper_2uav", PER_COPY),
         pytest.param(
             "decentral_q", "paper_2uav", ("scenario.users.model=moving",), marks=pytest.mark.slow
         ),
-        pytest.param("linear_sarsa", "paper_2uav", (), marks=pytest.mark.slow),
+        pytest.param(
+            "decentral_q",
+            "paper_2uav",
+            ("scenario.users.model=moving", *PER_COPY),
+            marks=pytest.mark.slow,
+        ),
+        pytest.param("linear_sarsa", "paper_2uav", PER_COPY, marks=pytest.mark.slow),
         # Fused tabular learners (one policy call and one update for the stack) with step
         # sizes by visit counts (a power: its rounding depends on an element's position) and
         # M = B T not a multiple of any vector width; on a small grid, where the bootstrap
@@ -107,7 +114,7 @@ def _same_run(stacked: Path, single: Path) -> None:
         (
             "independent_q",
             "small_2uav",
-            ("train.envs=13", "train.total_frames=3900", *_VISITS("independent_q")),
+            ("train.envs=13", "train.total_frames=3900", *_VISITS("independent_q"), *PER_COPY),
         ),
         ("central_q", "small_2uav", ("train.envs=41", *_VISITS("central_q"))),
         pytest.param(
@@ -121,7 +128,7 @@ def _same_run(stacked: Path, single: Path) -> None:
         pytest.param(  # fused exactly in tests/test_tabular.py too
             "decentral_q",
             "n4_uav",
-            ("train.envs=24", "train.total_frames=4800"),
+            ("train.envs=24", "train.total_frames=4800", *PER_COPY),
             marks=pytest.mark.slow,
         ),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
@@ -180,12 +187,16 @@ def test_runs_at_different_steps_are_not_stacked(tmp_path):
     assert [m["seed"] for _, m in runs] == [0, 1]
 
 
-def test_env_slices_round_trip_and_match_a_single_env():
+@pytest.mark.parametrize("seeding", ["shared", "per_copy"])
+def test_env_slices_round_trip_and_match_a_single_env(seeding):
     cfg = _config("decentral_q", 0, "scenario.users.model=moving")
     b, seeds = 4, [run_seeds(s)[0] for s in (3, 4)]
-    stacked = UavNomaEnv(cfg.scenario, batch_size=2 * b, seed=seeds[0], seeding="per_copy")
-    stacked.sim.set_copy_seeds(torch.cat([copy_seeds(s, b) for s in seeds]))
-    single = UavNomaEnv(cfg.scenario, batch_size=b, seed=seeds[1], seeding="per_copy")
+    stacked = UavNomaEnv(cfg.scenario, batch_size=2 * b, seed=seeds[0], seeding=seeding)
+    if seeding == "per_copy":
+        stacked.sim.set_copy_seeds(torch.cat([copy_seeds(s, b) for s in seeds]))
+    else:
+        stacked.sim.set_block_seeds(seeds)
+    single = UavNomaEnv(cfg.scenario, batch_size=b, seed=seeds[1], seeding=seeding)
     action = torch.zeros(2 * b, cfg.scenario.n_uavs, dtype=torch.long)
     for _ in range(7):
         stacked.sim.step(action)
@@ -199,9 +210,9 @@ def test_env_slices_round_trip_and_match_a_single_env():
     )
 
 
-def test_stacking_needs_per_copy_streams():
-    with pytest.raises(ConfigError, match=r"train\.env_seeding=per_copy"):
-        load_config("paper_2uav", ["train.seeds=2"])
+def test_stacking_takes_either_seeding_and_refuses_what_it_cannot_do():
+    for seeding in ("shared", "per_copy"):
+        load_config("paper_2uav", ["train.seeds=2", f"train.env_seeding={seeding}"])
     env = UavNomaEnv("paper_2uav", batch_size=2)
     with pytest.raises(ConfigError, match="per_copy"):
         env.sim.set_copy_seeds(torch.tensor([1, 2]))
@@ -219,7 +230,6 @@ def test_train_py_stacks_seeds_into_one_folder_each(tmp_path, run_script):
         "train.total_frames=3200",
         "train.progress=false",
         "train.seeds=2",
-        "train.env_seeding=per_copy",
         f"run_dir={tmp_path / 'stack'}",
     ]
     out = run_script(*args)

@@ -2,7 +2,8 @@
 
 Usage:
     python reproduce.py [seeds=5] [learners=central_q,decentral_q,independent_q] [out=PATH]
-                        [formats=png] [runs=runs] [hydra/launcher=joblib] [key.sub=value ...]
+                        [formats=png] [runs=runs] [stack=auto] [hydra/launcher=joblib]
+                        [key.sub=value ...]
 
 Trains every learner of the paper on the paper_2uav preset for seeds 0..seeds-1 as one sweep
 (train.py -m through Hydra's launcher: local jobs on every core by default, runtime.jobs at
@@ -13,11 +14,19 @@ training run, e.g. train.total_frames=2e7; hydra.* and hydra/launcher=... choose
 Output: runs/paper_2uav/reproduce/<time>/ (the sweep, one run folder per job) and out
 (default runs/paper_2uav/report/reproduction). formats=png,pdf,svg writes every figure in
 each listed format (default png; pdf and svg are vector copies for papers).
+
+stack=auto (the default) trains each learner's seeds stacked in one process (train.seeds, one
+env step for all its seeds, each run bit-identical to its seed trained alone) when the local
+launcher has fewer cores (runtime.jobs, default the core count) than learners and more than
+two runs per core, and then runs the learners' jobs at once: on a 2-core machine the three
+stacks share both cores to the end instead of leaving one idle behind an odd job. On more
+cores, or another launcher, one job per run. stack=true or stack=false chooses.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from datetime import datetime
 from pathlib import Path
 
@@ -26,7 +35,45 @@ from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
 from deepnoma.sweep import sweep
 
 PRESET = "paper_2uav"
-_SELECTORS = ("seeds", "learners", "out", "runs", "formats")
+_SELECTORS = ("seeds", "learners", "out", "runs", "formats", "stack")
+_STACK = ("auto", "true", "false")
+
+
+def plan_jobs(
+    learners: int, seeds: int, cores: int, local: bool, stack: str = "auto"
+) -> tuple[bool, int | None]:
+    """Whether to stack each learner's seeds in one job, and how many jobs to run at once.
+
+    Args:
+        learners: The learners trained.
+        seeds: Seeds per learner.
+        cores: Jobs the local launcher runs at once (``runtime.jobs``, else the core count).
+        local: Whether the launcher is the local one (joblib), whose jobs share these cores.
+        stack: ``"auto"``, ``"true"`` or ``"false"`` (see the module's help).
+
+    Returns:
+        ``(stacked, n_jobs)``: ``n_jobs`` is the learners' count when their stacks are to run
+        at once on fewer cores (single-threaded jobs sharing the cores finish together, where
+        running them in turn leaves cores idle), else None (the launcher's default).
+    """
+    if stack == "auto":
+        stacked = local and learners >= cores and learners * seeds > 2 * cores
+    else:
+        stacked = stack == "true"
+    return stacked, (learners if stacked and local and learners > cores else None)
+
+
+def _local_cores(passed: list[str]) -> tuple[int, bool, bool]:
+    """(cores, given, local): runtime.jobs or the core count, whether given, whether joblib."""
+    cores, given, launcher = os.cpu_count() or 1, False, "joblib"
+    for arg in passed:
+        key, _, value = arg.partition("=")
+        key = key.lstrip("+")
+        if key in ("runtime.jobs", "hydra.launcher.n_jobs") and value.isdigit() and int(value):
+            cores, given = int(value), True
+        elif key == "hydra/launcher":
+            launcher = value
+    return cores, given, launcher == "joblib"
 
 
 def main(argv: list[str]) -> int:
@@ -38,7 +85,7 @@ def main(argv: list[str]) -> int:
             raise CliError(f"unexpected argument {arg!r} (see python reproduce.py --help)")
         if key in _SELECTORS:
             selected[key] = value
-        elif key in ("config", "agent", "seed", "reuse"):
+        elif key in ("config", "agent", "seed", "reuse", "train.seeds"):
             raise CliError(f"{key}= is set by reproduce.py; use seeds= and learners=")
         else:
             passed.append(arg)
@@ -52,15 +99,32 @@ def main(argv: list[str]) -> int:
     if not seeds.isdigit() or int(seeds) < 1:
         raise CliError(f"seeds={seeds!r}: give a positive integer, e.g. seeds=5")
     learners = selected.get("learners", "central_q,decentral_q,independent_q")
+    stack = selected.get("stack", "auto")
+    if stack not in _STACK:
+        raise CliError(f"stack={stack!r}: give one of {', '.join(_STACK)}")
     root = Path(selected.get("runs", "runs"))
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    n_learners = len([name for name in learners.split(",") if name])
+    cores, given, local = _local_cores(passed)
+    stacked, n_jobs = plan_jobs(n_learners, int(seeds), cores, local, stack)
+    if stacked:
+        per_seed = ["seed=0", f"train.seeds={int(seeds)}"]
+        at_once = [] if given or n_jobs is None else [f"hydra.launcher.n_jobs={n_jobs}"]
+        print(
+            f"reproduce: {n_learners} learners x {seeds} seeds on {cores} cores: each learner's "
+            f"seeds stacked in one job (train.seeds={seeds})"
+            + (f", the {n_jobs} jobs at once" if at_once else "")
+        )
+    else:
+        per_seed, at_once = [f"seed=range({int(seeds)})"], []
     _, rows = sweep(
         [
             f"config={PRESET}",
             f"agent={learners}",
-            f"seed=range({int(seeds)})",
+            *per_seed,
             "reuse=true",
             f"runs={root}",
+            *at_once,
             *passed,
         ],
         sweep_dir=root / PRESET / "reproduce" / stamp,

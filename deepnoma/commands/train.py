@@ -25,7 +25,7 @@ Arguments (all key=value, Hydra style):
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
     train.seeds=K     train seeds seed..seed+K-1 in this one process, their env copies stepped
-                      as one batch (needs train.env_seeding=per_copy); one run folder per seed
+                      as one batch (any train.env_seeding); one run folder per seed
                       (<run_dir>/s<seed> with run_dir=, <job>/s<seed> in a sweep), each
                       exactly the run that seed trains alone; reuse=true continues or reports
     train.fuse_networks=true

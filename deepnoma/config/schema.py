@@ -616,7 +616,7 @@ class TrainConfig(_Section):
         progress: Show a progress bar.
         seeds: Train this many seeds, ``seed .. seed + seeds - 1``, in one process with their
             env copies stepped as one batch (one run folder each, every run as it would be
-            alone); needs ``env_seeding="per_copy"``. See ``deepnoma.training.stacked``.
+            alone, under either ``env_seeding``). See ``deepnoma.training.stacked``.
         fuse_networks: With ``seeds > 1`` and a deep learner, train the seeds' networks as one
             vmapped ensemble (one forward and backward pass for every seed; see
             ``deepnoma.agents.fused_deep``). Faster, but each seed then equals its run alone
@@ -637,15 +637,6 @@ class TrainConfig(_Section):
     progress: bool = True
     seeds: Count = Field(1, gt=0, le=1024)
     fuse_networks: bool = False
-
-    @model_validator(mode="after")
-    def _stack_per_copy(self) -> TrainConfig:
-        if self.seeds > 1 and self.env_seeding != "per_copy":
-            raise ValueError(
-                f"seeds={self.seeds} steps the seeds' env copies as one batch, which keeps each "
-                "run's draws its own only with per-copy streams: add train.env_seeding=per_copy"
-            )
-        return self
 
 
 class DebugConfig(_Section):

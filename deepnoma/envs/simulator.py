@@ -7,7 +7,7 @@ It also holds the one action rule of every face (``check_actions``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -379,6 +379,11 @@ class NomaSimulator:
       integer ops only, so its bits do not depend on the device. It costs a few dozen
       elementwise integer ops per slot instead of one generator call.
 
+    Under ``"shared"``, ``set_block_seeds`` splits the copies into K equal blocks of rows, each
+    served by its own generator: block k then draws exactly what a simulator of B / K copies
+    seeded with the k-th seed draws (``deepnoma.training.stacked`` trains K seeds of the
+    default layout so, each bit-identical to its run alone).
+
     Both layouts put their whole random state in ``get_state``, so a restored simulator goes on
     bit for bit.
 
@@ -504,6 +509,8 @@ class NomaSimulator:
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self.generator = torch.Generator(device=dev)
+        # Shared seeding in K blocks of rows (set_block_seeds): one generator per block.
+        self.block_generators: list[torch.Generator] | None = None
         self.copy_seeds: torch.Tensor | None = None  # [B] int64, per_copy only
         self._stream: torch.Tensor | None = None  # [B] mix64(copy_seeds), per_copy only
         self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
@@ -518,6 +525,8 @@ class NomaSimulator:
     def seed(self, seed: int) -> None:
         """Reseed the simulator's random state (per copy: new copy seeds, counters at zero).
 
+        Shared blocks (``set_block_seeds``) end: every copy draws from the one generator again.
+
         Raises:
             ConfigError: Per copy, if the seed is not in ``0 .. 2^63 - 1``.
         """
@@ -527,6 +536,7 @@ class NomaSimulator:
                 f"seed={seed} does not fit seeding='per_copy': give a seed in 0..2^63-1"
             )
         self.generator.manual_seed(seed)
+        self.block_generators = None
         if self.seeding == "per_copy":
             self.copy_seeds = copy_seeds(seed, self.batch_size, self.device)
             self._stream = mix64(self.copy_seeds)
@@ -560,6 +570,42 @@ class NomaSimulator:
         self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
         self.reset()
 
+    def set_block_seeds(self, seeds: Sequence[int]) -> None:
+        """Split the copies into ``len(seeds)`` blocks of rows, each with its own generator.
+
+        Block k (rows ``k B / K .. (k + 1) B / K - 1``) then draws its users, its other random
+        words and its random starts from a generator seeded ``seeds[k]``, in the order and
+        shapes a simulator of ``B / K`` copies seeded ``seeds[k]`` draws them, so every block
+        goes on exactly as that simulator would from its construction (every copy starts a new
+        episode now, as there). ``shared`` seeding only: per copy, ``set_copy_seeds`` does it.
+
+        Args:
+            seeds: K seeds, K dividing B.
+
+        Raises:
+            ConfigError: Under ``seeding="per_copy"``.
+            ValueError: If K does not divide B.
+        """
+        if self.seeding != "shared":
+            raise ConfigError("block seeds are for seeding='shared'; per copy, use set_copy_seeds")
+        k = len(seeds)
+        if k < 1 or self.batch_size % k:
+            raise ValueError(f"{k} blocks do not divide {self.batch_size} copies")
+        generators = []
+        for seed in seeds:
+            generator = torch.Generator(device=self.device)
+            generator.manual_seed(int(seed))
+            generators.append(generator)
+        self.block_generators = generators
+        self.reset()
+
+    def _streams(self) -> list[tuple[torch.Generator, slice]]:
+        """The shared layout's generators and the rows each serves, in row order."""
+        if self.block_generators is None:
+            return [(self.generator, slice(0, self.batch_size))]
+        b = self.batch_size // len(self.block_generators)
+        return [(g, slice(k * b, (k + 1) * b)) for k, g in enumerate(self.block_generators)]
+
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically: cells, slots, random state, replay."""
         state = {
@@ -569,6 +615,8 @@ class NomaSimulator:
             "replay": None if self.replay is None else self.replay.clone(),
             "seeding": self.seeding,
         }
+        if self.block_generators is not None:
+            state["block_generators"] = [g.get_state() for g in self.block_generators]
         users = self.users_part.get_state()
         if users:  # only dynamic user models have a state; static states stay as they were
             state["users"] = users
@@ -600,6 +648,17 @@ class NomaSimulator:
         self.index = index.clone()
         self.slot = state["slot"].to(self.device).clone()
         self.generator.set_state(state["generator"])
+        blocks = state.get("block_generators")
+        if blocks is None:
+            self.block_generators = None
+        else:
+            if self.batch_size % len(blocks):
+                raise ValueError(f"{len(blocks)} blocks do not divide {self.batch_size} copies")
+            self.block_generators = []
+            for saved_block in blocks:
+                generator = torch.Generator(device=self.device)
+                generator.set_state(saved_block)
+                self.block_generators.append(generator)
         if self.seeding == "per_copy":
             self.copy_seeds = state["copy_seeds"].to(self.device).clone()
             self._stream = mix64(self.copy_seeds)
@@ -760,8 +819,12 @@ class NomaSimulator:
             start = fixed.expand(n_rows, -1)
         elif self.seeding == "per_copy":
             start = self._random_distinct_per_copy(torch.nonzero(rows).squeeze(-1))
-        else:
-            start = self._random_distinct(n_rows)
+        elif self.block_generators is None:
+            start = self._random_distinct(n_rows, self.generator)
+        else:  # each block's rows from its own generator, as its own simulator draws them
+            start = torch.cat(
+                [self._random_distinct(int(rows[r].sum()), g) for g, r in self._streams()]
+            )
         # New tensors, not in-place writes: the previous step's outputs still hold the old ones
         # (a collector keeps them as the "next" observation of the truncated step).
         index, slot = self.index.clone(), self.slot.clone()
@@ -770,9 +833,11 @@ class NomaSimulator:
         self.index, self.slot = index, slot
         self.users_part.reset(rows)
 
-    def _random_distinct(self, n_rows: int) -> torch.Tensor:
-        """``[n_rows, N]`` uniformly random distinct cells, from the simulator's generator."""
-        g, n, dev = self.generator, self.n_uavs, self.device
+    def _random_distinct(self, n_rows: int, g: torch.Generator) -> torch.Tensor:
+        """``[n_rows, N]`` uniformly random distinct cells, from the generator ``g``."""
+        n, dev = self.n_uavs, self.device
+        if n_rows == 0:  # a block none of whose rows resets draws nothing
+            return torch.empty(0, n, dtype=torch.long, device=dev)
         if 4 * n * n > self.n_cells:
             keys = torch.rand(n_rows, self.n_cells, generator=g, device=dev)
             return keys.argsort(-1)[:, :n]
@@ -892,22 +957,12 @@ class NomaSimulator:
             users = (words[:, :c] >> 32) <= thresholds
             rest = words[:, c:] if extra else None
         else:
-            users = (
-                None
-                if self.replay is not None
-                else bernoulli_words(thresholds, self.batch_size, self.generator)
-            )
-            rest = (
-                torch.randint(
-                    -(2**63),
-                    2**63 - 1,
-                    (self.batch_size, extra),
-                    generator=self.generator,
-                    device=self.device,
-                )
-                if extra
-                else None
-            )
+            drawn = [self._draw_shared(thresholds, g, rows, extra) for g, rows in self._streams()]
+            if len(drawn) == 1:
+                users, rest = drawn[0]
+            else:  # blocks: each drew its rows as its own simulator would
+                users = None if self.replay is not None else torch.cat([u for u, _ in drawn])
+                rest = torch.cat([w for _, w in drawn]) if extra else None
         if self.replay is not None:
             users = self._replayed(active)
         elif not part.static:
@@ -915,6 +970,23 @@ class NomaSimulator:
             if support is not None:  # probability 0 there, below what a threshold can say
                 users = users & support
         assert users is not None
+        return users, rest
+
+    def _draw_shared(
+        self, thresholds: torch.Tensor, g: torch.Generator, rows: slice, extra: int
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """One shared stream's draws for its ``rows``: users (None under replay), then words."""
+        n = rows.stop - rows.start
+        if self.replay is not None:
+            users = None
+        else:
+            own = thresholds if thresholds.dim() == 1 else thresholds[rows]
+            users = bernoulli_words(own, n, g)
+        rest = (
+            torch.randint(-(2**63), 2**63 - 1, (n, extra), generator=g, device=self.device)
+            if extra
+            else None
+        )
         return users, rest
 
     def _replayed(self, active: torch.Tensor | None) -> torch.Tensor:

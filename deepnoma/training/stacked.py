@@ -1,10 +1,12 @@
 """Several seeds of one config trained in one process: their env copies stepped as one batch.
 
 ``train.seeds=K`` trains seeds ``seed .. seed + K - 1``. The K runs share one env of ``K x B``
-copies whose per-copy streams (``train.env_seeding=per_copy``) are the concatenation of the
-K runs' own ``copy_seeds``, so slice k of every batch is exactly what run k alone would
-collect. Each run keeps its own learner (tables or networks, generators), run folder, logger,
-curves and checkpoints.
+copies whose random streams are the K runs' own: under the default ``train.env_seeding=shared``
+rows ``k B .. (k + 1) B - 1`` draw from a generator of their own seeded as run k's env
+(``NomaSimulator.set_block_seeds``), and per copy (``per_copy``) the copies' streams are the
+concatenation of the K runs' own ``copy_seeds``; either way slice k of every batch is exactly
+what run k alone would collect. Each run keeps its own learner (tables or networks,
+generators), run folder, logger, curves and checkpoints.
 
 Every run folder is an ordinary run: its ``config.yaml`` is the single-seed config
 (``seed = seed + k``, ``train.seeds = 1``), and its checkpoints hold the env slice of its own
@@ -38,7 +40,7 @@ from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from deepnoma.agents.base import FusedLearners
-from deepnoma.config import Config, ConfigError
+from deepnoma.config import Config
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import RunDirError
 from deepnoma.runtime import resolve_device
@@ -70,7 +72,7 @@ __all__ = [
     "train_stacked",
 ]
 
-_PER_COPY = ("index", "slot", "copy_seeds", "draws")
+_PER_COPY = ("index", "slot", "copy_seeds", "draws")  # those present: the last two per copy
 
 
 def member_configs(cfg: Config) -> list[Config]:
@@ -92,18 +94,24 @@ def slice_env_state(
     """Run k's part of a stacked env's ``state_dict``, as its own single-run env would save it.
 
     Per-copy tensors (cells, slots, copy seeds and draw counters, the user model's state, all
-    with the copies first) are cut to copies ``k B .. (k + 1) B - 1``; the shared generator,
-    which per-copy streams never draw from, is the freshly seeded one a single run holds.
+    with the copies first) are cut to copies ``k B .. (k + 1) B - 1``. The generator is run k's
+    block generator under shared seeding; per copy, whose streams never draw from it, the
+    freshly seeded one a single run holds.
     """
     extra = dict(state["_extra_state"])
     rows = slice(k * batch_size, (k + 1) * batch_size)
     for key in _PER_COPY:
-        extra[key] = extra[key][rows].clone()
+        if key in extra:
+            extra[key] = extra[key][rows].clone()
     if "users" in extra:
         extra["users"] = {name: v[rows].clone() for name, v in extra["users"].items()}
-    generator = torch.Generator(device=device)
-    generator.manual_seed(env_seed)
-    extra["generator"] = generator.get_state()
+    blocks = extra.pop("block_generators", None)
+    if blocks is not None:
+        extra["generator"] = blocks[k]
+    else:
+        generator = torch.Generator(device=device)
+        generator.manual_seed(env_seed)
+        extra["generator"] = generator.get_state()
     return {**state, "_extra_state": extra}
 
 
@@ -112,7 +120,10 @@ def merge_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
     first = dict(states[0]["_extra_state"])
     parts = [s["_extra_state"] for s in states]
     for key in _PER_COPY:
-        first[key] = torch.cat([p[key] for p in parts])
+        if key in first:
+            first[key] = torch.cat([p[key] for p in parts])
+    if first.get("seeding", "shared") == "shared":  # each run's generator serves its block
+        first["block_generators"] = [p["generator"] for p in parts]
     if "users" in first:
         first["users"] = {
             name: torch.cat([p["users"][name] for p in parts]) for name in first["users"]
@@ -189,7 +200,7 @@ class StackedTrainer:
     """Trains the K seeds of ``cfg`` (``train.seeds = K``) as one batch, one folder per seed.
 
     Args:
-        cfg: The resolved config, ``train.seeds = K`` and ``train.env_seeding = per_copy``.
+        cfg: The resolved config, ``train.seeds = K``.
         run_dirs: One entry per seed, as ``Trainer``'s ``run_dir`` (None: the default folder).
         resume: Per seed, whether to continue the run in its folder.
         argv: The command line, recorded in each run's provenance.
@@ -210,8 +221,6 @@ class StackedTrainer:
         launcher: str = "local",
         fuse: bool = True,
     ) -> None:
-        if cfg.train.env_seeding != "per_copy":  # the schema refuses it; configs built by hand
-            raise ConfigError("stacked seeds need train.env_seeding=per_copy")
         configs = member_configs(cfg)
         k, b = len(configs), cfg.train.envs
         self.cfg = cfg
@@ -223,7 +232,10 @@ class StackedTrainer:
         device = resolve_device(cfg.runtime.device)
         env_seeds = [run_seeds(c.seed)[0] for c in configs]
         self.env = make_training_env(cfg, env_seeds[0], device, batch_size=k * b)
-        self.env.sim.set_copy_seeds(torch.cat([copy_seeds(s, b, device) for s in env_seeds]))
+        if cfg.train.env_seeding == "per_copy":
+            self.env.sim.set_copy_seeds(torch.cat([copy_seeds(s, b, device) for s in env_seeds]))
+        else:
+            self.env.sim.set_block_seeds(env_seeds)
         argv = list(argv) if argv is not None else sys.argv[1:]
         self.members = [
             _Member(c, d, argv, launcher, self.env, i)
