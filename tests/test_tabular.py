@@ -514,3 +514,30 @@ def test_a_subclass_of_a_fusing_learner_is_fused_only_if_it_says_so():
     assert CentralQ.fuse(own, 4) is not None
     assert Variant.fuse(variants, 4) is None
     assert CentralQ.fuse([own[0], variants[0]], 4) is None
+
+
+@pytest.mark.parametrize("k", [1, 3])  # one learner, and the fused seeds of a stack
+def test_tables_by_state_patched_after_an_update_are_a_full_remake(k):
+    # After an update that reports the states it wrote, the greedy table and the bootstrap's
+    # max by state remake those rows only: the result must be every row made anew, bit for bit.
+    cfg = load_config("small_2uav", ["agent=central_q", "scenario.hover=true"])
+    b, t = 64, 8  # 512 transitions per seed: more than the 324 joint states
+    env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
+    members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
+    learner = members[0] if k == 1 else CentralQ.fuse(members, b)
+    for m in members:
+        m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))
+    generators = [g for m in members for g in m.generators()]
+    collector = probed_collector(env, learner.policy, k * b * t, generators)
+    patched = 0
+    for _, batch in zip(range(5), collector, strict=False):
+        learner.update(batch)
+        for cache, remake in (
+            (learner._by_state, learner._every_greedy),
+            (learner._max_by_state, learner._max_by_state._every_state),
+        ):
+            if cache._table is not None:
+                assert cache._stale, "a reported update keeps the table and patches it"
+                patched += 1
+            assert torch.equal(cache.get(), remake())
+    assert patched >= 6  # both tables were kept and patched after most updates

@@ -15,6 +15,7 @@ from tensordict import TensorDictBase
 
 from deepnoma.agents.base import Agent, FusedLearners, GreedyPolicy, TabularAgent
 from deepnoma.agents.tabular_ops import (
+    ByState,
     GreedyByState,
     apply_sequentially,
     joint_action,
@@ -97,7 +98,13 @@ class CentralQ(TabularAgent):
         self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
         shape = (self.n_states, self.n_joint)
         self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
-        self._by_state = GreedyByState(lambda: self.q, self._every_greedy, self.n_states)
+        self._by_state = GreedyByState(
+            lambda: self.q, self._every_greedy, self.n_states, self._greedy_rows
+        )
+        # max_a' Q(s', a') of every state, for the bootstrap (see _best_next).
+        self._max_by_state = ByState(
+            lambda: self.q, lambda: masked_max(self.q, self._allowed), self._max_rows
+        )
 
     @classmethod
     def fuse(
@@ -119,6 +126,15 @@ class CentralQ(TabularAgent):
         best = masked_argmax(self.q, self._allowed)
         return split_joint(best, self.n_uavs, self.n_actions)
 
+    def _greedy_rows(self, s: torch.Tensor) -> torch.Tensor:
+        """``_every_greedy()`` of ``[U]`` joint states: ``[U, N]``."""
+        best = masked_argmax(self.q.index_select(0, s), self._allowed.index_select(0, s))
+        return split_joint(best, self.n_uavs, self.n_actions)
+
+    def _max_rows(self, s: torch.Tensor) -> torch.Tensor:
+        """``max_{a' possible} Q(s, a')`` of ``[U]`` joint states: ``[U]``."""
+        return masked_max(self.q.index_select(0, s), self._allowed.index_select(0, s))
+
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         # The same choice as joint_greedy, with the masks gathered by state: an env's action
         # mask is a function of the UAVs' cells (tested).
@@ -126,8 +142,7 @@ class CentralQ(TabularAgent):
         table = self._by_state.table(s.numel())
         if table is not None:
             return table.index_select(0, s.reshape(-1)).view(*s.shape, self.n_uavs)
-        best = masked_argmax(self.q.index_select(0, s), self._allowed.index_select(0, s))
-        return split_joint(best, self.n_uavs, self.n_actions)
+        return self._greedy_rows(s)
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """One Q-learning step per transition of a ``[B, T]`` batch, applied as sequential ones.
@@ -143,7 +158,13 @@ class CentralQ(TabularAgent):
         target = r + self.cfg.gamma * cont * self._best_next(s2)
         flat = s * self.n_joint + a
         td_error = target - self.q.view(-1).index_select(0, flat)
-        apply_sequentially(self.q.view(-1), flat, target, self._step_sizes(flat))
+        steps = self._step_sizes(flat)
+        version = self.q._version
+        written = apply_sequentially(self.q.view(-1), flat, target, steps)
+        # Only the rows of the states written changed: the tables by state remake those.
+        states = torch.unique_consecutive(torch.div(written, self.n_joint, rounding_mode="floor"))
+        self._by_state.wrote(states, version)
+        self._max_by_state.wrote(states, version)
         self.updates += flat.numel()
         return {"td_error_abs": td_error.abs().mean().item()}
 
@@ -154,8 +175,8 @@ class CentralQ(TabularAgent):
         (the same values: a max is exact) instead of a masked max over M gathered rows.
         """
         if self.n_states <= s2.numel():
-            return masked_max(self.q, self._allowed).index_select(0, s2)
-        return masked_max(self.q.index_select(0, s2), self._allowed.index_select(0, s2))
+            return self._max_by_state.get().index_select(0, s2)
+        return self._max_rows(s2)
 
     def tables(self) -> dict[str, torch.Tensor]:
         """``q`` ``[G^N, A^N]``: rows are joint states (``joint_index``), columns joint actions."""

@@ -30,6 +30,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from deepnoma.agents.base import EpsilonGreedy, FusedLearners, explore_or_exploit, step_sizes
 from deepnoma.agents.tabular_ops import (
+    ByState,
     GreedyByState,
     apply_sequentially,
     count_in_order,
@@ -135,13 +136,32 @@ class FusedCentralQ(FusedLearners):
             torch.arange(self.k, device=device).repeat_interleave(batch_size) * self.n_states
         )
         self._by_state = GreedyByState(
-            lambda: self.q.data, self._every_greedy, self.k * self.n_states
+            lambda: self.q.data, self._every_greedy, self.k * self.n_states, self._greedy_rows
+        )
+        self._max_by_state = ByState(  # [K * G^N], for the bootstrap
+            lambda: self.q.data,
+            lambda: masked_max(self.q.data, self.allowed.unsqueeze(0)).view(-1),
+            self._max_rows,
         )
         self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
 
     def _every_greedy(self) -> torch.Tensor:
         best = masked_argmax(self.q.data, self.allowed.unsqueeze(0)).reshape(-1)
         return split_joint(best, self.n_uavs, self.n_actions)  # [K * G^N, N]
+
+    def _stacked_rows(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The values and masks of ``[U]`` stacked states ``k G^N + s``: ``[U, A^N]`` each."""
+        q = self.q.data.view(-1, self.n_joint).index_select(0, rows)
+        return q, self.allowed.index_select(0, rows % self.n_states)
+
+    def _greedy_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """``_every_greedy()`` of ``[U]`` stacked states: ``[U, N]``."""
+        best = masked_argmax(*self._stacked_rows(rows))
+        return split_joint(best, self.n_uavs, self.n_actions)
+
+    def _max_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """``max_{a' possible} Q(s, a')`` of ``[U]`` stacked states: ``[U]``."""
+        return masked_max(*self._stacked_rows(rows))
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         self.q.sync()
@@ -159,8 +179,7 @@ class FusedCentralQ(FusedLearners):
         q = self.q.data
         rows = (s2 + torch.arange(self.k, device=q.device).unsqueeze(-1) * self.n_states).view(-1)
         if self.n_states <= s2.shape[1]:
-            best = masked_max(q, self.allowed.unsqueeze(0)).view(-1)  # [K * G^N]
-            return best.index_select(0, rows).view(s2.shape)
+            return self._max_by_state.get().index_select(0, rows).view(s2.shape)
         q_rows = q.view(-1, self.n_joint).index_select(0, rows)
         return masked_max(q_rows, self.allowed.index_select(0, s2.view(-1))).view(s2.shape)
 
@@ -184,7 +203,11 @@ class FusedCentralQ(FusedLearners):
         flat = s * self.n_joint + a + offset  # [K, M]
         td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
         steps = step_sizes(cfg, self.entry_updates.data.view(-1), flat)
-        apply_sequentially(q.view(-1), flat, target, steps, entries)
+        version = q._version
+        written = apply_sequentially(q.view(-1), flat, target, steps, entries)
+        rows = torch.unique_consecutive(torch.div(written, self.n_joint, rounding_mode="floor"))
+        self._by_state.wrote(rows, version)  # only these stacked states' rows changed
+        self._max_by_state.wrote(rows, version)
         for member in self.members:
             member.updates += flat.shape[1]
         errors = torch.stack([row.abs().mean() for row in td_error.unbind(0)]).tolist()

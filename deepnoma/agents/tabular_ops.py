@@ -13,6 +13,7 @@ from collections.abc import Callable
 import torch
 
 __all__ = [
+    "ByState",
     "GreedyByState",
     "apply_sequentially",
     "count_in_order",
@@ -110,8 +111,80 @@ def masked_argmax(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return values.masked_fill(~mask, float("-inf")).argmax(-1)
 
 
-class GreedyByState:
-    """The greedy action of every state, computed again only after the values change.
+class ByState:
+    """A function of each state's own row of a values tensor, kept for every state.
+
+    ``every_state()`` gives ``[S, ...]``, row ``s`` a function of the values of state ``s``
+    alone (a masked argmax or max along its row). It is made again in full after any change of
+    the values (an in-place write, ``load_state_dict``'s copy, a new tensor: seen through the
+    tensor's identity and version counter), except after a write reported by ``wrote``, which
+    names the states whose rows it changed: then only those rows are made again
+    (``rows(states)``) at the next read. A row of a row-local function is the same computed
+    alone or among every state, so the kept table is what a full remake gives, bit for bit.
+
+    Args:
+        values: Returns the learner's current values tensor (whose changes are watched).
+        every_state: Computes the function of every state from the values: ``[S, ...]``.
+        rows: Computes it for ``[U]`` int64 states: ``[U, ...]`` (None: always in full).
+    """
+
+    def __init__(
+        self,
+        values: Callable[[], torch.Tensor],
+        every_state: Callable[[], torch.Tensor],
+        rows: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    ) -> None:
+        self._values, self._every_state, self._rows = values, every_state, rows
+        self._table: torch.Tensor | None = None
+        # The values tensor and version the table belongs to (held, so that its identity
+        # cannot pass to a new tensor), and the states whose rows are to be made again.
+        self._seen: tuple[torch.Tensor, int] | None = None
+        self._stale: list[torch.Tensor] = []
+
+    def _current(self) -> bool:
+        """Whether the values are those the table (or the counts) belong to; noted if not."""
+        values = self._values()
+        seen = self._seen
+        if seen is not None and seen[0] is values and seen[1] == values._version:
+            return True
+        self._seen, self._table, self._stale = (values, values._version), None, []
+        return False
+
+    def get(self) -> torch.Tensor:
+        """The ``[S, ...]`` function of every state, for the current values."""
+        self._current()
+        if self._table is None:
+            self._table = self._every_state()
+        elif self._stale:
+            assert self._rows is not None
+            states = self._stale[0] if len(self._stale) == 1 else torch.cat(self._stale)
+            self._table.index_copy_(0, states, self._rows(states))
+            self._stale = []
+        return self._table
+
+    def wrote(self, states: torch.Tensor, version: int) -> None:
+        """Report an in-place write that changed the rows of ``states`` (``[U]`` int64) only.
+
+        Args:
+            states: The states whose rows the write changed (any order; repeats allowed).
+            version: The values' version counter right before the write: the report keeps
+                the table only if it was current then (nothing else wrote in between).
+        """
+        values = self._values()
+        seen = self._seen
+        if self._rows is None or seen is None or seen[0] is not values or seen[1] != version:
+            return  # the next read sees an unreported change and starts anew
+        self._seen = (values, values._version)
+        self._changed()
+        if self._table is not None:
+            self._stale.append(states)
+
+    def _changed(self) -> None:
+        """Hook: a reported write changed the values."""
+
+
+class GreedyByState(ByState):
+    """The greedy action of every state, made again only after the values change.
 
     A behaviour policy asks for the greedy actions of B states per slot, and the values change
     once per update (every T slots). When the states asked between two changes are about as
@@ -119,15 +192,15 @@ class GreedyByState:
     B rows per call is the same choice (row by row, the same argmax over the same values) for
     less work. Whether it pays is learned from the calls: the table is built once the states
     asked since the last change reach half the states, or at once when the calls between the
-    previous two changes did. Otherwise callers compute their rows directly.
-
-    A change is any in-place write to the values (an update, ``load_state_dict``'s copy) or a
-    new values tensor: both are seen through the tensor's version counter and identity.
+    previous two changes did. Otherwise callers compute their rows directly. After an update
+    that reports the states it wrote (``ByState.wrote``), only their rows are made again.
 
     Args:
         values: Returns the learner's current values tensor (whose changes are watched).
         every_state: Computes the greedy actions of every state from the values: ``[S, ...]``.
         n_states: S.
+        rows: Computes the greedy actions of ``[U]`` states: ``[U, ...]`` (None: always in
+            full).
     """
 
     def __init__(
@@ -135,14 +208,18 @@ class GreedyByState:
         values: Callable[[], torch.Tensor],
         every_state: Callable[[], torch.Tensor],
         n_states: int,
+        rows: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
-        self._values, self._every_state, self.n_states = values, every_state, n_states
-        self._table: torch.Tensor | None = None
-        # The values tensor and version the counts and table belong to (held, so that its
-        # identity cannot pass to a new tensor).
-        self._seen: tuple[torch.Tensor, int] | None = None
+        super().__init__(values, every_state, rows)
+        self.n_states = n_states
         self._asked = 0  # states asked since the values last changed
         self._asked_before = 0  # states asked between the previous two changes
+
+    def _changed(self) -> None:
+        worth = self._asked >= self.n_states // 2
+        self._asked_before, self._asked = self._asked, 0
+        if not worth:  # the table did not pay between these changes: made anew when it does
+            self._table, self._stale = None, []
 
     def table(self, n_asked: int) -> torch.Tensor | None:
         """The ``[S, ...]`` greedy actions of every state, or None when it does not pay (yet).
@@ -150,18 +227,14 @@ class GreedyByState:
         Args:
             n_asked: How many states the caller wants the greedy actions of.
         """
-        values = self._values()
-        seen = self._seen
-        if seen is None or seen[0] is not values or seen[1] != values._version:
-            self._seen = (values, values._version)
-            self._asked_before, self._asked, self._table = self._asked, 0, None
+        if not self._current():
+            self._changed()
         self._asked += n_asked
         if self._table is None:
             worth = max(self._asked, self._asked_before) >= self.n_states // 2
             if not worth:
                 return None
-            self._table = self._every_state()
-        return self._table
+        return self.get()
 
 
 def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -240,7 +313,7 @@ def apply_sequentially(
     target: torch.Tensor,
     alpha: float | torch.Tensor,
     entries_per_member: int | None = None,
-) -> None:
+) -> torch.Tensor:
     """Apply ``table[i] += alpha_m * (target_m - table[i])`` for every pair m, in order, in place.
 
     With the targets fixed, k sequential updates of one entry give
@@ -264,9 +337,12 @@ def apply_sequentially(
         target: TD targets, shaped as ``index``.
         alpha: Step size in (0, 1], or step sizes shaped as ``index`` (one per update, in order).
         entries_per_member: E for ``[K, M]`` updates (the whole table for ``[M]``).
+
+    Returns:
+        ``[U]`` int64: the distinct entries written, in increasing order.
     """
     if index.numel() == 0:
-        return
+        return index.reshape(-1)
     if index.dim() == 1:
         index, target = index.unsqueeze(0), target.unsqueeze(0)
         if isinstance(alpha, torch.Tensor) and alpha.dim() == 1:
@@ -305,6 +381,7 @@ def apply_sequentially(
     kept_factor = torch.cat([torch.exp(part) for part in group_total.split(sizes)])
     kept = kept_factor * table.index_select(0, unique).to(dtype)
     table[unique] = (kept + mixed).to(table.dtype)
+    return unique
 
 
 def count_in_order(counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
