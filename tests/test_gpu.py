@@ -114,8 +114,17 @@ def test_a_cuda_run_reaches_the_tiny_optimum(tmp_path, name, frames):
     assert metrics["test_steady_sum_rate"] >= 0.98 * optimum
 
 
-@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa", "vdn"])
-def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name):
+@pytest.mark.parametrize(
+    ("name", "seeding"),
+    [
+        ("central_q", "per_copy"),
+        ("central_q", "shared"),  # one CUDA generator per seed's block of rows
+        ("decentral_q", "per_copy"),
+        ("linear_sarsa", "per_copy"),
+        ("vdn", "per_copy"),
+    ],
+)
+def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name, seeding):
     """A stack's runs against the same seeds alone, on the card.
 
     On the CPU they are bit-identical (tests/test_stacked.py); on CUDA a kernel may round a
@@ -129,7 +138,7 @@ def test_stacked_seeds_on_cuda_learn_what_each_seed_learns_alone(tmp_path, name)
         "train.envs=64",
         "train.steps_per_batch=20",
         "train.total_frames=25600",
-        "train.env_seeding=per_copy",
+        f"train.env_seeding={seeding}",
         "eval.draws=16",
         *FAST,
     ]
