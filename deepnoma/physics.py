@@ -37,6 +37,7 @@ __all__ = [
     "association",
     "association_keys",
     "central_reward",
+    "central_served",
     "channel_gains",
     "dbm_to_watt",
     "elevation_deg",
@@ -489,13 +490,59 @@ def evaluate_served(
     return _breakdown(total, assoc, cell_index, params)
 
 
+def central_served(
+    nearest: torch.Tensor,
+    gain: torch.Tensor,
+    present: torch.Tensor,
+    cell_index: torch.Tensor,
+    params: ChannelParams,
+) -> torch.Tensor:
+    """``evaluate_served(...).central`` alone: eq. (7) once ``association`` is known.
+
+    The same values bit for bit, for callers that need nothing else (the oracles' expected
+    rewards of many placements under many draws): the served gains are made by broadcasting
+    instead of first expanding every input to the draws' shape, and no ``assoc`` is built.
+
+    Args:
+        nearest: ``[..., C]`` integer serving UAV of every user cell (``association``).
+        gain: ``[..., C]`` its gain (``association``).
+        present: ``[..., C]`` bool user presence (leading dims broadcast against the others).
+        cell_index: ``[..., N]`` integer cell encoding of the UAVs (for collisions).
+        params: Channel parameters.
+
+    Returns:
+        ``[...]`` the centralized reward of the broadcast shape.
+    """
+    n_uavs = cell_index.shape[-1]
+    served = gain * present.bool()  # an absent user's gain is +0.0, as in evaluate_served
+    index = nearest.long().expand(served.shape)
+    total = served.new_zeros((*served.shape[:-1], n_uavs))
+    total.scatter_add_(-1, index, served)
+    rate = rate_of_gain(total, params)
+    shared = shared_cells(cell_index)
+    return _central_reward(_sum_rate(rate), shared.any(-1), params)
+
+
+def _sum_rate(rate: torch.Tensor) -> torch.Tensor:
+    """``rate.sum(-1)``: the sum-rate of ``[..., N]`` UAV rates.
+
+    Two UAVs' rates as one addition, the same value (a sum of two numbers is their sum; the two
+    could differ only in the sign of a zero from two -0.0 rates, and a rate ``log2(1 + x)`` with
+    ``x >= 0`` is never -0.0), because CPU reductions over a 2-wide last axis run an order of
+    magnitude slower than the addition of its two columns.
+    """
+    if rate.shape[-1] == 2:
+        return rate[..., 0] + rate[..., 1]
+    return rate.sum(-1)
+
+
 def _breakdown(
     total: torch.Tensor, assoc: torch.Tensor, cell_index: torch.Tensor, params: ChannelParams
 ) -> RewardBreakdown:
     """Rates, collisions and eqs. (7) and (20) from each UAV's served gain ``[..., N]``."""
     rate = rate_of_gain(total, params)
     shared = shared_cells(cell_index)
-    sum_rate, collision = rate.sum(-1), shared.any(-1)
+    sum_rate, collision = _sum_rate(rate), shared.any(-1)
     return RewardBreakdown(
         central=_central_reward(sum_rate, collision, params),
         per_uav=per_uav_reward(rate, shared, params),
@@ -633,7 +680,7 @@ def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelPara
     Returns:
         ``[...]`` reward.
     """
-    return _central_reward(rate.sum(-1), shared.any(-1), params)
+    return _central_reward(_sum_rate(rate), shared.any(-1), params)
 
 
 def _central_reward(

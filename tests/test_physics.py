@@ -227,3 +227,32 @@ def test_evaluate_broadcasts_draws_against_placements():
             one = physics.evaluate(keys[p], draws[m], cell_index[p], lut, PAPER)
             assert out.central[m, p].item() == one.central.item()
             assert torch.equal(out.assoc[m, p], one.assoc)
+
+
+@given(
+    st.integers(1, 4),
+    st.integers(1, 5),
+    st.integers(1, 6),
+    st.integers(0, 2**31 - 1),
+    st.booleans(),
+)
+def test_central_served_is_evaluate_served_central_bit_for_bit(n, p, m, seed, collide):
+    # The oracles' eq. (7) alone, broadcasting P placements over M draws, against the full
+    # breakdown of each (placement, draw) on its own; collisions included.
+    g = torch.Generator().manual_seed(seed)
+    c = 7
+    cells = torch.randint(0, 30, (p, n), generator=g)
+    if collide and n > 1:
+        cells[:, 1] = cells[:, 0]
+    d2 = torch.randint(0, 40, (p, n, c), generator=g)
+    lut = physics.gain_lut(40, PAPER, torch.float64)
+    nearest, gain = physics.association(physics.association_keys(d2), lut)  # [P, C]
+    draws = torch.rand(m, c, generator=g) < 0.6
+    central = physics.central_served(
+        nearest.unsqueeze(1), gain.unsqueeze(1), draws, cells.unsqueeze(1), PAPER
+    )
+    assert central.shape == (p, m) and central.dtype == torch.float64
+    for i in range(p):
+        for j in range(m):
+            one = physics.evaluate_served(nearest[i], gain[i], draws[j], cells[i], PAPER)
+            assert central[i, j].item() == one.central.item()

@@ -197,10 +197,10 @@ def central_rewards(
     # made once per placement and broadcast over the draws (the same values as evaluating the
     # keys expanded over the draws, tested).
     nearest, gain = physics.association(keys, lut)  # [P, C]
-    out = physics.evaluate_served(
+    central = physics.central_served(
         nearest.unsqueeze(1), gain.unsqueeze(1), draws, index.unsqueeze(1), sim.params
     )
-    return out.central.expand(p, m)
+    return central.expand(p, m)
 
 
 def sum_rate_moments(
