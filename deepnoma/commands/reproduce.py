@@ -17,10 +17,10 @@ each listed format (default png; pdf and svg are vector copies for papers).
 
 stack=auto (the default) trains each learner's seeds stacked in one process (train.seeds, one
 env step for all its seeds, each run bit-identical to its seed trained alone) when the local
-launcher has fewer cores (runtime.jobs, default the core count) than learners and more than
-two runs per core, and then runs the learners' jobs at once: on a 2-core machine the three
-stacks share both cores to the end instead of leaving one idle behind an odd job. On more
-cores, or another launcher, one job per run. stack=true or stack=false chooses.
+launcher has no more cores (runtime.jobs, default the core count) than learners and more than
+two runs to train per core, and then runs the learners' jobs at once: on a 2-core machine the
+three stacks share both cores to the end instead of leaving one idle behind an odd job. On
+more cores, or another launcher, one job per run. stack=true or stack=false chooses.
 """
 
 from __future__ import annotations
