@@ -133,6 +133,12 @@ def test_evaluate_writes_vector_figures_animations_and_their_tensorboard_view(
     assert (event.width, event.height) == size
     with Image.open(io.BytesIO(event.encoded_image_string)) as im:
         assert im.format == "GIF" and im.n_frames == 13
+    # The report's figures: the PNGs as written beside it, not rendered a second time.
+    (figure,) = acc.Images("report/fig1_trajectory_central_q")
+    png = (report / "fig1_trajectory_central_q.png").read_bytes()
+    assert figure.encoded_image_string == png
+    with Image.open(io.BytesIO(png)) as im:
+        assert (figure.width, figure.height) == im.size
 
 
 def test_animation_false_reaches_the_report_and_its_default_writes_pngs_only(

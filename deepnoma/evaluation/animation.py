@@ -52,7 +52,9 @@ __all__ = [
     "AnimationFiles",
     "TrajectoryAnimation",
     "add_gif",
+    "add_png",
     "gif_summary",
+    "image_summary",
     "slot_demand_maps",
     "write_animation",
 ]
@@ -599,31 +601,51 @@ def write_animation(
     return AnimationFiles(gif, movie, anim.n_frames, anim.size, anim.slots, positions)
 
 
-def gif_summary(tag: str, gif: bytes) -> object:
-    """A TensorBoard ``Summary`` holding ``gif`` as an (animated) image under ``tag``.
+_COLORSPACES = {"L": 1, "LA": 2, "RGB": 3, "P": 3, "RGBA": 4}  # TensorBoard's image channels
+
+
+def image_summary(tag: str, encoded: bytes, kind: str = "GIF") -> object:
+    """A TensorBoard ``Summary`` holding an encoded image (GIF or PNG) under ``tag``.
 
     TensorBoard's image dashboard shows the encoded bytes as the browser decodes them, so a GIF
-    plays; this is the summary ``SummaryWriter.add_video`` builds after encoding with moviepy.
+    plays (the summary ``SummaryWriter.add_video`` builds after encoding with moviepy) and a PNG
+    written by ``savefig`` is shown as it is on disk, without rendering the figure again.
 
     Args:
         tag: The image's tag, e.g. ``"animation/central_q"``.
-        gif: The bytes of a GIF file.
+        encoded: The bytes of the image file.
+        kind: ``"GIF"`` or ``"PNG"``, the format the bytes must be in.
 
     Returns:
         A ``tensorboard.compat.proto.summary_pb2.Summary``.
 
     Raises:
-        ValueError: If ``gif`` is not a GIF.
+        ValueError: If the bytes are not of that format.
     """
     from PIL import Image
     from tensorboard.compat.proto.summary_pb2 import Summary
 
-    if not gif.startswith((b"GIF87a", b"GIF89a")):
-        raise ValueError(f"{tag}: the bytes are not a GIF (they start with {gif[:6]!r})")
-    with Image.open(io.BytesIO(gif)) as im:
-        width, height = im.size
-    image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif)
+    magic = {"GIF": (b"GIF87a", b"GIF89a"), "PNG": (b"\x89PNG\r\n\x1a\n",)}[kind]
+    if not encoded.startswith(magic):
+        raise ValueError(f"{tag}: the bytes are not a {kind} (they start with {encoded[:6]!r})")
+    with Image.open(io.BytesIO(encoded)) as im:
+        (width, height), mode = im.size, im.mode
+    image = Summary.Image(
+        height=height,
+        width=width,
+        colorspace=_COLORSPACES.get(mode, 3),
+        encoded_image_string=encoded,
+    )
     return Summary(value=[Summary.Value(tag=tag, image=image)])
+
+
+def gif_summary(tag: str, gif: bytes) -> object:
+    """``image_summary`` of a GIF: ``gif`` as an (animated) image under ``tag``.
+
+    Raises:
+        ValueError: If ``gif`` is not a GIF.
+    """
+    return image_summary(tag, gif, "GIF")
 
 
 def add_gif(writer: SummaryWriter, tag: str, gif: bytes, global_step: int = 0) -> None:
@@ -638,3 +660,15 @@ def add_gif(writer: SummaryWriter, tag: str, gif: bytes, global_step: int = 0) -
     # SummaryWriter has no public call for a pre-encoded image: add_image re-encodes a tensor
     # as a PNG (one frame) and add_video needs moviepy. _get_file_writer is what both use.
     writer._get_file_writer().add_summary(gif_summary(tag, gif), global_step)
+
+
+def add_png(writer: SummaryWriter, tag: str, png: bytes, global_step: int = 0) -> None:
+    """Log the bytes of a PNG file to TensorBoard through ``writer`` as an image under ``tag``.
+
+    Args:
+        writer: An open ``torch.utils.tensorboard.SummaryWriter``.
+        tag: The image's tag.
+        png: The bytes of a PNG file.
+        global_step: The step it is shown at.
+    """
+    writer._get_file_writer().add_summary(image_summary(tag, png, "PNG"), global_step)

@@ -576,11 +576,14 @@ def write_report(
     if tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
-        from deepnoma.evaluation.animation import add_gif
+        from deepnoma.evaluation.animation import add_gif, add_png
 
         writer = SummaryWriter(log_dir=str(out / "tb"))
         for name, fig in figs.items():
-            writer.add_figure(f"report/{name}", fig, global_step=0)
+            if "png" in fmts:  # the PNG as written, not the figure rendered once more
+                add_png(writer, f"report/{name}", files[name].read_bytes(), global_step=0)
+            else:
+                writer.add_figure(f"report/{name}", fig, global_step=0)
         writer.add_text("report/table", files["table.md"].read_text())
         for name, gif in gifs.items():
             add_gif(writer, f"animation/{name}", gif.read_bytes(), global_step=0)
