@@ -13,6 +13,10 @@ requeued after preemption finds its run there and resumes it. With ``reuse=true`
 result already exists under ``runs/`` (same learning keys, budget and test) reports that run
 instead of training, and resumes an unfinished one. At the end ``summary.json`` and
 ``summary.md`` in the sweep folder list every job; ``evaluate.py <sweep dir>`` compares them.
+
+With ``stack_seeds=true`` a swept list of consecutive seeds (``seed=range(5)``) becomes one
+stacked job per combination of the other keys (``seed=0 train.seeds=5``, see
+``deepnoma.training.stacked``): the same runs, bit for bit, in fewer processes.
 """
 
 from __future__ import annotations
@@ -40,7 +44,9 @@ __all__ = [
     "is_multirun",
     "read_summary",
     "run_sweep",
+    "stack_seed_sweep",
     "sweep",
+    "sweep_jobs",
 ]
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
@@ -97,6 +103,48 @@ def _split(argv: Sequence[str]) -> tuple[list[str], list[str], list[str]]:
         else:
             ours.append(arg.lstrip("+"))
     return hydra_args, ours, flags
+
+
+def stack_seed_sweep(overrides: Sequence[str]) -> list[str]:
+    """A sweep's overrides with its swept consecutive seeds as one stack (``stack_seeds=true``).
+
+    ``seed=range(3, 8)`` (or ``seed=3,4,5,6,7``) becomes ``seed=3 train.seeds=5``: one job per
+    combination of the other keys, training the same runs (``train.seeds`` stacks them in one
+    process, each bit-identical to its seed alone).
+
+    Raises:
+        CliError: If the seeds are not consecutive and increasing, or ``train.seeds`` is given
+            too.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    out, seeds = [], None
+    for item in overrides:
+        key = item.partition("=")[0]
+        if key == "train.seeds":
+            raise CliError(
+                f"{item}: stack_seeds=true sets train.seeds from the swept seeds; drop one of them"
+            )
+        if key != "seed":
+            out.append(item)
+            continue
+        try:
+            (parsed,) = OverridesParser.create().parse_overrides([item])
+        except HydraException as exc:
+            raise CliError(f"cannot parse the sweep: {exc}") from None
+        values = _values(parsed)
+        if not all(v.lstrip("-").isdigit() for v in values):
+            raise CliError(f"{item}: stack_seeds=true needs integer seeds")
+        seeds = [int(v) for v in values]
+    if seeds is None:
+        return out
+    if seeds != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise CliError(
+            f"seed={','.join(map(str, seeds))}: stack_seeds=true stacks consecutive increasing "
+            "seeds, e.g. seed=range(5); sweep the others without stack_seeds"
+        )
+    return [*out, f"seed={seeds[0]}", f"train.seeds={len(seeds)}"]
 
 
 def _values(override: Any) -> list[str]:
@@ -174,6 +222,25 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
     return out
 
 
+def sweep_jobs(overrides: Sequence[str]) -> list[Job]:
+    """The validated jobs of a sweep's deepnoma overrides (``stack_seeds=true`` applied).
+
+    Raises:
+        CliError, ConfigError: For an override that cannot be parsed or stacked, or any
+            invalid job (all of them named at once).
+    """
+    return _validate(expand_sweep(_stack_flag(overrides)))
+
+
+def _stack_flag(overrides: Sequence[str]) -> list[str]:
+    """The overrides without ``stack_seeds=``, their seeds stacked where it says true."""
+    stack = [a for a in overrides if a.partition("=")[0] == "stack_seeds"]
+    ours = [a for a in overrides if a not in stack]
+    if stack and parse_bool("stack_seeds", stack[-1].partition("=")[2]):
+        ours = stack_seed_sweep(ours)
+    return ours
+
+
 def _flag(overrides: Sequence[str], key: str, default: str) -> str:
     for item in overrides:
         k, _, v = item.partition("=")
@@ -212,7 +279,8 @@ def sweep(
     hydra_args, ours, flags = _split(argv)
     if flags:
         raise CliError(f"unknown option {flags[0]!r} with -m (options: -m/--multirun, --help)")
-    jobs = _validate(expand_sweep(ours))
+    ours = _stack_flag(ours)  # what Hydra launches, too
+    jobs = sweep_jobs(ours)
     given = {a.split("=")[0].lstrip("+") for a in hydra_args}
     root = Path(_flag(ours, "runs", "runs"))
     if "hydra.sweep.dir" in given:

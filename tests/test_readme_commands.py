@@ -16,7 +16,7 @@ import torch
 from deepnoma.agents import trainability_problems
 from deepnoma.cli import split_args
 from deepnoma.config import DEFAULT_PRESET, load_config
-from deepnoma.sweep import _split, _validate, expand_sweep, is_multirun
+from deepnoma.sweep import _split, is_multirun, sweep_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +49,7 @@ def test_a_readme_train_command_gives_valid_configs(command):
     if is_multirun(argv):
         _, ours, flags = _split(argv)
         assert not flags, flags
-        jobs = _validate(expand_sweep(ours))  # raises ConfigError naming the bad job
+        jobs = sweep_jobs(ours)  # raises ConfigError naming the bad job
         assert jobs
         return
     if argv[:2] == ["--cfg", "job"]:

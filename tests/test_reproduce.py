@@ -42,15 +42,16 @@ def _sweep_args(monkeypatch, cores: int, *argv: str) -> list[str]:
 def test_the_sweep_reproduce_launches(monkeypatch, tmp_path):
     runs = f"runs={tmp_path}"
     two = _sweep_args(monkeypatch, 2, runs)
-    assert {"seed=0", "train.seeds=5", "hydra.launcher.n_jobs=3", "reuse=true"} <= set(two)
-    assert not any(a.startswith("seed=range") for a in two)
+    assert {"seed=range(5)", "stack_seeds=true", "hydra.launcher.n_jobs=3", "reuse=true"} <= set(
+        two
+    )
     many = _sweep_args(monkeypatch, 16, runs)
-    assert "seed=range(5)" in many and not any("train.seeds" in a for a in many)
+    assert "seed=range(5)" in many and not any("stack_seeds" in a for a in many)
     # runtime.jobs given: the stacks run that many at once, as asked.
     given = _sweep_args(monkeypatch, 2, runs, "runtime.jobs=2")
-    assert "train.seeds=5" in given and not any("n_jobs" in a for a in given)
+    assert "stack_seeds=true" in given and not any("n_jobs" in a for a in given)
     slurm = _sweep_args(monkeypatch, 2, runs, "hydra/launcher=submitit_slurm", "seeds=3")
-    assert "seed=range(3)" in slurm
+    assert "seed=range(3)" in slurm and "stack_seeds=true" not in slurm
 
 
 def test_reproduce_refuses_what_it_sets_itself(monkeypatch, capsys):

@@ -10,7 +10,8 @@ import yaml
 
 from deepnoma.commands.evaluate import find_runs
 from deepnoma.config import load_config
-from deepnoma.sweep import expand_sweep
+from deepnoma.errors import CliError
+from deepnoma.sweep import expand_sweep, stack_seed_sweep
 from deepnoma.training.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,6 +36,23 @@ def test_sweeps_expand_like_hydra():
         ["agent=dqn", "seed=1", "train.envs=8"],
     ]
     assert expand_sweep(["scenario.start=[[1,1],[2,2]]"]) == [["scenario.start=[[1,1],[2,2]]"]]
+
+
+def test_stack_seeds_turns_swept_consecutive_seeds_into_one_stack():
+    assert stack_seed_sweep(["agent=central_q,dqn", "seed=range(3, 8)", "train.envs=8"]) == [
+        "agent=central_q,dqn",
+        "train.envs=8",
+        "seed=3",
+        "train.seeds=5",
+    ]
+    assert stack_seed_sweep(["seed=4,5"])[-2:] == ["seed=4", "train.seeds=2"]
+    assert stack_seed_sweep(["agent=dqn"]) == ["agent=dqn"]  # nothing swept: one seed
+    for bad, match in (
+        (["seed=0,2"], "consecutive increasing seeds"),
+        (["seed=range(2)", "train.seeds=2"], "drop one of them"),
+    ):
+        with pytest.raises(CliError, match=match):
+            stack_seed_sweep(bad)
 
 
 def test_a_bad_job_stops_the_sweep_before_anything_runs(tmp_path, run_script):
@@ -107,13 +125,14 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
 
 
 def test_a_sweep_job_can_stack_seeds_one_run_folder_each(tmp_path, run_script):
+    # stack_seeds=true: the swept seeds as one job of train.seeds=2 (default shared seeding).
     sweep_dir = tmp_path / "runs" / "stacked"
     args = [
         "-m",
         *TINY,
         "agent=decentral_q",
-        "train.seeds=2",
-        "train.env_seeding=per_copy",
+        "seed=range(2)",
+        "stack_seeds=true",
         f"hydra.sweep.dir={sweep_dir}",
     ]
     out = run_script(str(ROOT / "train.py"), *args, cwd=tmp_path)
@@ -125,7 +144,7 @@ def test_a_sweep_job_can_stack_seeds_one_run_folder_each(tmp_path, run_script):
     ]
     assert [Path(r["run"]).relative_to(sweep_dir).as_posix() for r in rows] == ["0/s0", "0/s1"]
     # Each run is the single run of its seed (tests/test_stacked.py checks every bit of it).
-    overrides = [*TINY[1:], "agent=decentral_q", "seed=1", "train.env_seeding=per_copy"]
+    overrides = [*TINY[1:], "agent=decentral_q", "seed=1"]
     Trainer(load_config("tiny_2uav", [*overrides, "train.progress=false"]), tmp_path / "s").run()
     alone = torch.load(tmp_path / "s" / "tables.pt")
     stacked = torch.load(sweep_dir / "0" / "s1" / "tables.pt")

@@ -85,7 +85,7 @@ def main(argv: list[str]) -> int:
             raise CliError(f"unexpected argument {arg!r} (see python reproduce.py --help)")
         if key in _SELECTORS:
             selected[key] = value
-        elif key in ("config", "agent", "seed", "reuse", "train.seeds"):
+        elif key in ("config", "agent", "seed", "reuse", "train.seeds", "stack_seeds"):
             raise CliError(f"{key}= is set by reproduce.py; use seeds= and learners=")
         else:
             passed.append(arg)
@@ -107,8 +107,9 @@ def main(argv: list[str]) -> int:
     n_learners = len([name for name in learners.split(",") if name])
     cores, given, local = _local_cores(passed)
     stacked, n_jobs = plan_jobs(n_learners, int(seeds), cores, local, stack)
+    per_seed = [f"seed=range({int(seeds)})"]
     if stacked:
-        per_seed = ["seed=0", f"train.seeds={int(seeds)}"]
+        per_seed.append("stack_seeds=true")
         at_once = [] if given or n_jobs is None else [f"hydra.launcher.n_jobs={n_jobs}"]
         print(
             f"reproduce: {n_learners} learners x {seeds} seeds on {cores} cores: each learner's "
@@ -116,7 +117,7 @@ def main(argv: list[str]) -> int:
             + (f", the {n_jobs} jobs at once" if at_once else "")
         )
     else:
-        per_seed, at_once = [f"seed=range({int(seeds)})"], []
+        at_once = []
     _, rows = sweep(
         [
             f"config={PRESET}",

@@ -43,7 +43,9 @@ combination; every job's config is validated first. Launchers (hydra/launcher=..
 slurm (an example SLURM config), ray (pip install 'deepnoma[ray]'); hydra.launcher.KEY=VALUE
 sets a launcher option, hydra.sweep.dir=PATH the sweep folder (default runs/multirun/<time>).
 Each job trains into <sweep folder>/<job number>; summary.json and summary.md list them, and
-python evaluate.py <sweep folder> compares them. --cfg job prints the resolved config.
+python evaluate.py <sweep folder> compares them. stack_seeds=true makes a swept list of
+consecutive seeds (seed=range(5)) one stacked job (seed=0 train.seeds=5) per combination of
+the other keys: the same runs, fewer processes. --cfg job prints the resolved config.
 --shell-completion bash prints a bash script that completes presets, learners, launchers and
 every config key (print it again after adding a plugin).
 
