@@ -483,11 +483,21 @@ def evaluate_served(
     small = torch.int8 if n_uavs < 128 else torch.int32
     flag = present.view(torch.int8) if small is torch.int8 else present.to(small)
     assoc = ((nearest.to(small) + 1) * flag - 1).to(assoc_dtype)
+    return _breakdown(_served_total(nearest, gain, present, n_uavs), assoc, cell_index, params)
+
+
+def _served_total(
+    nearest: torch.Tensor, gain: torch.Tensor, present: torch.Tensor, n_uavs: int
+) -> torch.Tensor:
+    """Each UAV's summed gain from the present users it serves: ``[..., N]``.
+
+    ``nearest``, ``gain`` and ``present`` broadcast against each other (``[..., C]``).
+    """
     served = gain * present  # an absent user's gain is +0.0, the lut's "no user" entry
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
-    total.scatter_add_(-1, nearest.long(), served)
-    return _breakdown(total, assoc, cell_index, params)
+    total.scatter_add_(-1, nearest.long().expand(served.shape), served)
+    return total
 
 
 def central_served(
@@ -513,14 +523,8 @@ def central_served(
     Returns:
         ``[...]`` the centralized reward of the broadcast shape.
     """
-    n_uavs = cell_index.shape[-1]
-    served = gain * present.bool()  # an absent user's gain is +0.0, as in evaluate_served
-    index = nearest.long().expand(served.shape)
-    total = served.new_zeros((*served.shape[:-1], n_uavs))
-    total.scatter_add_(-1, index, served)
-    rate = rate_of_gain(total, params)
-    shared = shared_cells(cell_index)
-    return _central_reward(_sum_rate(rate), shared.any(-1), params)
+    total = _served_total(nearest, gain, present.bool(), cell_index.shape[-1])
+    return central_reward(rate_of_gain(total, params), shared_cells(cell_index), params)
 
 
 def _sum_rate(rate: torch.Tensor) -> torch.Tensor:

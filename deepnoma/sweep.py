@@ -222,23 +222,21 @@ def _validate(jobs: list[list[str]]) -> list[Job]:
     return out
 
 
-def sweep_jobs(overrides: Sequence[str]) -> list[Job]:
-    """The validated jobs of a sweep's deepnoma overrides (``stack_seeds=true`` applied).
+def sweep_jobs(overrides: Sequence[str]) -> tuple[list[str], list[Job]]:
+    """A sweep's deepnoma overrides as Hydra is to launch them, and their validated jobs.
+
+    ``stack_seeds=`` is taken out, and where it says true the swept seeds are stacked
+    (``stack_seed_sweep``).
 
     Raises:
         CliError, ConfigError: For an override that cannot be parsed or stacked, or any
             invalid job (all of them named at once).
     """
-    return _validate(expand_sweep(_stack_flag(overrides)))
-
-
-def _stack_flag(overrides: Sequence[str]) -> list[str]:
-    """The overrides without ``stack_seeds=``, their seeds stacked where it says true."""
     stack = [a for a in overrides if a.partition("=")[0] == "stack_seeds"]
     ours = [a for a in overrides if a not in stack]
     if stack and parse_bool("stack_seeds", stack[-1].partition("=")[2]):
         ours = stack_seed_sweep(ours)
-    return ours
+    return ours, _validate(expand_sweep(ours))
 
 
 def _flag(overrides: Sequence[str], key: str, default: str) -> str:
@@ -279,8 +277,7 @@ def sweep(
     hydra_args, ours, flags = _split(argv)
     if flags:
         raise CliError(f"unknown option {flags[0]!r} with -m (options: -m/--multirun, --help)")
-    ours = _stack_flag(ours)  # what Hydra launches, too
-    jobs = sweep_jobs(ours)
+    ours, jobs = sweep_jobs(ours)
     given = {a.split("=")[0].lstrip("+") for a in hydra_args}
     root = Path(_flag(ours, "runs", "runs"))
     if "hydra.sweep.dir" in given:

@@ -49,7 +49,7 @@ def test_a_readme_train_command_gives_valid_configs(command):
     if is_multirun(argv):
         _, ours, flags = _split(argv)
         assert not flags, flags
-        jobs = sweep_jobs(ours)  # raises ConfigError naming the bad job
+        _, jobs = sweep_jobs(ours)  # raises ConfigError naming the bad job
         assert jobs
         return
     if argv[:2] == ["--cfg", "job"]:

@@ -54,7 +54,7 @@ def test_the_sweep_reproduce_launches(monkeypatch, tmp_path):
     assert "seed=range(3)" in slurm and "stack_seeds=true" not in slurm
 
 
-def test_reproduce_refuses_what_it_sets_itself(monkeypatch, capsys):
+def test_reproduce_refuses_what_it_sets_itself():
     from deepnoma.cli import CliError
 
     for arg, match in (

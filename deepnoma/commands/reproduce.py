@@ -85,8 +85,10 @@ def main(argv: list[str]) -> int:
             raise CliError(f"unexpected argument {arg!r} (see python reproduce.py --help)")
         if key in _SELECTORS:
             selected[key] = value
-        elif key in ("config", "agent", "seed", "reuse", "train.seeds", "stack_seeds"):
+        elif key in ("config", "agent", "seed", "reuse"):
             raise CliError(f"{key}= is set by reproduce.py; use seeds= and learners=")
+        elif key in ("train.seeds", "stack_seeds"):
+            raise CliError(f"{key}= is set by reproduce.py; use seeds= and stack=true|false")
         else:
             passed.append(arg)
     from deepnoma.evaluation.figures import parse_formats

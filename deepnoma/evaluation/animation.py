@@ -51,8 +51,8 @@ __all__ = [
     "GIF_DPI",
     "AnimationFiles",
     "TrajectoryAnimation",
+    "add_encoded_image",
     "add_gif",
-    "add_png",
     "gif_summary",
     "image_summary",
     "slot_demand_maps",
@@ -657,18 +657,21 @@ def add_gif(writer: SummaryWriter, tag: str, gif: bytes, global_step: int = 0) -
         gif: The bytes of a GIF file.
         global_step: The step it is shown at.
     """
-    # SummaryWriter has no public call for a pre-encoded image: add_image re-encodes a tensor
-    # as a PNG (one frame) and add_video needs moviepy. _get_file_writer is what both use.
-    writer._get_file_writer().add_summary(gif_summary(tag, gif), global_step)
+    add_encoded_image(writer, tag, gif, "GIF", global_step)
 
 
-def add_png(writer: SummaryWriter, tag: str, png: bytes, global_step: int = 0) -> None:
-    """Log the bytes of a PNG file to TensorBoard through ``writer`` as an image under ``tag``.
+def add_encoded_image(
+    writer: SummaryWriter, tag: str, encoded: bytes, kind: str, global_step: int = 0
+) -> None:
+    """Log the bytes of an image file (``kind`` ``"GIF"`` or ``"PNG"``) under ``tag``.
 
     Args:
         writer: An open ``torch.utils.tensorboard.SummaryWriter``.
         tag: The image's tag.
-        png: The bytes of a PNG file.
+        encoded: The bytes of the file.
+        kind: Its format (see ``image_summary``).
         global_step: The step it is shown at.
     """
-    writer._get_file_writer().add_summary(image_summary(tag, png, "PNG"), global_step)
+    # SummaryWriter has no public call for a pre-encoded image: add_image re-encodes a tensor
+    # as a PNG (one frame) and add_video needs moviepy. _get_file_writer is what both use.
+    writer._get_file_writer().add_summary(image_summary(tag, encoded, kind), global_step)

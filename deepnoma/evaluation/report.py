@@ -576,12 +576,13 @@ def write_report(
     if tensorboard:
         from torch.utils.tensorboard import SummaryWriter
 
-        from deepnoma.evaluation.animation import add_gif, add_png
+        from deepnoma.evaluation.animation import add_encoded_image, add_gif
 
         writer = SummaryWriter(log_dir=str(out / "tb"))
         for name, fig in figs.items():
             if "png" in fmts:  # the PNG as written, not the figure rendered once more
-                add_png(writer, f"report/{name}", files[name].read_bytes(), global_step=0)
+                png = files[name].read_bytes()
+                add_encoded_image(writer, f"report/{name}", png, "PNG", global_step=0)
             else:
                 writer.add_figure(f"report/{name}", fig, global_step=0)
         writer.add_text("report/table", files["table.md"].read_text())

@@ -72,7 +72,8 @@ __all__ = [
     "train_stacked",
 ]
 
-_PER_COPY = ("index", "slot", "copy_seeds", "draws")  # those present: the last two per copy
+# A simulator state's tensors with the copies first (copy_seeds and draws under per_copy only).
+_PER_COPY = ("index", "slot", "copy_seeds", "draws")
 
 
 def member_configs(cfg: Config) -> list[Config]:
