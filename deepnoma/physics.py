@@ -493,7 +493,9 @@ def _served_total(
 
     ``nearest``, ``gain`` and ``present`` broadcast against each other (``[..., C]``).
     """
-    served = gain * present  # an absent user's gain is +0.0, the lut's "no user" entry
+    # An absent user's gain is +0.0, the lut's "no user" entry. The bool viewed as int8 (0/1)
+    # multiplies to the same values several times faster than the bool itself on CPU.
+    served = gain * (present.view(torch.int8) if present.dtype is torch.bool else present)
     total = served.new_zeros((*served.shape[:-1], n_uavs))
     # Absent users carry zero gain, so adding them to their nearest UAV changes nothing.
     total.scatter_add_(-1, nearest.long().expand(served.shape), served)

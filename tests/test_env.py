@@ -515,10 +515,16 @@ def test_inactive_rows_stay_put_and_keep_their_streams(seeding):
     assert sim.slot.tolist() == [4, scenario.episode_length, 4]
 
 
+@pytest.mark.parametrize("batch", [6, 64])
 @pytest.mark.parametrize("preset", ["tiny_1uav", "paper_2uav", "n4_uav"])
-def test_observation_and_state_are_the_normalized_positions(preset):
-    """The one-gather schedule of observation and state equals the per-key recipe."""
-    env = UavNomaEnv(preset, batch_size=6, seed=4)
+def test_observation_and_state_are_the_normalized_positions(preset, batch):
+    """Observation and state equal the per-key recipe: gathered per cell, or by joint state.
+
+    From 64 copies, scenarios with few joint states gather every UAV's observation from a
+    table by joint state and read the state off it; n4_uav's joint states are too many.
+    """
+    env = UavNomaEnv(preset, batch_size=batch, seed=4)
+    assert env.sim._tabulate_observations == (batch == 64 and preset != "n4_uav")
     td = rollout(env, 2 * env.sim.episode_length + 1)
     for part in (td, td["next"]):
         pos = part["agents", "info", "position"]  # [B, T, N, 2] 1-based
@@ -534,7 +540,25 @@ def test_observation_and_state_are_the_normalized_positions(preset):
         assert torch.equal(
             part["state"].view(torch.int32), own.reshape(b, t, 2 * n).view(torch.int32)
         )
-        assert torch.equal(env.sim.global_state(), env.sim.normalized_positions().reshape(6, -1))
+        assert torch.equal(
+            env.sim.global_state(), env.sim.normalized_positions().reshape(batch, -1)
+        )
+    assert (env.sim._observed is not None) == env.sim._tabulate_observations
+
+
+def test_the_joint_index_follows_the_cells_through_in_place_writes():
+    # The current cells' joint index is made once per slot and kept for the association,
+    # the emitted key and the observation table; a write into the cells must remake it.
+    sim = NomaSimulator(load_config("paper_2uav").scenario, batch_size=64, seed=1)
+    first = sim.joint_index()
+    assert sim.joint_index() is first  # kept while the cells stay
+    sim.index[0] = torch.tensor([5, 17])
+    assert sim.joint_index()[0] == 5 * sim.n_cells + 17
+    assert torch.equal(sim.joint_states()[sim.joint_index()], sim.index)
+    seen = sim.agent_observations()
+    assert torch.equal(seen, sim._observations_of(sim.index))
+    sim.step(torch.zeros(64, 2, dtype=torch.long))
+    assert torch.equal(sim.joint_states()[sim.joint_index()], sim.index)
 
 
 @pytest.mark.parametrize("a", [1, 2, 4, 5, 9, 16])

@@ -85,6 +85,44 @@ def test_occurrence_rank_is_a_sequential_count_and_torch_unique(keys, bound):
     assert torch.equal(values, ref.values) and torch.equal(order, ref.indices)
 
 
+@given(
+    st.lists(st.integers(0, 29), min_size=1, max_size=120),
+    st.integers(1, 3),
+    st.integers(0, 1000),
+)
+def test_dense_counting_gives_the_sorted_paths_bits(keys, k, seed):
+    # A key range small against the keys is counted by bincount over the range instead of
+    # unique_consecutive and repeat_interleave; every result must be the same, bit for bit.
+    from deepnoma.agents import tabular_ops
+
+    g = torch.Generator().manual_seed(seed)
+    index = torch.tensor(keys * k).view(k, -1) + 30 * torch.arange(k).unsqueeze(-1)  # [K, M]
+    table = torch.randn(30 * k, generator=g)
+    target = torch.randn(index.shape, generator=g) * 50
+    counts = torch.randint(0, 4, (30 * k,), generator=g)
+    steps = torch.rand(index.shape, generator=g, dtype=torch.float64) * 0.9 + 0.05
+    results = {}
+    for ratio in (0, 10**6):  # never dense, always dense
+        tabular_ops._DENSE_RATIO = ratio
+        try:
+            t, c, v = table.clone(), counts.clone(), counts.clone()
+            written = apply_sequentially(t, index, target, steps, 30)
+            results[ratio] = (
+                t,
+                written,
+                c,
+                tabular_ops.count_in_order(c, index.view(-1)),
+                tabular_ops.visit_step_sizes(v, index, 0.5, 0.7, 0.01),
+                v,
+                *tabular_ops.unique_counts(index.view(-1), 30 * k),
+                *occurrence_rank(index.view(-1), 30 * k),
+            )
+        finally:
+            tabular_ops._DENSE_RATIO = 4
+    for x, y in zip(results[0], results[10**6], strict=True):
+        assert x.dtype == y.dtype and torch.equal(x, y)
+
+
 def test_joint_action_encoding_round_trips_and_masks_are_products():
     a = torch.tensor([[1, 3], [0, 2]])
     j = joint_action(a, 4)

@@ -269,11 +269,44 @@ def unique_counts(
         gives, the stable order that sorts ``keys`` and the group of each sorted element.
     """
     sorted_keys, order = stable_sort(keys, bound)
-    unique, counts = torch.unique_consecutive(sorted_keys, return_counts=True)
-    group = torch.repeat_interleave(torch.arange(unique.numel(), device=keys.device), counts)
-    inverse = torch.empty_like(group)
-    inverse[order] = group
-    return unique, inverse, counts, order, group
+    unique, counts, group = _groups(keys, sorted_keys, bound)
+    return unique, _unsorted(group, order), counts, order, group
+
+
+_DENSE_RATIO = 4
+"""Key ranges up to this many times the number of keys are counted densely (``_groups``)."""
+
+
+def _dense(keys: torch.Tensor, bound: int | None) -> bool:
+    """Whether ``[M]`` keys below ``bound`` are counted with ``bincount`` over the whole range."""
+    return bound is not None and bound <= _DENSE_RATIO * max(keys.numel(), 1)
+
+
+def _groups(
+    keys: torch.Tensor, sorted_keys: torch.Tensor, bound: int | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(unique [U], counts [U], group [M])`` of ``[M]`` keys and their sorted copy.
+
+    ``torch.unique_consecutive(sorted_keys, return_counts=True)`` and each sorted key's
+    position in ``unique``. A key range that is small against the keys is counted by one
+    ``bincount`` and numbered by a running sum over the range instead (the same integers,
+    without ``repeat_interleave``'s expansion).
+    """
+    if not _dense(keys, bound):
+        unique, counts = torch.unique_consecutive(sorted_keys, return_counts=True)
+        group = torch.repeat_interleave(torch.arange(unique.numel(), device=keys.device), counts)
+        return unique, counts, group
+    assert bound is not None
+    per_key = torch.bincount(keys, minlength=bound)
+    seen = per_key > 0
+    unique = torch.nonzero(seen).squeeze(1)
+    number = torch.cumsum(seen, 0) - 1  # [bound]: each seen key's position in unique
+    return unique, per_key.index_select(0, unique), number.index_select(0, sorted_keys)
+
+
+def _unsorted(values: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """``out[order] = values``: values of the sorted keys put back in the keys' order."""
+    return torch.empty_like(values).scatter_(0, order, values)
 
 
 def occurrence_rank(
@@ -293,9 +326,7 @@ def occurrence_rank(
     unique, inverse, counts, order, group = unique_counts(keys, bound)
     starts = torch.cumsum(counts, 0) - counts
     rank_sorted = torch.arange(keys.numel(), device=keys.device) - starts.index_select(0, group)
-    rank = torch.empty_like(rank_sorted)
-    rank[order] = rank_sorted
-    return rank, unique, inverse
+    return _unsorted(rank_sorted, order), unique, inverse
 
 
 def per_member(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
@@ -352,9 +383,9 @@ def apply_sequentially(
     k, m = index.shape
     dtype = torch.float64
     # Gathers by index_select (the same values as indexing, faster on 1-D tensors).
-    sorted_index, order = stable_sort(index.reshape(-1), table.numel())
-    unique, counts = torch.unique_consecutive(sorted_index, return_counts=True)
-    group = torch.repeat_interleave(torch.arange(unique.numel(), device=index.device), counts)
+    flat_index = index.reshape(-1)
+    sorted_index, order = stable_sort(flat_index, table.numel())
+    unique, counts, group = _groups(flat_index, sorted_index, table.numel())
     step = torch.as_tensor(alpha, dtype=dtype, device=table.device)
     if step.dim() == 0:
         # Every member's steps are the same scalar expanded to M: one member's logs serve all.
@@ -388,8 +419,20 @@ def count_in_order(counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
     """Add ``[M]`` keys, in order, to the flat ``counts``; each one's count including itself.
 
     The m-th value is what a sequential counter would read right after its own increment.
+    A small key range (against the keys) is counted densely: one ``bincount`` gives every
+    key's increment and where its sorted run starts, and no ``unique`` is made.
     """
-    rank, unique, inverse = occurrence_rank(keys, counts.numel())
+    bound = counts.numel()
+    if _dense(keys, bound):
+        sorted_keys, order = stable_sort(keys, bound)
+        per_key = torch.bincount(keys, minlength=bound)
+        starts = torch.cumsum(per_key, 0) - per_key
+        position = torch.arange(keys.numel(), device=keys.device)
+        rank = _unsorted(position - starts.index_select(0, sorted_keys), order)
+        before = counts.index_select(0, keys)
+        counts.add_(per_key)
+        return before + rank + 1
+    rank, unique, inverse = occurrence_rank(keys, bound)
     before = counts.index_select(0, unique)
     counts.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
     return before.index_select(0, inverse) + rank + 1
@@ -427,9 +470,7 @@ def visit_step_sizes(
     """
     if index.numel() == 0:
         return torch.zeros(index.shape, dtype=torch.float64, device=index.device)
-    rank, unique, inverse = occurrence_rank(index.reshape(-1), visits.numel())
-    n = visits[unique][inverse] + rank + 1
-    visits.index_add_(0, unique, torch.bincount(inverse, minlength=unique.numel()))
+    n = count_in_order(visits, index.reshape(-1))
     rows = n.double().view(-1, index.shape[-1])
     steps = per_member(lambda row: (alpha * row.pow(-power)).clamp(min=floor), rows)
     return steps.view(index.shape)

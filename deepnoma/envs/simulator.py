@@ -500,6 +500,18 @@ class NomaSimulator:
             and batch_size >= _TABLE_MIN_BATCH
             and self.n_cells**self.n_uavs * candidate.shape[0] <= _TABLE_MAX_ENTRIES
         )
+        # Every UAV's observation is a function of the joint state too: for a large batch and
+        # few enough joint states, one gather per slot from a table of them all
+        # (``_observation_table``, made at first use) replaces the per-cell gathers and copies.
+        self._observed: torch.Tensor | None = None
+        self._tabulate_observations = (
+            self.joint_fits
+            and batch_size >= _TABLE_MIN_BATCH
+            and self.n_cells**self.n_uavs * self.n_uavs * self.observation_dim <= _TABLE_MAX_ENTRIES
+        )
+        # The joint index of the current cells, made once per slot for all who ask
+        # (``joint_index``): (cells tensor, its version counter, joint index).
+        self._joint: tuple[torch.Tensor, int, torch.Tensor] | None = None
         # A slot's physics from the association on: physics' own functions, or their
         # torch.compile'd versions (compile_physics).
         self._served: Callable[..., physics.RewardBreakdown] = physics.evaluate_served
@@ -1099,9 +1111,8 @@ class NomaSimulator:
             self._placed = self._association_tables()
         if self._placed is None:
             return physics.association(self.keys_at(index), self.gain_lut)
-        assert self._joint_radix is not None
-        state = (index * self._joint_radix).sum(-1)
         nearest, gain = self._placed
+        state = self._joint_of(index)
         return nearest.index_select(0, state), gain.index_select(0, state)
 
     def _association_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -1139,11 +1150,18 @@ class NomaSimulator:
         """``[B, 2N]`` normalized UAV positions ``(x_1, y_1, ..., x_N, y_N)`` in [0, 1].
 
         Args:
-            own: ``normalized_positions()`` of the current cells when already at hand, so that
-                the state and the observations share one gather.
+            own: ``normalized_positions()`` of the current cells when already at hand.
         """
         own = self.normalized_positions() if own is None else own
         return own.reshape(self.batch_size, -1)
+
+    def state_of(self, observations: torch.Tensor) -> torch.Tensor:
+        """``global_state()`` read off ``agent_observations()`` ``[B, N, 2 + 3N]``: ``[B, 2N]``.
+
+        Every UAV's observation holds all positions in index order, so the state is a copy of
+        the first UAV's: the same values without a second gather.
+        """
+        return observations[:, 0, 2 : 2 + 2 * self.n_uavs].contiguous()
 
     @property
     def observation_dim(self) -> int:
@@ -1155,16 +1173,29 @@ class NomaSimulator:
 
         Own normalized position (2), every UAV's normalized position in index order (2N) and
         a one-hot agent id (N). Decentralized UAVs know all positions (paper, section III).
+        A large batch of a scenario with few joint states gathers them by joint state from a
+        table of every state's observations (the same values: copies of the same cells').
 
         Args:
             own: ``normalized_positions()`` of the current cells when already at hand.
         """
-        b, n = self.batch_size, self.n_uavs
-        own = self.normalized_positions() if own is None else own
+        if own is None and self._tabulate_observations:
+            if self._observed is None:
+                self._observed = self._observations_of(self.joint_states())
+            return self._observed.index_select(0, self.joint_index())
+        return self._observations_of(self.index, own)
+
+    def _observations_of(
+        self, index: torch.Tensor, own: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``agent_observations`` of UAVs at cells ``index`` ``[R, N]``: ``[R, N, 2 + 3N]``."""
+        r, n = index.shape
+        if own is None:
+            own = self.normalized_cells.index_select(0, index.reshape(-1)).view(r, n, 2)
         # One concatenation writes the whole observation (copies only: the values are those
         # of the gathered cells and the identity).
-        everyone = own.reshape(b, 1, 2 * n).expand(b, n, 2 * n)
-        return torch.cat((own, everyone, self._agent_ids.expand(b, n, n)), dim=-1)
+        everyone = own.reshape(r, 1, 2 * n).expand(r, n, 2 * n)
+        return torch.cat((own, everyone, self._agent_ids.expand(r, n, n)), dim=-1)
 
     def joint_states(self) -> torch.Tensor:
         """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64, row ``s`` for state ``s``.
@@ -1185,9 +1216,30 @@ class NomaSimulator:
         Raises:
             ValueError: If ``G^N`` does not fit in int64 (use per-UAV cells instead).
         """
+        return self._joint_of(self.index)
+
+    def _joint_of(self, index: torch.Tensor) -> torch.Tensor:
+        """``[...]`` joint index of cells ``index`` ``[..., N]``; the current cells' once a slot.
+
+        The current cells' joint index is kept until the cells change (a new tensor, or an
+        in-place write, which moves its version counter), so the step's association, the
+        emitted key and the observation table share one computation.
+
+        Raises:
+            ValueError: If ``G^N`` does not fit in int64.
+        """
         if self._joint_radix is None:
             raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
-        return (self.index * self._joint_radix).sum(-1)
+        cached = self._joint
+        if cached is not None and cached[0] is index and cached[1] == index._version:
+            return cached[2]
+        if self.n_uavs == 2:  # two columns added: the same integers, without a 2-wide sum
+            joint = index[..., 0] * self.n_cells + index[..., 1]
+        else:
+            joint = (index * self._joint_radix).sum(-1)
+        if index is self.index:
+            self._joint = (index, index._version, joint)
+        return joint
 
 
 def draw_user_sequence(

@@ -364,38 +364,38 @@ class UavNomaEnv(EnvBase):
         def zeros(*shape: int, dtype: torch.dtype) -> torch.Tensor:
             return torch.zeros(*shape, dtype=dtype, device=dev)
 
-        # Each producer takes the outcome (None after a reset) and the normalized positions
-        # (gathered once per call when the observation or the state is emitted).
+        # Each producer takes the outcome (None after a reset) and the agents' observations
+        # (made once per call when they are emitted; the state is then read off them).
         table: dict[tuple[str, ...], _Producer] = {
-            _OBSERVATION: lambda o, own: sim.agent_observations(own),
-            _MASK: lambda o, own: sim.action_mask(),
-            _CELL: lambda o, own: sim.index,
-            _POSITION: lambda o, own: sim.positions(),
-            _RATE: lambda o, own: zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate,
-            _INVALID: lambda o, own: zeros(b, n, dtype=torch.bool) if o is None else o.invalid,
-            ("state",): lambda o, own: sim.global_state(own),
-            ("users",): lambda o, own: zeros(b, c, dtype=torch.bool) if o is None else o.users,
-            ("assoc",): lambda o, own: (
+            _OBSERVATION: lambda o, obs: obs,
+            _MASK: lambda o, obs: sim.action_mask(),
+            _CELL: lambda o, obs: sim.index,
+            _POSITION: lambda o, obs: sim.positions(),
+            _RATE: lambda o, obs: zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate,
+            _INVALID: lambda o, obs: zeros(b, n, dtype=torch.bool) if o is None else o.invalid,
+            ("state",): lambda o, obs: sim.global_state() if obs is None else sim.state_of(obs),
+            ("users",): lambda o, obs: zeros(b, c, dtype=torch.bool) if o is None else o.users,
+            ("assoc",): lambda o, obs: (
                 torch.full((b, c), -1, dtype=torch.int8, device=dev)
                 if o is None
                 else o.rewards.assoc
             ),
             # The sum of the zero rates of a reset, as the full set always gave.
-            ("sum_rate",): lambda o, own: (
+            ("sum_rate",): lambda o, obs: (
                 zeros(b, n, dtype=sim.dtype).sum(-1) if o is None else o.rewards.sum_rate
             ),
-            ("collision",): lambda o, own: (
+            ("collision",): lambda o, obs: (
                 zeros(b, dtype=torch.bool) if o is None else o.rewards.collision
             ),
-            ("slot",): lambda o, own: sim.slot,
-            ("joint_index",): lambda o, own: sim.joint_index(),
-            ("demand",): lambda o, own: sim.demand_map(None if o is None else o.users, self.demand),
+            ("slot",): lambda o, obs: sim.slot,
+            ("joint_index",): lambda o, obs: sim.joint_index(),
+            ("demand",): lambda o, obs: sim.demand_map(None if o is None else o.users, self.demand),
         }
         self._producers = {
             group: [(k[-1], table[k]) for k in self.key_set if k[:-1] == group]
             for group in (("agents", "info"), ("agents",), ())
         }
-        self._needs_positions = _OBSERVATION in self.key_set or ("state",) in self.key_set
+        self._needs_observations = _OBSERVATION in self.key_set
 
     def _observation(
         self,
@@ -415,15 +415,15 @@ class UavNomaEnv(EnvBase):
         """
         sim, dev, make = self.sim, self.device, self._producers
         bn = torch.Size((sim.batch_size, sim.n_uavs))
-        own = sim.normalized_positions() if self._needs_positions else None
-        agents: dict[str, Any] = {name: f(outcome, own) for name, f in make[("agents",)]}
+        obs = sim.agent_observations() if self._needs_observations else None
+        agents: dict[str, Any] = {name: f(outcome, obs) for name, f in make[("agents",)]}
         if make[("agents", "info")]:
-            info = {name: f(outcome, own) for name, f in make[("agents", "info")]}
+            info = {name: f(outcome, obs) for name, f in make[("agents", "info")]}
             agents["info"] = _built(info, bn, dev)
         if agent_reward is not None:
             agents["reward"] = agent_reward
         out: dict[str, Any] = {"agents": _built(agents, bn, dev)}
-        out.update((name, f(outcome, own)) for name, f in make[()])
+        out.update((name, f(outcome, obs)) for name, f in make[()])
         out.update(extra)
         return _built(out, bn[:1], dev)
 
