@@ -547,8 +547,8 @@ def _breakdown(
 ) -> RewardBreakdown:
     """Rates, collisions and eqs. (7) and (20) from each UAV's served gain ``[..., N]``."""
     rate = rate_of_gain(total, params)
-    shared = shared_cells(cell_index)
-    sum_rate, collision = _sum_rate(rate), shared.any(-1)
+    shared, collision = _shared_and_collision(cell_index)
+    sum_rate = _sum_rate(rate)
     return RewardBreakdown(
         central=_central_reward(sum_rate, collision, params),
         per_uav=per_uav_reward(rate, shared, params),
@@ -671,6 +671,19 @@ def shared_cells(cell_index: torch.Tensor) -> torch.Tensor:
     lead = cell_index.movedim(-1, 0).contiguous()
     same = lead.unsqueeze(1) == lead.unsqueeze(0)
     return (same.sum(1) > 1).movedim(0, -1)
+
+
+def _shared_and_collision(cell_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``shared_cells(cell_index)`` and ``shared.any(-1)``: ``[..., N]`` and ``[...]`` bool.
+
+    Two UAVs collide exactly when they share their cell, so the collision is the comparison
+    itself, without a reduction over a 2-wide axis (slow on CPU).
+    """
+    if cell_index.shape[-1] == 2:
+        same = cell_index[..., 0] == cell_index[..., 1]
+        return torch.stack((same, same), dim=-1), same
+    shared = shared_cells(cell_index)
+    return shared, shared.any(-1)
 
 
 def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelParams) -> torch.Tensor:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -62,9 +64,32 @@ def pick_masked(mask: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
     count, order, weights = _pattern_table(a, mask.device)
     # The mask's bit pattern indexes a table of the allowed moves: a uniform draw of rank
     # r < count picks the r-th of them (argmax over random keys is 3x slower on CPU).
-    code = (mask.reshape(-1, a).to(torch.int32) * weights).sum(-1)
+    code = _bit_pattern(mask.reshape(-1, a), weights)
     rank = (uniform * count.index_select(0, code)).long()
     return order.index_select(0, code * a + rank).view(mask.shape[:-1])
+
+
+_GATHER_FOUR_BITS = 0x10204080
+"""Multiplying the four 0/1 bytes of an int32 word by this puts byte i's bit at bit 28 + i
+(each byte's other copies land below bit 28 or above bit 31, none overlapping, so no carry)."""
+
+
+def _bit_pattern(flat: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``sum_i flat[:, i] << i`` of ``[R, A]`` bool rows: ``[R]`` integer bit patterns.
+
+    Four moves (the paper's, without hover) read each row as one int32 word of four 0/1
+    bytes and gather its bits with one multiplication: the same patterns, several times
+    faster on CPU than a sum over a 4-wide axis.
+    """
+    if (
+        flat.shape[-1] == 4
+        and sys.byteorder == "little"  # byte i of the word is its i-th lowest
+        and flat.is_contiguous()
+        and flat.storage_offset() % 4 == 0
+    ):
+        word = flat.view(torch.int32).view(-1).long()
+        return ((word * _GATHER_FOUR_BITS) >> 28) & 15
+    return (flat.to(torch.int32) * weights).sum(-1)
 
 
 def _pick_by_count(mask: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:

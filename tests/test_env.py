@@ -1,5 +1,7 @@
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
 from torchrl.collectors import Collector
 from torchrl.envs.utils import check_env_specs
 
@@ -559,6 +561,22 @@ def test_the_joint_index_follows_the_cells_through_in_place_writes():
     assert torch.equal(seen, sim._observations_of(sim.index))
     sim.step(torch.zeros(64, 2, dtype=torch.long))
     assert torch.equal(sim.joint_states()[sim.joint_index()], sim.index)
+
+
+@given(st.integers(1, 40), st.integers(0, 3), st.integers(0, 1000))
+def test_four_move_masks_read_as_words_give_the_summed_bit_patterns(rows, skip, seed):
+    # Four moves' bit patterns come from one multiplication of each row's int32 word; rows
+    # that do not start on a word boundary (or are not contiguous) take the sum instead.
+    from deepnoma.policies import _bit_pattern
+
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.rand(rows + skip, 4, generator=g) < 0.5
+    weights = 1 << torch.arange(4, dtype=torch.int32)
+    shifted = mask.view(-1)[skip : skip + 4 * (rows - 1)].view(-1, 4)  # offset not a word
+    strided = torch.cat([mask, mask], dim=1)[:, :4]  # rows 8 bytes apart
+    for part in (mask[skip:], shifted, strided):
+        expected = (part.to(torch.int32) * weights).sum(-1)
+        assert torch.equal(_bit_pattern(part, weights).long(), expected.long())
 
 
 @pytest.mark.parametrize("a", [1, 2, 4, 5, 9, 16])
