@@ -502,7 +502,8 @@ class NomaSimulator:
         )
         # Every UAV's observation is a function of the joint state too: for a large batch and
         # few enough joint states, one gather per slot from a table of them all
-        # (``_observation_table``, made at first use) replaces the per-cell gathers and copies.
+        # (``_observed``, made by ``agent_observations`` at first use) replaces the per-cell
+        # gathers and copies.
         self._observed: torch.Tensor | None = None
         self._tabulate_observations = (
             self.joint_fits
