@@ -676,14 +676,11 @@ def shared_cells(cell_index: torch.Tensor) -> torch.Tensor:
 def _shared_and_collision(cell_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``shared_cells(cell_index)`` and ``shared.any(-1)``: ``[..., N]`` and ``[...]`` bool.
 
-    Two UAVs collide exactly when they share their cell, so the collision is the comparison
-    itself, without a reduction over a 2-wide axis (slow on CPU).
+    Two UAVs collide exactly when they share their cell, so the collision is the first UAV's
+    flag, without a reduction over a 2-wide axis (slow on CPU).
     """
-    if cell_index.shape[-1] == 2:
-        same = cell_index[..., 0] == cell_index[..., 1]
-        return torch.stack((same, same), dim=-1), same
     shared = shared_cells(cell_index)
-    return shared, shared.any(-1)
+    return shared, shared[..., 0] if cell_index.shape[-1] == 2 else shared.any(-1)
 
 
 def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelParams) -> torch.Tensor:

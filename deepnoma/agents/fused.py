@@ -243,7 +243,7 @@ class FusedDecentralQ(FusedLearners):
             self._members.repeat_interleave(batch_size).unsqueeze(-1) * pairs
             + self._uav * self.n_cells
         )
-        self._pair_offsets: torch.Tensor | None = None  # [K, M, N], made by _pairs
+        self._batch_pair_offsets: torch.Tensor | None = None  # [K, M, N], made by _pairs
         self._by_state = GreedyByState(lambda: self.q.data, self._every_greedy, self.k * pairs)
         self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
 
@@ -265,11 +265,11 @@ class FusedDecentralQ(FusedLearners):
         # The offsets as a whole [K, M, N] tensor, kept for the batch shape: adding two
         # tensors of one shape runs several times faster on CPU than broadcasting an [N]
         # offset over the 2-wide last axis.
-        offset = self._pair_offsets
+        offset = self._batch_pair_offsets
         if offset is None or offset.shape != cells.shape:
             pairs = self.n_uavs * self.n_cells
             rows = self._uav * self.n_cells + self._members.view(-1, 1, 1) * pairs
-            offset = self._pair_offsets = rows.expand(cells.shape).contiguous()
+            offset = self._batch_pair_offsets = rows.expand(cells.shape).contiguous()
         return cells + offset
 
     def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:

@@ -324,9 +324,20 @@ def occurrence_rank(
         ``unique`` (what ``torch.unique`` gives).
     """
     unique, inverse, counts, order, group = unique_counts(keys, bound)
+    return _ranks(counts, group, order), unique, inverse
+
+
+def _ranks(counts: torch.Tensor, run: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """Occurrence ranks ``[M]`` in the keys' order, from a stable sort of them.
+
+    Args:
+        counts: ``[R]`` length of each run of equal sorted keys (zero-length runs allowed).
+        run: ``[M]`` the run of each sorted key.
+        order: ``[M]`` the stable order that sorts the keys.
+    """
     starts = torch.cumsum(counts, 0) - counts
-    rank_sorted = torch.arange(keys.numel(), device=keys.device) - starts.index_select(0, group)
-    return _unsorted(rank_sorted, order), unique, inverse
+    position = torch.arange(run.numel(), device=run.device)
+    return _unsorted(position - starts.index_select(0, run), order)
 
 
 def per_member(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
@@ -425,10 +436,8 @@ def count_in_order(counts: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
     bound = counts.numel()
     if _dense(keys, bound):
         sorted_keys, order = stable_sort(keys, bound)
-        per_key = torch.bincount(keys, minlength=bound)
-        starts = torch.cumsum(per_key, 0) - per_key
-        position = torch.arange(keys.numel(), device=keys.device)
-        rank = _unsorted(position - starts.index_select(0, sorted_keys), order)
+        per_key = torch.bincount(keys, minlength=bound)  # a run per key of the range
+        rank = _ranks(per_key, sorted_keys, order)
         before = counts.index_select(0, keys)
         counts.add_(per_key)
         return before + rank + 1
