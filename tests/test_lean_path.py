@@ -12,7 +12,7 @@ from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.torchrl_env import FULL_KEYS, LEAN_KEYS, resolve_keys
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.training.trainer import LOGGED_KEYS as LOGGED
-from deepnoma.training.trainer import training_keys
+from deepnoma.training.trainer import time_major_buffer, training_keys
 
 # What a collector batch carries besides the observation keys: the action, rewards and flags.
 _ALWAYS = {
@@ -97,7 +97,9 @@ def test_lean_steps_and_resets_equal_the_full_ones(preset):
         assert_same_bits(s, f, f"after step {step}")
 
 
-def _train(name: str, keys: str, batches: int, same_td: bool = False) -> dict[str, torch.Tensor]:
+def _train(
+    name: str, keys: str, batches: int, same_td: bool = False, slot_major: bool = False
+) -> dict[str, torch.Tensor]:
     cfg = load_config("paper_2uav", [f"agent={name}"])
     torch.manual_seed(11)
     env = UavNomaEnv(cfg.scenario, batch_size=64, seed=7, keys=keys)
@@ -106,6 +108,8 @@ def _train(name: str, keys: str, batches: int, same_td: bool = False) -> dict[st
     before = generator.get_state()
     collector = _collector(env, agent.policy, 64 * 20, same_td)
     generator.set_state(before)
+    if slot_major:
+        assert time_major_buffer(collector)
     frames = 0
     for batch in collector:
         agent.set_progress(frames)
@@ -126,6 +130,33 @@ def test_a_learner_trained_through_the_lean_path_learns_the_identical_table(name
     for key in full:
         assert torch.equal(_bits(full[key]), _bits(lean[key])), (name, key)
     assert any(bool((v != 0).any()) for v in full.values())  # the updates did something
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa"])
+def test_a_learner_trained_on_the_slot_major_buffer_learns_the_identical_table(name):
+    # The trainer's collector keeps its [B, T] batch in [T, B] memory (time_major_buffer):
+    # the learners read the same values through other strides.
+    full = _train(name, "lean", 4, same_td=True)
+    slot_major = _train(name, "lean", 4, same_td=True, slot_major=True)
+    for key in full:
+        assert torch.equal(_bits(full[key]), _bits(slot_major[key])), (name, key)
+
+
+@pytest.mark.parametrize("preset", ["paper_2uav", "n4_uav"])
+def test_the_slot_major_buffer_holds_the_default_batches(preset):
+    b, t = 16, 50
+    envs = [UavNomaEnv(preset, batch_size=b, seed=5, keys="lean") for _ in range(2)]
+    default = iter(_collector(envs[0], MaskedRandomPolicy(3), b * t, same_td=True))
+    collector = _collector(envs[1], MaskedRandomPolicy(3), b * t, same_td=True)
+    assert time_major_buffer(collector)
+    slot_major = iter(collector)
+    for i in range(4):  # across episode ends (50-slot batches of 40-slot episodes)
+        d, s = next(default), next(slot_major)
+        assert s.batch_size == d.batch_size == (b, t) and s.names == d.names
+        assert set(_leaves(s)) == set(_leaves(d))
+        assert_same_bits(s, d, f"{preset} batch {i}")
+        for key, value in _leaves(s).items():
+            assert value.transpose(0, 1).is_contiguous(), key  # each slot one block
 
 
 @pytest.mark.parametrize("own_keys", [False, True])

@@ -16,11 +16,14 @@ from deepnoma.agents import (
 )
 from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
+    MaskedRowMax,
     apply_sequentially,
     joint_action,
     joint_mask,
     joint_state_mask,
     masked_argmax,
+    masked_max,
+    masked_max_argmax,
     occurrence_rank,
     split_joint,
     stable_sort,
@@ -554,6 +557,42 @@ def test_a_subclass_of_a_fusing_learner_is_fused_only_if_it_says_so():
     assert CentralQ.fuse([own[0], variants[0]], 4) is None
 
 
+@given(st.integers(1, 12), st.integers(1, 6), st.integers(0, 10**6))
+def test_one_masked_max_gives_the_masked_max_and_argmax(rows, cols, seed):
+    # Few distinct values, so rows tie; some rows have every entry ruled out.
+    g = torch.Generator().manual_seed(seed)
+    values = torch.randint(-2, 3, (rows, cols), generator=g).double() / 4
+    mask = torch.rand(rows, cols, generator=g) < 0.6
+    mask[torch.rand(rows, generator=g) < 0.2] = False
+    best, where = masked_max_argmax(values, ~mask)
+    assert torch.equal(best, masked_max(values, mask))
+    assert torch.equal(where, masked_argmax(values, mask))
+
+
+def test_the_row_max_is_reused_only_for_the_same_rows_of_unchanged_values():
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(50, 7, generator=g, dtype=torch.float64)
+    allowed = torch.rand(50, 7, generator=g) < 0.7
+    row_max = MaskedRowMax(lambda: q, ~allowed)
+
+    def fresh(rows):
+        return masked_max(q[rows], allowed[rows]), masked_argmax(q[rows], allowed[rows])
+
+    rows = torch.tensor([3, 9, 9, 41])
+    first = row_max(rows)
+    assert row_max(rows) is first  # asked again: the kept result
+    assert all(torch.equal(a, b) for a, b in zip(first, fresh(rows), strict=True))
+    q[9] += 5.0  # an in-place write: made again
+    again = row_max(rows)
+    assert again is not first
+    assert all(torch.equal(a, b) for a, b in zip(again, fresh(rows), strict=True))
+    other = torch.tensor([3, 9, 9, 41])  # equal rows in another tensor: not taken for them
+    assert row_max(other) is not again
+    every = row_max()
+    assert torch.equal(every[0], masked_max(q, allowed))
+    assert torch.equal(every[1], masked_argmax(q, allowed))
+
+
 @pytest.mark.parametrize("k", [1, 3])  # one learner, and the fused seeds of a stack
 def test_tables_by_state_patched_after_an_update_are_a_full_remake(k):
     # After an update that reports the states it wrote, the greedy table and the bootstrap's
@@ -568,11 +607,21 @@ def test_tables_by_state_patched_after_an_update_are_a_full_remake(k):
     generators = [g for m in members for g in m.generators()]
     collector = probed_collector(env, learner.policy, k * b * t, generators)
     patched = 0
+    allowed = joint_state_mask(env.sim.allowed, 2).repeat(k, 1)  # [K * G^2, A^2]
+
+    def every_greedy():
+        q = learner.q if k == 1 else learner.q.data
+        return split_joint(masked_argmax(q.reshape(allowed.shape), allowed), 2, env.sim.n_actions)
+
+    def every_max():
+        q = learner.q if k == 1 else learner.q.data
+        return masked_max(q.reshape(allowed.shape), allowed)
+
     for _, batch in zip(range(5), collector, strict=False):
         learner.update(batch)
         for cache, remake in (
-            (learner._by_state, learner._every_greedy),
-            (learner._max_by_state, learner._max_by_state._every_state),
+            (learner._by_state, every_greedy),
+            (learner._max_by_state, every_max),
         ):
             if cache._table is not None:
                 assert cache._stale, "a reported update keeps the table and patches it"

@@ -17,6 +17,7 @@ from deepnoma.agents.base import Agent, FusedLearners, GreedyPolicy, TabularAgen
 from deepnoma.agents.tabular_ops import (
     ByState,
     GreedyByState,
+    MaskedRowMax,
     apply_sequentially,
     joint_action,
     joint_mask,
@@ -98,12 +99,14 @@ class CentralQ(TabularAgent):
         self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
         shape = (self.n_states, self.n_joint)
         self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
+        # Both tables by state below are made from the same masked max of the same rows.
+        self._row_max = MaskedRowMax(lambda: self.q, ~self._allowed)
         self._by_state = GreedyByState(
             lambda: self.q, self._every_greedy, self.n_states, self._greedy_rows
         )
         # max_a' Q(s', a') of every state, for the bootstrap (see _best_next).
         self._max_by_state = ByState(
-            lambda: self.q, lambda: masked_max(self.q, self._allowed), self._max_rows
+            lambda: self.q, lambda: self._row_max()[0], lambda s: self._row_max(s)[0]
         )
 
     @classmethod
@@ -123,13 +126,11 @@ class CentralQ(TabularAgent):
 
     def _every_greedy(self) -> torch.Tensor:
         """The greedy per-UAV actions of every joint state: ``[G^N, N]``."""
-        best = masked_argmax(self.q, self._allowed)
-        return split_joint(best, self.n_uavs, self.n_actions)
+        return split_joint(self._row_max()[1], self.n_uavs, self.n_actions)
 
     def _greedy_rows(self, s: torch.Tensor) -> torch.Tensor:
         """``_every_greedy()`` of ``[U]`` joint states: ``[U, N]``."""
-        best = masked_argmax(self.q.index_select(0, s), self._allowed.index_select(0, s))
-        return split_joint(best, self.n_uavs, self.n_actions)
+        return split_joint(self._row_max(s)[1], self.n_uavs, self.n_actions)
 
     def _max_rows(self, s: torch.Tensor) -> torch.Tensor:
         """``max_{a' possible} Q(s, a')`` of ``[U]`` joint states: ``[U]``."""

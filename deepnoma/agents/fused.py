@@ -32,6 +32,7 @@ from deepnoma.agents.base import EpsilonGreedy, FusedLearners, explore_or_exploi
 from deepnoma.agents.tabular_ops import (
     ByState,
     GreedyByState,
+    MaskedRowMax,
     apply_sequentially,
     count_in_order,
     from_digits,
@@ -135,33 +136,25 @@ class FusedCentralQ(FusedLearners):
         self._state_offset = (
             torch.arange(self.k, device=device).repeat_interleave(batch_size) * self.n_states
         )
+        # The members' tables as one [K * G^N, A^N] table (a view of q.data, which stays the
+        # same tensor: sync copies into it), and its ruled-out entries.
+        rows = self.k * self.n_states
+        table = self.q.data.view(rows, self.n_joint)
+        self._row_max = MaskedRowMax(lambda: table, (~self.allowed).repeat(self.k, 1))
         self._by_state = GreedyByState(
-            lambda: self.q.data, self._every_greedy, self.k * self.n_states, self._greedy_rows
+            lambda: self.q.data, self._every_greedy, rows, self._greedy_rows
         )
         self._max_by_state = ByState(  # [K * G^N], for the bootstrap
-            lambda: self.q.data,
-            lambda: masked_max(self.q.data, self.allowed.unsqueeze(0)).view(-1),
-            self._max_rows,
+            lambda: self.q.data, lambda: self._row_max()[0], lambda r: self._row_max(r)[0]
         )
         self.policy = FusedEpsilonGreedy([m.policy for m in members], self._greedy, batch_size)
 
     def _every_greedy(self) -> torch.Tensor:
-        best = masked_argmax(self.q.data, self.allowed.unsqueeze(0)).reshape(-1)
-        return split_joint(best, self.n_uavs, self.n_actions)  # [K * G^N, N]
-
-    def _stacked_rows(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The values and masks of ``[U]`` stacked states ``k G^N + s``: ``[U, A^N]`` each."""
-        q = self.q.data.view(-1, self.n_joint).index_select(0, rows)
-        return q, self.allowed.index_select(0, rows % self.n_states)
+        return split_joint(self._row_max()[1], self.n_uavs, self.n_actions)  # [K * G^N, N]
 
     def _greedy_rows(self, rows: torch.Tensor) -> torch.Tensor:
-        """``_every_greedy()`` of ``[U]`` stacked states: ``[U, N]``."""
-        best = masked_argmax(*self._stacked_rows(rows))
-        return split_joint(best, self.n_uavs, self.n_actions)
-
-    def _max_rows(self, rows: torch.Tensor) -> torch.Tensor:
-        """``max_{a' possible} Q(s, a')`` of ``[U]`` stacked states: ``[U]``."""
-        return masked_max(*self._stacked_rows(rows))
+        """``_every_greedy()`` of ``[U]`` stacked states ``k G^N + s``: ``[U, N]``."""
+        return split_joint(self._row_max(rows)[1], self.n_uavs, self.n_actions)
 
     def _greedy(self, td: TensorDictBase) -> torch.Tensor:
         self.q.sync()

@@ -15,6 +15,7 @@ import torch
 __all__ = [
     "ByState",
     "GreedyByState",
+    "MaskedRowMax",
     "apply_sequentially",
     "count_in_order",
     "from_digits",
@@ -23,6 +24,7 @@ __all__ = [
     "joint_state_mask",
     "masked_argmax",
     "masked_max",
+    "masked_max_argmax",
     "occurrence_rank",
     "per_member",
     "repeat_gain",
@@ -109,6 +111,54 @@ def masked_max(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 def masked_argmax(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Index of the max over the last dim among allowed entries; ties go to the lowest index."""
     return values.masked_fill(~mask, float("-inf")).argmax(-1)
+
+
+def masked_max_argmax(
+    values: torch.Tensor, forbidden: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``masked_max`` and ``masked_argmax`` in one pass: ``(max [...], argmax [...])``.
+
+    Takes the entries ruled out (``~mask``) instead of the mask. ``Tensor.max`` gives the first
+    index of the largest entry, as ``argmax`` does, and the entry itself (a max is exact; of a
+    maximum reached by zeros of both signs it keeps the first).
+    """
+    return values.masked_fill(forbidden, float("-inf")).max(-1)
+
+
+class MaskedRowMax:
+    """``masked_max_argmax`` of rows of a learner's table, the last result kept for a reuse.
+
+    A Q-learner keeps two functions of each state's row, its greedy action and its max (the
+    bootstrap), and after an update both are made again for the same states. Asked twice for
+    the same rows (the same tensor) of the same values (identity and version counter), this
+    returns the first result instead of a second gather, fill and reduction.
+
+    Args:
+        values: Returns the current ``[S, A]`` values table.
+        forbidden: ``[S, A]`` bool, the entries ruled out (ruled-out actions) of every state.
+    """
+
+    def __init__(self, values: Callable[[], torch.Tensor], forbidden: torch.Tensor) -> None:
+        self._values, self.forbidden = values, forbidden
+        self._kept: tuple[torch.Tensor | None, torch.Tensor, int] | None = None
+        self._result: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def __call__(self, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(max [U], argmax [U])`` of ``[U]`` int64 rows (every row when None: ``[S]``)."""
+        values = self._values()
+        kept = self._kept
+        if kept is not None and kept[0] is rows and kept[1] is values:
+            if kept[2] == values._version and self._result is not None:
+                return self._result
+        if rows is None:
+            result = masked_max_argmax(values, self.forbidden)
+        else:
+            result = masked_max_argmax(
+                values.index_select(0, rows), self.forbidden.index_select(0, rows)
+            )
+        # The rows and values are held, so that their identities cannot pass to new tensors.
+        self._kept, self._result = (rows, values, values._version), result
+        return result
 
 
 class ByState:

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
@@ -186,7 +187,35 @@ def probed_collector(
     )
     for generator, state in zip(generators, before, strict=True):
         generator.set_state(state)
+    time_major_buffer(collector)
     return collector
+
+
+def time_major_buffer(collector: Collector) -> bool:
+    """Lay the collector's batch buffer out slot-major in memory, its shape kept ``[B, T]``.
+
+    The Collector fills its ``[B, T]`` buffer with one ``[B]`` step at a time. In the default
+    layout each key's step lands in T-strided places (many small copies), and the sequential
+    learners then read the batch slot by slot (``time_major``), copying it once more. With
+    each key stored as ``[T, B, ...]`` and seen through a transposed view, a step is one
+    contiguous copy and the learners' slot-major view needs no copy. The values, shapes and
+    indexing of the batch are the same; only strides differ.
+
+    Returns:
+        Whether the buffer was laid out so (False when the collector keeps no ``[B, T]``
+        buffer, e.g. a TorchRL version that names it otherwise: the batch is then the same,
+        in the default layout).
+    """
+    buffer = getattr(collector, "_final_rollout", None)
+    if not isinstance(buffer, TensorDictBase) or buffer.batch_dims != 2:
+        return False
+    names = buffer.names
+    slot_major = buffer.apply(lambda x: x.transpose(0, 1).contiguous().transpose(0, 1))
+    slot_major.names = names
+    if buffer.is_locked:
+        slot_major.lock_()
+    collector._final_rollout = slot_major
+    return True
 
 
 def new_progress(batch_size: int) -> _Progress:
