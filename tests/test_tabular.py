@@ -89,6 +89,19 @@ def test_occurrence_rank_is_a_sequential_count_and_torch_unique(keys, bound):
 
 
 @given(
+    st.lists(st.integers(0, 2**15 - 1) | st.integers(2**15 - 40, 2**15 - 1), max_size=300),
+    st.sampled_from([2**15, 2**15 + 1, 2**31, None]),
+)
+def test_the_narrowed_stable_sort_is_torchs_stable_sort(keys, bound):
+    # Keys under 2^15 sort as int16 copies, under 2^31 as int32: the same values and order.
+    k = torch.tensor(keys, dtype=torch.int64)
+    values, order = stable_sort(k, bound)
+    ref = torch.sort(k, stable=True)
+    assert values.dtype == torch.int64
+    assert torch.equal(values, ref.values) and torch.equal(order, ref.indices)
+
+
+@given(
     st.lists(st.integers(0, 29), min_size=1, max_size=120),
     st.integers(1, 3),
     st.integers(0, 1000),

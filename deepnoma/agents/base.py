@@ -68,10 +68,20 @@ class EpsilonGreedy(TensorDictModuleBase):
             (``[..., N]`` per UAV or ``[...]`` per joint action: whether to explore).
         """
         rows = mask.shape[:-1].numel()
-        uniform = torch.rand(rows, generator=self.generator, device=mask.device)
         coin_shape = mask.shape[:-1] if self.per_uav else mask.shape[:-2]
-        coin = torch.rand(coin_shape, generator=self.generator, device=mask.device)
+        uniform = torch.empty(rows, device=mask.device)
+        coin = torch.empty(coin_shape, device=mask.device)
+        self.draw_into(uniform, coin)
         return uniform, coin
+
+    def draw_into(self, uniform: torch.Tensor, coin: torch.Tensor) -> None:
+        """Write ``draws``' numbers into ``uniform`` and ``coin`` (e.g. parts of one buffer).
+
+        In the same order: ``torch.rand`` is ``uniform_`` on a new tensor, so this draws what
+        ``draws`` returns.
+        """
+        uniform.uniform_(generator=self.generator)
+        coin.uniform_(generator=self.generator)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``("agents", "action")`` ``[..., N]``; returns the same tensordict."""

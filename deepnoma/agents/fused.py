@@ -84,15 +84,19 @@ class FusedEpsilonGreedy(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``("agents", "action")`` ``[K * B, N]``; returns the same tensordict."""
-        b = self.batch_size
         epsilons = {p.epsilon for p in self.policies}
         if len(epsilons) > 1:
             raise RuntimeError(f"fused members explore with different epsilons {epsilons}")
         mask = tensordict.get(("agents", "action_mask"))
         greedy = self.greedy(tensordict)
-        drawn = [p.draws(mask[i * b : (i + 1) * b]) for i, p in enumerate(self.policies)]
-        uniform = torch.cat([u for u, _ in drawn])
-        coin = torch.cat([c for _, c in drawn])
+        # Each member draws into its rows of one buffer: no per-member masks nor concatenation.
+        uniform = torch.empty(mask.shape[:-1].numel(), device=mask.device)
+        coin = torch.empty(mask.shape[:-1] if self.per_uav else mask.shape[:-2], device=mask.device)
+        k = len(self.policies)
+        for p, u, c in zip(
+            self.policies, uniform.view(k, -1).unbind(0), coin.view(k, -1).unbind(0), strict=True
+        ):
+            p.draw_into(u, c)
         action = explore_or_exploit(mask, greedy, uniform, coin, epsilons.pop(), self.per_uav)
         tensordict.set(("agents", "action"), action)
         return tensordict
@@ -108,16 +112,21 @@ class _Stacked:
     def __init__(self, owners: list[Any], get: Callable[[Any], torch.Tensor], name: str):
         self.owners, self.get, self.name = owners, get, name
         self.data = torch.stack([get(o) for o in owners])
-        for i, owner in enumerate(owners):
-            setattr(owner, name, self.data[i])
+        # The views given out: a member still holding its own view (the same object) is in
+        # sync without a look at its storage.
+        self._views = list(self.data.unbind(0))
+        for owner, view in zip(owners, self._views, strict=True):
+            setattr(owner, name, view)
 
     def sync(self) -> None:
         """Take back the members' tensors that are not views of ``data`` any more."""
         for i, owner in enumerate(self.owners):
-            mine = self.get(owner)
-            if mine.data_ptr() != self.data[i].data_ptr() or mine.shape != self.data[i].shape:
-                self.data[i].copy_(mine)
-                setattr(owner, self.name, self.data[i])
+            mine, view = self.get(owner), self._views[i]
+            if mine is view:
+                continue
+            if mine.data_ptr() != view.data_ptr() or mine.shape != view.shape:
+                view.copy_(mine)
+            setattr(owner, self.name, view)
 
 
 class FusedCentralQ(FusedLearners):

@@ -292,15 +292,17 @@ def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Ten
 
     Args:
         keys: ``[M]`` int64 keys.
-        bound: An exclusive upper bound of the (non-negative) keys when known: up to ``2^31``
-            the sort runs on int32 copies, which is faster on CPU and gives the same order (a
-            stable sort's order depends on the values only).
+        bound: An exclusive upper bound of the (non-negative) keys when known: the sort runs
+            on the narrowest integer copies that hold them (int16 up to ``2^15``, int32 up to
+            ``2^31``), which is faster on CPU and gives the same order (a stable sort's order
+            depends on the values only).
 
     Returns:
         ``(sorted_keys [M] int64, order [M] int64)``.
     """
     if bound is not None and bound <= 2**31 and keys.dtype == torch.int64:
-        values, order = torch.sort(keys.to(torch.int32), stable=True)
+        narrow = torch.int16 if bound <= 2**15 else torch.int32
+        values, order = torch.sort(keys.to(narrow), stable=True)
         return values.long(), order
     return torch.sort(keys, stable=True)
 

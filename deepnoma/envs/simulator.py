@@ -329,7 +329,19 @@ def bernoulli_words(
     words = torch.randint(
         -(2**63), 2**63 - 1, ((n + 1) // 2,), generator=generator, device=thresholds.device
     )
-    return words.view(torch.int32)[:n].view(rows, c) <= thresholds
+    return at_most(words.view(torch.int32)[:n].view(rows, c), thresholds)
+
+
+def at_most(words: torch.Tensor, thresholds: torch.Tensor) -> torch.Tensor:
+    """``words <= thresholds`` (bool, the broadcast shape) of int32 words and thresholds.
+
+    Compared into int32 0/1 and then narrowed to bool: on CPU a comparison that writes bool
+    runs element by element, one that writes its inputs' dtype runs vectorized, and the
+    narrowing is a vectorized copy (the same flags, about twice as fast).
+    """
+    shape = torch.broadcast_shapes(words.shape, thresholds.shape)
+    flags = torch.empty(shape, dtype=torch.int32, device=words.device)
+    return torch.le(words, thresholds, out=flags).to(torch.bool)
 
 
 def resolve_scenario(scenario: ScenarioConfig | str) -> ScenarioConfig:
@@ -970,12 +982,16 @@ class NomaSimulator:
             users = (words[:, :c] >> 32) <= thresholds
             rest = words[:, c:] if extra else None
         else:
-            drawn = [self._draw_shared(thresholds, g, rows, extra) for g, rows in self._streams()]
-            if len(drawn) == 1:
-                users, rest = drawn[0]
-            else:  # blocks: each drew its rows as its own simulator would
-                users = None if self.replay is not None else torch.cat([u for u, _ in drawn])
-                rest = torch.cat([w for _, w in drawn]) if extra else None
+            streams = self._streams()
+            if len(streams) > 1 and (streams[0][1].stop * c) % 2 == 0:
+                users, rest = self._draw_blocks(thresholds, streams, extra)
+            else:
+                drawn = [self._draw_shared(thresholds, g, rows, extra) for g, rows in streams]
+                if len(drawn) == 1:
+                    users, rest = drawn[0]
+                else:  # blocks: each drew its rows as its own simulator would
+                    users = None if self.replay is not None else torch.cat([u for u, _ in drawn])
+                    rest = torch.cat([w for _, w in drawn]) if extra else None
         if self.replay is not None:
             users = self._replayed(active)
         elif not part.static:
@@ -1000,6 +1016,31 @@ class NomaSimulator:
             if extra
             else None
         )
+        return users, rest
+
+    def _draw_blocks(
+        self, thresholds: torch.Tensor, streams: list[tuple[torch.Generator, slice]], extra: int
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """``_draw_shared`` of every block, each block's words drawn into its part of one buffer.
+
+        The same words from each block's generator, in the same order (its users', then its
+        other words): ``randint`` is ``random_`` on a new tensor, so ``random_`` on a block's
+        slice draws what ``randint`` gives. The users of all blocks are then one comparison
+        instead of one per block, and nothing is concatenated. For blocks of an even number
+        of user lanes (rows x C), whose words hold their users' 32-bit halves exactly.
+        """
+        b, c = self.batch_size, self.user_index.shape[0]
+        lo, hi = -(2**63), 2**63 - 1
+        words = None
+        if self.replay is None:
+            words = torch.empty(b * c // 2, dtype=torch.long, device=self.device)
+        rest = torch.empty(b, extra, dtype=torch.long, device=self.device) if extra else None
+        for g, rows in streams:
+            if words is not None:
+                words[rows.start * c // 2 : rows.stop * c // 2].random_(lo, hi, generator=g)
+            if rest is not None:
+                rest[rows].random_(lo, hi, generator=g)
+        users = None if words is None else at_most(words.view(torch.int32).view(b, c), thresholds)
         return users, rest
 
     def _replayed(self, active: torch.Tensor | None) -> torch.Tensor:
