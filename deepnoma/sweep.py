@@ -27,7 +27,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -261,7 +261,9 @@ def run_sweep(argv: Sequence[str]) -> int:
 
 
 def sweep(
-    argv: Sequence[str], sweep_dir: str | Path | None = None
+    argv: Sequence[str],
+    sweep_dir: str | Path | None = None,
+    on_launch: Callable[[list[Job]], None] | None = None,
 ) -> tuple[Path, list[dict[str, Any]]]:
     """Validate every job of a sweep, launch them, and summarize; returns (folder, rows).
 
@@ -270,6 +272,8 @@ def sweep(
             ``runs=``, and Hydra's own ``hydra.*`` / ``hydra/launcher=...``.
         sweep_dir: Where the sweep folder goes (default ``<runs>/multirun/<time>``, or
             ``hydra.sweep.dir=`` from ``argv``).
+        on_launch: Called with the validated jobs right before they launch (e.g. to start
+            work that needs their configs but not their runs).
 
     Raises:
         ConfigError: If any job's config is invalid (nothing is launched).
@@ -300,6 +304,8 @@ def sweep(
         n_jobs = jobs[0].cfg.runtime.jobs or os.cpu_count() or 1
         hydra_args.append(f"hydra.launcher.n_jobs={min(n_jobs, len(jobs))}")
     print(f"sweep: {len(jobs)} jobs on launcher {launcher}, sweeper {sweeper}, in {folder}")
+    if on_launch is not None:
+        on_launch(jobs)
     monitor = _Progress(folder, jobs)
     monitor.start()
     try:

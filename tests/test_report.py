@@ -161,3 +161,35 @@ def test_animation_false_reaches_the_report_and_its_default_writes_pngs_only(
     names = {p.name for p in (tmp_path / "plain").iterdir()}
     assert {"fig1_trajectory_central_q.png", "fig6_sum_rate_all_methods.png"} <= names
     assert not any(n.endswith((".pdf", ".svg", ".gif", ".mp4")) for n in names)
+
+
+# ---------------------------------------------------------------------- baselines ahead
+
+
+def test_baselines_solved_ahead_give_the_same_report_and_others_are_solved_anew(finished_run):
+    # reproduce.py solves the baselines in a background thread during the training; the
+    # report must be the one solved after it, and baselines of another test are not taken.
+    from deepnoma.evaluation.report import BaselinesAhead, evaluate_runs, load_run, summary_rows
+
+    cfg = load_run(finished_run).cfg
+    plain = summary_rows(evaluate_runs([finished_run]))
+    ahead = BaselinesAhead(cfg.scenario, cfg.eval, cfg.agent_config.gamma)
+    assert summary_rows(evaluate_runs([finished_run], ahead=ahead)) == plain
+    assert ahead.done and ahead.result_for(cfg.scenario, cfg.eval, cfg.agent_config.gamma) is None
+
+    other = BaselinesAhead(cfg.scenario, cfg.eval.model_copy(update={"draws": 4}), None)
+    assert not other.matches(cfg.scenario, cfg.eval, cfg.agent_config.gamma)
+    assert summary_rows(evaluate_runs([finished_run], ahead=other)) == plain
+
+
+def test_an_error_solving_the_baselines_ahead_reaches_the_evaluation(finished_run, monkeypatch):
+    from deepnoma.evaluation import report as report_module
+
+    def broken(*args):
+        raise RuntimeError("solver failed")
+
+    monkeypatch.setattr(report_module, "_baselines", broken)
+    cfg = report_module.load_run(finished_run).cfg
+    ahead = report_module.BaselinesAhead(cfg.scenario, cfg.eval, cfg.agent_config.gamma)
+    with pytest.raises(RuntimeError, match="solver failed"):
+        report_module.evaluate_runs([finished_run], ahead=ahead)

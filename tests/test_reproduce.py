@@ -29,7 +29,7 @@ def _sweep_args(monkeypatch, cores: int, *argv: str) -> list[str]:
     """The overrides reproduce.main hands the sweep (which reports a failed job and stops)."""
     seen: list[str] = []
 
-    def fake_sweep(args, sweep_dir):
+    def fake_sweep(args, sweep_dir, on_launch=None):
         seen.extend(args)
         return Path(sweep_dir), [{"status": "failed", "job": 0, "overrides": "", "error": ""}]
 
@@ -52,6 +52,25 @@ def test_the_sweep_reproduce_launches(monkeypatch, tmp_path):
     assert "stack_seeds=true" in given and not any("n_jobs" in a for a in given)
     slurm = _sweep_args(monkeypatch, 2, runs, "hydra/launcher=submitit_slurm", "seeds=3")
     assert "seed=range(3)" in slurm and "stack_seeds=true" not in slurm
+
+
+def test_reproduce_solves_the_baselines_of_its_first_run_during_the_training(monkeypatch):
+    from deepnoma.config import load_config
+    from deepnoma.sweep import _split, sweep_jobs
+
+    started = []
+
+    def fake_sweep(args, sweep_dir, on_launch=None):
+        _, ours, _ = _split(args)
+        on_launch(sweep_jobs(ours)[1])  # the validated jobs, as the real sweep passes them
+        return Path(sweep_dir), [{"status": "failed", "job": 0, "overrides": "", "error": ""}]
+
+    monkeypatch.setattr(reproduce, "sweep", fake_sweep)
+    monkeypatch.setattr(reproduce.BaselinesAhead, "start", lambda *key: started.append(key))
+    monkeypatch.setattr(reproduce.os, "cpu_count", lambda: 2)
+    assert reproduce.main(["runs=unused", "eval.draws=16"]) == 2
+    first = load_config("paper_2uav", ["agent=central_q", "eval.draws=16"])
+    assert started == [(first.scenario, first.eval, first.agent_config.gamma)]
 
 
 def test_reproduce_refuses_what_it_sets_itself():

@@ -18,6 +18,7 @@ from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
     MaskedRowMax,
     apply_sequentially,
+    from_digits,
     joint_action,
     joint_mask,
     joint_state_mask,
@@ -27,6 +28,7 @@ from deepnoma.agents.tabular_ops import (
     occurrence_rank,
     split_joint,
     stable_sort,
+    to_digits,
 )
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
@@ -149,6 +151,18 @@ def test_joint_action_encoding_round_trips_and_masks_are_products():
     for k in range(16):
         a1, a2 = divmod(k, 4)
         assert jm[k].item() == (mask[0, 0, a1] and mask[0, 1, a2]).item()
+
+
+@given(st.integers(1, 4), st.integers(2, 300), st.integers(0, 10**6))
+def test_digits_encode_as_their_radix_sum_and_decode_back(n, base, seed):
+    digits = torch.randint(0, base, (5, 3, n), generator=torch.Generator().manual_seed(seed))
+    value = from_digits(digits, base)
+    expected = sum(digits[..., i] * base ** (n - 1 - i) for i in range(n))
+    assert value.dtype == torch.int64 and torch.equal(value, expected)
+    assert torch.equal(
+        from_digits(digits.to(torch.int8 if base <= 128 else torch.int16), base), value
+    )
+    assert torch.equal(to_digits(value, n, base), digits)
 
 
 def one_transition(cfg, start, actions, seed=0):

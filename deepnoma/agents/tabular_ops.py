@@ -42,6 +42,8 @@ def from_digits(digits: torch.Tensor, base: int) -> torch.Tensor:
     The numbering of joint actions (``base = A``) and of joint states (``base = G``, the cells).
     """
     n = digits.shape[-1]
+    if n == 2:  # the same integers without a sum over a 2-wide axis (slow on CPU)
+        return digits[..., 0].long() * base + digits[..., 1]
     radix = base ** torch.arange(n - 1, -1, -1, device=digits.device)
     return (digits.long() * radix).sum(-1)
 

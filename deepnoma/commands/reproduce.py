@@ -31,8 +31,8 @@ from datetime import datetime
 from pathlib import Path
 
 from deepnoma.cli import CliError, main_guard
-from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
-from deepnoma.sweep import sweep
+from deepnoma.evaluation.report import BaselinesAhead, evaluate_runs, summary_rows, write_report
+from deepnoma.sweep import Job, sweep
 
 PRESET = "paper_2uav"
 _SELECTORS = ("seeds", "learners", "out", "runs", "formats", "stack")
@@ -120,6 +120,14 @@ def main(argv: list[str]) -> int:
         )
     else:
         at_once = []
+    ahead: list[BaselinesAhead | None] = []
+
+    def start_baselines(jobs: list[Job]) -> None:
+        # The runs' evaluation solves these first (the first run's scenario, test and
+        # discount); solved during the training, they cost only the cores it leaves idle.
+        first = jobs[0].member_configs()[0]
+        ahead.append(BaselinesAhead.start(first.scenario, first.eval, first.agent_config.gamma))
+
     _, rows = sweep(
         [
             f"config={PRESET}",
@@ -131,6 +139,7 @@ def main(argv: list[str]) -> int:
             *passed,
         ],
         sweep_dir=root / PRESET / "reproduce" / stamp,
+        on_launch=start_baselines,
     )
     failed = [r for r in rows if r["status"] != "finished"]
     if failed:
@@ -138,7 +147,7 @@ def main(argv: list[str]) -> int:
             print(f"job {row['job']} ({row['overrides']}): {row['status']} {row.get('error', '')}")
         return 2
     print(f"evaluating {len(rows)} runs and the baselines")
-    report = evaluate_runs([r["run"] for r in rows])
+    report = evaluate_runs([r["run"] for r in rows], ahead=ahead[0] if ahead else None)
     out = Path(selected.get("out", root / PRESET / "report" / "reproduction"))
     files = write_report(report, out, formats=formats)
     print(Path(files["table.md"]).read_text())

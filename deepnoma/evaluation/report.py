@@ -14,6 +14,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import sys
+import threading
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -53,7 +56,15 @@ from deepnoma.test_scenario import (
 )
 from deepnoma.training.run_dir import RunDir
 
-__all__ = ["LoadedRun", "MethodResult", "Report", "evaluate_runs", "load_run", "write_report"]
+__all__ = [
+    "BaselinesAhead",
+    "LoadedRun",
+    "MethodResult",
+    "Report",
+    "evaluate_runs",
+    "load_run",
+    "write_report",
+]
 
 # Joint MDPs up to this many (state, joint action) entries are solved by value iteration.
 _VI_LIMIT = 5_000_000
@@ -211,7 +222,7 @@ def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
 
 def _baselines(
     scenario: ScenarioConfig, cfg: EvalConfig, draws: torch.Tensor, gamma: float | None
-) -> tuple[dict[str, MethodResult], Any, dict[str, tuple[float, str]]]:
+) -> _Baselines:
     """The baselines on the test draws, the VI solution (or None) and references by name.
 
     References that are no method (``even_split_bound``) come as ``name -> (steady value,
@@ -278,12 +289,96 @@ def _baselines(
     return methods, solution, {}
 
 
-def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None) -> Report:
+_Baselines = tuple[dict[str, "MethodResult"], Any, dict[str, tuple[float, str]]]
+
+
+class BaselinesAhead:
+    """The baselines of one scenario, test and discount, solved in a background thread.
+
+    They depend on no run, so ``python reproduce.py`` starts them before the training jobs.
+    The thread runs at the lowest scheduling priority (nice 19) on one torch thread: while the
+    jobs keep every core busy it takes next to nothing from them, and it gets the cores they
+    leave idle as they finish, instead of running after the last one. ``evaluate_runs`` takes
+    the result for runs of the same scenario, test and discount (the same computation, so the
+    same numbers) and solves anew otherwise. Start it with ``start``, which gives None where
+    a thread's priority cannot be lowered on its own (off Linux): there the baselines are
+    solved after the training, as without it.
+
+    Args:
+        scenario: The scenario of the runs to come.
+        cfg: Their test (``eval`` section).
+        gamma: The discount of the first run's learner (value iteration's).
+    """
+
+    def __init__(self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None) -> None:
+        self.key = (scenario, cfg, gamma)
+        self._done = threading.Event()
+        self._result: _Baselines | None = None
+        self._error: BaseException | None = None
+        # A daemon: an interrupted reproduction exits without waiting for the baselines.
+        thread = threading.Thread(target=self._solve, name="deepnoma-baselines", daemon=True)
+        thread.start()
+
+    @classmethod
+    def start(
+        cls, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None
+    ) -> BaselinesAhead | None:
+        """Start solving, where a thread can yield to the training (Linux); else None."""
+        if not sys.platform.startswith("linux"):
+            return None
+        return cls(scenario, cfg, gamma)
+
+    def _solve(self) -> None:
+        try:
+            # On Linux a thread id names that thread alone (not the process) here.
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+        except OSError:
+            pass
+        try:
+            torch.set_num_threads(1)  # no intra-op helpers at normal priority
+            scenario, cfg, gamma = self.key
+            self._result = _baselines(scenario, cfg, common_draws(scenario, cfg), gamma)
+        except BaseException as err:  # re-raised by result_for, in the caller's thread
+            self._error = err
+        finally:
+            self._done.set()
+
+    @property
+    def done(self) -> bool:
+        """Whether the thread has finished."""
+        return self._done.is_set()
+
+    def matches(self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None) -> bool:
+        """Whether these are the baselines of ``scenario``, ``cfg`` and ``gamma``."""
+        return (scenario, cfg, gamma) == self.key
+
+    def result_for(
+        self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None
+    ) -> _Baselines | None:
+        """The baselines, once solved, if they are those of ``scenario``, ``cfg`` and ``gamma``.
+
+        None for others, and once taken (the caller adds its runs to the methods).
+        """
+        if not self.matches(scenario, cfg, gamma):
+            return None
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        result, self._result = self._result, None  # the caller adds to its methods
+        return result
+
+
+def evaluate_runs(
+    run_dirs: list[str | Path],
+    eval_cfg: EvalConfig | None = None,
+    ahead: BaselinesAhead | None = None,
+) -> Report:
     """Evaluate runs (of one scenario) and the baselines on the same test draws.
 
     Args:
         run_dirs: Finished run folders; learners of the same name are seeds of one method.
         eval_cfg: The test; the first run's ``eval`` section when None.
+        ahead: Baselines started earlier (``BaselinesAhead``), taken if they match the runs.
 
     Raises:
         ConfigError: For no runs, an unfinished run, or runs of different scenarios.
@@ -304,8 +399,15 @@ def evaluate_runs(run_dirs: list[str | Path], eval_cfg: EvalConfig | None = None
     gamma = runs[0].cfg.agent_config.gamma
     if len(gammas) > 1:
         print(f"runs use several discounts {sorted(gammas)}; oracle_vi uses gamma={gamma}")
-    print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
-    methods, solution, extra = _baselines(scenario, cfg, draws, gamma)
+    solved = None
+    if ahead is not None and ahead.matches(scenario, cfg, gamma):
+        if not ahead.done:
+            print("finishing the baselines (started with the training)", flush=True)
+        solved = ahead.result_for(scenario, cfg, gamma)
+    if solved is None:
+        print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
+        solved = _baselines(scenario, cfg, draws, gamma)
+    methods, solution, extra = solved
     for run in tqdm(runs, desc="scoring runs", unit="run", disable=len(runs) < 2):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
