@@ -4,9 +4,10 @@ Prints env-steps/s (one env-step = one copy advancing one slot) for each scenari
 size and key set (``UavNomaEnv(keys="full")``, every key, or ``keys="lean"``, the keys the
 learners and the training loop read), next to a plain single-env numpy loop of the same
 scenario measured in the same run, with the ratios. The Collector is the trainer's
-configuration, measured as is and with ``return_same_td=True`` (the batch is yielded in the
-collector's own buffer instead of a fresh copy). Each figure is the median of ``--repeats``
-timed blocks after a warm-up block.
+configuration, measured as is and as the trainer runs it: with ``return_same_td=True`` (the
+batch is yielded in the collector's own buffer instead of a fresh copy) and that buffer laid
+out slot-major (``deepnoma.training.trainer.time_major_buffer``). Each figure is the median of
+``--repeats`` timed blocks after a warm-up block.
 
     python benchmarks/env_throughput.py            # full table (several minutes)
     python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
@@ -41,6 +42,7 @@ from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.runtime import configure_threads
+from deepnoma.training.trainer import time_major_buffer
 
 
 def median_rate(block, frames: int, repeats: int) -> float:
@@ -112,6 +114,8 @@ def collector_rate(
         auto_register_policy_transforms=False,
         return_same_td=same_td,
     )
+    if same_td:
+        time_major_buffer(collector)
     it = iter(collector)
 
     def block():

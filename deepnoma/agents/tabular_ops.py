@@ -137,7 +137,7 @@ class MaskedRowMax:
 
     Args:
         values: Returns the current ``[S, A]`` values table.
-        forbidden: ``[S, A]`` bool, the entries ruled out (ruled-out actions) of every state.
+        forbidden: ``[S, A]`` bool, every state's ruled-out entries (actions not allowed).
     """
 
     def __init__(self, values: Callable[[], torch.Tensor], forbidden: torch.Tensor) -> None:

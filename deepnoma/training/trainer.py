@@ -201,6 +201,9 @@ def time_major_buffer(collector: Collector) -> bool:
     contiguous copy and the learners' slot-major view needs no copy. The values, shapes and
     indexing of the batch are the same; only strides differ.
 
+    The buffer is TorchRL's private ``Collector._final_rollout`` (``tests/test_lean_path.py``
+    notices a version where this no longer applies).
+
     Returns:
         Whether the buffer was laid out so (False when the collector keeps no ``[B, T]``
         buffer, e.g. a TorchRL version that names it otherwise: the batch is then the same,
