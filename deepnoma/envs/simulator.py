@@ -337,7 +337,7 @@ def at_most(words: torch.Tensor, thresholds: torch.Tensor) -> torch.Tensor:
 
     Compared into int32 0/1 and then narrowed to bool: on CPU a comparison that writes bool
     runs element by element, one that writes its inputs' dtype runs vectorized, and the
-    narrowing is a vectorized copy (the same flags, about twice as fast).
+    narrowing is a vectorized copy (the same flags, in less time).
     """
     shape = torch.broadcast_shapes(words.shape, thresholds.shape)
     flags = torch.empty(shape, dtype=torch.int32, device=words.device)

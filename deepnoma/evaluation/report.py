@@ -335,7 +335,10 @@ class BaselinesAhead:
         except OSError:
             pass
         try:
-            torch.set_num_threads(1)  # no intra-op helpers at normal priority
+            # No intra-op helpers at normal priority. The setting is the process's (torch's
+            # count, MKL's): the evaluation after the sweep then also runs on one thread, the
+            # project's default (runtime.threads).
+            torch.set_num_threads(1)
             scenario, cfg, gamma = self.key
             self._result = _baselines(scenario, cfg, common_draws(scenario, cfg), gamma)
         except BaseException as err:  # re-raised by result_for, in the caller's thread
