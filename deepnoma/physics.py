@@ -370,12 +370,13 @@ def association_keys(d2_cells: torch.Tensor) -> torch.Tensor:
         d2_cells: ``[..., N, C]`` integer squared cell distances.
 
     Returns:
-        ``[..., N, C]`` int32 keys (int64 if int32 cannot hold them).
+        ``[..., N, C]`` keys of the narrowest of int16, int32 and int64 that holds them (a
+        narrower table is gathered with fewer cache misses).
     """
     n = d2_cells.shape[-2]
     bits = _radix_bits(n)
-    fits = (int(d2_cells.max()) + 2 if d2_cells.numel() else 1) << bits < 2**31
-    dtype = torch.int32 if fits else torch.int64
+    top = (int(d2_cells.max()) + 2 if d2_cells.numel() else 1) << bits
+    dtype = next(t for t in (torch.int16, torch.int32, torch.int64) if top <= torch.iinfo(t).max)
     uav = torch.arange(n, device=d2_cells.device, dtype=dtype).unsqueeze(-1)
     return ((d2_cells.to(dtype) + 1) << bits) | uav
 
@@ -445,7 +446,10 @@ def association(keys: torch.Tensor, lut: torch.Tensor) -> tuple[torch.Tensor, to
     """
     bits = _radix_bits(keys.shape[-2])
     best = keys.amin(dim=-2)
-    gain = lut.index_select(0, (best >> bits).reshape(-1)).view(best.shape)
+    lut_index = best >> bits
+    if lut_index.dtype == torch.int16:  # index_select takes int32 and int64 indices only
+        lut_index = lut_index.int()
+    gain = lut.index_select(0, lut_index.reshape(-1)).view(best.shape)
     return best & ((1 << bits) - 1), gain
 
 

@@ -213,6 +213,32 @@ def test_association_is_the_argmax_of_gain(scene, _):
     assert torch.equal(flat[present], first[present])
 
 
+@given(
+    st.integers(1, 9),
+    st.sampled_from([30, 8190, 8191, 2**20, 2**29, 2**30]),
+    st.integers(0, 2**31 - 1),
+)
+def test_association_keys_are_narrowest_and_choose_as_wide_keys(n, d2_max, seed):
+    # The narrowest integer type that holds the keys, and the same association as the same
+    # keys in int64: the serving UAV (ties to the lowest index) and, where a gain table of
+    # that size is reasonable, its gain.
+    g = torch.Generator().manual_seed(seed)
+    d2 = torch.randint(0, 30, (3, n, 5), generator=g)
+    d2[0, 0, 0] = d2_max
+    d2[1, :, 1] = 7  # a tie between every UAV
+    keys = physics.association_keys(d2)
+    top = (d2_max + 2) << max(1, (n - 1).bit_length())
+    wanted = torch.int16 if top < 2**15 else torch.int32 if top < 2**31 else torch.int64
+    assert keys.dtype == wanted
+    assert torch.equal(physics.serving_uav(keys), d2.argmin(-2))
+    if d2_max <= 2**13:
+        lut = physics.gain_lut(d2_max, PAPER, torch.float64)
+        nearest, gain = physics.association(keys, lut)
+        wide_nearest, wide_gain = physics.association(keys.long(), lut)
+        assert torch.equal(nearest.long(), wide_nearest) and torch.equal(gain, wide_gain)
+        assert torch.equal(wide_nearest, d2.argmin(-2))
+
+
 def test_evaluate_broadcasts_draws_against_placements():
     user_cells = torch.tensor([[1, 1], [3, 1], [5, 1]])
     placements = torch.tensor([[[1, 1], [5, 1]], [[2, 1], [3, 1]]])  # [P=2, N=2, 2]
