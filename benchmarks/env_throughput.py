@@ -6,8 +6,10 @@ learners and the training loop read), next to a plain single-env numpy loop of t
 scenario measured in the same run, with the ratios. The Collector is the trainer's
 configuration, measured as is and as the trainer runs it: with ``return_same_td=True`` (the
 batch is yielded in the collector's own buffer instead of a fresh copy) and that buffer laid
-out slot-major (``deepnoma.training.trainer.time_major_buffer``). Each figure is the median of
-``--repeats`` timed blocks after a warm-up block.
+out slot-major (``deepnoma.training.trainer.time_major_buffer``). Each row times its blocks (the
+numpy loop, the raw env, both Collectors) in rotation, ``--repeats`` rounds after one warm-up
+block each: a rate is the median over the rounds, a ratio the median of the rounds' ratios, so
+that a drift of the machine's speed during the run moves a row's rates but not its ratios.
 
     python benchmarks/env_throughput.py            # full table (several minutes)
     python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
@@ -30,6 +32,7 @@ import argparse
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -44,16 +47,31 @@ from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.runtime import configure_threads
 from deepnoma.training.trainer import time_major_buffer
 
+Block = tuple[Callable[[], None], int]
+"""A timed block of work and the env steps it makes."""
 
-def median_rate(block, frames: int, repeats: int) -> float:
-    """Median of ``frames / seconds`` over ``repeats`` calls of ``block`` (after one warm-up)."""
-    block()
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+
+def rates_in_rotation(blocks: dict[str, Block], repeats: int) -> dict[str, list[float]]:
+    """``frames / seconds`` of every block, ``repeats`` times each, timed in rotation.
+
+    Each block runs once untimed first; then every round times each block once, so the
+    round's rates share the machine's speed of the moment (on a shared or throttled machine
+    it drifts by tens of percent within minutes) and a ratio is taken within a round.
+    """
+    for block, _ in blocks.values():
         block()
-        rates.append(frames / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    rates: dict[str, list[float]] = {name: [] for name in blocks}
+    for _ in range(repeats):
+        for name, (block, frames) in blocks.items():
+            t0 = time.perf_counter()
+            block()
+            rates[name].append(frames / (time.perf_counter() - t0))
+    return rates
+
+
+def median_ratio(num: list[float], den: list[float]) -> float:
+    """Median over rounds of ``num / den``, the two rates of each round."""
+    return statistics.median(a / b for a, b in zip(num, den, strict=True))
 
 
 def parse_keys(text: str) -> str | list[tuple[str, ...]]:
@@ -77,7 +95,8 @@ def make_env(preset: str, b: int, keys: str, device: str, compiled: bool = False
     return env
 
 
-def raw_rate(env: UavNomaEnv, steps: int, repeats: int, device: str = "cpu") -> float:
+def raw_block(env: UavNomaEnv, steps: int, device: str = "cpu") -> Block:
+    """``steps`` slots of ``step_and_maybe_reset`` under the masked random policy."""
     b = env.batch_size.numel()
     policy = MaskedRandomPolicy(0, device=device)
     state = {"td": env.reset()}
@@ -89,18 +108,18 @@ def raw_rate(env: UavNomaEnv, steps: int, repeats: int, device: str = "cpu") -> 
         state["td"] = td
         synchronize(device)
 
-    return median_rate(block, b * steps, repeats)
+    return block, b * steps
 
 
-def collector_rate(
+def collector_block(
     preset: str,
     b: int,
     steps: int,
-    repeats: int,
     keys: str,
     same_td: bool = False,
     device: str = "cpu",
-) -> float:
+) -> tuple[Block, Collector]:
+    """About ``steps`` slots through a TorchRL ``Collector`` (and the collector, to shut down)."""
     # Batches of at most 100 slots per copy (a TorchRL collector materializes each batch).
     per_batch = min(steps, 100)
     n_batches = max(1, steps // per_batch)
@@ -123,14 +142,13 @@ def collector_rate(
             next(it)
         synchronize(device)
 
-    rate = median_rate(block, b * per_batch * n_batches, repeats)
-    collector.shutdown()
-    return rate
+    return (block, b * per_batch * n_batches), collector
 
 
-def numpy_rate(preset: str, steps: int, repeats: int) -> float:
+def numpy_block(preset: str, steps: int) -> Block:
+    """``steps`` masked-random steps of the plain numpy loop of ``preset``."""
     env = NumpyUavNoma(load_config(preset).scenario, seed=0)
-    return median_rate(lambda: masked_random_steps(env, steps), steps, repeats)
+    return (lambda: masked_random_steps(env, steps)), steps
 
 
 def main() -> None:
@@ -167,27 +185,40 @@ def main() -> None:
     compiled: list[str] = []
     for preset in args.presets:
         n = load_config(preset).scenario.n_uavs
-        base = numpy_rate(preset, int(min(budget / 20, 20_000)), args.repeats)
+        baseline = numpy_block(preset, int(min(budget / 20, 20_000)))
         for b in args.batch:
             # B = 1 runs at a few thousand steps/s: a fixed 2,000 slots keeps its blocks short.
             steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))
             for keys in args.keys:
                 dev = args.device
-                raw = raw_rate(make_env(preset, b, keys, dev), steps, args.repeats, dev)
-                col = collector_rate(preset, b, steps, args.repeats, keys, device=dev)
-                same = collector_rate(preset, b, steps, args.repeats, keys, True, dev)
+                default, col = collector_block(preset, b, steps, keys, device=dev)
+                same, same_col = collector_block(preset, b, steps, keys, True, dev)
+                blocks = {
+                    "numpy": baseline,
+                    "raw": raw_block(make_env(preset, b, keys, dev), steps, dev),
+                    "collector": default,
+                    "same": same,
+                }
+                if args.compile:
+                    env = make_env(preset, b, keys, dev, compiled=True)
+                    blocks["compiled"] = raw_block(env, steps, dev)
+                rates = rates_in_rotation(blocks, args.repeats)
+                col.shutdown()
+                same_col.shutdown()
+                med = {name: statistics.median(r) for name, r in rates.items()}
+                ratio = {name: median_ratio(r, rates["numpy"]) for name, r in rates.items()}
                 print(
-                    f"| {preset} | {n} | {b} | {keys} | {raw:,.0f} | {col:,.0f} | {same:,.0f} "
-                    f"| {base:,.0f} | {raw / base:.1f}x | {col / base:.1f}x "
-                    f"| {same / base:.1f}x |",
+                    f"| {preset} | {n} | {b} | {keys} | {med['raw']:,.0f} "
+                    f"| {med['collector']:,.0f} | {med['same']:,.0f} | {med['numpy']:,.0f} "
+                    f"| {ratio['raw']:.1f}x | {ratio['collector']:.1f}x | {ratio['same']:.1f}x |",
                     flush=True,
                 )
                 if args.compile:
-                    env = make_env(preset, b, keys, dev, compiled=True)
-                    fast = raw_rate(env, steps, args.repeats, dev)
+                    fast = median_ratio(rates["compiled"], rates["raw"])
                     compiled.append(
-                        f"| {preset} | {n} | {b} | {keys} | {raw:,.0f} | {fast:,.0f} "
-                        f"| {fast / raw:.2f}x | {env.sim.compile_seconds:.1f} s |"
+                        f"| {preset} | {n} | {b} | {keys} | {med['raw']:,.0f} "
+                        f"| {med['compiled']:,.0f} | {fast:.2f}x "
+                        f"| {env.sim.compile_seconds:.1f} s |"
                     )
     if compiled:
         print()

@@ -5,7 +5,8 @@ equations: B copies in lock-step, numpy arrays, a vectorized update in which rep
 each other. ``central_q`` trains through deepnoma's ``Trainer`` (TorchRL Collector, the
 sequential-equivalent update, logs and checkpoints) with the same B, slots per batch and env
 steps. Both rates are env steps per second of training time; the ratio is the speed issue's
-measure (its target: 4x).
+measure (its target: 4x). The numpy learner trains half its steps before ``central_q`` and
+half after, one rate over both halves.
 
     python benchmarks/numpy_learner.py                        # paper_2uav, B = 1024, 4M steps
     python benchmarks/numpy_learner.py --frames 409600 --batch 256
@@ -49,12 +50,20 @@ def main() -> None:
     )
     numpy_q = NumpyBatchedQ(cfg.scenario, args.batch, epsilon=0.1, seed=0)
     numpy_q.train(args.batch * 40)  # warm-up
-    t0 = time.perf_counter()
-    numpy_q.train(args.frames)
-    numpy_rate = args.frames / (time.perf_counter() - t0)
+    half = args.frames // 2
+
+    def numpy_seconds() -> float:
+        t0 = time.perf_counter()
+        numpy_q.train(half)
+        return time.perf_counter() - t0
+
+    # Half of the numpy learner's steps before the Trainer and half after, so that a drift
+    # of the machine's speed during the run weighs on both rates alike.
+    before = numpy_seconds()
     with tempfile.TemporaryDirectory() as folder:
         Trainer(cfg, run_dir=Path(folder) / "run").run()
         metrics = json.loads((Path(folder) / "run" / "metrics.json").read_text())
+    numpy_rate = 2 * half / (before + numpy_seconds())
     rate = metrics["env_steps_per_s"]
     print(
         "| scenario | B | env steps | numpy learner: env steps/s | central_q: env steps/s | "
