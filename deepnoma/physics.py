@@ -673,8 +673,15 @@ def shared_cells(cell_index: torch.Tensor) -> torch.Tensor:
     # Compare with the UAV axes in front and the batch innermost: broadcasting over two tiny
     # trailing axes is an order of magnitude slower on CPU.
     lead = cell_index.movedim(-1, 0).contiguous()
-    same = lead.unsqueeze(1) == lead.unsqueeze(0)
-    return (same.sum(1) > 1).movedim(0, -1)
+    n = lead.shape[0]
+    if lead.is_floating_point() or lead.dtype == torch.bool or n > torch.iinfo(lead.dtype).max:
+        same = lead.unsqueeze(1) == lead.unsqueeze(0)
+        return (same.sum(1) > 1).movedim(0, -1)
+    # Equal as 0/1 in the cells' own integer type, and counted in it: on CPU a comparison that
+    # writes bool runs element by element, and a bool sum accumulates in int64.
+    same = torch.empty((n, n, *lead.shape[1:]), dtype=lead.dtype, device=lead.device)
+    torch.eq(lead.unsqueeze(1), lead.unsqueeze(0), out=same)
+    return (same.sum(1, dtype=lead.dtype) > 1).movedim(0, -1)
 
 
 def _shared_and_collision(cell_index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -239,6 +239,22 @@ def test_association_keys_are_narrowest_and_choose_as_wide_keys(n, d2_max, seed)
         assert torch.equal(wide_nearest, d2.argmin(-2))
 
 
+@given(
+    st.integers(1, 9),
+    st.integers(1, 6),
+    st.sampled_from([torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8]),
+    st.integers(0, 2**31 - 1),
+)
+def test_shared_cells_flags_every_uav_whose_cell_another_holds(n, rows, dtype, seed):
+    # Against the definition, for every integer type the cells may come in (few distinct
+    # cells, so that rows hold pairs, triples and free UAVs).
+    g = torch.Generator().manual_seed(seed)
+    cells = torch.randint(0, 4, (rows, n), generator=g).to(dtype)
+    shared = physics.shared_cells(cells)
+    want = [[sum(int(c == d) for d in row) > 1 for c in row] for row in cells.tolist()]
+    assert shared.dtype == torch.bool and shared.tolist() == want
+
+
 def test_evaluate_broadcasts_draws_against_placements():
     user_cells = torch.tensor([[1, 1], [3, 1], [5, 1]])
     placements = torch.tensor([[[1, 1], [5, 1]], [[2, 1], [3, 1]]])  # [P=2, N=2, 2]
