@@ -163,6 +163,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="fewer steps per block")
+    parser.add_argument(
+        "--numpy-steps",
+        type=int,
+        default=None,
+        help="steps per block of the numpy loop (default 20,000; 10,000 with --quick)",
+    )
     parser.add_argument("--device", default="cpu", help="torch device of the env, e.g. cuda")
     parser.add_argument(
         "--compile", action="store_true", help="also time the raw env with runtime.compile"
@@ -185,7 +191,7 @@ def main() -> None:
     compiled: list[str] = []
     for preset in args.presets:
         n = load_config(preset).scenario.n_uavs
-        baseline = numpy_block(preset, int(min(budget / 20, 20_000)))
+        baseline = numpy_block(preset, args.numpy_steps or int(min(budget / 20, 20_000)))
         for b in args.batch:
             # B = 1 runs at a few thousand steps/s: a fixed 2,000 slots keeps its blocks short.
             steps = (200 if args.quick else 2000) if b == 1 else max(20, int(budget / b))

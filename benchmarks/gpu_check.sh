@@ -27,9 +27,11 @@ EOF
 timeout 200 "$py" -m pytest -q -m gpu tests/test_gpu.py 2>&1 | tee "$out/tests.txt"
 
 # 2. Env steps/s on the card at large batches (raw and through the Collector), lean keys, with
-#    the numpy loop of the same run as the baseline of the ratios.
+#    the numpy loop timed in rotation with each row as the baseline of the ratios (short numpy
+#    blocks, so that the CPU loop does not take the step's time).
 timeout 90 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav n4_uav \
-    --batch 4096 65536 1048576 --keys lean --repeats 3 2>&1 | tee "$out/env_cuda.md"
+    --batch 4096 65536 1048576 --keys lean --repeats 3 --numpy-steps 5000 2>&1 \
+    | tee "$out/env_cuda.md"
 
 # 3. Learner throughput on the card: the tabular learner and a value-decomposition learner with
 #    many env copies per batch.
@@ -50,4 +52,5 @@ timeout 60 "$py" benchmarks/stacked_seeds.py --agents vdn --seeds 16 --envs 256 
 # 6. runtime.compile on the card (Triton): the raw env eager against the compiled physics,
 #    with the compile time, in one run.
 timeout 60 "$py" benchmarks/env_throughput.py --device cuda --presets paper_2uav \
-    --batch 65536 1048576 --keys lean --repeats 3 --compile 2>&1 | tee "$out/env_compile_cuda.md"
+    --batch 65536 1048576 --keys lean --repeats 3 --compile --numpy-steps 5000 2>&1 \
+    | tee "$out/env_compile_cuda.md"
