@@ -274,8 +274,13 @@ class FusedDecentralQ(FusedLearners):
             offset = self._batch_pair_offsets = rows.expand(cells.shape).contiguous()
         return cells + offset
 
-    def _scaled_rewards(self, r: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
-        """``DecentralQ._scaled_rewards`` of every member: ``[K, M, N]``."""
+    def _scaled_rewards(
+        self, r: torch.Tensor, s2: torch.Tensor, pairs: torch.Tensor
+    ) -> torch.Tensor:
+        """``DecentralQ._scaled_rewards`` of every member: ``[K, M, N]``.
+
+        ``pairs`` is ``_pairs(s2)``, made once for this and the bootstrap.
+        """
         k, m, _ = s2.shape
         if self.visits is not None:
             joint_states = self.n_cells**self.n_uavs
@@ -283,17 +288,16 @@ class FusedDecentralQ(FusedLearners):
             joint = count_in_order(self.visits.data.view(-1), keys.view(-1)).view(k, m)
         else:
             joint = torch.stack([mb.visits.add(s2[i]) for i, mb in enumerate(self.members)])
-        pairs = self._pairs(s2)
         marginal = count_in_order(self.marginal.data.view(-1), pairs.view(-1)).view_as(s2)
         return r * (joint.unsqueeze(-1).to(r.dtype) / marginal.to(r.dtype))
 
-    def _best_next(self, s2: torch.Tensor, allowed2: torch.Tensor) -> torch.Tensor:
-        """``DecentralQ._best_next`` of every member: ``[K, M, N]``."""
-        rows = self._pairs(s2).view(-1)
-        if self.n_uavs * self.n_cells <= s2[0].numel():
+    def _best_next(self, pairs: torch.Tensor, allowed2: torch.Tensor) -> torch.Tensor:
+        """``DecentralQ._best_next`` of every member at ``_pairs(s2)``: ``[K, M, N]``."""
+        rows = pairs.view(-1)
+        if self.n_uavs * self.n_cells <= pairs[0].numel():
             best = masked_max(self.q.data, self.cell_allowed).reshape(-1)
-            return best.index_select(0, rows).view(s2.shape)
-        q = self.q.data.view(-1, self.n_actions).index_select(0, rows).view(*s2.shape, -1)
+            return best.index_select(0, rows).view(pairs.shape)
+        q = self.q.data.view(-1, self.n_actions).index_select(0, rows).view(*pairs.shape, -1)
         return masked_max(q, allowed2)
 
     def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
@@ -312,9 +316,10 @@ class FusedDecentralQ(FusedLearners):
         s2 = tm(nxt.get(("agents", "info", "cell_index")), k)
         allowed2 = tm(nxt.get(("agents", "action_mask")), k)  # [K, M, N, A]
         cont = (~tm(nxt.get("terminated"), k)).to(q.dtype)  # [K, M, 1]
+        pairs2 = self._pairs(s2)
         if self.scale_reward:
-            r = self._scaled_rewards(r, s2)
-        target = r + cfg.gamma * cont * self._best_next(s2, allowed2)
+            r = self._scaled_rewards(r, s2, pairs2)
+        target = r + cfg.gamma * cont * self._best_next(pairs2, allowed2)
         entries = self.n_uavs * self.n_cells * self.n_actions
         flat = (self._pairs(s) * self.n_actions + a).reshape(k, -1)  # [K, M * N]
         target = target.reshape(k, -1)
