@@ -9,7 +9,8 @@ batch is yielded in the collector's own buffer instead of a fresh copy) and that
 out slot-major (``deepnoma.training.trainer.time_major_buffer``). Each row times its blocks (the
 numpy loop, the raw env, both Collectors) in rotation, ``--repeats`` rounds after one warm-up
 block each: a rate is the median over the rounds, a ratio the median of the rounds' ratios, so
-that a drift of the machine's speed during the run moves a row's rates but not its ratios.
+that a drift of the machine's speed during the run which slows every block alike moves a row's
+rates but not its ratios.
 
     python benchmarks/env_throughput.py            # full table (several minutes)
     python benchmarks/env_throughput.py --quick    # fewer steps, for a smoke check
@@ -54,9 +55,8 @@ Block = tuple[Callable[[], None], int]
 def rates_in_rotation(blocks: dict[str, Block], repeats: int) -> dict[str, list[float]]:
     """``frames / seconds`` of every block, ``repeats`` times each, timed in rotation.
 
-    Each block runs once untimed first; then every round times each block once, so the
-    round's rates share the machine's speed of the moment (on a shared or throttled machine
-    it drifts by tens of percent within minutes) and a ratio is taken within a round.
+    Each block runs once untimed first; then every round times each block once, so that the
+    round's rates share the machine's speed of the moment and a ratio is taken within a round.
     """
     for block, _ in blocks.values():
         block()
