@@ -83,12 +83,11 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
     assert [Path(r["run"]).name for r in rows] == ["0", "1"]
     provenance = json.loads((sweep_dir / "1" / "provenance.json").read_text())
     assert provenance[-1]["launcher"] == "JoblibLauncher"
-    # A job trains exactly what the same single run trains.
+    # A job trains exactly what the same single run trains (here through the Trainer that
+    # train.py calls, sparing a process).
     single = tmp_path / "single"
-    out = run_script(
-        "train.py", *TINY, "agent=central_q", "seed=1", "train.progress=false", f"run_dir={single}"
-    )
-    assert out.returncode == 0, out.stderr
+    cfg = load_config("tiny_2uav", [*TINY[1:], "agent=central_q", "seed=1", "train.progress=false"])
+    Trainer(cfg, single).run()
     a = torch.load(single / "tables.pt")["q"]
     assert torch.equal(a, torch.load(sweep_dir / "1" / "tables.pt")["q"])
     # The same sweep again with reuse=true finds both runs and trains nothing.

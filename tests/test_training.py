@@ -127,18 +127,21 @@ def test_a_truncated_checkpoint_fails_with_its_name(tmp_path):
 
 def test_train_and_evaluate_end_to_end(tmp_path, cli):
     runs = []
+    args = ["train.envs=32", "train.total_frames=64000", "train.eval_every=10"]
     for agent in ("central_q", "decentral_q"):
-        out = cli(
-            "train.py",
-            "config=small_2uav_det",
-            f"agent={agent}",
-            "train.envs=32",
-            "train.total_frames=64000",
-            "train.eval_every=10",
-            "train.progress=false",
-            f"run_dir={tmp_path / agent}",
-        )
-        assert out.returncode == 0, out.stderr
+        if agent == "central_q":
+            out = cli(
+                "train.py",
+                "config=small_2uav_det",
+                f"agent={agent}",
+                *args,
+                "train.progress=false",
+                f"run_dir={tmp_path / agent}",
+            )
+            assert out.returncode == 0, out.stderr
+        else:  # through the Trainer that train.py calls, sparing a process
+            cfg = load_config("small_2uav_det", [f"agent={agent}", *args, "train.progress=false"])
+            Trainer(cfg, tmp_path / agent).run()
         runs.append(tmp_path / agent)
         files = sorted(p.name for p in (tmp_path / agent).iterdir())
         assert files == [
