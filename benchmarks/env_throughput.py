@@ -74,6 +74,17 @@ def median_ratio(num: list[float], den: list[float]) -> float:
     return statistics.median(a / b for a, b in zip(num, den, strict=True))
 
 
+def positive_int(text: str) -> int:
+    """An argument that must be a whole number of at least 1 (argparse exits 2 otherwise)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of at least 1")
+    return value
+
+
 def parse_keys(text: str) -> str | list[tuple[str, ...]]:
     """``"full"``, ``"lean"``, or ``"a,b.c"`` as the key list ``[("a",), ("b", "c")]``."""
     if text in ("full", "lean"):
@@ -165,7 +176,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer steps per block")
     parser.add_argument(
         "--numpy-steps",
-        type=int,
+        type=positive_int,
         default=None,
         help="steps per block of the numpy loop (default 20,000; 10,000 with --quick)",
     )

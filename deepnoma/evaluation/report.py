@@ -220,6 +220,10 @@ def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
     return all(k == 1 for k in inside)
 
 
+_Baselines = tuple[dict[str, "MethodResult"], Any, dict[str, tuple[float, str]]]
+"""What ``_baselines`` gives: the methods by name, the VI solution and references by name."""
+
+
 def _baselines(
     scenario: ScenarioConfig, cfg: EvalConfig, draws: torch.Tensor, gamma: float | None
 ) -> _Baselines:
@@ -287,9 +291,6 @@ def _baselines(
                 note=f"optimal policy of the joint MDP (value iteration, gamma={gamma:g})",
             )
     return methods, solution, {}
-
-
-_Baselines = tuple[dict[str, "MethodResult"], Any, dict[str, tuple[float, str]]]
 
 
 class BaselinesAhead:
