@@ -87,9 +87,7 @@ def cases() -> dict[str, str]:
     out: dict[str, str] = {}
     for agent in TABULAR:
         out[f"{agent}/batched"] = single(agent, 409_600, 1024, [])
-        out[f"{agent}/sequential"] = single(
-            agent, 3_000, 1, [f"agents.{agent}.mode=sequential"]
-        )
+        out[f"{agent}/sequential"] = single(agent, 3_000, 1, [f"agents.{agent}.mode=sequential"])
         for i, h in enumerate(stacked(agent, 81_920, 1024, [], k=2)):
             out[f"{agent}/stacked{i}"] = h
         out[f"{agent}/seed1"] = single(agent, 81_920, 1024, [], seed=1)
