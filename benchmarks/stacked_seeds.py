@@ -1,16 +1,16 @@
-"""Stacked seeds against one run per seed: the same K runs, trained three ways in one process.
+"""Stacked seeds against one run per seed: the same K runs, trained two or three ways.
 
 For each learner, trains seeds ``0 .. K-1`` one after another (``Trainer``, one env of B
-copies each), then as one stack (``train.seeds=K``: one env of ``K x B`` copies) whose members
-act and learn one after another, then as the same stack with its learners fused when they
-fuse (``Agent.fuse``: one policy call and one update for the K seeds; for the deep learners
-their networks as one vmapped ensemble, ``train.fuse_networks=true``), with one
-``train.env_seeding`` throughout (``--seeding``: the default shared streams, one generator per
-seed in a stack, or per copy), and prints a markdown row per learner: the summed
-env steps per second of training wall time each way (collection and updates; evaluations and
-checkpoints excluded, as in ``metrics.json``), the ratios, and whether every seed's final test
-result is the same each way (it must be, on CPU, for the members in turn and for an exact
-fusion; a vmapped ensemble's runs drift within rounding, and the largest gap is shown).
+copies each), then as one stack (``train.seeds=K``: one env of ``K x B`` copies and one
+learner of K members: the tabular and linear learners' tables with a leading member axis, one
+policy call and one update for the K seeds; a deep learner's members in turn), and for the
+deep learners once more with their networks as one vmapped ensemble
+(``train.fuse_networks=true``), with one ``train.env_seeding`` throughout (``--seeding``: the
+default shared streams, one generator per seed in a stack, or per copy). It prints a markdown
+row per learner: the summed env steps per second of training wall time each way (collection
+and updates; evaluations and checkpoints excluded, as in ``metrics.json``), the ratios, and
+whether every seed's final test result is the same each way (it must be, on CPU, except for a
+vmapped ensemble, whose runs drift within rounding: the largest gap is shown).
 
     python benchmarks/stacked_seeds.py                       # central_q, decentral_q, linear_sarsa
     python benchmarks/stacked_seeds.py --agents vdn dqn --seeds 8 --envs 64 --frames 40960
@@ -24,6 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from deepnoma.agents import SeedStack
 from deepnoma.config import load_config
 from deepnoma.runtime import configure_threads
 from deepnoma.training.stacked import StackedTrainer
@@ -59,39 +60,39 @@ def bench(
         single_wall += m["wall_time_s"]
         single_result.append(m["test_steady_sum_rate"])
     single_elapsed = time.perf_counter() - start
-    # The deep learners fuse only inexactly (train.fuse_networks); the others ignore it.
-    cfg = load_config(
-        scenario, [*base, "seed=0", f"train.seeds={seeds}", "train.fuse_networks=true"]
-    )
-    walls, results, fused, exact = {}, {}, False, True
-    for fuse in (True, False):  # fused (if the learner fuses), then its members in turn
-        if not fuse and not fused:  # the same path twice
-            walls[False], results[False] = walls[True], results[True]
-            break
+    walls, results = {}, {}
+    trainers = {}
+    for vmapped in (False, True):
+        cfg = load_config(
+            scenario,
+            [
+                *base,
+                "seed=0",
+                f"train.seeds={seeds}",
+                f"train.fuse_networks={str(vmapped).lower()}",
+            ],
+        )
         trainer = StackedTrainer(
-            cfg, [out / f"{agent}_stack{int(fuse)}_{k}" for k in range(seeds)], fuse=fuse
+            cfg, [out / f"{agent}_stack{int(vmapped)}_{k}" for k in range(seeds)]
         )
         stacked = trainer.run()
-        if trainer.fused is not None:
-            fused, exact = True, trainer.fused.exact
-        walls[fuse] = stacked[0]["wall_time_s"]  # every run of a stack records its time
-        results[fuse] = [m["test_steady_sum_rate"] for m in stacked]
-    stacked_wall = walls[True]
+        trainers[vmapped] = trainer
+        walls[vmapped] = stacked[0]["wall_time_s"]  # every run of a stack records its time
+        results[vmapped] = [m["test_steady_sum_rate"] for m in stacked]
+        if not isinstance(trainer.agent, SeedStack):  # a member axis: fuse_networks is moot
+            break
     total = sum(m["env_steps"] for m in stacked)
-    if exact:
-        same = "yes" if results[True] == single_result == results[False] else "NO"
-    else:  # a vmapped ensemble rounds differently: its runs drift from the runs alone
+    same = "yes" if results[False] == single_result else "NO"
+    vmapped_rate = "-"
+    if True in walls:
         gap = max(abs(a - b) for a, b in zip(results[True], single_result, strict=True))
-        same = (
-            f"{'yes' if results[False] == single_result else 'NO'} in turn; fused within "
-            f"{gap:.3f} bit/s/Hz"
-        )
-    how = "not fused" if not fused else "fused" if exact else "vmapped"
+        same += f"; vmapped within {gap:.3f} bit/s/Hz"
+        vmapped_rate = f"{total / walls[True]:,.0f}"
+    how = "members in turn" if isinstance(trainers[False].agent, SeedStack) else "member axis"
     return (
         f"| {scenario} | {agent} | {seeds} | {envs} | {frames:,} "
-        f"| {total / single_wall:,.0f} | {total / walls[False]:,.0f} "
-        f"| {total / stacked_wall:,.0f} ({how}) "
-        f"| {single_wall / stacked_wall:.2f}x | {walls[False] / stacked_wall:.2f}x "
+        f"| {total / single_wall:,.0f} | {total / walls[False]:,.0f} ({how}) "
+        f"| {vmapped_rate} | {single_wall / walls[False]:.2f}x "
         f"| {single_elapsed:.0f} s | {same} |"
     )
 
@@ -134,11 +135,11 @@ def main() -> None:
     print()
     print(
         "| scenario | agent | seeds K | copies B per seed | env steps per seed "
-        "| one run per seed: env steps/s | stacked, members in turn: env steps/s "
-        "| stacked: env steps/s | stacked / one per seed | stacked / members in turn "
+        "| one run per seed: env steps/s | stacked: env steps/s "
+        "| stacked, vmapped networks: env steps/s | stacked / one per seed "
         "| elapsed one per seed | same results |"
     )
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
     print("\n".join(rows))
 
 

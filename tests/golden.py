@@ -77,8 +77,9 @@ def stacked(agent: str, frames: int, envs: int, extra: list[str], k: int = 2) ->
         results = trainer.run()
         out = []
         for member, metrics in zip(trainer.members, results, strict=True):
-            state = {"tables": member.agent.tables(), "steady": metrics["test_steady_sum_rate"]}
-            gens = [g.get_state() for g in member.agent.generators()]
+            k = member.member
+            state = {"tables": member.agent.tables(k), "steady": metrics["test_steady_sum_rate"]}
+            gens = [g.get_state() for g in member.agent.generators(k)]
             out.append(digest({"state": state, "gens": gens}))
         return out
 

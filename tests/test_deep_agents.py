@@ -10,7 +10,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
-from deepnoma.agents import AGENTS, make_agent, trainability_problems
+from deepnoma.agents import AGENTS, trainability_problems
+from deepnoma.agents import make_agent as _make_agent
 from deepnoma.agents.deep_common import (
     MaskedEGreedy,
     RunningMoments,
@@ -59,6 +60,11 @@ def collect(agent, env: UavNomaEnv, frames: int) -> TensorDictBase:
         return next(iter(collector))
     finally:
         collector.shutdown()
+
+
+def make_agent(cfg, sim, seed):
+    """The deep learner of one seed itself (``make_agent`` wraps it as a one-member stack)."""
+    return _make_agent(cfg, sim, seed).members[0]
 
 
 def build(agent: str, preset: str = "tiny_2uav", *overrides: str, envs: int = 16):

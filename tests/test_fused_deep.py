@@ -8,13 +8,13 @@ import torch
 from tensordict import TensorDictBase
 from test_registry import NEAR, PRESET, RUN, SEEDS, budget, tiny_optimum
 
-from deepnoma.agents import make_agent, unregister_agent
+from deepnoma.agents import AGENTS, StackedPolicy, unregister_agent
 from deepnoma.agents.dqn import DQN
 from deepnoma.agents.fused_deep import FusedDeepQ, StackedModule
 from deepnoma.agents.vdn import VDN
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
-from deepnoma.training.stacked import StackedPolicy, StackedTrainer
+from deepnoma.training.stacked import StackedTrainer
 from deepnoma.training.trainer import probed_collector
 
 K, B, T = 3, 8, 5
@@ -50,6 +50,11 @@ def _config(name: str, *extra: str):
             *extra,
         ],
     )
+
+
+def make_agent(cfg, sim, seed):
+    """One seed's deep learner itself (a ``SeedLearner``), as the ensemble's members are."""
+    return AGENTS[cfg.agent](cfg.agent_config, sim, seed)
 
 
 def _batches(cfg, policy, generators, n: int, device: str = "cpu"):
@@ -106,9 +111,9 @@ def check_ensemble_against_twins(name: str, extra: tuple[str, ...], device: str)
     env = UavNomaEnv(cfg.scenario, batch_size=K * B, seed=1, device=device)
     members = [make_agent(cfg, env.sim, seed) for seed in range(K)]
     twins = [make_agent(cfg, env.sim, seed) for seed in range(K)]
-    assert type(members[0]).fuse(members, B) is None  # not bit-identical: only on request
-    fused = type(members[0]).fuse(members, B, exact=False)
-    assert isinstance(fused, FusedDeepQ) and not fused.exact
+    assert type(members[0]).ensemble(members, B) is None  # not bit-identical: only on request
+    fused = type(members[0]).ensemble(members, B, exact=False)
+    assert isinstance(fused, FusedDeepQ)
     for m in members + twins:
         m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))  # both branches
     # The ensemble's greedy values equal the twins' within rounding, which decides no argmax
@@ -146,7 +151,7 @@ def test_a_member_saves_only_its_own_slice_and_resumes_alone():
     cfg = _config("vdn")
     env = UavNomaEnv(cfg.scenario, batch_size=K * B, seed=1)
     members = [make_agent(cfg, env.sim, seed) for seed in range(K)]
-    fused = VDN.fuse(members, B, exact=False)
+    fused = VDN.ensemble(members, B, exact=False)
     for batch in _batches(cfg, fused.policy, [g for m in members for g in m.generators()], 2):
         fused.update(batch)
     state = members[1].state_dict()
@@ -189,13 +194,21 @@ def test_a_restored_stack_fuses_from_each_members_own_state():
     members = [make_agent(cfg, env.sim, seed) for seed in range(K)]
     for member, state in zip(members, saved, strict=True):
         member.load_state_dict(state)
-    fused = type(members[0]).fuse(members, B, exact=False)
+    fused = type(members[0]).ensemble(members, B, exact=False)
     for j, member in enumerate(members):
         _close(member.state_dict(), saved[j])  # fusing changed no member
     fused.update(batches[2])
+    # The trainer's order: the ensemble is built first, then each member restored into it.
+    late = [make_agent(cfg, env.sim, seed) for seed in range(K)]
+    ensemble = type(late[0]).ensemble(late, B, exact=False)
+    for j, state in enumerate(saved):
+        ensemble.load_state_dict(state, j)
+        _close(ensemble.state_dict(j), state)
+    ensemble.update(batches[2])
     for j, twin in enumerate(twins):  # had it started elsewhere, the weights would be far off
         twin.update(batches[2][j * B : (j + 1) * B])
         _agree(members[j].state_dict(), twin.state_dict(), cfg.agent_config.lr, first=False)
+        _agree(ensemble.state_dict(j), twin.state_dict(), cfg.agent_config.lr, first=False)
 
 
 def test_only_what_the_ensemble_calls_may_be_customized():
@@ -210,13 +223,15 @@ def test_only_what_the_ensemble_calls_may_be_customized():
         def update(self, batch):
             return super().update(batch)
 
-    assert WiderInput.fuse([WiderInput(cfg.agent_config, env.sim, s) for s in range(2)], 2, False)
+    assert WiderInput.ensemble(
+        [WiderInput(cfg.agent_config, env.sim, s) for s in range(2)], 2, False
+    )
     assert (
-        OwnUpdate.fuse([OwnUpdate(cfg.agent_config, env.sim, s) for s in range(2)], 2, False)
+        OwnUpdate.ensemble([OwnUpdate(cfg.agent_config, env.sim, s) for s in range(2)], 2, False)
         is None
     )
     mixed = [DQN(cfg.agent_config, env.sim, 0), WiderInput(cfg.agent_config, env.sim, 1)]
-    assert DQN.fuse(mixed, 2, exact=False) is None
+    assert DQN.ensemble(mixed, 2, exact=False) is None
 
 
 def test_a_stacked_module_runs_each_copy_on_its_own_slice():
@@ -243,7 +258,7 @@ def test_a_fused_stack_learns_the_tiny_optimum_on_its_seeds(tmp_path, name, opti
     cfg = load_config(PRESET, [f"agent={name}", f"seed={SEEDS[0]}", *stack, *RUN, *budget(name)])
     trainer = StackedTrainer(cfg, [tmp_path / f"s{s}" for s in SEEDS])
     results = trainer.run()
-    assert trainer.fused is not None and not trainer.fused.exact
+    assert isinstance(trainer.agent, FusedDeepQ)
     got = [m["test_steady_sum_rate"] for m in results]
     # Drifted from their runs alone, the seeds may settle elsewhere than alone: each near
     # the optimum, most on it (test_registry.py's allowance for its learners).

@@ -104,7 +104,7 @@ def _train(
     torch.manual_seed(11)
     env = UavNomaEnv(cfg.scenario, batch_size=64, seed=7, keys=keys)
     agent = make_agent(cfg, env.sim, seed=9)
-    generator = agent.policy.generator
+    (generator,) = agent.generators()
     before = generator.get_state()
     collector = _collector(env, agent.policy, 64 * 20, same_td)
     generator.set_state(before)

@@ -143,10 +143,10 @@ def test_one_batched_update_equals_a_hand_computation(variant, batch_step):
     agent = make_agent(cfg, NomaSimulator(cfg.scenario, 1), seed=0)
     # 2 x 18 cells, 25 offsets, 2 x 2 regions (5-cell squares of the 6x3 grid), bias.
     assert isinstance(agent, LinearSarsa) and agent.features.n_features == 2 * 18 + 25 + 4 + 1
-    agent.w.uniform_(-5, 5, generator=torch.Generator().manual_seed(1))
-    agent.avg_reward.fill_(30.0)
+    agent.w[0].uniform_(-5, 5, generator=torch.Generator().manual_seed(1))
+    agent.avg_reward[0].fill_(30.0)
     agent.policy.epsilon = 0.2
-    w0, rbar0 = agent.w.clone(), 30.0
+    w0, rbar0 = agent.w[0].clone(), 30.0
     L, U, R = grid.LEFT, grid.UP, grid.RIGHT
     # Slot 0: (2,2),(4,2) -> right/right -> (3,2),(5,2); a' = slot 1's (right, right).
     # Slot 1: (3,2),(5,2) -> right/right -> (4,2),(6,2), truncated: expected Sarsa there.
@@ -190,26 +190,28 @@ def test_one_batched_update_equals_a_hand_computation(variant, batch_step):
             expected[k, rr] += (1 - 0.6 ** len(v)) * sum(v) / len(v)
     # Shared by both slots: the offset (2, 0), the regions (0, 0) and (0, 0), the bias.
     assert [len(v) for v in touched.values()].count(2) == 3
-    assert torch.allclose(agent.w, expected, rtol=0, atol=1e-12)
+    assert torch.allclose(agent.w[0], expected, rtol=0, atol=1e-12)
     if variant == "differential":
         gain = 0.3 * 2 if batch_step == "sum" else (1 - 0.7**2)
-        assert agent.avg_reward.item() == pytest.approx(rbar0 + gain * sum(deltas) / 2, abs=1e-12)
+        assert agent.avg_reward[0].item() == pytest.approx(
+            rbar0 + gain * sum(deltas) / 2, abs=1e-12
+        )
     else:
-        assert agent.avg_reward.item() == rbar0
+        assert agent.avg_reward[0].item() == rbar0
     # Slot 2 waits for its next action: the next batch's first one, (up, left).
-    assert agent.pending is not None and agent.pending["rows"].tolist() == [True]
-    w1, rbar1 = agent.w.clone(), agent.avg_reward.item()
+    assert agent.pending[0] is not None and agent.pending[0]["rows"].tolist() == [True]
+    w1, rbar1 = agent.w[0].clone(), agent.avg_reward[0].item()
     rl, ul = R * 4 + L, U * 4 + L
     agent.update(make_batch([nxt[2]], [[U, L]], [10.0], [[(4, 2), (4, 1)]], [False]))
     if variant == "differential":
         d2 = 35.0 - rbar1 + q(w1, nxt[2], ul) - q(w1, cells[2], rl)
     else:
         d2 = 35.0 + 0.8 * q(w1, nxt[2], ul) - q(w1, cells[2], rl)
-    changed = (agent.w != w1).nonzero().tolist()
+    changed = (agent.w[0] != w1).nonzero().tolist()
     assert changed == [[k, rl] for k in sorted(feats(cells[2]))]
     for k in feats(cells[2]):
-        assert agent.w[k, rl].item() == pytest.approx(w1[k, rl].item() + 0.4 * d2 / 5, abs=1e-12)
-    assert agent.updates == 3
+        assert agent.w[0, k, rl].item() == pytest.approx(w1[k, rl].item() + 0.4 * d2 / 5, abs=1e-12)
+    assert agent.updates[0] == 3
 
 
 def test_a_batch_that_does_not_continue_the_pending_one_is_refused():
@@ -240,7 +242,7 @@ def test_masked_joint_actions_are_never_chosen():
     env = UavNomaEnv(cfg.scenario, batch_size=64, seed=1)
     agent = make_agent(cfg, env.sim, seed=2)
     # Random weights favour masked moves half of the time if the mask were ignored.
-    agent.w.normal_(0, 10, generator=torch.Generator().manual_seed(0))
+    agent.w[0].normal_(0, 10, generator=torch.Generator().manual_seed(0))
     for eps in (1.0, 0.3, 0.0):
         agent.policy.epsilon = eps
         collector = Collector(
@@ -344,7 +346,7 @@ def test_sequential_mode_needs_one_copy_and_runs():
         agent.update(batch)
     collector.shutdown()
     # 45 slots, two truncations (slots 20 and 40, stepped at once), the last slot pending.
-    assert agent.updates == 44 and agent.pending is not None
+    assert agent.updates[0] == 44 and agent.pending[0] is not None
 
 
 def test_config_rejects_duplicate_tilings():
@@ -387,8 +389,8 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
     # over single env steps, on an env and an exploration stream seeded like the trainer's.
     env_seed, agent_seed = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
-    agent = LinearSarsa(cfg.agent_config, env.sim, seed=agent_seed)
-    w, feats, c = agent.w, agent.features.active, cfg.agent_config  # the loop is w's only writer
+    agent = LinearSarsa(cfg.agent_config, env.sim, agent_seed)
+    w, feats, c = agent.w[0], agent.features.active, cfg.agent_config  # the loop is w's only writer
     n = agent.features.n_active
     rbar = 0.0
 
@@ -418,12 +420,13 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
         delta = nxt["reward"].item() - rbar + boot - q(cells, joint)
         rbar += c.beta * delta
         w[feats(cells), joint] += c.alpha / n * delta
+        agent._changed()  # the policy reads this loop's weights: tell it they changed
         if truncated and frame + 1 < frames:
             agent.policy.epsilon = epsilon_at(c.epsilon, frame + 1)
             td = agent.policy(td)  # the first action of the next episode
-    assert torch.allclose(trainer.agent.w, w, rtol=0, atol=1e-9)
-    assert trainer.agent.avg_reward.item() == pytest.approx(rbar, abs=1e-9)
-    assert trainer.agent.updates == frames - 1
+    assert torch.allclose(trainer.agent.w[0], w, rtol=0, atol=1e-9)
+    assert trainer.agent.avg_reward[0].item() == pytest.approx(rbar, abs=1e-9)
+    assert trainer.agent.updates[0] == frames - 1
 
 
 def test_more_than_four_uavs_is_refused_with_a_message(tmp_path):

@@ -9,6 +9,7 @@ import pytest
 import torch
 from helpers import tb_scalars
 
+from deepnoma.agents import SeedStack
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import copy_seeds
@@ -35,7 +36,7 @@ TINY = [
 PER_COPY = ("train.env_seeding=per_copy",)  # the default is shared: one generator per seed
 
 
-_FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # Agent.fuse is one
+_FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # member-axis learners
 
 
 def _VISITS(agent: str) -> tuple[str, ...]:
@@ -140,7 +141,10 @@ def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset
     cfg = _config(agent, seed, f"train.seeds={k}", *extra, preset=preset)
     trainer = StackedTrainer(cfg, [tmp_path / f"stack{i}" for i in range(k)])
     stacked = trainer.run()
-    assert (trainer.fused is not None) == (agent in _FUSING)
+    # One learner of K members: the tabular and linear ones with a leading member axis, the
+    # deep one as its members in turn.
+    assert trainer.agent.n_members == k
+    assert isinstance(trainer.agent, SeedStack) == (agent not in _FUSING)
     assert [m["seed"] for m in stacked] == list(range(seed, seed + k))
     for i in range(k):
         Trainer(_config(agent, seed + i, *extra, preset=preset), tmp_path / f"single{i}").run()
@@ -245,14 +249,3 @@ def test_train_py_stacks_seeds_into_one_folder_each(tmp_path, run_script):
     reused = run_script(*args, "reuse=true")
     assert reused.returncode == 0, reused.stderr
     assert "reusing the finished run" in reused.stdout
-
-
-def test_a_stack_with_its_members_in_turn_equals_the_fused_stack(tmp_path):
-    # fuse=False (the benchmark's baseline) calls the members' policies and updates in turn.
-    cfg = _config("linear_sarsa", 0, "train.seeds=2", "train.envs=41", preset="small_2uav")
-    for fuse in (True, False):
-        trainer = StackedTrainer(cfg, [tmp_path / f"{fuse}{i}" for i in range(2)], fuse=fuse)
-        trainer.run()
-        assert (trainer.fused is not None) == fuse
-    for i in range(2):
-        _same_run(tmp_path / f"True{i}", tmp_path / f"False{i}")

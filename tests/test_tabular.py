@@ -16,7 +16,7 @@ from deepnoma.agents import (
 )
 from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
-    MaskedRowMax,
+    RowMaxTables,
     apply_sequentially,
     from_digits,
     joint_action,
@@ -182,9 +182,10 @@ def test_one_central_update_equals_a_hand_computation():
         ],
     )
     sim = NomaSimulator(cfg.scenario, 1)
-    agent = CentralQ(cfg.agent_config, sim, seed=0)
+    agent = CentralQ(cfg.agent_config, sim, 0)
     agent.q.uniform_(0, 10, generator=torch.Generator().manual_seed(3))
-    q0 = agent.q.clone()
+    agent.load_state_dict(agent.state_dict())  # the row tables follow the values set by hand
+    q0 = agent.q[0].clone()
     batch = one_transition(cfg, [[2, 2], [4, 2]], [grid.LEFT, grid.RIGHT])
     agent.update(batch)
     s = 1 * 18 + 4  # (2,2) -> index 4? recompute from cells below
@@ -197,8 +198,8 @@ def test_one_central_update_equals_a_hand_computation():
     allowed = [a1 != grid.LEFT for a1 in range(4) for _ in range(4)]
     best = max(q0[s2, k].item() for k in range(16) if allowed[k])
     expected = q0[s, a].item() + 0.25 * (r + 0.8 * best - q0[s, a].item())
-    assert agent.q[s, a].item() == pytest.approx(expected, rel=1e-12)
-    changed = (agent.q != q0).nonzero().tolist()
+    assert agent.q[0, s, a].item() == pytest.approx(expected, rel=1e-12)
+    changed = (agent.q[0] != q0).nonzero().tolist()
     assert changed == [[s, a]]
 
 
@@ -213,17 +214,18 @@ def test_decentral_counts_and_eq21_scaling_match_a_hand_worked_sequence():
         ],
     )
     sim = NomaSimulator(cfg.scenario, 1)
-    agent = DecentralQ(cfg.agent_config, sim, seed=0)
+    agent = DecentralQ(cfg.agent_config, sim, 0)
     # Next joint states of a made-up sequence: (A, B), (A, C), (A, B), (D, B).
     A, B, C, D = 0, 5, 9, 3
-    s2 = torch.tensor([[A, B], [A, C], [A, B], [D, B]])
-    r = torch.ones(4, 2, dtype=torch.float64)
-    scaled = agent._scaled_rewards(r, s2)
+    s2 = torch.tensor([[[A, B], [A, C], [A, B], [D, B]]])  # [K = 1, M, N]
+    r = torch.ones(1, 4, 2, dtype=torch.float64)
+    pairs = s2 + torch.tensor([0, sim.n_cells])  # member 0's (UAV, cell) rows
+    scaled = agent._scaled_rewards(r, s2, pairs)[0]
     # F_1(s1', s2') / sum_s F_1(s1', s): 1/1, 1/2, 2/3, 1/1 for UAV 1;
     # F_2(s2', s1') / sum_s F_2(s2', s): 1/1, 1/1, 2/2, 1/3 for UAV 2.
     assert scaled[:, 0].tolist() == pytest.approx([1, 1 / 2, 2 / 3, 1])
     assert scaled[:, 1].tolist() == pytest.approx([1, 1, 1, 1 / 3])
-    assert agent.marginal[0, A].item() == 3 and agent.marginal[1, B].item() == 3
+    assert agent.marginal[0, 0, A].item() == 3 and agent.marginal[0, 1, B].item() == 3
 
 
 def test_decentral_update_uses_the_scaled_reward_and_independent_does_not():
@@ -233,13 +235,13 @@ def test_decentral_update_uses_the_scaled_reward_and_independent_does_not():
         cfg = load_config(
             "small_2uav", [o.format(cls.name) for o in overrides] + [f"agent={cls.name}"]
         )
-        agent = cls(cfg.agent_config, NomaSimulator(cfg.scenario, 1), seed=0)
+        agent = cls(cfg.agent_config, NomaSimulator(cfg.scenario, 1), 0)
         batch = one_transition(cfg, [[2, 2], [4, 2]], [grid.UP, grid.UP])
         agent.update(batch)
         s1, s2 = (2 - 1) * 3 + 1, (4 - 1) * 3 + 1
         out[cls.name] = (
-            agent.q[0, s1, grid.UP].item(),
-            agent.q[1, s2, grid.UP].item(),
+            agent.q[0, 0, s1, grid.UP].item(),
+            agent.q[0, 1, s2, grid.UP].item(),
             batch["next", "agents", "reward"][0, 0, :, 0].tolist(),
         )
     # A first visit has F = sum F = 1: the scaled reward equals the reward (alpha=1, gamma=0).
@@ -257,17 +259,24 @@ def test_sparse_counter_equals_dense(pairs, chunk):
     sparse.counts = torch.zeros(0, dtype=torch.long)
     cells = torch.tensor(pairs)
     for start in range(0, len(pairs), chunk):
-        part = cells[start : start + chunk]
+        part = cells[start : start + chunk].unsqueeze(0)  # one member
         assert torch.equal(dense.add(part), sparse.add(part))
-    assert len(dense) == len(sparse) == len(set(pairs))
+    assert dense.seen(0) == sparse.seen(0) == len(set(pairs))
+    # Two members count apart, each as it counts alone.
+    both = JointVisitCounter(4, 2, members=2)
+    twin = JointVisitCounter(4, 2)
+    stacked = both.add(torch.stack([cells, cells.flip(0)]))
+    assert torch.equal(stacked[1], twin.add(cells.flip(0).unsqueeze(0))[0])
+    assert torch.equal(both.state_dict(1)["counts"], twin.state_dict()["counts"])
 
 
 def test_sparse_counter_memory_grows_with_visits_not_joint_space():
     counter = JointVisitCounter(800, 4)  # n4_uav: 800^4 = 4e11 joint states
     assert not counter.dense
-    counts = counter.add(torch.tensor([[1, 2, 3, 4], [1, 2, 3, 4], [5, 6, 7, 8]]))
-    assert counts.tolist() == [1, 2, 1]
-    assert counter.keys.numel() == 2 and counter.counts.numel() == 2
+    counts = counter.add(torch.tensor([[[1, 2, 3, 4], [1, 2, 3, 4], [5, 6, 7, 8]]]))
+    assert counts.tolist() == [[1, 2, 1]]
+    assert counter.keys[0].numel() == 2 and counter.sparse_counts[0].numel() == 2
+    assert counter.counts.numel() == 0
 
 
 def test_policies_never_choose_a_masked_move():
@@ -385,8 +394,8 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
 
     env_seed, agent_seed = run_seeds(cfg.seed)
     env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
-    agent = CentralQ(cfg.agent_config, env.sim, seed=agent_seed)
-    q = agent.q  # the policy reads this table; the loop below is the only writer
+    agent = CentralQ(cfg.agent_config, env.sim, agent_seed)
+    q = agent.q[0].clone()  # the loop below is the only writer of this table
     a_cfg = cfg.agent_config
     td = env.reset()
     for frame in range(600):
@@ -400,7 +409,9 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
         best = q[nxt["joint_index"].item()][allowed].max().item()
         target = nxt["reward"].item() + a_cfg.gamma * best
         q[s, a] += a_cfg.alpha * (target - q[s, a])
-    assert torch.allclose(trainer.agent.q, q, rtol=0, atol=1e-9)
+        agent.q[0].copy_(q)  # what the policy reads: this loop's table
+        agent.load_state_dict(agent.state_dict())
+    assert torch.allclose(trainer.agent.q[0], q, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -425,27 +436,24 @@ def test_split_joint_table_equals_the_division(n, a, seed):
     assert torch.equal(split_joint(joint, n, a), (joint.unsqueeze(-1) // radix) % a)
 
 
-def _direct_greedy(agent, td):
+def _direct_greedy(agent, td, member):
     """A tabular learner's greedy actions computed row by row from the observed masks."""
     cells, mask = td["agents", "info", "cell_index"], td["agents", "action_mask"]
     n, a = agent.n_uavs, agent.n_actions
     if agent.name == "central_q":
-        return joint_greedy(agent.q, td, n, a)
+        return joint_greedy(agent.q[member], td, n, a)
     if agent.name == "linear_sarsa":
-        return split_joint(masked_argmax(agent.q_values(cells), joint_mask(mask)), n, a)
-    return masked_argmax(agent.q[torch.arange(n), cells], mask)
+        q = agent.q_values(cells, member)
+        return split_joint(masked_argmax(q, joint_mask(mask)), n, a)
+    return masked_argmax(agent.q[member, torch.arange(n), cells], mask)
 
 
 def _values(agent):
     return agent.w if agent.name == "linear_sarsa" else agent.q
 
 
-@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa"])
-def test_the_greedy_table_of_every_state_follows_every_change_of_the_values(name):
-    # The policies gather the greedy action of every state from a table made once per change
-    # of the values: after an update's in-place write, a restore's copy and a new tensor, it
-    # must give what the row-by-row masked argmax gives (ties to the lowest action).
-    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+def _every_state(cfg):
+    """A simulator of one copy per joint state of ``cfg``, and a tensordict of those states."""
     g = cfg.scenario.grid.n_cells
     sim = NomaSimulator(cfg.scenario, batch_size=g**2, seed=0)
     every = torch.arange(g**2)
@@ -457,46 +465,59 @@ def test_the_greedy_table_of_every_state_follows_every_change_of_the_values(name
         },
         batch_size=[g**2],
     )
-    agent, other = make_agent(cfg, sim, 0), make_agent(cfg, sim, 1)
-    policy = agent.greedy_policy()
+    return sim, td
+
+
+@pytest.mark.parametrize("name", ["central_q", "decentral_q", "linear_sarsa"])
+def test_the_greedy_choice_follows_every_change_of_the_values(name):
+    # The policies gather every state's greedy action from tables kept in step with the
+    # values: after an update and after a restore they must give what the row-by-row masked
+    # argmax gives (ties to the lowest action), for every member of a stack.
+    cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
+    sim, td = _every_state(cfg)
+    agent, other = make_agent(cfg, sim, [0, 1]), make_agent(cfg, sim, [2, 3])
     gen = torch.Generator().manual_seed(0)
-    # Few distinct values, so that ties are everywhere.
-    _values(agent).copy_(torch.randint(0, 3, _values(agent).shape, generator=gen))
-    _values(other).copy_(torch.randint(0, 3, _values(other).shape, generator=gen))
+    # Few distinct values, so that ties are everywhere (set by hand, then restored, which
+    # is what tells a learner its values changed).
+    for learner in (agent, other):
+        _values(learner).copy_(torch.randint(0, 3, _values(learner).shape, generator=gen))
+        for k in range(2):
+            learner.load_state_dict(learner.state_dict(k), k)
+    env = UavNomaEnv(cfg.scenario, batch_size=2 * 8, seed=0, keys="full")
+    collector = probed_collector(env, agent.policy, 2 * 8 * 5, agent.generators())
+    batches = iter(collector)
     changes = [
-        lambda: _values(agent).view(-1)[::7].add_(1.0),  # an update's in-place write
-        lambda: agent.load_state_dict(other.state_dict()),  # a restore
-        lambda: setattr(agent, "w" if name == "linear_sarsa" else "q", -_values(agent)),
+        lambda: agent.update(next(batches)),  # an update
+        lambda: agent.load_state_dict(other.state_dict(1), 0),  # a restore of one member
     ]
-    for change in [lambda: None, *changes]:
+    for change in [lambda: None, *changes, *changes]:
         change()
-        for _ in range(2):  # a fresh table, then the kept one
-            chosen = policy(td.clone())["agents", "action"]
-            assert agent._by_state._table is not None  # the table path is the one tested
-            assert torch.equal(chosen, _direct_greedy(agent, td))
+        for k in range(2):
+            chosen = agent.greedy_policy(k)(td.clone())["agents", "action"]
+            assert torch.equal(chosen, _direct_greedy(agent, td, k))
+    collector.shutdown()
 
 
 @pytest.mark.parametrize("name", ["central_q", "decentral_q"])
 def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
-    # With no more states than transitions, the updates take each state's max once and
-    # gather it: the same values as the masked max over the gathered rows and observed masks.
+    # The updates gather each next state's max from the row tables: the same values as the
+    # masked max over the gathered rows and observed masks.
     cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true"])
-    g = cfg.scenario.grid.n_cells
-    sim = NomaSimulator(cfg.scenario, batch_size=g**2, seed=0)
-    every = torch.arange(g**2)
-    sim.index = torch.stack((every // g, every % g), dim=-1)
+    sim, _ = _every_state(cfg)
     agent = make_agent(cfg, sim, 0)
     agent.q.copy_(torch.randn(agent.q.shape, generator=torch.Generator().manual_seed(0)))
+    agent.load_state_dict(agent.state_dict())
     mask = sim.action_mask()  # [G^2, 2, A]
     if name == "central_q":
         s2 = sim.joint_index()
-        expected = (agent.q[s2].masked_fill(~joint_mask(mask), float("-inf"))).amax(-1)
-        assert torch.equal(agent._best_next(s2), expected)
+        expected = (agent.q[0, s2].masked_fill(~joint_mask(mask), float("-inf"))).amax(-1)
+        assert torch.equal(agent.rows.max.index_select(0, s2), expected)
     else:
         s2 = sim.index
-        rows = agent.q[torch.arange(2), s2]  # [G^2, 2, A]
+        rows = agent.q[0, torch.arange(2), s2]  # [G^2, 2, A]
         expected = rows.masked_fill(~mask, float("-inf")).amax(-1)
-        assert torch.equal(agent._best_next(s2, mask), expected)
+        flat = (s2 + torch.tensor([0, sim.n_cells])).reshape(-1)
+        assert torch.equal(agent.rows.max.index_select(0, flat).view(s2.shape), expected)
 
 
 SPARSE = "sparse joint counts"
@@ -515,10 +536,10 @@ SPARSE = "sparse joint counts"
         ("linear_sarsa", ("agents.linear_sarsa.batch_step=sum",), 7, 5),
     ],
 )
-def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t, monkeypatch):
-    # Agent.fuse: K learners' tables in one tensor, one policy call over K x B rows and one
-    # update. Each member must draw, choose and learn exactly what its twin does alone,
-    # also after a restore that replaces a member's tensors behind the fused learner's back.
+def test_the_members_of_a_stack_act_and_learn_as_each_seed_alone(name, extra, b, t, monkeypatch):
+    # One learner of K members: tables with a leading member axis, one policy call over
+    # K x B rows and one update. Each member must draw, choose and learn exactly what the
+    # one-member learner of its seed does alone, also after a restore of one member.
     k = 3
     sparse = SPARSE in extra
     if sparse:  # the counts of more than 2^24 joint states (n4_uav), on a small grid
@@ -526,16 +547,13 @@ def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t, monkeyp
         extra = tuple(e for e in extra if e != SPARSE)
     cfg = load_config("small_2uav", [f"agent={name}", "scenario.hover=true", *extra])
     env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
-    fused_members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
+    stack = make_agent(cfg, env.sim, list(range(k)))
     twins = [make_agent(cfg, env.sim, seed) for seed in range(k)]
-    fused = type(fused_members[0]).fuse(fused_members, b)
-    assert fused is not None
     if name == "decentral_q":
-        assert fused.dense == (not sparse) == fused_members[0].visits.dense
-    for m in fused_members + twins:
+        assert stack.visits.dense == (not sparse)
+    for m in [stack, *twins]:
         m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))  # both branches
-    generators = [g for m in fused_members for g in m.generators()]
-    collector = probed_collector(env, fused.policy, k * b * t, generators)
+    collector = probed_collector(env, stack.policy, k * b * t, stack.generators())
     for i, batch in zip(range(6), collector, strict=False):
         for j, twin in enumerate(twins):  # member j's rows: its twin's choices, slot by slot
             rows = batch[j * b : (j + 1) * b]
@@ -543,19 +561,19 @@ def test_fused_seeds_act_and_learn_as_each_seed_alone(name, extra, b, t, monkeyp
                 seen = rows[:, slot].exclude(("agents", "action"), "next")
                 chosen = twin.policy(seen)["agents", "action"]
                 assert torch.equal(chosen, rows[:, slot]["agents", "action"]), (i, j, slot)
-        metrics = fused.update(batch)
+        metrics = stack.update(batch)
         for j, twin in enumerate(twins):
-            assert metrics[j] == twin.update(batch[j * b : (j + 1) * b]), (i, j)
-            _assert_same_state(fused_members[j].state_dict(), twin.state_dict())
-        if i == 1:  # a restore replacing member 0's tensors (as JointVisitCounter's does)
+            assert metrics[j] == twin.update(batch[j * b : (j + 1) * b])[0], (i, j)
+            _assert_same_state(stack.state_dict(j), twin.state_dict())
+        if i == 1:  # a restore of member 0 from another state
             if name == "linear_sarsa":  # its pending transitions belong to its own copies
                 state = twins[0].state_dict()
                 state["w"] += 0.5
-                fused_members[0].w = state["w"].clone()
             else:
                 state = twins[1].state_dict()
-            fused_members[0].load_state_dict(state)
+            stack.load_state_dict(state, 0)
             twins[0].load_state_dict(state)
+    collector.shutdown()
 
 
 def _assert_same_state(a, b, path=""):
@@ -567,21 +585,6 @@ def _assert_same_state(a, b, path=""):
         assert torch.equal(a, b), path
     else:
         assert a == b, path
-
-
-def test_a_subclass_of_a_fusing_learner_is_fused_only_if_it_says_so():
-    # A subclass may update or act otherwise: the parent's fused version would silently train
-    # it as the parent, so stacks of it run member by member unless it overrides fuse.
-    class Variant(CentralQ):
-        pass
-
-    cfg = load_config("small_2uav", ["agent=central_q"])
-    sim = NomaSimulator(cfg.scenario, batch_size=8, seed=0)
-    own = [CentralQ(cfg.agent_config, sim, s) for s in range(2)]
-    variants = [Variant(cfg.agent_config, sim, s) for s in range(2)]
-    assert CentralQ.fuse(own, 4) is not None
-    assert Variant.fuse(variants, 4) is None
-    assert CentralQ.fuse([own[0], variants[0]], 4) is None
 
 
 @given(st.integers(1, 12), st.integers(1, 6), st.integers(0, 10**6))
@@ -596,62 +599,35 @@ def test_one_masked_max_gives_the_masked_max_and_argmax(rows, cols, seed):
     assert torch.equal(where, masked_argmax(values, mask))
 
 
-def test_the_row_max_is_reused_only_for_the_same_rows_of_unchanged_values():
-    g = torch.Generator().manual_seed(0)
-    q = torch.randn(50, 7, generator=g, dtype=torch.float64)
-    allowed = torch.rand(50, 7, generator=g) < 0.7
-    row_max = MaskedRowMax(lambda: q, ~allowed)
-
-    def fresh(rows):
-        return masked_max(q[rows], allowed[rows]), masked_argmax(q[rows], allowed[rows])
-
-    rows = torch.tensor([3, 9, 9, 41])
-    first = row_max(rows)
-    assert row_max(rows) is first  # asked again: the kept result
-    assert all(torch.equal(a, b) for a, b in zip(first, fresh(rows), strict=True))
-    q[9] += 5.0  # an in-place write: made again
-    again = row_max(rows)
-    assert again is not first
-    assert all(torch.equal(a, b) for a, b in zip(again, fresh(rows), strict=True))
-    other = torch.tensor([3, 9, 9, 41])  # equal rows in another tensor: not taken for them
-    assert row_max(other) is not again
-    every = row_max()
-    assert torch.equal(every[0], masked_max(q, allowed))
-    assert torch.equal(every[1], masked_argmax(q, allowed))
+@given(st.integers(1, 30), st.integers(1, 6), st.integers(0, 10**6))
+def test_patched_row_tables_are_a_full_remake(rows, cols, seed):
+    g = torch.Generator().manual_seed(seed)
+    values = torch.randint(-2, 3, (rows, cols), generator=g).double() / 4
+    allowed = torch.rand(rows, cols, generator=g) < 0.7
+    tables = RowMaxTables(~allowed)
+    tables.rebuild(values)
+    for _ in range(3):
+        written = torch.unique(torch.randint(rows, (rows // 2 + 1,), generator=g))
+        values[written] += torch.randint(-1, 2, (written.numel(), cols), generator=g).double()
+        tables.patch(values, written)
+        assert torch.equal(tables.max, masked_max(values, allowed))
+        assert torch.equal(tables.argmax, masked_argmax(values, allowed))
 
 
-@pytest.mark.parametrize("k", [1, 3])  # one learner, and the fused seeds of a stack
-def test_tables_by_state_patched_after_an_update_are_a_full_remake(k):
-    # After an update that reports the states it wrote, the greedy table and the bootstrap's
-    # max by state remake those rows only: the result must be every row made anew, bit for bit.
+@pytest.mark.parametrize("k", [1, 3])  # one learner, and the members of a stack
+def test_row_tables_patched_after_an_update_are_a_full_remake(k):
+    # After an update the greedy and max tables are patched for the states it wrote only:
+    # the result must be every row made anew, bit for bit.
     cfg = load_config("small_2uav", ["agent=central_q", "scenario.hover=true"])
     b, t = 64, 8  # 512 transitions per seed: more than the 324 joint states
     env = UavNomaEnv(cfg.scenario, batch_size=k * b, seed=0, keys="full")
-    members = [make_agent(cfg, env.sim, seed) for seed in range(k)]
-    learner = members[0] if k == 1 else CentralQ.fuse(members, b)
-    for m in members:
-        m.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))
-    generators = [g for m in members for g in m.generators()]
-    collector = probed_collector(env, learner.policy, k * b * t, generators)
-    patched = 0
+    learner = make_agent(cfg, env.sim, list(range(k)))
+    learner.set_progress(int(0.4 * cfg.agent_config.epsilon.decay_frames))
+    collector = probed_collector(env, learner.policy, k * b * t, learner.generators())
     allowed = joint_state_mask(env.sim.allowed, 2).repeat(k, 1)  # [K * G^2, A^2]
-
-    def every_greedy():
-        q = learner.q if k == 1 else learner.q.data
-        return split_joint(masked_argmax(q.reshape(allowed.shape), allowed), 2, env.sim.n_actions)
-
-    def every_max():
-        q = learner.q if k == 1 else learner.q.data
-        return masked_max(q.reshape(allowed.shape), allowed)
-
     for _, batch in zip(range(5), collector, strict=False):
         learner.update(batch)
-        for cache, remake in (
-            (learner._by_state, every_greedy),
-            (learner._max_by_state, every_max),
-        ):
-            if cache._table is not None:
-                assert cache._stale, "a reported update keeps the table and patches it"
-                patched += 1
-            assert torch.equal(cache.get(), remake())
-    assert patched >= 6  # both tables were kept and patched after most updates
+        q = learner.q.reshape(allowed.shape)
+        assert torch.equal(learner.rows.argmax, masked_argmax(q, allowed))
+        assert torch.equal(learner.rows.max, masked_max(q, allowed))
+    collector.shutdown()

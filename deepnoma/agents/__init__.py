@@ -1,21 +1,33 @@
 """Learners, by name: the registry ``train.py`` and ``evaluate.py`` build them from.
 
-A learner is a concrete ``Agent`` subclass that owns its contract: its ``name``, its
-``config_class``, what it cannot handle (``check``) and its optional capabilities
-(``has_joint_q``). ``LEARNERS`` below lists the built-in ones; ``register_agent`` checks a
-class's contract, adds it to ``AGENTS`` and registers its config section ``agents.<name>``
-(``deepnoma.config.sections``), from which the config schema, ``agent=``'s choices and the
-programs' help derive. A new learner is one module and one line: an entry in ``LEARNERS``, or
-``register_agent(MyLearner)`` in a module of your own (imported before its config is loaded).
+A learner is a concrete ``Agent`` subclass (K members with a leading member axis) or
+``SeedLearner`` subclass (written for one seed, stacked by running its members in turn) that
+owns its contract (``deepnoma.agents.base.LearnerSpec``): its ``name``, its ``config_class``,
+what it cannot handle (``check``) and its declared capabilities (``kind``, ``learns``,
+``has_joint_q``, ``reads``, ``discount``). ``LEARNERS`` below lists the built-in ones;
+``register_agent`` checks a class's contract, adds it to ``AGENTS`` and registers its config
+section ``agents.<name>`` (``deepnoma.config.sections``), from which the config schema,
+``agent=``'s choices and the programs' help derive. A new learner is one module and one line:
+an entry in ``LEARNERS``, or ``register_agent(MyLearner)`` in a module of your own (imported
+before its config is loaded). ``make_agent`` builds any of them as an ``Agent``.
 """
 
 from __future__ import annotations
 
 import inspect
+from collections.abc import Sequence
 
 from pydantic import BaseModel
 
-from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.base import (
+    Agent,
+    EpsilonGreedy,
+    GreedyPolicy,
+    LearnerSpec,
+    SeedLearner,
+    SeedStack,
+    StackedPolicy,
+)
 from deepnoma.agents.central_q import CentralQ
 from deepnoma.agents.decentral_q import DecentralQ, IndependentQ, JointVisitCounter
 from deepnoma.agents.deep_common import DeepQLearner
@@ -48,7 +60,11 @@ __all__ = [
     "GreedyPolicy",
     "IndependentQ",
     "JointVisitCounter",
+    "LearnerSpec",
     "LinearSarsa",
+    "SeedLearner",
+    "SeedStack",
+    "StackedPolicy",
     "learner_problems",
     "make_agent",
     "register_agent",
@@ -56,7 +72,9 @@ __all__ = [
     "unregister_agent",
 ]
 
-LEARNERS: tuple[type[Agent], ...] = (
+Learner = type[Agent] | type[SeedLearner]
+
+LEARNERS: tuple[Learner, ...] = (
     CentralQ,
     DecentralQ,
     IndependentQ,
@@ -68,11 +86,11 @@ LEARNERS: tuple[type[Agent], ...] = (
 )
 """The built-in learners; adding one to this tuple registers it."""
 
-AGENTS: dict[str, type[Agent]] = {}
+AGENTS: dict[str, Learner] = {}
 """Every registered learner by its ``name``: the values ``agent=`` accepts."""
 
 
-def register_agent(cls: type[Agent]) -> type[Agent]:
+def register_agent(cls: Learner) -> Learner:
     """Add a learner to ``AGENTS`` and its config section ``agents.<name>`` to the schema.
 
     From then on ``agent=<name>`` selects it, ``agents.<name>.<key>=value`` sets its
@@ -81,21 +99,27 @@ def register_agent(cls: type[Agent]) -> type[Agent]:
     does nothing. Usable as a class decorator.
 
     Args:
-        cls: A concrete ``Agent`` subclass declaring ``name`` and ``config_class`` (a frozen,
-            strict pydantic model that refuses unknown keys, every field with a default).
+        cls: A concrete ``Agent`` or ``SeedLearner`` subclass declaring ``name`` and
+            ``config_class`` (a frozen, strict pydantic model that refuses unknown keys, every
+            field with a default).
 
     Returns:
         ``cls``, unchanged.
 
     Raises:
-        TypeError: If ``cls`` is not a concrete ``Agent``, lacks ``name`` or ``config_class``,
+        TypeError: If ``cls`` is not a concrete ``Agent`` or ``SeedLearner``, lacks ``name`` or
+            ``config_class``,
             its ``config_class`` is not such a model, or the section ``agents.<name>`` is
             registered with another class.
         ValueError: If another learner is registered under the same name.
     """
     what = getattr(cls, "__qualname__", repr(cls))
-    if not (isinstance(cls, type) and issubclass(cls, Agent)) or inspect.isabstract(cls):
-        raise TypeError(f"{what} is not a concrete deepnoma.agents.Agent subclass")
+    learner = isinstance(cls, type) and issubclass(cls, (Agent, SeedLearner))
+    if not learner or inspect.isabstract(cls) or getattr(cls, "_container", False):
+        raise TypeError(
+            f"{what} is not a concrete deepnoma.agents.Agent or deepnoma.agents.SeedLearner "
+            "subclass"
+        )
     name = getattr(cls, "name", None)
     config_class = getattr(cls, "config_class", None)
     if not isinstance(name, str) or not name.isidentifier():
@@ -117,7 +141,7 @@ def register_agent(cls: type[Agent]) -> type[Agent]:
     return cls
 
 
-def unregister_agent(name: str) -> type[Agent]:
+def unregister_agent(name: str) -> Learner:
     """Remove the learner ``name`` and its config section (the inverse of ``register_agent``).
 
     For code that registers a learner for a while, such as a test (register in a fixture,
@@ -179,8 +203,17 @@ def trainability_problems(cfg: Config) -> list[str]:
     return learner_problems(cfg) + cfg.scenario_problems()
 
 
-def make_agent(cfg: Config, sim: NomaSimulator, seed: int) -> Agent:
-    """Build the learner ``cfg.agent`` with its hyper-parameters for ``sim``.
+def make_agent(
+    cfg: Config, sim: NomaSimulator, seed: int | Sequence[int], batch_size: int | None = None
+) -> Agent:
+    """Build the learner ``cfg.agent`` with its hyper-parameters for ``sim``, as an ``Agent``.
+
+    Args:
+        cfg: A validated config.
+        sim: The simulator the learner acts in (sizes, device).
+        seed: The learner's seed, or one per member (K seeds: a stack of K members).
+        batch_size: B, each member's env copies (needed to stack ``SeedLearner`` members;
+            default ``sim.batch_size // K``).
 
     Raises:
         ConfigError: If the learner's ``check`` refuses ``cfg``.
@@ -188,4 +221,14 @@ def make_agent(cfg: Config, sim: NomaSimulator, seed: int) -> Agent:
     problems = learner_problems(cfg)
     if problems:
         raise ConfigError(f"cannot build agent={cfg.agent}:\n  " + "\n  ".join(problems))
-    return AGENTS[cfg.agent](cfg.agent_config, sim, seed)
+    seeds = [int(seed)] if isinstance(seed, int) else [int(s) for s in seed]
+    cls = AGENTS[cfg.agent]
+    if issubclass(cls, Agent):
+        return cls(cfg.agent_config, sim, seeds)  # type: ignore[call-arg]
+    b = sim.batch_size // len(seeds) if batch_size is None else batch_size
+    members = [cls(cfg.agent_config, sim, s) for s in seeds]  # type: ignore[call-arg]
+    if len(members) > 1:
+        fused = cls.ensemble(members, b, exact=not cfg.train.fuse_networks)
+        if fused is not None:
+            return fused
+    return SeedStack(members, b)

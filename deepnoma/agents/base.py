@@ -1,46 +1,433 @@
-"""What every learner offers the trainer, and the epsilon-greedy policy the tabular ones share."""
+"""The learner contract: what every learner declares, and how the trainer drives it.
+
+A learner holds K **members** (seeds) with a leading member axis, the way purejaxrl writes its
+learners: a single run is K = 1, a stack of seeds (``train.seeds=K``) is the same object with K
+members, so each learning rule is written once. The trainer talks to every learner through
+``Agent``:
+
+* ``policy`` explores on a ``[K * B]`` batch whose rows ``k B .. (k + 1) B - 1`` are member k's
+  env copies, each member drawing from its own generator;
+* ``update`` learns from a ``[K * B, T]`` collector batch and returns one metrics dict per
+  member;
+* ``state_dict(member)``, ``load_state_dict(state, member)``, ``greedy_policy(member)``,
+  ``tables(member)`` and ``joint_q(member)`` are member k's, in the layout a K = 1 run has, so
+  a stacked run's checkpoint of seed k resumes as an ordinary run of seed k.
+
+Member k of a K-stack is bit-identical on CPU to the K = 1 run of seed k
+(``tests/test_stacked.py``).
+
+A learner written for one seed (the deep learners, and any plugin that prefers it) subclasses
+``SeedLearner`` instead: ``make_agent`` stacks K of them with ``SeedStack``, which calls the
+members in turn (bit-identical to their runs alone), or with the class's own ``ensemble``
+(the deep learners' opt-in vmapped networks, ``train.fuse_networks``).
+
+Both kinds declare the same class attributes (``LearnerSpec``): the registry, the config schema,
+``train.py``, ``evaluate.py`` and ``reproduce.py`` read nothing else of a learner's class.
+"""
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
-from typing import Any, ClassVar
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar, Literal
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.tabular_ops import visit_step_sizes
-from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
+from deepnoma.config.schema import ScenarioConfig, TrainConfig
 from deepnoma.envs.torchrl_env import FULL_KEYS
 from deepnoma.policies import pick_masked
-from deepnoma.schedules import epsilon_at
 
 __all__ = [
     "Agent",
     "EpsilonGreedy",
-    "FusedLearners",
     "GreedyPolicy",
-    "TabularAgent",
+    "LearnerSpec",
+    "SeedLearner",
+    "SeedStack",
+    "StackedPolicy",
     "explore_or_exploit",
-    "step_sizes",
+    "first_nonfinite",
+    "member_rows",
 ]
+
+Kind = Literal["control", "prediction"]
+
+
+class LearnerSpec:
+    """What a learner declares as class attributes, read by the registry and the programs.
+
+    * ``name``: its registry key, the value of ``agent=`` and the key of its config section
+      ``agents.<name>``;
+    * ``config_class``: the pydantic model of that section (frozen, strict, unknown keys
+      refused, every field with a default), which the constructor receives as ``cfg``;
+    * ``label`` (optional): its name for people, in figure legends (``name`` when empty);
+    * ``kind``: ``"control"`` (the default: it learns to act, and is scored by its greedy
+      policy's sum-rate) or ``"prediction"`` (it estimates the values of a given policy, and
+      is scored by its value error; ``evaluate.py`` keeps the two in separate tables);
+    * ``learns``: False for a baseline that does not learn (the registry's learning test then
+      asks nothing of its result);
+    * ``has_joint_q``: True when it implements ``joint_q``, a joint-state, joint-action table
+      (the report scores it against value iteration's Q*); declaring it and implementing
+      ``joint_q`` go together, checked when the class is defined;
+    * ``reads`` (optional): the env keys its policy and updates read besides the action,
+      rewards and done flags; the trainer's env emits only these (and what the training loop
+      logs). None, the default, emits the whole lean set (``deepnoma.envs.LEAN_KEYS``).
+
+    and the class methods ``check`` (what it cannot handle) and ``discount`` (the discount its
+    values are defined with, for the report's comparison with V*).
+    """
+
+    name: ClassVar[str]
+    config_class: ClassVar[type[BaseModel]]
+    label: ClassVar[str] = ""
+    kind: ClassVar[Kind] = "control"
+    learns: ClassVar[bool] = True
+    has_joint_q: ClassVar[bool] = False
+    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        contract = next((b for b in cls.__mro__[1:] if b.__dict__.get("_contract")), None)
+        if contract is not None and not getattr(cls, "_container", False):
+            implements = cls.joint_q is not contract.joint_q  # type: ignore[attr-defined]
+            if implements != cls.has_joint_q:
+                raise TypeError(
+                    f"{cls.__qualname__} {'implements' if implements else 'does not implement'} "
+                    f"joint_q but declares has_joint_q={cls.has_joint_q}: set "
+                    f"has_joint_q={implements} (or {'drop' if implements else 'add'} joint_q)"
+                )
+        unknown = [key for key in cls.reads or () if key not in FULL_KEYS]
+        if unknown:
+            raise TypeError(
+                f"{cls.__qualname__}.reads names {unknown[0]!r}, which the env does not emit: "
+                f"use keys of deepnoma.envs.FULL_KEYS, as tuples (e.g. {FULL_KEYS[1]!r}), or "
+                "None for the whole lean set"
+            )
+        if cls.kind not in ("control", "prediction"):
+            raise TypeError(f"{cls.__qualname__}.kind={cls.kind!r}: use 'control' or 'prediction'")
+
+    @classmethod
+    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
+        """Why this learner cannot train ``scenario`` with ``cfg`` and ``train`` (empty: it can).
+
+        ``deepnoma.agents.trainability_problems`` asks it before a run starts and
+        ``deepnoma.agents.make_agent`` before it builds one. Each problem is one message
+        naming the key, the value and the fix. The default finds none.
+
+        Args:
+            scenario: The scenario to train on.
+            cfg: The learner's section, an instance of ``config_class``.
+            train: The training section (budgets and size bounds).
+
+        Returns:
+            The problems, in the order they should be shown.
+        """
+        return []
+
+    @classmethod
+    def discount(cls, cfg: BaseModel) -> float | None:
+        """The discount ``gamma`` of the values this learner learns under ``cfg``, or None.
+
+        The report compares a learner's greedy policy with the optimal one at this discount;
+        a learner without one (an average-reward learner, a non-learning baseline) is
+        scored by its sum-rate alone. The default: the section's ``gamma`` when it has a
+        float one, else None.
+        """
+        gamma = getattr(cfg, "gamma", None)
+        return float(gamma) if isinstance(gamma, float) else None
+
+    @classmethod
+    def display_name(cls) -> str:
+        """``label``, or ``name`` when the learner declares none."""
+        return cls.label or cls.name
+
+
+class Agent(LearnerSpec, ABC):
+    """K members of one learner, acting and learning on ``[K * B]`` batches (see the module).
+
+    A concrete learner builds ``policy`` (the exploring behaviour policy handed to the
+    collector) and implements the abstract methods; ``state_dict(member)`` must hold
+    everything member k needs to continue bit-identically (tables, counters, generator
+    states), in the layout of a K = 1 run.
+
+    Args:
+        cfg: The learner's hyper-parameters (an instance of ``config_class``).
+        sim: The simulator it acts in (sizes, device).
+        seeds: One seed per member (an int for one member).
+    """
+
+    _contract: ClassVar[bool] = True
+    policy: TensorDictModuleBase
+    n_members: int
+
+    @abstractmethod
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Update schedules for ``frames`` env steps collected (per member); their values."""
+
+    @abstractmethod
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Learn from one collector batch ``[K * B, T]``; one metrics dict per member."""
+
+    @abstractmethod
+    def greedy_policy(self, member: int = 0) -> TensorDictModuleBase:
+        """Member ``member``'s deterministic policy, acting on any batch of its own states."""
+
+    @abstractmethod
+    def state_dict(self, member: int = 0) -> dict[str, Any]:
+        """Everything member ``member`` needs to resume, as a K = 1 run saves it."""
+
+    @abstractmethod
+    def load_state_dict(self, state: dict[str, Any], member: int = 0) -> None:
+        """Restore ``state_dict(member)`` into member ``member``."""
+
+    def generators(self, member: int | None = None) -> list[torch.Generator]:
+        """The generators ``policy`` draws from while it explores (member's, or everyone's).
+
+        The trainer restores their states after the collector's first, probing call to the
+        policy, so that a run draws exactly what its seed gives. The default: the policy's
+        ``generators`` list when it has one.
+        """
+        found = getattr(self.policy, "generators", None)
+        if not isinstance(found, list):
+            return []
+        return list(found) if member is None else [found[member]]
+
+    def tables(self, member: int = 0) -> dict[str, torch.Tensor]:
+        """Member ``member``'s learned tables, saved beside its run for inspection."""
+        return {}
+
+    def joint_q(self, member: int = 0) -> torch.Tensor:
+        """Member ``member``'s values as one ``[G^N, A^N]`` joint-state, joint-action table.
+
+        Rows are joint states ``sum_i c_i G^(N-1-i)`` and columns joint actions as
+        ``deepnoma.agents.tabular_ops.joint_action`` numbers them. Only learners declaring
+        ``has_joint_q`` implement it.
+
+        Raises:
+            NotImplementedError: If the learner declares no joint table.
+        """
+        raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
+
+    def nonfinite(self, member: int = 0) -> str | None:
+        """The first of member ``member``'s learned quantities holding NaN or infinity.
+
+        By its ``state_dict`` key path; None when every floating tensor is finite. The
+        trainer asks before every checkpoint, so a diverged learner never overwrites the last
+        good one.
+        """
+        return first_nonfinite(self.state_dict(member), "")
+
+
+class SeedLearner(LearnerSpec, ABC):
+    """A learner written for one seed; ``make_agent`` stacks K of them into an ``Agent``.
+
+    The same declarations as ``Agent`` (``LearnerSpec``) and the one-seed forms of its
+    methods: ``update`` returns one metrics dict, ``state_dict``, ``load_state_dict``,
+    ``greedy_policy``, ``tables`` and ``joint_q`` take no member. ``SeedStack`` calls the K
+    members in turn, each on its rows, so each stays bit-identical to its run alone; a class
+    that can do better for K seeds returns an ``Agent`` of its own from ``ensemble``.
+
+    Args:
+        cfg: Hyper-parameters.
+        sim: The simulator it acts in.
+        seed: Its seed.
+    """
+
+    _contract: ClassVar[bool] = True
+    policy: TensorDictModuleBase
+
+    @classmethod
+    def ensemble(
+        cls, members: list[SeedLearner], batch_size: int, exact: bool = True
+    ) -> Agent | None:
+        """K ``members`` run as one ``Agent`` that is not a plain in-turn stack, or None.
+
+        With ``exact`` only an ensemble whose members stay bit-identical to their runs alone
+        qualifies; ``exact=False`` (``train.fuse_networks``) admits one that rounds
+        differently (the deep learners' vmapped networks). The default: None, the members
+        run in turn (``SeedStack``).
+        """
+        return None
+
+    @abstractmethod
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Update schedules for ``frames`` env steps collected; returns their values."""
+
+    @abstractmethod
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Learn from one collector batch ``[B, T]``; returns scalar metrics."""
+
+    @abstractmethod
+    def greedy_policy(self) -> TensorDictModuleBase:
+        """The deterministic policy to evaluate."""
+
+    @abstractmethod
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume."""
+
+    @abstractmethod
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore ``state_dict()``."""
+
+    def generators(self) -> list[torch.Generator]:
+        """The generators ``policy`` draws from while it explores (``policy.generator``)."""
+        generator = getattr(self.policy, "generator", None)
+        return [generator] if isinstance(generator, torch.Generator) else []
+
+    def tables(self) -> dict[str, torch.Tensor]:
+        """The learned tables, saved beside the run for inspection."""
+        return {}
+
+    def joint_q(self) -> torch.Tensor:
+        """The learned values as a ``[G^N, A^N]`` table (see ``Agent.joint_q``).
+
+        Raises:
+            NotImplementedError: If the learner declares no joint table.
+        """
+        raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
+
+    def nonfinite(self) -> str | None:
+        """The first learned quantity holding NaN or infinity (see ``Agent.nonfinite``)."""
+        return first_nonfinite(self.state_dict(), "")
+
+
+def member_rows(k: int, batch_size: int) -> list[slice]:
+    """The row blocks of K members in a ``[K * B]`` batch: member k's are ``k B .. (k+1) B - 1``."""
+    return [slice(i * batch_size, (i + 1) * batch_size) for i in range(k)]
+
+
+class StackedPolicy(TensorDictModuleBase):
+    """K policies, each acting on its own ``B`` rows of a ``[K * B]`` tensordict.
+
+    Args:
+        policies: The members' exploring policies, in stacking order.
+        batch_size: B, the copies of each member.
+    """
+
+    def __init__(self, policies: list[TensorDictModuleBase], batch_size: int) -> None:
+        super().__init__()
+        self.policies = torch.nn.ModuleList(policies)
+        self.batch_size = batch_size
+        self.in_keys = list(policies[0].in_keys)
+        self.out_keys = list(policies[0].out_keys)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write every policy's ``out_keys`` for its rows; returns the same tensordict."""
+        b = self.batch_size
+        parts = [policy(tensordict[k * b : (k + 1) * b]) for k, policy in enumerate(self.policies)]
+        for key in self.out_keys:
+            tensordict.set(key, torch.cat([part.get(key) for part in parts]))
+        return tensordict
+
+
+class SeedStack(Agent):
+    """K ``SeedLearner`` members as one ``Agent``: each acts on its rows and updates in turn.
+
+    With one member its policy is the member's own (nothing wraps it). Every per-member
+    method is the member's own.
+
+    Args:
+        members: The K learners, in stacking order.
+        batch_size: B, each member's env copies.
+    """
+
+    _container: ClassVar[bool] = True  # its declarations are its members' (set per instance)
+
+    def __init__(self, members: Sequence[SeedLearner], batch_size: int) -> None:
+        self.members = list(members)
+        self.n_members = len(self.members)
+        self.batch_size = batch_size
+        lead = self.members[0]
+        # The registry's declarations are the members' own.
+        self.name, self.label = lead.name, lead.label  # type: ignore[misc]
+        self.has_joint_q, self.reads = lead.has_joint_q, lead.reads  # type: ignore[misc]
+        self.kind, self.learns = lead.kind, lead.learns  # type: ignore[misc]
+        self.policy = (
+            lead.policy
+            if self.n_members == 1
+            else StackedPolicy([m.policy for m in self.members], batch_size)
+        )
+
+    def set_progress(self, frames: int) -> dict[str, float]:
+        """Every member's schedules at ``frames`` (they share their progress); the first's."""
+        values = [m.set_progress(frames) for m in self.members]
+        return values[0]
+
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Each member's update on its rows, in stacking order."""
+        if self.n_members == 1:
+            return [self.members[0].update(batch)]
+        rows = member_rows(self.n_members, self.batch_size)
+        return [m.update(batch[r]) for m, r in zip(self.members, rows, strict=True)]
+
+    def greedy_policy(self, member: int = 0) -> TensorDictModuleBase:
+        """Member ``member``'s greedy policy."""
+        return self.members[member].greedy_policy()
+
+    def state_dict(self, member: int = 0) -> dict[str, Any]:
+        """Member ``member``'s state."""
+        return self.members[member].state_dict()
+
+    def load_state_dict(self, state: dict[str, Any], member: int = 0) -> None:
+        """Restore member ``member``."""
+        self.members[member].load_state_dict(state)
+
+    def generators(self, member: int | None = None) -> list[torch.Generator]:
+        """Member ``member``'s exploration generators (every member's when None)."""
+        chosen = self.members if member is None else [self.members[member]]
+        return [g for m in chosen for g in m.generators()]
+
+    def tables(self, member: int = 0) -> dict[str, torch.Tensor]:
+        """Member ``member``'s tables."""
+        return self.members[member].tables()
+
+    def joint_q(self, member: int = 0) -> torch.Tensor:
+        """Member ``member``'s joint table."""
+        return self.members[member].joint_q()
+
+    def nonfinite(self, member: int = 0) -> str | None:
+        """Member ``member``'s first non-finite quantity."""
+        return self.members[member].nonfinite()
+
+
+def first_nonfinite(tree: Any, path: str) -> str | None:
+    """The key path of the first floating tensor in ``tree`` holding NaN or infinity."""
+    if isinstance(tree, torch.Tensor):
+        if tree.is_floating_point() and not bool(torch.isfinite(tree).all()):
+            return path or "state"
+        return None
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, (list, tuple)):
+        items = enumerate(tree)
+    else:
+        return None
+    for key, value in items:
+        found = first_nonfinite(value, f"{path}.{key}" if path else str(key))
+        if found is not None:
+            return found
+    return None
 
 
 class EpsilonGreedy(TensorDictModuleBase):
-    """Epsilon-greedy over the allowed moves, from the policy's own generator.
+    """Epsilon-greedy over the allowed moves for K members, each from its own generator.
 
-    With probability ``epsilon`` a unit (the whole joint action when ``per_uav`` is False, each
-    UAV's move when True) is replaced by a uniform draw among its allowed moves. The random
-    numbers drawn per call do not depend on epsilon, so a resumed run draws the same stream.
+    The rows of a ``[K * B]`` batch are K blocks of B (member k's rows ``k B .. (k+1) B - 1``).
+    Member k draws its numbers for its block from ``generators[k]`` in the order a K = 1
+    policy draws them, so its stream is the same whether it runs alone or stacked. With
+    probability ``epsilon`` a unit (the whole joint action when ``per_uav`` is False, each
+    UAV's move when True) is replaced by a uniform draw among its allowed moves. The numbers
+    drawn per call do not depend on epsilon, so a resumed run draws the same stream.
 
     Args:
-        greedy: Maps a tensordict to greedy actions ``[..., N]``.
+        greedy: Maps a ``[K * B]`` tensordict to greedy actions ``[K * B, N]``.
         in_keys: Keys ``greedy`` reads (for TorchRL's bookkeeping).
         per_uav: Explore each UAV independently (decentralized learners).
-        seed: Seed of the exploration generator.
-        device: Device of the generator (the env's: its tensordicts' device).
+        seeds: One seed per member.
+        device: Device of the generators (the env's).
     """
 
     def __init__(
@@ -48,7 +435,7 @@ class EpsilonGreedy(TensorDictModuleBase):
         greedy: Callable[[TensorDictBase], torch.Tensor],
         in_keys: list[Any],
         per_uav: bool,
-        seed: int,
+        seeds: Sequence[int],
         device: torch.device | str = "cpu",
     ) -> None:
         super().__init__()
@@ -57,34 +444,34 @@ class EpsilonGreedy(TensorDictModuleBase):
         self.greedy = greedy
         self.per_uav = per_uav
         self.epsilon = 1.0
-        self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed)
+        self.generators: list[torch.Generator] = []
+        for seed in seeds:
+            generator = torch.Generator(device=device)
+            generator.manual_seed(int(seed))
+            self.generators.append(generator)
 
     def draws(self, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """One call's random numbers for ``[..., N, A]`` masks, in the order they are drawn.
+        """One call's random numbers for ``[K * B, N, A]`` masks, each block from its member.
 
         Returns:
-            ``uniform [rows]`` (one per UAV row of the mask: the random moves) and ``coin``
-            (``[..., N]`` per UAV or ``[...]`` per joint action: whether to explore).
+            ``uniform [K * B * N]`` (one per UAV row of the mask: the random moves) and
+            ``coin`` (``[K * B, N]`` per UAV or ``[K * B]`` per joint action: whether to
+            explore). Member k's parts are the contiguous k-th K-th of each, drawn
+            ``uniform`` first.
         """
-        rows = mask.shape[:-1].numel()
-        coin_shape = mask.shape[:-1] if self.per_uav else mask.shape[:-2]
-        uniform = torch.empty(rows, device=mask.device)
-        coin = torch.empty(coin_shape, device=mask.device)
-        self.draw_into(uniform, coin)
+        k = len(self.generators)
+        uniform = torch.empty(mask.shape[:-1].numel(), device=mask.device)
+        coin = torch.empty(mask.shape[:-1] if self.per_uav else mask.shape[:-2], device=mask.device)
+        for generator, u, c in zip(
+            self.generators, uniform.view(k, -1).unbind(0), coin.view(k, -1).unbind(0), strict=True
+        ):
+            # torch.rand is uniform_ on a new tensor: a view draws what a K = 1 policy draws.
+            u.uniform_(generator=generator)
+            c.uniform_(generator=generator)
         return uniform, coin
 
-    def draw_into(self, uniform: torch.Tensor, coin: torch.Tensor) -> None:
-        """Write ``draws``' numbers into ``uniform`` and ``coin`` (e.g. parts of one buffer).
-
-        In the same order: ``torch.rand`` is ``uniform_`` on a new tensor, so this draws what
-        ``draws`` returns.
-        """
-        uniform.uniform_(generator=self.generator)
-        coin.uniform_(generator=self.generator)
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Write ``("agents", "action")`` ``[..., N]``; returns the same tensordict."""
+        """Write ``("agents", "action")`` ``[K * B, N]``; returns the same tensordict."""
         mask = tensordict.get(("agents", "action_mask"))
         greedy = self.greedy(tensordict)
         uniform, coin = self.draws(mask)
@@ -119,7 +506,7 @@ def explore_or_exploit(
 
 
 class GreedyPolicy(TensorDictModuleBase):
-    """The deterministic greedy policy of a learner, for evaluation.
+    """A deterministic greedy policy, for evaluation.
 
     Args:
         greedy: Maps a tensordict to greedy actions ``[..., N]``.
@@ -136,279 +523,3 @@ class GreedyPolicy(TensorDictModuleBase):
         """Write the greedy ``("agents", "action")``; returns the same tensordict."""
         tensordict.set(("agents", "action"), self.greedy(tensordict))
         return tensordict
-
-
-class FusedLearners(ABC):
-    """K learners of one class acting and learning as one on ``[K * B]`` batches.
-
-    What ``Agent.fuse`` returns: ``policy`` acts for every member on its rows, ``update``
-    learns for every member from its rows. With ``exact`` each member is bit-identical to its
-    run alone (``deepnoma.agents.fused``, the tabular and linear learners); otherwise equal
-    within float rounding (``deepnoma.agents.fused_deep``, the deep learners' ensembles).
-
-    Args:
-        members: The K learners, in stacking order (row block k of a batch is member k's).
-        batch_size: B, the env copies of each member.
-    """
-
-    policy: TensorDictModuleBase
-    exact: ClassVar[bool] = True
-    """Whether each member stays bit-identical (on CPU) to its run alone."""
-
-    def __init__(self, members: list[Any], batch_size: int) -> None:
-        self.members = list(members)
-        self.k, self.batch_size = len(members), batch_size
-
-    @abstractmethod
-    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
-        """Every member's update on its rows of a ``[K * B, T]`` batch; their metrics."""
-
-
-class Agent(ABC):
-    """A learner as the trainer sees it, and the contract it owns.
-
-    A concrete learner declares, as class attributes:
-
-    * ``name``: its registry key, the value of ``agent=`` and the key of its config section
-      ``agents.<name>``;
-    * ``config_class``: the pydantic model of that section (the type of
-      ``AgentsConfig.<name>``), which the constructor receives as ``cfg``;
-    * ``label`` (optional): its name for people, in figure legends and titles (``name`` when
-      empty);
-    * ``has_joint_q``: True when it implements ``joint_q``, a joint-state, joint-action table
-      (the report scores such a table by its own greedy choice against the oracle's Q*).
-      Declaring it and implementing ``joint_q`` go together: a subclass that does one without
-      the other is refused when it is defined.
-    * ``reads`` (optional): the observation keys of the env (``UavNomaEnv.key_set`` names)
-      that its policy and its updates read, besides the action, rewards and done flags. The
-      trainer's env emits only these (and what the training loop logs), so nothing else is
-      built and copied per step; None, the default, emits the whole lean set
-      (``deepnoma.envs.LEAN_KEYS``).
-
-    and overrides ``check`` when some scenarios are beyond it. It builds ``policy`` (the
-    exploring behaviour policy handed to the collector) and implements the abstract methods.
-    ``state_dict`` must hold everything needed to continue bit-identically (tables, counters,
-    generator states).
-    """
-
-    name: ClassVar[str]
-    config_class: ClassVar[type[BaseModel]]
-    label: ClassVar[str] = ""
-    has_joint_q: ClassVar[bool] = False
-    reads: ClassVar[tuple[tuple[str, ...], ...] | None] = None
-    policy: TensorDictModuleBase
-
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        super().__init_subclass__(**kwargs)
-        implements = cls.joint_q is not Agent.joint_q
-        if implements != cls.has_joint_q:
-            raise TypeError(
-                f"{cls.__qualname__} {'implements' if implements else 'does not implement'} "
-                f"joint_q but declares has_joint_q={cls.has_joint_q}: set "
-                f"has_joint_q={implements} (or {'drop' if implements else 'add'} joint_q)"
-            )
-        unknown = [key for key in cls.reads or () if key not in FULL_KEYS]
-        if unknown:
-            raise TypeError(
-                f"{cls.__qualname__}.reads names {unknown[0]!r}, which the env does not emit: "
-                f"use keys of deepnoma.envs.FULL_KEYS, as tuples (e.g. {FULL_KEYS[1]!r}), or "
-                "None for the whole lean set"
-            )
-
-    @classmethod
-    def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
-        """Why this learner cannot train ``scenario`` with ``cfg`` and ``train`` (empty: it can).
-
-        ``deepnoma.agents.trainability_problems`` asks it before a run starts and
-        ``deepnoma.agents.make_agent`` before it builds one. Each problem is one message
-        naming the key, the value and the fix. The default finds none.
-
-        Args:
-            scenario: The scenario to train on.
-            cfg: The learner's section, an instance of ``config_class``.
-            train: The training section (budgets and size bounds).
-
-        Returns:
-            The problems, in the order they should be shown.
-        """
-        return []
-
-    @classmethod
-    def fuse(
-        cls, members: list[Agent], batch_size: int, exact: bool = True
-    ) -> FusedLearners | None:
-        """The K ``members`` (the seeds of one stack) as one learner, or None (the default).
-
-        A learner that can act and learn for K seeds at once returns a ``FusedLearners``: one
-        policy over the ``[K * B]`` rows and one update of the ``[K * B, T]`` batch. With
-        ``exact`` (the default) only a fusion whose members stay bit-identical to their runs
-        alone qualifies (the tabular and linear learners', ``deepnoma.agents.fused``); with
-        ``exact=False`` (``train.fuse_networks``) one that rounds differently may be returned
-        too (the deep learners' vmapped ensembles, ``deepnoma.agents.fused_deep``). With
-        None, ``StackedTrainer`` calls the members' policies and updates in turn.
-
-        Args:
-            members: Learners of this class, one per seed, in stacking order.
-            batch_size: B, each member's env copies.
-            exact: Whether the fused members must be bit-identical to their runs alone.
-        """
-        return None
-
-    def joint_q(self) -> torch.Tensor:
-        """The learned values as one ``[G^N, A^N]`` joint-state, joint-action table.
-
-        Rows are joint states ``sum_i c_i G^(N-1-i)`` and columns joint actions as
-        ``deepnoma.agents.tabular_ops.joint_action`` numbers them. Only learners declaring
-        ``has_joint_q`` implement it.
-
-        Raises:
-            NotImplementedError: If the learner declares no joint table.
-        """
-        raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
-
-    @abstractmethod
-    def set_progress(self, frames: int) -> dict[str, float]:
-        """Update schedules for ``frames`` env steps collected so far; returns their values."""
-
-    @abstractmethod
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """Learn from one collector batch ``[B, T]``; returns scalar metrics."""
-
-    @abstractmethod
-    def greedy_policy(self) -> TensorDictModuleBase:
-        """The deterministic policy to evaluate."""
-
-    @abstractmethod
-    def state_dict(self) -> dict[str, Any]:
-        """Everything needed to resume."""
-
-    @abstractmethod
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore ``state_dict()``."""
-
-    def generators(self) -> list[torch.Generator]:
-        """The generators ``policy`` draws from while it explores.
-
-        The trainer restores their states after the collector's first, probing call to the
-        policy, so that a run draws exactly what its seed gives. The default finds
-        ``policy.generator`` when there is one.
-        """
-        generator = getattr(self.policy, "generator", None)
-        return [generator] if isinstance(generator, torch.Generator) else []
-
-    def tables(self) -> dict[str, torch.Tensor]:
-        """The learned tables, saved beside the run for inspection (tabular learners)."""
-        return {}
-
-    def nonfinite(self) -> str | None:
-        """The first learned quantity holding NaN or infinity, by its ``state_dict`` key path.
-
-        The trainer calls this before every checkpoint, so a diverged learner never overwrites
-        the last good one. None when every floating tensor of the state is finite.
-        """
-        return _first_nonfinite(self.state_dict(), "")
-
-
-def _first_nonfinite(tree: Any, path: str) -> str | None:
-    if isinstance(tree, torch.Tensor):
-        if tree.is_floating_point() and not bool(torch.isfinite(tree).all()):
-            return path or "state"
-        return None
-    if isinstance(tree, dict):
-        items = tree.items()
-    elif isinstance(tree, (list, tuple)):
-        items = enumerate(tree)
-    else:
-        return None
-    for key, value in items:
-        found = _first_nonfinite(value, f"{path}.{key}" if path else str(key))
-        if found is not None:
-            return found
-    return None
-
-
-def step_sizes(
-    cfg: TabularQConfig, visits: torch.Tensor, flat: torch.Tensor
-) -> float | torch.Tensor:
-    """The step size of each update of ``flat`` under ``cfg``'s schedule; counts the updates.
-
-    Args:
-        cfg: The learner's hyper-parameters (``alpha`` and its schedule).
-        visits: ``[E]`` int64 update counts per table entry, updated in place.
-        flat: ``[M]`` (or ``[K, M]``, K learners' offset) entries, in application order.
-
-    Returns:
-        ``alpha`` for a constant schedule, else float64 step sizes shaped as ``flat``.
-    """
-    if cfg.alpha_schedule == "constant":
-        index = flat.reshape(-1)
-        visits.index_add_(0, index, torch.ones_like(index))
-        return cfg.alpha
-    return visit_step_sizes(visits, flat, cfg.alpha, cfg.alpha_power, cfg.alpha_min)
-
-
-class TabularAgent(Agent):
-    """What the Q-table learners share: the table, its step sizes, exploration and state.
-
-    Subclasses call ``_init_table`` and implement ``update``; ``_extra_state`` and
-    ``_load_extra_state`` carry their own counters.
-    """
-
-    cfg: TabularQConfig
-    q: torch.Tensor
-
-    def _init_table(
-        self,
-        cfg: TabularQConfig,
-        shape: tuple[int, ...],
-        greedy: Callable[[TensorDictBase], torch.Tensor],
-        in_keys: list[Any],
-        per_uav: bool,
-        seed: int,
-        device: torch.device | str = "cpu",
-    ) -> None:
-        self.cfg = cfg
-        dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
-        self.q = torch.full(shape, cfg.init_q, dtype=dtype, device=device)
-        self.policy = EpsilonGreedy(greedy, in_keys, per_uav=per_uav, seed=seed, device=device)
-        self.updates = 0
-        self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long, device=device)
-
-    def _step_sizes(self, flat: torch.Tensor) -> float | torch.Tensor:
-        """The step size of each update of ``flat`` (entries in application order)."""
-        return step_sizes(self.cfg, self.entry_updates, flat)
-
-    def set_progress(self, frames: int) -> dict[str, float]:
-        """Set epsilon for ``frames`` env steps collected."""
-        self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)
-        return {"epsilon": self.policy.epsilon}
-
-    def greedy_policy(self) -> TensorDictModuleBase:
-        """Greedy over the learned table(s)."""
-        return GreedyPolicy(self.policy.greedy, self.policy.in_keys)
-
-    def _extra_state(self) -> dict[str, Any]:
-        return {}
-
-    def _load_extra_state(self, state: dict[str, Any]) -> None:
-        pass
-
-    def state_dict(self) -> dict[str, Any]:
-        """Table, update counts, exploration generator and epsilon, plus the subclass's state."""
-        return {
-            "q": self.q.clone(),
-            "updates": self.updates,
-            "entry_updates": self.entry_updates.clone(),
-            "generator": self.policy.generator.get_state(),
-            "epsilon": self.policy.epsilon,
-            **self._extra_state(),
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore ``state_dict()``."""
-        self.q.copy_(state["q"])
-        self.updates = state["updates"]
-        self.entry_updates.copy_(state["entry_updates"])
-        self.policy.generator.set_state(state["generator"])
-        self.policy.epsilon = state["epsilon"]
-        self._load_extra_state(state)

@@ -7,39 +7,29 @@ over the possible joint actions only, and the target's max runs over possible ac
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import ClassVar
 
 import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
-from deepnoma.agents.base import Agent, FusedLearners, GreedyPolicy, TabularAgent
+from deepnoma.agents.base import GreedyPolicy
+from deepnoma.agents.q_table import QTableAgent, as_seeds, member_time_major
 from deepnoma.agents.tabular_ops import (
-    ByState,
-    GreedyByState,
-    MaskedRowMax,
     apply_sequentially,
     joint_action,
     joint_mask,
     joint_state_mask,
     masked_argmax,
-    masked_max,
     split_joint,
 )
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 
-__all__ = ["CentralQ", "joint_greedy", "joint_table_policy", "time_major"]
+__all__ = ["CentralQ", "joint_greedy", "joint_table_policy"]
 
 _KEYS = ["joint_index", ("agents", "action_mask")]
-
-
-def time_major(x: torch.Tensor) -> torch.Tensor:
-    """Flatten a ``[B, T, ...]`` batch entry in the order a sequential learner would see it.
-
-    Slot by slot, and copy by copy within a slot: ``[T * B, ...]``.
-    """
-    return x.transpose(0, 1).reshape(-1, *x.shape[2:])
 
 
 def joint_greedy(q: torch.Tensor, td: TensorDictBase, n_uavs: int, n_actions: int) -> torch.Tensor:
@@ -57,13 +47,16 @@ def joint_table_policy(q: torch.Tensor, n_uavs: int, n_actions: int) -> GreedyPo
     return GreedyPolicy(lambda td: joint_greedy(q, td, n_uavs, n_actions), _KEYS)
 
 
-class CentralQ(TabularAgent):
+class CentralQ(QTableAgent):
     """Joint-state, joint-action Q-learning (paper, section II; Sutton & Barto, 6.5).
+
+    Member k's table is ``q[k]`` ``[G^N, A^N]``; its rows are joint states
+    (``joint_index``), its columns joint actions (``joint_action``).
 
     Args:
         cfg: Hyper-parameters.
         sim: The simulator the agent acts in (for sizes).
-        seed: Seed of the exploration generator.
+        seeds: One exploration seed per member (an int: one member).
     """
 
     name: ClassVar[str] = "central_q"
@@ -90,99 +83,66 @@ class CentralQ(TabularAgent):
             f"train.max_table_mib={train.max_table_mib:g}: use agent=decentral_q"
         ]
 
-    def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seed: int) -> None:
+    def __init__(self, cfg: TabularQConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
         if not sim.joint_fits:
             raise ValueError(f"{sim.n_cells}^{sim.n_uavs} joint states do not fit one table")
         self.n_uavs, self.n_actions = sim.n_uavs, sim.n_actions
         self.n_states = sim.n_cells**sim.n_uavs
         self.n_joint = sim.n_actions**sim.n_uavs
-        self._allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
+        allowed = joint_state_mask(sim.allowed, sim.n_uavs)  # [G^N, A^N]
         shape = (self.n_states, self.n_joint)
-        self._init_table(cfg, shape, self._greedy, _KEYS, False, seed, sim.device)
-        # Both tables by state below are made from the same masked max of the same rows.
-        self._row_max = MaskedRowMax(lambda: self.q, ~self._allowed)
-        self._by_state = GreedyByState(
-            lambda: self.q, self._every_greedy, self.n_states, self._greedy_rows
-        )
-        # max_a' Q(s', a') of every state, for the bootstrap (see _best_next).
-        self._max_by_state = ByState(
-            lambda: self.q, lambda: self._row_max()[0], lambda s: self._row_max(s)[0]
-        )
+        self._init_table(cfg, shape, ~allowed, _KEYS, False, as_seeds(seeds), sim.device)
+        self._offsets: dict[int, torch.Tensor] = {}  # B -> [K * B] row offsets (by B alone)
 
-    @classmethod
-    def fuse(
-        cls, members: list[Agent], batch_size: int, exact: bool = True
-    ) -> FusedLearners | None:
-        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedCentralQ``.
+    def _member_offset(self, rows: int) -> torch.Tensor:
+        """Table-row offset ``k G^N`` of each row of a ``[K * B]`` batch: ``[K * B]``."""
+        offset = self._offsets.get(rows)
+        if offset is None:
+            k = self.n_members
+            member = torch.arange(k, device=self.q.device).repeat_interleave(rows // k)
+            offset = self._offsets[rows] = member * self.n_states
+        return offset
 
-        Only ``CentralQ`` itself: a subclass may learn or act otherwise (it fuses by
-        overriding this), so its seeds run one after another.
-        """
-        from deepnoma.agents.fused import FusedCentralQ
-
-        if cls is not CentralQ or any(type(m) is not CentralQ for m in members):
-            return None
-        return FusedCentralQ(members, batch_size)
-
-    def _every_greedy(self) -> torch.Tensor:
-        """The greedy per-UAV actions of every joint state: ``[G^N, N]``."""
-        return split_joint(self._row_max()[1], self.n_uavs, self.n_actions)
-
-    def _greedy_rows(self, s: torch.Tensor) -> torch.Tensor:
-        """``_every_greedy()`` of ``[U]`` joint states: ``[U, N]``."""
-        return split_joint(self._row_max(s)[1], self.n_uavs, self.n_actions)
-
-    def _max_rows(self, s: torch.Tensor) -> torch.Tensor:
-        """``max_{a' possible} Q(s, a')`` of ``[U]`` joint states: ``[U]``."""
-        return masked_max(self.q.index_select(0, s), self._allowed.index_select(0, s))
-
-    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
-        # The same choice as joint_greedy, with the masks gathered by state: an env's action
-        # mask is a function of the UAVs' cells (tested).
+    def _greedy(self, td: TensorDictBase, member: int | None) -> torch.Tensor:
+        # Gathered from the greedy table by state: the same choice as ``joint_greedy`` (an
+        # env's action mask is a function of the UAVs' cells, tested).
         s = td.get("joint_index")
-        table = self._by_state.table(s.numel())
-        if table is not None:
-            return table.index_select(0, s.reshape(-1)).view(*s.shape, self.n_uavs)
-        return self._greedy_rows(s)
+        if member is None:
+            rows = s if self.n_members == 1 else s + self._member_offset(s.shape[0])
+        else:
+            rows = s + member * self.n_states
+        best = self.rows.argmax.index_select(0, rows.reshape(-1))
+        return split_joint(best, self.n_uavs, self.n_actions).view(*s.shape, self.n_uavs)
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """One Q-learning step per transition of a ``[B, T]`` batch, applied as sequential ones.
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """One Q-learning step per transition of a ``[K * B, T]`` batch, as sequential ones.
 
         ``Q(s, a) <- Q(s, a) + alpha * (r + gamma * max_{a' possible} Q(s', a') - Q(s, a))``
+        for each member's transitions, in its sequential order (``member_time_major``), every
+        target from the table before the batch.
         """
+        k, q = self.n_members, self.q
         nxt = batch.get("next")
-        s = time_major(batch.get("joint_index"))
-        a = joint_action(time_major(batch.get(("agents", "action"))), self.n_actions)
-        r = time_major(nxt.get("reward"))[:, 0].to(self.q.dtype)
-        s2 = time_major(nxt.get("joint_index"))
-        cont = (~time_major(nxt.get("terminated"))[:, 0]).to(self.q.dtype)
-        target = r + self.cfg.gamma * cont * self._best_next(s2)
-        flat = s * self.n_joint + a
-        td_error = target - self.q.view(-1).index_select(0, flat)
+        s = member_time_major(batch.get("joint_index"), k)  # [K, M]
+        a = joint_action(member_time_major(batch.get(("agents", "action")), k), self.n_actions)
+        r = member_time_major(nxt.get("reward"), k)[..., 0].to(q.dtype)
+        s2 = member_time_major(nxt.get("joint_index"), k)
+        cont = (~member_time_major(nxt.get("terminated"), k)[..., 0]).to(q.dtype)
+        member_rows = torch.arange(k, device=q.device).unsqueeze(-1) * self.n_states
+        best_next = self.rows.max.index_select(0, (s2 + member_rows).view(-1)).view(s2.shape)
+        target = r + self.cfg.gamma * cont * best_next
+        flat = (s + member_rows) * self.n_joint + a  # [K, M] entries of the K tables
+        td_error = target - q.view(-1).index_select(0, flat.view(-1)).view(flat.shape)
         steps = self._step_sizes(flat)
-        version = self.q._version
-        written = apply_sequentially(self.q.view(-1), flat, target, steps)
-        # Only the rows of the states written changed: the tables by state remake those.
-        states = torch.unique_consecutive(torch.div(written, self.n_joint, rounding_mode="floor"))
-        self._by_state.wrote(states, version)
-        self._max_by_state.wrote(states, version)
-        self.updates += flat.numel()
-        return {"td_error_abs": td_error.abs().mean().item()}
+        written = apply_sequentially(q.view(-1), flat, target, steps, q[0].numel())
+        self._wrote(written, flat.shape[1])
+        errors = torch.stack([row.abs().mean() for row in td_error.unbind(0)]).tolist()
+        return [{"td_error_abs": e} for e in errors]
 
-    def _best_next(self, s2: torch.Tensor) -> torch.Tensor:
-        """``max_{a' possible} Q(s', a')`` of ``[M]`` next joint states: ``[M]``.
-
-        With no more joint states than transitions, the max of every state gathered by state
-        (the same values: a max is exact) instead of a masked max over M gathered rows.
-        """
-        if self.n_states <= s2.numel():
-            return self._max_by_state.get().index_select(0, s2)
-        return self._max_rows(s2)
-
-    def tables(self) -> dict[str, torch.Tensor]:
+    def tables(self, member: int = 0) -> dict[str, torch.Tensor]:
         """``q`` ``[G^N, A^N]``: rows are joint states (``joint_index``), columns joint actions."""
-        return {"q": self.q}
+        return {"q": self.q[member]}
 
-    def joint_q(self) -> torch.Tensor:
-        """The table as a joint-state, joint-action matrix ``[G^N, A^N]`` (for oracle gaps)."""
-        return self.q
+    def joint_q(self, member: int = 0) -> torch.Tensor:
+        """Member's table as a joint-state, joint-action matrix ``[G^N, A^N]`` (oracle gaps)."""
+        return self.q[member]

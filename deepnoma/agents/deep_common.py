@@ -45,7 +45,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MultiAgentMLP, QValueModule
 from torchrl.objectives import HardUpdate, LossModule, QMixerLoss, SoftUpdate, ValueEstimators
 
-from deepnoma.agents.base import Agent, FusedLearners
+from deepnoma.agents.base import Agent, SeedLearner
 from deepnoma.agents.fused_deep import FusedDeepQ
 from deepnoma.config.schema import DeepQConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -512,7 +512,7 @@ class DeepQParts:
     reward_key: NestedKey
 
 
-class DeepQLearner(Agent):
+class DeepQLearner(SeedLearner):
     """Replay, n-step returns, reward normalization, optimizer and target nets for deep Q.
 
     Subclasses implement ``_build`` (networks, exploration via ``egreedy``, loss) and may
@@ -633,15 +633,15 @@ class DeepQLearner(Agent):
 
     # ------------------------------------------------------------------ Agent API
     @classmethod
-    def fuse(
-        cls, members: list[Agent], batch_size: int, exact: bool = True
-    ) -> FusedLearners | None:
+    def ensemble(
+        cls, members: list[SeedLearner], batch_size: int, exact: bool = True
+    ) -> Agent | None:
         """With ``exact=False``: the seeds of a stack as one vmapped ensemble (``FusedDeepQ``).
 
-        Its members equal their runs alone only within float rounding, so an exact fusion is
-        refused (None). A subclass fuses when it customizes what the ensemble calls (its
-        ``_build``, ``_loss_input``, ``_configure_loss``) and not the storing, updating or
-        saving, which the ensemble does in its place.
+        Its members equal their runs alone only within float rounding, so an exact ensemble
+        is refused (None: the members run in turn). A subclass gets it when it customizes
+        what the ensemble calls (its ``_build``, ``_loss_input``, ``_configure_loss``) and not
+        the storing, updating or saving, which the ensemble does in its place.
         """
         own = ("store", "update", "state_dict", "load_state_dict", "set_progress")
         if exact or any(getattr(cls, name) is not getattr(DeepQLearner, name) for name in own):

@@ -37,7 +37,7 @@ from tensordict.nn import (
 from torch import nn
 from torchrl.objectives import ValueEstimators
 
-from deepnoma.agents.base import FusedLearners
+from deepnoma.agents.base import SeedStack
 
 __all__ = ["FusedDeepQ", "StackedModule", "stack_network"]
 
@@ -162,7 +162,7 @@ class FusedDeepPolicy(TensorDictModuleBase):
         return tensordict
 
 
-class FusedDeepQ(FusedLearners):
+class FusedDeepQ(SeedStack):
     """K ``DeepQLearner`` members of one class as one vmapped ensemble (see the module).
 
     Each member's online and target parameters become views of the ensemble's stacked ones
@@ -174,10 +174,9 @@ class FusedDeepQ(FusedLearners):
         batch_size: B, each member's env copies.
     """
 
-    exact = False
-
     def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
+        self.k = len(members)
         lead = members[0]
         self.cfg = lead.cfg
         networks = [
@@ -202,7 +201,24 @@ class FusedDeepQ(FusedLearners):
         self.params = [p for p in self.loss.parameters() if p.requires_grad]
         self.optimizer = torch.optim.Adam(self.params, lr=self.cfg.lr)
         self._adopt_moments()
+        self._restored = False  # a member was restored: adopt its moments before stepping
         self.policy = FusedDeepPolicy(networks[0], members, batch_size)
+
+    def load_state_dict(self, state: dict[str, Any], member: int = 0) -> None:
+        """Restore member ``member``; the ensemble takes its moments before its next step.
+
+        The member's weights are views of the ensemble's, so they are restored in place; its
+        Adam moments and target-update counter are the member's own objects, which the
+        ensemble adopts once every member is restored (at the next update).
+        """
+        super().load_state_dict(state, member)
+        self._restored = True
+
+    def _adopt_restored(self) -> None:
+        self.optimizer.state.clear()
+        self._adopt_moments()
+        self.target_updater.load_state_dict(self.members[0].target_updater.state_dict())
+        self._restored = False
 
     # ------------------------------------------------------------------ wiring the members
     def _record_stacks(self, net: TensorDictModuleBase) -> None:
@@ -304,6 +320,8 @@ class FusedDeepQ(FusedLearners):
         and takes one Adam step on the K losses with each member's gradient clipped alone.
         """
         cfg, b, k = self.cfg, self.batch_size, self.k
+        if self._restored:
+            self._adopt_restored()
         metrics: list[dict[str, float]] = []
         for i, member in enumerate(self.members):
             part = batch[i * b : (i + 1) * b]

@@ -8,6 +8,7 @@ active binary features of the joint state.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, ClassVar
 
 import torch
@@ -16,10 +17,9 @@ from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.base import Agent, EpsilonGreedy, FusedLearners, GreedyPolicy
-from deepnoma.agents.central_q import time_major
+from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.q_table import as_seeds, member_time_major
 from deepnoma.agents.tabular_ops import (
-    GreedyByState,
     from_digits,
     joint_action,
     joint_mask,
@@ -187,7 +187,11 @@ class StateFeatures:
 
 
 def repeat_aware_increments(
-    index: torch.Tensor, value: torch.Tensor, step: float, bound: int | None = None
+    index: torch.Tensor,
+    value: torch.Tensor,
+    step: float,
+    bound: int | None = None,
+    entries_per_member: int | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Increments of parameters that several transitions of one synchronous step touch.
 
@@ -201,10 +205,14 @@ def repeat_aware_increments(
     that come last in the batch).
 
     Args:
-        index: ``[K]`` int64 parameter indices.
-        value: ``[K]`` corrections (float).
+        index: ``[M]`` int64 parameter indices (K members' disjoint, member k's in
+            ``k E .. (k + 1) E - 1`` with ``E = entries_per_member``).
+        value: ``[M]`` corrections (float).
         step: Per-occurrence step in (0, 1].
         bound: The number of parameters, when known (a faster sort; see ``stable_sort``).
+        entries_per_member: E, when the parameters are K members': the gains are computed per
+            member, as each member alone computes them (a transcendental function's vectorized
+            and scalar code can round differently, so an element's position matters).
 
     Returns:
         ``(unique [U], increment [U])``: the distinct parameters and their float64 increments.
@@ -213,7 +221,13 @@ def repeat_aware_increments(
     total = torch.zeros(unique.numel(), dtype=torch.float64, device=index.device)
     total.index_add_(0, inverse, value.to(torch.float64))
     c = counts.to(torch.float64)
-    return unique, repeat_gain(c, step) * total / c
+    if entries_per_member is None:
+        gain = repeat_gain(c, step)
+    else:
+        owner = torch.div(unique, entries_per_member, rounding_mode="floor")
+        parts = c.split(torch.bincount(owner).tolist())
+        gain = torch.cat([repeat_gain(part, step) for part in parts])
+    return unique, gain * total / c
 
 
 class LinearSarsa(Agent):
@@ -227,20 +241,19 @@ class LinearSarsa(Agent):
     with its own move) because the value of a joint move depends on all the moves together:
     collision avoidance needs the pair offset crossed with both UAVs' moves, which the stacked
     form has and a factored one does not. The weights are stored feature-major, ``W``
-    ``[F, A^N]``, so that ``q(s, .) = sum_{k active} W[k]`` sums ``n_active`` rows and
-    ``q(s, a)`` gathers ``n_active`` entries: no dense product with the ``F``-long one-hot vector
-    (n4_uav with the defaults: ``F = 9495``, ``n_active = 17``, ``W`` 2.4M floats). With one UAV
-    and one-hot features the learner is tabular Sarsa (plus a per-action bias).
+    ``[F, A^N]`` per member (``w [K, F, A^N]``), so that ``q(s, .) = sum_{k active} W[k]`` sums
+    ``n_active`` rows and ``q(s, a)`` gathers ``n_active`` entries: no dense product with the
+    ``F``-long one-hot vector (n4_uav with the defaults: ``F = 9495``, ``n_active = 17``, ``W``
+    2.4M floats). With one UAV and one-hot features the learner is tabular Sarsa (plus a
+    per-action bias).
 
     Why these features: the cells give each UAV's position exactly (``tiles`` trade some of that
     for generalization to nearby cells, which helps on the 40x20 grid where most cells are
     rarely visited); the clipped pair offset resolves every collision one joint move away; the
     pair regions let one UAV's move depend coarsely on where the others are (on paper_2uav they
-    send the second UAV to the other cluster instead of both sitting between the clusters: test
-    steady state 48.36-48.39 over three seeds of 6M env steps, against 48.20-48.26 without them,
-    for a static optimum of 48.54); the bias carries the
-    common part of each joint action's value. All are binary with a fixed number active, so an
-    update touches ``n_active`` weights.
+    send the second UAV to the other cluster instead of both sitting between the clusters); the
+    bias carries the common part of each joint action's value. All are binary with a fixed
+    number active, so an update touches ``n_active`` weights.
 
     **Updates** (``delta`` from the weights before the step; ``grad q(s, a) = x(s, a)``):
 
@@ -256,16 +269,16 @@ class LinearSarsa(Agent):
 
     **The next action** ``a'`` is the one the behaviour policy took next: for slot ``t < T - 1``
     of a ``[B, T]`` batch, ``a_{t+1}`` of the same copy. The last slot's update is deferred to the
-    next batch, whose first slot holds its ``a'``: the pending transitions are part of the
-    agent's state, so the result is exact and a resumed run continues it bit for bit. At a
+    next batch, whose first slot holds its ``a'``: the pending transitions are part of each
+    member's state, so the result is exact and a resumed run continues it bit for bit. At a
     truncation no action is ever taken at ``s'`` (the env resets): there the target uses the
     expected Sarsa value ``(1 - eps) max_a q(s', a) + eps mean_a q(s', a)`` over the allowed joint
     actions, the expectation of the action the epsilon-greedy policy would have drawn.
 
     **Batched step.** One ``update`` applies two synchronous steps: first the transitions carried
-    from the previous batch, then this batch's ready ones (time-major order, see ``time_major``),
-    each with every ``delta`` computed from the weights (and ``avg_r``) before that step. A
-    weight or ``avg_r`` touched by ``c`` transitions of a step moves as in
+    from the previous batch, then this batch's ready ones (in sequential order, see
+    ``member_time_major``), each with every ``delta`` computed from the weights (and ``avg_r``)
+    before that step. A weight or ``avg_r`` touched by ``c`` transitions of a step moves as in
     ``repeat_aware_increments`` (``batch_step=repeat_aware``, the default): by the plain
     semi-gradient step when ``c = 1``, by ``(1 - (1 - step)^c)`` times the mean of its ``c``
     corrections otherwise, never past that mean. The plain sum (``batch_step=sum``, the literal
@@ -293,7 +306,7 @@ class LinearSarsa(Agent):
     Args:
         cfg: Hyper-parameters.
         sim: The simulator the agent acts in (grid size, N, A).
-        seed: Seed of the exploration generator.
+        seeds: One exploration seed per member (an int: one member).
     """
 
     name: ClassVar[str] = "linear_sarsa"
@@ -319,8 +332,12 @@ class LinearSarsa(Agent):
             "(N <= 4): use agent=decentral_q, idqn, vdn or qmix"
         ]
 
-    def __init__(self, cfg: LinearSarsaConfig, sim: NomaSimulator, seed: int) -> None:
+    def __init__(
+        self, cfg: LinearSarsaConfig, sim: NomaSimulator, seeds: int | Sequence[int]
+    ) -> None:
+        seeds = as_seeds(seeds)
         self.cfg = cfg
+        self.n_members = k = len(seeds)
         self.n_uavs, self.n_actions, self.n_cells = sim.n_uavs, sim.n_actions, sim.n_cells
         self.n_joint = sim.n_actions**sim.n_uavs
         self.features = StateFeatures(
@@ -336,74 +353,113 @@ class LinearSarsa(Agent):
         )
         dtype = torch.float32 if cfg.dtype == "float32" else torch.float64
         dev = sim.device
-        self.w = torch.zeros(self.features.n_features, self.n_joint, dtype=dtype, device=dev)
-        self.avg_reward = torch.zeros((), dtype=torch.float64, device=dev)
-        self.policy = EpsilonGreedy(self._greedy, _KEYS, per_uav=False, seed=seed, device=dev)
+        self.n_features = self.features.n_features
+        self.w = torch.zeros(k, self.n_features, self.n_joint, dtype=dtype, device=dev)
+        self.avg_reward = torch.zeros(k, dtype=torch.float64, device=dev)
+        self.policy = EpsilonGreedy(self._explore_greedy, _KEYS, False, seeds, dev)
+        self.n_states = self.n_cells**self.n_uavs
         self._joint_allowed: torch.Tensor | None = None
-        n_states = self.n_cells**self.n_uavs
-        if n_states * self.n_joint <= _GREEDY_TABLE_MAX:
+        if self.n_states * self.n_joint <= _GREEDY_TABLE_MAX:
             self._joint_allowed = joint_state_mask(sim.allowed, self.n_uavs)  # [G^N, A^N]
-        self._by_state = GreedyByState(lambda: self.w, self._every_greedy, n_states)
-        self.updates = 0
-        # Transitions of the previous batch's last slot awaiting their next action.
-        self.pending: dict[str, torch.Tensor] | None = None
-
-    @classmethod
-    def fuse(
-        cls, members: list[Agent], batch_size: int, exact: bool = True
-    ) -> FusedLearners | None:
-        """The seeds of a stack as one learner: ``deepnoma.agents.fused.FusedLinearSarsa``.
-
-        Only ``LinearSarsa`` itself (see ``CentralQ.fuse``).
-        """
-        from deepnoma.agents.fused import FusedLinearSarsa
-
-        if cls is not LinearSarsa or any(type(m) is not LinearSarsa for m in members):
-            return None
-        return FusedLinearSarsa(members, batch_size)
+        self._members = torch.arange(k, device=dev)
+        # The greedy action of every (member, joint state), when it pays: made again after
+        # every change of the weights (``update``, ``load_state_dict`` drop it) once the
+        # states asked since the change reach half the states, or at once when the ones asked
+        # between the previous two changes did. Only speed depends on this: a state's greedy
+        # action is the same computed alone or among every state.
+        self._greedy_table: torch.Tensor | None = None
+        self._asked = 0  # states asked since the weights last changed
+        self._asked_before = 0  # states asked between the previous two changes
+        self.updates = [0] * k
+        # Per member, the transitions of the previous batch's last slot awaiting their next
+        # action.
+        self.pending: list[dict[str, torch.Tensor] | None] = [None] * k
 
     # ------------------------------------------------------------------ values
-    def q_values(self, cells: torch.Tensor) -> torch.Tensor:
-        """``q(s, .)`` of joint states: ``[..., N]`` cells to ``[..., A^N]`` (weight dtype)."""
-        lead = cells.shape[:-1]
-        active = self.features.active(cells.reshape(-1, self.n_uavs))  # [M, n_active]
+    def _q_values(self, cells: torch.Tensor, member: torch.Tensor) -> torch.Tensor:
+        """``q(s, .)`` ``[M, A^N]`` of ``[M, N]`` cells, each from its member's weights."""
+        active = self.features.active(cells)
+        if self.n_members > 1:
+            active = active + (member * self.n_features).unsqueeze(-1)
         # Sum of the active weight rows without materializing [M, n_active, A^N] (4x faster
         # than gather-and-sum on CPU for n4_uav).
-        return F.embedding_bag(active, self.w, mode="sum").view(*lead, self.n_joint)
+        return F.embedding_bag(active, self.w.view(-1, self.n_joint), mode="sum")
 
-    def _q_taken(self, cells: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """``q(s, a)`` ``[M]`` float64 of cells ``[M, N]`` and joint actions ``[M]``."""
-        flat = self.features.active(cells) * self.n_joint + action.unsqueeze(-1)
-        return self.w.view(-1)[flat].to(torch.float64).sum(-1)
+    def q_values(self, cells: torch.Tensor, member: int = 0) -> torch.Tensor:
+        """``q(s, .)`` of member's joint states: ``[..., N]`` cells to ``[..., A^N]``."""
+        lead = cells.shape[:-1]
+        flat = cells.reshape(-1, self.n_uavs)
+        owner = torch.full((flat.shape[0],), member, dtype=torch.long, device=cells.device)
+        return self._q_values(flat, owner).view(*lead, self.n_joint)
 
-    def _expected_value(self, cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def _flat(self, cells: torch.Tensor, action: torch.Tensor, member: torch.Tensor):
+        """Flat weight indices ``[M, n_active]`` of the active features and actions."""
+        offset = member * (self.n_features * self.n_joint) + action
+        return self.features.active(cells) * self.n_joint + offset.unsqueeze(-1)
+
+    def _q_taken(self, cells: torch.Tensor, action: torch.Tensor, member: torch.Tensor):
+        """``q(s, a)`` ``[M]`` float64 of cells ``[M, N]``, joint actions and members ``[M]``."""
+        return self.w.view(-1)[self._flat(cells, action, member)].to(torch.float64).sum(-1)
+
+    def _expected_value(self, cells: torch.Tensor, mask: torch.Tensor, member: torch.Tensor):
         """Expected Sarsa value ``[M]`` float64 of the epsilon-greedy policy at ``[M, N]`` cells."""
-        q = self.q_values(cells).to(torch.float64)
+        q = self._q_values(cells, member).to(torch.float64)
         allowed = joint_mask(mask)
         best = q.masked_fill(~allowed, float("-inf")).amax(-1)
         mean = (q * allowed).sum(-1) / allowed.sum(-1)
         eps = self.policy.epsilon
         return (1.0 - eps) * best + eps * mean
 
+    # ------------------------------------------------------------------ policy
     def _every_greedy(self) -> torch.Tensor:
-        """Greedy per-UAV actions of every joint state (rows as ``joint_index``): ``[G^N, N]``."""
+        """Greedy per-UAV actions of every (member, joint state): ``[K * G^N, N]``."""
         assert self._joint_allowed is not None
-        g, n = self.n_cells, self.n_uavs
-        q = self.q_values(to_digits(torch.arange(g**n, device=self.w.device), n, g))
-        return split_joint(masked_argmax(q, self._joint_allowed), n, self.n_actions)
+        g, n, k = self.n_cells, self.n_uavs, self.n_members
+        cells = to_digits(torch.arange(self.n_states, device=self.w.device), n, g)
+        member = self._members.repeat_interleave(self.n_states)
+        q = self._q_values(cells.repeat(k, 1), member)
+        allowed = self._joint_allowed.repeat(k, 1)
+        return split_joint(masked_argmax(q, allowed), n, self.n_actions)
 
-    def _greedy(self, td: TensorDictBase) -> torch.Tensor:
+    def _table(self, n_asked: int) -> torch.Tensor | None:
+        """The greedy table, made when it pays (see ``__init__``), else None."""
+        if self._joint_allowed is None:
+            return None
+        self._asked += n_asked
+        if self._greedy_table is None:
+            every = self.n_members * self.n_states
+            if max(self._asked, self._asked_before) < every // 2:
+                return None
+            self._greedy_table = self._every_greedy()
+        return self._greedy_table
+
+    def _changed(self) -> None:
+        """The weights changed: the greedy table is made again when next it pays."""
+        self._greedy_table = None
+        self._asked_before, self._asked = self._asked, 0
+
+    def _greedy(self, td: TensorDictBase, member: int | None) -> torch.Tensor:
         """Greedy joint action among the allowed ones, as per-UAV actions ``[..., N]``."""
         cells = td.get(("agents", "info", "cell_index"))
         lead = cells.shape[:-1]
-        table = None if self._joint_allowed is None else self._by_state.table(lead.numel())
+        flat = cells.reshape(-1, self.n_uavs)
+        rows = flat.shape[0]
+        if member is None:
+            owner = self._members.repeat_interleave(rows // self.n_members)
+        else:
+            owner = torch.full((rows,), member, dtype=torch.long, device=cells.device)
+        table = self._table(rows)
         if table is not None:
             # The env's masks are functions of the cells (as central_q's; tested).
-            joint = from_digits(cells, self.n_cells).reshape(-1)
+            joint = from_digits(flat, self.n_cells) + owner * self.n_states
             return table.index_select(0, joint).view(*lead, self.n_uavs)
-        q = self.q_values(cells)
-        best = masked_argmax(q, joint_mask(td.get(("agents", "action_mask"))))
-        return split_joint(best, self.n_uavs, self.n_actions)
+        q = self._q_values(flat, owner)
+        mask = td.get(("agents", "action_mask")).reshape(rows, self.n_uavs, -1)
+        best = masked_argmax(q, joint_mask(mask))
+        return split_joint(best, self.n_uavs, self.n_actions).view(*lead, self.n_uavs)
+
+    def _explore_greedy(self, td: TensorDictBase) -> torch.Tensor:
+        return self._greedy(td, None)
 
     # ------------------------------------------------------------------ learning
     def set_progress(self, frames: int) -> dict[str, float]:
@@ -417,8 +473,9 @@ class LinearSarsa(Agent):
         action: torch.Tensor,
         reward: torch.Tensor,
         next_value: torch.Tensor,
+        member: torch.Tensor,
     ) -> torch.Tensor:
-        """One synchronous semi-gradient Sarsa step on ``M`` transitions.
+        """One synchronous semi-gradient Sarsa step on ``M`` transitions (member-major).
 
         Args:
             cells: ``[M, N]`` cells of ``s``.
@@ -426,6 +483,7 @@ class LinearSarsa(Agent):
             reward: ``[M]`` float64 rewards.
             next_value: ``[M]`` float64 bootstrap ``q(s', a')`` (or its expectation), computed
                 from the current weights.
+            member: ``[M]`` each transition's member (non-decreasing).
 
         Returns:
             ``[M]`` float64 TD errors.
@@ -433,120 +491,163 @@ class LinearSarsa(Agent):
         if action.numel() == 0:
             return reward.new_zeros(0)
         cfg, n = self.cfg, self.features.n_active
-        q = self._q_taken(cells, action)
+        w, avg = self.w, self.avg_reward
+        q = self._q_taken(cells, action, member)
         if cfg.variant == "differential":
-            delta = reward - self.avg_reward + next_value - q
+            delta = reward - avg.index_select(0, member) + next_value - q
         else:
             delta = reward + cfg.gamma * next_value - q
-        flat = (self.features.active(cells) * self.n_joint + action.unsqueeze(-1)).reshape(-1)
+        flat = self._flat(cells, action, member).reshape(-1)
         per_weight = (delta / n).repeat_interleave(n)
+        sizes = torch.bincount(member, minlength=self.n_members).tolist()
+        deltas = delta.split(sizes)
         if cfg.batch_step == "repeat_aware":
-            unique, inc = repeat_aware_increments(flat, per_weight, cfg.alpha, self.w.numel())
-            self.w.view(-1).index_add_(0, unique, inc.to(self.w.dtype))
-            if cfg.variant == "differential":  # one parameter touched by all M transitions
-                m = torch.tensor(float(delta.numel()), dtype=torch.float64, device=delta.device)
-                self.avg_reward += repeat_gain(m, cfg.beta) * delta.mean()
+            unique, inc = repeat_aware_increments(
+                flat, per_weight, cfg.alpha, w.numel(), w[0].numel()
+            )
+            w.view(-1).index_add_(0, unique, inc.to(w.dtype))
+            if cfg.variant == "differential":  # one parameter touched by all its transitions
+                for i, d in enumerate(deltas):
+                    if d.numel():
+                        m = torch.tensor(float(d.numel()), dtype=torch.float64, device=d.device)
+                        avg[i] += repeat_gain(m, cfg.beta) * d.mean()
         else:
-            self.w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(self.w.dtype))
+            w.view(-1).index_add_(0, flat, (cfg.alpha * per_weight).to(w.dtype))
             if cfg.variant == "differential":
-                self.avg_reward += cfg.beta * delta.sum()
-        self.updates += action.numel()
+                for i, d in enumerate(deltas):
+                    if d.numel():
+                        avg[i] += cfg.beta * d.sum()
+        self.updates = [u + size for u, size in zip(self.updates, sizes, strict=True)]
         return delta
 
-    def update(self, batch: TensorDictBase) -> dict[str, float]:
-        """Learn from a ``[B, T]`` collector batch (see the class docstring for the order).
+    def _carried(self, cells: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The members' carried transitions, stacked: cells, action, reward, bootstrap, member.
+
+        A member with none carries no rows.
+
+        Raises:
+            RuntimeError: If a batch does not continue the previous one.
+        """
+        k = self.n_members
+        b = cells.shape[0] // k
+        rows = torch.zeros(k * b, dtype=torch.bool, device=cells.device)
+        p_cells = torch.zeros_like(cells[:, 0])
+        p_action = torch.zeros_like(act[:, 0])
+        p_reward = torch.zeros(k * b, dtype=torch.float64, device=cells.device)
+        for i, p in enumerate(self.pending):
+            if p is None:
+                continue
+            part = slice(i * b, (i + 1) * b)
+            if not torch.equal(p["next_cells"], cells[part, 0]):
+                raise RuntimeError(
+                    "this batch does not continue the previous one: the pending transitions "
+                    "need the same env copies, stepped on (one collector, B and T unchanged)"
+                )
+            rows[part], p_cells[part] = p["rows"], p["cells"]
+            p_action[part], p_reward[part] = p["action"], p["reward"]
+        owner = self._members.repeat_interleave(b)
+        nv = self._q_taken(cells[rows, 0], act[rows, 0], owner[rows])
+        return p_cells[rows], p_action[rows], p_reward[rows], nv, owner[rows]
+
+    def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
+        """Learn from a ``[K * B, T]`` collector batch (see the class docstring for the order).
 
         Steps the transitions carried from the previous batch (their ``a'`` is this batch's
         first action), then every transition of slots ``t < T - 1`` (``a' = a_{t+1}``) and every
         truncated one (expected Sarsa), and carries the rest (slot ``T - 1``, not truncated).
         """
+        k = self.n_members
         nxt = batch.get("next")
-        cells = batch.get(("agents", "info", "cell_index"))  # [B, T, N]
-        act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [B, T]
-        reward = nxt.get("reward")[..., 0].to(torch.float64)  # [B, T], eq. 7
+        cells = batch.get(("agents", "info", "cell_index"))  # [K * B, T, N]
+        act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [K * B, T]
+        reward = nxt.get("reward")[..., 0].to(torch.float64)  # eq. 7
         cells2 = nxt.get(("agents", "info", "cell_index"))
-        mask2 = nxt.get(("agents", "action_mask"))  # [B, T, N, A]
+        mask2 = nxt.get(("agents", "action_mask"))  # [K * B, T, N, A]
         done = nxt.get("done")[..., 0]
         cont = (~nxt.get("terminated")[..., 0]).to(torch.float64)
-        deltas = []
-        if self.pending is not None:
-            p = self.pending
-            if not torch.equal(p["next_cells"], cells[:, 0]):
-                raise RuntimeError(
-                    "this batch does not continue the previous one: the pending transitions "
-                    "need the same env copies, stepped on (one collector, B and T unchanged)"
-                )
-            rows = p["rows"]
-            nv = self._q_taken(cells[rows, 0], act[rows, 0])
-            deltas.append(self._step(p["cells"][rows], p["action"][rows], p["reward"][rows], nv))
+        b, t = cells.shape[0] // k, batch.shape[1]
+        member = self._members.repeat_interleave(b).unsqueeze(-1).expand(-1, t)  # [K * B, T]
+        carried = self._carried(cells, act)
+        carried_delta, carried_member = self._step(*carried), carried[-1]
         # Bootstrap of every slot from the current weights: the next slot's action where the
         # copy went on, the expected Sarsa value where it was truncated.
-        t = batch.shape[1]
         next_act = torch.roll(act, -1, dims=1)
         next_value = torch.zeros_like(reward)
         on = ~done
         on[:, -1] = False
-        next_value[on] = self._q_taken(cells2[on], next_act[on])
-        next_value[done] = self._expected_value(cells2[done], mask2[done])
+        next_value[on] = self._q_taken(cells2[on], next_act[on], member[on])
+        next_value[done] = self._expected_value(cells2[done], mask2[done], member[done])
         ready = done.clone()
         ready[:, : t - 1] = True
-        rows = time_major(ready)
-        deltas.append(
-            self._step(
-                time_major(cells)[rows],
-                time_major(act)[rows],
-                time_major(reward)[rows],
-                time_major(next_value * cont)[rows],
-            )
+        tm = member_time_major
+        rows = tm(ready, k)
+        own_member = tm(member, k)[rows]
+        own_delta = self._step(
+            tm(cells, k)[rows],
+            tm(act, k)[rows],
+            tm(reward, k)[rows],
+            tm(next_value * cont, k)[rows],
+            own_member,
         )
         last = ~done[:, -1]
-        self.pending = {
-            "cells": cells[:, -1].clone(),
-            "action": act[:, -1].clone(),
-            "reward": reward[:, -1].clone(),
-            "next_cells": cells2[:, -1].clone(),
-            "rows": last.clone(),
-        }
-        if not bool(last.any()):
-            self.pending = None
-        delta = torch.cat(deltas)
-        return {
-            "td_error_abs": delta.abs().mean().item() if delta.numel() else 0.0,
-            "avg_reward": float(self.avg_reward),
-        }
+        for i in range(k):
+            part = slice(i * b, (i + 1) * b)
+            self.pending[i] = (
+                {
+                    "cells": cells[part, -1].clone(),
+                    "action": act[part, -1].clone(),
+                    "reward": reward[part, -1].clone(),
+                    "next_cells": cells2[part, -1].clone(),
+                    "rows": last[part].clone(),
+                }
+                if bool(last[part].any())
+                else None
+            )
+        self._changed()
+        metrics = []
+        for i in range(k):
+            delta = torch.cat([carried_delta[carried_member == i], own_delta[own_member == i]])
+            metrics.append(
+                {
+                    "td_error_abs": delta.abs().mean().item() if delta.numel() else 0.0,
+                    "avg_reward": float(self.avg_reward[i]),
+                }
+            )
+        return metrics
 
     # ------------------------------------------------------------------ policies, state
-    def greedy_policy(self) -> TensorDictModuleBase:
-        """Greedy over ``q(s, .)`` among the allowed joint actions."""
-        return GreedyPolicy(self._greedy, _KEYS)
+    def greedy_policy(self, member: int = 0) -> TensorDictModuleBase:
+        """Greedy over member's ``q(s, .)`` among the allowed joint actions."""
+        return GreedyPolicy(lambda td: self._greedy(td, member), _KEYS)
 
-    def state_dict(self) -> dict[str, Any]:
+    def state_dict(self, member: int = 0) -> dict[str, Any]:
         """Weights, average reward, pending transitions, counts, exploration generator, epsilon."""
-        pending = None if self.pending is None else {k: v.clone() for k, v in self.pending.items()}
+        p = self.pending[member]
         return {
-            "w": self.w.clone(),
-            "avg_reward": self.avg_reward.clone(),
-            "pending": pending,
-            "updates": self.updates,
-            "generator": self.policy.generator.get_state(),
+            "w": self.w[member].clone(),
+            "avg_reward": self.avg_reward[member].clone(),
+            "pending": None if p is None else {key: v.clone() for key, v in p.items()},
+            "updates": self.updates[member],
+            "generator": self.policy.generators[member].get_state(),
             "epsilon": self.policy.epsilon,
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore ``state_dict()``."""
-        self.w.copy_(state["w"])
-        self.avg_reward.copy_(state["avg_reward"])
-        pending = state["pending"]
-        self.pending = None if pending is None else {k: v.clone() for k, v in pending.items()}
-        self.updates = state["updates"]
-        self.policy.generator.set_state(state["generator"])
+    def load_state_dict(self, state: dict[str, Any], member: int = 0) -> None:
+        """Restore ``state_dict(member)`` into member ``member``."""
+        self.w[member].copy_(state["w"])
+        self.avg_reward[member].copy_(state["avg_reward"])
+        p = state["pending"]
+        self.pending[member] = None if p is None else {key: v.clone() for key, v in p.items()}
+        self.updates[member] = state["updates"]
+        self.policy.generators[member].set_state(state["generator"])
         self.policy.epsilon = state["epsilon"]
+        self._changed()
 
-    def tables(self) -> dict[str, torch.Tensor]:
+    def tables(self, member: int = 0) -> dict[str, torch.Tensor]:
         """``w`` ``[F, A^N]`` (rows: ``StateFeatures`` indices) and ``avg_reward`` ``[]``."""
-        return {"w": self.w, "avg_reward": self.avg_reward}
+        return {"w": self.w[member], "avg_reward": self.avg_reward[member]}
 
-    def joint_q(self) -> torch.Tensor:
+    def joint_q(self, member: int = 0) -> torch.Tensor:
         """``q(s, a)`` of every joint state, ``[G^N, A^N]`` float64 (for oracle gaps).
 
         Rows are joint states ``sum_i c_i G^(N-1-i)`` as in ``oracle_vi``.
@@ -558,4 +659,4 @@ class LinearSarsa(Agent):
         if g**n * self.n_joint > _MAX_JOINT_Q:
             raise ValueError(f"{g}^{n} x {self.n_joint} joint entries are too many for a table")
         cells = to_digits(torch.arange(g**n, device=self.w.device), n, g)
-        return self.q_values(cells).to(torch.float64)
+        return self.q_values(cells, member).to(torch.float64)

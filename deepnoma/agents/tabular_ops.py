@@ -13,9 +13,7 @@ from collections.abc import Callable
 import torch
 
 __all__ = [
-    "ByState",
-    "GreedyByState",
-    "MaskedRowMax",
+    "RowMaxTables",
     "apply_sequentially",
     "count_in_order",
     "from_digits",
@@ -127,166 +125,39 @@ def masked_max_argmax(
     return values.masked_fill(forbidden, float("-inf")).max(-1)
 
 
-class MaskedRowMax:
-    """``masked_max_argmax`` of rows of a learner's table, the last result kept for a reuse.
+class RowMaxTables:
+    """The masked max and argmax of every row of a ``[R, A]`` values table, kept in step.
 
-    A Q-learner keeps two functions of each state's row, its greedy action and its max (the
-    bootstrap), and after an update both are made again for the same states. Asked twice for
-    the same rows (the same tensor) of the same values (identity and version counter), this
-    returns the first result instead of a second gather, fill and reduction.
-
-    Args:
-        values: Returns the current ``[S, A]`` values table.
-        forbidden: ``[S, A]`` bool, every state's ruled-out entries (actions not allowed).
-    """
-
-    def __init__(self, values: Callable[[], torch.Tensor], forbidden: torch.Tensor) -> None:
-        self._values, self.forbidden = values, forbidden
-        self._kept: tuple[torch.Tensor | None, torch.Tensor, int] | None = None
-        self._result: tuple[torch.Tensor, torch.Tensor] | None = None
-
-    def __call__(self, rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(max [U], argmax [U])`` of ``[U]`` int64 rows (every row when None: ``[S]``)."""
-        values = self._values()
-        kept = self._kept
-        if kept is not None and kept[0] is rows and kept[1] is values:
-            if kept[2] == values._version and self._result is not None:
-                return self._result
-        if rows is None:
-            result = masked_max_argmax(values, self.forbidden)
-        else:
-            result = masked_max_argmax(
-                values.index_select(0, rows), self.forbidden.index_select(0, rows)
-            )
-        # The rows and values are held, so that their identities cannot pass to new tensors.
-        self._kept, self._result = (rows, values, values._version), result
-        return result
-
-
-class ByState:
-    """A function of each state's own row of a values tensor, kept for every state.
-
-    ``every_state()`` gives ``[S, ...]``, row ``s`` a function of the values of state ``s``
-    alone (a masked argmax or max along its row). It is made again in full after any change of
-    the values (an in-place write, ``load_state_dict``'s copy, a new tensor: seen through the
-    tensor's identity and version counter), except after a write reported by ``wrote``, which
-    names the states whose rows it changed: then only those rows are made again
-    (``rows(states)``) at the next read. A row of a row-local function is the same computed
-    alone or among every state, so the kept table is what a full remake gives, bit for bit.
+    A Q-learner needs two functions of each state's row: its greedy action (the policy) and
+    its max (the bootstrap). Both are kept for every row, made in full by ``rebuild`` (at
+    construction and after a restore) and patched by ``patch`` for the rows an update wrote.
+    Nothing is inferred from tensor identities or versions: the owner calls these exactly
+    when its values change, so the tables always belong to the current values. A row's max
+    and argmax are row-local, so a patched table is what a full remake gives, bit for bit.
 
     Args:
-        values: Returns the learner's current values tensor (whose changes are watched).
-        every_state: Computes the function of every state from the values: ``[S, ...]``.
-        rows: Computes it for ``[U]`` int64 states: ``[U, ...]`` (None: always in full).
+        forbidden: ``[R, A]`` bool, every row's ruled-out entries (actions not allowed).
     """
 
-    def __init__(
-        self,
-        values: Callable[[], torch.Tensor],
-        every_state: Callable[[], torch.Tensor],
-        rows: Callable[[torch.Tensor], torch.Tensor] | None = None,
-    ) -> None:
-        self._values, self._every_state, self._rows = values, every_state, rows
-        self._table: torch.Tensor | None = None
-        # The values tensor and version the table belongs to (held, so that its identity
-        # cannot pass to a new tensor), and the states whose rows are to be made again.
-        self._seen: tuple[torch.Tensor, int] | None = None
-        self._stale: list[torch.Tensor] = []
+    def __init__(self, forbidden: torch.Tensor) -> None:
+        self.forbidden = forbidden
+        rows = forbidden.shape[0]
+        self.max = torch.empty(0)
+        self.argmax = torch.empty(rows, dtype=torch.long, device=forbidden.device)
 
-    def _current(self) -> bool:
-        """Whether the values are those the table (or the counts) belong to; noted if not."""
-        values = self._values()
-        seen = self._seen
-        if seen is not None and seen[0] is values and seen[1] == values._version:
-            return True
-        self._seen, self._table, self._stale = (values, values._version), None, []
-        return False
+    def rebuild(self, values: torch.Tensor) -> None:
+        """Make both tables from every row of ``values`` ``[R, A]``."""
+        self.max, self.argmax = masked_max_argmax(values, self.forbidden)
 
-    def get(self) -> torch.Tensor:
-        """The ``[S, ...]`` function of every state, for the current values."""
-        self._current()
-        if self._table is None:
-            self._table = self._every_state()
-        elif self._stale:
-            assert self._rows is not None
-            states = self._stale[0] if len(self._stale) == 1 else torch.cat(self._stale)
-            self._table.index_copy_(0, states, self._rows(states))
-            self._stale = []
-        return self._table
-
-    def wrote(self, states: torch.Tensor, version: int) -> None:
-        """Report an in-place write that changed the rows of ``states`` (``[U]`` int64) only.
-
-        Args:
-            states: The states whose rows the write changed (any order; repeats allowed).
-            version: The values' version counter right before the write: the report keeps
-                the table only if it was current then (nothing else wrote in between).
-        """
-        values = self._values()
-        seen = self._seen
-        if self._rows is None or seen is None or seen[0] is not values or seen[1] != version:
-            return  # the next read sees an unreported change and starts anew
-        self._seen = (values, values._version)
-        self._changed()
-        if self._table is not None:
-            self._stale.append(states)
-
-    def _changed(self) -> None:
-        """Hook: a reported write changed the values."""
-
-
-class GreedyByState(ByState):
-    """The greedy action of every state, made again only after the values change.
-
-    A behaviour policy asks for the greedy actions of B states per slot, and the values change
-    once per update (every T slots). When the states asked between two changes are about as
-    many as the states there are, computing every state's choice once per change and gathering
-    B rows per call is the same choice (row by row, the same argmax over the same values) for
-    less work. Whether it pays is learned from the calls: the table is built once the states
-    asked since the last change reach half the states, or at once when the calls between the
-    previous two changes did. Otherwise callers compute their rows directly. After an update
-    that reports the states it wrote (``ByState.wrote``), only their rows are made again.
-
-    Args:
-        values: Returns the learner's current values tensor (whose changes are watched).
-        every_state: Computes the greedy actions of every state from the values: ``[S, ...]``.
-        n_states: S.
-        rows: Computes the greedy actions of ``[U]`` states: ``[U, ...]`` (None: always in
-            full).
-    """
-
-    def __init__(
-        self,
-        values: Callable[[], torch.Tensor],
-        every_state: Callable[[], torch.Tensor],
-        n_states: int,
-        rows: Callable[[torch.Tensor], torch.Tensor] | None = None,
-    ) -> None:
-        super().__init__(values, every_state, rows)
-        self.n_states = n_states
-        self._asked = 0  # states asked since the values last changed
-        self._asked_before = 0  # states asked between the previous two changes
-
-    def _changed(self) -> None:
-        worth = self._asked >= self.n_states // 2
-        self._asked_before, self._asked = self._asked, 0
-        if not worth:  # the table did not pay between these changes: made anew when it does
-            self._table, self._stale = None, []
-
-    def table(self, n_asked: int) -> torch.Tensor | None:
-        """The ``[S, ...]`` greedy actions of every state, or None when it does not pay (yet).
-
-        Args:
-            n_asked: How many states the caller wants the greedy actions of.
-        """
-        if not self._current():
-            self._changed()
-        self._asked += n_asked
-        if self._table is None:
-            worth = max(self._asked, self._asked_before) >= self.n_states // 2
-            if not worth:
-                return None
-        return self.get()
+    def patch(self, values: torch.Tensor, rows: torch.Tensor) -> None:
+        """Make both tables again for ``[U]`` int64 rows of ``values`` that changed."""
+        if rows.numel() == 0:
+            return
+        best, arg = masked_max_argmax(
+            values.index_select(0, rows), self.forbidden.index_select(0, rows)
+        )
+        self.max.index_copy_(0, rows, best)
+        self.argmax.index_copy_(0, rows, arg)
 
 
 def stable_sort(keys: torch.Tensor, bound: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -420,7 +291,7 @@ def apply_sequentially(
     entry); otherwise the targets are those of the table before the batch (a synchronous,
     Jacobi-style sweep of the same asynchronous Q-learning).
 
-    ``[K, M]`` updates are K learners' (the seeds of a stack, ``deepnoma.agents.fused``), each
+    ``[K, M]`` updates are K members' (the seeds of a stack, ``train.seeds=K``), each
     with its own ``E = entries_per_member`` entries ``k E .. (k + 1) E - 1`` of ``table``, and
     each computed as it would be alone: their keys being disjoint and equally many, the stable
     sort of all keys lays member k's sorted updates at ``k M .. (k + 1) M - 1`` in its own

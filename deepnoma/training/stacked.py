@@ -14,10 +14,11 @@ copies in the layout a single run saves, so ``resume=<run>`` continues one seed 
 ``evaluate.py`` reads the runs as any others. On CPU each run ends bit-identical to training
 that seed by itself, tables, curves and TensorBoard scalars included (wall times aside).
 
-What is shared is the env step, one call for the K x B copies instead of K calls of B, and,
-for learners that fuse (``Agent.fuse``: the tabular and linear ones), the policy call and the
-update: their K tables live in one tensor and one call of each serves every seed
-(``deepnoma.agents.fused``). Other learners act on their slices and update one after another,
+What is shared is the env step, one call for the K x B copies instead of K calls of B, and
+the learner: one ``Agent`` with K members (``deepnoma.agents.make_agent`` with the K seeds).
+The tabular and linear learners hold their K members' tables in tensors with a leading member
+axis, so one policy call and one update serve every seed; a learner written for one seed
+(``SeedLearner``: the deep ones) acts on its slices and updates one member after another,
 unless ``train.fuse_networks`` asks the deep learners to run their K networks as one vmapped
 ensemble (``deepnoma.agents.fused_deep``), whose runs equal their runs alone only within float
 rounding.
@@ -34,15 +35,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from tqdm import tqdm
 
-from deepnoma.agents.base import FusedLearners
+from deepnoma.agents import make_agent, trainability_problems
 from deepnoma.config import Config
 from deepnoma.envs.simulator import copy_seeds
-from deepnoma.errors import RunDirError
+from deepnoma.errors import ConfigError, RunDirError
 from deepnoma.runtime import resolve_device
 from deepnoma.training.logger import TrainingLogger
 from deepnoma.training.run_dir import RunDir, learning_differences, result_differences
@@ -63,7 +62,6 @@ from deepnoma.training.trainer import (
 )
 
 __all__ = [
-    "StackedPolicy",
     "StackedTrainer",
     "member_configs",
     "merge_env_states",
@@ -132,30 +130,6 @@ def merge_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
     return {**states[0], "_extra_state": first}
 
 
-class StackedPolicy(TensorDictModuleBase):
-    """K behaviour policies, each acting on its own ``B`` rows of a ``[K * B]`` tensordict.
-
-    Args:
-        policies: The runs' exploring policies, in stacking order (all of one learner).
-        batch_size: B, the copies of each run.
-    """
-
-    def __init__(self, policies: list[TensorDictModuleBase], batch_size: int) -> None:
-        super().__init__()
-        self.policies = torch.nn.ModuleList(policies)
-        self.batch_size = batch_size
-        self.in_keys = list(policies[0].in_keys)
-        self.out_keys = list(policies[0].out_keys)
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """Write every policy's ``out_keys`` for its rows; returns the same tensordict."""
-        b = self.batch_size
-        parts = [policy(tensordict[k * b : (k + 1) * b]) for k, policy in enumerate(self.policies)]
-        for key in self.out_keys:
-            tensordict.set(key, torch.cat([part.get(key) for part in parts]))
-        return tensordict
-
-
 class _Member(Trainer):
     """One run of a stack: a ``Trainer`` whose env is a slice of the stack's."""
 
@@ -166,9 +140,10 @@ class _Member(Trainer):
         argv: list[str],
         launcher: str,
         env: Any,
+        agent: Any,
         index: int,
     ) -> None:
-        super().__init__(cfg, run_dir, argv, launcher, env=env)
+        super().__init__(cfg, run_dir, argv, launcher, env=env, agent=agent, member=index)
         self.index = index
         self.env_seed = run_seeds(cfg.seed)[0]
 
@@ -206,8 +181,6 @@ class StackedTrainer:
         resume: Per seed, whether to continue the run in its folder.
         argv: The command line, recorded in each run's provenance.
         launcher: What started the runs, for the provenance.
-        fuse: Let a learner that fuses act and learn for the K seeds as one (``Agent.fuse``);
-            False calls the members one after another (the same results: for comparisons).
 
     Raises:
         ConfigError: If ``cfg`` cannot be trained or its seeds cannot be stacked.
@@ -220,7 +193,6 @@ class StackedTrainer:
         resume: list[bool] | None = None,
         argv: list[str] | None = None,
         launcher: str = "local",
-        fuse: bool = True,
     ) -> None:
         configs = member_configs(cfg)
         k, b = len(configs), cfg.train.envs
@@ -238,14 +210,17 @@ class StackedTrainer:
         else:
             self.env.sim.set_block_seeds(env_seeds)
         argv = list(argv) if argv is not None else sys.argv[1:]
+        problems = trainability_problems(configs[0])
+        if problems:
+            raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
+        agent_seeds = [run_seeds(c.seed)[1] for c in configs]
+        self.agent = make_agent(configs[0], self.env.sim, agent_seeds, batch_size=b)
         self.members = [
-            _Member(c, d, argv, launcher, self.env, i)
+            _Member(c, d, argv, launcher, self.env, self.agent, i)
             for i, (c, d) in enumerate(zip(configs, dirs, strict=True))
         ]
         self.argv, self.launcher = argv, launcher
         self._signal: int | None = None
-        self.fuse = fuse
-        self.fused: FusedLearners | None = None  # set when training starts
 
     @property
     def seeds(self) -> list[int]:
@@ -306,21 +281,11 @@ class StackedTrainer:
         members = self.members
         lead = members[0]
         t = cfg.train
-        # Learners that fuse act and learn for the K seeds in one call (after the restores:
-        # fusing moves the members' restored tables into the stacked tensors).
-        agents = [m.agent for m in members]
-        exact = not cfg.train.fuse_networks
-        self.fused = type(lead.agent).fuse(agents, b, exact=exact) if self.fuse else None
-        policy = (
-            self.fused.policy
-            if self.fused is not None
-            else StackedPolicy([m.agent.policy for m in members], b)
-        )
         collector = probed_collector(
             self.env,
-            policy,
+            self.agent.policy,
             lead.frames_per_batch * len(members),
-            [g for m in members for g in m.agent.generators()],
+            self.agent.generators(),
         )
         fresh = opened[0].progress is None
         if not fresh:
@@ -371,17 +336,10 @@ class StackedTrainer:
             if not noted:
                 noted = note_compile(self.env.sim, bar)
             parts = [batch[k * b : (k + 1) * b] for k in range(len(members))]
-            if self.fused is not None:
-                began = time.perf_counter()
-                results = self.fused.update(batch)
-                # Each member's share of the one update, for its updates/s scalar.
-                update_times = [(time.perf_counter() - began) / len(members)] * len(members)
-            else:
-                results, update_times = [], []
-                for m, s, part in zip(members, slots, parts, strict=True):
-                    began = time.perf_counter()
-                    results.append(m.learn(s.run, s.progress, part))
-                    update_times.append(time.perf_counter() - began)
+            began = time.perf_counter()
+            results = members[0].learn_all(slots[0].run, slots[0].progress, batch)
+            # Each member's share of the one update, for its updates/s scalar.
+            update_times = [(time.perf_counter() - began) / len(members)] * len(members)
             elapsed = time.perf_counter() - start
             caught = self._signal  # the same decision for every run of this batch
             for k, (m, s) in enumerate(zip(members, slots, strict=True)):

@@ -310,6 +310,9 @@ class Trainer:
         launcher: What started the run ("local", a Hydra launcher, ...), for the provenance.
         env: The env to collect from (default: a new one for ``cfg``; ``StackedTrainer``
             passes one env shared by several runs).
+        agent: The learner (default: a new one for ``cfg``, one member); ``StackedTrainer``
+            passes one learner whose K members are its runs.
+        member: Which member of ``agent`` this run is.
     """
 
     def __init__(
@@ -319,6 +322,8 @@ class Trainer:
         argv: list[str] | None = None,
         launcher: str = "local",
         env: UavNomaEnv | None = None,
+        agent: Agent | None = None,
+        member: int = 0,
     ) -> None:
         problems = trainability_problems(cfg)
         if problems:
@@ -339,7 +344,10 @@ class Trainer:
         env_seed, agent_seed = run_seeds(cfg.seed)
         self.steps_per_batch = cfg.steps_per_batch
         self.env = env if env is not None else make_training_env(cfg, env_seed, self.device)
-        self.agent: Agent = make_agent(cfg, self.env.sim, agent_seed)
+        self.agent: Agent = (
+            agent if agent is not None else make_agent(cfg, self.env.sim, agent_seed)
+        )
+        self.member = member
         check_policy_keys(self.agent, self.env)
         self.frames_per_batch = cfg.frames_per_batch
         self.draws = common_draws(cfg.scenario, cfg.eval)
@@ -353,7 +361,7 @@ class Trainer:
         return self.env.state_dict()
 
     def _checkpoint(self, run: RunDir, p: _Progress, logger: TrainingLogger) -> None:
-        problem = self.agent.nonfinite()
+        problem = self.agent.nonfinite(self.member)
         if problem is not None:
             self._diverged(run, p, problem)
         logger.flush()  # every point up to this step is on disk before the checkpoint is
@@ -362,7 +370,7 @@ class Trainer:
                 "config": self.cfg.model_dump(),
                 "config_hash": config_hash(self.cfg),
                 "progress": p.__dict__,
-                "agent": self.agent.state_dict(),
+                "agent": self.agent.state_dict(self.member),
                 "env": self.env_state(),
             },
             p.frames,
@@ -381,7 +389,7 @@ class Trainer:
             raise ConfigError(f"{path} is damaged ({type(exc).__name__}: {exc})") from None
         check_resumable(saved, self.cfg, progress.frames)
         try:
-            self.agent.load_state_dict(ckpt["agent"])
+            self.agent.load_state_dict(ckpt["agent"], self.member)
         except (KeyError, RuntimeError, TypeError, ValueError) as exc:
             raise ConfigError(
                 f"{path} does not fit this learner ({type(exc).__name__}: {exc})"
@@ -413,7 +421,8 @@ class Trainer:
 
     def evaluate(self) -> tuple[float, float, list[list[int]]]:
         """The test scenario with the current greedy policy: steady, last-slot, final cells."""
-        result = run_test(self.agent.greedy_policy(), self.cfg.scenario, self.cfg.eval, self.draws)
+        policy = self.agent.greedy_policy(self.member)
+        result = run_test(policy, self.cfg.scenario, self.cfg.eval, self.draws)
         return result.steady_state, float(result.expected[-1]), result.cells[-1].tolist()
 
     def _open(self, resume: bool) -> tuple[RunDir, _Progress | None]:
@@ -556,6 +565,10 @@ class Trainer:
 
     def learn(self, run: RunDir, p: _Progress, batch: Any) -> dict[str, float]:
         """One update of the learner on ``batch`` ``[B, T]``; returns its metrics."""
+        return self.learn_all(run, p, batch)[0]
+
+    def learn_all(self, run: RunDir, p: _Progress, batch: Any) -> list[dict[str, float]]:
+        """One update of every member of the learner on ``batch``; their metrics."""
         try:
             return self.agent.update(batch)
         except RuntimeError as exc:
@@ -671,7 +684,8 @@ class Trainer:
             steady, last, cells = self.evaluate()
             p.final = {"steady": steady, "last": last, "cells": cells}
         ny = self.cfg.scenario.grid.ny
-        atomic_save({k: v.clone() for k, v in self.agent.tables().items()}, run.path / run.TABLES)
+        tables = self.agent.tables(self.member)
+        atomic_save({k: v.clone() for k, v in tables.items()}, run.path / run.TABLES)
         waves = np.asarray(p.waves, dtype=np.float64).reshape(-1, 4)
         evals = np.asarray(p.evals, dtype=np.float64).reshape(-1, 4)
         curves = io.BytesIO()
