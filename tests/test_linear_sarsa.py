@@ -377,18 +377,20 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
             f"{a}.beta=0.05",
             f"{a}.epsilon.decay_frames=500",
             "train.envs=1",
+            "train.steps_per_batch=10",
             f"train.total_frames={frames}",
             "train.eval_every=0",
             "train.progress=false",
         ],
     )
     trainer = Trainer(cfg, tmp_path)
-    assert trainer.frames_per_batch == 1
+    assert frames % trainer.frames_per_batch == 0  # one copy, T slots a batch, whole batches
     trainer.run()
     # Sutton & Barto's differential semi-gradient Sarsa box (10.3), written as a plain loop
     # over single env steps, on an env and an exploration stream seeded like the trainer's.
     env_seed, agent_seed = run_seeds(cfg.seed)
-    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
+    # A sequential run's env draws its copy's own counter-based stream (env_seeding=auto).
+    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed, seeding="per_copy")
     agent = LinearSarsa(cfg.agent_config, env.sim, agent_seed)
     w, feats, c = agent.w[0], agent.features.active, cfg.agent_config  # the loop is w's only writer
     n = agent.features.n_active

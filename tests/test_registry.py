@@ -7,7 +7,9 @@ two UAVs at 10 m over a 5x5 grid of 10 m cells, two one-cell clusters with a use
 Without hover a UAV must move every slot, so the optimum is a policy, not a placement: value
 iteration gives the best test trajectory, and a learner must match its steady state to 0.01
 bit/s/Hz (one UAV a cell further off costs about one) on every seed, or at least come within 2%
-on the seeds ``NOT_EXACT_ON`` names.
+on the seeds ``NOT_EXACT_ON`` names. A learner that declares ``learns = False`` (a baseline) is
+asked nothing of its result here, and a ``kind = "prediction"`` learner (it estimates a given
+policy's values instead of acting) is tested against its exact values elsewhere.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import pytest
 
 from deepnoma.agents import AGENTS
 from deepnoma.config import load_config
+from deepnoma.config.schema import EpsilonSchedule
 from deepnoma.oracles.value_iteration import oracle_vi
 from deepnoma.training.trainer import Trainer
 
@@ -52,10 +55,10 @@ def budget(agent: str) -> list[str]:
 
     The budget itself (``train.total_frames``) is the preset's, per learner.
     """
-    frames = load_config(PRESET, [f"agent={agent}"]).train.total_frames
-    if "epsilon" not in AGENTS[agent].config_class.model_fields:
-        return []
-    return [f"agents.{agent}.epsilon.decay_frames={frames // 2}"]
+    cfg = load_config(PRESET, [f"agent={agent}"])
+    if not isinstance(getattr(cfg.agent_config, "epsilon", None), EpsilonSchedule):
+        return []  # no epsilon, or a constant one: the budget alone
+    return [f"agents.{agent}.epsilon.decay_frames={cfg.train.total_frames // 2}"]
 
 
 # How every run here trains and is tested, besides its learner, seed and budget.
@@ -102,6 +105,9 @@ def _cases() -> list:
 
 @pytest.mark.parametrize(("agent", "seed"), _cases())
 def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
+    learner = AGENTS[agent]
+    if not learner.learns or learner.kind != "control":
+        pytest.skip(f"agent={agent} declares learns={learner.learns}, kind={learner.kind!r}")
     cfg = load_config(PRESET, [f"agent={agent}", f"seed={seed}", *RUN, *budget(agent)])
     got = Trainer(cfg, tmp_path).run()["test_steady_sum_rate"]
     fix = (
@@ -142,10 +148,14 @@ def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
     assert out.returncode == 0, out.stderr[-3000:]
     rows = {r["method"]: r for r in json.loads((report / "results.json").read_text())["rows"]}
     assert set(AGENTS) <= set(rows)
-    for agent in AGENTS:
+    for agent, learner in AGENTS.items():
         row = rows[agent]
         # Users are always present (p = 1): no placement beats the best one, no policy V*.
         assert row["steady_sum_rate"] <= rows["oracle_static"]["steady_sum_rate"] + 1e-9, agent
-        assert row["value_loss_vs_vstar"] >= -1e-6, agent
-        assert 0.0 <= row["optimal_action_share"] <= 1.0, agent
+        # A learner with a discount is compared with V* at it; one without is not.
+        trained = load_config("tiny_2uav", [*args[1:], f"agent={agent}"]).agent_config
+        assert ("value_loss_vs_vstar" in row) == (learner.discount(trained) is not None), agent
+        if "value_loss_vs_vstar" in row:
+            assert row["value_loss_vs_vstar"] >= -1e-6, agent
+            assert 0.0 <= row["optimal_action_share"] <= 1.0, agent
         assert f"| {agent} |" in (report / "table.md").read_text()

@@ -385,7 +385,7 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
         ],
     )
     trainer = Trainer(cfg, tmp_path)
-    assert trainer.frames_per_batch == 1
+    assert trainer.frames_per_batch == cfg.train.steps_per_batch  # one copy, T slots a batch
     trainer.run()
     # The same algorithm written as a plain loop over single env steps, on an env and an
     # exploration stream seeded like the trainer's.
@@ -393,7 +393,8 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
     from deepnoma.schedules import epsilon_at
 
     env_seed, agent_seed = run_seeds(cfg.seed)
-    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed)
+    # A sequential run's env draws its copy's own counter-based stream (env_seeding=auto).
+    env = UavNomaEnv(cfg.scenario, batch_size=1, seed=env_seed, seeding="per_copy")
     agent = CentralQ(cfg.agent_config, env.sim, agent_seed)
     q = agent.q[0].clone()  # the loop below is the only writer of this table
     a_cfg = cfg.agent_config

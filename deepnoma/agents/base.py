@@ -42,6 +42,7 @@ from deepnoma.policies import pick_masked
 
 __all__ = [
     "Agent",
+    "CounterStream",
     "EpsilonGreedy",
     "GreedyPolicy",
     "LearnerSpec",
@@ -183,7 +184,7 @@ class Agent(LearnerSpec, ABC):
     def load_state_dict(self, state: dict[str, Any], member: int = 0) -> None:
         """Restore ``state_dict(member)`` into member ``member``."""
 
-    def generators(self, member: int | None = None) -> list[torch.Generator]:
+    def generators(self, member: int | None = None) -> list[Stream]:
         """The generators ``policy`` draws from while it explores (member's, or everyone's).
 
         The trainer restores their states after the collector's first, probing call to the
@@ -375,7 +376,7 @@ class SeedStack(Agent):
         """Restore member ``member``."""
         self.members[member].load_state_dict(state)
 
-    def generators(self, member: int | None = None) -> list[torch.Generator]:
+    def generators(self, member: int | None = None) -> list[Stream]:
         """Member ``member``'s exploration generators (every member's when None)."""
         chosen = self.members if member is None else [self.members[member]]
         return [g for m in chosen for g in m.generators()]
@@ -412,6 +413,56 @@ def first_nonfinite(tree: Any, path: str) -> str | None:
     return None
 
 
+class CounterStream:
+    """A counter-based stream of float32 uniforms: a pure function of a key and a draw count.
+
+    Draw ``t`` of the stream with key ``k`` is ``counter_words(k, t, L)`` (the splitmix64
+    construction the env's per-copy streams use), each word's top 24 bits read as a uniform
+    ``j / 2^24`` in ``[0, 1)``, exactly representable in float32. Its whole state is the draw
+    count, so a compiled loop that holds the same count draws the same numbers
+    (``deepnoma.compiled``). It offers ``get_state`` and ``set_state`` as a
+    ``torch.Generator`` does, so everything that saves, restores or probes a policy's
+    generators treats both alike.
+
+    Args:
+        seed: The stream's seed (its key is ``mix64(seed mod 2^63)``).
+        device: Device of the state and the draws.
+    """
+
+    def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
+        from deepnoma.envs.simulator import mix64
+
+        raw = torch.tensor([int(seed) & (2**63 - 1)], dtype=torch.long, device=device)
+        self.key = mix64(raw)
+        self.counter = torch.zeros(1, dtype=torch.long, device=device)
+
+    def get_state(self) -> torch.Tensor:
+        """The draw count, ``[1]`` int64 (a copy)."""
+        return self.counter.clone()
+
+    def set_state(self, state: torch.Tensor) -> None:
+        """Continue from a count ``get_state`` returned."""
+        self.counter.copy_(state.to(self.counter.device).reshape(1))
+
+    def draw(self, n: int) -> torch.Tensor:
+        """The next draw's ``n`` uniforms: ``[n]`` float32 in ``[0, 1)``."""
+        from deepnoma.envs.simulator import counter_words
+
+        words = counter_words(self.key, self.counter, n)[0]
+        self.counter += 1
+        return counter_uniforms(words)
+
+
+def counter_uniforms(words: torch.Tensor) -> torch.Tensor:
+    """Float32 uniforms ``j / 2^24`` from the top 24 bits of int64 words (any shape)."""
+    top = torch.bitwise_right_shift(words, 40).bitwise_and_((1 << 24) - 1)
+    return top.to(torch.float32) * (2.0**-24)
+
+
+Stream = torch.Generator | CounterStream
+"""What an exploring policy draws from: a torch generator, or a ``CounterStream``."""
+
+
 class EpsilonGreedy(TensorDictModuleBase):
     """Epsilon-greedy over the allowed moves for K members, each from its own generator.
 
@@ -428,6 +479,10 @@ class EpsilonGreedy(TensorDictModuleBase):
         per_uav: Explore each UAV independently (decentralized learners).
         seeds: One seed per member.
         device: Device of the generators (the env's).
+        streams: ``"torch"`` (a ``torch.Generator`` per member) or ``"counter"`` (a
+            ``CounterStream`` per member: what sequential learners draw, so that their
+            compiled loop draws the same numbers). A counter stream's call is one draw of
+            ``rows + coins`` uniforms, the moves' first.
     """
 
     def __init__(
@@ -437,6 +492,7 @@ class EpsilonGreedy(TensorDictModuleBase):
         per_uav: bool,
         seeds: Sequence[int],
         device: torch.device | str = "cpu",
+        streams: Literal["torch", "counter"] = "torch",
     ) -> None:
         super().__init__()
         self.in_keys = list(in_keys)
@@ -444,8 +500,12 @@ class EpsilonGreedy(TensorDictModuleBase):
         self.greedy = greedy
         self.per_uav = per_uav
         self.epsilon = 1.0
-        self.generators: list[torch.Generator] = []
+        self.streams = streams
+        self.generators: list[Stream] = []
         for seed in seeds:
+            if streams == "counter":
+                self.generators.append(CounterStream(int(seed), device))
+                continue
             generator = torch.Generator(device=device)
             generator.manual_seed(int(seed))
             self.generators.append(generator)
@@ -465,6 +525,11 @@ class EpsilonGreedy(TensorDictModuleBase):
         for generator, u, c in zip(
             self.generators, uniform.view(k, -1).unbind(0), coin.view(k, -1).unbind(0), strict=True
         ):
+            if isinstance(generator, CounterStream):
+                drawn = generator.draw(u.numel() + c.numel())
+                u.copy_(drawn[: u.numel()])
+                c.copy_(drawn[u.numel() :])
+                continue
             # torch.rand is uniform_ on a new tensor: a view draws what a K = 1 policy draws.
             u.uniform_(generator=generator)
             c.uniform_(generator=generator)

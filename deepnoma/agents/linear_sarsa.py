@@ -356,7 +356,8 @@ class LinearSarsa(Agent):
         self.n_features = self.features.n_features
         self.w = torch.zeros(k, self.n_features, self.n_joint, dtype=dtype, device=dev)
         self.avg_reward = torch.zeros(k, dtype=torch.float64, device=dev)
-        self.policy = EpsilonGreedy(self._explore_greedy, _KEYS, False, seeds, dev)
+        streams = "counter" if cfg.sequential else "torch"  # as the tabular learners'
+        self.policy = EpsilonGreedy(self._explore_greedy, _KEYS, False, seeds, dev, streams)
         self.n_states = self.n_cells**self.n_uavs
         self._joint_allowed: torch.Tensor | None = None
         if self.n_states * self.n_joint <= _GREEDY_TABLE_MAX:

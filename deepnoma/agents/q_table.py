@@ -96,7 +96,11 @@ class QTableAgent(Agent):
         self.q = torch.full((k, *shape), cfg.init_q, dtype=dtype, device=device)
         self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long, device=device)
         self.updates = [0] * k
-        self.policy = EpsilonGreedy(self._explore_greedy, in_keys, per_uav, seeds, device)
+        # A sequential learner explores on counter streams, which its compiled loop draws too.
+        streams = "counter" if cfg.sequential else "torch"
+        self.policy = EpsilonGreedy(
+            self._explore_greedy, in_keys, per_uav, seeds, device, streams=streams
+        )
         self._in_keys = list(in_keys)
         self.rows = RowMaxTables(forbidden.repeat(k, 1))  # [K * R, A]
         self.rows.rebuild(self.q.view(-1, shape[1]))

@@ -31,7 +31,13 @@ from datetime import datetime
 from pathlib import Path
 
 from deepnoma.cli import CliError, main_guard
-from deepnoma.evaluation.report import BaselinesAhead, evaluate_runs, summary_rows, write_report
+from deepnoma.evaluation.report import (
+    BaselinesAhead,
+    evaluate_runs,
+    run_discount,
+    summary_rows,
+    write_report,
+)
 from deepnoma.sweep import Job, sweep
 
 PRESET = "paper_2uav"
@@ -126,7 +132,7 @@ def main(argv: list[str]) -> int:
         # The runs' evaluation solves these first (the first run's scenario, test and
         # discount); solved during the training, they cost only the cores it leaves idle.
         first = jobs[0].member_configs()[0]
-        ahead.append(BaselinesAhead.start(first.scenario, first.eval, first.agent_config.gamma))
+        ahead.append(BaselinesAhead.start(first.scenario, first.eval, run_discount(first)))
 
     _, rows = sweep(
         [

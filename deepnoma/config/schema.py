@@ -600,7 +600,9 @@ class TrainConfig(_Section):
     Attributes:
         envs: Parallel env copies B.
         steps_per_batch: Slots each copy advances per collector batch (T); a batch holds
-            ``envs * steps_per_batch`` transitions. Sequential mode forces 1.
+            ``envs * steps_per_batch`` transitions. In sequential mode the learner updates
+            after every one of them (a batch is then only the unit of logging, tests and
+            checkpoints).
         total_frames: Env steps to train for, summed over the copies.
         log_every: Log scalars every this many batches.
         eval_every: Run the test scenario (greedy, expected over ``eval.draws``) every this many
@@ -609,8 +611,10 @@ class TrainConfig(_Section):
         max_table_mib: Refuse tabular runs whose tables exceed this size (at most 2^20 MiB,
             1 TiB: a bound, never a way to disable the check).
         env_seeding: How the env copies draw their random numbers: "shared" (one stream for
-            all B copies, so a copy's draws depend on B) or "per_copy" (copy b draws as a
-            one-copy env seeded with its own seed would, whatever B).
+            all B copies, so a copy's draws depend on B), "per_copy" (copy b draws as a
+            one-copy env seeded with its own seed would, whatever B) or "auto" (the default:
+            "per_copy" for a sequential learner, whose compiled loop draws those streams,
+            "shared" otherwise). ``Config.env_seeding`` is the layout it resolves to.
         keep_checkpoints: Checkpoints kept in the run folder (the newest); when the newest
             fails to load, a resume falls back to the one before.
         progress: Show a progress bar.
@@ -632,7 +636,7 @@ class TrainConfig(_Section):
     eval_every: Count = Field(100, ge=0)
     checkpoint_every: Count = Field(200, gt=0)
     max_table_mib: float = Field(2048.0, gt=0, le=2.0**20)
-    env_seeding: Literal["shared", "per_copy"] = "shared"
+    env_seeding: Literal["auto", "shared", "per_copy"] = "auto"
     keep_checkpoints: Count = Field(2, gt=0, le=100)
     progress: bool = True
     seeds: Count = Field(1, gt=0, le=1024)
@@ -737,8 +741,20 @@ class Config(_Section):
 
     @property
     def steps_per_batch(self) -> int:
-        """Slots each copy advances per collector batch: 1 in sequential mode, else T."""
-        return 1 if self.sequential else self.train.steps_per_batch
+        """Slots each copy advances per batch: T (``train.steps_per_batch``)."""
+        return self.train.steps_per_batch
+
+    @property
+    def env_seeding(self) -> Literal["shared", "per_copy"]:
+        """The env's random-stream layout: ``train.env_seeding``, with "auto" resolved.
+
+        "auto" is "per_copy" for a sequential learner (its one copy's counter-based stream,
+        which the compiled sequential loop draws too) and "shared" otherwise.
+        """
+        seeding = self.train.env_seeding
+        if seeding == "auto":
+            return "per_copy" if self.sequential else "shared"
+        return seeding
 
     @property
     def sequential(self) -> bool:

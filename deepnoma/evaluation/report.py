@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from deepnoma.agents import Agent, make_agent
+from deepnoma.agents import AGENTS, Agent, make_agent
 from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -372,6 +372,11 @@ class BaselinesAhead:
         return result
 
 
+def run_discount(cfg: Config) -> float | None:
+    """The discount of the values a run's learner learns (``LearnerSpec.discount``), or None."""
+    return AGENTS[cfg.agent].discount(cfg.agent_config)
+
+
 def evaluate_runs(
     run_dirs: list[str | Path],
     eval_cfg: EvalConfig | None = None,
@@ -399,10 +404,13 @@ def evaluate_runs(
             )
     cfg = eval_cfg or runs[0].cfg.eval
     draws = common_draws(scenario, cfg)
-    gammas = {r.cfg.agent_config.gamma for r in runs}
-    gamma = runs[0].cfg.agent_config.gamma
-    if len(gammas) > 1:
-        print(f"runs use several discounts {sorted(gammas)}; oracle_vi uses gamma={gamma}")
+    # The discount of each learner's values (its declared ``discount``); oracle_vi solves at
+    # the first run's, and a learner without one is scored by its sum-rate alone.
+    discounts = [run_discount(r.cfg) for r in runs]
+    known = [d for d in discounts if d is not None]
+    gamma = known[0] if known else None
+    if len(set(known)) > 1:
+        print(f"runs use several discounts {sorted(set(known))}; oracle_vi uses gamma={gamma}")
     solved = None
     if ahead is not None and ahead.matches(scenario, cfg, gamma):
         if not ahead.done:
@@ -412,12 +420,17 @@ def evaluate_runs(
         print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
         solved = _baselines(scenario, cfg, draws, gamma)
     methods, solution, extra = solved
-    for run in tqdm(runs, desc="scoring runs", unit="run", disable=len(runs) < 2):
+    for run, discount in tqdm(
+        list(zip(runs, discounts, strict=True)),
+        desc="scoring runs",
+        unit="run",
+        disable=len(runs) < 2,
+    ):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
         method.runs.append(run)
         method.results.append(run_test(run.agent.greedy_policy(), scenario, cfg, draws))
-        if solution is not None:
+        if solution is not None and discount is not None:
             # A joint table is scored by its own greedy choice (ties to the lowest joint
             # action); any other learner by the actions its greedy policy takes everywhere.
             method.optimality.append(

@@ -35,7 +35,6 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torchrl.collectors import Collector
 from tqdm import tqdm
 
 from deepnoma.agents import make_agent, trainability_problems
@@ -57,8 +56,8 @@ from deepnoma.training.trainer import (
     note_compile,
     note_rounding,
     open_logger,
-    probed_collector,
     run_seeds,
+    training_collector,
 )
 
 __all__ = [
@@ -205,7 +204,7 @@ class StackedTrainer:
         device = resolve_device(cfg.runtime.device)
         env_seeds = [run_seeds(c.seed)[0] for c in configs]
         self.env = make_training_env(cfg, env_seeds[0], device, batch_size=k * b)
-        if cfg.train.env_seeding == "per_copy":
+        if cfg.env_seeding == "per_copy":
             self.env.sim.set_copy_seeds(torch.cat([copy_seeds(s, b, device) for s in env_seeds]))
         else:
             self.env.sim.set_block_seeds(env_seeds)
@@ -281,13 +280,14 @@ class StackedTrainer:
         members = self.members
         lead = members[0]
         t = cfg.train
-        collector = probed_collector(
-            self.env,
-            self.agent.policy,
-            lead.frames_per_batch * len(members),
-            self.agent.generators(),
-        )
         fresh = opened[0].progress is None
+        collector = training_collector(
+            cfg,
+            self.env,
+            self.agent,
+            lead.frames_per_batch * len(members),
+            0 if fresh else opened[0].progress.frames,  # type: ignore[union-attr]
+        )
         if not fresh:
             pending = [m._pending for m in members]
             for m in members:
@@ -320,9 +320,7 @@ class StackedTrainer:
             collector.shutdown()
         return [m._finish(s.run, s.progress) for m, s in zip(members, slots, strict=True)]
 
-    def _loop(
-        self, slots: list[_Slot], collector: Collector, bar: tqdm, stop_after: int | None
-    ) -> None:
+    def _loop(self, slots: list[_Slot], collector: Any, bar: tqdm, stop_after: int | None) -> None:
         b, members = self.batch_size, self.members
         batches = iter(collector)
         total = self.cfg.train.total_frames
@@ -337,7 +335,10 @@ class StackedTrainer:
                 noted = note_compile(self.env.sim, bar)
             parts = [batch[k * b : (k + 1) * b] for k in range(len(members))]
             began = time.perf_counter()
-            results = members[0].learn_all(slots[0].run, slots[0].progress, batch)
+            if getattr(collector, "learns", False):  # a sequential loop updated after each slot
+                results = collector.metrics
+            else:
+                results = members[0].learn_all(slots[0].run, slots[0].progress, batch)
             # Each member's share of the one update, for its updates/s scalar.
             update_times = [(time.perf_counter() - began) / len(members)] * len(members)
             elapsed = time.perf_counter() - start

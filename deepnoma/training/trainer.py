@@ -80,7 +80,7 @@ def make_training_env(
         batch_size=cfg.train.envs if batch_size is None else batch_size,
         device=device,
         seed=seed,
-        seeding=cfg.train.env_seeding,
+        seeding=cfg.env_seeding,
         keys=training_keys(cfg),
     )
     if cfg.runtime.compile:
@@ -189,6 +189,28 @@ def probed_collector(
         generator.set_state(state)
     time_major_buffer(collector)
     return collector
+
+
+def training_collector(
+    cfg: Config, env: UavNomaEnv, agent: Agent, frames_per_batch: int, frames: int
+) -> Any:
+    """What a run collects its batches with.
+
+    A sequential learner: its ``SequentialLoop`` (compiled when it can be), which updates it
+    after every slot; otherwise the TorchRL ``Collector`` (``probed_collector``).
+
+    Args:
+        cfg: The run's config.
+        env: The training env.
+        agent: The learner.
+        frames_per_batch: Env steps per batch, over every copy.
+        frames: Env steps each member has taken (a resumed run's).
+    """
+    if cfg.sequential:
+        from deepnoma.training.sequential import sequential_loop
+
+        return sequential_loop(env, agent, cfg.steps_per_batch, frames)
+    return probed_collector(env, agent.policy, frames_per_batch, agent.generators())
 
 
 def time_major_buffer(collector: Collector) -> bool:
@@ -499,8 +521,12 @@ class Trainer:
     def _train(self, run: RunDir, p: _Progress | None, stop_after: int | None) -> dict[str, Any]:
         cfg, t = self.cfg, self.cfg.train
         note_rounding(cfg, self.frames_per_batch, 0 if p is None else p.frames)
-        collector = probed_collector(
-            self.env, self.agent.policy, self.frames_per_batch, self.agent.generators()
+        collector = training_collector(
+            self.cfg,
+            self.env,
+            self.agent,
+            self.frames_per_batch,
+            0 if p is None else p.frames,
         )
         fresh = p is None
         if p is None:
@@ -538,7 +564,7 @@ class Trainer:
         self,
         run: RunDir,
         p: _Progress,
-        collector: Collector,
+        collector: Any,
         logger: TrainingLogger,
         bar: tqdm,
         stop_after: int | None,
@@ -553,7 +579,10 @@ class Trainer:
             collected = time.perf_counter()
             if not noted:
                 noted = note_compile(self.env.sim, bar)
-            metrics = self.learn(run, p, batch)
+            if getattr(collector, "learns", False):  # a sequential loop updated after each slot
+                metrics = collector.metrics[self.member]
+            else:
+                metrics = self.learn(run, p, batch)
             now = time.perf_counter()
             self.account(
                 run, p, batch, metrics, schedule, now - start, now - collected, logger, clock
