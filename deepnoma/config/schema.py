@@ -658,12 +658,37 @@ class EvalConfig(_Section):
         draws: User-draw realizations the expectation is taken over.
         steady_slots: The steady-state sum-rate is the mean over the last this many slots.
         seed: Seed of the common user draws (the same for every method).
+        figure_width: Width of the report's figures: ``"single"`` (an IEEE column, 3.5 in),
+            ``"double"`` (both columns, 7.16 in) or a width in inches from 2.5 to 20. Fonts are
+            8 pt at that size. It changes no number of the test (runs that differ only in it
+            are the same results).
     """
 
     slots: Count = Field(40, gt=0)
     draws: Count = Field(256, gt=0)
     steady_slots: Count = Field(20, gt=0)
     seed: Count = Field(12345, ge=0)
+    figure_width: Literal["single", "double"] | float = "double"
+
+    @field_validator("figure_width", mode="before")
+    @classmethod
+    def _width(cls, value: Any) -> Any:
+        if value in ("single", "double"):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if math.isfinite(value) and 2.5 <= value <= 20.0:
+                return float(value)
+        raise ValueError(
+            f"figure_width={value!r}: give single (an IEEE column, 3.5 in), double (a page, "
+            "7.16 in) or a width in inches from 2.5 to 20, e.g. eval.figure_width=single"
+        )
+
+    def test_only(self) -> EvalConfig:
+        """This test with the presentation keys (``figure_width``) at their defaults.
+
+        Two configs with equal ``test_only()`` give the same numbers.
+        """
+        return self.model_copy(update={"figure_width": "double"})
 
     @model_validator(mode="after")
     def _steady_within(self) -> EvalConfig:

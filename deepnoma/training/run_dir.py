@@ -90,9 +90,12 @@ _ADDED_LATER = (
     "scenario.users.model",
     "scenario.users.cluster_profiles",
     "scenario.observation.",
+    "eval.figure_width",
 )
 # Of those, the keys that change a finished run's numbers (the budget and the test).
 _RESULT = ("train.total_frames", "train.eval_every", "eval.")
+# Keys of the test that change only how the report looks, not its numbers.
+_PRESENTATION = ("eval.figure_width",)
 
 
 def _flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
@@ -133,7 +136,7 @@ def learning_differences(a: Config | dict, b: Config | dict) -> list[str]:
 
 def result_differences(a: Config | dict, b: Config | dict) -> list[str]:
     """The dotted keys on which ``a`` and ``b`` give different finished results."""
-    ignore = tuple(k for k in _NOT_LEARNING if k not in _RESULT)
+    ignore = (*(k for k in _NOT_LEARNING if k not in _RESULT), *_PRESENTATION)
     return _differences(a, b, ignore)
 
 
