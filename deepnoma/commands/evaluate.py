@@ -116,7 +116,8 @@ def main(argv: list[str]) -> int:
     )
     files = write_report(report, out, formats=formats, animations=animation)
     print(Path(files["table.md"]).read_text())
-    print(f"report written to {out}")
+    print(Path(files["aggregate.md"]).read_text())
+    print(f"report written to {out} (report.md: the tables and each figure with its caption)")
     return 0
 
 

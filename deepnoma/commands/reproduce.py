@@ -31,7 +31,13 @@ from datetime import datetime
 from pathlib import Path
 
 from deepnoma.cli import CliError, main_guard
-from deepnoma.evaluation.report import BaselinesAhead, evaluate_runs, summary_rows, write_report
+from deepnoma.evaluation.report import (
+    BaselinesAhead,
+    evaluate_runs,
+    plus_minus,
+    summary_rows,
+    write_report,
+)
 from deepnoma.sweep import Job, sweep
 
 PRESET = "paper_2uav"
@@ -151,6 +157,7 @@ def main(argv: list[str]) -> int:
     out = Path(selected.get("out", root / PRESET / "report" / "reproduction"))
     files = write_report(report, out, formats=formats)
     print(Path(files["table.md"]).read_text())
+    print(Path(files["aggregate.md"]).read_text())
     claims = check_claims(report)
     (out / "claims.json").write_text(json.dumps(claims, indent=1))
     for claim in claims:
@@ -183,9 +190,10 @@ def check_claims(report) -> list[dict[str, str]]:
             gap = opt["steady_sum_rate"] - row["steady_sum_rate"]
             add(
                 f"{name} achieves the optimization baseline's sum-rate",
-                abs(gap) <= max(row["ci95"], 0.01 * opt["steady_sum_rate"]),
-                f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f} vs {opt['steady_sum_rate']:.3f}"
-                f" (gap {gap:+.3f})",
+                # One seed has no interval (None): the claim is judged on its value alone.
+                abs(gap) <= max(row["ci95"] or 0.0, 0.01 * opt["steady_sum_rate"]),
+                f"{plus_minus(row['steady_sum_rate'], row['ci95'])} vs "
+                f"{opt['steady_sum_rate']:.3f} (gap {gap:+.3f})",
             )
     if "central_q" in rows and "decentral_q" in rows:
         c, d = rows["central_q"], rows["decentral_q"]
@@ -199,9 +207,10 @@ def check_claims(report) -> list[dict[str, str]]:
         d, i = rows["decentral_q"], rows["independent_q"]
         add(
             "the eq. 21 scaling helps (decentral_q vs independent_q, not claimed by the paper)",
-            d["steady_sum_rate"] > i["steady_sum_rate"] + d["ci95"] + i["ci95"],
-            f"{d['steady_sum_rate']:.3f} ± {d['ci95']:.3f} vs {i['steady_sum_rate']:.3f}"
-            f" ± {i['ci95']:.3f}; success {d['success']} vs {i['success']}",
+            d["steady_sum_rate"] > i["steady_sum_rate"] + (d["ci95"] or 0.0) + (i["ci95"] or 0.0),
+            f"{plus_minus(d['steady_sum_rate'], d['ci95'])} vs "
+            f"{plus_minus(i['steady_sum_rate'], i['ci95'])}; success {d['success']} vs "
+            f"{i['success']}",
         )
     return claims
 

@@ -1,53 +1,77 @@
-"""The paper's figures and the learner comparison plots, as pure functions.
+"""The paper's figures, the learner comparison and the aggregate plots, as pure functions.
 
 * ``plot_trajectories`` — Fig. 1/4: the path each UAV follows in the test scenario after learning.
 * ``plot_episode_returns`` — Fig. 2/5: the cumulative reward of each training episode.
-* ``plot_slot_rewards`` — Fig. 3/6: the instantaneous sum-rate of each time slot of the test.
+* ``plot_slot_rewards`` — Fig. 3/6: the sum-rate of each time slot of the test, with a panel
+  zoomed on the steady state.
 * ``plot_learning_curves`` — a learner comparison: a test metric against env steps and wall time.
+* ``plot_aggregate_intervals``, ``plot_performance_profiles``,
+  ``plot_probability_of_improvement`` — the aggregate statistics over seeds
+  (``deepnoma.evaluation.stats``; Agarwal et al. 2021).
+
+Every figure is made for print: ``width`` is ``"single"`` (an IEEE column, 3.5 in),
+``"double"`` (the page, 7.16 in) or a width in inches (``figure_width``), every text is at least
+``FONT_PT`` (8 pt) at that size, a figure carries no title (its caption belongs in the text
+beside it: the report writes one next to each file), panels are lettered (a), (b), ... and
+legends are laid out in balanced rows that never leave one entry alone on the last. Shaded
+bands are confidence intervals, and each legend entry shows its line over its band's colour.
 
 Every function builds a fresh ``matplotlib.figure.Figure`` (pyplot is never imported, so nothing
 is registered in pyplot's global state and no GUI backend is needed), saves it when a ``path`` is
 given (a PNG by default; ``formats=("png", "pdf", "svg")`` writes each format beside it, see
-``save_figure``), and returns it, e.g. for ``SummaryWriter.add_figure``. Cells are 1-based
-``(x, y)`` and annotated with the paper's state number ``s = (x - 1) * Ny + y``.
+``save_figure``; PDFs embed TrueType (Type 42) fonts, as IEEE's checker asks, not Type 3), and
+returns it, e.g. for ``SummaryWriter.add_figure``. Cells are 1-based ``(x, y)`` and annotated
+with the paper's state number ``s = (x - 1) * Ny + y``.
 
-Titles are for people: ``scenario_title`` describes a scenario in words ("Two UAVs, paper
-scenario (20x10 grid)") and ``method_label`` names a method ("Centralized Q-learning"), falling
-back to the raw name for methods it does not know (plugin learners, for instance).
+Labels are for people: ``scenario_title`` describes a scenario in words ("Two UAVs, paper
+scenario (20x10 grid)", for captions) and ``method_label`` names a method ("Centralized
+Q-learning"), falling back to the raw name for methods it does not know (plugin learners).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
-import textwrap
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 import matplotlib
 import numpy as np
 import torch
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
-from matplotlib.colors import ListedColormap
+from matplotlib.colors import ListedColormap, to_rgba
 from matplotlib.figure import Figure
+from matplotlib.legend_handler import HandlerTuple
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import EngFormatter
+from matplotlib.ticker import EngFormatter, MaxNLocator
 
+from deepnoma.evaluation import stats
 from deepnoma.grid import state_number
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.legend import Legend
 
     from deepnoma.config.schema import ScenarioConfig
 
 __all__ = [
+    "COLUMN_WIDTHS",
     "FIGURE_FORMATS",
+    "FONT_PT",
     "METHOD_LABELS",
+    "PNG_DPI",
+    "figure_width",
     "method_label",
+    "paper_style",
     "parse_formats",
+    "plot_aggregate_intervals",
     "plot_episode_returns",
     "plot_learning_curves",
+    "plot_performance_profiles",
+    "plot_probability_of_improvement",
     "plot_slot_rewards",
     "plot_trajectories",
     "save_figure",
@@ -55,9 +79,17 @@ __all__ = [
     "time_ramp",
 ]
 
-Band = Literal["minmax", "std"]
+Band = Literal["ci", "std", "minmax"]
+Width = Literal["single", "double"] | float
 
-DPI = 130
+FONT_PT = 8.0
+"""Size of every text of a figure, in points at print size (IEEE's minimum)."""
+COLUMN_WIDTHS: dict[str, float] = {"single": 3.5, "double": 7.16}
+"""IEEE's column widths in inches: one column and the two-column page."""
+PNG_DPI = 300
+"""Resolution of the PNGs (IEEE's for colour and greyscale figures)."""
+DPI = PNG_DPI  # the name earlier callers used
+
 # Line styles that keep identical curves apart: a wide solid line under narrower broken ones.
 _STYLES = (
     ("-", "o"),
@@ -69,8 +101,13 @@ _STYLES = (
     ((0, (8, 3)), "X"),
     ((0, (3, 1, 1, 1)), "<"),
 )
-_BAND_LABEL = {"minmax": "min–max over seeds", "std": "±1 std over seeds"}
-
+BAND_LABELS: dict[str, str] = {
+    "ci": "95% confidence interval over seeds (Student t)",
+    "std": "±1 standard deviation over seeds",
+    "minmax": "minimum to maximum over seeds",
+}
+"""What each kind of shaded band shows, in words (for captions)."""
+_BAND_ALPHA = 0.22
 
 # tab10 with its grey last, so that the first nine colours stand out from the grey shading.
 _PALETTE = (0, 1, 2, 3, 4, 5, 6, 8, 9, 7)
@@ -82,6 +119,152 @@ def _colour(i: int) -> tuple[float, float, float, float]:
         return matplotlib.colormaps["tab10"](_PALETTE[i])
     cmap = matplotlib.colormaps["tab20"]
     return cmap(i % cmap.N)
+
+
+# --------------------------------------------------------------------------------------------
+# Print sizes and style
+# --------------------------------------------------------------------------------------------
+
+PAPER_RC: dict[str, object] = {
+    "font.size": FONT_PT,
+    "axes.titlesize": FONT_PT,
+    "axes.labelsize": FONT_PT,
+    "xtick.labelsize": FONT_PT,
+    "ytick.labelsize": FONT_PT,
+    "legend.fontsize": FONT_PT,
+    "legend.title_fontsize": FONT_PT,
+    "figure.titlesize": FONT_PT,
+    "figure.labelsize": FONT_PT,
+    "axes.linewidth": 0.6,
+    "grid.linewidth": 0.4,
+    "lines.linewidth": 1.1,
+    "lines.markersize": 3.5,
+    "xtick.major.width": 0.6,
+    "ytick.major.width": 0.6,
+    "xtick.major.size": 2.5,
+    "ytick.major.size": 2.5,
+    "xtick.minor.size": 1.5,
+    "ytick.minor.size": 1.5,
+    "axes.labelpad": 2.0,
+    "axes.titlepad": 3.0,
+    "legend.handlelength": 2.2,
+    "legend.handletextpad": 0.5,
+    "legend.columnspacing": 1.2,
+    "legend.borderaxespad": 0.2,
+    "legend.frameon": False,
+    "figure.constrained_layout.h_pad": 0.02,
+    "figure.constrained_layout.w_pad": 0.02,
+    "figure.constrained_layout.hspace": 0.04,
+    "figure.constrained_layout.wspace": 0.04,
+    # TrueType (Type 42) fonts embedded in PDF and PostScript: IEEE refuses Type 3.
+    "pdf.fonttype": 42,
+    "ps.fonttype": 42,
+}
+"""The rcParams every figure is drawn and saved with (``paper_style``)."""
+
+
+@contextlib.contextmanager
+def paper_style() -> Iterator[None]:
+    """Draw (and save) with ``PAPER_RC``: 8 pt text, thin lines, Type 42 fonts in PDFs."""
+    with matplotlib.rc_context(PAPER_RC):
+        yield
+
+
+def figure_width(width: Width) -> float:
+    """A figure width in inches: ``"single"`` 3.5, ``"double"`` 7.16, or inches as given.
+
+    Raises:
+        ValueError: For another name, or inches outside [2.5, 20].
+    """
+    if isinstance(width, str):
+        if width in COLUMN_WIDTHS:
+            return COLUMN_WIDTHS[width]
+    elif isinstance(width, (int, float)) and not isinstance(width, bool):
+        if math.isfinite(width) and 2.5 <= width <= 20.0:
+            return float(width)
+    raise ValueError(
+        f"width={width!r}: give single (an IEEE column, 3.5 in), double (the page, 7.16 in) or "
+        "inches from 2.5 to 20"
+    )
+
+
+def _is_narrow(width_in: float) -> bool:
+    """Whether panels are stacked rather than set side by side (one column or less)."""
+    return width_in < 5.0
+
+
+def _new_figure(width_in: float, height_in: float) -> Figure:
+    """A constrained-layout figure of exactly ``width_in x height_in`` inches, with Agg."""
+    fig = Figure(figsize=(width_in, height_in), layout="constrained")
+    FigureCanvasAgg(fig)  # a renderer to measure legends with; savefig picks its own
+    return fig
+
+
+def _finish(fig: Figure) -> Figure:
+    """Every axes' tick labels at ``FONT_PT``: ticks made at draw time keep the size."""
+    for ax in fig.axes:
+        ax.tick_params(which="both", labelsize=FONT_PT)
+    return fig
+
+
+def _panel_letters(axes: Sequence[Axes]) -> None:
+    """Letter the panels (a), (b), ... at their top left, when there are several."""
+    if len(axes) < 2:
+        return
+    for k, ax in enumerate(axes):
+        ax.set_title(f"({chr(ord('a') + k)})", loc="left", fontsize=FONT_PT)
+
+
+def _balanced_columns(n: int, fits: object) -> int:
+    """Most legend columns that fit (``fits(ncol)``) without one entry alone on a last row.
+
+    Entries fill columns first, so ``n`` entries in ``ncol`` columns leave a single one on
+    the last row exactly when there are several rows and ``n % ncol == 1``.
+    """
+    for ncol in range(n, 1, -1):
+        if math.ceil(n / ncol) > 1 and n % ncol == 1:
+            continue
+        if fits(ncol):  # type: ignore[operator]
+            return ncol
+    return 1
+
+
+def _legend(
+    fig: Figure,
+    handles: Sequence[object],
+    labels: Sequence[str] | None = None,
+    title: str | None = None,
+) -> Legend:
+    """A figure legend below the axes in balanced rows as wide as the figure allows.
+
+    Returns:
+        The legend; its ``_ncols`` columns are the most that fit the figure's width without a
+        lone entry on the last row (see ``_balanced_columns``).
+    """
+    if labels is None:  # a (band, line) tuple is labelled by its line
+        labels = [(h[-1] if isinstance(h, tuple) else h).get_label() for h in handles]
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    room = fig.get_figwidth() * fig.dpi * 0.98
+    kw = {
+        "loc": "outside lower center",
+        "title": title,
+        "handler_map": {tuple: HandlerTuple(ndivide=1, pad=0.0)},
+    }
+
+    def fits(ncol: int) -> bool:
+        trial = fig.legend(handles, labels, ncol=ncol, **kw)
+        width = trial.get_window_extent(renderer).width
+        trial.remove()
+        return width <= room
+
+    ncol = _balanced_columns(len(handles), fits)
+    return fig.legend(handles, labels, ncol=ncol, **kw)
+
+
+def _band_handle(colour: object, line: Line2D | None = None, label: str = "") -> object:
+    """A legend handle for a line over its shaded band: the band's colour behind the line."""
+    patch = Patch(facecolor=to_rgba(colour, _BAND_ALPHA), edgecolor="none", label=label)
+    return patch if line is None else (patch, line)
 
 
 FIGURE_FORMATS: tuple[str, ...] = ("png", "pdf", "svg")
@@ -126,23 +309,24 @@ def save_figure(
     fig: Figure,
     path: Path | str,
     formats: Iterable[str] = ("png",),
-    dpi: float = DPI,
+    dpi: float = PNG_DPI,
     **savefig_kwargs: object,
 ) -> list[Path]:
-    """Write ``fig`` once per format beside ``path`` (parents created).
+    """Write ``fig`` once per format beside ``path`` (parents created), at its own size.
 
     ``path`` names the file without caring for its figure suffix: ``out/fig1.png`` and
     ``out/fig1`` both give ``out/fig1.png``, ``out/fig1.pdf``, ... for the formats asked.
-    PNG is rendered at ``dpi``; PDF and SVG are vector formats (text stays text-sized at any
-    zoom; the PNG's ``dpi`` only sets the resolution of rasterized parts, of which these
-    figures have none).
+    PNG is rendered at ``dpi``; PDF and SVG are vector formats (the PNG's ``dpi`` only sets
+    the resolution of rasterized parts, of which these figures have none). Files are written
+    with ``paper_style``: PDFs embed their fonts as TrueType (Type 42). The page is the
+    figure's size (no tight cropping), so a figure made at ``"single"`` width is 3.5 in wide.
 
     Args:
         fig: The figure.
         path: Where to write; the suffix of each file is its format's.
         formats: Names from ``FIGURE_FORMATS`` (validated by ``parse_formats``).
         dpi: Resolution of the PNG.
-        **savefig_kwargs: Passed on to ``Figure.savefig`` (e.g. ``bbox_inches="tight"``).
+        **savefig_kwargs: Passed on to ``Figure.savefig``.
 
     Returns:
         The paths written, in the order of ``formats``.
@@ -153,10 +337,11 @@ def save_figure(
     fmts = parse_formats(formats)
     paths = _format_paths(Path(path), fmts)
     paths[0].parent.mkdir(parents=True, exist_ok=True)
-    for fmt, out in zip(fmts, paths, strict=True):
-        # A fixed metadata date would make PDFs reproducible, but matplotlib's default (now)
-        # is what a reader expects to see; SVGs carry none of their own beyond matplotlib's.
-        fig.savefig(out, dpi=dpi, format=fmt, **savefig_kwargs)
+    with paper_style():
+        for fmt, out in zip(fmts, paths, strict=True):
+            # A fixed metadata date would make PDFs reproducible, but matplotlib's default
+            # (now) is what a reader expects to see; SVGs carry none beyond matplotlib's.
+            fig.savefig(out, dpi=dpi, format=fmt, **savefig_kwargs)
     return paths
 
 
@@ -171,7 +356,8 @@ def _save(fig: Figure, path: Path | str | None, formats: Iterable[str] | None = 
     if formats is None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=DPI, format="png")
+        with paper_style():
+            fig.savefig(path, dpi=PNG_DPI, format="png")
         return
     save_figure(fig, path, formats)
 
@@ -298,29 +484,61 @@ def _moving_average(y: np.ndarray, window: int) -> np.ndarray:
     return out / counts
 
 
-def _mean_and_band(
-    ax: Axes, x: np.ndarray, ys: np.ndarray, method: str, colour: object, band: Band, width: float
-) -> None:
-    """Draw the mean over seeds of ``ys`` ``[S, L]`` against ``x`` ``[L]``, shaded by ``band``.
-
-    The label names the method and the number of seeds; one seed gets no band.
-    """
-    n_seeds = ys.shape[0]
-    label = f"{method} (mean of {n_seeds} seed{'s' if n_seeds > 1 else ''})"
-    ax.plot(x, ys.mean(axis=0), color=colour, linewidth=width, label=label, zorder=3)
-    if n_seeds > 1:
-        lo, hi = _band_limits(ys, band)
-        ax.fill_between(x, lo, hi, color=colour, alpha=0.2, linewidth=0, zorder=2)
-
-
 def _band_limits(ys: np.ndarray, band: Band) -> tuple[np.ndarray, np.ndarray]:
-    """Lower and upper band edges over seeds of ``ys`` ``[S, L]``, each ``[L]``."""
+    """Lower and upper band edges over seeds of ``ys`` ``[S, L]``, each ``[L]``.
+
+    ``"ci"``: the 95% Student-t confidence interval of the mean (``stats.t_interval``);
+    ``"std"``: mean ± 1 standard deviation; ``"minmax"``: the range of the seeds.
+    """
+    if band == "ci":
+        centre, half = stats.t_interval(ys, axis=0)
+        half = np.zeros_like(centre) if half is None else half
+        return centre - half, centre + half
     if band == "minmax":
         return ys.min(axis=0), ys.max(axis=0)
     if band == "std":
         mean, std = ys.mean(axis=0), ys.std(axis=0)
         return mean - std, mean + std
-    raise ValueError(f"band must be 'minmax' or 'std', got {band!r}")
+    raise ValueError(f"band must be 'ci', 'std' or 'minmax', got {band!r}")
+
+
+def _seeds_text(n: int) -> str:
+    return f"{n} seed{'s' if n != 1 else ''}"
+
+
+def _mean_and_band(
+    ax: Axes, x: np.ndarray, ys: np.ndarray, method: str, colour: object, band: Band
+) -> object:
+    """Draw the mean over seeds of ``ys`` ``[S, L]`` against ``x`` ``[L]``, shaded by ``band``.
+
+    Returns:
+        The legend handle: the line over its band's colour (the line alone for one seed, which
+        gets no band), labelled with the method and its number of seeds.
+    """
+    n_seeds = ys.shape[0]
+    label = f"{method} ({_seeds_text(n_seeds)})"
+    (line,) = ax.plot(x, ys.mean(axis=0), color=colour, label=label, zorder=3)
+    if n_seeds < 2:
+        return line
+    lo, hi = _band_limits(ys, band)
+    ax.fill_between(x, lo, hi, facecolor=to_rgba(colour, _BAND_ALPHA), edgecolor="none", zorder=2)
+    return _band_handle(colour, line, label)
+
+
+def _tick_step(n: int, cell_pt: float, label_pt: float) -> int:
+    """Label every k-th cell (k in 1, 2, 5, 10, ...) so that labels ``label_pt`` wide fit."""
+    for step in (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000):
+        if step * cell_pt >= label_pt or step >= n:
+            return step
+    return max(1, n // 5)
+
+
+def _cell_ticks(n: int, step: int) -> np.ndarray:
+    """Tick cells 1..n every ``step``: multiples of ``step``, and cell 1 when far enough."""
+    if step == 1:
+        return np.arange(1, n + 1)
+    ticks = np.arange(step, n + 1, step)
+    return np.concatenate([[1], ticks]) if step >= 3 or ticks.size == 0 else ticks
 
 
 # --------------------------------------------------------------------------------------------
@@ -356,32 +574,26 @@ def _check_trajectory(traj: object, method: str, scenario: ScenarioConfig) -> np
     return arr
 
 
-def _fit_title(text: str, suffix: str, width_in: float, fontsize: float) -> str:
-    """``text`` and ``suffix`` on one line if they fit ``width_in`` inches, else wrapped.
+def _trajectory_layout(nx: int, ny: int, m: int, width_in: float) -> tuple[int, int, float, float]:
+    """Rows, columns, the side of one cell and the figure height (inches) for ``m`` panels.
 
-    Readable method names are longer than registry names; on a small grid a panel is only a
-    few inches wide, so the title wraps rather than run into the colorbar.
+    Wide grids stack their panels (two per line on a page), tall ones go side by side; a
+    panel is at most 4 in tall.
     """
-    chars = max(12, int(width_in * 72.0 / (0.5 * fontsize)))  # ~0.5 em per character
-    line = f"{text}  {suffix}" if suffix else text
-    if len(line) <= chars:
-        return line
-    wrapped = textwrap.fill(text, chars, break_on_hyphens=False)
-    return f"{wrapped}\n{suffix}" if suffix else wrapped
-
-
-def _trajectory_layout(nx: int, ny: int, m: int) -> tuple[int, int, float]:
-    """Rows, columns and the side of one cell in inches for ``m`` panels of an ``nx x ny`` grid."""
-    cell_in = float(np.clip(min(9.0 / nx, 6.0 / ny), 0.16, 0.42))
-    # Wide grids stack vertically, tall ones side by side; beyond three panels, two per line.
+    narrow = _is_narrow(width_in)
     if nx >= ny:
-        ncols = 1 if m <= 3 else 2
+        ncols = 1 if (narrow or m == 1) else 2
     else:
-        ncols = m if m <= 3 else math.ceil(m / 2)
-    return math.ceil(m / ncols), ncols, cell_in
+        ncols = min(m, 2 if narrow else 3)
+    nrows = math.ceil(m / ncols)
+    # Left: tick labels and "y"; right: the colorbar and its label; between panels: ticks.
+    room = width_in - 0.42 - 0.62 - (ncols - 1) * 0.32
+    cell_in = min(room / (ncols * nx), 4.0 / ny)
+    panel_h = ny * cell_in + 0.34 + (0.2 if m > 1 else 0.0)
+    return nrows, ncols, cell_in, nrows * panel_h
 
 
-def _draw_grid(ax: Axes, pmap: np.ndarray, cmap: ListedColormap, tick_fs: float) -> object:
+def _draw_grid(ax: Axes, pmap: np.ndarray, cmap: ListedColormap, cell_pt: float) -> object:
     """Shade the cells of ``ax`` by ``pmap`` ``[Nx, Ny]``, draw cell lines and integer ticks."""
     nx, ny = pmap.shape
     mesh = ax.pcolormesh(
@@ -394,18 +606,20 @@ def _draw_grid(ax: Axes, pmap: np.ndarray, cmap: ListedColormap, tick_fs: float)
         shading="flat",
         zorder=0,
     )
-    ax.set_xticks(np.arange(1, nx + 1))
-    ax.set_yticks(np.arange(1, ny + 1))
-    ax.set_xticks(np.arange(nx + 1) + 0.5, minor=True)
-    ax.set_yticks(np.arange(ny + 1) + 0.5, minor=True)
-    ax.tick_params(which="major", labelsize=tick_fs, length=2, pad=1.5)
+    # Two-digit labels are about 1.2 em wide, one em tall.
+    ax.set_xticks(_cell_ticks(nx, _tick_step(nx, cell_pt, 1.5 * FONT_PT)))
+    ax.set_yticks(_cell_ticks(ny, _tick_step(ny, cell_pt, 1.2 * FONT_PT)))
+    if cell_pt >= 4.0:  # cell lines only where cells are wide enough to be told apart
+        ax.set_xticks(np.arange(nx + 1) + 0.5, minor=True)
+        ax.set_yticks(np.arange(ny + 1) + 0.5, minor=True)
+        ax.grid(which="minor", color="0.78", linewidth=0.35, zorder=1)
+    ax.tick_params(which="major", length=2, pad=1.5)
     ax.tick_params(which="minor", length=0)
-    ax.grid(which="minor", color="0.75", linewidth=0.5, zorder=1)
     ax.set_xlim(0.5, nx + 0.5)
     ax.set_ylim(0.5, ny + 0.5)
     ax.set_aspect("equal")
-    ax.set_xlabel("x", fontsize=tick_fs + 1, labelpad=1)
-    ax.set_ylabel("y", fontsize=tick_fs + 1, labelpad=1)
+    ax.set_xlabel("x", labelpad=1)
+    ax.set_ylabel("y", labelpad=1)
     return mesh
 
 
@@ -467,7 +681,8 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
 
     Each path is a ``LineCollection`` of its ``T`` moves and a scatter of its ``T + 1`` cells,
     both coloured along time (light at slot 0, full at slot T, ``time_ramp``), with arrowheads
-    (``ax.annotate`` with ``gid="direction"``) on moves spread over the test.
+    (``ax.annotate`` with ``gid="direction"``) on moves spread over the test. Markers scale
+    with the cell, within bounds that keep them visible at print size.
     """
     n = traj.shape[1]
     steps = traj.shape[0]
@@ -475,7 +690,7 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
     # A small diagonal shift per UAV keeps paths that share cells apart (axis-aligned moves).
     shifts = (np.arange(n) - (n - 1) / 2) * (0.36 / max(n - 1, 1)) if n > 1 else np.zeros(1)
     finals = state_number(torch.as_tensor(traj[-1]), ny).tolist()
-    width = max(1.0, cell_pt * 0.08)
+    width = float(np.clip(cell_pt * 0.1, 0.8, 2.4))
     for u in range(n):
         colour = _colour(u)
         x = traj[:, u, 0] + shifts[u]
@@ -498,7 +713,7 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
         ax.scatter(
             x,
             y,
-            s=max(2.5, cell_pt * 0.22) ** 2,
+            s=float(np.clip(cell_pt * 0.24, 1.6, 6.0)) ** 2,
             c=ramp,
             edgecolors="none",
             zorder=3.5,
@@ -516,8 +731,8 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
                     "arrowstyle": "-|>,head_length=0.6,head_width=0.35",
                     "fc": ramp[t + 1],
                     "ec": "0.15",
-                    "lw": 0.6,
-                    "mutation_scale": max(8.0, cell_pt * 0.55),
+                    "lw": 0.4,
+                    "mutation_scale": float(np.clip(cell_pt * 0.6, 4.0, 12.0)),
                     "shrinkA": 0,
                     "shrinkB": 0,
                 },
@@ -530,7 +745,8 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
             "s",
             color=ramp[0],
             markeredgecolor="black",
-            markersize=max(5.0, cell_pt * 0.5),
+            markeredgewidth=0.5,
+            markersize=float(np.clip(cell_pt * 0.5, 3.5, 9.0)),
             zorder=4.5,
         )
         ax.plot(
@@ -539,7 +755,8 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
             "*",
             color=colour,
             markeredgecolor="black",
-            markersize=max(8.0, cell_pt * 0.85),
+            markeredgewidth=0.5,
+            markersize=float(np.clip(cell_pt * 0.85, 6.0, 14.0)),
             zorder=5,
         )
         offset, ha, va = _LABEL_OFFSETS[u % len(_LABEL_OFFSETS)]
@@ -550,10 +767,10 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
             textcoords="offset points",
             ha=ha,
             va=va,
-            fontsize=float(np.clip(cell_pt * 0.3, 6.5, 9.0)),
+            fontsize=FONT_PT,
             color=colour,
             fontweight="bold",
-            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": colour, "alpha": 0.85},
+            bbox={"boxstyle": "round,pad=0.12", "fc": "white", "ec": colour, "lw": 0.5},
             zorder=6,
         )
 
@@ -562,8 +779,8 @@ def plot_trajectories(
     scenario: ScenarioConfig,
     trajectories: Mapping[str, np.ndarray],
     path: Path | str | None = None,
-    title: str | None = None,
     *,
+    width: Width = "double",
     formats: Iterable[str] | None = None,
 ) -> Figure:
     """The followed path of every UAV after learning (the paper's Fig. 1 and Fig. 4).
@@ -574,89 +791,69 @@ def plot_trajectories(
     the path; arrowheads on moves spread over the test show the direction of flight. Its start
     is a square (in the lightest tint), its end a star (in the full colour) labelled with the
     paper's state number ``s = (x - 1) * Ny + y`` (e.g. ``s=45`` for cell (5, 5) on the 20x10
-    grid). Paths are shifted slightly per UAV so that shared cells stay readable. The figure
-    grows with the grid and the number of methods.
+    grid). Paths are shifted slightly per UAV so that shared cells stay readable. The figure is
+    ``width`` wide; its height follows the grid.
 
     Args:
         scenario: The scenario; its grid, ``n_uavs`` and ``probability_map()`` are used.
         trajectories: Method name to an integer array ``[T+1, N, 2]`` of 1-based ``(x, y)``
             cells, slot 0 being the start; ``N`` must equal ``scenario.n_uavs``.
         path: Where to save the figure; nothing is saved when None.
-        title: Figure title (each panel is titled with its method name).
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
         formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
-        The figure: ``len(trajectories)`` grid axes followed by one colorbar axes. On a grid
+        The figure: ``len(trajectories)`` grid axes followed by one colorbar axes. Several
+        panels are titled with their method's name; a single one has no title. On a grid
         axes, UAV ``u``'s path is the ``LineCollection`` labelled ``"UAV u"`` (``T`` segments)
         and its cells the scatter labelled ``"UAV u cells"`` (``T + 1`` points, shifted by less
         than a quarter cell); direction arrows are the annotations with ``gid="direction"``.
 
     Raises:
         ValueError: If ``trajectories`` is empty, or a trajectory is not ``[T+1, N, 2]`` with
-            ``N = scenario.n_uavs``, holds non-integer cells or leaves the grid.
+            ``N = scenario.n_uavs``, holds non-integer cells or leaves the grid, or for a bad
+            ``width``.
     """
     _require_methods(trajectories, "trajectories")
     checked = {m: _check_trajectory(t, m, scenario) for m, t in trajectories.items()}
+    width_in = figure_width(width)
     nx, ny, n = scenario.grid.nx, scenario.grid.ny, scenario.n_uavs
     pmap = scenario.probability_map().detach().cpu().numpy()
-    nrows, ncols, cell_in = _trajectory_layout(nx, ny, len(checked))
-    tick_fs = float(np.clip(cell_in * 19.0, 5.0, 8.5))
-    legend_in = 0.45 * math.ceil((n + 3) / 6) + 0.2
-    fig = Figure(
-        figsize=(ncols * nx * cell_in + 1.6, nrows * (ny * cell_in + 0.75) + legend_in + 0.4),
-        layout="constrained",
-    )
-    # A light greyscale, so the UAV colours stay the strongest thing on the plot.
-    cmap = ListedColormap(matplotlib.colormaps["Greys"](np.linspace(0.0, 0.42, 256)))
-    axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
-    for ax in axes[len(checked) :]:
-        fig.delaxes(ax)
-    axes = axes[: len(checked)]
-    mesh = None
-    for ax, (method, traj) in zip(axes, checked.items(), strict=True):
-        mesh = _draw_grid(ax, pmap, cmap, tick_fs)
-        _draw_paths(ax, traj, ny, cell_in)
-        ax.set_title(
-            _fit_title(
-                method, f"(T = {traj.shape[0] - 1} slots)", nx * cell_in + 0.3, tick_fs + 2.5
-            ),
-            fontsize=tick_fs + 2.5,
+    nrows, ncols, cell_in, grid_h = _trajectory_layout(nx, ny, len(checked), width_in)
+    n_entries = n + 3
+    legend_in = 0.17 * math.ceil(n_entries / (6 if width_in >= 5 else 3)) + 0.08
+    with paper_style():
+        fig = _new_figure(width_in, grid_h + legend_in + 0.08)
+        # A light greyscale, so the UAV colours stay the strongest thing on the plot.
+        cmap = ListedColormap(matplotlib.colormaps["Greys"](np.linspace(0.0, 0.42, 256)))
+        axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
+        for ax in axes[len(checked) :]:
+            fig.delaxes(ax)
+        axes = axes[: len(checked)]
+        mesh = None
+        for ax, (method, traj) in zip(axes, checked.items(), strict=True):
+            mesh = _draw_grid(ax, pmap, cmap, cell_in * 72.0)
+            _draw_paths(ax, traj, ny, cell_in)
+            if len(checked) > 1:
+                ax.set_title(method, fontsize=FONT_PT)
+        cbar = fig.colorbar(mesh, ax=list(axes), shrink=1.0, aspect=20 * nrows, pad=0.015)
+        # Moving or time-varying users: the map shown is that of an episode's first slot.
+        cbar.set_label(
+            "presence probability" + ("" if scenario.users.is_static else " (slot 0)"),
+            labelpad=2,
         )
-    cbar = fig.colorbar(mesh, ax=list(axes), shrink=0.9, aspect=25 * nrows, pad=0.01)
-    # Moving or time-varying users: the map shown is that of an episode's first slot.
-    label = "user presence probability"
-    if not scenario.users.is_static:
-        label += f" (slot 0; users {scenario.users.model})"
-    cbar.set_label(label, fontsize=tick_fs + 1.5)
-    cbar.ax.tick_params(labelsize=tick_fs)
-    handles = [
-        Line2D([], [], color=_colour(u), marker="o", markersize=5, label=f"UAV {u + 1}")
-        for u in range(n)
-    ]
-    handles += [
-        Line2D([], [], ls="", marker="s", color="white", mec="black", ms=7, label="start"),
-        Line2D(
-            [], [], ls="", marker="*", color="white", mec="black", ms=11, label="end (s = state)"
-        ),
-        Line2D(
-            [],
-            [],
-            color="0.3",
-            marker=">",
-            markersize=5,
-            label="direction (light: early, full: late)",
-        ),
-    ]
-    fig.legend(
-        handles=handles,
-        loc="outside lower center",
-        ncol=min(len(handles), 6),
-        fontsize=max(tick_fs + 1.0, 7.5),
-        frameon=False,
-    )
-    if title:
-        width_in = fig.get_size_inches()[0]
-        fig.suptitle(_fit_title(title, "", width_in, tick_fs + 4), fontsize=tick_fs + 4)
+        cbar.ax.yaxis.set_major_locator(MaxNLocator(3))
+        handles = [
+            Line2D([], [], color=_colour(u), marker="o", markersize=3.5, label=f"UAV {u + 1}")
+            for u in range(n)
+        ]
+        handles += [
+            Line2D([], [], ls="", marker="s", color="white", mec="black", ms=5, label="start"),
+            Line2D([], [], ls="", marker="*", color="white", mec="black", ms=8, label="end"),
+            Line2D([], [], color="0.3", marker=">", markersize=4, label="direction"),
+        ]
+        _legend(fig, handles)
+        _finish(fig)
     _save(fig, path, formats)
     return fig
 
@@ -691,24 +888,26 @@ def _stack_seeds(
 def plot_episode_returns(
     curves: Mapping[str, Sequence[tuple[np.ndarray, np.ndarray]]],
     path: Path | str | None = None,
-    title: str | None = None,
     smooth: int = 1,
-    band: Band = "minmax",
+    band: Band = "ci",
     *,
+    width: Width = "double",
     formats: Iterable[str] | None = None,
 ) -> Figure:
     """Cumulative reward of each training episode (the paper's Fig. 2 and Fig. 5).
 
-    For each method, the mean over seeds against the episode, with a shaded band over seeds.
-    Seeds of different lengths are truncated to the shortest; the episode axis is the first
-    seed's. Each seed is smoothed before the mean and band are taken.
+    For each method, the mean over seeds against the episode, with a shaded band over seeds
+    (by default the 95% confidence interval of the mean). Seeds of different lengths are
+    truncated to the shortest; the episode axis is the first seed's. Each seed is smoothed
+    before the mean and band are taken.
 
     Args:
         curves: Method name to a list over seeds of ``(episode_index [E], return [E])``.
         path: Where to save the figure; nothing is saved when None.
-        title: Axes title.
         smooth: Trailing moving-average window in episodes (1: no smoothing).
-        band: ``"minmax"`` (min to max over seeds) or ``"std"`` (mean ± 1 std over seeds).
+        band: ``"ci"`` (95% Student-t interval of the mean over seeds), ``"std"`` (mean ± 1
+            std) or ``"minmax"`` (min to max over seeds); see ``BAND_LABELS``.
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
         formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
@@ -716,91 +915,81 @@ def plot_episode_returns(
 
     Raises:
         ValueError: On an empty input, a seed whose arrays differ in length or are not 1-D, a
-            ``smooth`` below 1 or an unknown ``band``.
+            ``smooth`` below 1, an unknown ``band`` or a bad ``width``.
     """
     _require_methods(curves, "curves")
     if smooth < 1:
         raise ValueError(f"smooth must be a window of at least 1 episode, got {smooth}")
     _band_limits(np.zeros((1, 1)), band)  # validate early
-    fig = Figure(figsize=(8.0, 4.5), layout="constrained")
-    ax = fig.subplots()
-    for i, (method, seeds) in enumerate(curves.items()):
-        x, ys = _stack_seeds(seeds, method)
-        _mean_and_band(ax, x, _moving_average(ys, smooth), method, _colour(i), band, 1.4)
-    handles, _ = ax.get_legend_handles_labels()
-    if any(len(s) > 1 for s in curves.values()):
-        handles.append(Patch(color="0.5", alpha=0.3, label=f"shaded: {_BAND_LABEL[band]}"))
-    legend_title = f"moving average over {smooth} episodes" if smooth > 1 else None
-    ax.legend(handles=handles, title=legend_title, fontsize=8.5, title_fontsize=8.5)
-    ax.set_xlabel("episode")
-    ax.set_ylabel("cumulative reward per episode")
-    ax.grid(alpha=0.3)
-    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-    if title:
-        ax.set_title(title)
+    width_in = figure_width(width)
+    with paper_style():
+        fig = _new_figure(width_in, 2.3 if _is_narrow(width_in) else 2.6)
+        ax = fig.subplots()
+        handles = []
+        for i, (method, seeds) in enumerate(curves.items()):
+            x, ys = _stack_seeds(seeds, method)
+            handles.append(
+                _mean_and_band(ax, x, _moving_average(ys, smooth), method, _colour(i), band)
+            )
+        title = f"moving average over {smooth} episodes" if smooth > 1 else None
+        _legend(fig, handles, title=title)
+        ax.set_xlabel("episode")
+        ax.set_ylabel("cumulative reward")
+        ax.grid(alpha=0.3)
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        _finish(fig)
     _save(fig, path, formats)
     return fig
 
 
 # --------------------------------------------------------------------------------------------
-# Fig. 3/6: instantaneous sum-rate of each time slot
+# Fig. 3/6: sum-rate of each time slot
 # --------------------------------------------------------------------------------------------
 
 
 def _styled_line(
-    ax: Axes, y: np.ndarray, i: int, n_methods: int, label: str | None
+    ax: Axes, y: np.ndarray, i: int, n_methods: int, label: str | None, every: int
 ) -> tuple[Line2D, np.ndarray]:
     """Plot ``y`` ``[T]`` against slots 1..T in the ``i``-th distinguishable style."""
     ls, marker = _STYLES[i % len(_STYLES)]
     t = np.arange(1, y.size + 1)
-    every = max(1, y.size // 12)
     (line,) = ax.plot(
         t,
         y,
         linestyle=ls,
         marker=marker,
         markevery=(int(i * every / max(n_methods, 1)) % every, every),
-        markersize=5.5,
+        markersize=3.5,
+        markeredgewidth=0.8,
         markerfacecolor="none" if i % 2 else _colour(i),
         color=_colour(i),
         # Earlier methods are wider and lower, so identical curves still show every style.
-        linewidth=max(1.0, 2.8 - 0.45 * i),
+        linewidth=max(0.7, 2.0 - 0.3 * i),
         zorder=3 + i,
         label=label,
     )
     return line, t
 
 
-def plot_slot_rewards(
+def _zoom_limits(
+    parsed: Mapping[str, Mapping[str, np.ndarray]], window: int
+) -> tuple[float, float] | None:
+    """The y limits that fit every method's expected curve (and band) over its last ``window``."""
+    lows, highs = [], []
+    for entry in parsed.values():
+        y = entry["expected"][-window:]
+        half = 1.96 * entry["std_error"][-window:] if "std_error" in entry else 0.0
+        lows.append(float(np.min(y - half)))
+        highs.append(float(np.max(y + half)))
+    lo, hi = min(lows), max(highs)
+    pad = max(0.12 * (hi - lo), 1e-3 * abs(hi), 1e-3)
+    return lo - pad, hi + pad
+
+
+def _parse_slot_results(
     results: Mapping[str, Mapping[str, np.ndarray]],
-    path: Path | str | None = None,
-    title: str | None = None,
-    *,
-    formats: Iterable[str] | None = None,
-) -> Figure:
-    """Instantaneous sum-rate of each time slot of the test (the paper's Fig. 3 and Fig. 6).
-
-    Two panels sharing the y axis: the expected sum-rate per slot over many common user draws
-    (with a ±1.96 standard-error band where given) and one realization. Each method has its own
-    colour, line style and markers (staggered), earlier methods drawn wider and below, so that
-    methods with identical curves (e.g. optimization and an oracle) remain distinguishable.
-
-    Args:
-        results: Method name to a dict with ``"expected"`` ``[T]`` (expected sum-rate per slot),
-            optionally ``"std_error"`` ``[T]`` (its standard error) and ``"realization"``
-            ``[T]`` (the sum-rate of one user realization). ``T`` may differ between methods.
-        path: Where to save the figure; nothing is saved when None.
-        title: Figure title.
-        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
-
-    Returns:
-        The figure with two axes: expected (left) and one realization (right), one line per
-        method each (the right one only for methods that give ``"realization"``).
-
-    Raises:
-        ValueError: On an empty input, a method without ``"expected"``, or arrays that are not
-            1-D or whose ``std_error``/``realization`` length differs from ``expected``'s.
-    """
+) -> dict[str, dict[str, np.ndarray]]:
+    """``plot_slot_rewards``' input validated: 1-D float arrays of matching lengths."""
     _require_methods(results, "results")
     parsed: dict[str, dict[str, np.ndarray]] = {}
     for method, res in results.items():
@@ -816,50 +1005,112 @@ def plot_slot_rewards(
                         f"'expected' has {entry['expected'].size}"
                     )
         parsed[method] = entry
-    fig = Figure(figsize=(12.0, 4.8), layout="constrained")
-    ax_exp, ax_real = fig.subplots(1, 2, sharey=True)
+    return parsed
+
+
+def plot_slot_rewards(
+    results: Mapping[str, Mapping[str, np.ndarray]],
+    path: Path | str | None = None,
+    *,
+    zoom_slots: int | None = None,
+    width: Width = "double",
+    formats: Iterable[str] | None = None,
+) -> Figure:
+    """Sum-rate of each time slot of the test (the paper's Fig. 3 and Fig. 6).
+
+    Panels: (a) the expected sum-rate per slot over many common user draws (with a ±1.96
+    standard-error band where given); with ``zoom_slots``, (b) the same over the last
+    ``zoom_slots`` slots with the y axis fitted to them, so that a small steady-state gap
+    between methods shows (the zoomed slots are shaded in (a)); and, where realizations are
+    given, one realization. Each method has its own colour, line style and markers
+    (staggered), earlier methods drawn wider and below, so that methods with identical curves
+    (e.g. optimization and an oracle) remain distinguishable. Side by side on a page, stacked
+    at one column.
+
+    Args:
+        results: Method name to a dict with ``"expected"`` ``[T]`` (expected sum-rate per slot),
+            optionally ``"std_error"`` ``[T]`` (its standard error) and ``"realization"``
+            ``[T]`` (the sum-rate of one user realization). ``T`` may differ between methods.
+        path: Where to save the figure; nothing is saved when None.
+        zoom_slots: Slots of the zoomed steady-state panel (e.g. ``eval.steady_slots``); None:
+            no such panel.
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
+
+    Returns:
+        The figure; its axes are, in order, the expected panel, the zoomed one (with
+        ``zoom_slots``) and the realization panel (when any method gives ``"realization"``),
+        one line per method each.
+
+    Raises:
+        ValueError: On an empty input, a method without ``"expected"``, arrays that are not
+            1-D or whose ``std_error``/``realization`` length differs from ``expected``'s, a
+            ``zoom_slots`` below 1 or a bad ``width``.
+    """
+    parsed = _parse_slot_results(results)
+    if zoom_slots is not None and zoom_slots < 1:
+        raise ValueError(f"zoom_slots must be at least 1 slot, got {zoom_slots}")
+    width_in = figure_width(width)
+    n_slots = max(e["expected"].size for e in parsed.values())
+    window = None if zoom_slots is None else min(zoom_slots, n_slots)
+    kinds = ["expected", *(["zoom"] if window else [])]
+    if any("realization" in e for e in parsed.values()):
+        kinds.append("realization")
+    narrow = _is_narrow(width_in)
     n = len(parsed)
-    for i, (method, entry) in enumerate(parsed.items()):
-        line, t = _styled_line(ax_exp, entry["expected"], i, n, method)
-        if "std_error" in entry:
-            half = 1.96 * entry["std_error"]
-            ax_exp.fill_between(
-                t,
-                entry["expected"] - half,
-                entry["expected"] + half,
-                color=line.get_color(),
-                alpha=0.15,
-                linewidth=0,
-                zorder=2,
-            )
-        if "realization" in entry:
-            _styled_line(ax_real, entry["realization"], i, n, method)
-    if not any("realization" in e for e in parsed.values()):
-        ax_real.text(
-            0.5,
-            0.5,
-            "no realization given",
-            ha="center",
-            va="center",
-            transform=ax_real.transAxes,
-            color="0.4",
-        )
-    ax_exp.set_title("expected over user draws")
-    ax_real.set_title("one realization")
-    for ax in (ax_exp, ax_real):
-        ax.set_xlabel("time slot")
-        ax.grid(alpha=0.3)
-        ax.xaxis.get_major_locator().set_params(integer=True)
-    ax_exp.set_ylabel("sum-rate (bit/s/Hz)")
-    ax_real.tick_params(labelleft=True)
-    handles, _ = ax_exp.get_legend_handles_labels()
-    if any("std_error" in e for e in parsed.values()):
-        handles.append(Patch(color="0.5", alpha=0.3, label="shaded: ±1.96 s.e. (95% CI)"))
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=min(len(handles), 5), frameon=False
-    )
-    if title:
-        fig.suptitle(title)
+    legend_in = 0.17 * math.ceil(n / (2 if narrow else 4)) + 0.08
+    height = (1.5 * len(kinds) if narrow else 2.3) + legend_in
+    with paper_style():
+        fig = _new_figure(width_in, height)
+        grid = (len(kinds), 1) if narrow else (1, len(kinds))
+        axes = list(fig.subplots(*grid, squeeze=False).ravel())
+        panel = dict(zip(kinds, axes, strict=True))
+        handles = []
+        every = max(1, n_slots // 10)
+        for i, (method, entry) in enumerate(parsed.items()):
+            for kind in ("expected", "zoom"):
+                if kind not in panel:
+                    continue
+                ax = panel[kind]
+                zoom_every = max(1, (window or 1) // 6)
+                line, t = _styled_line(
+                    ax, entry["expected"], i, n, method, zoom_every if kind == "zoom" else every
+                )
+                handle: object = line
+                if "std_error" in entry:
+                    half = 1.96 * entry["std_error"]
+                    ax.fill_between(
+                        t,
+                        entry["expected"] - half,
+                        entry["expected"] + half,
+                        facecolor=to_rgba(line.get_color(), _BAND_ALPHA),
+                        edgecolor="none",
+                        zorder=2,
+                    )
+                    handle = _band_handle(line.get_color(), line, method)
+                if kind == "expected":
+                    handles.append(handle)
+            if "realization" in entry:
+                _styled_line(panel["realization"], entry["realization"], i, n, method, every)
+        ylabel = {
+            "expected": "sum-rate (bit/s/Hz)",
+            "zoom": "steady state (bit/s/Hz)",
+            "realization": "one draw (bit/s/Hz)",
+        }
+        for kind, ax in panel.items():
+            ax.set_xlabel("time slot")
+            ax.set_ylabel(ylabel[kind])
+            ax.grid(alpha=0.3)
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=5, integer=True, steps=[1, 2, 5, 10]))
+        if window:
+            lo_t = n_slots - window + 0.5
+            panel["expected"].axvspan(lo_t, n_slots + 0.5, color="0.93", zorder=0, lw=0)
+            zoom = panel["zoom"]
+            zoom.set_xlim(lo_t, n_slots + 0.5)
+            zoom.set_ylim(*_zoom_limits(parsed, window))
+        _panel_letters(axes)
+        _legend(fig, handles)
+        _finish(fig)
     _save(fig, path, formats)
     return fig
 
@@ -870,12 +1121,17 @@ def plot_slot_rewards(
 
 
 def _interp_seeds(
-    seeds: Sequence[Mapping[str, np.ndarray]], method: str, key: str, n_points: int = 200
+    seeds: Sequence[Mapping[str, np.ndarray]],
+    method: str,
+    key: str,
+    n_points: int = 200,
+    log: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Seeds' ``value`` interpolated onto a common grid of ``key``: ``[G]`` and ``[S, G]``.
 
     The grid spans the range that all seeds cover (from the latest first point to the earliest
-    last point), so the mean and band never extrapolate.
+    last point), so the mean and band never extrapolate; with ``log`` it is spaced evenly on a
+    log axis.
     """
     xs, vs = [], []
     for k, seed in enumerate(seeds):
@@ -900,87 +1156,331 @@ def _interp_seeds(
             f"curves[{method!r}] seeds share no common {key!r} range (latest start {lo:g} is "
             f"after earliest end {hi:g})"
         )
-    grid = np.linspace(lo, hi, n_points) if hi > lo else np.array([lo])
+    if hi == lo:
+        grid = np.array([lo])
+    elif log and lo > 0:
+        grid = np.geomspace(lo, hi, n_points)
+    else:
+        grid = np.linspace(lo, hi, n_points)
     return grid, np.stack([np.interp(grid, x, v) for x, v in zip(xs, vs, strict=True)])
+
+
+def _wants_log(curves: Mapping[str, Sequence[Mapping[str, np.ndarray]]], key: str) -> bool:
+    """A log axis for ``key`` when the learners' spans differ by more than 4x (all positive)."""
+    firsts, lasts = [], []
+    for seeds in curves.values():
+        for seed in seeds:
+            x = np.asarray(seed.get(key, []), dtype=np.float64)
+            if x.size:
+                firsts.append(x[0])
+                lasts.append(x[-1])
+    if not lasts or min(firsts) <= 0:
+        return False
+    return max(lasts) / min(lasts) > 4.0
 
 
 def plot_learning_curves(
     curves: Mapping[str, Sequence[Mapping[str, np.ndarray]]],
     path: Path | str | None = None,
-    title: str | None = None,
     reference: Mapping[str, float] | None = None,
-    band: Band = "minmax",
+    band: Band = "ci",
     ylabel: str = "test sum-rate (bit/s/Hz)",
     *,
+    xscale: Literal["auto", "linear", "log"] = "auto",
+    width: Width = "double",
     formats: Iterable[str] | None = None,
 ) -> Figure:
     """A test metric of several learners against env steps and against wall time.
 
-    Two panels sharing the y axis. For each method, every seed is linearly interpolated onto a
-    common grid over the range all its seeds cover, and the mean over seeds is drawn with a
-    shaded band (a single seed is drawn as is). Reference values (e.g. an oracle's sum-rate)
-    are horizontal grey lines on both panels.
+    Two panels, (a) against env steps and (b) against wall time: side by side on a page,
+    stacked at one column. For each method, every seed is linearly interpolated onto a common
+    grid over the range all its seeds cover, and the mean over seeds is drawn with a shaded
+    band (by default the 95% confidence interval of the mean; a single seed is drawn as is).
+    Learners of very different budgets get a log x axis (``xscale="auto"``), so that short
+    runs are not squeezed against the axis. Reference values (e.g. an oracle's sum-rate) are
+    horizontal grey lines on both panels.
 
     Args:
         curves: Method name to a list over seeds of dicts with ``"frames"`` ``[K]`` (env steps,
             non-decreasing), ``"wall_time"`` ``[K]`` (seconds, non-decreasing) and ``"value"``
             ``[K]`` (e.g. the test-scenario steady-state sum-rate). ``K`` may differ by seed.
         path: Where to save the figure; nothing is saved when None.
-        title: Figure title.
         reference: Label to value of horizontal reference lines, e.g.
             ``{"oracle_static": 48.54}``.
-        band: ``"minmax"`` (min to max over seeds) or ``"std"`` (mean ± 1 std over seeds).
+        band: ``"ci"``, ``"std"`` or ``"minmax"`` (``BAND_LABELS``).
         ylabel: Label of the value axis.
+        xscale: ``"log"``, ``"linear"``, or ``"auto"``: log on a panel where the learners'
+            last points differ by more than 4x (and every point is positive).
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
         formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
 
     Returns:
-        The figure with two axes, value vs env steps (left) and vs wall time (right), each with
-        one mean line per method followed by one line per reference.
+        The figure with two axes, value vs env steps and vs wall time, each with one mean line
+        per method followed by one line per reference.
 
     Raises:
         ValueError: On an empty input or seed list, missing keys, mismatched lengths,
-            decreasing ``frames``/``wall_time``, seeds with no common range or an unknown
-            ``band``.
+            decreasing ``frames``/``wall_time``, seeds with no common range, an unknown
+            ``band`` or ``xscale``, or a bad ``width``.
     """
     _require_methods(curves, "curves")
     _band_limits(np.zeros((1, 1)), band)
-    fig = Figure(figsize=(12.0, 4.8), layout="constrained")
-    ax_f, ax_w = fig.subplots(1, 2, sharey=True)
-    panels = ((ax_f, "frames", "env steps"), (ax_w, "wall_time", "wall time (s)"))
-    multi_seed = False
-    for i, (method, seeds) in enumerate(curves.items()):
-        if len(seeds) == 0:
-            raise ValueError(f"curves[{method!r}] is empty: give one dict per seed")
-        multi_seed |= len(seeds) > 1
-        for ax, key, _ in panels:
-            grid, vs = _interp_seeds(seeds, method, key)
-            _mean_and_band(ax, grid, vs, method, _colour(i), band, 1.6)
-    ref_styles = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))
-    for j, (name, value) in enumerate((reference or {}).items()):
-        for ax, _, _ in panels:
-            ax.axhline(
-                float(value),
-                color="0.35",
-                linestyle=ref_styles[j % len(ref_styles)],
-                linewidth=1.2,
-                label=f"{name} = {float(value):.4g}",
-                zorder=1,
+    if xscale not in ("auto", "linear", "log"):
+        raise ValueError(f"xscale must be 'auto', 'linear' or 'log', got {xscale!r}")
+    width_in = figure_width(width)
+    narrow = _is_narrow(width_in)
+    n_entries = len(curves) + len(reference or {})
+    legend_in = 0.17 * math.ceil(n_entries / (1 if narrow else 2)) + 0.08
+    with paper_style():
+        fig = _new_figure(width_in, (3.0 if narrow else 2.3) + legend_in)
+        ax_f, ax_w = fig.subplots(*((2, 1) if narrow else (1, 2)))
+        panels = ((ax_f, "frames", "env steps"), (ax_w, "wall_time", "wall time (s)"))
+        logs = {
+            key: xscale == "log" or (xscale == "auto" and _wants_log(curves, key))
+            for _, key, _ in panels
+        }
+        handles = []
+        for i, (method, seeds) in enumerate(curves.items()):
+            if len(seeds) == 0:
+                raise ValueError(f"curves[{method!r}] is empty: give one dict per seed")
+            for ax, key, _ in panels:
+                grid, vs = _interp_seeds(seeds, method, key, log=logs[key])
+                handle = _mean_and_band(ax, grid, vs, method, _colour(i), band)
+                if key == "frames":
+                    handles.append(handle)
+        ref_styles = ("--", ":", "-.", (0, (5, 1, 1, 1, 1, 1)))
+        for j, (name, value) in enumerate((reference or {}).items()):
+            for ax, key, _ in panels:
+                line = ax.axhline(
+                    float(value),
+                    color="0.35",
+                    linestyle=ref_styles[j % len(ref_styles)],
+                    linewidth=0.9,
+                    label=f"{name} = {float(value):.4g}",
+                    zorder=1,
+                )
+                if key == "frames":
+                    handles.append(line)
+        for ax, key, xlabel in panels:
+            ax.set_xlabel(xlabel + (" (log scale)" if logs[key] else ""))
+            ax.set_ylabel(ylabel)
+            ax.grid(alpha=0.3)
+            if logs[key]:
+                ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+        _panel_letters([ax_f, ax_w])
+        _legend(fig, handles)
+        _finish(fig)
+    _save(fig, path, formats)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------
+# Aggregates over seeds (deepnoma.evaluation.stats; Agarwal et al. 2021)
+# --------------------------------------------------------------------------------------------
+
+AGGREGATE_LABELS: dict[str, str] = {
+    "iqm": "IQM",
+    "median": "median",
+    "mean": "mean",
+    "optimality_gap": "optimality gap",
+}
+"""Axis labels of the aggregate metrics (``stats.AGGREGATES``)."""
+
+
+def _interval(value: object) -> tuple[float, float | None, float | None]:
+    """``(point, low, high)`` of an ``stats.Estimate``, a mapping or a 3-sequence."""
+    if isinstance(value, stats.Estimate):
+        return value.point, value.low, value.high
+    if isinstance(value, Mapping):
+        return float(value["point"]), value.get("low"), value.get("high")
+    point, low, high = value  # type: ignore[misc]
+    return float(point), low, high
+
+
+def _draw_intervals(
+    ax: Axes, rows: Sequence[tuple[float, float | None, float | None]], colours: Sequence[object]
+) -> None:
+    """One row per entry (top to bottom): a thick bar over its interval and a tick at its point."""
+    for k, ((point, low, high), colour) in enumerate(zip(rows, colours, strict=True)):
+        y = len(rows) - 1 - k
+        if low is not None and high is not None:
+            ax.plot(
+                [low, high],
+                [y, y],
+                color=colour,
+                linewidth=5.0,
+                alpha=0.45,
+                solid_capstyle="butt",
             )
-    for ax, _, xlabel in panels:
+        ax.plot([point], [y], marker="|", markersize=9, markeredgewidth=1.6, color=colour)
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.grid(axis="x", alpha=0.3)
+
+
+def plot_aggregate_intervals(
+    estimates: Mapping[str, Mapping[str, object]],
+    path: Path | str | None = None,
+    *,
+    width: Width = "double",
+    formats: Iterable[str] | None = None,
+) -> Figure:
+    """The aggregate metrics of each learner with their confidence intervals (rliable style).
+
+    One panel per metric (IQM, median, mean, optimality gap, the last lower-is-better;
+    ``stats.aggregate_estimates``), one row per learner: a tick at the point estimate over a
+    bar spanning its 95% stratified bootstrap interval (no bar where the interval is not
+    available, e.g. one seed). A row of four on a page, stacked at one column.
+
+    Args:
+        estimates: Learner name to metric name (``AGGREGATE_LABELS``) to an ``stats.Estimate``
+            (or ``{"point", "low", "high"}`` / ``(point, low, high)``).
+        path: Where to save the figure; nothing is saved when None.
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
+
+    Returns:
+        The figure, one axes per metric in ``AGGREGATE_LABELS`` order.
+
+    Raises:
+        ValueError: On an empty input, a learner without one of the metrics, or a bad
+            ``width``.
+    """
+    _require_methods(estimates, "estimates")
+    for name, metrics in estimates.items():
+        missing = [m for m in AGGREGATE_LABELS if m not in metrics]
+        if missing:
+            raise ValueError(f"estimates[{name!r}] has no {missing[0]!r} (keys: {list(metrics)})")
+    width_in = figure_width(width)
+    narrow = _is_narrow(width_in)
+    names = list(estimates)
+    colours = [_colour(i) for i in range(len(names))]
+    rows_in = 0.17 * len(names) + 0.42
+    with paper_style():
+        fig = _new_figure(width_in, rows_in * (4 if narrow else 1) + 0.05)
+        axes = list(
+            fig.subplots(*((4, 1) if narrow else (1, 4)), sharey=True, squeeze=False).ravel()
+        )
+        for ax, (metric, label) in zip(axes, AGGREGATE_LABELS.items(), strict=True):
+            _draw_intervals(ax, [_interval(estimates[n][metric]) for n in names], colours)
+            ax.set_xlabel(label)
+            ax.xaxis.set_major_locator(MaxNLocator(4))
+            ax.set_yticks(range(len(names)), names[::-1])
+        for ax in axes[1:] if not narrow else []:
+            ax.tick_params(labelleft=False)
+        _panel_letters(axes)
+        _finish(fig)
+    _save(fig, path, formats)
+    return fig
+
+
+def plot_performance_profiles(
+    thresholds: np.ndarray,
+    profiles: Mapping[str, Mapping[str, np.ndarray | None]],
+    path: Path | str | None = None,
+    *,
+    xlabel: str = "normalized score τ",
+    width: Width = "double",
+    formats: Iterable[str] | None = None,
+) -> Figure:
+    """Performance profiles: the fraction of runs scoring above each threshold, with bands.
+
+    One curve per learner (``stats.score_profile``), shaded by its 95% stratified bootstrap
+    interval where one is given; a curve further up and right is better.
+
+    Args:
+        thresholds: ``[K]`` normalized-score thresholds.
+        profiles: Learner name to ``{"fraction": [K], "low": [K] or None, "high": [K] or
+            None}``.
+        path: Where to save the figure; nothing is saved when None.
+        xlabel: Label of the threshold axis.
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
+
+    Returns:
+        The figure, one axes with one line per learner.
+
+    Raises:
+        ValueError: On an empty input, arrays that are not ``[K]``, or a bad ``width``.
+    """
+    _require_methods(profiles, "profiles")
+    taus = _as_1d(thresholds, "thresholds")
+    width_in = figure_width(width)
+    narrow = _is_narrow(width_in)
+    legend_in = 0.17 * math.ceil(len(profiles) / (2 if narrow else 4)) + 0.08
+    with paper_style():
+        fig = _new_figure(width_in, (2.2 if narrow else 2.4) + legend_in)
+        ax = fig.subplots()
+        handles = []
+        for i, (name, prof) in enumerate(profiles.items()):
+            frac = _as_1d(prof["fraction"], f"profiles[{name!r}]['fraction']")
+            if frac.shape != taus.shape:
+                raise ValueError(
+                    f"profiles[{name!r}]['fraction'] has {frac.size} points but thresholds "
+                    f"has {taus.size}"
+                )
+            colour = _colour(i)
+            (line,) = ax.plot(taus, frac, color=colour, label=name, zorder=3)
+            handle: object = line
+            if prof.get("low") is not None and prof.get("high") is not None:
+                ax.fill_between(
+                    taus,
+                    _as_1d(prof["low"], f"profiles[{name!r}]['low']"),
+                    _as_1d(prof["high"], f"profiles[{name!r}]['high']"),
+                    facecolor=to_rgba(colour, _BAND_ALPHA),
+                    edgecolor="none",
+                    zorder=2,
+                )
+                handle = _band_handle(colour, line, name)
+            handles.append(handle)
         ax.set_xlabel(xlabel)
+        ax.set_ylabel("fraction of runs > τ")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(float(taus[0]), float(taus[-1]))
         ax.grid(alpha=0.3)
-        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
-    ax_f.set_ylabel(ylabel)
-    ax_w.tick_params(labelleft=True)
-    ax_f.set_title("against env steps")
-    ax_w.set_title("against wall time")
-    handles, _ = ax_f.get_legend_handles_labels()
-    if multi_seed:
-        handles.append(Patch(color="0.5", alpha=0.3, label=f"shaded: {_BAND_LABEL[band]}"))
-    fig.legend(
-        handles=handles, loc="outside lower center", ncol=min(len(handles), 4), frameon=False
-    )
-    if title:
-        fig.suptitle(title)
+        _legend(fig, handles)
+        _finish(fig)
+    _save(fig, path, formats)
+    return fig
+
+
+def plot_probability_of_improvement(
+    pairs: Sequence[tuple[str, str, object]],
+    path: Path | str | None = None,
+    *,
+    width: Width = "double",
+    formats: Iterable[str] | None = None,
+) -> Figure:
+    """The probability that a run of X beats a run of Y, for each pair, with its interval.
+
+    One row per pair (``stats.probability_of_improvement``): a tick at ``P(X > Y)`` over a bar
+    spanning its 95% stratified bootstrap interval; the dashed line at 0.5 is "neither is
+    better".
+
+    Args:
+        pairs: ``(X, Y, estimate)`` with an ``stats.Estimate`` (or ``(point, low, high)``).
+        path: Where to save the figure; nothing is saved when None.
+        width: ``"single"``, ``"double"`` or inches (``figure_width``).
+        formats: Formats to write beside ``path`` (``save_figure``); None: a PNG at ``path``.
+
+    Returns:
+        The figure, one axes.
+
+    Raises:
+        ValueError: For no pairs or a bad ``width``.
+    """
+    if len(pairs) == 0:
+        raise ValueError("pairs must hold at least one (X, Y, estimate)")
+    width_in = figure_width(width)
+    with paper_style():
+        fig = _new_figure(width_in, 0.3 * len(pairs) + 0.5)
+        ax = fig.subplots()
+        rows = [_interval(est) for _, _, est in pairs]
+        _draw_intervals(ax, rows, ["0.25"] * len(rows))
+        ax.axvline(0.5, color="0.5", linestyle="--", linewidth=0.8, zorder=1)
+        ax.set_yticks(range(len(pairs)), [f"{x}\nvs {y}" for x, y, _ in pairs][::-1])
+        ax.set_xlim(0.0, 1.0)
+        ax.set_xlabel("P(X > Y)")
+        _finish(fig)
     _save(fig, path, formats)
     return fig

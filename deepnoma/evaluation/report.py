@@ -12,8 +12,8 @@ and PDF or SVG on request) and, on request, an animation of each learner's test 
 from __future__ import annotations
 
 import csv
+import itertools
 import json
-import math
 import os
 import sys
 import threading
@@ -32,6 +32,7 @@ from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import CheckpointError, RunDirError
+from deepnoma.evaluation import stats
 from deepnoma.grid import state_number
 from deepnoma.oracles import (
     BOUND_LABEL,
@@ -47,6 +48,7 @@ from deepnoma.oracles import (
     oracle_vi,
     per_slot_bound,
 )
+from deepnoma.policies import MaskedRandomPolicy
 from deepnoma.test_scenario import (
     TestResult,
     common_draws,
@@ -57,73 +59,24 @@ from deepnoma.test_scenario import (
 from deepnoma.training.run_dir import RunDir
 
 __all__ = [
+    "NORMALIZATION_ANCHORS",
+    "Aggregate",
     "BaselinesAhead",
     "LoadedRun",
     "MethodResult",
     "Report",
+    "aggregate",
     "evaluate_runs",
     "load_run",
+    "plus_minus",
     "write_report",
 ]
 
 # Joint MDPs up to this many (state, joint action) entries are solved by value iteration.
 _VI_LIMIT = 5_000_000
-# Two-sided 97.5% Student t quantiles for 1..30 degrees of freedom (95% confidence intervals).
-_T975 = [
-    12.706,
-    4.303,
-    3.182,
-    2.776,
-    2.571,
-    2.447,
-    2.365,
-    2.306,
-    2.262,
-    2.228,
-    2.201,
-    2.179,
-    2.160,
-    2.145,
-    2.131,
-    2.120,
-    2.110,
-    2.101,
-    2.093,
-    2.086,
-    2.080,
-    2.074,
-    2.069,
-    2.064,
-    2.060,
-    2.056,
-    2.052,
-    2.048,
-    2.045,
-    2.042,
-]
-
-
-def ci95(values: list[float]) -> tuple[float, float]:
-    """Mean and half-width of the 95% Student-t confidence interval (0 for one value)."""
-    x = np.asarray(values, dtype=np.float64)
-    if x.size < 2:
-        return float(x.mean()), 0.0
-    t = _T975[x.size - 2] if x.size - 1 <= len(_T975) else 1.96
-    return float(x.mean()), float(t * x.std(ddof=1) / math.sqrt(x.size))
-
-
-def wilson95(successes: int, n: int) -> tuple[float, float]:
-    """The 95% Wilson score interval of a success rate ``successes / n`` (as fractions).
-
-    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0/n or n/n.
-    """
-    if n == 0:
-        return 0.0, 1.0
-    z = 1.959963984540054
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+# The normalized scores' "1": the first of these the report has (0 is the random policy).
+NORMALIZATION_ANCHORS = ("oracle_static", "oracle_vi", "per_slot_bound", "even_split_bound")
+_EXACT_ANCHORS = ("oracle_static", "oracle_vi")
 
 
 @dataclass
@@ -203,6 +156,8 @@ class Report:
     reference: dict[str, float]
     notes: list[str] = field(default_factory=list)
     """Lines on references that are not methods (e.g. a loose bound)."""
+    random: TestResult | None = None
+    """The masked random policy on the test: the 0 of the normalized scores (``aggregate``)."""
 
 
 def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
@@ -220,77 +175,149 @@ def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
     return all(k == 1 for k in inside)
 
 
-_Baselines = tuple[dict[str, "MethodResult"], Any, dict[str, tuple[float, str]]]
-"""What ``_baselines`` gives: the methods by name, the VI solution and references by name."""
+@dataclass
+class _Baselines:
+    """What ``_baselines`` gives."""
+
+    methods: dict[str, MethodResult]
+    """The baselines (and bound) by name."""
+    solution: Any
+    """The value-iteration solution, or None."""
+    extra: dict[str, tuple[float, str]]
+    """References that are no method: name -> (steady value, label)."""
+    random: TestResult | None
+    """The masked random policy on the test draws."""
+    messages: list[str] = field(default_factory=list)
+    """What was skipped and why, printed by ``evaluate_runs`` (not by a background thread)."""
 
 
-def _baselines(
-    scenario: ScenarioConfig, cfg: EvalConfig, draws: torch.Tensor, gamma: float | None
-) -> _Baselines:
-    """The baselines on the test draws, the VI solution (or None) and references by name.
+def _exact_plan(sim: NomaSimulator, gamma: float | None) -> list[str]:
+    """The exact baselines ``_baselines`` will try, in order."""
+    plan = ["optimization", "oracle_static"]
+    if gamma is not None and sim.joint_fits:
+        if sim.n_cells**sim.n_uavs * sim.n_actions**sim.n_uavs <= _VI_LIMIT:
+            plan.append("oracle_vi")
+    return plan
 
-    References that are no method (``even_split_bound``) come as ``name -> (steady value,
-    label)``.
-    """
-    sim = NomaSimulator(scenario, batch_size=1)
-    methods: dict[str, MethodResult] = {}
-    flat = draws.reshape(-1, draws.shape[-1])
-    problems = exactness_problems(sim)
-    if problems:
-        print(f"exact baselines skipped ({'; '.join(problems)}); computing per_slot_bound")
+
+def _bounds(
+    sim: NomaSimulator, cfg: EvalConfig, draws: torch.Tensor, out: _Baselines, step: Any
+) -> None:
+    """``per_slot_bound`` into ``out.methods``, or ``even_split_bound`` into ``out.extra``."""
+    step("per_slot_bound")
+    try:
+        bound = per_slot_bound(sim, draws)
+    except ConfigError as err:
+        out.messages.append(f"per_slot_bound skipped: {err}")
+        step("even_split_bound")
         try:
-            bound = per_slot_bound(sim, draws)
-        except ConfigError as err:
-            print(f"per_slot_bound skipped: {err}")
-            try:
-                loose = even_split_bound(sim, draws)
-            except ConfigError as err2:
-                print(f"even_split_bound skipped: {err2}")
-                return methods, None, {}
-            steady = float(loose.mean(0)[-cfg.steady_slots :].mean())
-            return methods, None, {"even_split_bound": (steady, EVEN_SPLIT_LABEL)}
-        cells = torch.cat([bound.cells[:1], bound.cells]).numpy()
-        result = TestResult(
-            reward=bound.per_draw.numpy(),
-            cells=cells,
-            collisions=np.zeros(cfg.slots, dtype=bool),
-            steady_slots=cfg.steady_slots,
-        )
-        note = f"{BOUND_LABEL}; bounds every policy (cells: best single placement per slot)"
-        methods["per_slot_bound"] = MethodResult("per_slot_bound", "bound", [result], note=note)
-        return methods, None, {}
+            loose = even_split_bound(sim, draws)
+        except ConfigError as err2:
+            out.messages.append(f"even_split_bound skipped: {err2}")
+            return
+        steady = float(loose.mean(0)[-cfg.steady_slots :].mean())
+        out.extra["even_split_bound"] = (steady, EVEN_SPLIT_LABEL)
+        return
+    cells = torch.cat([bound.cells[:1], bound.cells]).numpy()
+    result = TestResult(
+        reward=bound.per_draw.numpy(),
+        cells=cells,
+        collisions=np.zeros(cfg.slots, dtype=bool),
+        steady_slots=cfg.steady_slots,
+    )
+    note = f"{BOUND_LABEL}; bounds every policy (cells: best single placement per slot)"
+    out.methods["per_slot_bound"] = MethodResult("per_slot_bound", "bound", [result], note=note)
+
+
+def _exact(
+    sim: NomaSimulator,
+    scenario: ScenarioConfig,
+    cfg: EvalConfig,
+    draws: torch.Tensor,
+    gamma: float | None,
+    out: _Baselines,
+    step: Any,
+) -> None:
+    """The exact baselines of ``_exact_plan`` into ``out``."""
+    flat = draws.reshape(-1, draws.shape[-1])
+    step("optimization")
     try:
         placement = optimization_placement(sim)
         reward = optimization_sum_rate(sim, draws, placement)
-        methods["optimization"] = MethodResult(
+        out.methods["optimization"] = MethodResult(
             "optimization",
             "baseline",
             [static_result(reward, placement.cells.numpy(), cfg.slots, cfg.steady_slots)],
             note="eq. 14 cells, fixed user sets (eqs. 15-16), in place from slot 0",
         )
     except ValueError as err:  # e.g. fewer clusters than UAVs
-        print(f"optimization baseline skipped: {err}")
+        out.messages.append(f"optimization baseline skipped: {err}")
+    step("oracle_static")
     best = oracle_static(sim, seed=cfg.seed + 1)
     reward = central_rewards(sim, best.index.unsqueeze(0), flat)[0].view(draws.shape[:-1])
-    methods["oracle_static"] = MethodResult(
+    out.methods["oracle_static"] = MethodResult(
         "oracle_static",
         "baseline",
         [static_result(reward, best.cells.numpy(), cfg.slots, cfg.steady_slots)],
         note=f"{best.label} fixed placement ({best.method}), in place from slot 0",
     )
-    solution = None
-    if gamma is not None and sim.joint_fits:
-        size = sim.n_cells**sim.n_uavs * sim.n_actions**sim.n_uavs
-        if size <= _VI_LIMIT:
-            solution = oracle_vi(sim, gamma=gamma, seed=cfg.seed + 2)
-            policy = joint_table_policy(solution.q, sim.n_uavs, sim.n_actions)
-            methods["oracle_vi"] = MethodResult(
-                "oracle_vi",
-                "baseline",
-                [run_test(policy, scenario, cfg, draws)],
-                note=f"optimal policy of the joint MDP (value iteration, gamma={gamma:g})",
-            )
-    return methods, solution, {}
+    if "oracle_vi" in _exact_plan(sim, gamma):
+        step("oracle_vi")
+        assert gamma is not None  # in the plan only with a discount
+        out.solution = oracle_vi(sim, gamma=gamma, seed=cfg.seed + 2)
+        policy = joint_table_policy(out.solution.q, sim.n_uavs, sim.n_actions)
+        out.methods["oracle_vi"] = MethodResult(
+            "oracle_vi",
+            "baseline",
+            [run_test(policy, scenario, cfg, draws)],
+            note=f"optimal policy of the joint MDP (value iteration, gamma={gamma:g})",
+        )
+
+
+def _baselines(
+    scenario: ScenarioConfig,
+    cfg: EvalConfig,
+    draws: torch.Tensor,
+    gamma: float | None,
+    progress: bool = False,
+) -> _Baselines:
+    """The baselines on the test draws, the VI solution (or None), references and the random policy.
+
+    Exact baselines (``optimization``, ``oracle_static``, ``oracle_vi`` where the joint MDP is
+    small enough) where the scenario allows them, else ``per_slot_bound`` (or the loose
+    ``even_split_bound``, a reference that is no method); in every case the masked random
+    policy (``MaskedRandomPolicy`` seeded by ``eval.seed + 3``), the 0 of the normalized
+    scores. With ``progress``, a bar names each one as it is solved.
+    """
+    sim = NomaSimulator(scenario, batch_size=1)
+    out = _Baselines({}, None, {}, None)
+    problems = exactness_problems(sim)
+    if problems:
+        out.messages.append(
+            f"exact baselines skipped ({'; '.join(problems)}); computing per_slot_bound"
+        )
+        total = 2
+    else:
+        total = len(_exact_plan(sim, gamma)) + 1
+    with tqdm(total=total, desc="baselines", unit="step", disable=not progress) as bar:
+        started: list[str] = []
+
+        def step(name: str) -> None:
+            if started:
+                bar.update()
+            if bar.n >= bar.total:  # a fallback step (even_split_bound)
+                bar.total = bar.n + 1
+            started.append(name)
+            bar.set_postfix_str(name, refresh=True)
+
+        if problems:
+            _bounds(sim, cfg, draws, out, step)
+        else:
+            _exact(sim, scenario, cfg, draws, gamma, out, step)
+        step("random policy")
+        out.random = run_test(MaskedRandomPolicy(cfg.seed + 3), scenario, cfg, draws)
+        bar.update(bar.total - bar.n)
+    return out
 
 
 class BaselinesAhead:
@@ -312,7 +339,7 @@ class BaselinesAhead:
     """
 
     def __init__(self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None) -> None:
-        self.key = (scenario, cfg, gamma)
+        self.key = (scenario, cfg.test_only(), gamma)
         self._done = threading.Event()
         self._result: _Baselines | None = None
         self._error: BaseException | None = None
@@ -353,8 +380,11 @@ class BaselinesAhead:
         return self._done.is_set()
 
     def matches(self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None) -> bool:
-        """Whether these are the baselines of ``scenario``, ``cfg`` and ``gamma``."""
-        return (scenario, cfg, gamma) == self.key
+        """Whether these are the baselines of ``scenario``, ``cfg`` and ``gamma``.
+
+        Keys that change no number (``eval.figure_width``) are not compared.
+        """
+        return (scenario, cfg.test_only(), gamma) == self.key
 
     def result_for(
         self, scenario: ScenarioConfig, cfg: EvalConfig, gamma: float | None
@@ -409,9 +439,12 @@ def evaluate_runs(
             print("finishing the baselines (started with the training)", flush=True)
         solved = ahead.result_for(scenario, cfg, gamma)
     if solved is None:
-        print("solving the baselines (optimization, oracle_static, oracle_vi)", flush=True)
-        solved = _baselines(scenario, cfg, draws, gamma)
-    methods, solution, extra = solved
+        solved = _baselines(scenario, cfg, draws, gamma, progress=True)
+    for message in solved.messages:
+        print(message)
+    names = [*solved.methods, *solved.extra, *(["random policy"] if solved.random else [])]
+    print(f"baselines solved: {', '.join(names) or 'none'}", flush=True)
+    methods, solution, extra = solved.methods, solved.solution, solved.extra
     for run in tqdm(runs, desc="scoring runs", unit="run", disable=len(runs) < 2):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
@@ -436,7 +469,7 @@ def evaluate_runs(
     for name, (value, label) in extra.items():
         reference[name] = value
         notes.append(f"{name}: {label} (steady state {value:.3f}; not a method)")
-    return Report(scenario, cfg, methods, reference, notes)
+    return Report(scenario, cfg, methods, reference, notes, solved.random)
 
 
 def _cells_text(result: TestResult, ny: int) -> str:
@@ -444,40 +477,59 @@ def _cells_text(result: TestResult, ny: int) -> str:
     return ", ".join(str(s) for s in states)
 
 
+def _steady_interval(m: MethodResult) -> tuple[float, float | None]:
+    """Steady state and the half-width of its 95% CI: over seeds (learners), over draws (others).
+
+    None where there is a single seed (or draw): no interval can be given.
+    """
+    if m.kind == "learner":
+        mean, half = stats.t_interval(m.steady)
+        return float(mean), half  # type: ignore[return-value]
+    result = m.results[0]
+    _, half = stats.t_interval(result.reward[:, -result.steady_slots :].mean(1))
+    return result.steady_state, half  # type: ignore[return-value]
+
+
 def summary_rows(report: Report) -> list[dict[str, Any]]:
-    """One row per method: final cells, steady state, success, gaps, optimality, cost."""
+    """One row per method: final cells, steady state, success, gaps, optimality, cost.
+
+    Half-widths of confidence intervals (``ci95``, ``gap_<ref>_ci95``,
+    ``value_loss_vs_vstar_ci95``) are None where there is one seed; a baseline's success has
+    no interval (``success_ci95`` None: it is no rate over seeds).
+    """
     ny = report.scenario.grid.ny
     rows = []
     for m in report.methods.values():
-        mean, half = ci95(m.steady)
-        if m.kind != "learner":
-            half = 1.96 * m.results[0].steady_state_std_error
+        learner = m.kind == "learner"
+        mean, half = _steady_interval(m)
         finals = Counter(_cells_text(r, ny) for r in m.results)
         cells, count = finals.most_common(1)[0]
         successes = [_success(r.cells[-1], report.scenario) for r in m.results]
+        rated = successes[0] is not None
         row: dict[str, Any] = {
             "method": m.name,
             "kind": m.kind,
-            "seeds": len(m.results) if m.kind == "learner" else "-",
+            "seeds": len(m.results) if learner else "-",
             "final_states": cells if len(finals) == 1 else f"{cells} ({count}/{len(m.results)})",
             "steady_sum_rate": mean,
             "ci95": half,
-            "success": (None if successes[0] is None else f"{sum(successes)}/{len(successes)}"),
+            "success": f"{sum(successes)}/{len(successes)}" if rated else None,
             "success_ci95": (
-                None if successes[0] is None else wilson95(sum(successes), len(successes))
+                stats.wilson_interval(sum(successes), len(successes)) if rated and learner else None
             ),
             "collision_slots": float(np.mean([r.collisions.mean() for r in m.results])),
         }
         for ref, value in report.reference.items():
-            gaps = [value - s for s in m.steady]
-            g, gh = ci95(gaps)
+            g, gh = stats.t_interval([value - s for s in m.steady])
             row[f"gap_{ref}"] = g
-            row[f"gap_{ref}_ci95"] = gh if m.kind == "learner" else 0.0
+            row[f"gap_{ref}_ci95"] = gh if learner else None
             row[f"gap_{ref}_pct"] = 100.0 * g / value
         if m.optimality:
-            loss, loss_half = ci95([o["mean_value_loss"] for o in m.optimality])
+            loss, loss_half = stats.t_interval([o["mean_value_loss"] for o in m.optimality])
             row["value_loss_vs_vstar"], row["value_loss_vs_vstar_ci95"] = loss, loss_half
-            row["optimal_action_share"] = ci95([o["optimal_action_share"] for o in m.optimality])[0]
+            row["optimal_action_share"] = float(
+                np.mean([o["optimal_action_share"] for o in m.optimality])
+            )
         if m.runs:
             row["train_wall_time_s"] = float(np.mean([r.metrics["wall_time_s"] for r in m.runs]))
             row["env_steps"] = int(np.mean([r.metrics["env_steps"] for r in m.runs]))
@@ -485,44 +537,55 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
     return rows
 
 
+def plus_minus(value: float, half: float | None, fmt: str = ".3f") -> str:
+    """``"48.123 ± 0.010"``, or ``"48.123 ± n/a"`` where there is no interval (one seed).
+
+    ``fmt`` formats the value (``"+.3f"`` signs it); the half-width is never signed.
+    """
+    return f"{value:{fmt}} ± " + ("n/a" if half is None else f"{half:{fmt.lstrip('+')}}")
+
+
 def _success_text(row: dict[str, Any]) -> str:
     if row["success"] is None:
         return "-"
-    if row["kind"] != "learner":
+    if row["success_ci95"] is None:  # a baseline: one deterministic outcome
         return row["success"]
     lo, hi = row["success_ci95"]
     return f"{row['success']} ({100 * lo:.0f}-{100 * hi:.0f}%)"
-
-
-def _value_loss_text(row: dict[str, Any]) -> str:
-    if "value_loss_vs_vstar" not in row:
-        return "-"
-    half = row["value_loss_vs_vstar_ci95"]
-    return f"{row['value_loss_vs_vstar']:.3f}" + (f" ± {half:.3f}" if half else "")
 
 
 def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
     refs = list(report.reference)
     head = ["method", "seeds", "final states", "steady-state sum-rate (95% CI)", "success (95% CI)"]
     head += [f"gap to {r}" for r in refs]
-    head += ["value lost vs V*", "optimal actions", "train time (s)", "env steps"]
+    head += ["value lost vs V* (95% CI)", "optimal actions", "train time (s)", "env steps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
+        learner = row["kind"] == "learner"
         cells = [
             # A bound is not a method anyone can run: say so where its number is read.
             f"{row['method']} (upper bound)" if row["kind"] == "bound" else row["method"],
             str(row["seeds"]),
             row["final_states"],
-            f"{row['steady_sum_rate']:.3f} ± {row['ci95']:.3f}",
+            (
+                plus_minus(row["steady_sum_rate"], row["ci95"])
+                if learner
+                # A baseline's interval is over draws; none where the draws agree.
+                else f"{row['steady_sum_rate']:.3f}"
+                + (f" ± {row['ci95']:.3f}" if row["ci95"] else "")
+            ),
             _success_text(row),
         ]
         for r in refs:
-            cells.append(
-                f"{row[f'gap_{r}']:+.3f} ± {row[f'gap_{r}_ci95']:.3f} ({row[f'gap_{r}_pct']:+.2f}%)"
-                if row["kind"] == "learner"
-                else f"{row[f'gap_{r}']:+.3f} ({row[f'gap_{r}_pct']:+.2f}%)"
-            )
-        cells.append(_value_loss_text(row))
+            gap = f"{row[f'gap_{r}']:+.3f}"
+            if learner:
+                gap = plus_minus(row[f"gap_{r}"], row[f"gap_{r}_ci95"], "+.3f")
+            cells.append(f"{gap} ({row[f'gap_{r}_pct']:+.2f}%)")
+        cells.append(
+            plus_minus(row["value_loss_vs_vstar"], row["value_loss_vs_vstar_ci95"])
+            if "value_loss_vs_vstar" in row
+            else "-"
+        )
         cells.append(
             f"{100 * row['optimal_action_share']:.1f}%" if "optimal_action_share" in row else "-"
         )
@@ -535,12 +598,19 @@ def _markdown(rows: list[dict[str, Any]], report: Report) -> str:
         f"Test: {s.name}, start {s.test_start}, greedy, {e.slots} slots, expectation over "
         f"{e.draws} common user draws (seed {e.seed}); steady state = mean of the last "
         f"{e.steady_slots} slots. Gaps are reference minus method (positive: below the "
-        "reference); learners' CIs are over seeds, baselines' over draws."
+        "reference). Learners' 95% CIs are Student-t intervals over seeds (n/a for one seed), "
+        "baselines' over draws; success is over seeds (Wilson interval) and a baseline's is "
+        "its one outcome."
     )
     for m in report.methods.values():
         if m.note:
             lines.append(f"- {m.name}: {m.note}")
     lines.extend(f"- {note}" for note in report.notes)
+    if report.random is not None:
+        lines.append(
+            f"- random policy (masked uniform, seed {e.seed + 3}): steady state "
+            f"{report.random.steady_state:.3f}, the 0 of the normalized scores (not a method)"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -553,84 +623,246 @@ def _labels(names: list[str]) -> dict[str, str]:
     return {n: (n if label in clashes else label) for n, label in labels.items()}
 
 
-def write_report(
-    report: Report,
-    out: str | Path,
-    tensorboard: bool = True,
-    formats: Sequence[str] = ("png",),
-    animations: bool = False,
-) -> dict[str, Path]:
-    """Write ``table.md``, ``table.csv``, ``results.json``, the figures and animations into ``out``.
+# --------------------------------------------------------------------------------------------
+# Aggregate statistics over seeds (Agarwal et al. 2021)
+# --------------------------------------------------------------------------------------------
 
-    Figures are titled for people (``figures.scenario_title``, ``figures.method_label``) and
-    written once per format of ``formats``; with ``animations``, each learner's test episode
-    (its best seed's, as in its trajectory figure) is also written as
-    ``animation_<method>.gif`` (and ``.mp4`` where ffmpeg is installed), see
-    ``deepnoma.evaluation.animation``. With ``tensorboard``, ``out/tb`` gets the figures as
-    images, the table as text and each animation as an animated image
-    (``animation/<method>``). Nothing outside ``out`` is written: the run folders the report
-    was made from are only read.
+
+@dataclass
+class Aggregate:
+    """The learners' normalized scores and their aggregate statistics (``stats``).
+
+    A learner's score is the steady-state sum-rate of each seed normalized on the scenario
+    (one task): 0 = the masked random policy, 1 = ``anchor`` (the best fixed placement where
+    it is exact). Intervals are 95% stratified percentile bootstrap intervals, None for a
+    learner with one seed.
+    """
+
+    anchor: str
+    """The reference that is 1 (``NORMALIZATION_ANCHORS``)."""
+    optimum: float
+    """Its steady-state sum-rate."""
+    exact: bool
+    """Whether it is an exact optimum (else an upper bound)."""
+    random: float
+    """The random policy's steady-state sum-rate (the 0)."""
+    scores: dict[str, np.ndarray]
+    """Learner -> ``[R]`` normalized score of each seed."""
+    estimates: dict[str, dict[str, stats.Estimate]]
+    """Learner -> metric (``stats.AGGREGATES``) -> estimate."""
+    thresholds: np.ndarray
+    """``[K]`` thresholds of the performance profiles."""
+    profiles: dict[str, dict[str, np.ndarray | None]]
+    """Learner -> ``{"fraction", "low", "high"}`` ``[K]`` (bands None for one seed)."""
+    improvement: list[tuple[str, str, stats.Estimate]]
+    """``(X, Y, P(X > Y))`` for every pair of learners, in the report's order."""
+    seed: int
+    """Seed of the bootstrap."""
+    n_resamples: int
+    """Bootstrap resamples."""
+
+    @property
+    def with_intervals(self) -> bool:
+        """Whether some learner has two or more seeds (so some interval exists)."""
+        return any(s.size >= 2 for s in self.scores.values())
+
+    def as_json(self) -> dict[str, Any]:
+        """The aggregate as plain JSON types (``results.json``'s ``"aggregate"``)."""
+
+        def arr(a: np.ndarray | None) -> list[float] | None:
+            return None if a is None else [float(v) for v in np.atleast_1d(a)]
+
+        return {
+            "normalization": {
+                "zero": "random policy",
+                "random_steady_sum_rate": self.random,
+                "one": self.anchor,
+                "one_steady_sum_rate": self.optimum,
+                "one_is_exact": self.exact,
+            },
+            "bootstrap": {
+                "method": "stratified percentile (scipy.stats.bootstrap)",
+                "resamples": self.n_resamples,
+                "confidence": stats.CONFIDENCE,
+                "seed": self.seed,
+            },
+            "learners": {
+                name: {
+                    "seeds": int(self.scores[name].size),
+                    "scores": arr(self.scores[name]),
+                    **{k: e.as_dict() for k, e in est.items()},
+                }
+                for name, est in self.estimates.items()
+            },
+            "performance_profile": {
+                "thresholds": arr(self.thresholds),
+                "learners": {
+                    name: {k: arr(v) for k, v in prof.items()}
+                    for name, prof in self.profiles.items()
+                },
+            },
+            "probability_of_improvement": [
+                {"x": x, "y": y, **e.as_dict()} for x, y, e in self.improvement
+            ],
+        }
+
+
+def _anchor(report: Report) -> tuple[str | None, str]:
+    """The reference that is the normalized scores' 1, or None with the reason."""
+    learners = [m for m in report.methods.values() if m.kind == "learner"]
+    if not learners:
+        return None, "no learner runs"
+    if report.random is None:
+        return None, "the random policy was not run"
+    for name in NORMALIZATION_ANCHORS:
+        if name in report.reference:
+            if report.reference[name] == report.random.steady_state:
+                return None, f"{name} equals the random policy's score (nothing to normalize by)"
+            return name, ""
+    return None, "no oracle or bound to normalize by"
+
+
+def aggregate(report: Report, n_resamples: int = stats.N_RESAMPLES) -> Aggregate | None:
+    """The learners' aggregate statistics over seeds (rliable's protocol), or None.
+
+    None when there is no learner, no random policy or no reference to normalize by
+    (``_anchor`` says why). The bootstrap is seeded by ``eval.seed + 5``: the same report
+    gives the same intervals.
 
     Args:
         report: What ``evaluate_runs`` returned.
-        out: The folder (created).
-        tensorboard: Also write ``out/tb``.
-        formats: Figure formats, from ``figures.FIGURE_FORMATS`` (``("png", "pdf", "svg")``);
-            the default, PNG only, is what ``reproduce.py`` writes.
-        animations: Write one animation per learner (``evaluate.py`` does by default;
-            ``write_report``'s default keeps ``reproduce.py``'s output as it was).
-
-    Returns:
-        Name -> path of every file written: ``"table.md"``, ..., each figure's PNG by its name
-        (``"fig1_trajectory_central_q"``) and its other formats as ``"<name>.<format>"``, each
-        animation as ``"animation_<method>"`` (and ``"animation_<method>.mp4"``).
-
-    Raises:
-        ValueError: For an unknown format in ``formats`` (before anything is written).
+        n_resamples: Bootstrap resamples.
     """
+    anchor, _ = _anchor(report)
+    if anchor is None or report.random is None:
+        return None
+    optimum, random = report.reference[anchor], report.random.steady_state
+    seed = report.eval.seed + 5
+    learners = {n: m for n, m in report.methods.items() if m.kind == "learner"}
+    scores = {
+        n: np.asarray(stats.normalized_score(np.asarray(m.steady), random, optimum))
+        for n, m in learners.items()
+    }
+    tasks = {n: stats.as_tasks(s) for n, s in scores.items()}
+    estimates = {n: stats.aggregate_estimates(t, seed, n_resamples) for n, t in tasks.items()}
+    every = np.concatenate(list(scores.values()))
+    low = float(min(every.min(), 1.0))
+    lo = low - 0.1 * max(1.0 - low, 0.05)
+    thresholds = np.linspace(lo, max(1.0, float(every.max())) + 0.01, 101)
+
+    def profile(t: list[np.ndarray]) -> np.ndarray:
+        return stats.score_profile(t, thresholds)
+
+    profiles: dict[str, dict[str, np.ndarray | None]] = {}
+    for n, t in tasks.items():
+        ci = stats.bootstrap_interval(profile, [t], seed, n_resamples)
+        profiles[n] = {
+            "fraction": profile(t),
+            "low": None if ci is None else ci[0],
+            "high": None if ci is None else ci[1],
+        }
+    improvement = []
+    for x, y in itertools.combinations(learners, 2):
+        point = float(stats.probability_of_improvement(tasks[x], tasks[y]))
+        ci = stats.bootstrap_interval(
+            stats.probability_of_improvement, [tasks[x], tasks[y]], seed, n_resamples
+        )
+        improvement.append(
+            (x, y, stats.Estimate(point, *((None, None) if ci is None else map(float, ci))))
+        )
+    return Aggregate(
+        anchor,
+        optimum,
+        anchor in _EXACT_ANCHORS,
+        random,
+        scores,
+        estimates,
+        thresholds,
+        profiles,
+        improvement,
+        seed,
+        n_resamples,
+    )
+
+
+def _estimate_text(e: stats.Estimate) -> str:
+    """``"0.981 [0.975, 0.990]"``, or ``"0.981 [n/a]"`` without an interval."""
+    if e.low is None or e.high is None:
+        return f"{e.point:.3f} [n/a]"
+    return f"{e.point:.3f} [{e.low:.3f}, {e.high:.3f}]"
+
+
+def _aggregate_markdown(report: Report, agg: Aggregate | None) -> str:
+    """The aggregate table, the probability of improvement and what they mean."""
+    if agg is None:
+        return f"No aggregate statistics: {_anchor(report)[1]}.\n"
+    head = ["learner", "seeds", "IQM", "median", "mean", "optimality gap"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, est in agg.estimates.items():
+        cells = [name, str(agg.scores[name].size)]
+        cells += [_estimate_text(est[k]) for k in stats.AGGREGATES]
+        lines.append("| " + " | ".join(cells) + " |")
+    if agg.improvement:
+        lines += ["", "| X | Y | P(X > Y) |", "|---|---|---|"]
+        lines += [f"| {x} | {y} | {_estimate_text(e)} |" for x, y, e in agg.improvement]
+    what = "best fixed placement" if agg.anchor == "oracle_static" else agg.anchor
+    bound = "" if agg.exact else " (an upper bound, not an achievable optimum)"
+    lines += [
+        "",
+        f"Normalized steady-state sum-rate of each seed: 0 = the random policy "
+        f"({agg.random:.3f}), 1 = {what}{bound} ({agg.optimum:.3f}); one task (this scenario). "
+        "IQM: mean of the middle 50% of runs; median and mean: of the per-task means (with one "
+        "task the median is the mean); optimality gap: 1 - mean(min(score, 1)), 0 at the "
+        "optimum, 1 at the random policy (lower is better); P(X > Y): the probability that a "
+        "run of X scores above a run of Y (ties count half). Brackets: 95% stratified "
+        f"percentile bootstrap intervals ({agg.n_resamples} resamples, seed {agg.seed}; "
+        "Agarwal et al. 2021), n/a for one seed.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+@dataclass
+class _Figure:
+    """One figure of the report: its title in the report, its caption and the figure."""
+
+    heading: str
+    caption: str
+    fig: Any
+
+
+def _paper_figures(
+    report: Report, label: dict[str, str], width: Any, out: dict[str, _Figure], notes: list[str]
+) -> None:
+    """Figs. 1-6 (and the other learners' trajectories and returns) into ``out``."""
     from deepnoma.evaluation import figures
 
-    fmts = figures.parse_formats(formats)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = summary_rows(report)
-    files = {"table.md": out / "table.md", "table.csv": out / "table.csv"}
-    files["table.md"].write_text(_markdown(rows, report))
-    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "method", k))
-    with files["table.csv"].open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
-    per_slot = {
-        name: {
-            "expected": [r.expected.tolist() for r in m.results],
-            "cells": [r.cells.tolist() for r in m.results],
-        }
-        for name, m in report.methods.items()
-    }
-    files["results.json"] = out / "results.json"
-    files["results.json"].write_text(json.dumps({"rows": rows, "per_slot": per_slot}, indent=1))
-
-    s, methods = report.scenario, report.methods
+    s, e, methods = report.scenario, report.eval, report.methods
     scenario = figures.scenario_title(s)
-    label = _labels([*methods, *report.reference])
-    figs: dict[str, Any] = {}
-    paper = {"central_q": ("fig1", "fig2"), "decentral_q": ("fig4", "fig5")}
+    paper = {"central_q": ("1", "2"), "decentral_q": ("4", "5")}
     for name, m in methods.items():
         if m.kind != "learner":
             continue
-        traj_fig, ret_fig = (f"{fig}_" for fig in paper[name]) if name in paper else ("", "")
-        best = m.best
-        figs[f"{traj_fig}trajectory_{name}"] = figures.plot_trajectories(
-            s,
-            {f"{label[name]} (seed {m.runs[best].cfg.seed})": m.results[best].cells},
-            title=f"{scenario}: path after learning, {label[name]}",
+        n_traj, n_ret = paper.get(name, ("", ""))
+        best, seeds = m.best, len(m.runs)
+        which = f"seed {m.runs[best].cfg.seed}" + (
+            f", the best of {seeds} by steady state" if seeds > 1 else ""
+        )
+        out[f"{'fig' + n_traj + '_' if n_traj else ''}trajectory_{name}"] = _Figure(
+            f"Fig. {n_traj}" if n_traj else f"Trajectory: {label[name]}",
+            f"{scenario}: the path of each UAV of {label[name]} ({which}) on the {e.slots}-slot "
+            "test from the test start. Grey: the user presence probability; square: start; "
+            "star: end, labelled with its state number s = (x - 1) Ny + y; a path and its dots "
+            "go from light (early) to full colour (late), arrowheads show the direction.",
+            figures.plot_trajectories(s, {label[name]: m.results[best].cells}, width=width),
         )
         curves = [(r.curves["episode"], r.curves["episode_return"]) for r in m.runs]
         if all(len(c[0]) for c in curves):
-            figs[f"{ret_fig}returns_{name}"] = figures.plot_episode_returns(
-                {label[name]: curves},
-                title=f"{scenario}: cumulative reward per episode, {label[name]}",
+            out[f"{'fig' + n_ret + '_' if n_ret else ''}returns_{name}"] = _Figure(
+                f"Fig. {n_ret}" if n_ret else f"Episode returns: {label[name]}",
+                f"{scenario}: the cumulative reward of each training episode of "
+                f"{label[name]}, mean over {seeds} seed{'s' if seeds > 1 else ''}"
+                + (f"; shaded: {figures.BAND_LABELS['ci']}." if seeds > 1 else "."),
+                figures.plot_episode_returns({label[name]: curves}, width=width),
             )
 
     def slot_panel(names: list[str]) -> dict[str, dict[str, np.ndarray]]:
@@ -644,14 +876,54 @@ def write_report(
                 }
         return panel
 
-    fig3 = slot_panel(["central_q", "optimization"])
-    if fig3:  # neither the paper's learner nor its baseline is here on some scenarios
-        figs["fig3_sum_rate_central_vs_optimization"] = figures.plot_slot_rewards(
-            fig3, title=f"{scenario}: sum-rate per slot"
-        )
-    figs["fig6_sum_rate_all_methods"] = figures.plot_slot_rewards(
-        slot_panel(list(methods)), title=f"{scenario}: sum-rate per slot, all methods"
+    slots = (
+        f"(a) expected over {e.draws} common user draws (a learner: the mean of its seeds); "
+        f"(b) the same over the last {e.steady_slots} slots, the steady state (shaded in "
+        "(a)), on a y axis fitted to them so that the gaps show; (c) one draw (a learner: "
+        "its first seed)."
     )
+    missing = [n for n in ("central_q", "optimization") if n not in methods]
+    if missing:
+        why = {
+            "central_q": "no central_q run",
+            "optimization": "no optimization baseline on this scenario",
+        }
+        notes.append(
+            "Fig. 3 (centralized Q-learning against the optimization baseline) is not drawn: "
+            + " and ".join(why[n] for n in missing)
+            + "."
+        )
+    else:
+        out["fig3_sum_rate_central_vs_optimization"] = _Figure(
+            "Fig. 3",
+            f"{scenario}: the sum-rate of each slot of the test, {label['central_q']} and "
+            f"{label['optimization']}. {slots}",
+            figures.plot_slot_rewards(
+                slot_panel(["central_q", "optimization"]), zoom_slots=e.steady_slots, width=width
+            ),
+        )
+    out["fig6_sum_rate_all_methods"] = _Figure(
+        "Fig. 6",
+        f"{scenario}: the sum-rate of each slot of the test, every method. {slots}",
+        figures.plot_slot_rewards(
+            slot_panel(list(methods)), zoom_slots=e.steady_slots, width=width
+        ),
+    )
+
+
+def _comparison_figures(
+    report: Report,
+    agg: Aggregate | None,
+    label: dict[str, str],
+    width: Any,
+    out: dict[str, _Figure],
+    notes: list[str],
+) -> None:
+    """The learning curves and the aggregate figures into ``out``."""
+    from deepnoma.evaluation import figures
+
+    scenario = figures.scenario_title(report.scenario)
+    methods = report.methods
     learning = {
         label[name]: [
             {
@@ -665,41 +937,257 @@ def write_report(
         if m.runs and all(len(r.curves["eval_frames"]) > 1 for r in m.runs)
     }
     if learning:
-        # References keep their registry name too: the table's gap columns are named by it.
-        figs["learning_curves"] = figures.plot_learning_curves(
+        fig = figures.plot_learning_curves(
             learning,
-            title=f"{scenario}: test steady-state sum-rate while training",
+            # References keep their registry name too: the table's gap columns are named by it.
             reference={
                 (k if label[k] == k else f"{label[k]} ({k})"): v
                 for k, v in report.reference.items()
             },
+            width=width,
         )
-    for name, fig in figs.items():
-        written = figures.save_figure(fig, out / name, fmts, dpi=110, bbox_inches="tight")
+        logs = [ax.get_xscale() == "log" for ax in fig.axes[:2]]
+        out["learning_curves"] = _Figure(
+            "Learning curves",
+            f"{scenario}: the test's steady-state sum-rate while training, (a) against env "
+            "steps, (b) against training wall time"
+            + (" (log axes: the learners' budgets differ)" if any(logs) else "")
+            + "; lines: mean over seeds; shaded: "
+            + figures.BAND_LABELS["ci"]
+            + "; grey: references.",
+            fig,
+        )
+    if agg is None:
+        return
+    if not agg.with_intervals:
+        notes.append(
+            "The aggregate figures need two or more seeds of a learner: the aggregate table "
+            "has the point estimates only."
+        )
+        return
+    zero_one = (
+        f"normalized steady-state sum-rate of each seed (0 = random policy, 1 = {agg.anchor}"
+        + ("" if agg.exact else ", an upper bound")
+        + ")"
+    )
+    interval = (
+        f"95% stratified percentile bootstrap confidence intervals ({agg.n_resamples} "
+        "resamples; Agarwal et al. 2021)"
+    )
+    out["aggregate_metrics"] = _Figure(
+        "Aggregate metrics",
+        f"{scenario}: (a) IQM, (b) median, (c) mean and (d) optimality gap (lower is better) "
+        f"of the {zero_one}; ticks: point estimates, bars: {interval}.",
+        figures.plot_aggregate_intervals(
+            {label[n]: e for n, e in agg.estimates.items()}, width=width
+        ),
+    )
+    out["performance_profiles"] = _Figure(
+        "Performance profiles",
+        f"{scenario}: the fraction of runs whose {zero_one} exceeds each threshold τ; "
+        f"shaded: {interval}.",
+        figures.plot_performance_profiles(
+            agg.thresholds, {label[n]: p for n, p in agg.profiles.items()}, width=width
+        ),
+    )
+    if agg.improvement:
+        out["probability_of_improvement"] = _Figure(
+            "Probability of improvement",
+            f"{scenario}: the probability that a run of X has a higher {zero_one} than a run "
+            f"of Y (ties count half; 0.5: neither is better); bars: {interval}.",
+            figures.plot_probability_of_improvement(
+                [(label[x], label[y], est) for x, y, est in agg.improvement], width=width
+            ),
+        )
+
+
+def write_report(
+    report: Report,
+    out: str | Path,
+    tensorboard: bool = True,
+    formats: Sequence[str] = ("png",),
+    animations: bool = False,
+) -> dict[str, Path]:
+    """Write the tables, ``results.json``, the figures, ``report.md`` and animations into ``out``.
+
+    ``table.md``/``table.csv`` hold one row per method, ``aggregate.md`` the learners'
+    aggregate statistics over seeds (``aggregate``), ``results.json`` both and the per-slot
+    results, and ``report.md`` everything with each figure beside its caption (figures carry
+    no titles; their captions are written there). Figures are ``report.eval.figure_width``
+    wide (``"single"``: 3.5 in, ``"double"``: 7.16 in) with 8 pt text, written once per format
+    of ``formats``. With ``animations``, each learner's test episode (its best seed's, as in its
+    trajectory figure) is also written as ``animation_<method>.gif`` (and ``.mp4`` where ffmpeg
+    is installed), see ``deepnoma.evaluation.animation``. With ``tensorboard``, ``out/tb`` gets
+    the figures as images, the tables as text and each animation as an animated image
+    (``animation/<method>``). Nothing outside ``out`` is written: the run folders the report
+    was made from are only read.
+
+    Args:
+        report: What ``evaluate_runs`` returned.
+        out: The folder (created).
+        tensorboard: Also write ``out/tb``.
+        formats: Figure formats, from ``figures.FIGURE_FORMATS`` (``("png", "pdf", "svg")``);
+            the default, PNG only, is what ``reproduce.py`` writes.
+        animations: Write one animation per learner (``evaluate.py`` does by default;
+            ``write_report``'s default keeps ``reproduce.py``'s output as it was).
+
+    Returns:
+        Name -> path of every file written: ``"table.md"``, ``"aggregate.md"``,
+        ``"report.md"``, ..., each figure's PNG by its name (``"fig1_trajectory_central_q"``)
+        and its other formats as ``"<name>.<format>"``, each animation as
+        ``"animation_<method>"`` (and ``"animation_<method>.mp4"``).
+
+    Raises:
+        ValueError: For an unknown format in ``formats`` (before anything is written).
+    """
+    from deepnoma.evaluation import figures
+
+    fmts = figures.parse_formats(formats)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = summary_rows(report)
+    agg = aggregate(report)
+    files = {name: out / name for name in ("table.md", "table.csv", "aggregate.md")}
+    files["table.md"].write_text(_markdown(rows, report))
+    files["aggregate.md"].write_text(_aggregate_markdown(report, agg))
+    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "method", k))
+    with files["table.csv"].open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+    label = _labels([*report.methods, *report.reference])
+    width = report.eval.figure_width
+    figs: dict[str, _Figure] = {}
+    notes: list[str] = []
+    _paper_figures(report, label, width, figs, notes)
+    _comparison_figures(report, agg, label, width, figs, notes)
+    order = list(figs)  # the paper's figures by number, then the others as they came
+    figs = dict(
+        sorted(
+            figs.items(),
+            key=lambda kv: (0, kv[0][3], 0) if kv[0][:3] == "fig" else (1, "", order.index(kv[0])),
+        )
+    )
+    for name, item in figs.items():
+        written = figures.save_figure(item.fig, out / name, fmts)
         for fmt, path in zip(fmts, written, strict=True):
             files[name if fmt == "png" else f"{name}.{fmt}"] = path
-    gifs = _write_animations(report, out, label, scenario, files) if animations else {}
+    per_slot = {
+        name: {
+            "expected": [r.expected.tolist() for r in m.results],
+            "cells": [r.cells.tolist() for r in m.results],
+        }
+        for name, m in report.methods.items()
+    }
+    files["results.json"] = out / "results.json"
+    files["results.json"].write_text(
+        json.dumps(
+            {
+                "rows": rows,
+                "aggregate": None if agg is None else agg.as_json(),
+                "random_policy": (
+                    None
+                    if report.random is None
+                    else {
+                        "steady_sum_rate": report.random.steady_state,
+                        "expected": report.random.expected.tolist(),
+                    }
+                ),
+                "figures": {
+                    name: {"heading": item.heading, "caption": item.caption}
+                    for name, item in figs.items()
+                },
+                "notes": notes,
+                "per_slot": per_slot,
+            },
+            indent=1,
+        )
+    )
+    anims = _write_animations(report, out, label, files) if animations else {}
+    files["report.md"] = out / "report.md"
+    files["report.md"].write_text(_report_markdown(report, files, figs, notes, anims, fmts))
     if tensorboard:
-        from torch.utils.tensorboard import SummaryWriter
-
-        from deepnoma.evaluation.animation import add_encoded_image, add_gif
-
-        writer = SummaryWriter(log_dir=str(out / "tb"))
-        for name, fig in figs.items():
-            if "png" in fmts:  # the PNG as written, not the figure rendered once more
-                png = files[name].read_bytes()
-                add_encoded_image(writer, f"report/{name}", png, "PNG", global_step=0)
-            else:
-                writer.add_figure(f"report/{name}", fig, global_step=0)
-        writer.add_text("report/table", files["table.md"].read_text())
-        for name, gif in gifs.items():
-            add_gif(writer, f"animation/{name}", gif.read_bytes(), global_step=0)
-        writer.close()
+        _write_tensorboard(out, files, figs, fmts, anims)
     return files
 
 
+def _report_markdown(
+    report: Report,
+    files: dict[str, Path],
+    figs: dict[str, _Figure],
+    notes: list[str],
+    anims: dict[str, Path],
+    fmts: Sequence[str],
+) -> str:
+    """``report.md``: the tables, then each figure with its caption and files, then notes."""
+    from deepnoma.evaluation.figures import figure_width, scenario_title
+
+    width = report.eval.figure_width
+    inches = figure_width(width)
+    lines = [
+        f"# Evaluation: {scenario_title(report.scenario)}",
+        "",
+        "## Methods on the test",
+        "",
+        files["table.md"].read_text(),
+        "## Learners over seeds",
+        "",
+        files["aggregate.md"].read_text(),
+        "## Figures",
+        "",
+        f"Every figure is {inches:g} in wide ({width}), with 8 pt text; PDFs embed TrueType fonts.",
+        "",
+    ]
+    for name, item in figs.items():
+        shown = f"{name}.png" if "png" in fmts else f"{name}.{fmts[0]}"
+        others = ", ".join(f"[{fmt}]({name}.{fmt})" for fmt in fmts)
+        lines += [
+            f"### {item.heading}",
+            "",
+            f"![{item.heading}]({shown})",
+            "",
+            f"**{item.heading}.** {item.caption} Files: {others}.",
+            "",
+        ]
+    if anims:
+        lines += ["## Animations", ""]
+        for name, gif in anims.items():
+            mp4 = files.get(f"animation_{name}.mp4")
+            link = f" ([MP4]({mp4.name}))" if mp4 is not None else ""
+            lines += [f"- {name}: the test episode of its best seed, [GIF]({gif.name}){link}"]
+        lines.append("")
+    if notes:
+        lines += ["## Notes", "", *(f"- {n}" for n in notes), ""]
+    return "\n".join(lines)
+
+
+def _write_tensorboard(
+    out: Path,
+    files: dict[str, Path],
+    figs: dict[str, _Figure],
+    fmts: Sequence[str],
+    anims: dict[str, Path],
+) -> None:
+    """``out/tb``: the figures as images, the tables as text, the animations as GIFs."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    from deepnoma.evaluation.animation import add_encoded_image, add_gif
+
+    writer = SummaryWriter(log_dir=str(out / "tb"))
+    for name, item in figs.items():
+        if "png" in fmts:  # the PNG as written, not the figure rendered once more
+            add_encoded_image(writer, f"report/{name}", files[name].read_bytes(), "PNG", 0)
+        else:
+            writer.add_figure(f"report/{name}", item.fig, global_step=0)
+    writer.add_text("report/table", files["table.md"].read_text())
+    writer.add_text("report/aggregate", files["aggregate.md"].read_text())
+    for name, gif in anims.items():
+        add_gif(writer, f"animation/{name}", gif.read_bytes(), global_step=0)
+    writer.close()
+
+
 def _write_animations(
-    report: Report, out: Path, label: dict[str, str], scenario: str, files: dict[str, Path]
+    report: Report, out: Path, label: dict[str, str], files: dict[str, Path]
 ) -> dict[str, Path]:
     """One animation per learner (its best seed) into ``out``; adds them to ``files``.
 
@@ -707,12 +1195,14 @@ def _write_animations(
         Learner name -> its GIF.
     """
     from deepnoma.evaluation.animation import slot_demand_maps, write_animation
+    from deepnoma.evaluation.figures import scenario_title
 
     s = report.scenario
     learners = {n: m for n, m in report.methods.items() if m.kind == "learner"}
     if not learners:
         return {}
     maps = slot_demand_maps(s, report.eval)  # shared: every method saw the same users
+    scenario = scenario_title(s)
     gifs = {}
     for name, m in learners.items():
         best = m.best

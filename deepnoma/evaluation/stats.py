@@ -103,9 +103,7 @@ def t_interval(
     return centre, half
 
 
-def wilson_interval(
-    successes: int, n: int, confidence: float = CONFIDENCE
-) -> tuple[float, float]:
+def wilson_interval(successes: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
     """The Wilson score interval of a success rate ``successes / n``, as fractions.
 
     Unlike the normal approximation it stays inside [0, 1] and is not empty at 0/n or n/n
