@@ -48,3 +48,87 @@ def tb_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
         for tag in acc.Tags()["scalars"]
         if not tag.startswith("perf/")
     }
+
+
+def _hidden_tick_labels(fig) -> set[int]:
+    """Ids of tick labels outside their axis' view: kept by matplotlib but never drawn."""
+    hidden = set()
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            lo, hi = sorted(axis.get_view_interval())
+            span = hi - lo
+            for tick in axis.get_major_ticks() + axis.get_minor_ticks():
+                if not lo - 1e-9 * span <= tick.get_loc() <= hi + 1e-9 * span:
+                    hidden |= {id(tick.label1), id(tick.label2)}
+    return hidden
+
+
+def print_problems(fig, width_in: float, min_pt: float = 8.0) -> list[str]:
+    """What keeps a figure from print: its width, small or clipped text, titles, lone entries.
+
+    The figure is drawn first (tick labels exist only then). Returns one line per problem.
+    """
+    import math
+    import re
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    problems = []
+    if not math.isclose(fig.get_figwidth(), width_in):
+        problems.append(f"{fig.get_figwidth()} in wide, not {width_in}")
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    frame = fig.bbox
+    hidden = _hidden_tick_labels(fig)
+    for text in fig.findobj(Text):
+        if not text.get_visible() or not text.get_text().strip() or id(text) in hidden:
+            continue
+        if text.get_fontsize() < min_pt:
+            problems.append(f"{text.get_text()!r} at {text.get_fontsize()} pt")
+        box = text.get_window_extent(renderer)
+        if box.x0 < frame.x0 - 1 or box.x1 > frame.x1 + 1 or box.y0 < frame.y0 - 1:
+            problems.append(f"{text.get_text()!r} sticks out of the figure")
+    if fig._suptitle is not None and fig._suptitle.get_text():
+        problems.append(f"a figure title {fig._suptitle.get_text()!r}")
+    for ax in fig.axes:
+        if ax.get_title() or ax.get_title(loc="right"):
+            problems.append(f"an axes title {ax.get_title()!r}")
+        left = ax.get_title(loc="left")
+        if left and not re.fullmatch(r"\([a-z]\)( .+)?", left):
+            problems.append(f"a left title {left!r} that is no panel label")
+    for legend in fig.legends:
+        n, ncol = len(legend.get_texts()), legend._ncols
+        if ncol > 1 and n > ncol and n % ncol == 1:
+            problems.append(f"a legend of {n} entries in {ncol} columns leaves one alone")
+    return problems
+
+
+def pdf_fonts(pdf: bytes) -> dict[str, object]:
+    """The font types and text sizes of a PDF written by matplotlib.
+
+    Returns:
+        ``{"type3": bool, "truetype": bool, "sizes": [pt, ...], "width_pt": float}``: whether
+        a Type 3 font is in its font dictionary, whether a TrueType (Type 42: ``/TrueType`` or
+        ``/CIDFontType2``, embedded as ``/FontFile2``) one is, every size of a ``Tf``
+        operator in its (deflated) content streams and the width of its page.
+    """
+    import re
+    import zlib
+
+    sizes = []
+    for stream in re.findall(rb"stream\r?\n(.*?)\r?\nendstream", pdf, flags=re.S):
+        try:
+            data = zlib.decompress(stream)
+        except zlib.error:
+            data = stream
+        sizes += [float(v) for v in re.findall(rb"/F\d+ ([0-9.]+) Tf", data)]
+    (box,) = set(re.findall(rb"/MediaBox \[\s*([0-9. ]+?)\s*\]", pdf))
+    return {
+        "type3": b"/Subtype /Type3" in pdf,
+        "truetype": (b"/CIDFontType2" in pdf or b"/Subtype /TrueType" in pdf)
+        and b"/FontFile2" in pdf,
+        "sizes": sizes,
+        "width_pt": float(box.split()[2]),
+    }

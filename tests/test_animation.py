@@ -1,10 +1,13 @@
 """The test-episode animation: frames show the trajectory, GIFs decode, TensorBoard holds them."""
 
 import io
+import shutil
+import subprocess
 
 import numpy as np
 import pytest
 from helpers import paths
+from matplotlib.text import Text
 from PIL import Image
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from torch.utils.tensorboard import SummaryWriter
@@ -50,7 +53,11 @@ def test_the_gif_has_a_frame_per_slot_each_showing_that_slots_cells(paper, traj,
             1000 / 6, abs=10
         )  # GIF: 10 ms units
     w, h = out.size
-    assert 300 <= w <= 480 and 150 <= h <= 480  # small: fast to write, light to view
+    assert 800 <= w <= 820 and 300 <= h <= 820  # readable, and no larger than needs be
+    # Every text of the frame is at least 14 pixels tall (7 pt at the frame's resolution).
+    anim = TrajectoryAnimation(paper.scenario, traj, sum_rate=rate, title="t")
+    sizes = [t.get_fontsize() for t in anim.fig.findobj(Text) if t.get_text()]
+    assert sizes and min(sizes) * anim.dpi / 72 >= 14
     # What the UAV markers held when each frame was grabbed: frame k is slot k's cells.
     np.testing.assert_array_equal(out.slots, np.arange(41))
     np.testing.assert_array_equal(out.positions, traj.astype(float))
@@ -160,6 +167,27 @@ def test_an_mp4_is_written_where_ffmpeg_is(paper, traj, tmp_path):
     out = write_animation(paper.scenario, traj[:6], tmp_path / "a.gif")
     assert out.mp4 == tmp_path / "a.mp4" and out.mp4.stat().st_size > 1000
     np.testing.assert_array_equal(out.positions, traj[:6].astype(float))
+    if shutil.which("ffprobe"):  # the movie's frames are the GIF's: 800 px wide or more
+        probe = subprocess.run(
+            [
+                "ffprobe",
+                "-v",
+                "error",
+                "-select_streams",
+                "v:0",
+                "-show_entries",
+                "stream=width,height",
+                "-of",
+                "csv=p=0",
+                str(out.mp4),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=60,
+        )
+        assert tuple(int(v) for v in probe.stdout.strip().split(",")) == out.size
+        assert out.size[0] >= 800
 
 
 def test_tensorboard_holds_the_gif_as_an_animated_image(paper, traj, tmp_path):

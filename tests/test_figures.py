@@ -1,5 +1,6 @@
 """The figure functions: each writes a readable PNG and draws what its inputs say."""
 
+import itertools
 import xml.etree.ElementTree as ET
 
 import matplotlib.image as mpimg
@@ -7,7 +8,10 @@ import numpy as np
 import pytest
 from helpers import paths
 from matplotlib.collections import LineCollection, PathCollection
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from deepnoma.config import load_config
 from deepnoma.config.schema import Cluster, GridConfig, ScenarioConfig, UserModel
@@ -72,15 +76,15 @@ def test_paper_trajectories_png_annotations_and_legend(paper, tmp_path):
     traj = paths(paper.test_start, [(5, 5), (15, 5)], 39)
     assert tuple(traj[-1, 0]) == (5, 5) and traj.shape == (40, 2, 2)
     out = tmp_path / "sub" / "fig1.png"
-    fig = plot_trajectories(paper, {"centralized": traj}, path=out, title="Fig. 1")
+    fig = plot_trajectories(paper, {"centralized": traj}, path=out)
     assert isinstance(fig, Figure)
     img = load_png(out)
     h, w = img.shape[:2]
-    assert w > 800 and h > 400 and 1.2 < w / h < 3.0  # a 20x10 grid is wide
+    assert w == round(7.16 * 300) and h > 400 and 1.2 < w / h < 3.0  # a 20x10 grid is wide
     assert len(fig.axes) == 2  # one grid panel + the colorbar
     grid_ax, cbar_ax = fig.axes
-    assert grid_ax.get_title().startswith("centralized")
-    assert cbar_ax.get_ylabel() == "user presence probability"
+    assert grid_ax.get_title() == "" and not fig.texts  # one panel: its caption names it
+    assert cbar_ax.get_ylabel() == "presence probability"
     assert [int(t) for t in grid_ax.get_xticks()] == list(range(1, 21))
     assert [int(t) for t in grid_ax.get_yticks()] == list(range(1, 11))
     # (5, 5) is state 45; the other UAV ends next to (15, 5), oscillating around it.
@@ -96,7 +100,7 @@ def test_paper_trajectories_png_annotations_and_legend(paper, tmp_path):
         np.testing.assert_allclose(segments[:, 0], traj[:-1, u - 1], atol=0.25)
         np.testing.assert_allclose(segments[:, 1], traj[1:, u - 1], atol=0.25)
         np.testing.assert_allclose(dots.get_offsets(), traj[:, u - 1], atol=0.25)
-    assert "direction (light: early, full: late)" in legend_texts(fig)
+    assert {"start", "end", "direction"} <= set(legend_texts(fig))
 
 
 def test_paths_ramp_along_time_and_arrows_follow_the_moves(paper):
@@ -218,9 +222,11 @@ def test_several_methods_get_one_panel_each(n4, tmp_path):
     out = tmp_path / "fig4.png"
     fig = plot_trajectories(n4, trajs, path=out)
     img = load_png(out)
-    assert min(img.shape[:2]) > 600
+    assert min(img.shape[:2]) > 600 and img.shape[1] == round(7.16 * 300)
     assert len(fig.axes) == 3 + 1
-    assert [ax.get_title().split()[0] for ax in fig.axes[:3]] == list(trajs)
+    assert [ax.get_title(loc="left") for ax in fig.axes[:3]] == [
+        f"({k}) {name}" for k, name in zip("abc", trajs, strict=True)
+    ]
     assert {f"UAV {u}" for u in range(1, 5)} <= set(legend_texts(fig))
     assert len(texts(fig)) == 3 * 4
     assert "s=125" in texts(fig)  # (7, 5) on the 40x20 grid: (7-1)*20+5
@@ -239,7 +245,12 @@ def test_large_grid_many_uavs_stays_legible(tmp_path):
     h, w = load_png(tmp_path / "big.png").shape[:2]
     assert w > 1200 and w / h > 1.3
     w_in, h_in = fig.get_size_inches()
-    assert w_in < 16 and h_in < 10
+    assert w_in == 7.16 and h_in < 6
+    # 64 cells across 6 in: labels every other cell, none overlapping its neighbour.
+    assert [int(t) for t in fig.axes[0].get_xticks()] == list(range(2, 65, 2))
+    fig.canvas.draw()
+    boxes = [t.get_window_extent() for t in fig.axes[0].get_xticklabels()]
+    assert all(a.x1 < b.x0 for a, b in itertools.pairwise(boxes))
 
 
 @pytest.mark.parametrize(
@@ -282,7 +293,7 @@ def test_episode_returns_truncate_and_band(tmp_path):
         "decentralized": synthetic_returns(rng, 3000, 43.0, [3000]),
     }
     out = tmp_path / "fig2.png"
-    fig = plot_episode_returns(curves, path=out, title="Fig. 2", smooth=25)
+    fig = plot_episode_returns(curves, path=out, smooth=25, band="minmax")
     img = load_png(out)
     assert img.shape[1] > img.shape[0] > 400
     (ax,) = fig.axes
@@ -291,11 +302,18 @@ def test_episode_returns_truncate_and_band(tmp_path):
     assert len(lines[0].get_xdata()) == 2800  # truncated to the shortest seed
     assert len(lines[1].get_xdata()) == 3000
     assert ax.get_xlabel() == "episode"
-    assert ax.get_ylabel() == "cumulative reward per episode"
-    labels = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert labels[0] == "centralized (mean of 3 seeds)"
-    assert any("min–max over seeds" in t for t in labels)
-    assert "25 episodes" in ax.get_legend().get_title().get_text()
+    assert ax.get_ylabel() == "cumulative reward"
+    assert legend_texts(fig) == ["centralized (3 seeds)", "decentralized (1 seed)"]
+    (legend,) = fig.legends
+    assert "25 episodes" in legend.get_title().get_text()
+    # The min-max band: the seeds' smoothed range (one seed gets none).
+    (band,) = ax.collections
+    ys = np.stack([y[:2800] for _, y in curves["centralized"]])
+    ys = np.stack(
+        [np.convolve(y, np.ones(25))[: y.size] / np.minimum(np.arange(1, 2801), 25) for y in ys]
+    )
+    top = band.get_paths()[0].vertices[:, 1]
+    assert top.max() == pytest.approx(ys.max()) and top.min() == pytest.approx(ys.min())
     # Smoothing is a trailing mean: the first point is the seeds' mean first return.
     first = np.mean([y[0] for _, y in curves["centralized"]])
     assert lines[0].get_ydata()[0] == pytest.approx(first)
@@ -309,7 +327,10 @@ def test_episode_returns_std_band_and_smoothing_value():
     # mean of the seeds is arange + 1; trailing 3-mean at index 5 is mean(5, 6, 7) - 1 + 1 = 5.
     assert y[5] == pytest.approx(5.0)
     assert y[0] == pytest.approx(1.0)
-    assert any("±1 std" in t.get_text() for t in fig.axes[0].get_legend().get_texts())
+    # ±1 std (ddof 0) of the two seeds, which differ by 2 everywhere: mean ± 1.
+    (band,) = fig.axes[0].collections
+    edge = band.get_paths()[0].vertices[:, 1]
+    assert edge.max() == pytest.approx(y.max() + 1) and edge.min() == pytest.approx(y.min() - 1)
 
 
 @pytest.mark.parametrize(
@@ -319,6 +340,8 @@ def test_episode_returns_std_band_and_smoothing_value():
         ({"m": [(np.arange(5), np.arange(4))]}, {}, "5 episode indices but 4 returns"),
         ({"m": [(np.arange(5), np.arange(5))]}, {"smooth": 0}, "smooth"),
         ({"m": [(np.arange(5), np.arange(5))]}, {"band": "iqr"}, "band"),
+        ({"m": [(np.arange(5), np.arange(5))]}, {"width": "triple"}, "width='triple'"),
+        ({"m": [(np.arange(5), np.arange(5))]}, {"width": 1.0}, "2.5 to 20"),
     ],
 )
 def test_episode_returns_bad_input(curves, kwargs, match):
@@ -345,13 +368,13 @@ def test_slot_rewards_two_panels_identical_curves_distinct(tmp_path):
         "oracle_static": {"expected": flat.copy(), "realization": flat + rng.normal(0, 3, 40)},
     }
     out = tmp_path / "fig6.png"
-    fig = plot_slot_rewards(results, path=out, title="Fig. 6")
+    fig = plot_slot_rewards(results, path=out, zoom_slots=20)
     img = load_png(out)
-    assert img.shape[1] > 1.8 * img.shape[0]
-    assert len(fig.axes) == 2
-    ax_exp, ax_real = fig.axes
-    assert ax_exp.get_title() == "expected over user draws"
-    assert ax_real.get_title() == "one realization"
+    assert img.shape[1] > 2.5 * img.shape[0]
+    assert len(fig.axes) == 3 and not fig.texts  # no figure title
+    ax_exp, ax_zoom, _ = fig.axes
+    assert [ax.get_title(loc="left") for ax in fig.axes] == ["(a)", "(b)", "(c)"]
+    assert [ax.get_title() for ax in fig.axes] == ["", "", ""]
     assert ax_exp.get_xlabel() == "time slot" and ax_exp.get_ylabel() == "sum-rate (bit/s/Hz)"
     for ax in fig.axes:
         lines = ax.get_lines()
@@ -364,7 +387,41 @@ def test_slot_rewards_two_panels_identical_curves_distinct(tmp_path):
     assert opt.get_linewidth() != orc.get_linewidth()
     assert opt.get_markevery() != orc.get_markevery()
     assert "oracle_static" in legend_texts(fig)
-    assert any("s.e." in t for t in legend_texts(fig))
+    # The zoomed panel shows the last 20 slots on a y axis fitted to them (lines and the 1.96
+    # s.e. band, 12% margins), so the 1 bit/s/Hz steady-state gap fills most of it.
+    assert ax_zoom.get_xlim() == (20.5, 40.5)
+    lo, hi = ax_zoom.get_ylim()
+    low = min(ramp[20:].min() - 1.96 * 0.4, (ramp[20:] - 1).min())
+    high = max(ramp[20:].max() + 1.96 * 0.4, 48.54)
+    assert lo == pytest.approx(low - 0.12 * (high - low))
+    assert hi == pytest.approx(high + 0.12 * (high - low))
+    assert ax_exp.get_ylim()[1] - ax_exp.get_ylim()[0] > 5 * (hi - lo)
+
+
+def band_patches(fig):
+    """The patch of each legend entry drawn as a line over its band (first of its tuple)."""
+    (legend,) = fig.legends
+    return [h for h in legend.legend_handles if isinstance(h, Patch)]
+
+
+def test_slot_rewards_band_patches_match_their_bands():
+    t = np.arange(10.0)
+    results = {
+        "a": {"expected": t, "std_error": np.full(10, 0.5)},
+        "b": {"expected": t + 1, "std_error": np.full(10, 0.25)},
+    }
+    fig = plot_slot_rewards(results, width="single")
+    ax = fig.axes[0]
+    fills = [c.get_facecolor()[0] for c in ax.collections]
+    patches = band_patches(fig)
+    assert len(patches) == len(fills) == 2
+    # Each entry shows its band's own colour and opacity, which is its line's colour.
+    for patch, fill, line in zip(patches, fills, ax.get_lines(), strict=True):
+        np.testing.assert_allclose(patch.get_facecolor(), fill)
+        np.testing.assert_allclose(fill[:3], to_rgb(line.get_color()))
+    # The band is ±1.96 standard errors.
+    edge = ax.collections[0].get_paths()[0].vertices[:, 1]
+    assert edge.max() == pytest.approx(9 + 0.98) and edge.min() == pytest.approx(-0.98)
 
 
 def test_slot_rewards_bad_input():
@@ -395,13 +452,14 @@ def test_learning_curves_two_panels_reference_and_interpolation(tmp_path):
     }
     out = tmp_path / "learning.png"
     fig = plot_learning_curves(
-        curves, path=out, title="learners", reference={"oracle_static": 48.54}
+        curves, path=out, reference={"oracle_static": 48.54}, xscale="linear"
     )
     img = load_png(out)
     assert img.shape[1] > 1.8 * img.shape[0]
     assert len(fig.axes) == 2
     ax_f, ax_w = fig.axes
     assert ax_f.get_xlabel() == "env steps" and ax_w.get_xlabel() == "wall time (s)"
+    assert ax_f.get_xscale() == ax_w.get_xscale() == "linear"
     for ax in fig.axes:
         lines = ax.get_lines()
         assert len(lines) == 3 + 1
@@ -410,9 +468,45 @@ def test_learning_curves_two_panels_reference_and_interpolation(tmp_path):
     x = ax_f.get_lines()[0].get_xdata()
     assert x[0] == pytest.approx(10_000) and x[-1] == pytest.approx(250_000)
     assert "oracle_static = 48.54" in legend_texts(fig)
-    assert "tabular_q (mean of 3 seeds)" in legend_texts(fig)
-    # A single seed is drawn on its own points.
+    assert "tabular_q (3 seeds)" in legend_texts(fig)
+    # A single seed is drawn on its own points, with no band.
     assert len(ax_f.get_lines()[2].get_xdata()) == 10
+    assert len(ax_f.collections) == 2 and len(band_patches(fig)) == 2
+
+
+def test_learning_curve_bands_are_t_intervals_over_seeds():
+    frames, wall = np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3])
+    values = [np.array([1.0, 2.0, 3.0]), np.array([2.0, 4.0, 3.0]), np.array([3.0, 6.0, 3.0])]
+    seeds = [{"frames": frames, "wall_time": wall, "value": v} for v in values]
+    fig = plot_learning_curves({"m": seeds}, xscale="linear")
+    ax = fig.axes[0]
+    (band,) = ax.collections
+    # Up to frame 2 seed k is k * frame (mean 2 x, s = x): the band is 2 x ± t x / sqrt(3)
+    # with t_{0.975, 2} = 4.303; at frame 3 the seeds agree and the band closes.
+    t = 4.302652729749464
+    edge = band.get_paths()[0].vertices
+    x, y = edge[edge[:, 0] <= 2.0].T
+    assert x.size > 100
+    np.testing.assert_allclose(np.abs(y - 2 * x), t * x / np.sqrt(3))
+    assert np.allclose(edge[np.isclose(edge[:, 0], 3.0), 1], 3.0)
+    (patch,) = band_patches(fig)
+    np.testing.assert_allclose(patch.get_facecolor(), band.get_facecolor()[0])
+
+
+def test_learners_of_different_budgets_get_a_log_axis():
+    rng = np.random.default_rng(3)
+    curves = {
+        "tabular": [synthetic_run(rng, 30, 1_000_000, 2e-6, 47.0) for _ in range(2)],
+        "deep": [synthetic_run(rng, 20, 20_000, 1e-3, 48.0) for _ in range(2)],
+    }
+    fig = plot_learning_curves(curves)  # 30M against 400k frames
+    ax_f, _ = fig.axes
+    assert ax_f.get_xscale() == "log" and ax_f.get_xlabel() == "env steps (log scale)"
+    # Spread evenly on the log axis: the deep learner's points are not squeezed at the start.
+    x = ax_f.get_lines()[1].get_xdata()
+    np.testing.assert_allclose(np.diff(np.log(x)), np.log(x[1] / x[0]))
+    same = {"a": curves["tabular"], "b": [synthetic_run(rng, 25, 1_000_000, 2e-6, 47.0)]}
+    assert plot_learning_curves(same).axes[0].get_xscale() == "linear"
 
 
 def test_learning_curves_bad_input():
@@ -434,3 +528,63 @@ def test_figures_render_for_tensorboard(paper):
     traj = paths(paper.test_start, [(5, 5), (15, 5)], 10)
     img = figure_to_image(plot_trajectories(paper, {"m": traj}), close=False)
     assert img.ndim == 3 and img.shape[0] in (3, 4) and img.shape[1] > 100
+
+
+def test_the_print_check_finds_what_a_screen_figure_gets_wrong():
+    from helpers import print_problems
+
+    fig = Figure(figsize=(8.0, 4.0))
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1])
+    ax.set_title("a title")
+    fig.suptitle("another")
+    ax.text(0.5, 0.5, "small", fontsize=6)
+    handles = [Line2D([], [], label=f"m{i}") for i in range(5)]
+    fig.legend(handles=handles, ncol=4)
+    problems = print_problems(fig, 3.5)
+    assert "8.0 in wide, not 3.5" in problems
+    assert "'small' at 6.0 pt" in problems
+    assert "an axes title 'a title'" in problems and "a figure title 'another'" in problems
+    assert "a legend of 5 entries in 4 columns leaves one alone" in problems
+
+
+@pytest.mark.parametrize("width", ["single", "double", 5.0])
+def test_every_figure_function_prints_at_its_width(paper, width):
+    from helpers import print_problems
+
+    from deepnoma.evaluation import stats
+    from deepnoma.evaluation.figures import (
+        figure_width,
+        plot_aggregate_intervals,
+        plot_performance_profiles,
+        plot_probability_of_improvement,
+    )
+
+    rng = np.random.default_rng(4)
+    names = ["Centralized Q-learning", "Decentralized Q-learning", "Independent Q-learning"]
+    traj = paths(paper.test_start, [(5, 5), (15, 5)], 39)
+    e = np.arange(400)
+    est = {n: stats.aggregate_estimates(rng.uniform(0.8, 1, (3, 1)), 0, 200) for n in names}
+    taus = np.linspace(0, 1, 11)
+    figs = [
+        plot_trajectories(paper, {"m": traj}, width=width),
+        plot_trajectories(paper, {"a": traj, "b": traj, "c": traj}, width=width),
+        plot_episode_returns({n: [(e, rng.normal(0, 1, 400))] * 2 for n in names}, width=width),
+        plot_slot_rewards(
+            {n: {"expected": np.ones(40), "realization": np.ones(40)} for n in names},
+            zoom_slots=20,
+            width=width,
+        ),
+        plot_learning_curves(
+            {n: [synthetic_run(rng, 10, 1000 * (i + 1), 1e-4, 40.0)] for i, n in enumerate(names)},
+            reference={"Best fixed placement (oracle_static)": 48.5},
+            width=width,
+        ),
+        plot_aggregate_intervals(est, width=width),
+        plot_performance_profiles(
+            taus, {n: {"fraction": 1 - taus, "low": None, "high": None} for n in names}, width=width
+        ),
+        plot_probability_of_improvement([(names[0], names[1], (0.6, 0.4, 0.8))], width=width),
+    ]
+    for fig in figs:
+        assert print_problems(fig, figure_width(width)) == []

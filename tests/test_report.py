@@ -3,28 +3,12 @@ import io
 import sys
 import xml.etree.ElementTree as ET
 
+import numpy as np
 import pytest
+from helpers import pdf_fonts, print_problems
 from helpers import snapshot as _snapshot
 from PIL import Image
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-from deepnoma.evaluation.report import ci95, wilson95
-
-
-@pytest.mark.parametrize(
-    ("k", "n", "lo", "hi"),
-    [(0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634), (10, 10, 0.7225, 1.0), (4, 5, 0.3755, 0.9638)],
-)
-def test_wilson_interval_matches_the_textbook_values(k, n, lo, hi):
-    a, b = wilson95(k, n)
-    assert a == pytest.approx(lo, abs=5e-5) and b == pytest.approx(hi, abs=5e-5)
-
-
-def test_ci95_is_the_student_t_interval():
-    mean, half = ci95([1.0, 2.0, 3.0])
-    assert mean == 2.0 and half == pytest.approx(4.303 * 1.0 / 3**0.5)
-    assert ci95([5.0]) == (5.0, 0.0)
-
 
 # ---------------------------------------------------------------------- evaluate.py's output
 
@@ -118,11 +102,14 @@ def test_evaluate_writes_vector_figures_animations_and_their_tensorboard_view(
         assert (report / f"{name}.pdf").read_bytes()[:5] == b"%PDF-"
         root = ET.parse(report / f"{name}.svg").getroot()
         assert root.tag == "{http://www.w3.org/2000/svg}svg"
-    # Titles for people: the scenario in words and the method's name (matplotlib's SVG keeps
-    # each text as a comment beside its glyph paths).
+    # No title inside a figure (matplotlib's SVG keeps each text as a comment beside its
+    # glyph paths): the caption in report.md says, for people, what it shows.
     svg = (report / "fig1_trajectory_central_q.svg").read_text()
-    assert "Two UAVs, two user clusters (5x5 grid)" in svg and "Centralized Q-learning" in svg
-    assert "tiny_2uav:" not in svg
+    assert "Two UAVs" not in svg and "Centralized Q-learning" not in svg
+    text = (report / "report.md").read_text()
+    assert "**Fig. 1.** Two UAVs, two user clusters (5x5 grid): the path of each UAV of " in text
+    assert "Centralized Q-learning" in text and "tiny_2uav:" not in text
+    assert "[svg](fig1_trajectory_central_q.svg)" in text
     with Image.open(report / "animation_central_q.gif") as im:
         assert im.n_frames == 13  # slots 0..12
         size = im.size
@@ -193,3 +180,187 @@ def test_an_error_solving_the_baselines_ahead_reaches_the_evaluation(finished_ru
     ahead = report_module.BaselinesAhead(cfg.scenario, cfg.eval, cfg.agent_config.gamma)
     with pytest.raises(RuntimeError, match="solver failed"):
         report_module.evaluate_runs([finished_run], ahead=ahead)
+
+
+# ---------------------------------------------------------------------- paper figures, statistics
+
+
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory):
+    """Two learners x two seeds of tiny_2uav (about a second each), figures at one column."""
+    from deepnoma.config import load_config
+    from deepnoma.training.trainer import Trainer
+
+    root = tmp_path_factory.mktemp("sweep")
+    for agent in ("central_q", "decentral_q"):
+        for seed in (0, 1):
+            overrides = [
+                f"agent={agent}",
+                f"seed={seed}",
+                "train.total_frames=2560",
+                "train.envs=64",
+                "train.steps_per_batch=20",
+                "train.progress=false",
+                "eval.draws=8",
+                "eval.figure_width=single",
+            ]
+            Trainer(load_config("tiny_2uav", overrides), root / f"{agent}_s{seed}").run()
+    return root
+
+
+@pytest.fixture(scope="module")
+def tiny_report(tiny_sweep, tmp_path_factory):
+    """The tiny sweep's report, written once as PNG and PDF: (report, folder, files)."""
+    from deepnoma.evaluation.report import evaluate_runs, write_report
+
+    report = evaluate_runs(sorted(tiny_sweep.iterdir()))
+    out = tmp_path_factory.mktemp("report")
+    files = write_report(report, out, tensorboard=False, formats=("png", "pdf"))
+    return report, out, files
+
+
+def test_the_aggregate_of_a_tiny_sweep_is_the_hand_computed_one(tiny_report):
+    import json
+
+    report, out, _ = tiny_report
+    results = json.loads((out / "results.json").read_text())
+    agg = results["aggregate"]
+    rows = {r["method"]: r for r in results["rows"]}
+    random = results["random_policy"]["steady_sum_rate"]
+    best = rows["oracle_static"]["steady_sum_rate"]
+    assert random == report.random.steady_state and random < best
+    assert agg["normalization"] == {
+        "zero": "random policy",
+        "random_steady_sum_rate": random,
+        "one": "oracle_static",
+        "one_steady_sum_rate": best,
+        "one_is_exact": True,
+    }
+    scores = {}
+    for name in ("central_q", "decentral_q"):
+        a, b = ((s - random) / (best - random) for s in report.methods[name].steady)
+        scores[name] = (a, b)
+        got = agg["learners"][name]
+        assert got["seeds"] == 2 and got["scores"] == pytest.approx([a, b], abs=1e-12)
+        # Two seeds: 25% of 2 trims nothing, so the IQM is their mean; a resample's mean is
+        # a, (a + b) / 2 or b, so the 95% percentile interval is [min, max].
+        for metric in ("iqm", "median", "mean"):
+            assert got[metric]["point"] == pytest.approx((a + b) / 2, abs=1e-12)
+            assert got[metric]["low"] == pytest.approx(min(a, b), abs=1e-12)
+            assert got[metric]["high"] == pytest.approx(max(a, b), abs=1e-12)
+        ca, cb = min(a, 1.0), min(b, 1.0)
+        assert got["optimality_gap"]["point"] == pytest.approx(1 - (ca + cb) / 2, abs=1e-12)
+        assert got["optimality_gap"]["low"] == pytest.approx(1 - max(ca, cb), abs=1e-12)
+        assert got["optimality_gap"]["high"] == pytest.approx(1 - min(ca, cb), abs=1e-12)
+    # P(central > decentral) over the 2 x 2 pairs of seeds, ties counting one half.
+    wins = sum((x > y) + 0.5 * (x == y) for x in scores["central_q"] for y in scores["decentral_q"])
+    (pair,) = agg["probability_of_improvement"]
+    assert (pair["x"], pair["y"]) == ("central_q", "decentral_q")
+    assert pair["point"] == pytest.approx(wins / 4)
+    assert 0.0 <= pair["low"] <= pair["point"] <= pair["high"] <= 1.0
+    # The profile at each threshold: the share of the learner's two seeds above it.
+    taus = np.asarray(agg["performance_profile"]["thresholds"])
+    frac = agg["performance_profile"]["learners"]["central_q"]["fraction"]
+    a, b = scores["central_q"]
+    np.testing.assert_allclose(frac, ((a > taus).astype(int) + (b > taus).astype(int)) / 2)
+    # The same numbers in aggregate.md, with their meaning.
+    text = (out / "aggregate.md").read_text()
+    iqm = agg["learners"]["central_q"]["iqm"]
+    assert f"{iqm['point']:.3f} [{iqm['low']:.3f}, {iqm['high']:.3f}]" in text
+    assert "0 = the random policy" in text and "1 = best fixed placement" in text
+
+
+def test_every_report_figure_prints_at_one_column_with_8pt_truetype_text(tiny_report):
+    from deepnoma.evaluation.report import aggregate, report_figures
+
+    report, out, files = tiny_report
+    figs, _ = report_figures(report, aggregate(report))
+    assert {
+        "fig1_trajectory_central_q",
+        "fig2_returns_central_q",
+        "fig3_sum_rate_central_vs_optimization",
+        "fig4_trajectory_decentral_q",
+        "fig5_returns_decentral_q",
+        "fig6_sum_rate_all_methods",
+        "aggregate_metrics",
+        "performance_profiles",
+        "probability_of_improvement",
+    } <= set(figs)
+    text = (out / "report.md").read_text()
+    for name, item in figs.items():
+        assert print_problems(item.fig, 3.5) == [], name
+        with Image.open(files[name]) as im:
+            assert im.size[0] == 1050, name  # 3.5 in at 300 dpi: the page is the figure
+        fonts = pdf_fonts(files[f"{name}.pdf"].read_bytes())
+        assert not fonts["type3"] and fonts["truetype"], name
+        assert fonts["sizes"] and min(fonts["sizes"]) >= 8.0, name
+        assert fonts["width_pt"] == pytest.approx(252.0), name
+        # The caption is beside the file in report.md, and is the figure's only title.
+        assert f"**{item.heading}.** {item.caption}" in text
+        assert f"![{item.heading}]({name}.png)" in text
+    assert text.index("### Fig. 1") < text.index("### Fig. 3") < text.index("### Fig. 6")
+
+
+def test_the_pdf_check_sees_type3_fonts(tmp_path):
+    import matplotlib
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(2, 1))
+    fig.text(0.5, 0.5, "Type 3")
+    with matplotlib.rc_context({"pdf.fonttype": 3}):
+        fig.savefig(tmp_path / "t3.pdf")
+    fonts = pdf_fonts((tmp_path / "t3.pdf").read_bytes())
+    assert fonts["type3"] and not fonts["truetype"] and fonts["width_pt"] == 144.0
+
+
+def test_one_seed_shows_na_and_baselines_get_no_wilson_interval(finished_run, tmp_path):
+    from deepnoma.evaluation.report import evaluate_runs, summary_rows, write_report
+
+    report = evaluate_runs([finished_run])
+    rows = {r["method"]: r for r in summary_rows(report)}
+    assert rows["central_q"]["ci95"] is None and rows["central_q"]["gap_oracle_static_ci95"] is None
+    assert rows["central_q"]["success_ci95"] is not None  # a rate over seeds, even of one
+    for name in ("optimization", "oracle_static", "oracle_vi"):
+        assert rows[name]["success_ci95"] is None and rows[name]["success"] in ("0/1", "1/1")
+    files = write_report(report, tmp_path / "r", tensorboard=False)
+    (line,) = [x for x in files["table.md"].read_text().splitlines() if x.startswith("| central_q")]
+    assert line.count("± n/a") == 1 + len(report.reference) + 1  # steady, gaps, value lost
+    assert "± 0.000" not in line
+    baseline = next(x for x in files["table.md"].read_text().splitlines() if "| oracle_static" in x)
+    assert "%)" in baseline and "(" not in baseline.split("|")[5]  # no interval on its success
+    agg = files["aggregate.md"].read_text()
+    assert "| central_q | 1 | " in agg and agg.count("[n/a]") == 4
+    assert "aggregate_metrics" not in files and "performance_profiles" not in files
+    assert "need two or more seeds" in files["report.md"].read_text()
+
+
+def test_figure_3_is_skipped_with_a_note_without_central_q(tiny_sweep, tmp_path):
+    from deepnoma.evaluation.report import evaluate_runs, write_report
+
+    runs = sorted(tiny_sweep.glob("decentral_q_*"))
+    files = write_report(evaluate_runs(runs), tmp_path / "r", tensorboard=False)
+    assert "fig3_sum_rate_central_vs_optimization" not in files
+    assert "fig6_sum_rate_all_methods" in files
+    text = files["report.md"].read_text()
+    assert (
+        "Fig. 3 (centralized Q-learning against the optimization baseline) is not drawn: "
+        "no central_q run." in text
+    )
+    assert "### Fig. 3" not in text
+
+
+def test_evaluate_shows_the_baselines_progress_and_names_only_those_it_solved(
+    finished_run, tmp_path, cli, monkeypatch
+):
+    from deepnoma.evaluation import report as report_module
+
+    monkeypatch.setattr(report_module, "_VI_LIMIT", 0)  # the joint MDP is now "too large"
+    code, out, err = cli(str(finished_run), f"out={tmp_path / 'r'}", "animation=false")
+    assert code == 0, err
+    assert "baselines solved: optimization, oracle_static, random policy" in out
+    assert "oracle_vi" not in out and "oracle_vi" not in err
+    # The bar names each baseline while it is solved.
+    assert "baselines" in err
+    for name in ("optimization", "oracle_static", "random policy"):
+        assert name in err
+    assert "gap to oracle_vi" not in (tmp_path / "r" / "table.md").read_text()

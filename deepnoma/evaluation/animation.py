@@ -10,7 +10,10 @@
   map, each UAV at its slot-``t`` cell with a fading trail of its last moves, its start cell, and
   the slot number and the slot's expected sum-rate in the title.
 * ``write_animation`` — render it to a GIF (matplotlib's ``PillowWriter``) and, where ffmpeg is
-  installed, an MP4 (``FFMpegWriter``); without ffmpeg the MP4 is skipped silently.
+  installed (``matplotlib.animation.writers.is_available("ffmpeg")``: ``shutil.which`` of
+  matplotlib's ``animation.ffmpeg_path``, ``ffmpeg`` by default), an MP4 (``FFMpegWriter``);
+  without ffmpeg the MP4 is skipped silently and the GIF is the animation. Frames are at least
+  ``MIN_WIDTH_PX`` (800) pixels wide, with text of at least 14 pixels.
 * ``add_gif`` — log a GIF to TensorBoard as an animated image: the image dashboard plays an
   image summary whose encoded bytes are a GIF, which is what ``SummaryWriter.add_video`` writes
   too, but add_video needs moviepy to encode; here the GIF is already encoded.
@@ -22,6 +25,7 @@ Like ``deepnoma.evaluation.figures``, nothing here imports pyplot: figures are p
 from __future__ import annotations
 
 import io
+import math
 import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,19 +52,20 @@ if TYPE_CHECKING:
     from deepnoma.config.schema import EvalConfig, ScenarioConfig
 
 __all__ = [
-    "GIF_DPI",
+    "MIN_WIDTH_PX",
     "AnimationFiles",
     "TrajectoryAnimation",
     "add_encoded_image",
     "add_gif",
+    "frame_dpi",
     "gif_summary",
     "image_summary",
     "slot_demand_maps",
     "write_animation",
 ]
 
-GIF_DPI = 72
-"""Resolution of the animation frames: about 400 px wide, a small file, fast to encode."""
+MIN_WIDTH_PX = 800
+"""Least width of a frame in pixels: the resolution is chosen to reach it (``frame_dpi``)."""
 FPS = 6
 """Frames (slots) per second of the GIF and the MP4."""
 TRAIL = 6
@@ -71,7 +76,7 @@ MAX_FRAMES = 200
 _WIDTH_IN = 5.6  # figure width; the grid takes what the margins leave
 _MAX_GRID_H_IN = 4.2  # tall grids are limited by height instead
 _LEFT, _RIGHT, _BOTTOM, _LEGEND, _TOP = 0.42, 0.78, 0.36, 0.26, 0.62  # margins in inches
-_FS = 7.0  # font size of the frame's text, in points
+_FS = 8.5  # font size of the frame's text, in points (about 17 px at 800 px wide)
 
 
 def slot_demand_maps(scenario: ScenarioConfig, cfg: EvalConfig) -> np.ndarray:
@@ -109,6 +114,11 @@ def slot_demand_maps(scenario: ScenarioConfig, cfg: EvalConfig) -> np.ndarray:
     grid[:, index] = prob[:, 0].cpu().numpy()
     # The users served at cells[k] (k >= 1) came from step k - 1's probabilities.
     return grid[np.maximum(np.arange(slots + 1) - 1, 0)].reshape(slots + 1, nx, ny)
+
+
+def frame_dpi(width_in: float) -> float:
+    """The least whole resolution at which a frame ``width_in`` inches wide is 800 px or more."""
+    return float(math.ceil(MIN_WIDTH_PX / width_in))
 
 
 def _frame_slots(n_slots: int, max_frames: int | None) -> np.ndarray:
@@ -152,7 +162,7 @@ class TrajectoryAnimation:
         collisions: np.ndarray | Sequence[bool] | None = None,
         trail: int = TRAIL,
         max_frames: int | None = MAX_FRAMES,
-        dpi: float = GIF_DPI,
+        dpi: float | None = None,
         demand_label: str | None = None,
     ) -> None:
         """Build the figure and its artists at frame 0.
@@ -170,7 +180,7 @@ class TrajectoryAnimation:
             collisions: ``[T]`` True where the UAVs shared a cell; such frames say so.
             trail: Moves shown behind each UAV (0: none).
             max_frames: Most frames; a longer test shows evenly spaced slots. None: all.
-            dpi: Frame resolution.
+            dpi: Frame resolution; None: the least that makes a frame ``MIN_WIDTH_PX`` wide.
             demand_label: The colorbar's label. By default "presence probability", with
                 "(draw 0)" for a per-slot map (realization 0 of the test's draws) and
                 "(slot 0)" for a dynamic user model shown by one map.
@@ -206,7 +216,6 @@ class TrajectoryAnimation:
         # A map that never changes is drawn once: no per-frame mesh update to render.
         self._maps = demand if np.ptp(demand, axis=0).max(initial=0.0) > 0 else demand[:1]
         self.slots = _frame_slots(n_slots, max_frames)
-        self.dpi = float(dpi)
         self._colours = [_colour(u) for u in range(n)]
 
         grid_w = _WIDTH_IN - _LEFT - _RIGHT
@@ -214,6 +223,9 @@ class TrajectoryAnimation:
         grid_w, grid_h = cell_in * nx, cell_in * ny
         width = _LEFT + grid_w + _RIGHT
         height = _BOTTOM + _LEGEND + grid_h + _TOP
+        self.dpi = frame_dpi(width) if dpi is None else float(dpi)
+        # Even pixel sizes, which H.264 needs: the GIF and the MP4 then have the same frames.
+        width, height = mpl_animation.adjusted_figsize(width, height, self.dpi, 2)
         # A fixed layout (no layout engine): every frame is drawn without re-solving it.
         self.fig = Figure(figsize=(width, height), dpi=self.dpi)
         ax = self.fig.add_axes(
@@ -547,7 +559,7 @@ def write_animation(
     title: str | None = None,
     collisions: np.ndarray | Sequence[bool] | None = None,
     fps: float = FPS,
-    dpi: float = GIF_DPI,
+    dpi: float | None = None,
     trail: int = TRAIL,
     max_frames: int | None = MAX_FRAMES,
     mp4: bool = True,
@@ -568,7 +580,7 @@ def write_animation(
         title: Text above the frames.
         collisions: ``[T]`` True where the UAVs shared a cell.
         fps: Frames per second.
-        dpi: Frame resolution.
+        dpi: Frame resolution; None: the least that makes a frame ``MIN_WIDTH_PX`` wide.
         trail: Moves of each UAV's fading trail.
         max_frames: Most frames (evenly spaced slots beyond); None: every slot.
         mp4: Also write an MP4 when ffmpeg is available (skipped silently without it).

@@ -804,7 +804,8 @@ def plot_trajectories(
 
     Returns:
         The figure: ``len(trajectories)`` grid axes followed by one colorbar axes. Several
-        panels are titled with their method's name; a single one has no title. On a grid
+        panels are labelled at their top left, ``"(a) <method>"``, ...; a single one has no
+        label (its caption names it). On a grid
         axes, UAV ``u``'s path is the ``LineCollection`` labelled ``"UAV u"`` (``T`` segments)
         and its cells the scatter labelled ``"UAV u cells"`` (``T + 1`` points, shifted by less
         than a quarter cell); direction arrows are the annotations with ``gid="direction"``.
@@ -831,11 +832,11 @@ def plot_trajectories(
             fig.delaxes(ax)
         axes = axes[: len(checked)]
         mesh = None
-        for ax, (method, traj) in zip(axes, checked.items(), strict=True):
+        for k, (ax, (method, traj)) in enumerate(zip(axes, checked.items(), strict=True)):
             mesh = _draw_grid(ax, pmap, cmap, cell_in * 72.0)
             _draw_paths(ax, traj, ny, cell_in)
-            if len(checked) > 1:
-                ax.set_title(method, fontsize=FONT_PT)
+            if len(checked) > 1:  # each panel lettered and named; one is named by its caption
+                ax.set_title(f"({chr(ord('a') + k)}) {method}", loc="left", fontsize=FONT_PT)
         cbar = fig.colorbar(mesh, ax=list(axes), shrink=1.0, aspect=20 * nrows, pad=0.015)
         # Moving or time-varying users: the map shown is that of an episode's first slot.
         cbar.set_label(
@@ -936,6 +937,7 @@ def plot_episode_returns(
         ax.set_xlabel("episode")
         ax.set_ylabel("cumulative reward")
         ax.grid(alpha=0.3)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # whole episodes
         ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         _finish(fig)
     _save(fig, path, formats)
@@ -1352,8 +1354,11 @@ def plot_aggregate_intervals(
         if missing:
             raise ValueError(f"estimates[{name!r}] has no {missing[0]!r} (keys: {list(metrics)})")
     width_in = figure_width(width)
-    narrow = _is_narrow(width_in)
     names = list(estimates)
+    # A row of four where each panel keeps an inch and a quarter beside the learners' names
+    # (about 0.55 em a character), else stacked.
+    names_in = max(len(n) for n in names) * 0.55 * FONT_PT / 72.0 + 0.15
+    narrow = (width_in - names_in) / 4 < 1.25
     colours = [_colour(i) for i in range(len(names))]
     rows_in = 0.17 * len(names) + 0.42
     with paper_style():

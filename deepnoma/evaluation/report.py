@@ -65,10 +65,12 @@ __all__ = [
     "LoadedRun",
     "MethodResult",
     "Report",
+    "ReportFigure",
     "aggregate",
     "evaluate_runs",
     "load_run",
     "plus_minus",
+    "report_figures",
     "write_report",
 ]
 
@@ -822,16 +824,50 @@ def _aggregate_markdown(report: Report, agg: Aggregate | None) -> str:
 
 
 @dataclass
-class _Figure:
-    """One figure of the report: its title in the report, its caption and the figure."""
+class ReportFigure:
+    """One figure of the report: its heading in ``report.md``, its caption and the figure."""
 
     heading: str
+    """E.g. ``"Fig. 6"`` or ``"Learning curves"``."""
     caption: str
+    """What the figure shows, in words (the figure itself has no title)."""
     fig: Any
+    """The ``matplotlib.figure.Figure``."""
+
+
+def report_figures(
+    report: Report, agg: Aggregate | None = None
+) -> tuple[dict[str, ReportFigure], list[str]]:
+    """Every figure of the report at ``report.eval.figure_width``, and notes on those left out.
+
+    Args:
+        report: What ``evaluate_runs`` returned.
+        agg: Its ``aggregate`` (the aggregate figures are left out without one).
+
+    Returns:
+        File name (without suffix) -> figure, the paper's figures first by number; and lines
+        saying which figures are not drawn and why (e.g. Fig. 3 without a central_q run).
+    """
+    label = _labels([*report.methods, *report.reference])
+    width = report.eval.figure_width
+    figs: dict[str, ReportFigure] = {}
+    notes: list[str] = []
+    _paper_figures(report, label, width, figs, notes)
+    _comparison_figures(report, agg, label, width, figs, notes)
+    order = list(figs)  # the paper's figures by number, then the others as they came
+    ranked = sorted(
+        figs.items(),
+        key=lambda kv: (0, kv[0][3], 0) if kv[0][:3] == "fig" else (1, "", order.index(kv[0])),
+    )
+    return dict(ranked), notes
 
 
 def _paper_figures(
-    report: Report, label: dict[str, str], width: Any, out: dict[str, _Figure], notes: list[str]
+    report: Report,
+    label: dict[str, str],
+    width: Any,
+    out: dict[str, ReportFigure],
+    notes: list[str],
 ) -> None:
     """Figs. 1-6 (and the other learners' trajectories and returns) into ``out``."""
     from deepnoma.evaluation import figures
@@ -847,7 +883,7 @@ def _paper_figures(
         which = f"seed {m.runs[best].cfg.seed}" + (
             f", the best of {seeds} by steady state" if seeds > 1 else ""
         )
-        out[f"{'fig' + n_traj + '_' if n_traj else ''}trajectory_{name}"] = _Figure(
+        out[f"{'fig' + n_traj + '_' if n_traj else ''}trajectory_{name}"] = ReportFigure(
             f"Fig. {n_traj}" if n_traj else f"Trajectory: {label[name]}",
             f"{scenario}: the path of each UAV of {label[name]} ({which}) on the {e.slots}-slot "
             "test from the test start. Grey: the user presence probability; square: start; "
@@ -857,7 +893,7 @@ def _paper_figures(
         )
         curves = [(r.curves["episode"], r.curves["episode_return"]) for r in m.runs]
         if all(len(c[0]) for c in curves):
-            out[f"{'fig' + n_ret + '_' if n_ret else ''}returns_{name}"] = _Figure(
+            out[f"{'fig' + n_ret + '_' if n_ret else ''}returns_{name}"] = ReportFigure(
                 f"Fig. {n_ret}" if n_ret else f"Episode returns: {label[name]}",
                 f"{scenario}: the cumulative reward of each training episode of "
                 f"{label[name]}, mean over {seeds} seed{'s' if seeds > 1 else ''}"
@@ -894,7 +930,7 @@ def _paper_figures(
             + "."
         )
     else:
-        out["fig3_sum_rate_central_vs_optimization"] = _Figure(
+        out["fig3_sum_rate_central_vs_optimization"] = ReportFigure(
             "Fig. 3",
             f"{scenario}: the sum-rate of each slot of the test, {label['central_q']} and "
             f"{label['optimization']}. {slots}",
@@ -902,7 +938,7 @@ def _paper_figures(
                 slot_panel(["central_q", "optimization"]), zoom_slots=e.steady_slots, width=width
             ),
         )
-    out["fig6_sum_rate_all_methods"] = _Figure(
+    out["fig6_sum_rate_all_methods"] = ReportFigure(
         "Fig. 6",
         f"{scenario}: the sum-rate of each slot of the test, every method. {slots}",
         figures.plot_slot_rewards(
@@ -916,7 +952,7 @@ def _comparison_figures(
     agg: Aggregate | None,
     label: dict[str, str],
     width: Any,
-    out: dict[str, _Figure],
+    out: dict[str, ReportFigure],
     notes: list[str],
 ) -> None:
     """The learning curves and the aggregate figures into ``out``."""
@@ -947,7 +983,7 @@ def _comparison_figures(
             width=width,
         )
         logs = [ax.get_xscale() == "log" for ax in fig.axes[:2]]
-        out["learning_curves"] = _Figure(
+        out["learning_curves"] = ReportFigure(
             "Learning curves",
             f"{scenario}: the test's steady-state sum-rate while training, (a) against env "
             "steps, (b) against training wall time"
@@ -974,7 +1010,7 @@ def _comparison_figures(
         f"95% stratified percentile bootstrap confidence intervals ({agg.n_resamples} "
         "resamples; Agarwal et al. 2021)"
     )
-    out["aggregate_metrics"] = _Figure(
+    out["aggregate_metrics"] = ReportFigure(
         "Aggregate metrics",
         f"{scenario}: (a) IQM, (b) median, (c) mean and (d) optimality gap (lower is better) "
         f"of the {zero_one}; ticks: point estimates, bars: {interval}.",
@@ -982,7 +1018,7 @@ def _comparison_figures(
             {label[n]: e for n, e in agg.estimates.items()}, width=width
         ),
     )
-    out["performance_profiles"] = _Figure(
+    out["performance_profiles"] = ReportFigure(
         "Performance profiles",
         f"{scenario}: the fraction of runs whose {zero_one} exceeds each threshold τ; "
         f"shaded: {interval}.",
@@ -991,7 +1027,7 @@ def _comparison_figures(
         ),
     )
     if agg.improvement:
-        out["probability_of_improvement"] = _Figure(
+        out["probability_of_improvement"] = ReportFigure(
             "Probability of improvement",
             f"{scenario}: the probability that a run of X has a higher {zero_one} than a run "
             f"of Y (ties count half; 0.5: neither is better); bars: {interval}.",
@@ -1055,19 +1091,8 @@ def write_report(
         writer = csv.DictWriter(f, fieldnames=keys)
         writer.writeheader()
         writer.writerows(rows)
+    figs, notes = report_figures(report, agg)
     label = _labels([*report.methods, *report.reference])
-    width = report.eval.figure_width
-    figs: dict[str, _Figure] = {}
-    notes: list[str] = []
-    _paper_figures(report, label, width, figs, notes)
-    _comparison_figures(report, agg, label, width, figs, notes)
-    order = list(figs)  # the paper's figures by number, then the others as they came
-    figs = dict(
-        sorted(
-            figs.items(),
-            key=lambda kv: (0, kv[0][3], 0) if kv[0][:3] == "fig" else (1, "", order.index(kv[0])),
-        )
-    )
     for name, item in figs.items():
         written = figures.save_figure(item.fig, out / name, fmts)
         for fmt, path in zip(fmts, written, strict=True):
@@ -1114,7 +1139,7 @@ def write_report(
 def _report_markdown(
     report: Report,
     files: dict[str, Path],
-    figs: dict[str, _Figure],
+    figs: dict[str, ReportFigure],
     notes: list[str],
     anims: dict[str, Path],
     fmts: Sequence[str],
@@ -1164,7 +1189,7 @@ def _report_markdown(
 def _write_tensorboard(
     out: Path,
     files: dict[str, Path],
-    figs: dict[str, _Figure],
+    figs: dict[str, ReportFigure],
     fmts: Sequence[str],
     anims: dict[str, Path],
 ) -> None:
