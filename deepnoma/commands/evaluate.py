@@ -12,18 +12,30 @@ fixed placement; oracle_vi, the optimal joint policy where it is small enough to
 the test: UAVs start at scenario.test_start and fly eval.slots slots (40 on paper_2uav, 80 on
 n4_uav) on the same user draws (common random numbers). Writes into out (default
 runs/<scenario>/report/<time>):
+    report.md              everything below in one page, each figure with its caption
     table.md, table.csv    method, final cells (paper state numbers), steady-state sum-rate
                            (mean of the last eval.steady_slots slots, expected; mean and
-                           95% CI over seeds), success over seeds, gaps to oracle_static
-                           and oracle_vi, value lost against V*, share of optimal actions,
-                           training wall time, env steps
-    results.json           the same rows plus per-slot expected sum-rates and trajectories
+                           95% t interval over seeds, n/a for one seed), success over seeds
+                           (Wilson interval), gaps to oracle_static and oracle_vi, value lost
+                           against V*, share of optimal actions, training wall time, env steps
+    aggregate.md           the learners over seeds (Agarwal et al. 2021): IQM, median, mean
+                           and optimality gap of the steady state normalized between the
+                           random policy (0) and the best fixed placement (1), and the
+                           probability of improvement of each pair, with 95% stratified
+                           bootstrap intervals
+    results.json           all of it, plus per-slot expected sum-rates, trajectories, the
+                           performance profiles and the figures' captions
     fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per
-                           episode (2, 5), sum-rate per slot (3, 6), and learning curves
-                           (one file per format of formats=: .png, .pdf, .svg)
+                           episode (2, 5), sum-rate per slot with the steady state zoomed
+                           (3, only with a central_q run; 6), learning curves, and the
+                           aggregate metrics, performance profiles and probability of
+                           improvement (one file per format of formats=: .png, .pdf, .svg;
+                           eval.figure_width=single|double|INCHES sets their width, 8 pt text,
+                           TrueType fonts in PDFs)
     animation_<method>.gif each learner's test episode (its best seed): the UAVs flying over
                            the demand map, one frame per slot, with trails, the slot and its
-                           sum-rate (and .mp4 beside it where ffmpeg is installed)
+                           sum-rate, 800 px wide (and .mp4 beside it where ffmpeg is
+                           installed)
     tb/                    the figures and the table as TensorBoard images and text, and the
                            animations as animated images (tensorboard --logdir OUT/tb)
 
@@ -34,6 +46,8 @@ Options (key=value):
     animation=BOOL         write the animations (true, the default, or false)
     eval.draws=N           user-draw realizations (default the runs'); also eval.slots=N,
                            eval.steady_slots=N, eval.seed=N
+    eval.figure_width=W    single (an IEEE column, 3.5 in), double (the page, 7.16 in; the
+                           default) or a width in inches from 2.5 to 20
 """
 
 from __future__ import annotations
