@@ -364,3 +364,17 @@ def test_evaluate_shows_the_baselines_progress_and_names_only_those_it_solved(
     for name in ("optimization", "oracle_static", "random policy"):
         assert name in err
     assert "gap to oracle_vi" not in (tmp_path / "r" / "table.md").read_text()
+
+
+def test_a_bad_figure_width_exits_2_and_the_width_changes_no_result(finished_run, tmp_path, cli):
+    from deepnoma.config import load_config
+    from deepnoma.training.run_dir import result_differences
+
+    code, _, err = cli(str(finished_run), f"out={tmp_path / 'r'}", "eval.figure_width=huge")
+    assert code == 2 and "Traceback" not in err
+    assert "figure_width='huge'" in err and "single (an IEEE column, 3.5 in)" in err
+    assert not (tmp_path / "r").exists()
+    # A presentation key: runs that differ only in it are the same results (reuse=true).
+    a = load_config("tiny_2uav", ["eval.figure_width=single"])
+    assert result_differences(a, load_config("tiny_2uav")) == []
+    assert result_differences(a, load_config("tiny_2uav", ["eval.draws=3"])) == ["eval.draws"]

@@ -5,8 +5,12 @@ the same user draws, and scores them against ``oracle_static`` (the best fixed p
 ``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve). Where
 those are not exact (moving or time-varying users, fading), they are skipped and the table
 holds ``per_slot_bound`` instead, labelled as an upper bound (kind ``bound``).
-``write_report`` turns the result into a markdown and a CSV table, JSON, the paper's figures (PNG,
-and PDF or SVG on request) and, on request, an animation of each learner's test episode.
+The masked random policy runs the same test: it is the 0 of the normalized scores that
+``aggregate`` summarizes over seeds (IQM, median, mean, optimality gap, performance profiles,
+probability of improvement; ``deepnoma.evaluation.stats``). ``write_report`` turns the result
+into ``report.md`` (tables, and each figure with its caption), markdown and CSV tables, JSON,
+the figures at ``eval.figure_width`` (PNG, and PDF or SVG on request) and, on request, an
+animation of each learner's test episode.
 """
 
 from __future__ import annotations
