@@ -169,3 +169,89 @@ class NumpyBatchedQ:
             if self.t >= self.s.episode_length:
                 self.reset()
         return total / steps
+
+
+class NumpySequentialQ:
+    """The paper's centralized Q-learning on one env copy, as a plain numpy/Python loop.
+
+    What a reader of the paper would write first: Python ints for the state, tables made once
+    (next cells, allowed moves, the allowed joint actions of every joint state, and each
+    placement's serving UAV and gain of every user cell), and per slot one presence draw per
+    candidate cell, a masked sum per UAV, N logarithms and one scalar update
+    ``Q[s, a] += alpha * (r + gamma * max_a' Q[s', a'] - Q[s, a])``. The baseline of
+    ``benchmarks/one_copy.py``.
+    """
+
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        alpha: float = 0.3,
+        gamma: float = 0.9,
+        init_q: float = 485.0,
+        epsilon: float = 0.1,
+        seed: int = 0,
+    ) -> None:
+        ref = NumpyUavNoma(scenario, seed)
+        self.rng = np.random.default_rng(seed)
+        g, n, a = scenario.grid, scenario.n_uavs, scenario.n_actions
+        self.g, self.n, self.a = g.nx * g.ny, n, a
+        self.length = scenario.episode_length
+        self.alpha, self.gamma, self.epsilon = alpha, gamma, epsilon
+        cells = np.stack(np.meshgrid(np.arange(g.nx), np.arange(g.ny), indexing="ij"), -1)
+        cells = cells.reshape(-1, 2)  # flat (x - 1) * ny + (y - 1)
+        nxt = cells[:, None, :] + MOVES[:a][None]
+        ok = (nxt[..., 0] >= 0) & (nxt[..., 0] < g.nx) & (nxt[..., 1] >= 0) & (nxt[..., 1] < g.ny)
+        self.next_cell = np.where(ok, nxt[..., 0] * g.ny + nxt[..., 1], np.arange(self.g)[:, None])
+        self.ok = ok
+        joint = np.array(np.meshgrid(*[np.arange(a)] * n, indexing="ij")).reshape(n, -1).T
+        states = np.array(np.meshgrid(*[np.arange(self.g)] * n, indexing="ij")).reshape(n, -1).T
+        self.joint_moves = joint  # [A^N, N]
+        self.allowed = np.all(ok[states[:, :, None], joint.T[None]], axis=1)  # [G^N, A^N]
+        c = scenario.channel
+        user = ref.user_xy - 1  # [C, 2] 0-based
+        d2 = ((cells[:, None, :] - user[None]) ** 2).sum(-1) * c.cell_size_m**2
+        h = (d2 + c.altitude_m**2) ** (-c.path_loss_exponent / 2)  # [G, C]
+        hs = h[states]  # [G^N, N, C]
+        self.serving = hs.argmax(1)  # [G^N, C]
+        self.gain = np.take_along_axis(hs, self.serving[:, None, :], 1)[:, 0]
+        self.p = ref.user_p
+        self.snr = ref.snr
+        self.penalty = c.collision_penalty
+        self.q = np.full((self.g**n, a**n), init_q)
+        self.radix = self.g ** np.arange(n - 1, -1, -1)
+        self.reset()
+
+    def reset(self) -> None:
+        self.cells = [int(x) for x in self.rng.choice(self.g, self.n, replace=False)]
+        self.t = 0
+
+    def train(self, steps: int) -> float:
+        """Run ``steps`` slots with an update after each; returns the mean reward."""
+        total = 0.0
+        q, allowed, rng = self.q, self.allowed, self.rng
+        for _ in range(steps):
+            s = sum(c * int(r) for c, r in zip(self.cells, self.radix, strict=True))
+            if rng.random() < self.epsilon:
+                options = np.flatnonzero(allowed[s])
+                j = int(options[rng.integers(len(options))])
+            else:
+                row = np.where(allowed[s], q[s], -np.inf)
+                j = int(row.argmax())
+            moves = self.joint_moves[j]
+            self.cells = [int(self.next_cell[c, m]) for c, m in zip(self.cells, moves, strict=True)]
+            s2 = sum(c * int(r) for c, r in zip(self.cells, self.radix, strict=True))
+            if len(set(self.cells)) < self.n:
+                r = self.penalty
+            else:
+                present = rng.random(len(self.p)) < self.p
+                served = np.bincount(
+                    self.serving[s2][present], self.gain[s2][present], minlength=self.n
+                )
+                r = float(np.log2(1.0 + self.snr * served).sum())
+            best = np.where(allowed[s2], q[s2], -np.inf).max()
+            q[s, j] += self.alpha * (r + self.gamma * best - q[s, j])
+            total += r
+            self.t += 1
+            if self.t >= self.length:
+                self.reset()
+        return total / steps

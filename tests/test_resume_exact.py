@@ -36,15 +36,20 @@ _BATCHES = 30
 _RESUME_AT = 16
 
 
-def _config(agent: str, seed: int, seeds: int = 1) -> Any:
+def _config(agent: str, seed: int, seeds: int = 1, sequential: bool = False) -> Any:
+    # A sequential run: one copy, 320 slots a batch, an update after each (compiled loop).
+    layout = (
+        [f"agents.{agent}.mode=sequential", "train.envs=1", "train.steps_per_batch=320"]
+        if sequential
+        else ["train.envs=16", "train.steps_per_batch=20"]
+    )
     return load_config(
         "tiny_2uav",
         [
             f"agent={agent}",
             f"seed={seed}",
             f"train.seeds={seeds}",
-            "train.envs=16",
-            "train.steps_per_batch=20",
+            *layout,
             f"train.total_frames={_BATCH * _BATCHES}",
             "train.checkpoint_every=2",
             "train.keep_checkpoints=100",
@@ -154,6 +159,29 @@ def _floor_reached(state: dict[str, Any], cfg: Any) -> bool:
 @pytest.mark.parametrize("agent", ["central_q", "decentral_q", "linear_sarsa", "dqn"])
 def test_a_late_resume_of_a_stack_equals_the_uninterrupted_stack(tmp_path, agent):
     cfg = _config(agent, 0, seeds=2)
+    full = [tmp_path / "full" / f"s{k}" for k in range(2)]
+    cut = [tmp_path / "cut" / f"s{k}" for k in range(2)]
+    StackedTrainer(cfg, full).run()
+    for f, c in zip(full, cut, strict=True):
+        _cut(f, c, _RESUME_AT)
+    StackedTrainer(cfg, cut, resume=[True, True]).run()
+    for f, c in zip(full, cut, strict=True):
+        _check_resumed(f, c)
+
+
+@pytest.mark.parametrize("agent", ["central_q", "decentral_q"])
+def test_a_late_resume_of_a_sequential_run_equals_the_uninterrupted_run(tmp_path, agent):
+    # The compiled sequential loop: its state is the learner's and the env's, in place.
+    cfg = _config(agent, 0, sequential=True)
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    Trainer(cfg, full).run()
+    _cut(full, cut, _RESUME_AT)
+    Trainer(cfg, cut).run(resume=True)
+    _check_resumed(full, cut)
+
+
+def test_a_late_resume_of_a_sequential_stack_equals_the_uninterrupted_stack(tmp_path):
+    cfg = _config("decentral_q", 0, seeds=2, sequential=True)
     full = [tmp_path / "full" / f"s{k}" for k in range(2)]
     cut = [tmp_path / "cut" / f"s{k}" for k in range(2)]
     StackedTrainer(cfg, full).run()

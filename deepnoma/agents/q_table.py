@@ -128,6 +128,18 @@ class QTableAgent(Agent):
         """Greedy actions ``[..., N]`` of a batch of member ``member``'s (None: K blocks)."""
         raise NotImplementedError
 
+    def compiled_loop(self, env: Any, steps: int, frames: int) -> Any:
+        """This learner's sequential loop compiled (``deepnoma.compiled``), or None.
+
+        None when the scenario or the learner is beyond it (``compiled_loop_problems``); the
+        trainer then uses the torch loop, which draws and learns the same.
+        """
+        from deepnoma.compiled.loop import CompiledQLoop, compiled_loop_problems
+
+        if compiled_loop_problems(self, env.sim):
+            return None
+        return CompiledQLoop(env, self, steps, frames)
+
     def set_progress(self, frames: int) -> dict[str, float]:
         """Set epsilon for ``frames`` env steps collected."""
         self.policy.epsilon = epsilon_at(self.cfg.epsilon, frames)

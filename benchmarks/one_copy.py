@@ -1,0 +1,128 @@
+"""One env copy: the paper's sequential algorithm against a plain numpy loop, in one run.
+
+For each tabular learner in sequential mode (one copy, an update after every slot) on a preset,
+times in rotation, round after round: a block of the plain numpy/Python loop
+(``numpy_reference.NumpySequentialQ``: what a reader of the paper writes first), a block of the
+learner's compiled loop (``deepnoma.compiled``, what ``train.py ... mode=sequential`` runs), and
+a short block of its torch loop (``SequentialLoop``, the reference the compiled loop equals bit
+for bit). Prints env steps per second of each and the ratios to the numpy loop of the same
+rounds (a ratio is the median of the rounds' ratios). With ``--trainer`` it also trains each
+learner through the ``Trainer`` (logs, checkpoints, its test at the end) and reports the run's
+own ``env_steps_per_s``.
+
+    python benchmarks/one_copy.py                       # paper_2uav, the three tabular learners
+    python benchmarks/one_copy.py --steps 400000 --trainer
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from numpy_reference import NumpySequentialQ
+
+from deepnoma.agents import make_agent
+from deepnoma.compiled.loop import CompiledQLoop
+from deepnoma.config import load_config
+from deepnoma.runtime import configure_threads
+from deepnoma.training.sequential import SequentialLoop
+from deepnoma.training.trainer import Trainer, make_training_env
+
+
+def _overrides(agent: str, extra: list[str]) -> list[str]:
+    return [f"agent={agent}", f"agents.{agent}.mode=sequential", "train.envs=1", *extra]
+
+
+def _loop(kind: type, cfg, steps: int):
+    env = make_training_env(cfg, 1, torch.device("cpu"))
+    return kind(env, make_agent(cfg, env.sim, 2), steps, 0)
+
+
+def _timed(fn, *args) -> float:
+    start = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - start
+
+
+def bench(preset: str, agent: str, steps: int, rounds: int, extra: list[str]) -> str:
+    cfg = load_config(preset, _overrides(agent, extra))
+    t = cfg.train.steps_per_batch
+    compiled = _loop(CompiledQLoop, cfg, t)
+    torch_loop = _loop(SequentialLoop, cfg, t)
+    numpy_q = NumpySequentialQ(cfg.scenario)
+    next(compiled), numpy_q.train(t)  # compile (or load the cache) and warm up
+    block = max(t, steps // rounds // t * t)
+    torch_block = max(t, block // 200 // t * t)
+    rates: dict[str, list[float]] = {"numpy": [], "compiled": [], "torch": []}
+    for _ in range(rounds):
+        rates["numpy"].append(block / _timed(numpy_q.train, block))
+        seconds = _timed(lambda: [next(compiled) for _ in range(block // t)])
+        rates["compiled"].append(block / seconds)
+        seconds = _timed(lambda: [next(torch_loop) for _ in range(torch_block // t)])
+        rates["torch"].append(torch_block / seconds)
+    median = {k: statistics.median(v) for k, v in rates.items()}
+    ratio = statistics.median(c / n for c, n in zip(rates["compiled"], rates["numpy"], strict=True))
+    torch_ratio = statistics.median(
+        c / n for c, n in zip(rates["torch"], rates["numpy"], strict=True)
+    )
+    return (
+        f"| {preset} | {agent} | {t} | {median['numpy']:,.0f} | {median['compiled']:,.0f} "
+        f"| {ratio:.2f}x | {median['torch']:,.0f} | {torch_ratio:.3f}x |"
+    )
+
+
+def through_trainer(preset: str, agent: str, steps: int, extra: list[str]) -> str:
+    overrides = [
+        *_overrides(agent, extra),
+        f"train.total_frames={steps}",
+        "train.eval_every=0",
+        "train.checkpoint_every=1000000",
+        "train.progress=false",
+    ]
+    cfg = load_config(preset, overrides)
+    with tempfile.TemporaryDirectory() as tmp:
+        metrics = Trainer(cfg, Path(tmp) / "run").run()
+    return (
+        f"| {preset} | {agent} | {metrics['env_steps']:,} | {metrics['env_steps_per_s']:,.0f} "
+        f"| {metrics['test_steady_sum_rate']:.3f} |"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--preset", default="paper_2uav")
+    parser.add_argument(
+        "--agents", nargs="+", default=["central_q", "decentral_q", "independent_q"]
+    )
+    parser.add_argument("--steps", type=int, default=200_000, help="compiled steps per learner")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--trainer", action="store_true", help="also train through the Trainer")
+    parser.add_argument("--override", nargs="*", default=[], help="further config overrides")
+    args = parser.parse_args()
+    configure_threads(1)
+    print(
+        "| preset | agent | slots per batch | numpy loop: env steps/s | compiled: env steps/s "
+        "| compiled / numpy | torch loop: env steps/s | torch / numpy |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    for agent in args.agents:
+        print(bench(args.preset, agent, args.steps, args.rounds, args.override), flush=True)
+    if args.trainer:
+        print()
+        print("| preset | agent | env steps | Trainer: env steps/s | test steady sum-rate |")
+        print("|---|---|---:|---:|---:|")
+        for agent in args.agents:
+            print(through_trainer(args.preset, agent, args.steps, args.override), flush=True)
+
+
+if __name__ == "__main__":
+    main()
