@@ -9,19 +9,17 @@ points; this is its way to register an env on demand).
 
 import gymnasium
 
-from deepnoma.envs.gym_env import ENTRY_POINT, ENV_ID, VECTOR_ENTRY_POINT, UavNomaGymEnv
-from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
-from deepnoma.envs.simulator import (
+from deepnoma.actions import (
     ActionError,
-    NomaSimulator,
-    SlotOutcome,
     check_actions,
     check_joint_actions,
-    draw_user_sequence,
     joint_action_mask,
     joint_actions,
     split_joint_actions,
 )
+from deepnoma.envs.gym_env import ENTRY_POINT, ENV_ID, VECTOR_ENTRY_POINT, UavNomaGymEnv
+from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, draw_user_sequence
 from deepnoma.envs.torchrl_env import UavNomaEnv
 from deepnoma.envs.torchrl_gym import ActionMaskReader, mask_gym_actions
 from deepnoma.envs.vector_env import UavNomaVectorEnv

@@ -29,16 +29,14 @@ from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
 
 from deepnoma import physics
-from deepnoma.config import ScenarioConfig
-from deepnoma.envs.simulator import (
-    NomaSimulator,
-    SlotOutcome,
+from deepnoma.actions import (
     check_actions,
     check_joint_actions,
     joint_action_mask,
-    resolve_scenario,
     split_joint_actions,
 )
+from deepnoma.config import ScenarioConfig
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import ConfigError
 
 __all__ = [
@@ -332,7 +330,7 @@ class UavNomaGymEnv(gymnasium.Env):
     ``scenario.hover`` is set (``A = 5``), ``4`` hover. With ``joint_action="discrete"``,
     ``Discrete(A^N)``: one joint index ``j = sum_i a_i * A^(N-1-i)`` (UAV 0 the most
     significant digit; the numbering of the joint Q-tables and of the value-iteration oracle,
-    ``deepnoma.envs.simulator.joint_actions``), for learners that take a single discrete action
+    ``deepnoma.actions.joint_actions``), for learners that take a single discrete action
     (SB3's DQN); ``A^N`` may be at most ``MAX_DISCRETE_JOINT_ACTIONS``.
 
     A move off the grid is masked (see ``info["action_mask"]`` and ``action_masks()``); if

@@ -24,9 +24,10 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from deepnoma.actions import check_actions
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, check_actions, resolve_scenario
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 
 __all__ = ["UavNomaParallelEnv"]
 

@@ -11,11 +11,18 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
 import torch
 
+from deepnoma import actions as J
 from deepnoma import grid as G
 from deepnoma import physics
+from deepnoma.actions import (
+    check_actions,
+    check_joint_actions,
+    joint_action_mask,
+    joint_actions,
+    split_joint_actions,
+)
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
 from deepnoma.errors import ActionError, CheckpointError, ConfigError
@@ -39,8 +46,6 @@ __all__ = [
     "split_joint_actions",
 ]
 
-# A joint index over G^N cells must fit int64 with room for the action digits.
-_MAX_JOINT = 2**62
 # Association tables of every placement (G^N rows of C user cells, int8 + float each): up to
 # 4M entries (20 MiB in float32), for batches where one gather per slot pays for the table.
 _TABLE_MAX_ENTRIES = 2**22
@@ -50,181 +55,6 @@ SEEDINGS = ("shared", "per_copy")
 """The random-stream layouts of ``NomaSimulator(seeding=...)``."""
 
 Seeding = Literal["shared", "per_copy"]
-
-
-# ---------------------------------------------------------------------- the action rule
-def _holds_bool(value: Any) -> bool:
-    """Whether a (nested) list or tuple holds a bool, which numpy would silently make an int."""
-    if isinstance(value, (bool, np.bool_)):
-        return True
-    if isinstance(value, (list, tuple)):
-        return any(_holds_bool(v) for v in value)
-    return False
-
-
-def _short(value: Any) -> str:
-    """A one-line repr of a user's value, short enough for an error message."""
-    text = " ".join(repr(value).split())
-    return text if len(text) <= 200 else text[:197] + "..."
-
-
-def check_actions(value: Any, shape: tuple[int, ...], n_actions: int, what: str) -> torch.Tensor:
-    """The action rule of every face: integers of the expected shape, each a move in ``0..A-1``.
-
-    Floating (even integral, such as ``2.0``), bool and complex values are refused in every form
-    (tensor, array, scalar, list), so that no face rounds or casts an action. Masks are not
-    checked here: a masked move is a legal action (the UAV stays in place, or strict mode
-    refuses it in ``NomaSimulator.step``).
-
-    A tensor is checked where it lives: dtype and shape from its metadata, the range with one
-    ``aminmax`` and one host read of its two results. That read is the one the simulator's range
-    check has always made per step (no new sync), and it must stay eager: an out-of-range move
-    would otherwise index the move tables of another cell (on CUDA, past their end: a device-side
-    assert instead of a message).
-
-    Args:
-        value: The actions: a tensor (any integer dtype, any device), a numpy array or scalar, a
-            Python int, or a nested list or tuple of ints.
-        shape: The expected shape: ``(B, N)`` for the batched simulator, ``(N,)`` for the
-            Gymnasium face, ``()`` for one PettingZoo agent.
-        n_actions: A, the number of moves.
-        what: The face and argument, for messages (e.g. ``"UavNomaGymEnv.step: action"``).
-
-    Returns:
-        The actions as an int64 tensor of ``shape``, on the value's device (CPU for non-tensors).
-
-    Raises:
-        ActionError: If the values are not integers, the shape differs or a value is out of range.
-    """
-    return _check_integers(
-        value,
-        shape,
-        n_actions,
-        what,
-        lambda: "(" + ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions)) + ")",
-    )
-
-
-def check_joint_actions(
-    value: Any, shape: tuple[int, ...], n_uavs: int, n_actions: int, what: str
-) -> torch.Tensor:
-    """The action rule for joint actions: integers of ``shape``, each in ``0..A^N-1``.
-
-    The rule of ``check_actions`` (no floats, bools or complex values, in any form) for the flat
-    joint action of the Gymnasium face's ``joint_action="discrete"`` option, numbered as by
-    ``joint_actions``.
-
-    Args:
-        value: The joint actions (tensor, array, scalar or nested list of ints).
-        shape: The expected shape: ``()`` for one env, ``(B,)`` for a vector env.
-        n_uavs: N.
-        n_actions: A, the moves of one UAV.
-        what: The face and argument, for messages.
-
-    Returns:
-        The joint actions as an int64 tensor of ``shape``.
-
-    Raises:
-        ActionError: If the values are not integers, the shape differs or a value is out of range.
-    """
-    code = f"(sum_i a_i * {n_actions}^(N-1-i) over the UAVs' moves a_i, UAV 0 first, N = {n_uavs})"
-    return _check_integers(value, shape, n_actions**n_uavs, what, lambda: code)
-
-
-def _check_integers(
-    value: Any, shape: tuple[int, ...], n: int, what: str, meaning: Callable[[], str]
-) -> torch.Tensor:
-    """Integers of ``shape`` in ``0..n-1``, as an int64 tensor; see ``check_actions``.
-
-    ``meaning`` gives the values' meaning for messages (made only when one is raised).
-    """
-
-    def expected() -> str:
-        return (
-            f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
-            f"{meaning()} of shape {list(shape)}"
-        )
-
-    shown: torch.Tensor | np.ndarray
-    if isinstance(value, torch.Tensor):
-        if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
-            raise ActionError(
-                f"{what} is a {value.dtype} tensor {_short(value)}: {expected()}, as an integer "
-                "tensor (e.g. torch.long)"
-            )
-        t = shown = value
-    else:
-        try:
-            arr = None if _holds_bool(value) else np.asarray(value)
-        except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
-            arr = None
-        if arr is None or arr.dtype.kind not in "iu":
-            raise ActionError(f"{what}={_short(value)} is not made of integers: {expected()}")
-        shown = arr
-        # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
-        clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
-        t = torch.as_tensor(clipped.astype(np.int64))
-    if tuple(t.shape) != tuple(shape):
-        raise ActionError(f"{what} has shape {list(t.shape)}: {expected()}")
-    lo, hi = torch.stack(torch.aminmax(t)).tolist()
-    if lo < 0 or hi >= n:
-        bad = tuple(torch.nonzero((t < 0) | (t >= n))[0].tolist())
-        where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
-        raise ActionError(f"{what}{where} = {int(shown[bad])} is not a move: {expected()}")
-    return t.long()
-
-
-# ---------------------------------------------------------------------- joint actions
-def _action_radix(n_uavs: int, n_actions: int, device: torch.device) -> torch.Tensor:
-    """``[N]`` place values ``A^(N-1-i)``: UAV 0 is the most significant digit."""
-    return n_actions ** torch.arange(n_uavs - 1, -1, -1, device=device)
-
-
-def joint_actions(moves: torch.Tensor, n_actions: int) -> torch.Tensor:
-    """Joint action index ``sum_i a_i * A^(N-1-i)`` of per-UAV moves (eq. 4).
-
-    The numbering of the joint Q-tables and the value-iteration oracle (UAV 0 most
-    significant); ``split_joint_actions`` undoes it.
-
-    Args:
-        moves: ``[..., N]`` integer moves in ``0..A-1``.
-        n_actions: A.
-
-    Returns:
-        ``[...]`` int64 joint actions in ``0..A^N-1``.
-    """
-    radix = _action_radix(moves.shape[-1], n_actions, moves.device)
-    return (moves.long() * radix).sum(-1)
-
-
-def split_joint_actions(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
-    """Per-UAV moves of joint action indices; undoes ``joint_actions``.
-
-    Args:
-        joint: ``[...]`` integer joint actions in ``0..A^N-1``.
-        n_uavs: N.
-        n_actions: A.
-
-    Returns:
-        ``[..., N]`` int64 moves.
-    """
-    radix = _action_radix(n_uavs, n_actions, joint.device)
-    return (joint.long().unsqueeze(-1) // radix) % n_actions
-
-
-def joint_action_mask(mask: torch.Tensor) -> torch.Tensor:
-    """Allowed joint actions from per-UAV masks: a joint action is allowed when every move is.
-
-    Args:
-        mask: ``[..., N, A]`` bool per-UAV masks.
-
-    Returns:
-        ``[..., A^N]`` bool, indexed as by ``joint_actions`` (an outer product over the UAVs).
-    """
-    out = mask[..., 0, :]
-    for i in range(1, mask.shape[-2]):
-        out = (out.unsqueeze(-1) & mask[..., i, :].unsqueeze(-2)).flatten(-2)
-    return out
 
 
 # ---------------------------------------------------------------------- per-copy random streams
@@ -495,14 +325,7 @@ class NomaSimulator:
         self._fading_lanes = {"none": 0, "rayleigh": 1, "rician": 2}[self.fading]
         self._fading_words = self.n_uavs * candidate.shape[0] * self._fading_lanes
 
-        self.joint_fits = self.n_cells**self.n_uavs <= _MAX_JOINT
-        self._joint_radix = (
-            torch.tensor(
-                [self.n_cells ** (self.n_uavs - 1 - i) for i in range(self.n_uavs)], device=dev
-            )
-            if self.joint_fits
-            else None
-        )
+        self.joint_fits = J.joint_fits(self.n_cells, self.n_uavs)
         # Eq. (9)'s serving UAV and gain of every user cell for every placement, made at the
         # first step of a large batch (``_association_tables``): one gather per slot then.
         self._placed: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -1242,15 +1065,13 @@ class NomaSimulator:
     def joint_states(self) -> torch.Tensor:
         """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64, row ``s`` for state ``s``.
 
-        Undoes ``joint_index``: ``joint_states()[joint_index()]`` is ``index``.
+        Undoes ``joint_index``: ``joint_states()[joint_index()]`` is ``index``
+        (``deepnoma.actions.joint_states``).
 
         Raises:
             ValueError: If ``G^N`` does not fit in int64.
         """
-        if self._joint_radix is None:
-            raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
-        state = torch.arange(self.n_cells**self.n_uavs, device=self.device)
-        return (state.unsqueeze(-1) // self._joint_radix) % self.n_cells
+        return J.joint_states(self.n_cells, self.n_uavs, self.device)
 
     def joint_index(self) -> torch.Tensor:
         """``[B]`` joint tabular state ``sum_i index_i * G^(N-1-i)`` (``G = Nx * Ny``).
@@ -1270,15 +1091,12 @@ class NomaSimulator:
         Raises:
             ValueError: If ``G^N`` does not fit in int64.
         """
-        if self._joint_radix is None:
+        if not self.joint_fits:
             raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
         cached = self._joint
         if cached is not None and cached[0] is index and cached[1] == index._version:
             return cached[2]
-        if self.n_uavs == 2:  # two columns added: the same integers, without a 2-wide sum
-            joint = index[..., 0] * self.n_cells + index[..., 1]
-        else:
-            joint = (index * self._joint_radix).sum(-1)
+        joint = J.joint_index(index, self.n_cells)
         if index is self.index:
             self._joint = (index, index._version, joint)
         return joint

@@ -170,7 +170,7 @@ class UavNomaEnv(EnvBase):
     ## Keys (batch size ``[B]``; ``N`` UAVs, ``A`` actions, ``C`` candidate user cells)
     * ``("agents", "action")`` ``[B, N]`` integers (any integer dtype) in ``0..A-1``. A float,
       bool or complex tensor, another shape or a value out of range raises ``ActionError``
-      (the rule of every face, ``deepnoma.envs.simulator.check_actions``); a masked move is
+      (the rule of every face, ``deepnoma.actions.check_actions``); a masked move is
       legal and leaves the UAV in place (or raises with ``strict=True``).
     * ``("agents", "observation")`` ``[B, N, 2 + 3N]`` own position, all positions, one-hot id:
       the one per-agent key a model should read.
