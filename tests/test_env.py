@@ -8,7 +8,7 @@ from torchrl.envs.utils import check_env_specs
 from deepnoma import grid, physics
 from deepnoma.config import load_config
 from deepnoma.envs import NomaSimulator, UavNomaEnv, draw_user_sequence
-from deepnoma.envs.simulator import mix64
+from deepnoma.envs.streams import mix64
 from deepnoma.errors import CheckpointError, ConfigError
 from deepnoma.policies import MaskedRandomPolicy
 
@@ -508,7 +508,7 @@ def test_inactive_rows_stay_put_and_keep_their_streams(seeding):
     assert torch.equal(out.rewards.central[active], ref.rewards.central[active])
     assert not out.invalid[1].any()
     if seeding == "per_copy":
-        assert sim._draws.tolist() == [1, 0, 1]  # row 1 keeps its stream for its next slot
+        assert sim.streams.draws.tolist() == [1, 0, 1]  # row 1 keeps its stream for its next slot
     # Replayed draws: a row standing at the end of the sequence may sit a slot out.
     draws = draw_user_sequence(scenario, scenario.episode_length, seed=0)
     sim.replay_users(draws)

@@ -19,7 +19,8 @@ from deepnoma.actions import (
 )
 from deepnoma.envs.gym_env import ENTRY_POINT, ENV_ID, VECTOR_ENTRY_POINT, UavNomaGymEnv
 from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
-from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, draw_user_sequence
+from deepnoma.envs.replay import draw_user_sequence
+from deepnoma.envs.simulator import NomaSimulator, SlotOutcome
 from deepnoma.envs.torchrl_env import UavNomaEnv
 from deepnoma.envs.torchrl_gym import ActionMaskReader, mask_gym_actions
 from deepnoma.envs.vector_env import UavNomaVectorEnv

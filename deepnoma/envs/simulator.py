@@ -9,169 +9,34 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
 from deepnoma import actions as J
 from deepnoma import grid as G
 from deepnoma import physics
-from deepnoma.actions import (
-    check_actions,
-    check_joint_actions,
-    joint_action_mask,
-    joint_actions,
-    split_joint_actions,
-)
+from deepnoma.actions import check_actions
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
-from deepnoma.errors import ActionError, CheckpointError, ConfigError
+from deepnoma.envs.replay import UserReplay
+from deepnoma.envs.streams import RandomStreams, Seeding, copy_seeds  # copy_seeds: re-exported
+from deepnoma.errors import ActionError, ConfigError
 from deepnoma.runtime import TimedCompile
 from deepnoma.scenario.base import UserPart, presence_thresholds
 
 __all__ = [
-    "SEEDINGS",
-    "ActionError",
     "NomaSimulator",
+    "Seeding",
     "SlotOutcome",
-    "check_actions",
-    "check_joint_actions",
     "copy_seeds",
-    "counter_words",
-    "draw_user_sequence",
-    "joint_action_mask",
-    "joint_actions",
-    "mix64",
     "resolve_scenario",
-    "split_joint_actions",
 ]
 
 # Association tables of every placement (G^N rows of C user cells, int8 + float each): up to
 # 4M entries (20 MiB in float32), for batches where one gather per slot pays for the table.
 _TABLE_MAX_ENTRIES = 2**22
 _TABLE_MIN_BATCH = 64
-
-SEEDINGS = ("shared", "per_copy")
-"""The random-stream layouts of ``NomaSimulator(seeding=...)``."""
-
-Seeding = Literal["shared", "per_copy"]
-
-
-# ---------------------------------------------------------------------- per-copy random streams
-def _int64(x: int) -> int:
-    """A 64-bit constant as the int64 value with the same bits."""
-    return x - 2**64 if x >= 2**63 else x
-
-
-_GOLDEN = _int64(0x9E3779B97F4A7C15)
-_MIX1 = _int64(0xBF58476D1CE4E5B9)
-_MIX2 = _int64(0x94D049BB133111EB)
-_LOW63 = 2**63 - 1
-
-
-def mix64(z: torch.Tensor) -> torch.Tensor:
-    """The splitmix64 finalizer on int64 tensors: a bijective mix of the 64 bits of each entry.
-
-    Integer ops only, wrapping modulo 2^64, so every device gives the same bits (not a
-    cryptographic hash).
-
-    Args:
-        z: int64 tensor of any shape.
-
-    Returns:
-        int64 tensor of the same shape.
-    """
-    # (z ^ (z >>> 30)) * MIX1, (z ^ (z >>> 27)) * MIX2, z ^ (z >>> 31), with the logical
-    # shift as an arithmetic one whose copied sign bits are cleared; in place on two buffers.
-    out = torch.bitwise_right_shift(z, 30)
-    out.bitwise_and_((1 << 34) - 1).bitwise_xor_(z).mul_(_MIX1)
-    tmp = torch.bitwise_right_shift(out, 27)
-    out.bitwise_xor_(tmp.bitwise_and_((1 << 37) - 1)).mul_(_MIX2)
-    torch.bitwise_right_shift(out, 31, out=tmp)
-    return out.bitwise_xor_(tmp.bitwise_and_((1 << 33) - 1))
-
-
-def counter_words(
-    stream: torch.Tensor, counter: torch.Tensor, lanes: int, first_lane: int = 0
-) -> torch.Tensor:
-    """Random 64-bit words of a counter-based generator: a pure function of its inputs.
-
-    Word ``l`` of draw ``counter`` of a stream is ``mix64(mix64(stream + counter * c) + l * c)``
-    (``c`` the splitmix64 increment): the ``counter``-th splitmix64 output of the stream seeds a
-    splitmix64 sequence read at lane ``l``. Nothing is stateful, so a copy's words depend on its
-    own stream and counter only, never on the other copies or on B.
-
-    Args:
-        stream: ``[R]`` int64 stream keys (``mix64`` of the copy seeds).
-        counter: ``[R]`` int64 draws already made by each stream.
-        lanes: Words per draw, L.
-        first_lane: Index of the first lane returned.
-
-    Returns:
-        ``[R, L]`` int64 words.
-    """
-    base = mix64(stream + counter * _GOLDEN)
-    lane = torch.arange(first_lane + 1, first_lane + lanes + 1, device=stream.device) * _GOLDEN
-    return mix64(base.unsqueeze(-1) + lane)
-
-
-def copy_seeds(seed: int, batch_size: int, device: torch.device | str = "cpu") -> torch.Tensor:
-    """The seeds of the B per-copy streams of ``NomaSimulator(seed, seeding="per_copy")``.
-
-    Copy 0 takes ``seed`` itself, so a one-copy simulator seeded ``s`` is row 0 of any simulator
-    seeded ``s``; copy ``b >= 1`` takes a 63-bit hash of ``(seed, b)``, so copies never share a
-    stream and simulators seeded ``s`` and ``s + 1`` share none either (unlike ``seed + b``).
-    Copy b of any simulator equals a one-copy simulator seeded ``copy_seeds(seed, B)[b]``.
-
-    Args:
-        seed: The simulator's seed, ``0 <= seed < 2^63``.
-        batch_size: B.
-        device: torch device.
-
-    Returns:
-        ``[B]`` int64 seeds in ``0 .. 2^63 - 1``.
-    """
-    b = torch.arange(batch_size, device=device)
-    root = mix64(torch.full((batch_size,), seed, dtype=torch.long, device=device))
-    seeds = mix64(root ^ mix64(b * _GOLDEN + _MIX2)) & _LOW63
-    seeds[0] = seed
-    return seeds
-
-
-def _uniform_cells(words: torch.Tensor, n_cells: int) -> torch.Tensor:
-    """Cells ``0..G-1`` from int64 words (the modulo bias, G / 2^63, is negligible)."""
-    return (words & _LOW63) % n_cells
-
-
-# presence_thresholds lives with the user models (deepnoma.scenario.base), imported above.
-
-
-def bernoulli_words(
-    thresholds: torch.Tensor, rows: int, generator: torch.Generator
-) -> torch.Tensor:
-    """``[rows, C]`` bool draws, True with the probabilities encoded by ``presence_thresholds``.
-
-    One 64-bit random word gives two 32-bit uniforms: half the generator calls of ``rand``.
-    ``thresholds`` is ``[C]`` (the same for every row) or ``[rows, C]``.
-    """
-    c = thresholds.shape[-1]
-    n = rows * c
-    words = torch.randint(
-        -(2**63), 2**63 - 1, ((n + 1) // 2,), generator=generator, device=thresholds.device
-    )
-    return at_most(words.view(torch.int32)[:n].view(rows, c), thresholds)
-
-
-def at_most(words: torch.Tensor, thresholds: torch.Tensor) -> torch.Tensor:
-    """``words <= thresholds`` (bool, the broadcast shape) of int32 words and thresholds.
-
-    Compared into int32 0/1 and then narrowed to bool: on CPU a comparison that writes bool
-    runs element by element, one that writes its inputs' dtype runs vectorized, and the
-    narrowing is a vectorized copy (the same flags, in less time).
-    """
-    shape = torch.broadcast_shapes(words.shape, thresholds.shape)
-    flags = torch.empty(shape, dtype=torch.int32, device=words.device)
-    return torch.le(words, thresholds, out=flags).to(torch.bool)
 
 
 def resolve_scenario(scenario: ScenarioConfig | str) -> ScenarioConfig:
@@ -266,12 +131,10 @@ class NomaSimulator:
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        if seeding not in SEEDINGS:
-            raise ConfigError(
-                f"seeding={seeding!r} is not a seeding layout: use 'shared' (one stream for all "
-                "copies, the default) or 'per_copy' (one stream per copy)"
-            )
-        self.seeding: Seeding = seeding
+        # The random state of the copies, in the layout ``seeding`` (``streams.RandomStreams``).
+        self.streams = RandomStreams(
+            seeding, batch_size, torch.device(device), 0 if seed is None else seed
+        )
         self.scenario = scenario
         self.params = scenario.channel
         self.batch_size = batch_size
@@ -356,20 +219,32 @@ class NomaSimulator:
         self.start_index: torch.Tensor | None = None
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
-        self.generator = torch.Generator(device=dev)
-        # Shared seeding in K blocks of rows (set_block_seeds): one generator per block.
-        self.block_generators: list[torch.Generator] | None = None
-        self.copy_seeds: torch.Tensor | None = None  # [B] int64, per_copy only
-        self._stream: torch.Tensor | None = None  # [B] mix64(copy_seeds), per_copy only
-        self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
-        self.seed(0 if seed is None else seed)
+        self._replay: UserReplay | None = None  # replayed user draws (replay_users)
         self.index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
         self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
-        self.replay: torch.Tensor | None = None
-        self.replay_probability: torch.Tensor | None = None  # [T + 1, B, C] float64, replay
         self.reset()
 
     # ------------------------------------------------------------------ seeding and state
+    @property
+    def seeding(self) -> Seeding:
+        """The random-stream layout, ``"shared"`` or ``"per_copy"``."""
+        return self.streams.seeding
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The shared layout's generator (per copy: seeded, but never drawn from)."""
+        return self.streams.generator
+
+    @property
+    def block_generators(self) -> list[torch.Generator] | None:
+        """The generators of the blocks of rows (``set_block_seeds``), or None."""
+        return self.streams.block_generators
+
+    @property
+    def copy_seeds(self) -> torch.Tensor | None:
+        """``[B]`` int64 seeds of the per-copy streams (``per_copy`` only, else None)."""
+        return self.streams.copy_seeds
+
     def seed(self, seed: int) -> None:
         """Reseed the simulator's random state (per copy: new copy seeds, counters at zero).
 
@@ -378,17 +253,7 @@ class NomaSimulator:
         Raises:
             ConfigError: Per copy, if the seed is not in ``0 .. 2^63 - 1``.
         """
-        seed = int(seed)
-        if self.seeding == "per_copy" and not 0 <= seed <= _LOW63:
-            raise ConfigError(
-                f"seed={seed} does not fit seeding='per_copy': give a seed in 0..2^63-1"
-            )
-        self.generator.manual_seed(seed)
-        self.block_generators = None
-        if self.seeding == "per_copy":
-            self.copy_seeds = copy_seeds(seed, self.batch_size, self.device)
-            self._stream = mix64(self.copy_seeds)
-            self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
+        self.streams.seed(seed)
 
     def set_copy_seeds(self, seeds: torch.Tensor) -> None:
         """Give the B per-copy streams these seeds and start anew (``per_copy`` only).
@@ -406,16 +271,7 @@ class NomaSimulator:
             ConfigError: Under ``seeding="shared"``.
             ValueError: If ``seeds`` is not ``[B]`` or holds a seed out of range.
         """
-        if self.seeding != "per_copy":
-            raise ConfigError("per-copy seeds need seeding='per_copy' (train.env_seeding=per_copy)")
-        seeds = torch.as_tensor(seeds, dtype=torch.long, device=self.device)
-        if seeds.shape != (self.batch_size,):
-            raise ValueError(f"seeds must be [{self.batch_size}], got {list(seeds.shape)}")
-        if bool((seeds < 0).any()):
-            raise ValueError("copy seeds must be in 0..2^63-1")
-        self.copy_seeds = seeds.clone()
-        self._stream = mix64(self.copy_seeds)
-        self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
+        self.streams.set_copy_seeds(seeds)
         self.reset()
 
     def set_block_seeds(self, seeds: Sequence[int]) -> None:
@@ -434,45 +290,20 @@ class NomaSimulator:
             ConfigError: Under ``seeding="per_copy"``.
             ValueError: If K does not divide B.
         """
-        if self.seeding != "shared":
-            raise ConfigError("block seeds are for seeding='shared'; per copy, use set_copy_seeds")
-        k = len(seeds)
-        if k < 1 or self.batch_size % k:
-            raise ValueError(f"{k} blocks do not divide {self.batch_size} copies")
-        generators = []
-        for seed in seeds:
-            generator = torch.Generator(device=self.device)
-            generator.manual_seed(int(seed))
-            generators.append(generator)
-        self.block_generators = generators
+        self.streams.set_block_seeds(seeds)
         self.reset()
-
-    def _streams(self) -> list[tuple[torch.Generator, slice]]:
-        """The shared layout's generators and the rows each serves, in row order."""
-        if self.block_generators is None:
-            return [(self.generator, slice(0, self.batch_size))]
-        b = self.batch_size // len(self.block_generators)
-        return [(g, slice(k * b, (k + 1) * b)) for k, g in enumerate(self.block_generators)]
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically: cells, slots, random state, replay."""
-        state = {
-            "index": self.index.clone(),
-            "slot": self.slot.clone(),
-            "generator": self.generator.get_state(),
-            "replay": None if self.replay is None else self.replay.clone(),
-            "seeding": self.seeding,
-        }
-        if self.block_generators is not None:
-            state["block_generators"] = [g.get_state() for g in self.block_generators]
+        state = {"index": self.index.clone(), "slot": self.slot.clone()}
+        state.update(self.streams.get_state())
+        replay = self._replay
+        state["replay"] = None if replay is None else replay.draws.clone()
+        if replay is not None and replay.probability is not None:
+            state["replay_probability"] = replay.probability.clone()
         users = self.users_part.get_state()
         if users:  # only dynamic user models have a state; static states stay as they were
             state["users"] = users
-        if self.replay_probability is not None:
-            state["replay_probability"] = self.replay_probability.clone()
-        if self.copy_seeds is not None and self._draws is not None:
-            state["copy_seeds"] = self.copy_seeds.clone()
-            state["draws"] = self._draws.clone()
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -487,36 +318,15 @@ class NomaSimulator:
             raise ValueError(
                 f"state holds cells of shape {list(index.shape)}, expected {list(self.index.shape)}"
             )
-        saved = state.get("seeding", "shared")  # states saved before the option existed
-        if saved != self.seeding:
-            raise CheckpointError(
-                f"the simulator state was saved with seeding={saved!r}, this simulator uses "
-                f"seeding={self.seeding!r}: build it with seeding={saved!r} to restore it"
-            )
+        self.streams.set_state(state)
         self.index = index.clone()
         self.slot = state["slot"].to(self.device).clone()
-        self.generator.set_state(state["generator"])
-        blocks = state.get("block_generators")
-        if blocks is None:
-            self.block_generators = None
-        else:
-            if self.batch_size % len(blocks):
-                raise ValueError(f"{len(blocks)} blocks do not divide {self.batch_size} copies")
-            self.block_generators = []
-            for saved_block in blocks:
-                generator = torch.Generator(device=self.device)
-                generator.set_state(saved_block)
-                self.block_generators.append(generator)
-        if self.seeding == "per_copy":
-            self.copy_seeds = state["copy_seeds"].to(self.device).clone()
-            self._stream = mix64(self.copy_seeds)
-            self._draws = state["draws"].to(self.device).clone()
         replay = state.get("replay")
-        self.replay = None if replay is None else replay.to(self.device).clone()
+        self._replay = None
+        if replay is not None:
+            self.replay_users(replay, state.get("replay_probability"))
         if "users" in state:
             self.users_part.set_state(state["users"])
-        prob = state.get("replay_probability")
-        self.replay_probability = None if prob is None else prob.to(self.device).clone()
 
     def replay_users(
         self, draws: torch.Tensor | None, probability: torch.Tensor | None = None
@@ -535,36 +345,17 @@ class NomaSimulator:
                 ``presence_probability`` (the ``probability`` demand map) of a dynamic user
                 model; None: the simulator's own model state (exact for static users).
         """
-        self.replay_probability = None
-        if draws is None:
-            self.replay = None
-            return
-        draws = draws.to(device=self.device, dtype=torch.bool)
-        if draws.dim() == 2:
-            draws = draws.unsqueeze(1).expand(-1, self.batch_size, -1)
-        c = self.user_cells.shape[0]
-        if draws.dim() != 3 or draws.shape[1:] != (self.batch_size, c):
-            raise ValueError(
-                f"user draws must be [T, {c}] or [T, {self.batch_size}, {c}], "
-                f"got {list(draws.shape)}"
+        self._replay = None
+        if draws is not None:
+            c = self.user_cells.shape[0]
+            self._replay = UserReplay(
+                draws, probability, self.batch_size, c, self.episode_length, self.device
             )
-        if draws.shape[0] < self.episode_length:
-            raise ValueError(
-                f"user draws cover {draws.shape[0]} slots, fewer than episode_length="
-                f"{self.episode_length}"
-            )
-        self.replay = draws.contiguous()
-        if probability is not None:
-            prob = probability.to(device=self.device, dtype=torch.float64)
-            if prob.dim() == 2:
-                prob = prob.unsqueeze(1).expand(-1, self.batch_size, -1)
-            if prob.shape != (draws.shape[0] + 1, self.batch_size, c):
-                raise ValueError(
-                    f"replayed probabilities must be [{draws.shape[0] + 1}, {c}] or "
-                    f"[{draws.shape[0] + 1}, {self.batch_size}, {c}] (one slot more than the "
-                    f"draws), got {list(probability.shape)}"
-                )
-            self.replay_probability = prob.contiguous()
+
+    @property
+    def replay(self) -> torch.Tensor | None:
+        """``[T, B, C]`` bool replayed user draws (``replay_users``), or None when sampling."""
+        return None if self._replay is None else self._replay.draws
 
     # ------------------------------------------------------------------ dynamics
     def start_cells_index(self, cells: Any) -> torch.Tensor:
@@ -665,14 +456,8 @@ class NomaSimulator:
         fixed = self.start_index if start_cells is None else self.start_cells_index(start_cells)
         if fixed is not None:
             start = fixed.expand(n_rows, -1)
-        elif self.seeding == "per_copy":
-            start = self._random_distinct_per_copy(torch.nonzero(rows).squeeze(-1))
-        elif self.block_generators is None:
-            start = self._random_distinct(n_rows, self.generator)
-        else:  # each block's rows from its own generator, as its own simulator draws them
-            start = torch.cat(
-                [self._random_distinct(int(rows[r].sum()), g) for g, r in self._streams()]
-            )
+        else:
+            start = self.streams.random_distinct(rows, self.n_uavs, self.n_cells)
         # New tensors, not in-place writes: the previous step's outputs still hold the old ones
         # (a collector keeps them as the "next" observation of the truncated step).
         index, slot = self.index.clone(), self.slot.clone()
@@ -680,52 +465,6 @@ class NomaSimulator:
         slot[rows] = 0
         self.index, self.slot = index, slot
         self.users_part.reset(rows)
-
-    def _random_distinct(self, n_rows: int, g: torch.Generator) -> torch.Tensor:
-        """``[n_rows, N]`` uniformly random distinct cells, from the generator ``g``."""
-        n, dev = self.n_uavs, self.device
-        if n_rows == 0:  # a block none of whose rows resets draws nothing
-            return torch.empty(0, n, dtype=torch.long, device=dev)
-        if 4 * n * n > self.n_cells:
-            keys = torch.rand(n_rows, self.n_cells, generator=g, device=dev)
-            return keys.argsort(-1)[:, :n]
-        cells = torch.randint(self.n_cells, (n_rows, n), generator=g, device=dev)
-        # Rejection sampling: redraw rows with a repeat until all are distinct (uniform over
-        # ordered distinct tuples, and cheap when N^2 << cells).
-        while True:
-            bad = physics.shared_cells(cells).any(-1)
-            if not bad.any():
-                return cells
-            redraw = torch.randint(self.n_cells, (int(bad.sum()), n), generator=g, device=dev)
-            cells[bad] = redraw
-
-    def _random_distinct_per_copy(self, rows: torch.Tensor) -> torch.Tensor:
-        """``[R, N]`` random distinct cells of copies ``rows`` (``[R]`` int64), uniformly.
-
-        Each row makes one draw of its own stream, whatever the other rows do.
-        """
-        assert self._stream is not None and self._draws is not None
-        n, g = self.n_uavs, self.n_cells
-        stream, count = self._stream[rows], self._draws[rows]
-        draws = self._draws.clone()
-        draws[rows] += 1
-        self._draws = draws
-        if 4 * n * n > g:
-            # A random permutation's first N cells (64-bit keys: ties are negligible, and a
-            # stable sort settles them the same way for any B).
-            keys = counter_words(stream, count, g)
-            return torch.sort(keys, dim=-1, stable=True).indices[:, :n]
-        # Rejection as in the shared layout, but a row's k-th attempt reads lanes k*N..k*N+N-1
-        # of its own draw, so its result does not depend on which other rows redraw.
-        cells = _uniform_cells(counter_words(stream, count, n), g)
-        attempt = 1
-        while True:
-            bad = physics.shared_cells(cells).any(-1)
-            if not bad.any():
-                return cells
-            words = counter_words(stream[bad], count[bad], n, first_lane=attempt * n)
-            cells[bad] = _uniform_cells(words, g)
-            attempt += 1
 
     def _per_cell(self, table: torch.Tensor) -> torch.Tensor:
         """Rows of a per-cell ``[G, ...]`` table for every UAV: ``[B, N, ...]``."""
@@ -741,10 +480,9 @@ class NomaSimulator:
 
         Under replay with probabilities (``replay_users``), those of the replayed sequence.
         """
-        if self.replay_probability is not None:
-            last = self.replay_probability.shape[0] - 1
-            rows = torch.arange(self.batch_size, device=self.device)
-            return self.replay_probability[self.slot.clamp(max=last), rows]
+        replayed = None if self._replay is None else self._replay.presence(self.slot)
+        if replayed is not None:
+            return replayed
         return self.users_part.probability(self.slot).to(torch.float64)
 
     def demand_map(self, users: torch.Tensor | None, kind: str) -> torch.Tensor:
@@ -791,89 +529,22 @@ class NomaSimulator:
             none: the paper's scenario draws exactly what it always drew).
         """
         extra = self.extra_words
-        if self.replay is not None and not extra:
-            return self._replayed(active), None  # no random state moves, as always
+        replay = self._replay
+        if replay is not None and not extra:
+            return replay.users(self.slot, active), None  # no random state moves, as always
         part = self.users_part
         thresholds = self._user_threshold if part.static else part.thresholds(self.slot)
-        c = self.user_index.shape[0]
-        if self._stream is not None and self._draws is not None:
-            # Per copy: lanes 0..C-1 of the copy's draw are its users, the next ones the rest,
-            # so a copy's words depend on its own stream and counter only. Under replay the
-            # draw still counts (its user lanes unused), since the other words were taken.
-            words = counter_words(self._stream, self._draws, c + extra)
-            self._draws = self._draws + (1 if active is None else active.long())
-            users = (words[:, :c] >> 32) <= thresholds
-            rest = words[:, c:] if extra else None
-        else:
-            streams = self._streams()
-            if len(streams) > 1 and (streams[0][1].stop * c) % 2 == 0:
-                users, rest = self._draw_blocks(thresholds, streams, extra)
-            else:
-                drawn = [self._draw_shared(thresholds, g, rows, extra) for g, rows in streams]
-                if len(drawn) == 1:
-                    users, rest = drawn[0]
-                else:  # blocks: each drew its rows as its own simulator would
-                    users = None if self.replay is not None else torch.cat([u for u, _ in drawn])
-                    rest = torch.cat([w for _, w in drawn]) if extra else None
-        if self.replay is not None:
-            users = self._replayed(active)
+        # Under replay the slot's other words are still drawn (per copy the draw still counts,
+        # its user lanes unused), so the random state moves as it does when sampling.
+        users, rest = self.streams.draw_slot(thresholds, extra, active, replay is not None)
+        if replay is not None:
+            users = replay.users(self.slot, active)
         elif not part.static:
             support = part.support(self.slot)
             if support is not None:  # probability 0 there, below what a threshold can say
                 users = users & support
         assert users is not None
         return users, rest
-
-    def _draw_shared(
-        self, thresholds: torch.Tensor, g: torch.Generator, rows: slice, extra: int
-    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """One shared stream's draws for its ``rows``: users (None under replay), then words."""
-        n = rows.stop - rows.start
-        if self.replay is not None:
-            users = None
-        else:
-            own = thresholds if thresholds.dim() == 1 else thresholds[rows]
-            users = bernoulli_words(own, n, g)
-        rest = (
-            torch.randint(-(2**63), 2**63 - 1, (n, extra), generator=g, device=self.device)
-            if extra
-            else None
-        )
-        return users, rest
-
-    def _draw_blocks(
-        self, thresholds: torch.Tensor, streams: list[tuple[torch.Generator, slice]], extra: int
-    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """``_draw_shared`` of every block, each block's words drawn into its part of one buffer.
-
-        The same words from each block's generator, in the same order (its users', then its
-        other words): ``randint`` is ``random_`` on a new tensor, so ``random_`` on a block's
-        slice draws what ``randint`` gives. The users of all blocks are then one comparison
-        instead of one per block, and nothing is concatenated. For blocks of an even number
-        of user lanes (rows x C), whose words hold their users' 32-bit halves exactly.
-        """
-        b, c = self.batch_size, self.user_index.shape[0]
-        lo, hi = -(2**63), 2**63 - 1
-        words = None
-        if self.replay is None:
-            words = torch.empty(b * c // 2, dtype=torch.long, device=self.device)
-        rest = torch.empty(b, extra, dtype=torch.long, device=self.device) if extra else None
-        for g, rows in streams:
-            if words is not None:
-                words[rows.start * c // 2 : rows.stop * c // 2].random_(lo, hi, generator=g)
-            if rest is not None:
-                rest[rows].random_(lo, hi, generator=g)
-        users = None if words is None else at_most(words.view(torch.int32).view(b, c), thresholds)
-        return users, rest
-
-    def _replayed(self, active: torch.Tensor | None) -> torch.Tensor:
-        """``[B, C]`` users of the coming slot from the replayed draws."""
-        assert self.replay is not None
-        slot = self.slot if active is None else torch.where(active, self.slot, 0)
-        if (slot >= self.replay.shape[0]).any():
-            raise RuntimeError("replayed user draws exhausted: give at least episode_length slots")
-        rows = torch.arange(self.batch_size, device=self.device)
-        return self.replay[slot, rows]
 
     def step(
         self,
@@ -1100,78 +771,3 @@ class NomaSimulator:
         if index is self.index:
             self._joint = (index, index._version, joint)
         return joint
-
-
-def draw_user_sequence(
-    scenario: ScenarioConfig,
-    n_slots: int,
-    batch_size: int | None = None,
-    seed: int = 0,
-    device: torch.device | str = "cpu",
-    with_probability: bool = False,
-    probability_rows: int | None = None,
-) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
-    """A reproducible user-draw sequence for ``NomaSimulator.replay_users``.
-
-    Works for every user model: users never react to the UAVs, so one sequence serves every
-    policy (common random numbers). Dynamic models (moving clusters, time-varying presence)
-    start from slot 0 of an episode; the candidate cells are ``NomaSimulator.user_cells``.
-
-    Args:
-        scenario: The scenario.
-        n_slots: Number of slots T.
-        batch_size: Copies B; None gives ``[T, C]`` shared by all copies.
-        seed: Seed of a dedicated generator.
-        device: torch device.
-        with_probability: Also return the presence probabilities of slots ``0..T`` (one more
-            than the draws: the last is that of the slot after), ``[T + 1, C]`` or
-            ``[T + 1, B, C]`` float64, for ``replay_users(draws, probability)``. The draws are
-            the same either way.
-        probability_rows: With ``batch_size``, keep the probabilities of the first this many
-            copies only (``[T + 1, probability_rows, C]``): what one realization needs, without
-            the memory of all B (the draws are the same either way).
-
-    Returns:
-        ``[T, C]`` or ``[T, B, C]`` bool; with ``with_probability``, the pair.
-    """
-    keep = None if batch_size is None else (probability_rows or batch_size)
-    g = torch.Generator(device=device)
-    g.manual_seed(seed)
-    if scenario.users.is_static:
-        pmap = scenario.probability_map(torch.float64).reshape(-1)
-        thresholds = presence_thresholds(pmap[pmap > 0]).to(device)
-        draws = bernoulli_words(thresholds, n_slots * (batch_size or 1), g)
-        if batch_size is None:
-            draws = draws.view(n_slots, -1)
-        else:
-            draws = draws.view(n_slots, batch_size, -1)
-        if not with_probability:
-            return draws
-        prob = pmap[pmap > 0].to(device)
-        shape = draws.shape[1:] if keep is None else (keep, draws.shape[-1])
-        return draws, prob.expand(n_slots + 1, *shape).clone()
-    # A dynamic user model: its own part steps slot by slot with the sequence's generator,
-    # from the configured start of an episode (slot t of the sequence is slot t of one).
-    rows = batch_size or 1
-    dev = torch.device(device)
-    part = scenario.users.build(scenario.grid.nx, scenario.grid.ny, rows, dev)
-    slot = torch.zeros(rows, dtype=torch.long, device=dev)
-    out, prob = [], []
-    for _ in range(n_slots):
-        if with_probability:
-            prob.append(part.probability(slot)[:keep].to(torch.float64))
-        drawn = bernoulli_words(part.thresholds(slot), rows, g)
-        support = part.support(slot)
-        out.append(drawn if support is None else drawn & support)
-        words = (
-            torch.randint(-(2**63), 2**63 - 1, (rows, part.n_words), generator=g, device=dev)
-            if part.n_words
-            else None
-        )
-        part.advance(words, None)
-        slot = slot + 1
-    draws = torch.stack(out)
-    if not with_probability:
-        return draws[:, 0] if batch_size is None else draws
-    probs = torch.stack([*prob, part.probability(slot)[:keep].to(torch.float64)])
-    return (draws[:, 0], probs[:, 0]) if batch_size is None else (draws, probs)

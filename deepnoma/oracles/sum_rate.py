@@ -15,7 +15,8 @@ import torch
 
 from deepnoma import physics
 from deepnoma.config.schema import Config, ScenarioConfig
-from deepnoma.envs.simulator import NomaSimulator, draw_user_sequence
+from deepnoma.envs.replay import draw_user_sequence
+from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import ConfigError
 
 __all__ = [
