@@ -526,7 +526,7 @@ def test_observation_and_state_are_the_normalized_positions(preset, batch):
     table by joint state and read the state off it; n4_uav's joint states are too many.
     """
     env = UavNomaEnv(preset, batch_size=batch, seed=4)
-    assert env.sim._tabulate_observations == (batch == 64 and preset != "n4_uav")
+    assert env.sim.observations.tabulated == (batch == 64 and preset != "n4_uav")
     td = rollout(env, 2 * env.sim.episode_length + 1)
     for part in (td, td["next"]):
         pos = part["agents", "info", "position"]  # [B, T, N, 2] 1-based
@@ -545,20 +545,23 @@ def test_observation_and_state_are_the_normalized_positions(preset, batch):
         assert torch.equal(
             env.sim.global_state(), env.sim.normalized_positions().reshape(batch, -1)
         )
-    assert (env.sim._observed is not None) == env.sim._tabulate_observations
+    assert (env.sim.observations.table is not None) == env.sim.observations.tabulated
 
 
-def test_the_joint_index_follows_the_cells_through_in_place_writes():
-    # The current cells' joint index is made once per slot and kept for the association,
-    # the emitted key and the observation table; a write into the cells must remake it.
+def test_the_joint_index_follows_the_cells_wherever_they_change():
+    # The current cells' joint index is made once after they change and kept for the
+    # association, the emitted key and the observation table; every change of the cells (a new
+    # tensor assigned, some rows reset or stepped, a restored state) must remake it.
     sim = NomaSimulator(load_config("paper_2uav").scenario, batch_size=64, seed=1)
     first = sim.joint_index()
     assert sim.joint_index() is first  # kept while the cells stay
-    sim.index[0] = torch.tensor([5, 17])
+    cells = sim.index.clone()
+    cells[0] = torch.tensor([5, 17])
+    sim.index = cells
     assert sim.joint_index()[0] == 5 * sim.n_cells + 17
     assert torch.equal(sim.joint_states()[sim.joint_index()], sim.index)
     seen = sim.agent_observations()
-    assert torch.equal(seen, sim._observations_of(sim.index))
+    assert torch.equal(seen, sim.observations.of_cells(sim.index))
     sim.step(torch.zeros(64, 2, dtype=torch.long))
     assert torch.equal(sim.joint_states()[sim.joint_index()], sim.index)
 

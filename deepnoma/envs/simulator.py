@@ -19,6 +19,7 @@ from deepnoma import physics
 from deepnoma.actions import check_actions
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
+from deepnoma.envs.observations import Observations
 from deepnoma.envs.replay import UserReplay
 from deepnoma.envs.streams import RandomStreams, Seeding, copy_seeds  # copy_seeds: re-exported
 from deepnoma.errors import ActionError, ConfigError
@@ -154,9 +155,6 @@ class NomaSimulator:
         self._masked_flat = ~self._allowed_flat  # one gather per step finds the masked moves
         self.allowed = allowed
         self.cells = G.grid_cells(self.nx, self.ny, dev)
-        scale = torch.tensor([self.nx, self.ny], device=dev, dtype=torch.float32)
-        # Cell (1, 1) maps to 0 and (Nx, Ny) to 1 (a 1-wide axis maps to 0).
-        self.normalized_cells = (self.cells - 1).float() / (scale - 1).clamp(min=1)
 
         # The user model's batched part: candidate cells, per-slot probabilities, its state.
         self.users_part: UserPart = scenario.users.build(self.nx, self.ny, batch_size, dev)
@@ -166,8 +164,6 @@ class NomaSimulator:
         pmap = scenario.probability_map(torch.float64).reshape(-1).to(dev)
         self.user_prob = pmap[candidate].to(dtype)  # slot 0's, for dynamic user models
         self._user_threshold = presence_thresholds(pmap[candidate])
-        # The one-hot agent-id part of every observation, made once.
-        self._agent_ids = torch.eye(self.n_uavs, device=dev)
         # Association keys of every (UAV slot n, cell g) against every candidate user cell, laid
         # out [N * G, C] so one index_select per step gathers all UAVs' keys ([N, B, C]).
         d2 = physics.squared_cell_distance(self.cells, self.user_cells)  # [G, C]
@@ -198,19 +194,24 @@ class NomaSimulator:
             and batch_size >= _TABLE_MIN_BATCH
             and self.n_cells**self.n_uavs * candidate.shape[0] <= _TABLE_MAX_ENTRIES
         )
-        # Every UAV's observation is a function of the joint state too: for a large batch and
-        # few enough joint states, one gather per slot from a table of them all
-        # (``_observed``, made by ``agent_observations`` at first use) replaces the per-cell
+        # What the faces observe (``observations.Observations``). Every UAV's observation is a
+        # function of the joint state too: for a large batch and few enough joint states, one
+        # gather per slot from a table of them all (made at first use) replaces the per-cell
         # gathers and copies.
-        self._observed: torch.Tensor | None = None
-        self._tabulate_observations = (
-            self.joint_fits
+        obs_dim = 2 + 3 * self.n_uavs
+        self.observations = Observations(
+            self.cells,
+            self.nx,
+            self.ny,
+            self.n_uavs,
+            tabulate=self.joint_fits
             and batch_size >= _TABLE_MIN_BATCH
-            and self.n_cells**self.n_uavs * self.n_uavs * self.observation_dim <= _TABLE_MAX_ENTRIES
+            and self.n_cells**self.n_uavs * self.n_uavs * obs_dim <= _TABLE_MAX_ENTRIES,
         )
-        # The joint index of the current cells, made once per slot for all who ask
-        # (``joint_index``): (cells tensor, its version counter, joint index).
-        self._joint: tuple[torch.Tensor, int, torch.Tensor] | None = None
+        # The joint index of the current cells (``joint_index``), made at the first ask after
+        # the cells change and kept for all who ask until they change again: the ``index``
+        # setter, the one place they change, drops it.
+        self._joint: torch.Tensor | None = None
         # A slot's physics from the association on: physics' own functions, or their
         # torch.compile'd versions (compile_physics).
         self._served: Callable[..., physics.RewardBreakdown] = physics.evaluate_served
@@ -220,9 +221,27 @@ class NomaSimulator:
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self._replay: UserReplay | None = None  # replayed user draws (replay_users)
-        self.index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
+        self._index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
         self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
         self.reset()
+
+    # ------------------------------------------------------------------ the cells
+    @property
+    def index(self) -> torch.Tensor:
+        """``[B, N]`` int64 0-based flat cell of every UAV (``grid.index_of_cell``).
+
+        The simulator never writes into this tensor (a step or a reset makes a new one, so
+        what an earlier step handed out keeps its values). To place UAVs, assign a new tensor
+        (``sim.index = cells``): assignment is where the cells change, and where what is
+        derived from them (the joint index) is dropped. Writing into the tensor in place is
+        not seen by what was derived from the cells before.
+        """
+        return self._index
+
+    @index.setter
+    def index(self, cells: torch.Tensor) -> None:
+        self._index = cells
+        self._joint = None
 
     # ------------------------------------------------------------------ seeding and state
     @property
@@ -466,14 +485,9 @@ class NomaSimulator:
         self.index, self.slot = index, slot
         self.users_part.reset(rows)
 
-    def _per_cell(self, table: torch.Tensor) -> torch.Tensor:
-        """Rows of a per-cell ``[G, ...]`` table for every UAV: ``[B, N, ...]``."""
-        rows = table.index_select(0, self.index.reshape(-1))
-        return rows.view(self.batch_size, self.n_uavs, *table.shape[1:])
-
     def action_mask(self) -> torch.Tensor:
         """``[B, N, A]`` bool: the moves that stay on the grid from each UAV's cell."""
-        return self._per_cell(self.allowed)
+        return self.observations.per_cell(self.allowed, self._index)
 
     def presence_probability(self) -> torch.Tensor:
         """``[B, C]`` float64 presence probability of the coming slot of every copy.
@@ -494,16 +508,11 @@ class NomaSimulator:
             kind: ``"presence"`` (those users, 0/1) or ``"probability"`` (the presence
                 probability of the coming slot, ``presence_probability``).
         """
-        b = self.batch_size
-        grid = torch.zeros(b, self.n_cells, dtype=torch.float32, device=self.device)
         if kind == "probability":
-            values = self.presence_probability().to(torch.float32)
-        elif users is None:
-            return grid.view(b, self.nx, self.ny)
+            values = self.presence_probability()
         else:
-            values = users.to(torch.float32)
-        grid[:, self.user_index] = values
-        return grid.view(b, self.nx, self.ny)
+            values = users
+        return self.observations.demand_map(values, self.user_index, self.batch_size)
 
     def draw_users(self, active: torch.Tensor | None = None) -> torch.Tensor:
         """``[B, C]`` bool users of the coming slot (sampled, or replayed in evaluation mode).
@@ -648,7 +657,7 @@ class NomaSimulator:
         if self._placed is None:
             return physics.association(self.keys_at(index), self.gain_lut)
         nearest, gain = self._placed
-        state = self._joint_of(index)
+        state = self.joint_index()
         return nearest.index_select(0, state), gain.index_select(0, state)
 
     def _association_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -676,11 +685,11 @@ class NomaSimulator:
     # ------------------------------------------------------------------ views of the state
     def positions(self) -> torch.Tensor:
         """``[B, N, 2]`` int64 1-based UAV cells."""
-        return self._per_cell(self.cells)
+        return self.observations.positions(self._index)
 
     def normalized_positions(self) -> torch.Tensor:
         """``[B, N, 2]`` float32 UAV cells mapped to [0, 1] (cell (1, 1) to 0, (Nx, Ny) to 1)."""
-        return self._per_cell(self.normalized_cells)
+        return self.observations.normalized_positions(self._index)
 
     def global_state(self, own: torch.Tensor | None = None) -> torch.Tensor:
         """``[B, 2N]`` normalized UAV positions ``(x_1, y_1, ..., x_N, y_N)`` in [0, 1].
@@ -688,50 +697,27 @@ class NomaSimulator:
         Args:
             own: ``normalized_positions()`` of the current cells when already at hand.
         """
-        own = self.normalized_positions() if own is None else own
-        return own.reshape(self.batch_size, -1)
+        return self.observations.global_state(self._index, own)
 
     def state_of(self, observations: torch.Tensor) -> torch.Tensor:
-        """``global_state()`` read off ``agent_observations()`` ``[B, N, 2 + 3N]``: ``[B, 2N]``.
-
-        Every UAV's observation holds all positions in index order, so the state is a copy of
-        the first UAV's: the same values without a second gather.
-        """
-        return observations[:, 0, 2 : 2 + 2 * self.n_uavs].contiguous()
+        """``global_state()`` read off ``agent_observations()`` ``[B, N, 2 + 3N]``: ``[B, 2N]``."""
+        return self.observations.state_of(observations)
 
     @property
     def observation_dim(self) -> int:
         """Size of one UAV's observation: own position, all positions, one-hot id."""
-        return 2 + 3 * self.n_uavs
+        return self.observations.dim
 
     def agent_observations(self, own: torch.Tensor | None = None) -> torch.Tensor:
-        """``[B, N, 2 + 3N]`` per-UAV observation in [0, 1].
+        """``[B, N, 2 + 3N]`` per-UAV observation in [0, 1] (``Observations.agent_observations``).
 
         Own normalized position (2), every UAV's normalized position in index order (2N) and
         a one-hot agent id (N). Decentralized UAVs know all positions (paper, section III).
-        A large batch of a scenario with few joint states gathers them by joint state from a
-        table of every state's observations (the same values: copies of the same cells').
 
         Args:
             own: ``normalized_positions()`` of the current cells when already at hand.
         """
-        if own is None and self._tabulate_observations:
-            if self._observed is None:
-                self._observed = self._observations_of(self.joint_states())
-            return self._observed.index_select(0, self.joint_index())
-        return self._observations_of(self.index, own)
-
-    def _observations_of(
-        self, index: torch.Tensor, own: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        """``agent_observations`` of UAVs at cells ``index`` ``[R, N]``: ``[R, N, 2 + 3N]``."""
-        r, n = index.shape
-        if own is None:
-            own = self.normalized_cells.index_select(0, index.reshape(-1)).view(r, n, 2)
-        # One concatenation writes the whole observation (copies only: the values are those
-        # of the gathered cells and the identity).
-        everyone = own.reshape(r, 1, 2 * n).expand(r, n, 2 * n)
-        return torch.cat((own, everyone, self._agent_ids.expand(r, n, n)), dim=-1)
+        return self.observations.agent_observations(self._index, self.joint_index, own)
 
     def joint_states(self) -> torch.Tensor:
         """Per-UAV flat cells of every joint state: ``[G^N, N]`` int64, row ``s`` for state ``s``.
@@ -747,27 +733,15 @@ class NomaSimulator:
     def joint_index(self) -> torch.Tensor:
         """``[B]`` joint tabular state ``sum_i index_i * G^(N-1-i)`` (``G = Nx * Ny``).
 
+        ``deepnoma.actions.joint_index`` of the current cells, made once after they change and
+        shared by the step's association, the emitted key and the observation table.
+
         Raises:
             ValueError: If ``G^N`` does not fit in int64 (use per-UAV cells instead).
         """
-        return self._joint_of(self.index)
-
-    def _joint_of(self, index: torch.Tensor) -> torch.Tensor:
-        """``[...]`` joint index of cells ``index`` ``[..., N]``; the current cells' once a slot.
-
-        The current cells' joint index is kept until the cells change (a new tensor, or an
-        in-place write, which moves its version counter), so the step's association, the
-        emitted key and the observation table share one computation.
-
-        Raises:
-            ValueError: If ``G^N`` does not fit in int64.
-        """
-        if not self.joint_fits:
-            raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
-        cached = self._joint
-        if cached is not None and cached[0] is index and cached[1] == index._version:
-            return cached[2]
-        joint = J.joint_index(index, self.n_cells)
-        if index is self.index:
-            self._joint = (index, index._version, joint)
+        joint = self._joint
+        if joint is None:
+            if not self.joint_fits:
+                raise ValueError(f"{self.n_cells}^{self.n_uavs} joint states do not fit in int64")
+            joint = self._joint = J.joint_index(self._index, self.n_cells)
         return joint
