@@ -15,12 +15,34 @@ Conventions:
     * Floating outputs are ``float32`` unless ``dtype=torch.float64`` is asked for; tensors stay
       on the device of their inputs.
 
+Which rule applies, and the reward family:
+    * ``choose_path`` decides, once per channel and grid, the ``PathRule``: *keyed* (no fading
+      and a mean gain falling with distance: eq. (9) on exact integer keys and a gain table)
+      or *float* (float gains, fading included). ``GainPath`` holds the rule and the tables it
+      reads for one grid, including eq. (9) of every joint placement (``placement_tables``);
+      the simulator steps on it, the oracles evaluate placements on it, ``rewards`` asks the
+      rule, so no caller decides it again.
+    * Eq. (9), the association, has one function per path: ``association`` (keys and gain
+      table) and ``gain_association`` (float gains, or a fixed ``serving``).
+    * ``evaluate_served`` is the one reward rule: rates, collisions, eqs. (7) and (20) once the
+      association is known. Each other entry point is that rule with a reason of its own:
+      ``evaluate`` (keyed association, then ``evaluate_served``: the keyed path in one call),
+      ``evaluate_gains`` (``gain_association``, then ``evaluate_served``: the float path in one
+      call, for the slot's drawn gains), ``central_served`` (eq. (7) alone, broadcasting
+      placements over draws without expanding them, for the oracles' ``[P, M, C]``; tested
+      equal to ``evaluate_served(...).central``) and ``rewards`` (UAV cells and a full presence
+      map, the rule chosen for the user).
+    * N = 2 shortcuts (``_sum_rate``, ``shared_cells``, ``_shared_and_collision``) compute the
+      same values as the general form without a reduction over a 2-wide axis (slow on CPU);
+      each is tested equal to it.
+
 The cell size is not given by the paper. Its default of 10 m makes the per-cluster optimum of
 eq. (14) the cluster centres (5, 5) and (15, 5) named in the paper; see ``ChannelParams``.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -29,24 +51,32 @@ from typing import ClassVar, Literal
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from deepnoma.actions import joint_states
+from deepnoma.grid import grid_cells as _grid_cells
+
 __all__ = [
     "FADING_PEAK",
     "LOS_ENVIRONMENTS",
     "ChannelParams",
+    "GainPath",
+    "PathRule",
     "RewardBreakdown",
     "association",
     "association_keys",
     "central_reward",
     "central_served",
     "channel_gains",
+    "choose_path",
     "dbm_to_watt",
     "elevation_deg",
     "evaluate",
     "evaluate_gains",
     "evaluate_served",
+    "even_split_sum_rate",
     "expected_served_gain",
     "fading_power",
     "fixed_association_keys",
+    "gain_association",
     "gain_falls_with_distance",
     "gain_lut",
     "gain_of_distance",
@@ -577,6 +607,33 @@ def serving_uav(keys: torch.Tensor) -> torch.Tensor:
     return (keys.amin(dim=-2) & ((1 << bits) - 1)).long()
 
 
+def gain_association(
+    gains: torch.Tensor, serving: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Eq. (9) on float gains: each user cell's serving UAV and its gain (the float path).
+
+    The UAV of highest gain, ties to the lowest index (``argmax`` returns the first maximum),
+    unless ``serving`` fixes it (e.g. ``serving_uav`` of the keys for
+    ``association="highest_mean_gain"``): what ``association`` gives from the keys, for gains
+    that are not a strictly falling function of the distance.
+
+    Args:
+        gains: ``[..., N, C]`` gain between every UAV and every user cell.
+        serving: ``[..., C]`` serving UAV of every user (leading dims broadcast against the
+            gains'), or None for the highest gain.
+
+    Returns:
+        ``nearest [..., C]`` int64 serving UAV and ``gain [..., C]`` its gain to the cell, of
+        the broadcast leading shape.
+    """
+    n_uavs, c = gains.shape[-2:]
+    nearest = gains.argmax(dim=-2) if serving is None else serving.long()
+    shape = torch.broadcast_shapes(nearest.shape, (*gains.shape[:-2], c))
+    nearest = nearest.expand(shape)
+    gain = gains.expand(*shape[:-1], n_uavs, c).gather(-2, nearest.unsqueeze(-2)).squeeze(-2)
+    return nearest, gain
+
+
 def evaluate_gains(
     gains: torch.Tensor,
     present: torch.Tensor,
@@ -585,14 +642,12 @@ def evaluate_gains(
     assoc_dtype: torch.dtype = torch.int64,
     serving: torch.Tensor | None = None,
 ) -> RewardBreakdown:
-    """All rewards of one slot from float gains: the general path of ``evaluate``.
+    """All rewards of one slot from float gains: ``gain_association``, then ``evaluate_served``.
 
-    For gains that are not a strictly falling function of the distance (small-scale fading, or
-    a mean-gain model that is not monotone), where the integer keys cannot find the UAV of
-    highest gain. Association (eq. 9): each present user joins the UAV of highest gain, ties
-    to the lowest index (``argmax`` returns the first maximum), unless ``serving`` fixes it
-    (e.g. ``serving_uav`` of the keys for ``association="highest_mean_gain"``). With the
-    free-space gains of a grid this gives exactly what ``evaluate`` gives (tested).
+    The float path (``PathRule``): for gains that are not a strictly falling function of the
+    distance (small-scale fading, or a mean-gain model that is not monotone), where the integer
+    keys cannot find the UAV of highest gain. With the free-space gains of a grid this gives
+    exactly what ``evaluate`` gives (tested).
 
     Args:
         gains: ``[..., N, C]`` gain between every UAV and every user cell (of this slot).
@@ -605,17 +660,8 @@ def evaluate_gains(
     Returns:
         The ``RewardBreakdown`` of the slot.
     """
-    n_uavs = gains.shape[-2]
-    nearest = gains.argmax(dim=-2) if serving is None else serving.long()
-    shape = torch.broadcast_shapes(nearest.shape, present.shape)
-    nearest = nearest.expand(shape)
-    present = present.bool().expand(shape)
-    served = gains.expand(*shape[:-1], n_uavs, shape[-1]).gather(-2, nearest.unsqueeze(-2))
-    served = served.squeeze(-2) * present.to(gains.dtype)
-    total = served.new_zeros((*shape[:-1], n_uavs))
-    total.scatter_add_(-1, nearest.contiguous(), served.contiguous())
-    assoc = torch.where(present, nearest, torch.full_like(nearest, -1)).to(assoc_dtype)
-    return _breakdown(total, assoc, cell_index, params)
+    nearest, gain = gain_association(gains, serving)
+    return evaluate_served(nearest, gain, present, cell_index, params, assoc_dtype)
 
 
 def uniform_of_words(words: torch.Tensor) -> torch.Tensor:
@@ -739,8 +785,9 @@ def rewards(
 ) -> RewardBreakdown:
     """Rewards of UAVs at ``cells`` for the users of a full presence map (eqs. 7-9, 20).
 
-    On the mean gains of ``params`` (its ``mean_gain``, which must fall with distance), without
-    small-scale fading: ``evaluate_gains`` takes drawn gains.
+    On the mean gains of ``params`` (its ``mean_gain``), without small-scale fading
+    (``evaluate_gains`` takes drawn gains), by the rule ``choose_path`` picks for them: the
+    association keys when the mean gain falls with distance, the mean gains otherwise.
 
     Args:
         cells: ``[..., N, 2]`` int64 1-based UAV cells ``(x, y)``.
@@ -768,18 +815,19 @@ def rewards(
         torch.arange(1, ny + 1, device=cells.device),
         indexing="ij",
     )
-    keys = association_keys(squared_cell_distance(cells, torch.stack([gx, gy], -1).view(-1, 2)))
+    d2 = squared_cell_distance(cells, torch.stack([gx, gy], -1).view(-1, 2))  # [..., N, C]
     present = users.reshape(*users.shape[:-2], nx * ny).bool()
-    lead = torch.broadcast_shapes(keys.shape[:-2], present.shape[:-1])
+    lead = torch.broadcast_shapes(d2.shape[:-2], present.shape[:-1])
     cell_index = (cells[..., 0] - 1) * ny + cells[..., 1] - 1
-    lut = gain_lut((nx - 1) ** 2 + (ny - 1) ** 2, params, dtype).to(cells.device)
-    out = evaluate(
-        keys.expand(*lead, *keys.shape[-2:]),
-        present.expand(*lead, nx * ny),
-        cell_index.expand(*lead, cells.shape[-2]),
-        lut,
-        params,
-    )
+    max_d2 = (nx - 1) ** 2 + (ny - 1) ** 2
+    lut = gain_lut(max_d2, params, dtype).to(cells.device)
+    present, cell_index = present.expand(*lead, nx * ny), cell_index.expand(*lead, cells.shape[-2])
+    if choose_path(params, max_d2).mean().keyed:
+        keys = association_keys(d2)
+        out = evaluate(keys.expand(*lead, *keys.shape[-2:]), present, cell_index, lut, params)
+    else:  # the mean gains of every (UAV, cell), eq. (9) by the highest
+        gains = lut[d2 + 1]
+        out = evaluate_gains(gains.expand(*lead, *gains.shape[-2:]), present, cell_index, params)
     return dataclasses.replace(out, assoc=out.assoc.reshape(*lead, nx, ny))
 
 
@@ -813,3 +861,281 @@ def rate_of_gain(total_gain: torch.Tensor | float, params: ChannelParams) -> tor
     if isinstance(total_gain, torch.Tensor):
         return torch.log2(1.0 + params.snr_scale * total_gain)
     return math.log2(1.0 + params.snr_scale * total_gain)
+
+
+# ---------------------------------------------------------------------- which rule applies
+@dataclass(frozen=True)
+class PathRule:
+    """Which rule gives eq. (9)'s association and the served gains of a channel on a grid.
+
+    Decided once per scenario by ``choose_path``; the simulator, the oracles and ``rewards``
+    all read it, so none decides it again.
+
+    * **keyed** (no fading, and the mean gain falls strictly with distance): the UAV of highest
+      gain is the nearest, found exactly by the integer ``association_keys``; its gain comes
+      from the ``gain_lut`` (``association``, then ``evaluate_served``). Its results are a
+      function of the placement, so they can be tabulated for every placement
+      (``GainPath.placement_tables``): the *tabulated* schedule of the same rule.
+    * **float** (fading, or a mean gain that does not fall with distance): float gains
+      ``[..., N, C]`` (``GainPath.gains_at``) and ``gain_association`` on them, the serving
+      UAV chosen by ``serving``.
+
+    Attributes:
+        monotone: The mean gain falls strictly over the grid's squared distances.
+        fading: The channel's fading (``"none"``, ``"rayleigh"``, ``"rician"``).
+        association: The channel's association rule.
+    """
+
+    monotone: bool
+    fading: str
+    association: str
+
+    @property
+    def keyed(self) -> bool:
+        """Whether the integer-key path computes eq. (9) exactly."""
+        return self.monotone and self.fading == "none"
+
+    @property
+    def kind(self) -> Literal["keyed", "float"]:
+        """``"keyed"`` or ``"float"``."""
+        return "keyed" if self.keyed else "float"
+
+    @property
+    def deterministic(self) -> bool:
+        """Whether the gains are a function of the placement (no fading).
+
+        Then eq. (9) of every placement is too, and the oracles' expectations over the users
+        are exact.
+        """
+        return self.fading == "none"
+
+    @property
+    def serving(self) -> Literal["slot_gains", "keys", "mean_gains"]:
+        """Who serves a user on the float path.
+
+        ``"slot_gains"``: the UAV of highest gain in the slot, fading included
+        (``association="highest_gain"``). ``"keys"``: the nearest UAV (highest mean gain of a
+        gain falling with distance), from the keys. ``"mean_gains"``: the UAV of highest mean
+        gain, from the mean gains (a gain that does not fall with distance).
+        """
+        if self.association == "highest_gain":
+            return "slot_gains"
+        return "keys" if self.monotone else "mean_gains"
+
+    def mean(self) -> PathRule:
+        """The rule of the same channel on its mean gains (no fading): what ``rewards`` uses."""
+        return dataclasses.replace(self, fading="none")
+
+
+def choose_path(params: ChannelParams, max_d2: int) -> PathRule:
+    """The ``PathRule`` of a channel on a grid whose squared cell distances reach ``max_d2``."""
+    return PathRule(
+        monotone=gain_falls_with_distance(params, max_d2),
+        fading=params.fading,
+        association=params.association,
+    )
+
+
+_FADING_LANES = {"none": 0, "rayleigh": 1, "rician": 2}
+"""Random words per (UAV, user) and slot that ``fading_power`` reads, by fading kind."""
+
+
+class GainPath:
+    """The gain and association path of one channel, grid and set of user cells.
+
+    Holds the ``PathRule`` and the tables its rule reads, each made once: the association keys
+    of every (UAV slot, cell) against every user cell, the gain table of every distance, the
+    mean gains of every (cell, user cell) for the float path, and, at first ask, eq. (9)'s
+    serving UAV and gain of every user cell for every joint placement
+    (``placement_tables``). The simulator steps on it and the oracles evaluate placements on
+    it, so both take the same rule from the same tables.
+
+    Args:
+        params: The channel.
+        nx: Cells along x.
+        ny: Cells along y.
+        user_cells: ``[C, 2]`` 1-based candidate user cells (on the device to use).
+        n_uavs: N.
+        dtype: Floating dtype of the gains.
+
+    Attributes:
+        rule: The ``PathRule``.
+        keyed: ``rule.keyed``.
+        lut: ``[max_d2 + 2]`` gain table (``gain_lut``) of the grid's squared distances.
+        fading_lanes: Random words per (UAV, user) pair and slot for fading (0 without).
+        fading_words: Random words per copy and slot for fading: ``N * C * fading_lanes``.
+    """
+
+    def __init__(
+        self,
+        params: ChannelParams,
+        nx: int,
+        ny: int,
+        user_cells: torch.Tensor,
+        n_uavs: int,
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        dev = user_cells.device
+        self.params, self.nx, self.ny, self.n_uavs, self.dtype = params, nx, ny, n_uavs, dtype
+        self.n_cells = nx * ny
+        self.cells = _grid_cells(nx, ny, dev)
+        self.user_cells = user_cells
+        # Association keys of every (UAV slot n, cell g) against every user cell, laid out
+        # [N * G, C] so one index_select gathers all UAVs' keys ([N, B, C]).
+        d2 = squared_cell_distance(self.cells, user_cells)  # [G, C]
+        keys = association_keys(d2.unsqueeze(-2).expand(-1, n_uavs, -1))
+        self._key_table = keys.transpose(0, 1).reshape(n_uavs * self.n_cells, -1).contiguous()
+        self._key_offset = torch.arange(n_uavs, device=dev) * self.n_cells
+        self.max_d2 = (nx - 1) ** 2 + (ny - 1) ** 2
+        self.lut = gain_lut(self.max_d2, params, dtype).to(dev)
+        self.rule = choose_path(params, self.max_d2)
+        self.keyed = self.rule.keyed
+        # [G, C] mean gain of every (UAV cell, user cell): the float path's, made here.
+        self._mean_table = None if self.keyed else self.lut[d2 + 1]
+        self.fading_lanes = _FADING_LANES[params.fading]
+        self.fading_words = n_uavs * user_cells.shape[0] * self.fading_lanes
+        self._placed: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def with_dtype(self, dtype: torch.dtype) -> GainPath:
+        """The same path with gains in ``dtype`` (the keys shared, the gain tables made anew)."""
+        if dtype == self.dtype:
+            return self
+        other = copy.copy(self)
+        other.dtype = dtype
+        other.lut = gain_lut(self.max_d2, self.params, dtype).to(self.lut.device)
+        other._mean_table = None
+        if self._mean_table is not None:  # the float path's, made ahead as in the constructor
+            other.mean_gains_at(self.cells.new_zeros(1, self.n_uavs))
+        other._placed = None
+        return other
+
+    # ------------------------------------------------------------------ what each rule reads
+    def keys_at(self, index: torch.Tensor) -> torch.Tensor:
+        """Association keys (``association_keys``) of UAVs at given cells.
+
+        Args:
+            index: ``[..., N]`` 0-based flat cells.
+
+        Returns:
+            ``[..., N, C]`` keys against the user cells, gathered from a table (the memory
+            layout puts the UAV axis outermost, which makes the min over UAVs fast).
+        """
+        n = self.n_uavs
+        lead = index.shape[:-1]
+        rows = (index.reshape(-1, n) + self._key_offset).t().reshape(-1)
+        keys = self._key_table.index_select(0, rows).view(n, -1, self._key_table.shape[-1])
+        return keys.permute(1, 0, 2).view(*lead, n, -1)
+
+    def mean_gains_at(self, index: torch.Tensor) -> torch.Tensor:
+        """Mean gains of UAVs at ``index`` (``[..., N]``) to every user cell: ``[..., N, C]``."""
+        if self._mean_table is None:
+            d2 = squared_cell_distance(self.cells, self.user_cells)
+            self._mean_table = self.lut[d2 + 1]
+        mean = self._mean_table.index_select(0, index.reshape(-1))
+        return mean.view(*index.shape, -1)
+
+    def gains_at(self, index: torch.Tensor, words: torch.Tensor | None = None) -> torch.Tensor:
+        """Gains of UAVs at ``index`` (``[B, N]``) to every user cell: ``[B, N, C]``.
+
+        The mean gains, times the fading powers drawn from ``words`` (``[B, >= fading_words]``
+        int64, the slot's fading words) when there is fading.
+        """
+        mean = self.mean_gains_at(index)
+        if words is None or not self.fading_lanes:
+            return mean
+        b, n, c = mean.shape
+        lanes = words[:, : n * c * self.fading_lanes].reshape(b, n, c, self.fading_lanes)
+        k = self.params.rician_k or 0.0
+        return mean * fading_power(lanes, self.params.fading, k, mean.dtype)
+
+    def serving_at(self, index: torch.Tensor) -> torch.Tensor | None:
+        """The float path's serving UAV of every user cell (``PathRule.serving``): ``[..., C]``.
+
+        None for ``"slot_gains"`` (the slot's gains decide, in ``gain_association``).
+        """
+        serving = self.rule.serving
+        if serving == "keys":
+            return serving_uav(self.keys_at(index))
+        if serving == "mean_gains":
+            return self.mean_gains_at(index).argmax(-2)
+        return None
+
+    # ------------------------------------------------------------------ eq. (9) of placements
+    def association(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (9) of UAVs at ``index`` (``[..., N]``): serving UAV and gain, ``[..., C]`` each.
+
+        By the rule's path: the keys and the gain table when keyed, the mean gains otherwise.
+
+        Raises:
+            ValueError: Under fading, where eq. (9) is not a function of the placement.
+        """
+        if self.keyed:
+            return association(self.keys_at(index), self.lut)
+        if not self.rule.deterministic:
+            raise ValueError(
+                f"fading={self.params.fading!r} draws the gains each slot: eq. (9) is not a "
+                "function of the placement (use gains_at with the slot's words)"
+            )
+        return gain_association(self.mean_gains_at(index), self.serving_at(index))
+
+    def fixed_association(
+        self, index: torch.Tensor, owner: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Serving UAV and mean gain of fixed user sets (eqs. 15-16): ``[..., C]`` each.
+
+        Args:
+            index: ``[..., N]`` 0-based flat cells.
+            owner: ``[C]`` designated UAV of every user cell (``fixed_association_keys``).
+        """
+        d2 = squared_cell_distance(self.cells[index], self.user_cells)
+        return association(fixed_association_keys(d2, owner), self.lut)
+
+    def placement_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (9) of every joint placement: ``[G^N, C]`` serving UAVs and ``[G^N, C]`` gains.
+
+        Row ``s`` is the joint state ``s`` (``deepnoma.actions.joint_index``); the UAVs are
+        int8 (below 128 UAVs). Made at the first ask and kept: ``association`` evaluated ahead
+        for every placement, so that a step gathers one row per copy instead.
+
+        Raises:
+            ValueError: Under fading, or if the joint states do not fit int64.
+        """
+        if self._placed is None:
+            placements = joint_states(self.n_cells, self.n_uavs, self.lut.device)
+            nearest, gain = self.association(placements)
+            small = torch.int8 if self.n_uavs < 128 else nearest.dtype
+            self._placed = (nearest.to(small).contiguous(), gain.contiguous())
+        return self._placed
+
+    @property
+    def has_placement_tables(self) -> bool:
+        """Whether ``placement_tables`` were made."""
+        return self._placed is not None
+
+    def peak_gain(self) -> float:
+        """The largest mean gain at any distance of the grid (float64 arithmetic)."""
+        return float(self.lut.double().max())
+
+
+def even_split_sum_rate(
+    n_present: torch.Tensor, n_uavs: int, gain: float, params: ChannelParams
+) -> torch.Tensor:
+    """``sum_i log2(1 + P/sigma^2 * gain * n_i)`` over the most even split ``n_i`` of the users.
+
+    The largest sum-rate of ``n_present`` users each served at ``gain`` by N UAVs: the sum of
+    the concave ``log2(1 + a n_i)`` over counts of a fixed total is largest when the total is
+    split as evenly as possible (``oracles.even_split_bound``).
+
+    Args:
+        n_present: ``[...]`` integer numbers of users present.
+        n_uavs: N.
+        gain: The gain of every user (e.g. ``GainPath.peak_gain``).
+        params: Channel parameters (the SNR scale).
+
+    Returns:
+        ``[...]`` float64 sum-rates.
+    """
+    share = torch.arange(n_uavs, device=n_present.device)
+    counts = n_present.unsqueeze(-1) // n_uavs + (share < (n_present % n_uavs).unsqueeze(-1)).long()
+    rate = torch.log2(1.0 + params.snr_scale * gain * counts.to(torch.float64))
+    return rate.sum(-1)

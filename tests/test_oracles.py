@@ -377,7 +377,7 @@ def test_oracle_rewards_make_the_association_once_per_placement(fixed):
     # central_rewards runs physics.evaluate in its two halves, the association once per
     # placement and broadcast over the draws: the same bits as evaluating the keys expanded
     # over every draw (its old schedule), with the real (eq. 9) and fixed (eqs. 15-16) sets.
-    from deepnoma.oracles.sum_rate import _lut64, central_rewards
+    from deepnoma.oracles.sum_rate import central_rewards
 
     sim = NomaSimulator(load_config("paper_2uav").scenario, batch_size=1)
     g = torch.Generator().manual_seed(3)
@@ -393,5 +393,6 @@ def test_oracle_rewards_make_the_association_once_per_placement(fixed):
         keys = sim.keys_at(index)
     p, m = index.shape[0], draws.shape[0]
     expanded = keys.transpose(0, 1).unsqueeze(2).expand(2, p, m, c).permute(1, 2, 0, 3)
-    old = physics.evaluate(expanded, draws, index.unsqueeze(1), _lut64(sim), sim.params)
+    lut = physics.gain_lut(19**2 + 9**2, sim.params, torch.float64)
+    old = physics.evaluate(expanded, draws, index.unsqueeze(1), lut, sim.params)
     assert torch.equal(central_rewards(sim, index, draws, owner), old.central)

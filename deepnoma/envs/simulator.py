@@ -164,29 +164,21 @@ class NomaSimulator:
         pmap = scenario.probability_map(torch.float64).reshape(-1).to(dev)
         self.user_prob = pmap[candidate].to(dtype)  # slot 0's, for dynamic user models
         self._user_threshold = presence_thresholds(pmap[candidate])
-        # Association keys of every (UAV slot n, cell g) against every candidate user cell, laid
-        # out [N * G, C] so one index_select per step gathers all UAVs' keys ([N, B, C]).
-        d2 = physics.squared_cell_distance(self.cells, self.user_cells)  # [G, C]
-        keys = physics.association_keys(d2.unsqueeze(-2).expand(-1, self.n_uavs, -1))
-        self._key_table = keys.transpose(0, 1).reshape(self.n_uavs * self.n_cells, -1).contiguous()
-        self._key_offset = torch.arange(self.n_uavs, device=dev) * self.n_cells
-        max_d2 = (self.nx - 1) ** 2 + (self.ny - 1) ** 2
-        self.gain_lut = physics.gain_lut(max_d2, self.params, dtype).to(dev)
-        # The key/LUT path computes eq. (9) exactly when the mean gain falls strictly with
-        # distance and there is no fading; otherwise the general path on float gains.
+        # The gain and association path (``physics.GainPath``): which rule gives eq. (9) and
+        # the served gains (keyed on integer keys, or float gains under fading or a mean gain
+        # that does not fall with distance), and the tables it reads.
+        self.path = physics.GainPath(
+            self.params, self.nx, self.ny, self.user_cells, self.n_uavs, dtype
+        )
+        self.gain_lut = self.path.lut
         self.fading = self.params.fading
-        self.monotone = physics.gain_falls_with_distance(self.params, max_d2)
-        self.general_gains = self.fading != "none" or not self.monotone
-        self._mean_gain_table = (
-            self.gain_lut[d2 + 1] if self.general_gains else None
-        )  # [G, C] mean gain of every (UAV cell, user cell)
-        # Random words per copy and slot for the fading of every (UAV, user): Rician two.
-        self._fading_lanes = {"none": 0, "rayleigh": 1, "rician": 2}[self.fading]
-        self._fading_words = self.n_uavs * candidate.shape[0] * self._fading_lanes
+        self.monotone = self.path.rule.monotone
+        self.general_gains = not self.path.rule.keyed
 
         self.joint_fits = J.joint_fits(self.n_cells, self.n_uavs)
-        # Eq. (9)'s serving UAV and gain of every user cell for every placement, made at the
-        # first step of a large batch (``_association_tables``): one gather per slot then.
+        # Eq. (9)'s serving UAV and gain of every user cell for every placement
+        # (``path.placement_tables``), made at the first step of a large batch: one gather per
+        # slot then (the tabulated schedule of the keyed path).
         self._placed: tuple[torch.Tensor, torch.Tensor] | None = None
         self._tabulate = (
             not self.general_gains
@@ -436,8 +428,8 @@ class NomaSimulator:
             if self.general_gains:
                 self._evaluate_general(nobody, None)
             else:
-                nearest, gain = self._association(self.index)
-                self._served(nearest, gain, nobody, self.index, self.params, torch.int8)
+                nearest, gain = self._association()
+                self._served(nearest, gain, nobody, self._index, self.params, torch.int8)
         except Exception as exc:  # inductor's failures have no common type
             self.compiled = []
             self._served, self._gains = physics.evaluate_served, physics.evaluate_gains
@@ -528,7 +520,7 @@ class NomaSimulator:
     @property
     def extra_words(self) -> int:
         """Random int64 words per copy and slot besides the users: the user model's, fading's."""
-        return self.users_part.n_words + self._fading_words
+        return self.users_part.n_words + self.path.fading_words
 
     def _draw_slot(self, active: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """The users of the coming slot and the slot's other random words.
@@ -609,8 +601,8 @@ class NomaSimulator:
         if self.general_gains:
             outcome = self._evaluate_general(users, words)
         else:
-            nearest, gain = self._association(self.index)
-            outcome = self._served(nearest, gain, users, self.index, self.params, torch.int8)
+            nearest, gain = self._association()
+            outcome = self._served(nearest, gain, users, self._index, self.params, torch.int8)
         part = self.users_part
         if not part.static:
             part.advance(None if words is None else words[:, : part.n_words], active)
@@ -619,68 +611,41 @@ class NomaSimulator:
     def gains_at(self, index: torch.Tensor, words: torch.Tensor | None = None) -> torch.Tensor:
         """Gains of UAVs at ``index`` (``[B, N]``) to every candidate user: ``[B, N, C]``.
 
-        The mean gains of the channel model, times the fading powers drawn from ``words``
-        (``[B, >= N * C * lanes]`` int64, the slot's fading words) when there is fading.
+        ``physics.GainPath.gains_at``: the mean gains of the channel model, times the fading
+        powers drawn from ``words`` (``[B, >= N * C * lanes]`` int64) when there is fading.
         """
-        assert self._mean_gain_table is not None
-        b, n = index.shape
-        mean = self._mean_gain_table.index_select(0, index.reshape(-1)).view(b, n, -1)
-        if words is None or not self._fading_lanes:
-            return mean
-        c = mean.shape[-1]
-        lanes = words[:, : n * c * self._fading_lanes].reshape(b, n, c, self._fading_lanes)
-        k = self.params.rician_k or 0.0
-        power = physics.fading_power(lanes, self.fading, k, mean.dtype)
-        return mean * power
+        return self.path.gains_at(index, words)
 
     def _evaluate_general(
         self, users: torch.Tensor, words: torch.Tensor | None
     ) -> physics.RewardBreakdown:
-        """The slot's rewards on float gains (fading, or a non-monotone mean gain)."""
+        """The slot's rewards on the float path (fading, or a non-monotone mean gain)."""
         fading_words = None if words is None else words[:, self.users_part.n_words :]
-        gains = self.gains_at(self.index, fading_words)
-        serving = None
-        if self.params.association == "highest_mean_gain" and self.monotone:
-            serving = physics.serving_uav(self.keys_at(self.index))
-        elif self.params.association == "highest_mean_gain":
-            serving = self.gains_at(self.index).argmax(-2)
-        return self._gains(gains, users, self.index, self.params, torch.int8, serving)
+        path, index = self.path, self._index
+        gains = path.gains_at(index, fading_words)
+        return self._gains(gains, users, index, self.params, torch.int8, path.serving_at(index))
 
-    def _association(self, index: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``physics.association`` of UAVs at ``index`` ``[B, N]``: ``[B, C]`` each.
+    def _association(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (9) of the current cells on the keyed path: ``[B, C]`` serving UAVs and gains.
 
-        Gathered by joint state from tables of every placement when the simulator keeps them
-        (the same function, evaluated ahead), else from the association keys.
+        Gathered by joint state from the path's tables of every placement when the simulator
+        keeps them (the same function, evaluated ahead), else from the association keys.
         """
-        if self._tabulate and self._placed is None:
-            self._placed = self._association_tables()
+        if not self._tabulate:
+            return self.path.association(self._index)
         if self._placed is None:
-            return physics.association(self.keys_at(index), self.gain_lut)
+            self._placed = self.path.placement_tables()
         nearest, gain = self._placed
         state = self.joint_index()
         return nearest.index_select(0, state), gain.index_select(0, state)
 
-    def _association_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``physics.association`` of every placement: ``[G^N, C]`` int8 UAVs and gains."""
-        nearest, gain = physics.association(self.keys_at(self.joint_states()), self.gain_lut)
-        small = torch.int8 if self.n_uavs < 128 else nearest.dtype
-        return nearest.to(small).contiguous(), gain.contiguous()
-
     def keys_at(self, index: torch.Tensor) -> torch.Tensor:
-        """Association keys (``physics.association_keys``) of UAVs at given cells.
+        """Association keys of UAVs at ``index`` ``[..., N]``: ``[..., N, C]``.
 
-        Args:
-            index: ``[..., N]`` 0-based flat cells.
-
-        Returns:
-            ``[..., N, C]`` keys against the candidate user cells, gathered from a table (the
-            memory layout puts the UAV axis outermost, which makes the min over UAVs fast).
+        ``physics.GainPath.keys_at`` (``physics.association_keys`` against the candidate
+        user cells).
         """
-        n = self.n_uavs
-        lead = index.shape[:-1]
-        rows = (index.reshape(-1, n) + self._key_offset).t().reshape(-1)
-        keys = self._key_table.index_select(0, rows).view(n, -1, self._key_table.shape[-1])
-        return keys.permute(1, 0, 2).view(*lead, n, -1)
+        return self.path.keys_at(index)
 
     # ------------------------------------------------------------------ views of the state
     def positions(self) -> torch.Tensor:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import torch
 
 from deepnoma import grid as G
+from deepnoma import physics
 from deepnoma.errors import ConfigError
 from deepnoma.oracles.static import distinct_placements, n_placements
 from deepnoma.oracles.sum_rate import (
@@ -104,7 +105,7 @@ def per_slot_bound(
         ValueError: If ``draws`` is not ``[T, R, C]``.
     """
     sim = as_simulator(sim_or_scenario)
-    if sim.params.fading != "none":
+    if not sim.path.rule.deterministic:
         raise ConfigError(
             f"per_slot_bound uses the mean channel; scenario.channel.fading="
             f"{sim.params.fading!r} makes gains random and the bound would not hold"
@@ -161,15 +162,11 @@ def even_split_bound(sim_or_scenario: SimOrScenario, draws: torch.Tensor) -> tor
         ConfigError: Under fading, where a drawn gain may exceed ``g_max``.
     """
     sim = as_simulator(sim_or_scenario)
-    if sim.params.fading != "none":
+    if not sim.path.rule.deterministic:
         raise ConfigError(
             f"even_split_bound uses the largest mean gain; scenario.channel.fading="
             f"{sim.params.fading!r} may exceed it and the bound would not hold"
         )
-    g_max = float(sim.gain_lut.double().max())
     k = draws.to(torch.long).sum(-1)  # [T, R]
-    n = sim.n_uavs
-    share = torch.arange(n, device=k.device)
-    counts = k.unsqueeze(-1) // n + (share < (k % n).unsqueeze(-1)).long()  # [T, R, N]
-    rate = torch.log2(1.0 + sim.params.snr_scale * g_max * counts.to(torch.float64))
-    return rate.sum(-1).T.contiguous()
+    rate = physics.even_split_sum_rate(k, sim.n_uavs, sim.path.peak_gain(), sim.params)
+    return rate.T.contiguous()

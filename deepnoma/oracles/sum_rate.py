@@ -3,7 +3,9 @@
 ``sum_rate_moments`` / ``expected_sum_rate`` give the expected centralized reward (eq. 7, users
 joining their nearest UAV by eq. 9, or fixed user sets through ``owner``) of UAVs parked at given
 cells, estimated by Monte Carlo over common random user draws (``draw_user_sequence``). Every
-reward goes through ``deepnoma.physics.evaluate``; nothing here re-derives a gain or a rate.
+reward goes through ``deepnoma.physics``: eq. (9) from the scenario's ``physics.GainPath`` (the
+rule the simulator steps on), eq. (7) from ``physics.central_served``; nothing here re-derives a
+gain, a rate or which rule applies.
 
 The static oracle, the optimization baseline and value iteration all build on this module, and
 it imports none of them.
@@ -36,7 +38,7 @@ SimOrScenario = NomaSimulator | ScenarioConfig | Config
 """A simulator, a scenario or a whole config: what the oracles accept."""
 
 DEFAULT_CHUNK_ELEMENTS = 2**19
-"""Association keys (placements x draws x N x C) evaluated per ``physics.evaluate`` call."""
+"""Placements x draws x N x C evaluated per ``central_rewards`` call."""
 
 
 def as_simulator(sim_or_scenario: SimOrScenario) -> NomaSimulator:
@@ -76,13 +78,14 @@ def exactness_problems(sim_or_scenario: SimOrScenario) -> list[str]:
     Returns:
         One message per reason, naming the model.
     """
-    scenario = as_simulator(sim_or_scenario).scenario
+    sim = as_simulator(sim_or_scenario)
+    scenario = sim.scenario
     problems = []
     if not scenario.users.is_static:
         problems.append(
             f"scenario.users.model={scenario.users.model!r} changes the users from slot to slot"
         )
-    if scenario.channel.fading != "none":
+    if not sim.path.rule.deterministic:
         problems.append(f"scenario.channel.fading={scenario.channel.fading!r} makes gains random")
     return problems
 
@@ -101,12 +104,9 @@ def require_exact(sim_or_scenario: SimOrScenario, what: str) -> None:
         )
 
 
-def _lut64(sim: NomaSimulator) -> torch.Tensor:
-    """float64 gain table of the simulator's grid (``physics.gain_lut``)."""
-    if sim.gain_lut.dtype == torch.float64:
-        return sim.gain_lut
-    max_d2 = (sim.nx - 1) ** 2 + (sim.ny - 1) ** 2
-    return physics.gain_lut(max_d2, sim.params, torch.float64).to(sim.device)
+def _path64(sim: NomaSimulator) -> physics.GainPath:
+    """The simulator's gain path (``physics.GainPath``) with float64 gains."""
+    return sim.path.with_dtype(torch.float64)
 
 
 def default_draws(
@@ -158,46 +158,38 @@ def central_rewards(
     index: torch.Tensor,
     draws: torch.Tensor,
     owner: torch.Tensor | None = None,
-    lut: torch.Tensor | None = None,
+    path: physics.GainPath | None = None,
 ) -> torch.Tensor:
-    """Centralized reward (eq. 7) of every placement under every draw, in one ``evaluate`` call.
+    """Centralized reward (eq. 7) of every placement under every draw, in one call.
 
     No chunking: the rewards are made from ``[P, M, C]`` intermediates. Use ``sum_rate_moments``
-    for large inputs.
+    for large inputs. Eq. (9) comes from the scenario's gain path (``physics.GainPath``: the
+    association keys when the mean gain falls with distance, the mean gains otherwise), once
+    per placement, broadcast over the draws (``physics.central_served``).
 
     Args:
-        sim: The simulator (its key table and user cells).
+        sim: The simulator (its gain path and user cells).
         index: ``[P, N]`` 0-based flat UAV cells.
         draws: ``[M, C]`` bool user presence.
         owner: ``[C]`` UAV assigned to each user cell (fixed sets, eqs. 15-16, through
             ``physics.fixed_association_keys``); None for the real association of eq. 9.
-        lut: float64 gain table; the simulator's grid table when None.
+        path: The float64 gain path; the simulator's when None.
 
     Returns:
         ``[P, M]`` float64 rewards: the sum-rate, or ``collision_penalty`` when UAVs share a cell.
 
     Raises:
-        ConfigError: Under fading (its random gains are not in the table), see
+        ConfigError: Under fading (its random gains are not in the tables), see
             ``require_exact``; any user model is fine, since the draws are given.
     """
-    if sim.params.fading != "none":
+    path = _path64(sim) if path is None else path
+    if not path.rule.deterministic:
         require_exact(sim, "central_rewards")
-    if not sim.monotone:
-        raise ConfigError(
-            f"the mean gain of channel model {sim.params.model!r} does not fall with distance: "
-            "the oracles' nearest-UAV tables do not apply"
-        )
-    lut = _lut64(sim) if lut is None else lut
     p, m = index.shape[0], draws.shape[0]
     if owner is None:
-        keys = sim.keys_at(index)  # [P, N, C]
+        nearest, gain = path.association(index)  # [P, C]
     else:
-        d2 = physics.squared_cell_distance(sim.cells[index], sim.user_cells)
-        keys = physics.fixed_association_keys(d2, owner.to(sim.device))
-    # `evaluate` in its two halves: the association depends on the placement only, so it is
-    # made once per placement and broadcast over the draws (the same values as evaluating the
-    # keys expanded over the draws, tested).
-    nearest, gain = physics.association(keys, lut)  # [P, C]
+        nearest, gain = path.fixed_association(index, owner.to(sim.device))
     central = physics.central_served(
         nearest.unsqueeze(1), gain.unsqueeze(1), draws, index.unsqueeze(1), sim.params
     )
@@ -244,7 +236,7 @@ def sum_rate_moments(
     lead = index.shape[:-1]
     flat = index.reshape(-1, sim.n_uavs)
     n_p, (m, c) = flat.shape[0], draws.shape
-    lut = _lut64(sim)
+    path = _path64(sim)
     per = max(1, sim.n_uavs * c)
     m_chunk = max(1, min(m, chunk_elements // per))
     p_chunk = max(1, chunk_elements // (per * m_chunk))
@@ -253,7 +245,7 @@ def sum_rate_moments(
     for p0 in range(0, n_p, p_chunk):
         rows = flat[p0 : p0 + p_chunk]
         for m0 in range(0, m, m_chunk):
-            r = central_rewards(sim, rows, draws[m0 : m0 + m_chunk], owner, lut)
+            r = central_rewards(sim, rows, draws[m0 : m0 + m_chunk], owner, path)
             s1[p0 : p0 + p_chunk] += r.sum(1)
             s2[p0 : p0 + p_chunk] += r.square().sum(1)
     mean = s1 / m
