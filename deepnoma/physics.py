@@ -19,7 +19,7 @@ Which rule applies, and the reward family:
     * ``choose_path`` decides, once per channel and grid, the ``PathRule``: *keyed* (no fading
       and a mean gain falling with distance: eq. (9) on exact integer keys and a gain table)
       or *float* (float gains, fading included). ``GainPath`` holds the rule and the tables it
-      reads for one grid, including eq. (9) of every joint placement (``placement_tables``);
+      reads for one grid, and makes eq. (9) of every joint placement (``placement_tables``);
       the simulator steps on it, the oracles evaluate placements on it, ``rewards`` asks the
       rule, so no caller decides it again.
     * Eq. (9), the association, has one function per path: ``association`` (keys and gain
@@ -37,27 +37,38 @@ Which rule applies, and the reward family:
       each is tested equal to it.
 
 The cell size is not given by the paper. Its default of 10 m makes the per-cluster optimum of
-eq. (14) the cluster centres (5, 5) and (15, 5) named in the paper; see ``ChannelParams``.
+eq. (14) the cluster centres (5, 5) and (15, 5) named in the paper; see ``ChannelModel``.
 """
 
 from __future__ import annotations
 
+import abc
 import copy
 import dataclasses
+import inspect
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 
-from deepnoma.actions import joint_states
 from deepnoma.grid import grid_cells as _grid_cells
 
 __all__ = [
     "FADING_PEAK",
     "LOS_ENVIRONMENTS",
+    "ChannelModel",
     "ChannelParams",
+    "FreeSpaceChannel",
     "GainPath",
     "PathRule",
     "RewardBreakdown",
@@ -97,33 +108,43 @@ def dbm_to_watt(dbm: float) -> float:
     return 10.0 ** ((dbm - 30.0) / 10.0)
 
 
-class ChannelParams(BaseModel):
-    """The channel and penalty part of a scenario: everything eqs. (7)-(11) and (20) need.
+def _shown(value: Any) -> str:
+    """A key's value in a message: numbers as ``%g``, anything else as its repr."""
+    return f"{value:g}" if isinstance(value, (int, float)) else repr(value)
 
-    Build it from plain values (every field has the paper's value as its default)::
 
-        ChannelParams()                                  # the paper: 23 dBm, -80 dBm, 100 m
-        ChannelParams(tx_power_dbm=20.0, cell_size_m=5.0)
+class ChannelModel(BaseModel, abc.ABC):
+    """The contract of a channel model (``scenario.channel``): the shared keys and a mean gain.
 
-    or from a preset in ``deepnoma/configs/`` (through the config loader)::
+    Abstract: a channel model subclasses it, names itself in ``model`` (``model:
+    Literal["<name>"] = "<name>"``), adds the keys of its own gain as fields and implements
+    ``mean_gain``; ``deepnoma.scenario.register_channel_model`` makes it a config choice. The
+    fields here are what every model shares, read by the physics whatever the gain: the
+    geometry (``cell_size_m``, ``altitude_m``), the link budget (``tx_power_dbm``,
+    ``noise_dbm``), the penalties, the fading and the association rule. The paper's model is
+    ``FreeSpaceChannel`` (``model: free_space``, adding ``path_loss_exponent``); another is
+    ``deepnoma.scenario.LosChannel``.
 
-        from deepnoma.config.loader import channel_params_from_preset
-        channel_params_from_preset("paper_2uav")
+    A model may subclass another model to reuse its keys. If it overrides ``mean_gain``, the
+    keys it inherits from that model (not from this base) count as unused unless it lists them
+    in ``inherited_keys`` (the ones its gain reads): an unused key given in a config is refused
+    with its name, the model's and the fix, and saved configs leave it out. (So a model written
+    on top of free space cannot take ``path_loss_exponent`` and silently ignore it.)
 
     Every value is bounded so that the float32 rewards stay finite on any grid of up to
     ``MAX_USERS`` cells:
 
-    * ``cell_size_m`` and ``altitude_m`` in [1e-3, 1e5] m, ``path_loss_exponent`` in (0, 10]:
-      the largest gain ``altitude_m^-alpha`` is at most 1e30, and ``d^-alpha`` at any distance
-      is computed in float64 from a squared distance that neither overflows nor reaches 0.
+    * ``cell_size_m`` and ``altitude_m`` in [1e-3, 1e5] m.
     * ``tx_power_dbm`` in [-100, 100] dBm (0.1 pW to 10 MW) and ``noise_dbm`` in [-200, 100]
       dBm (-200 dBm is below the thermal noise of a 1 Hz band at 1 K): ``P / sigma^2`` lies in
       [1e-20, 1e30], finite and non-zero in float32 (a larger exponent overflowed
       ``dbm_to_watt``, an infinite scale made ``inf * 0 = NaN`` rates).
     * Together (the model validator): the worst case of ``P / sigma^2 * sum_k h_k``, every one
-      of ``MAX_USERS`` users directly below a UAV, ``P / sigma^2 * altitude_m^-alpha *
-      MAX_USERS``, must stay below half the float32 maximum, so that ``log2(1 + snr * sum h)``
-      is finite (at most 128 bit/s/Hz per UAV).
+      of ``MAX_USERS`` users at the model's own peak mean gain, must stay below half the
+      float32 maximum, so that ``log2(1 + snr * sum h)`` is finite (at most 128 bit/s/Hz per
+      UAV). Here the peak is the gain directly below a UAV (distance 0: the peak of every
+      gain that falls with distance); a scenario checks the peak over its grid's distances
+      too (``float32_problem``).
     * Penalties in [-1e6, 0]: a penalty, never a bonus, small enough for discounted returns.
 
     Attributes:
@@ -132,11 +153,9 @@ class ChannelParams(BaseModel):
         altitude_m: UAV flying altitude H in metres (the paper: 100 m).
         tx_power_dbm: User transmit power P in dBm (the paper: 23 dBm).
         noise_dbm: Noise power sigma^2 in dBm (the paper: -80 dBm).
-        path_loss_exponent: alpha in h = 1 / d^alpha (the paper, eq. 8: 2).
         collision_penalty: Centralized reward when any two UAVs share a cell (eq. 7: -50).
         local_collision_penalty: Per-UAV reward of a UAV sharing its cell (eq. 20: -5).
-        model: The mean-gain model; this class is the paper's ``"free_space"``. Other models
-            subclass it (``deepnoma.scenario.channels``) and override ``mean_gain``.
+        model: The model's registered name.
         fading: Small-scale fading on top of the mean gain, drawn per slot and (UAV, user):
             ``"none"`` (the paper), ``"rayleigh"`` (``|h|^2 ~ Exp(1)``) or ``"rician"`` (K
             factor ``rician_k``); ``E|h|^2 = 1`` in each, so the mean gain is kept.
@@ -152,20 +171,88 @@ class ChannelParams(BaseModel):
     MAX_USERS: ClassVar[int] = 2**20
     """Most user cells (grid cells) the finiteness bound covers; ``GridConfig`` enforces it."""
 
+    inherited_keys: ClassVar[tuple[str, ...]] = ()
+    """Keys inherited from another model that this model's own ``mean_gain`` reads."""
+
+    unused_keys: ClassVar[frozenset[str]] = frozenset()
+    """Keys the model inherits but its gain does not read (derived; refused when given)."""
+
+    peak_formula: ClassVar[str | None] = None
+    """How messages name the model's peak gain (None: "the peak mean gain of channel model
+    '<model>'"; a model may say it by its keys)."""
+
+    peak_fix: ClassVar[str] = (
+        "lower tx_power_dbm or raise noise_dbm, or change the keys of the model's mean gain"
+    )
+    """How messages say to bring the peak SNR down."""
+
     cell_size_m: float = Field(10.0, ge=1e-3, le=1e5)
     altitude_m: float = Field(100.0, ge=1e-3, le=1e5)
     tx_power_dbm: float = Field(23.0, ge=-100.0, le=100.0)
     noise_dbm: float = Field(-80.0, ge=-200.0, le=100.0)
-    path_loss_exponent: float = Field(2.0, gt=0, le=10.0)
     collision_penalty: float = Field(-50.0, ge=-1e6, le=0.0)
     local_collision_penalty: float = Field(-5.0, ge=-1e6, le=0.0)
-    model: Literal["free_space"] = "free_space"
+    model: str
     fading: Literal["none", "rayleigh", "rician"] = "none"
     rician_k: float | None = Field(None, ge=0.0, le=1e4)
     association: Literal["highest_gain", "highest_mean_gain"] = "highest_gain"
 
+    @classmethod
+    def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
+        """Derive ``unused_keys``: inherited model keys that an overriding ``mean_gain`` skips.
+
+        Raises:
+            TypeError: If ``inherited_keys`` names a key the class does not inherit from
+                another model.
+        """
+        super().__pydantic_init_subclass__(**kwargs)
+        fields = set(cls.model_fields)
+        own = set(inspect.get_annotations(cls)) & fields
+        inherited = fields - set(ChannelModel.model_fields) - own
+        listed = set(cls.__dict__.get("inherited_keys", ()))
+        if listed - inherited:
+            raise TypeError(
+                f"{cls.__name__}.inherited_keys names {sorted(listed - inherited)}, which "
+                f"{cls.__name__} does not inherit from another channel model (inherited: "
+                f"{sorted(inherited) or 'none'})"
+            )
+        if "mean_gain" in cls.__dict__:  # a gain of its own: it reads what it lists
+            cls.unused_keys = frozenset(inherited - listed)
+            # Its peak is its own too: messages name it as the base does, unless it says.
+            for name in ("peak_formula", "peak_fix", "_peak_keys"):
+                if name not in cls.__dict__:
+                    setattr(cls, name, ChannelModel.__dict__[name])
+        else:  # its parent's gain: the parent's unused keys stay unused
+            cls.unused_keys = frozenset(cls.unused_keys - own - listed)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _refuse_unused_keys(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping) or not cls.unused_keys:
+            return data
+        given = sorted(set(data) & cls.unused_keys)
+        if given:
+            key = given[0]
+            origin = next(c for c in cls.__mro__ if key in inspect.get_annotations(c))
+            raise ValueError(
+                f"{key}={data[key]!r} is not a key of channel model "
+                f"{cls.model_fields['model'].default!r}: {cls.__name__}.mean_gain does not read "
+                f"it (it is inherited from {origin.__name__}, channel model "
+                f"{origin.model_fields['model'].default!r}); drop {key}, or, if "
+                f"{cls.__name__}.mean_gain does read it, list it in {cls.__name__}.inherited_keys"
+            )
+        return data
+
+    @model_serializer(mode="wrap")
+    def _without_unused_keys(self, handler: SerializerFunctionWrapHandler) -> Any:
+        data = handler(self)
+        if self.unused_keys and isinstance(data, dict):
+            for key in self.unused_keys:
+                data.pop(key, None)
+        return data
+
     @model_validator(mode="after")
-    def _finite_in_float32(self) -> ChannelParams:
+    def _finite_in_float32(self) -> ChannelModel:
         if self.rician_k is not None and self.fading != "rician":
             raise ValueError(
                 f"rician_k={self.rician_k:g} is the K factor of Rician fading, but "
@@ -176,38 +263,107 @@ class ChannelParams(BaseModel):
                 "fading=rician needs its K factor: give rician_k >= 0 (linear power ratio of "
                 "the line-of-sight to the scattered path; 0 is Rayleigh), e.g. rician_k=3"
             )
-        # In dB, so that the check itself cannot overflow whatever the values. Fading can
-        # multiply a gain by up to FADING_PEAK (the largest power its uniforms can give).
+        below = self.mean_gain(torch.zeros(1, dtype=torch.long), torch.float64)
+        problem = self.float32_problem(float(below[0]))
+        if problem:
+            raise ValueError(problem)
+        return self
+
+    def float32_problem(self, peak_gain: float, where: str = "") -> str | None:
+        """Why ``P / sigma^2 * peak_gain`` could overflow float32 rates, or None if it cannot.
+
+        The worst case: every one of ``MAX_USERS`` users served at ``peak_gain`` (times
+        ``FADING_PEAK`` under fading). In dB, so that the check itself cannot overflow.
+
+        Args:
+            peak_gain: The model's largest mean gain (where it is checked).
+            where: Where the peak was taken, for the message (e.g. ``" on the 20x10 grid"``).
+        """
+        if not math.isfinite(peak_gain) or peak_gain < 0:
+            return (
+                f"channel model {self.model!r} gives the mean gain {peak_gain!r}{where}: a mean "
+                "gain must be finite and >= 0"
+            )
+        gain_db = 10.0 * math.log10(peak_gain) if peak_gain > 0 else -math.inf
+        # Fading can multiply a gain by up to FADING_PEAK (the largest power its uniforms give).
         peak_db = (
             self.tx_power_dbm
             - self.noise_dbm
-            - 10.0 * self.path_loss_exponent * math.log10(self.altitude_m)
+            + gain_db
             + (0.0 if self.fading == "none" else 10.0 * math.log10(FADING_PEAK))
         )
         limit_db = 10.0 * math.log10(float(torch.finfo(torch.float32).max) / 2 / self.MAX_USERS)
-        if peak_db > limit_db:
-            raise ValueError(
-                f"P/sigma^2 * altitude_m^-path_loss_exponent = {peak_db:.1f} dB (tx_power_dbm="
-                f"{self.tx_power_dbm:g}, noise_dbm={self.noise_dbm:g}, altitude_m="
-                f"{self.altitude_m:g}, path_loss_exponent={self.path_loss_exponent:g}) is above "
-                f"{limit_db:.1f} dB: the rates of up to {self.MAX_USERS} users near a UAV would "
-                "overflow float32; lower tx_power_dbm or path_loss_exponent, or raise noise_dbm "
-                "or altitude_m"
-            )
-        return self
+        if peak_db <= limit_db:
+            return None
+        keys = ", ".join(f"{k}={_shown(getattr(self, k))}" for k in self._peak_keys())
+        formula = self.peak_formula or f"the peak mean gain of channel model {self.model!r}"
+        return (
+            f"P/sigma^2 * {formula} = {peak_db:.1f} dB ({keys}){where} is above "
+            f"{limit_db:.1f} dB: the rates of up to {self.MAX_USERS} users near a UAV would "
+            f"overflow float32; {self.peak_fix}"
+        )
+
+    def _peak_keys(self) -> tuple[str, ...]:
+        """The keys the peak-SNR message shows (the link budget, and the model's own)."""
+        own = tuple(k for k in type(self).model_fields if k not in ChannelModel.model_fields)
+        return ("tx_power_dbm", "noise_dbm", *(k for k in own if k not in self.unused_keys))
 
     @property
     def snr_scale(self) -> float:
         """P / sigma^2 as a linear ratio (the paper: 1.995e10)."""
         return dbm_to_watt(self.tx_power_dbm) / dbm_to_watt(self.noise_dbm)
 
+    @abc.abstractmethod
     def mean_gain(self, d2_cells: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """Mean power gain at integer squared horizontal cell distances ``[...]`` -> ``[...]``.
 
-        The free-space gain of eqs. (8) and (11), ``gain_of_distance``; channel models override
-        it. It must depend on the distance only (the simulator tabulates it per distance).
+        It must depend on the distance only (the simulator tabulates it per distance), be
+        finite and >= 0, and be computed in float64 before the cast to ``dtype``.
         """
+
+
+class FreeSpaceChannel(ChannelModel):
+    """The paper's channel (``model: free_space``): ``h = 1 / d^alpha`` (eqs. 8, 11).
+
+    Build it from plain values (every field has the paper's value as its default)::
+
+        FreeSpaceChannel()                               # the paper: 23 dBm, -80 dBm, 100 m
+        FreeSpaceChannel(tx_power_dbm=20.0, cell_size_m=5.0)
+
+    or from a preset in ``deepnoma/configs/`` (through the config loader)::
+
+        from deepnoma.config.loader import channel_params_from_preset
+        channel_params_from_preset("paper_2uav")
+
+    Every ``ChannelModel`` key, and:
+
+    Attributes:
+        model: ``"free_space"``.
+        path_loss_exponent: alpha in h = 1 / d^alpha (the paper, eq. 8: 2), in (0, 10]: the
+            largest gain ``altitude_m^-alpha`` is at most 1e30, and ``d^-alpha`` at any
+            distance is computed in float64 from a squared distance that neither overflows
+            nor reaches 0.
+    """
+
+    peak_formula: ClassVar[str] = "altitude_m^-path_loss_exponent"
+    peak_fix: ClassVar[str] = (
+        "lower tx_power_dbm or path_loss_exponent, or raise noise_dbm or altitude_m"
+    )
+
+    model: Literal["free_space"] = "free_space"
+    path_loss_exponent: float = Field(2.0, gt=0, le=10.0)
+
+    def _peak_keys(self) -> tuple[str, ...]:
+        return ("tx_power_dbm", "noise_dbm", "altitude_m", "path_loss_exponent")
+
+    def mean_gain(self, d2_cells: torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """The free-space gain of eqs. (8) and (11) (``gain_of_distance``): ``[...]`` gains."""
         return gain_of_distance(d2_cells, self, dtype)
+
+
+ChannelParams = FreeSpaceChannel
+"""The paper's channel under its former name (``FreeSpaceChannel``); ``ChannelModel`` is the
+contract every channel model follows."""
 
 
 FADING_PEAK = 100.0
@@ -215,7 +371,7 @@ FADING_PEAK = 100.0
 
 The uniforms are at least ``2^-54``, so ``-ln u`` stays below 38: Rayleigh powers are below
 38, Rician ones below ``(sqrt(K/(K+1)) + sqrt(38/(K+1)))^2``, which is 38 at most (K = 0).
-``ChannelParams`` keeps float32 rates finite under this bound.
+``ChannelModel`` keeps float32 rates finite under this bound.
 """
 
 LOS_ENVIRONMENTS: dict[str, tuple[float, float, float, float]] = {
@@ -253,7 +409,7 @@ def los_probability(theta_deg: torch.Tensor, a: float, b: float) -> torch.Tensor
 
 def los_mean_gain(
     d2_cells: torch.Tensor,
-    params: ChannelParams,
+    params: FreeSpaceChannel,
     a: float,
     b: float,
     eta_los_db: float,
@@ -283,7 +439,7 @@ def los_mean_gain(
     return (gain_of_distance(d2_cells, params, torch.float64) * excess).to(dtype)
 
 
-def gain_falls_with_distance(params: ChannelParams, max_d2: int) -> bool:
+def gain_falls_with_distance(params: ChannelModel, max_d2: int) -> bool:
     """Whether the mean gain falls strictly over squared cell distances ``0..max_d2``.
 
     Then the UAV of highest mean gain is the nearest one, and the integer association keys
@@ -333,7 +489,7 @@ def squared_cell_distance(uav_cells: torch.Tensor, user_cells: torch.Tensor) -> 
 
 
 def gain_of_distance(
-    d2_cells: torch.Tensor, params: ChannelParams, dtype: torch.dtype = torch.float32
+    d2_cells: torch.Tensor, params: FreeSpaceChannel, dtype: torch.dtype = torch.float32
 ) -> torch.Tensor:
     """Power gain for a horizontal squared cell distance, eqs. (8) and (11).
 
@@ -356,7 +512,7 @@ def gain_of_distance(
 def channel_gains(
     uav_cells: torch.Tensor,
     user_cells: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
     dtype: torch.dtype = torch.float32,
 ) -> torch.Tensor:
     """Mean gain between every UAV and every user cell, eqs. (8) and (11): ``[..., N, C]``.
@@ -372,9 +528,7 @@ def channel_gains(
     return params.mean_gain(squared_cell_distance(uav_cells, user_cells), dtype)
 
 
-def gain_lut(
-    max_d2: int, params: ChannelParams, dtype: torch.dtype = torch.float32
-) -> torch.Tensor:
+def gain_lut(max_d2: int, params: ChannelModel, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """Gains of all squared cell distances ``0..max_d2``, shifted by one: ``[max_d2 + 2]``.
 
     ``lut[0] = 0`` stands for "no user"; ``lut[d2 + 1] = params.mean_gain(d2)`` (for the
@@ -436,7 +590,7 @@ def evaluate(
     present: torch.Tensor,
     cell_index: torch.Tensor,
     lut: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
     assoc_dtype: torch.dtype = torch.int64,
 ) -> RewardBreakdown:
     """All rewards of one slot: association (eq. 9), rates, eqs. (7) and (20).
@@ -488,7 +642,7 @@ def evaluate_served(
     gain: torch.Tensor,
     present: torch.Tensor,
     cell_index: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
     assoc_dtype: torch.dtype = torch.int64,
 ) -> RewardBreakdown:
     """The second half of ``evaluate``: the slot's rewards once ``association`` is known.
@@ -541,7 +695,7 @@ def central_served(
     gain: torch.Tensor,
     present: torch.Tensor,
     cell_index: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
 ) -> torch.Tensor:
     """``evaluate_served(...).central`` alone: eq. (7) once ``association`` is known.
 
@@ -577,7 +731,7 @@ def _sum_rate(rate: torch.Tensor) -> torch.Tensor:
 
 
 def _breakdown(
-    total: torch.Tensor, assoc: torch.Tensor, cell_index: torch.Tensor, params: ChannelParams
+    total: torch.Tensor, assoc: torch.Tensor, cell_index: torch.Tensor, params: ChannelModel
 ) -> RewardBreakdown:
     """Rates, collisions and eqs. (7) and (20) from each UAV's served gain ``[..., N]``."""
     rate = rate_of_gain(total, params)
@@ -638,7 +792,7 @@ def evaluate_gains(
     gains: torch.Tensor,
     present: torch.Tensor,
     cell_index: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
     assoc_dtype: torch.dtype = torch.int64,
     serving: torch.Tensor | None = None,
 ) -> RewardBreakdown:
@@ -740,7 +894,7 @@ def _shared_and_collision(cell_index: torch.Tensor) -> tuple[torch.Tensor, torch
     return shared, shared[..., 0] if cell_index.shape[-1] == 2 else shared.any(-1)
 
 
-def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelParams) -> torch.Tensor:
+def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelModel) -> torch.Tensor:
     """Centralized reward, eq. (7) generalized to N UAVs.
 
     The sum of the UAV rates when all UAVs are in distinct cells, else ``collision_penalty``.
@@ -757,13 +911,13 @@ def central_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelPara
 
 
 def _central_reward(
-    sum_rate: torch.Tensor, collision: torch.Tensor, params: ChannelParams
+    sum_rate: torch.Tensor, collision: torch.Tensor, params: ChannelModel
 ) -> torch.Tensor:
     """Eq. (7) from the summed rates ``[...]`` and the collisions ``[...]``."""
     return sum_rate.masked_fill(collision, params.collision_penalty)
 
 
-def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelParams) -> torch.Tensor:
+def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelModel) -> torch.Tensor:
     """Decentralized reward, eq. (20): ``rate_i`` unless UAV i shares its cell, else -5.
 
     Args:
@@ -780,7 +934,7 @@ def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelPara
 def rewards(
     cells: torch.Tensor,
     users: torch.Tensor,
-    params: ChannelParams | None = None,
+    params: ChannelModel | None = None,
     dtype: torch.dtype = torch.float32,
 ) -> RewardBreakdown:
     """Rewards of UAVs at ``cells`` for the users of a full presence map (eqs. 7-9, 20).
@@ -803,7 +957,7 @@ def rewards(
     Raises:
         ValueError: If a UAV cell lies outside the ``Nx x Ny`` grid of ``users``.
     """
-    params = params or ChannelParams()
+    params = params or FreeSpaceChannel()
     nx, ny = users.shape[-2:]
     cells = cells.long()
     if cells.numel() and (
@@ -835,7 +989,7 @@ def expected_served_gain(
     uav_cells: torch.Tensor,
     user_cells: torch.Tensor,
     presence_prob: torch.Tensor,
-    params: ChannelParams,
+    params: ChannelModel,
     dtype: torch.dtype = torch.float64,
 ) -> torch.Tensor:
     """Expected gain summed over a fixed user set, the objective of eqs. (12)-(14).
@@ -856,7 +1010,7 @@ def expected_served_gain(
     return (gains * presence_prob.to(dtype)).sum(-1)
 
 
-def rate_of_gain(total_gain: torch.Tensor | float, params: ChannelParams) -> torch.Tensor | float:
+def rate_of_gain(total_gain: torch.Tensor | float, params: ChannelModel) -> torch.Tensor | float:
     """``log2(1 + P/sigma^2 * g)`` for a total served gain ``g`` (tensor or float)."""
     if isinstance(total_gain, torch.Tensor):
         return torch.log2(1.0 + params.snr_scale * total_gain)
@@ -927,7 +1081,7 @@ class PathRule:
         return dataclasses.replace(self, fading="none")
 
 
-def choose_path(params: ChannelParams, max_d2: int) -> PathRule:
+def choose_path(params: ChannelModel, max_d2: int) -> PathRule:
     """The ``PathRule`` of a channel on a grid whose squared cell distances reach ``max_d2``."""
     return PathRule(
         monotone=gain_falls_with_distance(params, max_d2),
@@ -944,11 +1098,11 @@ class GainPath:
     """The gain and association path of one channel, grid and set of user cells.
 
     Holds the ``PathRule`` and the tables its rule reads, each made once: the association keys
-    of every (UAV slot, cell) against every user cell, the gain table of every distance, the
-    mean gains of every (cell, user cell) for the float path, and, at first ask, eq. (9)'s
-    serving UAV and gain of every user cell for every joint placement
-    (``placement_tables``). The simulator steps on it and the oracles evaluate placements on
-    it, so both take the same rule from the same tables.
+    of every (UAV slot, cell) against every user cell, the gain table of every distance and the
+    mean gains of every (cell, user cell) for the float path; it makes eq. (9)'s serving UAV
+    and gain of every user cell for every joint placement on request (``placement_tables``).
+    The simulator steps on it and the oracles evaluate placements on it, so both take the same
+    rule from the same tables.
 
     Args:
         params: The channel.
@@ -968,7 +1122,7 @@ class GainPath:
 
     def __init__(
         self,
-        params: ChannelParams,
+        params: ChannelModel,
         nx: int,
         ny: int,
         user_cells: torch.Tensor,
@@ -994,7 +1148,6 @@ class GainPath:
         self._mean_table = None if self.keyed else self.lut[d2 + 1]
         self.fading_lanes = _FADING_LANES[params.fading]
         self.fading_words = n_uavs * user_cells.shape[0] * self.fading_lanes
-        self._placed: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def with_dtype(self, dtype: torch.dtype) -> GainPath:
         """The same path with gains in ``dtype`` (the keys shared, the gain tables made anew)."""
@@ -1006,7 +1159,6 @@ class GainPath:
         other._mean_table = None
         if self._mean_table is not None:  # the float path's, made ahead as in the constructor
             other.mean_gains_at(self.cells.new_zeros(1, self.n_uavs))
-        other._placed = None
         return other
 
     # ------------------------------------------------------------------ what each rule reads
@@ -1090,27 +1242,26 @@ class GainPath:
         d2 = squared_cell_distance(self.cells[index], self.user_cells)
         return association(fixed_association_keys(d2, owner), self.lut)
 
-    def placement_tables(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Eq. (9) of every joint placement: ``[G^N, C]`` serving UAVs and ``[G^N, C]`` gains.
+    def placement_tables(self, placements: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Eq. (9) of many placements in the compact layout a step gathers rows from.
 
-        Row ``s`` is the joint state ``s`` (``deepnoma.actions.joint_index``); the UAVs are
-        int8 (below 128 UAVs). Made at the first ask and kept: ``association`` evaluated ahead
-        for every placement, so that a step gathers one row per copy instead.
+        ``association`` of every placement, evaluated ahead: with the placements of every joint
+        state (``deepnoma.actions.joint_states``), row ``s`` is joint state ``s``, so a step
+        (the simulator's for large batches, or a one-copy step) gathers one row per copy
+        instead of evaluating the keys.
+
+        Args:
+            placements: ``[P, N]`` 0-based flat cells.
+
+        Returns:
+            ``[P, C]`` serving UAVs (int8 below 128 UAVs) and ``[P, C]`` gains, contiguous.
 
         Raises:
-            ValueError: Under fading, or if the joint states do not fit int64.
+            ValueError: Under fading (``association``).
         """
-        if self._placed is None:
-            placements = joint_states(self.n_cells, self.n_uavs, self.lut.device)
-            nearest, gain = self.association(placements)
-            small = torch.int8 if self.n_uavs < 128 else nearest.dtype
-            self._placed = (nearest.to(small).contiguous(), gain.contiguous())
-        return self._placed
-
-    @property
-    def has_placement_tables(self) -> bool:
-        """Whether ``placement_tables`` were made."""
-        return self._placed is not None
+        nearest, gain = self.association(placements)
+        small = torch.int8 if self.n_uavs < 128 else nearest.dtype
+        return nearest.to(small).contiguous(), gain.contiguous()
 
     def peak_gain(self) -> float:
         """The largest mean gain at any distance of the grid (float64 arithmetic)."""
@@ -1118,7 +1269,7 @@ class GainPath:
 
 
 def even_split_sum_rate(
-    n_present: torch.Tensor, n_uavs: int, gain: float, params: ChannelParams
+    n_present: torch.Tensor, n_uavs: int, gain: float, params: ChannelModel
 ) -> torch.Tensor:
     """``sum_i log2(1 + P/sigma^2 * gain * n_i)`` over the most even split ``n_i`` of the users.
 

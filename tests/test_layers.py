@@ -32,7 +32,9 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     },
     # The scenario's parts: user and channel models (config classes and their batched parts)
     # and their registries, above the physics they call and below the config that names them.
-    {"scenario": ("deepnoma.scenario",)},
+    # Beside them, the action rule and the joint numbering of actions and states, which the
+    # envs, the learners and the oracles share (over the grid and the error types).
+    {"scenario": ("deepnoma.scenario",), "actions": ("deepnoma.actions",)},
     # Typed configs and presets, and pure functions of a config (threads and devices, schedules).
     # Beside them, the plugins every program imports before it reads a config (a peer: it knows
     # no config, only which modules to import).

@@ -156,9 +156,8 @@ def test_the_placement_tables_are_the_association_of_every_placement(channel):
     if channel == "bumpy":
         sc = sc.model_copy(update={"channel": Bumpy()})
     path = NomaSimulator(sc, batch_size=1).path
-    nearest, gain = path.placement_tables()
-    assert path.has_placement_tables and path.placement_tables()[0] is nearest
     states = J.joint_states(path.n_cells, path.n_uavs)
+    nearest, gain = path.placement_tables(states)
     assert nearest.shape == gain.shape == (states.shape[0], path.user_cells.shape[0])
     assert nearest.dtype == torch.int8
     want_nearest, want_gain = path.association(states)

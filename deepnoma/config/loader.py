@@ -29,7 +29,8 @@ from pydantic import BaseModel, ValidationError
 from deepnoma.config.schema import AgentsConfig, Config
 from deepnoma.config.sections import agent_names, agent_sections
 from deepnoma.errors import ConfigError
-from deepnoma.physics import ChannelParams
+from deepnoma.physics import ChannelModel
+from deepnoma.scenario.registry import CHANNEL_MODELS, USER_MODELS
 
 __all__ = [
     "ConfigError",
@@ -191,11 +192,31 @@ def _unwrap(annotation: Any) -> list[Any]:
 def _keys(model: type[BaseModel]) -> dict[str, Any]:
     """The keys ``model`` accepts, each with its annotation.
 
-    ``AgentsConfig``'s keys are the registered learner sections, not fields of its own.
+    ``AgentsConfig``'s keys are the registered learner sections, not fields of its own; a
+    channel model's keys leave out those it inherits but does not use (``unused_keys``: refused
+    when given, never saved).
     """
     if issubclass(model, AgentsConfig):
         return dict(agent_sections())
-    return {name: field.annotation for name, field in model.model_fields.items()}
+    unused = getattr(model, "unused_keys", frozenset())
+    return {
+        name: field.annotation for name, field in model.model_fields.items() if name not in unused
+    }
+
+
+def _registered(model: type[BaseModel], value: Mapping[str, Any]) -> type[BaseModel]:
+    """The registered class a scenario part's ``model`` names (``model`` itself otherwise).
+
+    A scenario section's annotation is its registry's base; its keys are those of the class
+    the section's ``model`` picks (the registry's default when absent).
+    """
+    for registry in (CHANNEL_MODELS, USER_MODELS):
+        if registry.base is not None and issubclass(model, registry.base):
+            try:
+                return registry.get(value.get("model", registry.default))
+            except ValueError:  # an unknown name: validation names it
+                return model
+    return model
 
 
 def _sub_model(annotation: Any) -> type[BaseModel] | None:
@@ -313,9 +334,9 @@ def load_config(
     )
 
 
-# Here rather than a ChannelParams classmethod: the schema imports the physics, so the physics
+# Here rather than a ChannelModel classmethod: the schema imports the physics, so the physics
 # reading presets would be an import circle (tests/test_layers.py keeps the physics a leaf).
-def channel_params_from_preset(name: str, config_dir: str | Path | None = None) -> ChannelParams:
+def channel_params_from_preset(name: str, config_dir: str | Path | None = None) -> ChannelModel:
     """The ``scenario.channel`` section of a preset: the physics parameters of its scenario.
 
     Args:
@@ -323,7 +344,7 @@ def channel_params_from_preset(name: str, config_dir: str | Path | None = None) 
         config_dir: The preset folder; ``config_dir()`` when None.
 
     Returns:
-        The validated ``ChannelParams`` of the preset.
+        The validated channel model (``physics.ChannelModel``) of the preset.
 
     Raises:
         ConfigError: If the preset is missing or invalid.
@@ -419,7 +440,7 @@ def _missing_keys(model: type[BaseModel], data: Mapping[str, Any], prefix: str =
         if sub is None:
             continue
         if isinstance(value, Mapping):
-            missing += _missing_keys(sub, value, f"{key}.")
+            missing += _missing_keys(_registered(sub, value), value, f"{key}.")
         elif isinstance(value, list):
             for i, item in enumerate(value):
                 if isinstance(item, Mapping):

@@ -12,12 +12,13 @@ Strict, with two deliberate exceptions:
   strict integers.
 * Every float must be finite.
 
-Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelParams``)
-bounds the cell size and altitude to [1e-3, 1e5] m, the path-loss exponent to (0, 10], the
-transmit power to [-100, 100] dBm, the noise to [-200, 100] dBm and the penalties to [-1e6, 0],
-and checks their combination: ``P / sigma^2 * altitude_m^-alpha`` times the most users a grid
-may hold (``ChannelParams.MAX_USERS`` = 2^20 cells, enforced by ``GridConfig``) stays below half
-the float32 maximum, so ``log2(1 + P / sigma^2 * sum h)`` is finite for every placement. Names
+Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelModel``)
+bounds the cell size and altitude to [1e-3, 1e5] m, the transmit power to [-100, 100] dBm, the
+noise to [-200, 100] dBm and the penalties to [-1e6, 0] (free space: the path-loss exponent to
+(0, 10]), and checks their combination: ``P / sigma^2`` times the model's own peak mean gain
+times the most users a grid may hold (``ChannelModel.MAX_USERS`` = 2^20 cells, enforced by
+``GridConfig``) stays below half the float32 maximum, so ``log2(1 + P / sigma^2 * sum h)`` is
+finite for every placement; the scenario checks that peak over its grid's own distances. Names
 used in run-folder paths (``scenario.name``) are plain names.
 """
 
@@ -45,7 +46,7 @@ from deepnoma.config.sections import (
     register_agent_section,
     sections_model,
 )
-from deepnoma.physics import ChannelParams
+from deepnoma.physics import ChannelModel, FreeSpaceChannel
 from deepnoma.scenario import (
     CHANNEL_MODELS,
     USER_MODELS,
@@ -129,10 +130,10 @@ class GridConfig(_Section):
     @model_validator(mode="after")
     def _bounded(self) -> GridConfig:
         # The float32 finiteness bound of the channel covers this many users (one per cell).
-        if self.n_cells > ChannelParams.MAX_USERS:
+        if self.n_cells > ChannelModel.MAX_USERS:
             raise ValueError(
                 f"nx={self.nx} x ny={self.ny} = {self.n_cells} cells is above "
-                f"{ChannelParams.MAX_USERS}: use a smaller grid (or larger cells)"
+                f"{ChannelModel.MAX_USERS}: use a smaller grid (or larger cells)"
             )
         return self
 
@@ -184,8 +185,8 @@ class ScenarioConfig(_Section):
     name: str = "paper_2uav"
     grid: GridConfig = Field(default_factory=GridConfig)
     n_uavs: Count = Field(2, gt=0)
-    channel: Annotated[SerializeAsAny[ChannelParams], BeforeValidator(CHANNEL_MODELS.coerce)] = (
-        Field(default_factory=ChannelParams)
+    channel: Annotated[SerializeAsAny[ChannelModel], BeforeValidator(CHANNEL_MODELS.coerce)] = (
+        Field(default_factory=FreeSpaceChannel)
     )
     users: Annotated[SerializeAsAny[UserModel], BeforeValidator(USER_MODELS.coerce)] = Field(
         default_factory=_paper_users
@@ -218,6 +219,19 @@ class ScenarioConfig(_Section):
         problems = self.users.grid_problems(self.grid.nx, self.grid.ny)
         if problems:
             raise ValueError(f"users: {'; '.join(problems)}")
+        return self
+
+    @model_validator(mode="after")
+    def _channel_finite_on_grid(self) -> ScenarioConfig:
+        # The channel checked its gain directly below a UAV (the peak of a gain falling with
+        # distance); a gain of another shape peaks elsewhere: its largest on this grid counts.
+        nx, ny = self.grid.nx, self.grid.ny
+        dx, dy = torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij")
+        gains = self.channel.mean_gain((dx.square() + dy.square()).reshape(-1), torch.float64)
+        peak = float(gains.max()) if bool(torch.isfinite(gains).all()) else math.inf
+        problem = self.channel.float32_problem(peak, f" on the {nx}x{ny} grid")
+        if problem:
+            raise ValueError(f"channel: {problem}")
         return self
 
     @model_validator(mode="after")

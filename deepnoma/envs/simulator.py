@@ -634,7 +634,7 @@ class NomaSimulator:
         if not self._tabulate:
             return self.path.association(self._index)
         if self._placed is None:
-            self._placed = self.path.placement_tables()
+            self._placed = self.path.placement_tables(self.joint_states())
         nearest, gain = self._placed
         state = self.joint_index()
         return nearest.index_select(0, state), gain.index_select(0, state)

@@ -8,7 +8,7 @@ gain, association, rate and reward is still computed by ``deepnoma.physics``.
 """
 
 from deepnoma.scenario.base import StaticPart, UserModelBase, UserPart, presence_thresholds
-from deepnoma.scenario.channels import ChannelParams, LosChannel
+from deepnoma.scenario.channels import ChannelModel, ChannelParams, FreeSpaceChannel, LosChannel
 from deepnoma.scenario.registry import (
     CHANNEL_MODELS,
     USER_MODELS,
@@ -30,8 +30,10 @@ from deepnoma.scenario.users import (
 __all__ = [
     "CHANNEL_MODELS",
     "USER_MODELS",
+    "ChannelModel",
     "ChannelParams",
     "Cluster",
+    "FreeSpaceChannel",
     "LosChannel",
     "MovingPart",
     "MovingUsers",

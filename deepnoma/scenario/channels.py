@@ -1,10 +1,11 @@
 """The built-in channel models: the paper's free space and probabilistic line of sight.
 
-A channel model is a ``ChannelParams`` subclass (``deepnoma.physics``) whose ``mean_gain`` maps
-squared horizontal cell distances to mean gains, registered with ``register_channel_model``.
-The formulas live in ``deepnoma.physics``; these classes hold their parameters.
+A channel model subclasses ``deepnoma.physics.ChannelModel`` (the abstract contract: the keys
+every model shares) and implements ``mean_gain``, which maps squared horizontal cell distances
+to mean gains; ``register_channel_model`` makes it a config choice. The formulas live in
+``deepnoma.physics``; these classes hold their parameters.
 
-* ``free_space`` (``ChannelParams`` itself, the default): ``h = 1 / d^alpha`` (eqs. 8, 11).
+* ``free_space`` (``physics.FreeSpaceChannel``, the default): ``h = 1 / d^alpha`` (eqs. 8, 11).
 * ``los`` (``LosChannel``): the air-to-ground model of Al-Hourani, Kandeepan and Lardner,
   "Optimal LAP altitude for maximum coverage" (IEEE Wireless Commun. Lett., 2014): line of sight
   with probability ``1 / (1 + a * exp(-b * (theta - a)))`` at elevation ``theta`` (degrees),
@@ -16,28 +17,30 @@ Fading (``fading: none | rayleigh | rician``) and ``association`` are fields of 
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import ClassVar, Literal
 
 import torch
 from pydantic import Field
 
 from deepnoma import physics
-from deepnoma.physics import ChannelParams
+from deepnoma.physics import ChannelModel, ChannelParams, FreeSpaceChannel
 from deepnoma.scenario.registry import CHANNEL_MODELS, register_channel_model
 
-__all__ = ["ChannelParams", "LosChannel"]
+__all__ = ["ChannelModel", "ChannelParams", "FreeSpaceChannel", "LosChannel"]
 
-CHANNEL_MODELS.base = ChannelParams
-register_channel_model(ChannelParams)
+CHANNEL_MODELS.base = ChannelModel
+register_channel_model(FreeSpaceChannel)
 
 _Loss = Field(None, ge=0.0, le=100.0)
 
 
 @register_channel_model
-class LosChannel(ChannelParams):
+class LosChannel(FreeSpaceChannel):
     """Probabilistic line-of-sight air-to-ground channel (``model: los``).
 
-    Every ``ChannelParams`` field, and:
+    The free-space gain of the 3-D distance (so ``path_loss_exponent``, which it reads and
+    lists in ``inherited_keys``) times the expected excess loss. Every ``ChannelModel`` key,
+    ``path_loss_exponent``, and:
 
     Attributes:
         model: ``"los"``.
@@ -51,12 +54,22 @@ class LosChannel(ChannelParams):
         eta_nlos_db: Overrides the NLoS excess loss (dB).
     """
 
+    inherited_keys: ClassVar[tuple[str, ...]] = ("path_loss_exponent",)
+    peak_formula: ClassVar[str] = "the mean gain of channel model 'los' directly below a UAV"
+    peak_fix: ClassVar[str] = (
+        "lower tx_power_dbm or path_loss_exponent, or raise noise_dbm, altitude_m or the "
+        "excess losses"
+    )
+
     model: Literal["los"] = "los"  # type: ignore[assignment]
     environment: Literal["suburban", "urban", "dense_urban", "highrise_urban"] = "urban"
     los_a: float | None = Field(None, gt=0.0, le=1e3)
     los_b: float | None = Field(None, gt=0.0, le=10.0)
     eta_los_db: float | None = _Loss
     eta_nlos_db: float | None = _Loss
+
+    def _peak_keys(self) -> tuple[str, ...]:
+        return ("tx_power_dbm", "noise_dbm", "altitude_m", "path_loss_exponent", "environment")
 
     @property
     def los_parameters(self) -> tuple[float, float, float, float]:

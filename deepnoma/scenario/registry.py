@@ -137,7 +137,7 @@ def register_user_model(cls: T) -> T:
 
 
 def register_channel_model(cls: T) -> T:
-    """Register a channel-model config class (a ``ChannelParams`` subclass); a decorator too."""
+    """Register a channel-model config class (a ``physics.ChannelModel`` subclass); a decorator."""
     return CHANNEL_MODELS.register(cls)
 
 
