@@ -1,8 +1,18 @@
 """The batched multi-UAV NOMA simulator that every env face (TorchRL, Gymnasium, PettingZoo) wraps.
 
-Pure torch, ``B`` independent copies stepped together on CPU or CUDA. The simulator owns its
-random state and never touches the global generators; all rewards come from ``deepnoma.physics``.
-It also holds the one action rule of every face (``check_actions``).
+Pure torch, ``B`` independent copies stepped together on CPU or CUDA. ``NomaSimulator`` is the
+stepping state: the UAV cells, the slot counters and the user model's state, and the step that
+moves them. Its other jobs are parts of their own, each with one job:
+
+* ``deepnoma.actions``: the action rule of every face (``check_actions``) and the joint
+  numbering of actions and states (``joint_index``, ``joint_states``).
+* ``deepnoma.envs.streams``: the random streams and their layouts (``RandomStreams``: shared,
+  blocks of rows, per copy); the simulator never touches the global generators.
+* ``deepnoma.envs.replay``: replayed user draws (``draw_user_sequence``, ``UserReplay``).
+* ``deepnoma.envs.observations``: what the faces observe (``Observations``).
+* ``deepnoma.physics.GainPath``: which rule gives eq. (9) and the served gains, and the tables
+  it reads; every reward comes from ``deepnoma.physics``.
+* The user model's ``UserPart`` (``deepnoma.scenario``): candidate cells and presence.
 """
 
 from __future__ import annotations
@@ -72,37 +82,26 @@ class NomaSimulator:
     episode (``slot [B]``). Users may appear only in the candidate cells (probability > 0), of
     which there are ``C``; ``user_cells [C, 2]`` lists them in flat-index order.
 
-    Seeding: the simulator draws the users of every slot and the random start cells from its own
-    random state, in one of two layouts.
-
-    * ``"shared"`` (the default): one ``torch.Generator`` serves all B copies in turn, so what a
-      copy draws depends on B (and on which rows reset together): row 0 of a B = 8 simulator is
-      not a B = 1 simulator with the same seed. Runs are reproducible per ``(seed, B)``; it is
-      the cheapest layout (one generator call per slot).
-    * ``"per_copy"``: copy b has its own counter-based stream, seeded ``copy_seeds[b]``
-      (``copy_seeds(seed, B)``: copy 0 the seed itself, the others a hash of ``(seed, b)``), and
-      each of its draws is a stateless hash (``counter_words``) of that seed, its own draw
-      counter and the cell. Copy b of any simulator therefore equals a B = 1 simulator seeded
-      ``copy_seeds[b]``, bit for bit, users and random starts alike, whatever B; the hash uses
-      integer ops only, so its bits do not depend on the device. It costs a few dozen
-      elementwise integer ops per slot instead of one generator call.
-
-    Under ``"shared"``, ``set_block_seeds`` splits the copies into K equal blocks of rows, each
-    served by its own generator: block k then draws exactly what a simulator of B / K copies
-    seeded with the k-th seed draws (``deepnoma.training.stacked`` trains K seeds of the
-    default layout so, each bit-identical to its run alone).
-
-    Both layouts put their whole random state in ``get_state``, so a restored simulator goes on
-    bit for bit.
+    Seeding: the users of every slot and the random start cells come from the simulator's own
+    random state (``streams``, a ``streams.RandomStreams``), in one of two layouts.
+    ``"shared"`` (the default): one generator serves all B copies in turn, so what a copy draws
+    depends on B; ``set_block_seeds`` splits the copies into K blocks of rows, block k drawing
+    exactly what a simulator of B / K copies seeded with the k-th seed draws
+    (``deepnoma.training.stacked`` trains K seeds so). ``"per_copy"``: copy b has its own
+    counter-based stream seeded ``copy_seeds[b]``, so copy b of any simulator equals a B = 1
+    simulator seeded ``copy_seeds[b]``, bit for bit, whatever B. Both put their whole random
+    state in ``get_state``, so a restored simulator goes on bit for bit.
 
     Parts: the user model (``scenario.users``, its batched ``UserPart`` in ``users_part``) gives
     the candidate cells and each slot's presence probabilities; the channel model
-    (``scenario.channel``) the mean gain of a distance. Beyond the users, a slot may draw more
-    random words per copy from the same stream (the user model's, e.g. waypoints, and the
-    fading of every (UAV, user) pair: ``extra_words``); the paper's scenario draws none, so its
-    streams are what they always were. Moving users' state is in ``get_state`` too. Without
-    fading and with a mean gain that falls with distance, rewards take the integer-key path
-    (``physics.evaluate``); otherwise the float-gain path (``physics.evaluate_gains``).
+    (``scenario.channel``) the mean gain of a distance, and its gain path (``path``, a
+    ``physics.GainPath``) which rule applies: without fading and with a mean gain that falls
+    with distance, the integer-key path (for large batches through the tables of every
+    placement); otherwise the float-gain path (``physics.evaluate_gains``). Beyond the users, a
+    slot may draw more random words per copy from the same stream (the user model's, e.g.
+    waypoints, and the fading of every (UAV, user) pair: ``extra_words``); the paper's scenario
+    draws none, so its streams are what they always were. Moving users' state is in
+    ``get_state`` too. What the faces observe is built by ``observations``.
 
     Args:
         scenario: The scenario config.
@@ -170,10 +169,10 @@ class NomaSimulator:
         self.path = physics.GainPath(
             self.params, self.nx, self.ny, self.user_cells, self.n_uavs, dtype
         )
-        self.gain_lut = self.path.lut
+        self.gain_lut = self.path.lut  # views of the path, named as before it existed
         self.fading = self.params.fading
         self.monotone = self.path.rule.monotone
-        self.general_gains = not self.path.rule.keyed
+        self.general_gains = not self.path.rule.keyed  # the float path
 
         self.joint_fits = J.joint_fits(self.n_cells, self.n_uavs)
         # Eq. (9)'s serving UAV and gain of every user cell for every placement
