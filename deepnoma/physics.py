@@ -780,12 +780,12 @@ def gain_association(
         ``nearest [..., C]`` int64 serving UAV and ``gain [..., C]`` its gain to the cell, of
         the broadcast leading shape.
     """
-    n_uavs, c = gains.shape[-2:]
     nearest = gains.argmax(dim=-2) if serving is None else serving.long()
-    shape = torch.broadcast_shapes(nearest.shape, (*gains.shape[:-2], c))
-    nearest = nearest.expand(shape)
-    gain = gains.expand(*shape[:-1], n_uavs, c).gather(-2, nearest.unsqueeze(-2)).squeeze(-2)
-    return nearest, gain
+    if nearest.shape[:-1] != gains.shape[:-2]:  # a serving of other leading dims: broadcast
+        n_uavs, c = gains.shape[-2:]
+        shape = torch.broadcast_shapes(nearest.shape, (*gains.shape[:-2], c))
+        nearest, gains = nearest.expand(shape), gains.expand(*shape[:-1], n_uavs, c)
+    return nearest, gains.gather(-2, nearest.unsqueeze(-2)).squeeze(-2)
 
 
 def evaluate_gains(
@@ -1144,6 +1144,7 @@ class GainPath:
         self.lut = gain_lut(self.max_d2, params, dtype).to(dev)
         self.rule = choose_path(params, self.max_d2)
         self.keyed = self.rule.keyed
+        self._serving = self.rule.serving
         # [G, C] mean gain of every (UAV cell, user cell): the float path's, made here.
         self._mean_table = None if self.keyed else self.lut[d2 + 1]
         self.fading_lanes = _FADING_LANES[params.fading]
@@ -1205,7 +1206,7 @@ class GainPath:
 
         None for ``"slot_gains"`` (the slot's gains decide, in ``gain_association``).
         """
-        serving = self.rule.serving
+        serving = self._serving
         if serving == "keys":
             return serving_uav(self.keys_at(index))
         if serving == "mean_gains":

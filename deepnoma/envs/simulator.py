@@ -571,9 +571,10 @@ class NomaSimulator:
             ActionError: If the actions are not integers, not ``[B, N]`` or out of range, or, in
                 strict mode, if a masked move is chosen (naming row and UAV). Nothing moves.
         """
-        action = check_actions(action, tuple(self.index.shape), self.n_actions, what)
+        index = self._index
+        action = check_actions(action, tuple(index.shape), self.n_actions, what)
         action = action.to(self.device)
-        flat = self.index * self.n_actions + action
+        flat = index * self.n_actions + action
         # 1-D gathers by index_select: the values of indexing, faster on CPU.
         invalid = self._masked_flat.index_select(0, flat.view(-1)).view(flat.shape)
         if active is not None:
@@ -581,7 +582,7 @@ class NomaSimulator:
             invalid = invalid & active.unsqueeze(-1)
         if self.strict and invalid.any():
             row, uav = (int(v) for v in torch.nonzero(invalid)[0])
-            x, y = (int(v) for v in self.cells[self.index[row, uav]])
+            x, y = (int(v) for v in self.cells[index[row, uav]])
             raise ActionError(
                 f"{what}: masked move in strict mode: batch row {row}, UAV {uav} at cell ({x}, "
                 f"{y}) chose action {int(action[row, uav])} "
@@ -595,7 +596,7 @@ class NomaSimulator:
             self.index = moved
             self.slot = self.slot + 1
         else:
-            self.index = torch.where(active.unsqueeze(-1), moved, self.index)
+            self.index = torch.where(active.unsqueeze(-1), moved, index)
             self.slot = self.slot + active.long()
         if self.general_gains:
             outcome = self._evaluate_general(users, words)
