@@ -13,7 +13,8 @@ The oracles are exact for static users and a deterministic mean channel (free sp
 line-of-sight); for moving or time-varying users or small-scale fading they refuse with a
 ``ConfigError`` naming the model (``require_exact``), and the bounds stand in for them.
 
-Every reward is computed by ``deepnoma.physics.evaluate``.
+Every reward is computed by ``deepnoma.physics``: eq. (9) on the scenario's
+``physics.GainPath`` (the rule the simulator steps on), eq. (7) by ``physics.central_served``.
 """
 
 from deepnoma.oracles.bound import (

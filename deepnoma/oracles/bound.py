@@ -12,7 +12,7 @@ values per slot come out of one exhaustive evaluation of every placement on the 
   see only the UAV positions, as every learner without a demand observation).
 
 Neither is attainable in general: they are references, never "optimal". Rewards come from
-``central_rewards`` (``physics.evaluate``); fading is refused (its random gains are not in the
+``central_rewards`` (``deepnoma.physics``); fading is refused (its random gains are not in the
 tables).
 
 ``even_split_bound`` is the cheap fallback for grids too large to search: every present user
@@ -94,7 +94,7 @@ def per_slot_bound(
         sim_or_scenario: The scenario or its simulator (any user model, no fading).
         draws: ``[T, R, C]`` bool common user draws (``test_scenario.common_draws``).
         max_elements: Refuse when placements x T x R x N x C exceeds this (the work).
-        chunk_elements: Memory bound per ``physics.evaluate`` call.
+        chunk_elements: Memory bound per ``central_rewards`` call.
 
     Returns:
         The ``PerSlotBound``.

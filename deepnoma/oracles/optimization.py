@@ -11,7 +11,8 @@ the paper maximizes the expected gain instead of the expected rate.
 
 The user sets then stay FIXED (eqs. 15-16): UAV i serves exactly the users of cluster i, even a
 user nearer to the other UAV. ``optimization_sum_rate`` computes the per-slot sum-rate of that
-scheme through ``physics.fixed_association_keys`` and ``physics.evaluate``.
+scheme through ``physics.fixed_association_keys`` (``GainPath.fixed_association``) and
+``physics.central_served``.
 
 Assignment rule for N UAVs and K clusters: only K == N is defined (UAV i -> cluster i, in the
 order of ``scenario.users.clusters``); any other K raises ``ValueError``, as does a scenario given
@@ -175,8 +176,9 @@ def optimization_sum_rate(
     """Per-slot sum-rate of the optimization baseline under fixed user sets (eqs. 15-16).
 
     UAV i sits at its eq. (14) cell and serves exactly the users of cluster i present in the
-    slot (``physics.fixed_association_keys``); the reward is eq. (7) through ``physics.evaluate``
-    (so ``collision_penalty`` if two clusters had the same optimal cell).
+    slot (``physics.fixed_association_keys``); the reward is eq. (7) through
+    ``physics.central_served`` (so ``collision_penalty`` if two clusters had the same optimal
+    cell).
 
     Args:
         sim_or_scenario: The scenario or its simulator.
