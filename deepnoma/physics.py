@@ -1162,6 +1162,15 @@ class GainPath:
             other.mean_gains_at(self.cells.new_zeros(1, self.n_uavs))
         return other
 
+    @property
+    def key_table(self) -> torch.Tensor:
+        """``[N * G, C]`` association keys of UAV slot n at cell g (row ``n G + g``).
+
+        The table ``keys_at`` gathers from, for a caller that reads it whole (the compiled
+        one-copy step, ``deepnoma.compiled.world``).
+        """
+        return self._key_table
+
     # ------------------------------------------------------------------ what each rule reads
     def keys_at(self, index: torch.Tensor) -> torch.Tensor:
         """Association keys (``association_keys``) of UAVs at given cells.

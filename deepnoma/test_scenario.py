@@ -15,7 +15,9 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.agents.tabular_ops import joint_action
+from deepnoma.actions import (
+    joint_actions,
+)
 from deepnoma.config.schema import EvalConfig, ScenarioConfig
 from deepnoma.envs import UavNomaEnv, draw_user_sequence
 from deepnoma.envs.simulator import NomaSimulator
@@ -139,7 +141,7 @@ def policy_joint_actions(policy: TensorDictModuleBase, scenario: ScenarioConfig)
     env = UavNomaEnv(scenario, batch_size=cells.shape[0])
     with torch.no_grad():
         actions = policy(env.observe(cells)).get(("agents", "action"))
-    return joint_action(actions.cpu(), env.sim.n_actions)
+    return joint_actions(actions.cpu(), env.sim.n_actions)
 
 
 def static_result(

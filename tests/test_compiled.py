@@ -27,7 +27,8 @@ from deepnoma.compiled.loop import CompiledQLoop, compiled_loop_problems, keep_f
 from deepnoma.compiled.streams import counter_word, uniform24
 from deepnoma.compiled.world import slot, world_arrays
 from deepnoma.config import load_config
-from deepnoma.envs.simulator import NomaSimulator, counter_words, mix64
+from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.envs.streams import counter_words, mix64
 from deepnoma.training.sequential import SequentialLoop, sequential_loop
 from deepnoma.training.trainer import Trainer, make_training_env, run_seeds
 
@@ -57,13 +58,13 @@ def test_a_compiled_slot_is_the_simulators_step(preset, seed, moves_seed):
     sim = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy")
     world = world_arrays(sim)
     gen = torch.Generator().manual_seed(moves_seed)
-    key = np.uint64(int(sim._stream[0]) % 2**64)
+    key = np.uint64(int(sim.streams.stream_keys[0]) % 2**64)
     rate = np.empty(sim.n_uavs, dtype=np.float32)
     per_uav = np.empty(sim.n_uavs, dtype=np.float32)
     for _ in range(5):
         moves = torch.randint(sim.n_actions, (1, sim.n_uavs), generator=gen)
         cells = sim.index[0].numpy().astype(np.int64).copy()
-        draw = int(sim._draws[0])
+        draw = int(sim.streams.draws[0])
         outcome = sim.step(moves)
         central, sum_rate, collision = slot(
             world, cells, moves[0].numpy().astype(np.int64), key, np.int64(draw), rate, per_uav

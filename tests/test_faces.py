@@ -14,7 +14,6 @@ from pettingzoo.test import parallel_api_test
 
 import deepnoma.envs
 from deepnoma import grid as G
-from deepnoma.agents import tabular_ops
 from deepnoma.config import load_config
 from deepnoma.envs import (
     ActionError,
@@ -380,11 +379,8 @@ def test_joint_action_numbering_is_the_joint_tables_one():
     moves = torch.cartesian_prod(*[torch.arange(5)] * 3)  # every joint move of N = 3, A = 5
     joint = joint_actions(moves, 5)
     assert torch.equal(joint, torch.arange(125))  # UAV 0 is the most significant digit
-    assert torch.equal(joint, tabular_ops.joint_action(moves, 5))
     assert torch.equal(split_joint_actions(joint, 3, 5), moves)
-    assert torch.equal(split_joint_actions(joint, 3, 5), tabular_ops.split_joint(joint, 3, 5))
     mask = torch.rand(7, 3, 5, generator=torch.Generator().manual_seed(0)) > 0.4
-    assert torch.equal(joint_action_mask(mask), tabular_ops.joint_mask(mask))
     assert torch.equal(
         joint_action_mask(mask),
         mask[:, 0, moves[:, 0]] & mask[:, 1, moves[:, 1]] & mask[:, 2, moves[:, 2]],

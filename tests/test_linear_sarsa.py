@@ -9,9 +9,12 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from deepnoma import grid
+from deepnoma.actions import (
+    joint_action_mask,
+    joint_actions,
+)
 from deepnoma.agents import AGENTS, LinearSarsa, make_agent
 from deepnoma.agents.linear_sarsa import StateFeatures, repeat_aware_increments
-from deepnoma.agents.tabular_ops import joint_action, joint_mask
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
@@ -404,7 +407,7 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
     for frame in range(frames):
         out, td = env.step_and_maybe_reset(td)  # take A, observe R, S'
         cells = out["agents", "info", "cell_index"][0]
-        joint = joint_action(out["agents", "action"], 4).item()
+        joint = joint_actions(out["agents", "action"], 4).item()
         nxt = out["next"]
         cells2 = nxt["agents", "info", "cell_index"][0]
         truncated = nxt["done"].item()
@@ -413,10 +416,10 @@ def test_sequential_mode_is_the_textbook_algorithm_step_for_step(tmp_path):
                 break  # its A' is never chosen: the trainer keeps it pending
             agent.policy.epsilon = epsilon_at(c.epsilon, frame + 1)
             td = agent.policy(td)  # choose A' from S' (epsilon-greedy on the current w)
-            boot = q(cells2, joint_action(td["agents", "action"], 4).item())
+            boot = q(cells2, joint_actions(td["agents", "action"], 4).item())
         else:  # S' is never acted in: expected Sarsa under the current epsilon
             eps = epsilon_at(c.epsilon, frame)
-            allowed = joint_mask(nxt["agents", "action_mask"])[0]
+            allowed = joint_action_mask(nxt["agents", "action_mask"])[0]
             values = torch.tensor([q(cells2, j) for j in range(16)], dtype=torch.float64)[allowed]
             boot = (1 - eps) * values.max().item() + eps * values.mean().item()
         delta = nxt["reward"].item() - rbar + boot - q(cells, joint)

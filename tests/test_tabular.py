@@ -6,6 +6,14 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from deepnoma import grid
+from deepnoma.actions import (
+    from_digits,
+    joint_action_mask,
+    joint_actions,
+    joint_state_mask,
+    split_joint_actions,
+    to_digits,
+)
 from deepnoma.agents import (
     CentralQ,
     DecentralQ,
@@ -18,17 +26,11 @@ from deepnoma.agents.central_q import joint_greedy
 from deepnoma.agents.tabular_ops import (
     RowMaxTables,
     apply_sequentially,
-    from_digits,
-    joint_action,
-    joint_mask,
-    joint_state_mask,
     masked_argmax,
     masked_max,
     masked_max_argmax,
     occurrence_rank,
-    split_joint,
     stable_sort,
-    to_digits,
 )
 from deepnoma.config import load_config
 from deepnoma.envs import UavNomaEnv
@@ -143,11 +145,11 @@ def test_dense_counting_gives_the_sorted_paths_bits(keys, k, seed):
 
 def test_joint_action_encoding_round_trips_and_masks_are_products():
     a = torch.tensor([[1, 3], [0, 2]])
-    j = joint_action(a, 4)
+    j = joint_actions(a, 4)
     assert j.tolist() == [1 * 4 + 3, 2]
-    assert torch.equal(split_joint(j, 2, 4), a)
+    assert torch.equal(split_joint_actions(j, 2, 4), a)
     mask = torch.tensor([[[True, False, True, False], [False, True, True, True]]])
-    jm = joint_mask(mask)[0]
+    jm = joint_action_mask(mask)[0]
     for k in range(16):
         a1, a2 = divmod(k, 4)
         assert jm[k].item() == (mask[0, 0, a1] and mask[0, 1, a2]).item()
@@ -404,9 +406,9 @@ def test_sequential_mode_is_the_papers_algorithm_step_for_step(tmp_path):
         td = agent.policy(td)
         out, td = env.step_and_maybe_reset(td)
         s = out["joint_index"].item()
-        a = joint_action(out["agents", "action"], 4).item()
+        a = joint_actions(out["agents", "action"], 4).item()
         nxt = out["next"]
-        allowed = joint_mask(nxt["agents", "action_mask"])[0]
+        allowed = joint_action_mask(nxt["agents", "action_mask"])[0]
         best = q[nxt["joint_index"].item()][allowed].max().item()
         target = nxt["reward"].item() + a_cfg.gamma * best
         q[s, a] += a_cfg.alpha * (target - q[s, a])
@@ -427,14 +429,14 @@ def test_joint_masks_by_state_are_the_env_masks(preset, overrides):
     every = torch.arange(g**2)
     sim.index = torch.stack((every // g, every % g), dim=-1)
     by_state = joint_state_mask(sim.allowed, 2)
-    assert torch.equal(by_state[sim.joint_index()], joint_mask(sim.action_mask()))
+    assert torch.equal(by_state[sim.joint_index()], joint_action_mask(sim.action_mask()))
 
 
 @given(st.integers(1, 4), st.integers(2, 6), st.integers(0, 10**6))
 def test_split_joint_table_equals_the_division(n, a, seed):
     joint = torch.randint(a**n, (7, 3), generator=torch.Generator().manual_seed(seed))
     radix = a ** torch.arange(n - 1, -1, -1)
-    assert torch.equal(split_joint(joint, n, a), (joint.unsqueeze(-1) // radix) % a)
+    assert torch.equal(split_joint_actions(joint, n, a), (joint.unsqueeze(-1) // radix) % a)
 
 
 def _direct_greedy(agent, td, member):
@@ -445,7 +447,7 @@ def _direct_greedy(agent, td, member):
         return joint_greedy(agent.q[member], td, n, a)
     if agent.name == "linear_sarsa":
         q = agent.q_values(cells, member)
-        return split_joint(masked_argmax(q, joint_mask(mask)), n, a)
+        return split_joint_actions(masked_argmax(q, joint_action_mask(mask)), n, a)
     return masked_argmax(agent.q[member, torch.arange(n), cells], mask)
 
 
@@ -511,7 +513,7 @@ def test_the_bootstrap_max_by_state_is_the_masked_max_of_the_next_rows(name):
     mask = sim.action_mask()  # [G^2, 2, A]
     if name == "central_q":
         s2 = sim.joint_index()
-        expected = (agent.q[0, s2].masked_fill(~joint_mask(mask), float("-inf"))).amax(-1)
+        expected = (agent.q[0, s2].masked_fill(~joint_action_mask(mask), float("-inf"))).amax(-1)
         assert torch.equal(agent.rows.max.index_select(0, s2), expected)
     else:
         s2 = sim.index

@@ -204,7 +204,7 @@ class Agent(LearnerSpec, ABC):
         """Member ``member``'s values as one ``[G^N, A^N]`` joint-state, joint-action table.
 
         Rows are joint states ``sum_i c_i G^(N-1-i)`` and columns joint actions as
-        ``deepnoma.agents.tabular_ops.joint_action`` numbers them. Only learners declaring
+        ``deepnoma.actions.joint_actions`` numbers them. Only learners declaring
         ``has_joint_q`` implement it.
 
         Raises:
@@ -430,7 +430,7 @@ class CounterStream:
     """
 
     def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
-        from deepnoma.envs.simulator import mix64
+        from deepnoma.envs.streams import mix64
 
         raw = torch.tensor([int(seed) & (2**63 - 1)], dtype=torch.long, device=device)
         self.key = mix64(raw)
@@ -446,7 +446,7 @@ class CounterStream:
 
     def draw(self, n: int) -> torch.Tensor:
         """The next draw's ``n`` uniforms: ``[n]`` float32 in ``[0, 1)``."""
-        from deepnoma.envs.simulator import counter_words
+        from deepnoma.envs.streams import counter_words
 
         words = counter_words(self.key, self.counter, n)[0]
         self.counter += 1

@@ -14,15 +14,17 @@ import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
+from deepnoma.actions import (
+    joint_action_mask,
+    joint_actions,
+    joint_state_mask,
+    split_joint_actions,
+)
 from deepnoma.agents.base import GreedyPolicy
 from deepnoma.agents.q_table import QTableAgent, as_seeds, member_time_major
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
-    joint_action,
-    joint_mask,
-    joint_state_mask,
     masked_argmax,
-    split_joint,
 )
 from deepnoma.config.schema import ScenarioConfig, TabularQConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
@@ -37,9 +39,9 @@ def joint_greedy(q: torch.Tensor, td: TensorDictBase, n_uavs: int, n_actions: in
 
     Reads ``joint_index`` and ``("agents", "action_mask")``; ties go to the lowest joint action.
     """
-    allowed = joint_mask(td.get(("agents", "action_mask")))
+    allowed = joint_action_mask(td.get(("agents", "action_mask")))
     best = masked_argmax(q[td.get("joint_index")], allowed)
-    return split_joint(best, n_uavs, n_actions)
+    return split_joint_actions(best, n_uavs, n_actions)
 
 
 def joint_table_policy(q: torch.Tensor, n_uavs: int, n_actions: int) -> GreedyPolicy:
@@ -112,7 +114,7 @@ class CentralQ(QTableAgent):
         else:
             rows = s + member * self.n_states
         best = self.rows.argmax.index_select(0, rows.reshape(-1))
-        return split_joint(best, self.n_uavs, self.n_actions).view(*s.shape, self.n_uavs)
+        return split_joint_actions(best, self.n_uavs, self.n_actions).view(*s.shape, self.n_uavs)
 
     def update(self, batch: TensorDictBase) -> list[dict[str, float]]:
         """One Q-learning step per transition of a ``[K * B, T]`` batch, as sequential ones.
@@ -124,7 +126,7 @@ class CentralQ(QTableAgent):
         k, q = self.n_members, self.q
         nxt = batch.get("next")
         s = member_time_major(batch.get("joint_index"), k)  # [K, M]
-        a = joint_action(member_time_major(batch.get(("agents", "action")), k), self.n_actions)
+        a = joint_actions(member_time_major(batch.get(("agents", "action")), k), self.n_actions)
         r = member_time_major(nxt.get("reward"), k)[..., 0].to(q.dtype)
         s2 = member_time_major(nxt.get("joint_index"), k)
         cont = (~member_time_major(nxt.get("terminated"), k)[..., 0]).to(q.dtype)

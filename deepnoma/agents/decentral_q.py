@@ -14,11 +14,13 @@ import torch
 from pydantic import BaseModel
 from tensordict import TensorDictBase
 
+from deepnoma.actions import (
+    from_digits,
+)
 from deepnoma.agents.q_table import QTableAgent, as_seeds, member_time_major
 from deepnoma.agents.tabular_ops import (
     apply_sequentially,
     count_in_order,
-    from_digits,
     occurrence_rank,
 )
 from deepnoma.config.schema import TabularQConfig

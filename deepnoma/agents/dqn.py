@@ -19,6 +19,10 @@ from torchrl.modules import MLP, QValueModule
 from torchrl.modules.models import DuelingMlpDQNet
 from torchrl.objectives import DQNLoss
 
+from deepnoma.actions import (
+    joint_action_mask,
+    split_joint_actions,
+)
 from deepnoma.agents.deep_common import (
     ACTIVATIONS,
     DONE_KEYS,
@@ -29,7 +33,6 @@ from deepnoma.agents.deep_common import (
     next_keys,
     with_demand,
 )
-from deepnoma.agents.tabular_ops import joint_mask, split_joint
 from deepnoma.config.schema import DqnConfig, ScenarioConfig, TrainConfig
 from deepnoma.envs.simulator import NomaSimulator
 
@@ -39,13 +42,13 @@ __all__ = ["DQN", "JointActionDecoder", "JointActionMask"]
 class JointActionMask(nn.Module):
     """Allowed joint actions ``[..., A^N]`` from per-UAV masks ``[..., N, A]``.
 
-    The encoding is ``deepnoma.agents.tabular_ops.joint_action`` (UAV 0 most significant),
+    The encoding is ``deepnoma.actions.joint_actions`` (UAV 0 most significant),
     the one the tabular learners and ``oracle_vi`` use.
     """
 
     def forward(self, mask: torch.Tensor) -> torch.Tensor:
         """``[..., N, A]`` bool to ``[..., A^N]`` bool."""
-        return joint_mask(mask)
+        return joint_action_mask(mask)
 
 
 class JointActionDecoder(nn.Module):
@@ -62,7 +65,7 @@ class JointActionDecoder(nn.Module):
 
     def forward(self, joint: torch.Tensor) -> torch.Tensor:
         """``[...]`` int64 to ``[..., N]`` int64."""
-        return split_joint(joint, self.n_uavs, self.n_actions)
+        return split_joint_actions(joint, self.n_uavs, self.n_actions)
 
 
 class DQN(DeepQLearner):

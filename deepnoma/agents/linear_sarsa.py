@@ -17,17 +17,19 @@ from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from deepnoma.actions import (
+    from_digits,
+    joint_action_mask,
+    joint_actions,
+    joint_state_mask,
+    split_joint_actions,
+    to_digits,
+)
 from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
 from deepnoma.agents.q_table import as_seeds, member_time_major
 from deepnoma.agents.tabular_ops import (
-    from_digits,
-    joint_action,
-    joint_mask,
-    joint_state_mask,
     masked_argmax,
     repeat_gain,
-    split_joint,
-    to_digits,
     unique_counts,
 )
 from deepnoma.config.schema import LinearSarsaConfig, ScenarioConfig, TrainConfig
@@ -405,7 +407,7 @@ class LinearSarsa(Agent):
     def _expected_value(self, cells: torch.Tensor, mask: torch.Tensor, member: torch.Tensor):
         """Expected Sarsa value ``[M]`` float64 of the epsilon-greedy policy at ``[M, N]`` cells."""
         q = self._q_values(cells, member).to(torch.float64)
-        allowed = joint_mask(mask)
+        allowed = joint_action_mask(mask)
         best = q.masked_fill(~allowed, float("-inf")).amax(-1)
         mean = (q * allowed).sum(-1) / allowed.sum(-1)
         eps = self.policy.epsilon
@@ -420,7 +422,7 @@ class LinearSarsa(Agent):
         member = self._members.repeat_interleave(self.n_states)
         q = self._q_values(cells.repeat(k, 1), member)
         allowed = self._joint_allowed.repeat(k, 1)
-        return split_joint(masked_argmax(q, allowed), n, self.n_actions)
+        return split_joint_actions(masked_argmax(q, allowed), n, self.n_actions)
 
     def _table(self, n_asked: int) -> torch.Tensor | None:
         """The greedy table, made when it pays (see ``__init__``), else None."""
@@ -456,8 +458,8 @@ class LinearSarsa(Agent):
             return table.index_select(0, joint).view(*lead, self.n_uavs)
         q = self._q_values(flat, owner)
         mask = td.get(("agents", "action_mask")).reshape(rows, self.n_uavs, -1)
-        best = masked_argmax(q, joint_mask(mask))
-        return split_joint(best, self.n_uavs, self.n_actions).view(*lead, self.n_uavs)
+        best = masked_argmax(q, joint_action_mask(mask))
+        return split_joint_actions(best, self.n_uavs, self.n_actions).view(*lead, self.n_uavs)
 
     def _explore_greedy(self, td: TensorDictBase) -> torch.Tensor:
         return self._greedy(td, None)
@@ -560,7 +562,7 @@ class LinearSarsa(Agent):
         k = self.n_members
         nxt = batch.get("next")
         cells = batch.get(("agents", "info", "cell_index"))  # [K * B, T, N]
-        act = joint_action(batch.get(("agents", "action")), self.n_actions)  # [K * B, T]
+        act = joint_actions(batch.get(("agents", "action")), self.n_actions)  # [K * B, T]
         reward = nxt.get("reward")[..., 0].to(torch.float64)  # eq. 7
         cells2 = nxt.get(("agents", "info", "cell_index"))
         mask2 = nxt.get(("agents", "action_mask"))  # [K * B, T, N, A]

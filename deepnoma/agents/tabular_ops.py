@@ -16,91 +16,16 @@ __all__ = [
     "RowMaxTables",
     "apply_sequentially",
     "count_in_order",
-    "from_digits",
-    "joint_action",
-    "joint_mask",
-    "joint_state_mask",
     "masked_argmax",
     "masked_max",
     "masked_max_argmax",
     "occurrence_rank",
     "per_member",
     "repeat_gain",
-    "split_joint",
     "stable_sort",
-    "to_digits",
     "unique_counts",
     "visit_step_sizes",
 ]
-
-
-def from_digits(digits: torch.Tensor, base: int) -> torch.Tensor:
-    """``sum_i d_i * base^(N-1-i)`` of ``[..., N]`` digits (the first most significant): ``[...]``.
-
-    The numbering of joint actions (``base = A``) and of joint states (``base = G``, the cells).
-    """
-    n = digits.shape[-1]
-    if n == 2:  # the same integers without a sum over a 2-wide axis (slow on CPU)
-        return digits[..., 0].long() * base + digits[..., 1]
-    radix = base ** torch.arange(n - 1, -1, -1, device=digits.device)
-    return (digits.long() * radix).sum(-1)
-
-
-def to_digits(value: torch.Tensor, n_digits: int, base: int) -> torch.Tensor:
-    """The ``[..., n_digits]`` digits of ``[...]`` values in ``base``; undoes ``from_digits``."""
-    radix = base ** torch.arange(n_digits - 1, -1, -1, device=value.device)
-    return (value.unsqueeze(-1) // radix) % base
-
-
-def joint_action(actions: torch.Tensor, n_actions: int) -> torch.Tensor:
-    """Joint action index ``sum_i a_i * A^(N-1-i)`` of ``[..., N]`` per-UAV actions (eq. 4)."""
-    return from_digits(actions, n_actions)
-
-
-_SPLIT_TABLES: dict[tuple[int, int, str], torch.Tensor] = {}
-_SPLIT_TABLE_MAX = 1 << 16  # joint actions looked up rather than divided (512 KiB at most)
-
-
-def split_joint(joint: torch.Tensor, n_uavs: int, n_actions: int) -> torch.Tensor:
-    """Per-UAV actions ``[..., N]`` of joint action indices ``[...]``; undoes ``joint_action``.
-
-    Up to ``2^16`` joint actions, one gather from a table of every joint action's digits
-    (made once per size and device) instead of N divisions.
-    """
-    n_joint = n_actions**n_uavs
-    if n_joint > _SPLIT_TABLE_MAX:
-        return to_digits(joint, n_uavs, n_actions)
-    key = (n_uavs, n_actions, str(joint.device))
-    table = _SPLIT_TABLES.get(key)
-    if table is None:
-        every = torch.arange(n_joint, device=joint.device)
-        table = _SPLIT_TABLES[key] = to_digits(every, n_uavs, n_actions)
-    return table.index_select(0, joint.reshape(-1)).view(*joint.shape, n_uavs)
-
-
-def joint_state_mask(allowed: torch.Tensor, n_uavs: int) -> torch.Tensor:
-    """``joint_mask`` of every joint state: ``[G^N, A^N]`` bool from per-cell masks ``[G, A]``.
-
-    Row ``sum_i c_i * G^(N-1-i)`` (the joint state of UAVs at cells ``c_i``) holds the allowed
-    joint actions there, so a learner over joint states gathers its masks by state.
-    """
-    a = allowed.shape[1]
-    out = allowed
-    for _ in range(1, n_uavs):
-        out = (out[:, None, :, None] & allowed[None, :, None, :]).reshape(-1, out.shape[1] * a)
-    return out
-
-
-def joint_mask(mask: torch.Tensor) -> torch.Tensor:
-    """Allowed joint actions ``[..., A^N]`` from per-UAV masks ``[..., N, A]``.
-
-    A joint action is allowed when every UAV's move is: an outer product over the UAVs, in the
-    digit order of ``joint_action``.
-    """
-    out = mask[..., 0, :]
-    for i in range(1, mask.shape[-2]):
-        out = (out.unsqueeze(-1) & mask[..., i, :].unsqueeze(-2)).flatten(-2)
-    return out
 
 
 def masked_max(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -124,7 +124,7 @@ class CompiledQLoop:
         k = agent.n_members
         rows = agent.q.view(-1, agent.q.shape[-1]).shape[0]
         self._forbidden = agent.rows.forbidden[: rows // k].numpy()
-        self._env_keys = _unsigned(env.sim._stream)
+        self._env_keys = _unsigned(env.sim.streams.stream_keys)
         self._explore_keys = np.concatenate([_unsigned(s.key) for s in agent.policy.generators])
         self._no_counts = np.zeros(0, dtype=np.int64)
         self._seen: np.ndarray | None = None
@@ -194,16 +194,16 @@ class CompiledQLoop:
         agent, sim, t = self.agent, self.env.sim, self.steps
         k = agent.n_members
         out, batch = self._outputs(k, t)
-        # The env's and the learner's own memory, moved on in place (new tensors where the
-        # simulator's earlier outputs may still hold the old ones).
-        sim.index = sim.index.clone()
-        sim.slot = sim.slot.clone()
-        sim._draws = sim._draws.clone()
+        # The env's state moves on in copies, handed back below; the learner's own memory
+        # in place.
+        cells = sim.index.cpu().numpy().astype(np.int64)
+        slots = sim.slot.cpu().numpy().astype(np.int64)
+        draws = sim.streams.draws.cpu().numpy().astype(np.int64)
         streams = agent.policy.generators
         explore_draws = np.array([int(s.counter) for s in streams], dtype=np.int64)
         updates = np.array(agent.updates, dtype=np.int64)
         cfg = agent.cfg
-        copies = Copies(sim.index.numpy(), sim.slot.numpy(), self._env_keys, sim._draws.numpy())
+        copies = Copies(cells, slots, self._env_keys, draws)
         tables = QTables(
             agent.q.view(-1, agent.q.shape[-1]).numpy(),
             self._forbidden,
@@ -258,9 +258,12 @@ class CompiledQLoop:
                 }
                 for i in range(k)
             ]
+        sim.index = torch.from_numpy(cells)
+        sim.slot = torch.from_numpy(slots)
+        sim.streams.set_draws(torch.from_numpy(draws))
         agent.updates = updates.tolist()
-        for stream, draws in zip(streams, explore_draws.tolist(), strict=True):
-            stream.counter.fill_(draws)
+        for stream, count in zip(streams, explore_draws.tolist(), strict=True):
+            stream.counter.fill_(count)
         agent.set_progress(self.frames + t - 1)  # the schedules where the last slot left them
         self.frames += t
         return batch

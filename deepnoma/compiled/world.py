@@ -11,12 +11,15 @@ and (20).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 from numba import njit
 
+from deepnoma import grid as G
 from deepnoma.compiled.streams import counter_word, user_word
+from deepnoma.scenario.base import presence_thresholds
 
 __all__ = ["World", "random_start", "slot", "world_arrays"]
 
@@ -57,17 +60,20 @@ def world_arrays(sim: object) -> World:
     """The ``World`` of a ``NomaSimulator`` (its tables, as numpy arrays)."""
     from deepnoma import physics
 
-    s = sim  # a NomaSimulator: its tables are what its own step gathers from
-    start = s.start_index  # type: ignore[attr-defined]
+    s: Any = sim  # a NomaSimulator: its tables are what its own step gathers from
+    start = s.start_index
     fixed = np.zeros(0, dtype=np.int64) if start is None else start.cpu().numpy().astype(np.int64)
-    params = s.params  # type: ignore[attr-defined]
+    params = s.params
+    moves, allowed = G.move_tables(s.nx, s.ny, s.n_actions, "cpu")
+    pmap = s.scenario.probability_map(torch.float64).reshape(-1)
+    threshold = presence_thresholds(pmap[s.user_index.cpu()])
     return World(
-        next_cell=s._next_flat.cpu().numpy().astype(np.int64),  # type: ignore[attr-defined]
-        allowed=s._allowed_flat.cpu().numpy().astype(np.bool_),  # type: ignore[attr-defined]
-        keys=s._key_table.cpu().numpy().astype(np.int64),  # type: ignore[attr-defined]
-        lut=s.gain_lut.cpu().numpy().astype(np.float32),  # type: ignore[attr-defined]
-        threshold=s._user_threshold.cpu().numpy().astype(np.int64),  # type: ignore[attr-defined]
-        bits=physics._radix_bits(s.n_uavs),  # type: ignore[attr-defined]
+        next_cell=moves.reshape(-1).numpy().astype(np.int64),
+        allowed=allowed.reshape(-1).numpy().astype(np.bool_),
+        keys=s.path.key_table.cpu().numpy().astype(np.int64),
+        lut=s.path.lut.cpu().numpy().astype(np.float32),
+        threshold=threshold.numpy().astype(np.int64),
+        bits=physics._radix_bits(s.n_uavs),
         snr=np.float32(params.snr_scale),
         penalty=np.float32(params.collision_penalty),
         local_penalty=np.float32(params.local_collision_penalty),
@@ -87,9 +93,7 @@ def _any_shared(cells: np.ndarray) -> bool:
 
 
 @njit(cache=True)
-def random_start(
-    key: np.uint64, draw: np.int64, n: int, g: int, out: np.ndarray
-) -> None:
+def random_start(key: np.uint64, draw: np.int64, n: int, g: int, out: np.ndarray) -> None:
     """Random distinct start cells of one copy's draw ``draw`` (``_random_distinct_per_copy``).
 
     Args:

@@ -209,6 +209,27 @@ class RandomStreams:
         """``[B]`` int64 draws made by each copy's stream (``per_copy`` only, else None)."""
         return self._draws
 
+    @property
+    def stream_keys(self) -> torch.Tensor | None:
+        """``[B]`` int64 keys of the per-copy streams (``mix64`` of the copy seeds), else None."""
+        return self._stream
+
+    def set_draws(self, draws: torch.Tensor) -> None:
+        """Continue each per-copy stream from ``[B]`` draw counts (``per_copy`` only).
+
+        For a caller that drew the streams' next words itself (the compiled one-copy loop,
+        ``deepnoma.compiled``), as ``counter_words`` of these keys and counts would.
+
+        Raises:
+            ValueError: Under ``seeding="shared"``, or for another shape.
+        """
+        if self._draws is None:
+            raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
+        draws = torch.as_tensor(draws, dtype=torch.long, device=self.device)
+        if draws.shape != self._draws.shape:
+            raise ValueError(f"draws must be {list(self._draws.shape)}, got {list(draws.shape)}")
+        self._draws = draws.clone()
+
     # ------------------------------------------------------------------ seeds
     def seed(self, seed: int) -> None:
         """Reseed (per copy: new copy seeds, counters at zero); shared blocks end.
