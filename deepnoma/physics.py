@@ -75,7 +75,7 @@ class ChannelParams(BaseModel):
         ChannelParams()                                  # the paper: 23 dBm, -80 dBm, 100 m
         ChannelParams(tx_power_dbm=20.0, cell_size_m=5.0)
 
-    or from a preset in ``deepnoma/configs/`` (through the config loader)::
+    or from a preset in ``configs/`` (through the config loader)::
 
         from deepnoma.config.loader import channel_params_from_preset
         channel_params_from_preset("paper_2uav")

@@ -46,7 +46,8 @@ def installed(tmp_path_factory) -> dict[str, Path]:
     for name in ("pyproject.toml", "README.md", "LICENSE"):
         shutil.copy2(ROOT / name, src / name)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    shutil.copytree(ROOT / "deepnoma", src / "deepnoma", ignore=ignore)
+    for folder in ("deepnoma", "configs"):
+        shutil.copytree(ROOT / folder, src / folder, ignore=ignore)
     pip = (sys.executable, "-m", "pip", "--disable-pip-version-check")
     out = _run(
         *pip,
@@ -78,9 +79,11 @@ def installed(tmp_path_factory) -> dict[str, Path]:
     return {"wheel": wheel, "venv": venv, "python": python, "site": site, "work": work}
 
 
-def test_presets_live_in_the_package():
-    assert config_dir() == Path(deepnoma.__file__).resolve().parent / "configs"
-    assert not (ROOT / "configs").exists()
+def test_presets_live_at_the_root_of_the_checkout(monkeypatch):
+    monkeypatch.delenv("DEEPNOMA_CONFIG_DIR", raising=False)
+    assert config_dir() == ROOT / "configs"
+    assert Path(deepnoma.__file__).resolve().parent.parent == ROOT
+    assert not (ROOT / "deepnoma" / "configs").exists()
     assert {"paper_2uav", "tiny_1uav", "n8_uav"} <= set(available_presets())
 
 
@@ -91,11 +94,16 @@ def test_the_wheel_holds_the_presets_the_scripts_and_the_license(installed):
         entry_points = whl.read(f"{info}/entry_points.txt").decode()
         metadata = whl.read(f"{info}/METADATA").decode()
         license_text = whl.read(f"{info}/licenses/LICENSE").decode()
-    presets = sorted(p.name for p in (ROOT / "deepnoma" / "configs").glob("*.yaml"))
+    presets = sorted(p.name for p in (ROOT / "configs").glob("*.yaml"))
     assert len(presets) >= 8
-    assert {f"deepnoma/configs/{p}" for p in presets} <= names
-    yaml_files = {p.relative_to(ROOT).as_posix() for p in (ROOT / "deepnoma").rglob("*.yaml")}
-    assert yaml_files <= names, yaml_files - names
+    assert {f"deepnoma/configs/{p}" for p in presets} <= names  # configs/ ships as package data
+    # Every module and YAML file of the package (pyproject.toml lists the packages by hand).
+    files = {
+        p.relative_to(ROOT).as_posix()
+        for pattern in ("*.py", "*.yaml")
+        for p in (ROOT / "deepnoma").rglob(pattern)
+    }
+    assert files <= names, files - names
     assert "[console_scripts]" in entry_points
     for script, target in SCRIPTS.items():
         assert f"{script} = {target}" in entry_points

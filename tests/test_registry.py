@@ -112,7 +112,7 @@ def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
     got = Trainer(cfg, tmp_path).run()["test_steady_sum_rate"]
     fix = (
         f"agent={agent} on {cfg.train.total_frames} env steps: give it a budget on which it "
-        f"learns, train_per_agent.{agent}.total_frames in deepnoma/configs/{PRESET}.yaml"
+        f"learns, train_per_agent.{agent}.total_frames in configs/{PRESET}.yaml"
     )
     assert got >= NEAR * optimum, (got, optimum, fix)
     if seed not in NOT_EXACT_ON.get(agent, ()):

@@ -35,7 +35,7 @@ Arguments (all key=value, Hydra style):
                       the env's per-slot physics through torch.compile (opt-in; slower than
                       eager on small CPUs, meant for GPUs; rewards equal within rounding)
 
-Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
+Presets: {presets} (the YAML files of configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 
 Sweeps (-m/--multirun, Hydra): a comma list or range() in any override gives one job per
 combination; every job's config is validated first. Launchers (hydra/launcher=...): joblib

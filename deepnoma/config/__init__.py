@@ -1,4 +1,4 @@
-"""Typed configs: the schema, the presets (``deepnoma/configs/``) and a loader with clear errors."""
+"""Typed configs: the schema, the presets (``configs/``) and a loader with clear errors."""
 
 from deepnoma.config.loader import (
     DEFAULT_PRESET,

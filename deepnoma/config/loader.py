@@ -2,12 +2,12 @@
 
 A config is a YAML file merged with ``key.sub=value`` overrides (OmegaConf dotlist syntax, the
 same as Hydra's), then validated against ``deepnoma.config.schema.Config``. The file is a preset
-(``deepnoma/configs/<name>.yaml``, shipped inside the package, or the folder
-``$DEEPNOMA_CONFIG_DIR``) named without its extension, or a YAML file of your own given by its
-path (``config=path/to/my.yaml``, the extension optional). ``logger=csv`` is short for
-``logger.backend=csv``. Every failure raises ``ConfigError`` whose message names the file or the
-key path, the bad value and what is allowed, with a did-you-mean for misspelt keys and presets,
-and the line and column of a YAML syntax error.
+(``configs/<name>.yaml`` at the root of a checkout, shipped inside the wheel as
+``deepnoma/configs/``, or the folder ``$DEEPNOMA_CONFIG_DIR``) named without its extension, or a
+YAML file of your own given by its path (``config=path/to/my.yaml``, the extension optional).
+``logger=csv`` is short for ``logger.backend=csv``. Every failure raises ``ConfigError`` whose
+message names the file or the key path, the bad value and what is allowed, with a did-you-mean
+for misspelt keys and presets, and the line and column of a YAML syntax error.
 """
 
 from __future__ import annotations
@@ -50,9 +50,18 @@ YAML_SUFFIXES = (".yaml", ".yml")
 
 
 def config_dir() -> Path:
-    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else the package's ``configs/``."""
+    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else where the presets ship.
+
+    In an installed wheel the presets are the package data ``deepnoma/configs/``; in a
+    checkout (imported from the source tree, or installed editable) they are ``configs/`` at
+    the root of the checkout, beside ``deepnoma/``.
+    """
     env = os.environ.get("DEEPNOMA_CONFIG_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
+    if env:
+        return Path(env)
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "configs"
+    return installed if installed.is_dir() else package.parent / "configs"
 
 
 def available_presets(directory: str | Path | None = None) -> list[str]:

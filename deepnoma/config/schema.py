@@ -1,4 +1,4 @@
-"""The typed schema of every deepnoma config; the presets ``deepnoma/configs/*.yaml`` are instances.
+"""The typed schema of every deepnoma config; the presets ``configs/*.yaml`` are instances.
 
 Each section is a frozen, strict pydantic model: unknown keys, wrong types and impossible values
 are rejected with the key path before anything runs (``deepnoma.config.load_config`` turns those
