@@ -6,8 +6,9 @@
 #
 # Needs an environment with deepnoma installed (pip install -e ".[test]") and a CUDA build of
 # torch. Every step's output lands in the output folder, so a step that fails or runs out of
-# time leaves the ones before it; the README's GPU table is filled from gpu_check/*.md. The
-# steps' timeouts add up to 9 minutes, so that the whole script fits one 10-minute call.
+# time leaves the ones before it; the GPU entries of benchmarks/RESULTS.md are written from
+# gpu_check/*.md. The steps' timeouts add up to 9 minutes, so that the whole script fits one
+# 10-minute call.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out="${OUT:-gpu_check}"

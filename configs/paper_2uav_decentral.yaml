@@ -1,7 +1,7 @@
 # The paper's scenario with the decentralized learners at gamma = 0.99: the setting under which
 # the paper's Fig. 6 claim (decentralized about equal to centralized) holds, for independent_q
 # (eq. 20 rewards without eq. 21) over ten seeds; decentral_q (with eq. 21) does not reach it
-# here (README "Searching for a setting where the decentralized claim holds").
+# here (docs/studies.md, "Searching for a setting where the decentralized claim holds").
 # The paper's scenario (sections II-B and III-A): a 20x10 grid, two UAVs at 100 m, two 3x5
 # user clusters with presence probability 0.7, P = 23 dBm, sigma^2 = -80 dBm.
 scenario:
@@ -9,7 +9,7 @@ scenario:
   grid: {nx: 20, ny: 10}
   n_uavs: 2
   channel:
-    cell_size_m: 10.0          # not given by the paper; see README "Modelling choices"
+    cell_size_m: 10.0          # not given by the paper; see docs/physics.md
     altitude_m: 100.0
     tx_power_dbm: 23.0
     noise_dbm: -80.0
@@ -25,14 +25,14 @@ scenario:
   start: null                  # random distinct cells in training ("no fixed initial state")
   test_start: [[20, 5], [20, 6]]  # the test: both UAVs on the right edge
 
-# The paper gives no hyper-parameters; these reproduce it (README "Reproduction" says how
+# The paper gives no hyper-parameters; these reproduce it (docs/studies.md says how
 # they were found). Each learner trains 1024 copies of the env in parallel.
 agent: independent_q
 agents:
   central_q:
     alpha: 0.3
     gamma: 0.9
-    init_q: 485.0              # about max reward / (1 - gamma): optimistic, see README
+    init_q: 485.0              # about max reward / (1 - gamma): optimistic, see docs/studies.md
     epsilon: {start: 1.0, end: 0.05, decay_frames: 24000000}
   decentral_q:
     alpha: 0.1

@@ -1,4 +1,4 @@
-"""Test-wide settings: one torch thread (see README "Threads") and a fixed hypothesis profile."""
+"""Test-wide settings: one torch thread (docs/training.md) and a fixed hypothesis profile."""
 
 import json
 import os

@@ -284,7 +284,8 @@ class RuntimeConfig(_Section):
 
     Attributes:
         threads: torch intra-op threads. 1 by default: small-tensor env stepping stalls with 2
-            threads on a 2-core machine (measured 30x slower); see the README before raising it.
+            threads on a 2-core machine (measured 30x slower); see docs/training.md before
+            raising it.
         device: torch device of the env and learners ("cpu", "cuda", "cuda:1", ...).
         jobs: Jobs a local multirun (``train.py -m``, joblib launcher) runs at once; None: the
             number of cores. Each job uses ``threads`` threads.
@@ -294,7 +295,7 @@ class RuntimeConfig(_Section):
             ``metrics.json``); inductor's on-disk cache (``TORCHINDUCTOR_CACHE_DIR``, by
             default in the temporary directory) shortens later runs' compiles. Rates and rewards
             then agree with eager's within float rounding, not bit for bit, and on the
-            project's 2-core CPU it is slower than eager (README, Benchmarks): off by default.
+            project's 2-core CPU it is slower than eager (docs/benchmarks.md): off by default.
     """
 
     threads: Count = Field(1, gt=0)
