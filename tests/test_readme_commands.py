@@ -1,9 +1,11 @@
-"""Every ``python train.py`` command of the README gives valid configs, as written.
+"""Every ``python train.py`` command of the README and the docs gives valid configs, as written.
 
-Each command is parsed the way ``train.py`` parses it, and every config it would train (each
-job of a sweep) goes through the strict loader and the learners' own checks, in process and
-without training: a renamed key, a preset or learner that no longer exists, or a sweep value
-the loader refuses makes this fail before a reader meets it.
+Each command of a bash block of ``README.md`` and ``docs/**/*.md`` is parsed the way
+``train.py`` parses it, and every config it would train (each job of a sweep) goes through the
+strict loader and the learners' own checks, in process and without training: a renamed key, a
+preset or learner that no longer exists, or a sweep value the loader refuses makes this fail
+before a reader meets it. The commands train for long, so they are checked, not run; the
+docs' Python blocks run in ``tests/test_docs.py``.
 """
 
 import re
@@ -19,11 +21,12 @@ from deepnoma.config import DEFAULT_PRESET, load_config
 from deepnoma.sweep import _split, is_multirun, sweep_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
+PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
 
 
 def _commands() -> list[str]:
-    """The ``python train.py`` command lines of the README's bash blocks (continuations joined)."""
-    text = (ROOT / "README.md").read_text()
+    """The ``python train.py`` command lines of the pages' bash blocks (continuations joined)."""
+    text = "\n".join(page.read_text() for page in PAGES)
     found = []
     for block in re.findall(r"```bash\n(.*?)```", text, re.S):
         for line in block.replace("\\\n", " ").splitlines():
@@ -37,7 +40,7 @@ def _commands() -> list[str]:
 COMMANDS = _commands()
 
 
-def test_the_readme_has_train_commands():
+def test_the_readme_and_the_docs_have_train_commands():
     assert len(COMMANDS) >= 30
 
 
