@@ -1,4 +1,4 @@
-"""The typed schema of every deepnoma config; the presets ``deepnoma/configs/*.yaml`` are instances.
+"""The typed schema of every deepnoma config; the presets ``configs/*.yaml`` are instances.
 
 Each section is a frozen, strict pydantic model: unknown keys, wrong types and impossible values
 are rejected with the key path before anything runs (``deepnoma.config.load_config`` turns those
@@ -298,7 +298,8 @@ class RuntimeConfig(_Section):
 
     Attributes:
         threads: torch intra-op threads. 1 by default: small-tensor env stepping stalls with 2
-            threads on a 2-core machine (measured 30x slower); see the README before raising it.
+            threads on a 2-core machine (measured 30x slower); see docs/training.md before
+            raising it.
         device: torch device of the env and learners ("cpu", "cuda", "cuda:1", ...).
         jobs: Jobs a local multirun (``train.py -m``, joblib launcher) runs at once; None: the
             number of cores. Each job uses ``threads`` threads.
@@ -308,7 +309,7 @@ class RuntimeConfig(_Section):
             ``metrics.json``); inductor's on-disk cache (``TORCHINDUCTOR_CACHE_DIR``, by
             default in the temporary directory) shortens later runs' compiles. Rates and rewards
             then agree with eager's within float rounding, not bit for bit, and on the
-            project's 2-core CPU it is slower than eager (README, Benchmarks): off by default.
+            project's 2-core CPU it is slower than eager (docs/benchmarks.md): off by default.
     """
 
     threads: Count = Field(1, gt=0)

@@ -381,7 +381,7 @@ class UavNomaGymEnv(gymnasium.Env):
       of the coming slot). It stays out of the observation, which keeps its form.
 
     ## Arguments
-    * ``scenario``: A ``ScenarioConfig`` or a preset name from ``deepnoma/configs/`` (default
+    * ``scenario``: A ``ScenarioConfig`` or a preset name from ``configs/`` (default
       ``"paper_2uav"``).
     * ``render_mode``: None, ``"ansi"`` (a text grid from ``render``) or ``"rgb_array"`` (an
       image, see ``render_rgb``).

@@ -57,7 +57,7 @@ class UavNomaParallelEnv(ParallelEnv):
     * ``state()``: ``[2N]`` float32 normalized positions, for centralized critics and mixers.
 
     Args:
-        scenario: A ``ScenarioConfig`` or a preset name from ``deepnoma/configs/``.
+        scenario: A ``ScenarioConfig`` or a preset name from ``configs/``.
         strict: Raise ``ValueError`` on a masked move instead of leaving the UAV in place.
         start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
 

@@ -51,7 +51,7 @@ _TABLE_MIN_BATCH = 64
 
 
 def resolve_scenario(scenario: ScenarioConfig | str) -> ScenarioConfig:
-    """A scenario given as a config or as a preset name (``deepnoma/configs/<name>.yaml``)."""
+    """A scenario given as a config or as a preset name (``configs/<name>.yaml``)."""
     if isinstance(scenario, str):
         return load_config(scenario).scenario
     return scenario
