@@ -77,7 +77,9 @@ nav:
       - Sweeps and stacked seeds: sweeps.md
       - The environment and its faces: envs.md
       - Learners: learners.md
+      - The paper's algorithm, step for step: sequential.md
       - Physics and modelling choices: physics.md
+      - Channel models: channel-models.md
       - Figures and statistics: figures-and-statistics.md
       - Extending deepnoma: extending.md
       # Pages other branches add; uncomment when they arrive:

@@ -183,8 +183,9 @@ def test_the_learner_sections_are_the_registered_ones_and_dump_as_before():
 def test_planned_frames_round_up_to_whole_batches():
     cfg = load_config("paper_2uav")
     assert (cfg.frames_per_batch, cfg.planned_frames) == (1024 * 40, 30_023_680)
+    # A sequential run's batch is T slots of its one copy (an update after each of them).
     seq = load_config(
         "tiny_1uav",
         ["agents.central_q.mode=sequential", "train.envs=1", "train.total_frames=10"],
     )
-    assert (seq.steps_per_batch, seq.frames_per_batch, seq.planned_frames) == (1, 1, 10)
+    assert (seq.steps_per_batch, seq.frames_per_batch, seq.planned_frames) == (40, 40, 40)

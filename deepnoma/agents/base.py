@@ -149,15 +149,12 @@ class LearnerSpec:
 class Agent(LearnerSpec, ABC):
     """K members of one learner, acting and learning on ``[K * B]`` batches (see the module).
 
-    A concrete learner builds ``policy`` (the exploring behaviour policy handed to the
-    collector) and implements the abstract methods; ``state_dict(member)`` must hold
-    everything member k needs to continue bit-identically (tables, counters, generator
+    A concrete learner is built as ``Learner(cfg, sim, seeds)``: its hyper-parameters (an
+    instance of ``config_class``), the simulator it acts in (sizes, device) and one seed per
+    member (an int for one member). It builds ``policy`` (the exploring behaviour policy
+    handed to the collector) and implements the abstract methods; ``state_dict(member)`` must
+    hold everything member k needs to continue bit-identically (tables, counters, generator
     states), in the layout of a K = 1 run.
-
-    Args:
-        cfg: The learner's hyper-parameters (an instance of ``config_class``).
-        sim: The simulator it acts in (sizes, device).
-        seeds: One seed per member (an int for one member).
     """
 
     _contract: ClassVar[bool] = True
@@ -229,12 +226,9 @@ class SeedLearner(LearnerSpec, ABC):
     methods: ``update`` returns one metrics dict, ``state_dict``, ``load_state_dict``,
     ``greedy_policy``, ``tables`` and ``joint_q`` take no member. ``SeedStack`` calls the K
     members in turn, each on its rows, so each stays bit-identical to its run alone; a class
-    that can do better for K seeds returns an ``Agent`` of its own from ``ensemble``.
-
-    Args:
-        cfg: Hyper-parameters.
-        sim: The simulator it acts in.
-        seed: Its seed.
+    that can do better for K seeds returns an ``Agent`` of its own from ``ensemble``. It is
+    built as ``Learner(cfg, sim, seed)``: its hyper-parameters, the simulator it acts in and
+    its seed.
     """
 
     _contract: ClassVar[bool] = True
