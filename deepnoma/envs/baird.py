@@ -8,8 +8,8 @@ state, and so is its stationary distribution ``mu``; the target policy always ta
 
 The value function is linear in eight weights: upper state ``i`` (0-based ``0 .. 5``) has
 ``v_hat = 2 w_i + w_7``, the lower state ``v_hat = w_6 + 2 w_7`` (the book's ``2w_1 + w_8``
-... ``w_7 + 2w_8``). The features are linearly independent and there are more of them than
-states, so ``v_pi = 0`` is exactly representable, yet semi-gradient off-policy TD(0) and
+... ``w_7 + 2w_8``). The states' feature vectors are linearly independent (there are more
+weights than states), so ``v_pi = 0`` is exactly representable, yet semi-gradient off-policy TD(0) and
 semi-gradient DP diverge from ``w = (1, 1, 1, 1, 1, 1, 10, 1)`` (the book's Figure 11.2),
 while the gradient-TD methods (TDC, GTD2) drive the projected Bellman error towards zero
 (Figure 11.5).
@@ -79,7 +79,9 @@ def target_probability(action: torch.Tensor) -> torch.Tensor:
 def behaviour_probability(action: torch.Tensor) -> torch.Tensor:
     """``b(a | s)``: 6/7 for dashed, 1/7 for solid, float64, shaped as ``action``."""
     a = torch.as_tensor(action)
-    return torch.where(a == DASHED, BEHAVIOUR_DASHED, 1.0 - BEHAVIOUR_DASHED).to(torch.float64)
+    dashed = torch.tensor(BEHAVIOUR_DASHED, dtype=torch.float64)
+    solid = torch.tensor(1.0 / 7.0, dtype=torch.float64)  # so that rho = 1 / (1/7) is 7 exactly
+    return torch.where(a == DASHED, dashed, solid)
 
 
 def importance_ratio(action: torch.Tensor) -> torch.Tensor:
