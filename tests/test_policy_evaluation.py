@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from deepnoma import physics
+from deepnoma.approx.features import StateAggregation, TileCoding, feature_matrix
 from deepnoma.config import load_config
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.oracles.markov_chain import (
@@ -25,6 +26,7 @@ from deepnoma.oracles.policy_evaluation import (
     on_policy_distribution,
     optimal_policy,
     policy_chain,
+    prediction_problem,
     start_distribution,
     uniform_policy,
 )
@@ -228,6 +230,37 @@ def test_policy_constructors(tiny2):
         epsilon_greedy_policy(allowed, q, 1.5)
     transition, reward = policy_chain(mdp, uni)
     assert transition.shape == (625, 625) and reward.shape == (625,)
+
+
+def test_prediction_problems_on_the_joint_mdp():
+    sc = load_config("small_2uav").scenario  # users present with p = 0.9 and 0.6: noisy rewards
+    mdp = joint_mdp(sc, n_draws=64)  # with the reward's variance over the user draws
+    sol = oracle_vi(sc, gamma=0.9, reward=mdp.reward)
+    target = optimal_policy(sol)
+    behaviour = epsilon_greedy_policy(mdp.allowed, sol.q, 0.3)
+    problem = prediction_problem(mdp, target, 0.9, behaviour=behaviour)
+    torch.testing.assert_close(problem.v_pi, sol.v, rtol=0, atol=1e-7)
+    torch.testing.assert_close(
+        problem.mu, on_policy_distribution(mdp, behaviour, "episodic"), rtol=0, atol=0
+    )
+    table = feature_matrix(StateAggregation(6, 3, 2, 1, 1))
+    # At the true values every Bellman-type error vanishes but the TD error's: it keeps the
+    # reward's noise, sum_s mu(s) sum_s' P(s, s') Var R(s').
+    at_truth = problem.objectives(problem.v_pi, table)
+    assert at_truth["VE"] < 1e-20 and at_truth["BE"] < 1e-12 and at_truth["PBE"] < 1e-12
+    nxt = mdp.next_state[torch.arange(mdp.n_states), target.argmax(-1)]
+    noise = float((problem.mu * mdp.reward_variance[nxt]).sum())
+    assert noise > 0 and at_truth["TDE"] == pytest.approx(noise, rel=1e-9)
+    # Table lookup: the best approximation and the TD fixed point are v_pi itself (on the
+    # states the behaviour visits); coarser tiles are not, and the TD fixed point then has the
+    # larger value error.
+    visited = problem.mu > 0
+    for w in (problem.best_approximation(table), problem.td_fixed_point(table)):
+        torch.testing.assert_close((table @ w)[visited], problem.v_pi[visited], rtol=0, atol=1e-6)
+    tiles = feature_matrix(TileCoding(6, 3, 2, tile_width=2, n_tilings=2))
+    best = problem.objectives(tiles @ problem.best_approximation(tiles), tiles)
+    td = problem.objectives(tiles @ problem.td_fixed_point(tiles), tiles)
+    assert 0 < best["VE"] < td["VE"] and td["PBE"] < 1e-9 < best["PBE"]
 
 
 def test_too_large_joint_mdps_are_refused():

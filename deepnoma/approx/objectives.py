@@ -34,6 +34,7 @@ convention) or ``[S, S]`` (dense, of each ``(s, s')``). All results are float64.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,7 @@ import torch
 from deepnoma.oracles.markov_chain import as_csr, discounted_visits
 
 __all__ = [
+    "PredictionProblem",
     "bellman_error",
     "bellman_error_vector",
     "best_approximation",
@@ -405,3 +407,66 @@ def expected_tdc_update(
     dxv = m * (x @ v)  # D X v
     px = _apply(transition, x)
     return w + alpha * (xd - gamma * (px.T @ dxv)), v + beta * (xd - x.T @ dxv)
+
+
+@dataclass(frozen=True)
+class PredictionProblem:
+    """Everything the exact objectives need for one target policy and one state weighting.
+
+    Attributes:
+        transition: ``[S, S]`` ``P_pi`` of the target policy (dense, torch sparse or
+            ``scipy.sparse``).
+        reward: ``[S]`` ``r_pi``, the expected reward of a step.
+        transition_reward: ``[S]`` (reward of the state reached) or ``[S, S]``, for the TDE.
+        reward_variance: Its variance, shaped alike, or None (deterministic rewards).
+        gamma: Discount.
+        mu: ``[S]`` state weighting: the on-policy distribution, or the behaviour policy's
+            off-policy.
+        v_pi: ``[S]`` the target policy's true values.
+    """
+
+    transition: Any
+    reward: torch.Tensor
+    transition_reward: torch.Tensor
+    reward_variance: torch.Tensor | None
+    gamma: float
+    mu: torch.Tensor
+    v_pi: torch.Tensor
+
+    def objectives(
+        self, v_hat: torch.Tensor, features: torch.Tensor | None = None
+    ) -> dict[str, float]:
+        """VE, BE and TDE of ``v_hat [S]``, and PBE when the features (``[S, F]``) are given.
+
+        For a linear ``v_hat = X w`` the PBE projects on the span of ``X``; for a network pass
+        its gradient matrix at the current parameters (the projection on the tangent space,
+        Sutton & Barto 11.7).
+        """
+        v = _f64(v_hat)
+        out = {
+            "VE": value_error(v, self.v_pi, self.mu),
+            "BE": bellman_error(v, self.transition, self.reward, self.gamma, self.mu),
+            "TDE": td_error_objective(
+                v,
+                self.transition,
+                self.transition_reward,
+                self.gamma,
+                self.mu,
+                self.reward_variance,
+            ),
+        }
+        if features is not None:
+            x = _f64(features)
+            m = _mu(self.mu, x.shape[0])
+            d = bellman_error_vector(v, self.transition, self.reward, self.gamma)
+            projected = x @ projection_weights(x, m, d)
+            out["PBE"] = float((m * projected.square()).sum())
+        return out
+
+    def best_approximation(self, features: torch.Tensor) -> torch.Tensor:
+        """``[F]`` weights of the best linear approximation (``best_approximation``)."""
+        return best_approximation(features, self.v_pi, self.mu)
+
+    def td_fixed_point(self, features: torch.Tensor) -> torch.Tensor:
+        """``[F]`` weights of the TD fixed point under ``mu`` (``td_fixed_point``)."""
+        return td_fixed_point(features, self.transition, self.reward, self.gamma, self.mu)

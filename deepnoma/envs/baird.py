@@ -9,8 +9,8 @@ state, and so is its stationary distribution ``mu``; the target policy always ta
 The value function is linear in eight weights: upper state ``i`` (0-based ``0 .. 5``) has
 ``v_hat = 2 w_i + w_7``, the lower state ``v_hat = w_6 + 2 w_7`` (the book's ``2w_1 + w_8``
 ... ``w_7 + 2w_8``). The states' feature vectors are linearly independent (there are more
-weights than states), so ``v_pi = 0`` is exactly representable, yet semi-gradient off-policy TD(0) and
-semi-gradient DP diverge from ``w = (1, 1, 1, 1, 1, 1, 10, 1)`` (the book's Figure 11.2),
+weights than states), so ``v_pi = 0`` is exactly representable, yet semi-gradient off-policy
+TD(0) and semi-gradient DP diverge from ``w = (1, 1, 1, 1, 1, 1, 10, 1)`` (the book's Figure 11.2),
 while the gradient-TD methods (TDC, GTD2) drive the projected Bellman error towards zero
 (Figure 11.5).
 

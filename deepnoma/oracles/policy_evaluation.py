@@ -36,6 +36,7 @@ import scipy.sparse as sp
 import torch
 
 from deepnoma import physics
+from deepnoma.approx.objectives import PredictionProblem
 from deepnoma.oracles.markov_chain import (
     discounted_values,
     episodic_distribution,
@@ -67,6 +68,7 @@ __all__ = [
     "on_policy_distribution",
     "optimal_policy",
     "policy_chain",
+    "prediction_problem",
     "start_distribution",
     "uniform_policy",
 ]
@@ -429,3 +431,39 @@ def evaluate_policy(
     q = mdp.reward[mdp.next_state] + gamma * v[mdp.next_state]
     q = q.masked_fill(~mdp.allowed, float("-inf"))
     return PolicyEvaluation(v=v, q=q, transition=transition, reward=reward, gamma=float(gamma))
+
+
+def prediction_problem(
+    mdp: JointMDP,
+    target: torch.Tensor,
+    gamma: float,
+    behaviour: torch.Tensor | None = None,
+    kind: Literal["continuing", "episodic"] = "episodic",
+) -> PredictionProblem:
+    """The exact prediction problem of a target policy on the joint MDP, for the objectives.
+
+    Args:
+        mdp: The joint MDP.
+        target: ``[S, A^N]`` the policy whose values are learned.
+        gamma: Discount in ``[0, 1)``.
+        behaviour: ``[S, A^N]`` the policy that generates the data (None: the target itself,
+            on-policy); its on-policy distribution is ``mu``.
+        kind: Which distribution (``on_policy_distribution``): ``"episodic"`` (training
+            episodes of ``episode_length`` slots from the start distribution, what the
+            learners' data follow; the default) or ``"continuing"``.
+
+    Returns:
+        A ``deepnoma.approx.objectives.PredictionProblem`` (``v_pi``, ``P_pi``, ``r_pi``, the
+        reward of the state reached and its variance, ``mu``).
+    """
+    ev = evaluate_policy(mdp, target, gamma)
+    mu = on_policy_distribution(mdp, target if behaviour is None else behaviour, kind)
+    return PredictionProblem(
+        transition=ev.transition,
+        reward=ev.reward,
+        transition_reward=mdp.reward,
+        reward_variance=mdp.reward_variance,
+        gamma=float(gamma),
+        mu=mu,
+        v_pi=ev.v,
+    )
