@@ -588,6 +588,25 @@ def test_value_network_stacked_equals_alone():
     assert torch.equal(net.initial_parameters([4]), w[1:2])
 
 
+def test_terminal_next_states_need_no_allowed_action():
+    i = _mask_fix(_inputs(2, 3, 4, 2, 2, seed=0))
+    mask = i["mask"].clone()
+    mask[:, 0] = False  # stream 0 terminates: nothing is allowed there
+    cont = torch.ones(2, 3, dtype=F64)
+    cont[:, 0] = 0.0
+    nv = R.action_values(i["wq"], i["x2"])
+    w, delta = R.semi_gradient_q_learning(
+        i["wq"], i["x"], i["act"], i["r"], nv, mask, 0.9, 0.1, cont
+    )
+    w2, u2, delta2 = R.greedy_gq(
+        i["wq"], i["uq"], i["x"], i["act"], i["r"], i["x2"], mask, 0.9, 0.1, 0.2, cont
+    )
+    for t in (w, delta, w2, u2, delta2):
+        assert bool(torch.isfinite(t).all())
+    q_taken = R.action_values(i["wq"], i["x"]).gather(-1, i["act"][..., None])[..., 0]
+    torch.testing.assert_close(delta[:, 0], i["r"][:, 0] - q_taken[:, 0], rtol=0, atol=0)
+
+
 def test_bad_shapes_are_refused():
     i = _inputs(2, 3, 4, 2, 2, seed=0)
     with pytest.raises(ValueError, match="must lead with"):

@@ -30,7 +30,7 @@ from deepnoma.oracles.policy_evaluation import (
     start_distribution,
     uniform_policy,
 )
-from deepnoma.oracles.value_iteration import oracle_vi
+from deepnoma.oracles.value_iteration import oracle_vi, policy_value
 
 
 def f64(rows):
@@ -125,6 +125,17 @@ def tiny2():
 def test_optimal_policy_has_the_optimal_values(tiny2):
     _, sol, mdp = tiny2
     ev = evaluate_policy(mdp, optimal_policy(sol), 0.9)
+    # A deterministic policy's values as oracle_vi's own iterative policy_value finds them.
+    q_rand = torch.rand(
+        sol.q.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64
+    )
+    greedy = greedy_policy(mdp.allowed, q_rand)
+    torch.testing.assert_close(
+        evaluate_policy(mdp, greedy, 0.9).v,
+        policy_value(sol, greedy.argmax(-1), tol=1e-10),
+        rtol=0,
+        atol=1e-9,
+    )
     # oracle_vi's V* is within 1e-8 of the truth; so is v_pi of its greedy policy.
     torch.testing.assert_close(ev.v, sol.v, rtol=0, atol=1e-7)
     allowed = mdp.allowed

@@ -102,6 +102,11 @@ def _boot(next_value: torch.Tensor, continues: torch.Tensor | None) -> torch.Ten
     return next_value if continues is None else next_value * continues
 
 
+def _terminal_safe(value: torch.Tensor, continues: torch.Tensor | None) -> torch.Tensor:
+    """0 where the next state is terminal (its mask may allow nothing: no ``-inf * 0``)."""
+    return value if continues is None else torch.where(continues > 0, value, 0.0)
+
+
 def _check(x: torch.Tensor, k: int, m: int, what: str) -> None:
     if x.shape[:2] != (k, m):
         raise ValueError(f"{what} must lead with [K={k}, M={m}], got {list(x.shape)}")
@@ -660,7 +665,8 @@ def semi_gradient_q_learning(
         action: ``[K, M]`` int64 ``A_t``.
         reward: ``[K, M]``.
         next_values: ``[K, M, A]`` ``q(S_{t+1}, .)`` (``action_values(w, next_x)``).
-        next_mask: ``[K, M, A]`` bool allowed actions at ``S_{t+1}`` (at least one a row).
+        next_mask: ``[K, M, A]`` bool allowed actions at ``S_{t+1}`` (at least one a row,
+            except where ``S_{t+1}`` is terminal).
         gamma: Discount.
         alpha: Step size.
         continues: ``[K, M]`` 0 where ``S_{t+1}`` is terminal.
@@ -669,7 +675,7 @@ def semi_gradient_q_learning(
         ``(w', delta)``.
     """
     _check(x, *reward.shape, "x")
-    best = next_values.masked_fill(~next_mask, float("-inf")).amax(-1)
+    best = _terminal_safe(next_values.masked_fill(~next_mask, float("-inf")).amax(-1), continues)
     delta = td_error(reward, _taken_value(w, x, action), best, gamma, continues)
     return _action_step(w, [(action, delta, x)], alpha), delta
 
@@ -715,6 +721,7 @@ def greedy_gq(
     _check(x, *reward.shape, "x")
     q_next = action_values(w, next_x).masked_fill(~next_mask, float("-inf"))
     best_value, best = q_next.max(-1)
+    best_value = _terminal_safe(best_value, continues)
     delta = td_error(reward, _taken_value(w, x, action), best_value, gamma, continues)
     u_phi = _taken_value(u, x, action)
     boot = next_x if continues is None else next_x * continues.unsqueeze(-1)
