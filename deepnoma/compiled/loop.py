@@ -142,10 +142,19 @@ class CompiledQLoop:
         """Nothing to release (the collector's interface)."""
 
     def _epsilons(self, t: int) -> np.ndarray:
-        """Epsilon of each of the next ``t`` slots (constant once the schedule has ended)."""
+        """Epsilon of each of the next ``t`` slots (``epsilon_at`` of each slot's env step).
+
+        Constant once the schedule has ended; a linear schedule's values in one array
+        expression (the same float64 operations as ``epsilon_at``'s, on frame counts below
+        2^53, which convert exactly); an exponential one slot by slot.
+        """
         schedule = self.agent.cfg.epsilon
         if self.frames >= schedule.decay_frames:
             return np.full(t, epsilon_at(schedule, self.frames))
+        if schedule.kind == "linear":
+            frames = np.arange(self.frames, self.frames + t, dtype=np.float64)
+            frac = np.minimum(1.0, np.maximum(0.0, frames) / float(schedule.decay_frames))
+            return schedule.start + (schedule.end - schedule.start) * frac
         return np.array([epsilon_at(schedule, self.frames + i) for i in range(t)])
 
     def _outputs(self, k: int, t: int) -> tuple[dict[str, np.ndarray], TensorDict]:

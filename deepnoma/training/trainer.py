@@ -285,6 +285,9 @@ def accumulate_episodes(
     """
     assert p.running_return is not None and p.running_collisions is not None
     reward = reward.double()
+    if reward.shape[0] == 1:  # one copy (a sequential run): the same sums, slot by slot
+        _accumulate_one_copy(p, reward[0], done[0], collision[0])
+        return
     ends = torch.nonzero(done.any(0)).flatten().tolist()
     start = 0
     for end in [*ends, reward.shape[1] - 1]:
@@ -302,6 +305,28 @@ def accumulate_episodes(
             p.running_return[ended] = 0.0
             p.running_collisions[ended] = 0
         start = end + 1
+
+
+def _accumulate_one_copy(
+    p: _Progress, reward: torch.Tensor, done: torch.Tensor, collision: torch.Tensor
+) -> None:
+    """``accumulate_episodes`` of one copy's ``[T]`` slots, in Python floats.
+
+    The same additions in the same order as the batched path's cumulative sums (float64), and
+    a wave's mean, minimum and maximum over one copy are its return: the same values, without
+    a dozen tensor operations per episode end.
+    """
+    assert p.running_return is not None and p.running_collisions is not None
+    running = float(p.running_return[0])
+    collisions = int(p.running_collisions[0])
+    for x, ended, hit in zip(reward.tolist(), done.tolist(), collision.tolist(), strict=True):
+        running += x
+        collisions += int(hit)
+        if ended:
+            p.waves.append([running, running, running, float(collisions)])
+            running, collisions = 0.0, 0
+    p.running_return[0] = running
+    p.running_collisions[0] = collisions
 
 
 def open_logger(cfg: Config, folder: Path, resume_from: int | None) -> TrainingLogger:
