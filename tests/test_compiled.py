@@ -245,3 +245,33 @@ def test_the_trainer_runs_the_papers_algorithm_step_for_step(tmp_path, preset):
     trainer = Trainer(cfg, tmp_path / "run")
     trainer.run()
     assert torch.equal(trainer.agent.q[0], _plain_central_q(cfg, frames))
+
+
+@settings(max_examples=40)
+@given(
+    st.integers(0, 10**9),
+    st.integers(1, 10**8),
+    st.floats(0.0, 1.0),
+    st.floats(0.0, 1.0),
+    st.sampled_from(["linear", "exponential"]),
+)
+def test_the_loops_epsilons_are_epsilon_at_of_each_slot(frames, decay, start, end, kind):
+    from deepnoma.config.schema import EpsilonSchedule
+    from deepnoma.schedules import epsilon_at
+
+    start, end = max(start, end), min(start, end)
+    if kind == "exponential":
+        end = max(end, 1e-3)
+        start = max(start, end)
+    schedule = EpsilonSchedule(start=start, end=end, decay_frames=decay, kind=kind)
+
+    class Stub:  # what _epsilons reads of a loop
+        pass
+
+    loop = Stub()
+    loop.frames = frames
+    loop.agent = Stub()
+    loop.agent.cfg = Stub()
+    loop.agent.cfg.epsilon = schedule
+    got = CompiledQLoop._epsilons(loop, 50)
+    assert got.tolist() == [epsilon_at(schedule, frames + i) for i in range(50)]
