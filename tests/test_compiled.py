@@ -66,10 +66,22 @@ def test_a_compiled_slot_is_the_simulators_step(preset, seed, moves_seed):
         cells = sim.index[0].numpy().astype(np.int64).copy()
         draw = int(sim.streams.draws[0])
         outcome = sim.step(moves)
+        users = np.empty(sim.user_cells.shape[0], dtype=np.bool_)
+        assoc = np.empty(sim.user_cells.shape[0], dtype=np.int64)
         central, sum_rate, collision = slot(
-            world, cells, moves[0].numpy().astype(np.int64), key, np.int64(draw), rate, per_uav
+            world,
+            cells,
+            moves[0].numpy().astype(np.int64),
+            key,
+            np.int64(draw),
+            rate,
+            per_uav,
+            users,
+            assoc,
         )
         assert cells.tolist() == sim.index[0].tolist()
+        assert users.tolist() == outcome.users[0].tolist()
+        assert assoc.tolist() == outcome.rewards.assoc[0].tolist()
         r = outcome.rewards
         assert np.float32(central) == r.central[0].numpy()
         assert np.array_equal(rate, r.rate[0].numpy())
@@ -275,3 +287,34 @@ def test_the_loops_epsilons_are_epsilon_at_of_each_slot(frames, decay, start, en
     loop.agent.cfg.epsilon = schedule
     got = CompiledQLoop._epsilons(loop, 50)
     assert got.tolist() == [epsilon_at(schedule, frames + i) for i in range(50)]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@settings(max_examples=10)
+@given(seed=st.integers(0, 2**62), moves_seed=st.integers(0, 2**31))
+def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_seed):
+    from deepnoma.envs.one_copy import OneCopy
+
+    sc = load_config(preset).scenario
+    fast = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy")
+    slow = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy")
+    assert OneCopy.problems(fast) == []
+    engine = OneCopy(fast)
+    gen = torch.Generator().manual_seed(moves_seed)
+    for _ in range(sc.episode_length + 3):
+        moves = torch.randint(sc.n_actions, (1, sc.n_uavs), generator=gen)
+        ours = engine.step(moves[0].numpy().astype(np.int64), False, "test")
+        theirs = slow.step(moves)
+        r = theirs.rewards
+        assert ours.central == float(r.central[0])
+        assert np.array_equal(ours.per_uav, r.per_uav[0].numpy())
+        assert np.array_equal(ours.rate, r.rate[0].numpy())
+        assert ours.users.tolist() == theirs.users[0].tolist()
+        assert ours.assoc.tolist() == r.assoc[0].tolist()
+        assert ours.invalid.tolist() == theirs.invalid[0].tolist()
+        assert ours.collision == bool(r.collision[0])
+        assert ours.truncated == bool(theirs.truncated[0])
+        if ours.truncated:
+            fast.reset()
+            slow.reset()
+        _equal(fast.get_state(), slow.get_state(), "state")

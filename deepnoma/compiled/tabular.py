@@ -249,6 +249,8 @@ def central_loop(
     states = tables.forbidden.shape[0]
     rate = np.empty(n, dtype=np.float32)
     per_uav = np.empty(n, dtype=np.float32)
+    users = np.empty(world.threshold.shape[0], dtype=np.bool_)
+    assoc = np.empty(world.threshold.shape[0], dtype=np.int64)
     moves = np.empty(n, dtype=np.int64)
     value = np.empty(1, dtype=tables.q.dtype)  # a scalar in the tables' dtype (cast on store)
     gamma = steps.gamma[0]
@@ -274,7 +276,7 @@ def central_loop(
             draw_env = copies.draws[k]
             copies.draws[k] += 1
             central, sum_rate, collision = slot(
-                world, copies.cells[k], moves, copies.keys[k], draw_env, rate, per_uav
+                world, copies.cells[k], moves, copies.keys[k], draw_env, rate, per_uav, users, assoc
             )
             s2 = _joint(copies.cells, k, g)
             # The update: apply_sequentially of one transition, in float64.
@@ -321,6 +323,8 @@ def decentral_loop(
     joint_states = g**n
     rate = np.empty(n, dtype=np.float32)
     per_uav = np.empty(n, dtype=np.float32)
+    users = np.empty(world.threshold.shape[0], dtype=np.bool_)
+    assoc = np.empty(world.threshold.shape[0], dtype=np.int64)
     moves = np.empty(n, dtype=np.int64)
     rows = np.empty(n, dtype=np.int64)
     dtype = tables.q.dtype
@@ -344,7 +348,7 @@ def decentral_loop(
             draw_env = copies.draws[k]
             copies.draws[k] += 1
             central, sum_rate, collision = slot(
-                world, copies.cells[k], moves, copies.keys[k], draw_env, rate, per_uav
+                world, copies.cells[k], moves, copies.keys[k], draw_env, rate, per_uav, users, assoc
             )
             for i in range(n):
                 reward[i] = per_uav[i]

@@ -131,6 +131,8 @@ def slot(
     draw: np.int64,
     rate: np.ndarray,
     per_uav: np.ndarray,
+    users: np.ndarray,
+    assoc: np.ndarray,
 ) -> tuple[np.float32, np.float32, bool]:
     """One slot of one copy: move, draw the users, reward the new cells (``NomaSimulator.step``).
 
@@ -142,6 +144,8 @@ def slot(
         draw: The counter value of this slot's draw.
         rate: ``[N]`` float32, filled with each UAV's rate.
         per_uav: ``[N]`` float32, filled with eq. (20)'s rewards.
+        users: ``[C]`` bool, filled with the slot's users.
+        assoc: ``[C]`` int64, filled with each user cell's serving UAV (-1 without a user).
 
     Returns:
         ``(central, sum_rate, collision)``: eq. (7)'s reward, the summed rates (float32) and
@@ -162,6 +166,8 @@ def slot(
             k = keys[i * g + cells[i], user]
             if k < best:
                 best = k
+        users[user] = present
+        assoc[user] = (best & mask) if present else -1
         if present:  # an absent user adds +0.0: nothing
             total[best & mask] += lut[best >> bits]
     for i in range(n):

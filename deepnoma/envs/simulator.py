@@ -582,14 +582,7 @@ class NomaSimulator:
             invalid = invalid & active.unsqueeze(-1)
         if self.strict and invalid.any():
             row, uav = (int(v) for v in torch.nonzero(invalid)[0])
-            x, y = (int(v) for v in self.cells[index[row, uav]])
-            raise ActionError(
-                f"{what}: masked move in strict mode: batch row {row}, UAV {uav} at cell ({x}, "
-                f"{y}) chose action {int(action[row, uav])} "
-                f"({G.ACTION_NAMES[int(action[row, uav])]}), which leaves the grid; choose a "
-                "move allowed by the action mask, or build the env with strict=False to leave "
-                "the UAV in place"
-            )
+            raise self.masked_move_error(row, uav, int(action[row, uav]), what)
         users, words = self._draw_slot(active)
         moved = self._next_flat.index_select(0, flat.view(-1)).view(flat.shape)
         if active is None:
@@ -607,6 +600,16 @@ class NomaSimulator:
         if not part.static:
             part.advance(None if words is None else words[:, : part.n_words], active)
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
+
+    def masked_move_error(self, row: int, uav: int, move: int, what: str) -> ActionError:
+        """The strict mode's refusal of a masked move by UAV ``uav`` of copy ``row``."""
+        x, y = (int(v) for v in self.cells[self._index[row, uav]])
+        return ActionError(
+            f"{what}: masked move in strict mode: batch row {row}, UAV {uav} at cell ({x}, "
+            f"{y}) chose action {move} ({G.ACTION_NAMES[move]}), which leaves the grid; choose "
+            "a move allowed by the action mask, or build the env with strict=False to leave "
+            "the UAV in place"
+        )
 
     def gains_at(self, index: torch.Tensor, words: torch.Tensor | None = None) -> torch.Tensor:
         """Gains of UAVs at ``index`` (``[B, N]``) to every candidate user: ``[B, N, C]``.
