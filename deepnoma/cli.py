@@ -6,7 +6,6 @@ import re
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
 from deepnoma.errors import CliError, UserError, parse_bool
 from deepnoma.plugins import load_plugins
@@ -52,10 +51,22 @@ def fill_help(doc: str, **values: str) -> str:
     return "\n".join(lines)
 
 
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*")
+"""What the left of ``key=value`` must be: a dotted key (``scenario.users.clusters.0.p``)."""
+
+
 def split_args(
     argv: Sequence[str], selectors: Sequence[str]
 ) -> tuple[dict[str, str], list[str], list[str]]:
     """Split ``argv`` into selector values, config overrides and positional arguments.
+
+    An argument is ``key=value`` when the text before its first ``=`` is a dotted key
+    (letters, digits, ``_`` and dots, not starting with a digit); anything else, a path such
+    as ``runs/lr=0.1/s0`` included, is positional. Arguments are never looked up on disk.
+
+    One rule for repeated keys: every key, selector or config key, may be given once
+    (``logger=NAME`` counts as ``logger.backend``); ``seed=0 seed=1`` is refused as
+    ``config=a config=b`` is, naming the key and both values.
 
     Args:
         argv: The arguments after the program name.
@@ -63,25 +74,34 @@ def split_args(
 
     Returns:
         ``(selected, overrides, positional)``: ``{selector: value}``, the other ``key=value``
-        strings in order (config overrides), and arguments without ``=``.
+        strings in order (config overrides), and the other arguments.
 
     Raises:
-        CliError: For an unknown ``--option`` or a selector given twice.
+        CliError: For an unknown ``--option``, a key given twice, or a selector given an empty
+            value (``out=``).
     """
     selected: dict[str, str] = {}
     overrides: list[str] = []
     positional: list[str] = []
+    seen: dict[str, str] = {}
     for arg in argv:
         if arg.startswith("-"):
             raise CliError(
                 f"unknown option {arg!r}; options are --help, everything else is key=value"
             )
         key, sep, value = arg.partition("=")
-        if not sep or Path(arg).exists():  # a path may contain "="
+        if not sep or not _KEY.fullmatch(key):
             positional.append(arg)
-        elif key in selectors:
-            if key in selected:
-                raise CliError(f"{key}= given twice ({selected[key]!r} and {value!r})")
+            continue
+        canonical = "logger.backend" if key == "logger" else key
+        if canonical in seen:
+            raise CliError(
+                f"{key}= given twice ({seen[canonical]!r} and {value!r}): give each key once"
+            )
+        seen[canonical] = value
+        if key in selectors:
+            if not value:
+                raise CliError(f"{key}= is empty: give it a value or leave it out")
             selected[key] = value
         else:
             overrides.append(arg)

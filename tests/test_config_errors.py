@@ -7,7 +7,9 @@ no sense for the scenario, names that would leave ``runs/``, YAML errors with th
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 from pathlib import Path
 
 import pytest
@@ -242,6 +244,67 @@ def test_the_top_level_must_be_a_mapping(tmp_path, text):
         f"preset {path} must hold a mapping (key: value lines such as `seed: 0`) at its top "
         "level, not a list or a single value"
     )
+
+
+def _alias_bomb(levels: int = 9, width: int = 9) -> list[str]:
+    """An alias chain: ``width ** levels`` values once expanded, from a few lines of text."""
+    lines = [f"a0: &a0 [{', '.join(['1'] * width)}]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * width)}]" for i in range(1, levels)]
+    return lines
+
+
+@contextlib.contextmanager
+def _within(seconds: int):
+    """Fail (rather than hang) when the block runs longer than ``seconds``."""
+
+    def late(signum, frame):
+        raise AssertionError(f"still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, late)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+@pytest.mark.parametrize("where", ["unused", "scenario.start"])
+def test_an_alias_bomb_is_refused_before_its_tree_is_built(tmp_path, where):
+    bomb = _alias_bomb()
+    if where == "unused":
+        text = "\n".join(["x:", *(f"  {line}" for line in bomb), "seed: 0"])
+    else:
+        text = "\n".join(["x:", *(f"  {line}" for line in bomb), "scenario:", "  start: *a8"])
+    path = tmp_path / "bomb.yaml"
+    path.write_text(text + "\n")
+    with _within(20):
+        msg = _error(str(path), [])
+    assert msg == (
+        f"config {path} expands to more than 4,194,304 values once its aliases (*name) are "
+        "expanded: a config cannot be that large; fix it"
+    )
+    # The same rule for an override's value, and for a value nested thousands deep.
+    with _within(20):
+        msg = _error("tiny_2uav", ["seed={" + ", ".join(bomb) + "}"])
+    assert "override seed= expands to more than 4,194,304 values" in msg, msg
+    deep = _error("tiny_2uav", ["seed=" + "[" * 5000 + "]" * 5000])
+    assert deep.startswith("override seed= nests lists or mappings more than 100 deep"), deep
+    # Aliases within the bounds are YAML as usual.
+    (tmp_path / "ok.yaml").write_text(
+        "scenario:\n  name: tiny_2uav\n  grid: &g {nx: 5, ny: 5}\n  n_uavs: 2\n"
+        "  test_start: &s [[5, 1], [5, 2]]\n  start: *s\n"
+        "  users: {clusters: [{x: [2, 2], y: [2, 2], p: 1.0}]}\n"
+    )
+    assert load_config(str(tmp_path / "ok.yaml")).scenario.start == [[5, 1], [5, 2]]
+
+
+@pytest.mark.parametrize("text", ["", "\n", "# only a comment\n", "{}\n"])
+def test_an_empty_config_file_is_refused_not_the_defaults(tmp_path, text):
+    path = tmp_path / "empty.yaml"
+    path.write_text(text)
+    msg = _error(str(path), [])
+    assert msg.startswith(f"config {path} holds no keys (it is empty, or only comments)"), msg
 
 
 def test_a_control_character_is_a_yaml_error(tmp_path):

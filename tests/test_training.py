@@ -208,6 +208,110 @@ def test_train_py_rejects_bad_input_before_running(tmp_path, args, fragment, in_
     assert not (tmp_path / "runs").exists()
 
 
+_DEEP = "[" * 5000 + "0" + "]" * 5000
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        # One rule for repeated keys: a config key is refused as a repeated config= is.
+        (["seed=0", "seed=1"], "seed= given twice ('0' and '1'): give each key once"),
+        (["logger=csv", "logger.backend=csv"], "logger.backend= given twice"),
+        (["reuse=maybe"], "reuse='maybe': give reuse=true or reuse=false"),
+        (["run_dir="], "run_dir= is empty"),
+        (
+            ["agent=dqn", "agents.central_q.alpha=0.5"],
+            "agents.central_q.alpha=0.5 sets a key of the learner central_q, but agent=dqn is "
+            "trained: it would change nothing",
+        ),
+        (["seed=1180591620717411303424"], "seed = 1180591620717411303424: Input should be less"),
+        (["eval.seed=1180591620717411303424"], "eval.seed = 1180591620717411303424"),
+        (["agents.central_q.init_q=1e300"], "init_q=1e+300 does not fit the float32 table"),
+        (["train.total_frames=9007199254740993.0"], "is too large to be exact as a float"),
+        (["seed=9223372036854775807", "train.seeds=2"], "above the largest seed"),
+        (["seed=${train.envs}"], "seed refers to train.envs, which neither the config file"),
+        ([f"seed={_DEEP}"], "override seed= nests lists or mappings more than 100 deep"),
+    ],
+)
+def test_train_py_refuses_before_printing_the_config(tmp_path, args, fragment, in_process):
+    # Under --cfg job, which prints the config: each refusal comes before it, and before any run.
+    code, stderr = in_process("train.py", "--cfg", "job", "config=tiny_2uav", *args)
+    assert code == 2, stderr
+    assert fragment in stderr, stderr[-2000:]
+    assert "Traceback" not in stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_an_argument_longer_than_a_file_name_is_an_override(in_process, capsys):
+    # 25 probabilities written long: a 1,000-character value, once probed as a path (ENAMETOOLONG).
+    rows = ", ".join(
+        "[" + ", ".join(["0.500000000000000000000000000000"] * 5) + "]" for _ in range(5)
+    )
+    users = f"scenario.users={{model: static, clusters: [], prob_map: [{rows}]}}"
+    assert len(users.encode()) > 255
+    code, stderr = in_process("train.py", "--cfg", "job", "config=tiny_2uav", users)
+    assert code == 0 and "Traceback" not in stderr, stderr[-2000:]
+
+
+def test_memory_that_cannot_fit_is_refused_before_anything_runs(tmp_path, in_process, monkeypatch):
+    from deepnoma.agents import trainability_problems
+    from deepnoma.config import memory
+
+    cfg = load_config("tiny_2uav", ["train.envs=1000000000", "eval.draws=100000000"])
+    problems = trainability_problems(cfg)  # the machine's memory: far below these
+    assert len(problems) == 2, problems
+    assert problems[0].startswith("train.envs=1,000,000,000: a batch of train.envs x ")
+    assert problems[1].startswith("eval.draws=100,000,000: the test of eval.draws x eval.slots")
+    assert memory.memory_problems(cfg, available=1 << 50) == []  # a petabyte holds them
+    small = load_config("tiny_2uav", ["train.envs=64", "train.total_frames=2560"])
+    need = memory.train_bytes(small)
+    assert memory.memory_problems(small, available=need) == []  # the bound is the limit
+    assert memory.memory_problems(small, available=need - 1)[0].startswith("train.envs=64:")
+    monkeypatch.setattr(memory, "device_memory", lambda device: need - 1)
+    code, stderr = in_process(
+        "train.py",
+        "config=tiny_2uav",
+        "train.envs=64",
+        "train.total_frames=2560",
+        "train.progress=false",
+        "eval.draws=4",
+    )
+    assert code == 2 and "train.envs=64: a batch of train.envs x steps_per_batch" in stderr, stderr
+    assert "more than the 0.0 GiB of memory of cpu" in stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("agent", ["central_q", "decentral_q", "linear_sarsa", "dqn", "vdn"])
+def test_the_memory_estimate_is_a_lower_bound_of_the_real_tensors(tmp_path, agent):
+    from deepnoma.config.memory import eval_bytes, train_bytes
+    from deepnoma.test_scenario import common_draws
+    from deepnoma.training.trainer import probed_collector
+
+    cfg = load_config(
+        "tiny_2uav",
+        [
+            f"agent={agent}",
+            "train.envs=4",
+            "train.steps_per_batch=5",
+            "eval.draws=3",
+            "eval.slots=7",
+            "eval.steady_slots=3",
+        ],
+    )
+    trainer = Trainer(cfg, tmp_path / "run")
+    collector = probed_collector(
+        trainer.env, trainer.agent.policy, trainer.frames_per_batch, trainer.agent.generators()
+    )
+    batch = next(iter(collector))
+    collector.shutdown()
+    assert train_bytes(cfg) <= sum(t.numel() * t.element_size() for t in batch.values(True, True))
+    test = cfg.scenario.model_copy(update={"episode_length": cfg.eval.slots})
+    env = UavNomaEnv(test, batch_size=cfg.eval.draws, start_cells=cfg.scenario.test_start)
+    td = env.rollout(cfg.eval.slots, trainer.agent.greedy_policy(), break_when_any_done=False)
+    held = sum(t.numel() * t.element_size() for t in td.values(True, True))
+    assert eval_bytes(cfg.scenario, cfg.eval) <= held + common_draws(cfg.scenario, cfg.eval).numel()
+
+
 def test_train_py_exits_2_in_its_own_process(tmp_path, cli):
     out = cli(str(ROOT / "train.py"), "agent=centrl_q", cwd=tmp_path)
     assert out.returncode == 2

@@ -24,6 +24,8 @@ Arguments (all key=value, Hydra style):
                       checkpoint (from step 0 if it stopped before its first); only budgets
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
+Each key may be given once: a repeated key (seed=0 seed=1, like config=a config=b) is refused,
+naming the key and both values.
     train.seeds=K     train seeds seed..seed+K-1 in this one process, their env copies stepped
                       as one batch (any train.env_seeding); one run folder per seed
                       (<run_dir>/s<seed> with run_dir=, <job>/s<seed> in a sweep), each
@@ -72,6 +74,7 @@ from deepnoma.config import (
     ConfigError,
     apply_overrides,
     available_presets,
+    check_learner_overrides,
     load_config,
 )
 from deepnoma.runtime import resolve_device
@@ -110,6 +113,7 @@ def main(argv: list[str]) -> int:
             f"unexpected argument {positional[0]!r}: arguments are key=value "
             "(see python train.py --help)"
         )
+    reuse = parse_bool("reuse", selected.get("reuse", "false"))  # checked under --cfg job too
     if "resume" in selected:
         if "config" in selected or "run_dir" in selected:
             raise CliError("resume= takes the run's own config and folder; drop config=/run_dir=")
@@ -131,6 +135,7 @@ def main(argv: list[str]) -> int:
         metrics = trainer.run(resume=True)
     else:
         cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+        check_learner_overrides([cfg.agent], overrides)
         if print_cfg:
             print(run_config_yaml(cfg), end="")
             return 0
@@ -138,7 +143,6 @@ def main(argv: list[str]) -> int:
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists
-        reuse = parse_bool("reuse", selected.get("reuse", "false"))
         if cfg.train.seeds > 1:
             stacked = train_stacked(cfg, selected.get("run_dir"), reuse, argv)
             print(json.dumps([metrics for _, metrics in stacked], indent=2))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import difflib
 import io
 import os
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -23,7 +24,7 @@ from typing import Any
 
 import yaml
 from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf.errors import InterpolationKeyError, OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
 from deepnoma.config.schema import AgentsConfig, Config
@@ -36,8 +37,11 @@ __all__ = [
     "apply_overrides",
     "available_presets",
     "channel_params_from_preset",
+    "check_learner_overrides",
+    "check_yaml_size",
     "config_dir",
     "load_config",
+    "other_learner_overrides",
     "parse_overrides",
     "read_yaml_file",
     "resolve_config_path",
@@ -136,6 +140,88 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
     return f"{where}{what}{context}{hint}"
 
 
+MAX_YAML_NODES = 2**22
+"""The most YAML nodes (scalars, lists, mappings) a config file or override value may hold once
+its aliases are expanded: room for the ``users.prob_map`` of the largest grid (2^20 cells)
+several times over, far below what an alias chain (``&a [*b, *b, ...]``) can make."""
+
+MAX_YAML_DEPTH = 100
+"""The deepest a config file or override value may nest lists and mappings."""
+
+
+class _YamlTooLarge(Exception):
+    """A YAML text whose tree, aliases expanded, is larger or deeper than the bounds."""
+
+
+class _BoundedComposer(yaml.SafeLoader):
+    """PyYAML's composer that counts a document's nodes, aliases expanded, as it composes.
+
+    Composing follows the text once (an alias is a reference to a node already composed), so
+    the expanded size of every node is known, bottom up, before any value is constructed:
+    a document above ``MAX_YAML_NODES`` expanded nodes or ``MAX_YAML_DEPTH`` levels is
+    refused before its tree exists.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._sizes: dict[int, int] = {}
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            node = super().compose_node(parent, index)
+            if id(node) not in self._sizes:
+                raise _YamlTooLarge("holds an alias to a list or mapping that contains it")
+            return node
+        self._depth += 1
+        if self._depth > MAX_YAML_DEPTH:
+            raise _YamlTooLarge(f"nests lists or mappings more than {MAX_YAML_DEPTH} deep")
+        try:
+            node = super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+        if isinstance(node, yaml.SequenceNode):
+            size = 1 + sum(self._sizes[id(child)] for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            size = 1 + sum(self._sizes[id(k)] + self._sizes[id(v)] for k, v in node.value)
+        else:
+            size = 1
+        if size > MAX_YAML_NODES:
+            raise _YamlTooLarge(
+                f"expands to more than {MAX_YAML_NODES:,} values once its aliases (*name) are "
+                "expanded"
+            )
+        self._sizes[id(node)] = size
+        return node
+
+
+def check_yaml_size(text: str, what: str) -> None:
+    """Refuse a YAML text too large or too deep to be a config, before its tree is built.
+
+    An alias chain of a few lines (``a1: &a1 [*a0, *a0, ...]``, nine levels of nine) expands to
+    hundreds of millions of values, and a value nested thousands deep exhausts Python's stack:
+    both are refused from the node graph that PyYAML composes in one pass over the text.
+
+    Args:
+        text: The YAML text (a file's content or an override's value).
+        what: What it is, for the message ("config file x.yaml", "override seed=...").
+
+    Raises:
+        ConfigError: Naming ``what``, if the document holds more than ``MAX_YAML_NODES`` nodes
+            with its aliases expanded, nests deeper than ``MAX_YAML_DEPTH``, or holds a
+            recursive alias.
+        yaml.YAMLError: If the text is not valid YAML (the caller words it).
+    """
+    loader = _BoundedComposer(text)
+    try:
+        while loader.check_node():  # every document of the stream
+            loader.get_node()
+    except _YamlTooLarge as exc:
+        raise ConfigError(f"{what} {exc}: a config cannot be that large; fix it") from None
+    finally:
+        loader.dispose()
+
+
 def read_yaml_file(path: str | Path, what: str = "config file") -> DictConfig:
     """Read a YAML file whose top level is a mapping.
 
@@ -156,6 +242,7 @@ def read_yaml_file(path: str | Path, what: str = "config file") -> DictConfig:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read {what} {path}: {exc}") from None
     try:
+        check_yaml_size(text, f"{what} {path}")
         tree = OmegaConf.load(io.StringIO(text))
     except yaml.YAMLError as exc:
         raise ConfigError(
@@ -163,12 +250,19 @@ def read_yaml_file(path: str | Path, what: str = "config file") -> DictConfig:
         ) from None
     except OSError:  # OmegaConf's word for a top level that is a single value
         tree = None
+    except ConfigError:
+        raise
     except (OmegaConfBaseException, ValueError) as exc:
         raise ConfigError(f"cannot read {what} {path}: {exc}") from None
     if not isinstance(tree, DictConfig):
         raise ConfigError(
             f"{what} {path} must hold a mapping (key: value lines such as `seed: 0`) at its "
             "top level, not a list or a single value"
+        )
+    if not tree:
+        raise ConfigError(
+            f"{what} {path} holds no keys (it is empty, or only comments): give the keys that "
+            "differ from the defaults (e.g. `scenario: {name: my_scenario}`), or name a preset"
         )
     return tree
 
@@ -261,6 +355,7 @@ def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
                 "(example: scenario.n_uavs=4; list values: scenario.start=[[1,1],[2,2]])"
             )
         try:
+            check_yaml_size(value, f"override {key}=")
             typed = OmegaConf.to_container(OmegaConf.from_dotlist([f"v={value}"]))["v"]
         except yaml.YAMLError as exc:
             # The line and column are those of the value alone: the problem says enough.
@@ -277,6 +372,44 @@ def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
             key = "logger.backend"
         parsed.append((key, typed))
     return parsed
+
+
+def other_learner_overrides(agents: Sequence[str], overrides: Sequence[str]) -> list[str]:
+    """The overrides that set a key of a learner none of ``agents`` is: they would change nothing.
+
+    ``agent=dqn agents.central_q.alpha=0.5`` trains dqn; the central_q key is dropped from the
+    run's config (which holds the chosen learner's section only), so the programs refuse it
+    (``train.py``) or, in a sweep, refuse a key that no job's learner reads.
+
+    Args:
+        agents: The learners the command trains (one; a sweep's every job's).
+        overrides: The ``key=value`` overrides.
+
+    Returns:
+        The offending overrides (``agents.<name>.<key>=<value>``), in order.
+    """
+    out = []
+    for item in overrides:
+        parts = item.partition("=")[0].split(".")
+        if parts[0] == "agents" and len(parts) > 1 and parts[1] not in agents:
+            out.append(item)
+    return out
+
+
+def check_learner_overrides(agents: Sequence[str], overrides: Sequence[str]) -> None:
+    """Refuse the overrides of ``other_learner_overrides``, naming the first and the fix.
+
+    Raises:
+        ConfigError: If an override sets a key of a learner that is not trained.
+    """
+    unused = other_learner_overrides(agents, overrides)
+    if unused:
+        learner = unused[0].partition("=")[0].split(".")[1]
+        trained = ", ".join(f"agent={a}" for a in dict.fromkeys(agents))
+        raise ConfigError(
+            f"{unused[0]} sets a key of the learner {learner}, but {trained} is trained: it "
+            f"would change nothing; drop it, or train agent={learner}"
+        )
 
 
 def _apply(base: DictConfig, key: str, value: Any) -> None:
@@ -384,6 +517,15 @@ def apply_overrides(
         _apply(tree, key, value)
     try:
         data = OmegaConf.to_container(tree, resolve=True)
+    except InterpolationKeyError as exc:
+        target = re.search(r"Interpolation key '(.+?)' not found", str(exc))
+        missing = target.group(1) if target else "the key it names"
+        raise ConfigError(
+            f"cannot resolve {source}: {exc.full_key} refers to {missing}, which neither the "
+            "config file nor the overrides give (an interpolation ${...} reads given keys "
+            f"only; the defaults are filled in after it is resolved): give {missing} too, or "
+            "write the value itself"
+        ) from None
     except OmegaConfBaseException as exc:
         raise ConfigError(f"cannot resolve {source}: {exc}") from exc
     return validate_config(data, source=source)

@@ -8,8 +8,9 @@ Strict, with two deliberate exceptions:
 
 * Integer counts (frames, envs, sizes, seeds: the ``Count`` type) accept a float that is a whole
   number, so ``train.total_frames=2e7`` works (YAML reads ``2e7`` as a float, in a file and on
-  the command line alike); 2.5, a string "5" and a bool are still refused. Cell coordinates stay
-  strict integers.
+  the command line alike); 2.5, a string "5", a bool and a float of 2^53 or more (which may
+  have been rounded: 9007199254740993.0 reads as 2^53) are still refused. Cell coordinates stay
+  strict integers. Seeds (``seed``, ``eval.seed``) are in ``0 .. 2^63 - 1`` (``MAX_SEED``).
 * Every float must be finite.
 
 Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelParams``)
@@ -58,6 +59,7 @@ from deepnoma.scenario import (
 
 __all__ = [
     "AGENT_NAMES",
+    "MAX_SEED",
     "AgentsConfig",
     "Cluster",
     "Config",
@@ -76,6 +78,7 @@ __all__ = [
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
+    "Seed",
     "TabularQConfig",
     "TimeVaryingUsers",
     "TrainConfig",
@@ -93,14 +96,19 @@ def _whole_number(value: Any) -> Any:
         raise ValueError(
             f"{value!r} is not a whole number: give an integer (20000000 and 2e7 both work)"
         )
-    if abs(value) > 2**53:
-        # Above 2^53 a float no longer holds every integer: what was written may not be exact.
+    if abs(value) >= 2**53:
+        # From 2^53 on a float no longer holds every integer: 2^53 + 1 reads as 2^53, so what
+        # was written may not be what arrived.
         raise ValueError(f"{value!r} is too large to be exact as a float: write all its digits")
     return int(value)
 
 
 Count = Annotated[int, BeforeValidator(_whole_number)]
 """An integer count, size or seed; also accepts a float that is a whole number (``2e7``)."""
+MAX_SEED = 2**63 - 1
+"""The largest seed: every seed seeds a torch generator, which takes 64-bit signed values."""
+Seed = Annotated[Count, Field(ge=0, le=MAX_SEED)]
+"""A seed: a whole number in ``0 .. MAX_SEED``."""
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Cell = Annotated[list[int], Field(min_length=2, max_length=2)]
 _PLAIN_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
@@ -356,6 +364,16 @@ class TabularQConfig(_Section, SequentialMode):
     init_q: float = Field(0.0, allow_inf_nan=False)
     mode: Literal["batched", "sequential"] = "batched"
     dtype: Literal["float32", "float64"] = "float32"
+
+    @model_validator(mode="after")
+    def _init_q_fits_the_table(self) -> TabularQConfig:
+        largest = torch.finfo(getattr(torch, self.dtype)).max
+        if abs(self.init_q) > largest:
+            raise ValueError(
+                f"init_q={self.init_q!r} does not fit the {self.dtype} table (its largest "
+                f"value is {largest:.4g}): give a smaller init_q, or dtype=float64"
+            )
+        return self
 
 
 class LinearSarsaConfig(_Section, SequentialMode):
@@ -663,7 +681,7 @@ class EvalConfig(_Section):
     slots: Count = Field(40, gt=0)
     draws: Count = Field(256, gt=0)
     steady_slots: Count = Field(20, gt=0)
-    seed: Count = Field(12345, ge=0)
+    seed: Seed = 12345
 
     @model_validator(mode="after")
     def _steady_within(self) -> EvalConfig:
@@ -733,7 +751,7 @@ class Config(_Section):
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
     debug: DebugConfig = Field(default_factory=DebugConfig)
     logger: LoggerConfig = Field(default_factory=LoggerConfig)
-    seed: Count = Field(0, ge=0)
+    seed: Seed = 0
 
     @property
     def steps_per_batch(self) -> int:
@@ -775,6 +793,11 @@ class Config(_Section):
                 "(a learner of your own registers with deepnoma.agents.register_agent)"
             )
         t = self.train
+        if self.seed + t.seeds - 1 > MAX_SEED:
+            raise ValueError(
+                f"seed={self.seed} with train.seeds={t.seeds} trains seeds up to "
+                f"{self.seed + t.seeds - 1}, above the largest seed {MAX_SEED} (2^63 - 1)"
+            )
         if self.sequential and t.envs != 1:
             raise ValueError(
                 f"agents.{self.agent}.mode=sequential runs one copy step by step: "
@@ -785,7 +808,8 @@ class Config(_Section):
     def scenario_problems(self) -> list[str]:
         """Why this config cannot be trained whatever the learner (empty when it can).
 
-        The test scenario needs start cells, and the chosen logger its package. The learner's
+        The test scenario needs start cells, the chosen logger its package, and the training
+        batch and the test must fit in memory (``deepnoma.config.memory``). The learner's
         own problems come from its ``check``: ``deepnoma.agents.trainability_problems(cfg)``
         gives both, and is what the programs ask before anything runs.
         """
@@ -798,4 +822,6 @@ class Config(_Section):
         missing = self.logger.missing_package()
         if missing:
             problems.append(missing)
-        return problems
+        from deepnoma.config.memory import memory_problems  # it reads this module's types
+
+        return problems + memory_problems(self)
