@@ -7,14 +7,19 @@ file, the bad value and the fix.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 __all__ = [
     "ActionError",
     "CheckpointError",
     "CliError",
     "ConfigError",
+    "EpisodeEndedError",
+    "OutputError",
     "RunDirError",
     "TrainingDiverged",
     "UserError",
+    "check_unique_keys",
     "parse_bool",
 ]
 
@@ -45,6 +50,10 @@ class RunDirError(UserError, RuntimeError):
     """A run folder that cannot be claimed, found, resumed or read; the message says why."""
 
 
+class OutputError(UserError, RuntimeError):
+    """An output (a report folder) that cannot be written; the message names it and why."""
+
+
 class TrainingDiverged(UserError, RuntimeError):
     """A non-finite loss, parameter or reward stopped the run at its last good checkpoint."""
 
@@ -54,6 +63,36 @@ class ActionError(UserError, ValueError):
 
     Not integers, the wrong shape, out of range, or a masked move in strict mode.
     """
+
+
+class EpisodeEndedError(UserError, RuntimeError):
+    """A step of an env copy whose episode has ended and was not reset; the message says how."""
+
+
+def check_unique_keys(args: Sequence[str]) -> None:
+    """Refuse a command line that gives one key twice (``seed=0 seed=1``).
+
+    The one rule of every program and the sweep, for config keys and the programs' own keys
+    (``config=``, ``out=``, ...) alike; ``logger=NAME`` counts as ``logger.backend``, and a
+    Hydra-style prefix (``+``, ``++``) is ignored.
+
+    Args:
+        args: ``key=value`` strings (others are skipped).
+
+    Raises:
+        CliError: Naming the key and both values.
+    """
+    seen: dict[str, str] = {}
+    for arg in args:
+        key, sep, value = arg.lstrip("+").partition("=")
+        if not sep:
+            continue
+        canonical = "logger.backend" if key == "logger" else key
+        if canonical in seen:
+            raise CliError(
+                f"{key}= given twice ({seen[canonical]!r} and {value!r}): give each key once"
+            )
+        seen[canonical] = value
 
 
 def parse_bool(key: str, value: str) -> bool:

@@ -470,7 +470,7 @@ def test_mix64_is_splitmix64_with_unsigned_wrapping():
     ("kwargs", "match"),
     [
         ({"seeding": "per_env"}, "seeding='per_env' is not a seeding layout: use 'shared'"),
-        ({"seeding": "per_copy", "seed": -1}, r"seed=-1 does not fit seeding='per_copy'"),
+        ({"seeding": "per_copy", "seed": -1}, r"seed=-1 is out of range: give a whole number"),
     ],
 )
 def test_bad_seeding_arguments_are_config_errors(kwargs, match):

@@ -470,3 +470,163 @@ def test_gym_render_rgb_array_shows_uavs_users_and_who_serves_them():
     env.reset(options={"start_cells": [[2, 1], [4, 1]]})
     env.step(np.array([G.RIGHT, G.LEFT]))
     assert _pixel(env.render(), 3, 1, 3) == [0, 0, 0]
+
+
+# ---------------------------------------------------------------------- one seed rule
+def _seeders():
+    """Every way a face takes a seed, each a function of the seed."""
+    from deepnoma.envs import NomaSimulator, UavNomaVectorEnv
+
+    scenario = load_config("tiny_2uav").scenario
+    return {
+        "UavNomaEnv(seed=...)": lambda s: UavNomaEnv("tiny_2uav", seed=s),
+        "UavNomaEnv.set_seed": lambda s: UavNomaEnv("tiny_2uav").set_seed(s),
+        "UavNomaGymEnv.reset": lambda s: UavNomaGymEnv("tiny_2uav").reset(seed=s),
+        "UavNomaVectorEnv.reset": lambda s: UavNomaVectorEnv(2, "tiny_2uav").reset(seed=s),
+        "UavNomaParallelEnv.reset": lambda s: UavNomaParallelEnv("tiny_2uav").reset(seed=s),
+        "NomaSimulator.seed": lambda s: NomaSimulator(scenario, batch_size=1).seed(s),
+    }
+
+
+@pytest.mark.parametrize("face", list(_seeders()))
+@pytest.mark.parametrize(
+    ("seed", "shown"),
+    [
+        (True, "seed=True (bool) is not a seed"),
+        (1.5, "seed=1.5 (float) is not a seed"),
+        (2.0, "seed=2.0 (float) is not a seed"),  # no face casts a seed
+        ("7", "seed='7' (str) is not a seed"),
+        (np.float64(3.0), "(float64) is not a seed"),
+        (-1, "seed=-1 is out of range"),
+        (2**63, "seed=9223372036854775808 is out of range"),
+        (2**70, "seed=1180591620717411303424 is out of range"),
+    ],
+)
+def test_every_face_refuses_the_same_bad_seeds(face, seed, shown):
+    with pytest.raises(ConfigError) as err:
+        _seeders()[face](seed)
+    msg = str(err.value)
+    assert msg.startswith(f"{face}: ") and shown in msg, msg
+    assert "give a whole number in 0..9223372036854775807 (2^63 - 1)" in msg
+    assert isinstance(err.value, ValueError) and isinstance(err.value, UserError)
+
+
+@pytest.mark.parametrize("face", list(_seeders()))
+def test_every_face_takes_the_same_good_seeds(face):
+    for seed in (0, np.int64(5), np.uint8(7), 2**63 - 1):
+        _seeders()[face](seed)
+
+
+def test_equal_seeds_are_equal_episodes_on_every_face_whatever_their_integer_type():
+    a, b = UavNomaGymEnv("tiny_2uav"), UavNomaGymEnv("tiny_2uav")
+    assert np.array_equal(a.reset(seed=2**63 - 1)[0], b.reset(seed=np.int64(2**63 - 1))[0])
+    pz = UavNomaParallelEnv("tiny_2uav")
+    first = pz.reset(seed=3)[0]
+    assert all(np.array_equal(first[k], v) for k, v in pz.reset(seed=np.int32(3))[0].items())
+
+
+# ---------------------------------------------------------------------- one step-after-done rule
+def test_every_face_refuses_a_step_after_the_episode_ended():
+    from deepnoma.envs import UavNomaVectorEnv
+    from deepnoma.errors import EpisodeEndedError
+
+    t = load_config("tiny_2uav").scenario.episode_length
+    gym_env = UavNomaGymEnv("tiny_2uav")
+    gym_env.reset(seed=0)
+    pz = UavNomaParallelEnv("tiny_2uav")
+    pz.reset(seed=0)
+    stay = {"uav_0": G.RIGHT, "uav_1": G.LEFT}
+    for slot in range(t):
+        truncated = gym_env.step(np.array([G.RIGHT, G.LEFT]))[3]
+        pz_truncated = pz.step(stay)[3]
+        assert truncated is (slot == t - 1) and pz_truncated["uav_0"] is (slot == t - 1)
+    for step, name in (
+        (lambda: gym_env.step(np.array([0, 0])), "UavNomaGymEnv"),
+        (lambda: pz.step(stay), "UavNomaParallelEnv"),
+    ):
+        with pytest.raises(EpisodeEndedError) as err:
+            step()
+        assert str(err.value) == (
+            f"{name}.step: the episode ended at slot {t} (truncated) and was not reset; call "
+            "reset() before stepping again"
+        )
+        assert isinstance(err.value, RuntimeError) and isinstance(err.value, UserError)
+    assert gym_env.sim.slot.tolist() == [t]  # nothing moved
+    gym_env.reset()
+    gym_env.step(np.array([0, 0]))  # a reset starts the next episode
+    with pytest.raises(EpisodeEndedError, match=r"no live agents \(reset\(\) was not called\)"):
+        UavNomaParallelEnv("tiny_2uav").step(stay)
+    # TorchRL: step() of an ended copy is refused; step_and_maybe_reset (collectors, rollout)
+    # resets the ended copies, so episodes follow each other.
+    env = UavNomaEnv("tiny_2uav", batch_size=3)
+    td = env.reset()
+    td["agents", "action"] = torch.zeros(3, 2, dtype=torch.long)
+    for _ in range(t):
+        td = env.step(td)["next"].clone()
+        td["agents", "action"] = torch.zeros(3, 2, dtype=torch.long)
+    assert td["done"].all()
+    with pytest.raises(EpisodeEndedError) as err:
+        env.step(td)
+    assert str(err.value).startswith(
+        f"UavNomaEnv.step: the episode of copies [0, 1, 2] ended at slot {t} (truncated) and was "
+        'not reset; reset them (reset(), or a "_reset" mask) or step with step_and_maybe_reset'
+    )
+    reset = env.reset(td.set("_reset", torch.tensor([[True], [False], [False]])))
+    with pytest.raises(EpisodeEndedError, match=r"of copies \[1, 2\] ended"):
+        env.step(reset.set(("agents", "action"), torch.zeros(3, 2, dtype=torch.long)))
+    rolled = env.rollout(3 * t, break_when_any_done=False)  # resets as it goes
+    assert rolled["next", "done"].sum().item() == 3 * 3
+    # Gymnasium's vector env: DISABLED autoreset refuses, NEXT_STEP resets the ended copies.
+    for mode in ("Disabled", "NextStep"):
+        vec = UavNomaVectorEnv(2, "tiny_2uav", autoreset_mode=mode)
+        vec.reset(seed=0)
+        for _ in range(t):
+            vec.step(np.zeros((2, 2), dtype=np.int64))
+        if mode == "Disabled":
+            with pytest.raises(EpisodeEndedError, match=r"UavNomaVectorEnv.step: the episode"):
+                vec.step(np.zeros((2, 2), dtype=np.int64))
+            vec.reset(options={"reset_mask": np.array([True, True])})
+        assert not vec.step(np.zeros((2, 2), dtype=np.int64))[3].any()
+
+
+def test_a_simulator_knows_which_copies_ended_whatever_set_its_slots():
+    from deepnoma.envs import NomaSimulator
+
+    sim = NomaSimulator(load_config("tiny_2uav").scenario, batch_size=3)
+    t = sim.episode_length
+    assert sim.ended() is None
+    sim.slot = torch.tensor([t, 0, t])  # set from outside: read when asked
+    assert sim.ended().tolist() == [True, False, True]
+    assert sim.ended(torch.tensor([False, True, True])).tolist() == [False, False, True]
+    sim.reset(torch.tensor([True, False, False]))
+    assert sim.ended().tolist() == [False, False, True]
+    sim.reset()
+    assert sim.ended() is None
+    for _ in range(t - 1):
+        sim.step(torch.zeros(3, 2, dtype=torch.long))
+    assert sim.ended() is None
+    sim.step(torch.zeros(3, 2, dtype=torch.long))
+    assert sim.ended().all()
+
+
+# ---------------------------------------------------------------------- start cells are integers
+@pytest.mark.parametrize("cells", [[[1.5, 1], [3, 3]], [[1.0, 1], [3, 3]], [[True, 1], [3, 3]]])
+def test_every_face_refuses_start_cells_that_are_not_integers(cells):
+    from deepnoma.envs import UavNomaVectorEnv
+
+    shown = r"is not made of integers: give \[N, 2\] 1-based integer cells"
+    for make in (
+        lambda: UavNomaEnv("tiny_2uav", start_cells=cells),
+        lambda: UavNomaGymEnv("tiny_2uav", start_cells=cells),
+        lambda: UavNomaParallelEnv("tiny_2uav", start_cells=cells),
+        lambda: UavNomaVectorEnv(2, "tiny_2uav", start_cells=cells),
+        lambda: UavNomaEnv("tiny_2uav", start_cells=torch.tensor(cells, dtype=torch.float32)),
+    ):
+        with pytest.raises(ConfigError, match=shown):
+            make()
+    with pytest.raises(ConfigError, match=shown):
+        UavNomaGymEnv("tiny_2uav").reset(options={"start_cells": cells})
+    with pytest.raises(ConfigError, match=shown):
+        UavNomaParallelEnv("tiny_2uav").reset(options={"start_cells": np.array(cells, float)})
+    env = UavNomaGymEnv("tiny_2uav", start_cells=np.array([[1, 1], [3, 3]], dtype=np.int32))
+    assert env.reset(seed=0)[1]["positions"].tolist() == [[1, 1], [3, 3]]

@@ -271,7 +271,7 @@ def test_vector_env_seeds_and_refuses_bad_options():
         UavNomaVectorEnv(2, "tiny_2uav", autoreset_mode="Later")
     with pytest.raises(ConfigError, match="render_mode='rgb_array'"):
         UavNomaVectorEnv(2, "tiny_2uav", render_mode="rgb_array")
-    with pytest.raises(ConfigError, match=r"seed=\[1, 2\] must be an int"):
+    with pytest.raises(ConfigError, match=r"seed=\[1, 2\] \(list\) is not a seed"):
         UavNomaVectorEnv(2, "tiny_2uav").reset(seed=[1, 2])
     with pytest.raises(ConfigError, match=r"reset_mask'\] must be a bool array of shape \[2\]"):
         UavNomaVectorEnv(2, "tiny_2uav").reset(options={"reset_mask": np.array([1, 0])})

@@ -30,6 +30,7 @@ from gymnasium.envs.registration import EnvSpec
 
 from deepnoma import physics
 from deepnoma.config import ScenarioConfig
+from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import (
     NomaSimulator,
     SlotOutcome,
@@ -284,17 +285,25 @@ def render_rgb(
     return img
 
 
-def reset_simulator(sim: NomaSimulator, seed: int | None, options: dict[str, Any] | None) -> None:
+def reset_simulator(
+    sim: NomaSimulator, seed: int | None, options: dict[str, Any] | None, what: str
+) -> None:
     """The reset shared by the Gymnasium and PettingZoo faces.
 
     Args:
         sim: The simulator (batch size 1).
         seed: When given, reseed the simulator's generator first (same seed, same episode);
-            when None, continue its random stream.
+            when None, continue its random stream. The seed rule of every face applies
+            (``deepnoma.envs.rules.check_seed``: a whole number in ``0 .. 2^63 - 1``).
         options: Optional ``"start_cells"`` (``[N, 2]`` 1-based cells for this episode only) and
             ``"user_draws"`` (``[T, C]`` bool, for ``NomaSimulator.replay_users``; kept for later
             episodes until replaced; ``None`` returns to sampling). Other keys are ignored.
+        what: The face's method, for messages.
+
+    Raises:
+        ConfigError: For a seed that breaks the seed rule, or bad start cells.
     """
+    seed = check_seed(seed, what)
     options = options or {}
     if seed is not None:
         sim.seed(seed)
@@ -360,8 +369,9 @@ class UavNomaGymEnv(gymnasium.Env):
 
     ## Episode End
     The task is continuing: ``terminated`` is always False and ``truncated`` becomes True after
-    ``scenario.episode_length`` steps. Call ``reset`` then; stepping on keeps ``truncated``
-    True (and fails once replayed user draws run out).
+    ``scenario.episode_length`` steps. Call ``reset`` then: a ``step`` after the episode's last
+    slot raises ``EpisodeEndedError`` (a ``RuntimeError``), as on every face
+    (``deepnoma.envs.rules.check_not_ended``).
 
     ## Information
     ``reset`` and ``step`` return an ``info`` dict (fresh arrays every call) with
@@ -393,8 +403,10 @@ class UavNomaGymEnv(gymnasium.Env):
 
     ``reset(seed=...)`` reseeds the simulator's own generator, so equal seeds give equal
     episodes; without a seed the simulator continues its stream, which starts from seed 0
-    (as for ``UavNomaEnv(seed=None)``). ``reset`` options: ``"start_cells"`` (this episode
-    only) and ``"user_draws"`` (``[T, C]`` bool from ``deepnoma.envs.draw_user_sequence``,
+    (as for ``UavNomaEnv(seed=None)``). A seed is a whole number in ``0 .. 2^63 - 1``: a
+    bool, float, string or negative seed is refused (``ConfigError``), on every face.
+    ``reset`` options: ``"start_cells"`` (this episode only; integers, a float is refused)
+    and ``"user_draws"`` (``[T, C]`` bool from ``deepnoma.envs.draw_user_sequence``,
     replayed from slot 0 of every episode until replaced; ``None`` returns to sampling).
 
     ## Vector Version
@@ -449,9 +461,13 @@ class UavNomaGymEnv(gymnasium.Env):
 
         Returns:
             ``(observation, info)``.
+
+        Raises:
+            ConfigError: For a seed that is not a whole number in ``0 .. 2^63 - 1``.
         """
+        seed = check_seed(seed, "UavNomaGymEnv.reset")
         super().reset(seed=seed)
-        reset_simulator(self.sim, seed, options)
+        reset_simulator(self.sim, seed, options, "UavNomaGymEnv.reset")
         self._last = self._fresh_last()
         return self._observation(), self._info(None)
 
@@ -470,7 +486,10 @@ class UavNomaGymEnv(gymnasium.Env):
                 space's shape or out of range (``check_actions``, ``check_joint_actions``), or,
                 in strict mode, if a UAV chooses a masked move (the message names the UAV).
                 Nothing moves.
+            EpisodeEndedError: A ``RuntimeError``: if the episode has ended (``truncated``)
+                and ``reset`` was not called.
         """
+        check_not_ended(self.sim, "UavNomaGymEnv.step", "call reset()")
         joint = decode_actions(action, self.sim, self.joint_action, _WHAT, batched=False)
         outcome = self.sim.step(joint, _WHAT)
         reward = float(outcome.rewards.central[0])

@@ -26,7 +26,9 @@ from pettingzoo import ParallelEnv
 
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
+from deepnoma.envs.rules import check_not_ended
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, check_actions, resolve_scenario
+from deepnoma.errors import EpisodeEndedError
 
 __all__ = ["UavNomaParallelEnv"]
 
@@ -61,7 +63,10 @@ class UavNomaParallelEnv(ParallelEnv):
         start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
 
     ``reset(seed=...)`` reseeds the simulator (equal seeds, equal episodes); without a seed
-    the simulator continues its stream, which starts from seed 0. Options as for
+    the simulator continues its stream, which starts from seed 0. A seed is a whole number in
+    ``0 .. 2^63 - 1`` (the seed rule of every face: bools, floats, strings and negative seeds
+    are refused). A ``step`` after the episode's end (or before the first ``reset``) raises
+    ``EpisodeEndedError``. Options as for
     ``UavNomaGymEnv.reset``: ``"start_cells"`` (this episode only) and ``"user_draws"``.
     """
 
@@ -107,8 +112,11 @@ class UavNomaParallelEnv(ParallelEnv):
 
         Returns:
             ``(observations, infos)``, keyed by agent.
+
+        Raises:
+            ConfigError: For a seed that is not a whole number in ``0 .. 2^63 - 1``.
         """
-        reset_simulator(self.sim, seed, options)
+        reset_simulator(self.sim, seed, options, "UavNomaParallelEnv.reset")
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos(None)
 
@@ -131,14 +139,19 @@ class UavNomaParallelEnv(ParallelEnv):
             rewards are eq. (20).
 
         Raises:
-            RuntimeError: If no agent is live (the episode ended; call ``reset``).
+            EpisodeEndedError: A ``RuntimeError``: if no agent is live (the episode ended, or
+                ``reset`` was never called).
             ValueError: If an agent's action is missing or unknown.
             ActionError: A ``ValueError``: if an action is not an integer in ``0..A-1``
                 (``check_actions``; the message names the agent), or, in strict mode, if a UAV
                 chooses a masked move (the message names the UAV). Nothing moves.
         """
+        check_not_ended(self.sim, "UavNomaParallelEnv.step", "call reset()")
         if not self.agents:
-            raise RuntimeError("no live agents: the episode has ended, call reset()")
+            raise EpisodeEndedError(
+                "UavNomaParallelEnv.step: no live agents (reset() was not called); call reset() "
+                "before stepping"
+            )
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self._agent_index]
         if missing or unknown:

@@ -18,6 +18,7 @@ from deepnoma import grid as G
 from deepnoma import physics
 from deepnoma.config.loader import load_config
 from deepnoma.config.schema import ScenarioConfig
+from deepnoma.envs.rules import check_seed
 from deepnoma.errors import ActionError, CheckpointError, ConfigError
 from deepnoma.runtime import TimedCompile
 from deepnoma.scenario.base import UserPart, presence_thresholds
@@ -413,14 +414,14 @@ class NomaSimulator:
         batch_size: Number of copies B.
         device: torch device.
         dtype: Floating dtype of gains and rewards.
-        seed: Seed of the simulator's random state (None: a fixed default, 0); with
-            ``seeding="per_copy"`` it must be in ``0 .. 2^63 - 1``.
+        seed: Seed of the simulator's random state (None: a fixed default, 0): a whole number
+            in ``0 .. 2^63 - 1`` (the seed rule of every face, ``deepnoma.envs.rules``).
         strict: Raise on a masked move instead of leaving the UAV in place.
         start_cells: ``[N, 2]`` fixed 1-based start cells overriding ``scenario.start``.
         seeding: ``"shared"`` or ``"per_copy"``, see above.
 
     Raises:
-        ConfigError: If ``seeding`` is unknown or, per copy, the seed is out of range.
+        ConfigError: If ``seeding`` is unknown or the seed breaks the seed rule.
     """
 
     def __init__(
@@ -541,10 +542,42 @@ class NomaSimulator:
         self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
         self.seed(0 if seed is None else seed)
         self.index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
+        self._slot_bound: int | None = None  # at least every copy's slot (None: unknown)
         self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
         self.replay: torch.Tensor | None = None
         self.replay_probability: torch.Tensor | None = None  # [T + 1, B, C] float64, replay
         self.reset()
+
+    # ------------------------------------------------------------------ slots
+    @property
+    def slot(self) -> torch.Tensor:
+        """``[B]`` int64 slots played in every copy's episode (``episode_length``: ended)."""
+        return self._slot
+
+    @slot.setter
+    def slot(self, value: torch.Tensor) -> None:
+        self._slot = value
+        self._slot_bound = None  # set from outside: read it when it matters
+
+    def ended(self, active: torch.Tensor | None = None) -> torch.Tensor | None:
+        """``[B]`` bool copies (of ``active``) whose episode has ended, or None when none has.
+
+        The simulator keeps a host-side upper bound of the copies' slots (0 after a reset of
+        every copy, one more per step), so that while it is below ``episode_length`` this reads
+        nothing from the device; a training loop resets every copy at once when their episodes
+        end, so it never reads. Otherwise one read (two when the bound was unknown).
+
+        Args:
+            active: ``[B]`` bool copies to consider (None: all).
+        """
+        if self._slot_bound is None:
+            self._slot_bound = int(self._slot.max())
+        if self._slot_bound < self.episode_length:
+            return None
+        over = self._slot >= self.episode_length
+        if active is not None:
+            over = over & active.to(device=self.device, dtype=torch.bool).reshape(-1)
+        return over if bool(over.any()) else None
 
     # ------------------------------------------------------------------ seeding and state
     def seed(self, seed: int) -> None:
@@ -553,13 +586,12 @@ class NomaSimulator:
         Shared blocks (``set_block_seeds``) end: every copy draws from the one generator again.
 
         Raises:
-            ConfigError: Per copy, if the seed is not in ``0 .. 2^63 - 1``.
+            ConfigError: If the seed breaks the seed rule of every face (``check_seed``: a
+                whole number in ``0 .. 2^63 - 1``).
         """
-        seed = int(seed)
-        if self.seeding == "per_copy" and not 0 <= seed <= _LOW63:
-            raise ConfigError(
-                f"seed={seed} does not fit seeding='per_copy': give a seed in 0..2^63-1"
-            )
+        seed = check_seed(seed, "NomaSimulator.seed")
+        if seed is None:
+            raise ConfigError("NomaSimulator.seed: seed=None is not a seed: give a whole number")
         self.generator.manual_seed(seed)
         self.block_generators = None
         if self.seeding == "per_copy":
@@ -754,20 +786,35 @@ class NomaSimulator:
             ``[N]`` int64 flat indices on the simulator's device.
 
         Raises:
-            ValueError: If the shape is not ``[N, 2]``, a cell is off the grid or two coincide.
+            ConfigError: A ``ValueError``: if the cells are not integers (a float such as 1.5
+                is refused, never truncated), the shape is not ``[N, 2]``, a cell is off the
+                grid or two coincide.
         """
+        if isinstance(cells, torch.Tensor):
+            integral = not (cells.dtype == torch.bool or cells.is_floating_point())
+            integral = integral and not cells.is_complex()
+        else:
+            try:
+                integral = not _holds_bool(cells) and np.asarray(cells).dtype.kind in "iu"
+            except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
+                integral = False
+        if not integral:
+            raise ConfigError(
+                f"start_cells={_short(cells)} is not made of integers: give [N, 2] 1-based "
+                "integer cells (x, y), one per UAV"
+            )
         t = torch.as_tensor(cells, dtype=torch.long).cpu()
         if t.shape != (self.n_uavs, 2):
-            raise ValueError(f"start_cells must be [{self.n_uavs}, 2], got shape {list(t.shape)}")
+            raise ConfigError(f"start_cells must be [{self.n_uavs}, 2], got shape {list(t.shape)}")
         off = (t < 1).any(-1) | (t[:, 0] > self.nx) | (t[:, 1] > self.ny)
         if off.any():
             j = int(torch.nonzero(off)[0])
-            raise ValueError(
+            raise ConfigError(
                 f"start_cells[{j}]={t[j].tolist()} is off the 1-based {self.nx}x{self.ny} grid"
             )
         index = G.index_of_cell(t, self.ny)
         if physics.shared_cells(index).any():
-            raise ValueError(f"start_cells={t.tolist()} puts two UAVs in one cell")
+            raise ConfigError(f"start_cells={t.tolist()} puts two UAVs in one cell")
         return index.to(self.device)
 
     def compile_physics(self) -> None:
@@ -852,10 +899,12 @@ class NomaSimulator:
             )
         # New tensors, not in-place writes: the previous step's outputs still hold the old ones
         # (a collector keeps them as the "next" observation of the truncated step).
-        index, slot = self.index.clone(), self.slot.clone()
+        index, slot = self.index.clone(), self._slot.clone()
         index[rows] = start
         slot[rows] = 0
-        self.index, self.slot = index, slot
+        self.index, self._slot = index, slot
+        if n_rows == self.batch_size:
+            self._slot_bound = 0  # else the bound still holds
         self.users_part.reset(rows)
 
     def _random_distinct(self, n_rows: int, g: torch.Generator) -> torch.Tensor:
@@ -1099,10 +1148,12 @@ class NomaSimulator:
         moved = self._next_flat.index_select(0, flat.view(-1)).view(flat.shape)
         if active is None:
             self.index = moved
-            self.slot = self.slot + 1
+            self._slot = self._slot + 1
         else:
             self.index = torch.where(active.unsqueeze(-1), moved, self.index)
-            self.slot = self.slot + active.long()
+            self._slot = self._slot + active.long()
+        if self._slot_bound is not None:
+            self._slot_bound += 1
         if self.general_gains:
             outcome = self._evaluate_general(users, words)
         else:

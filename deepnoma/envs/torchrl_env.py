@@ -11,12 +11,17 @@ from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from deepnoma.config import ScenarioConfig
+from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, Seeding, SlotOutcome, resolve_scenario
 
 __all__ = ["DEMAND_KEY", "FULL_KEYS", "LEAN_KEYS", "UavNomaEnv", "resolve_keys"]
 
 _ACTION = ("agents", "action")
 _WHAT = "UavNomaEnv.step: ('agents', 'action')"
+_RESET_HOW = (
+    'reset them (reset(), or a "_reset" mask) or step with step_and_maybe_reset, as '
+    "collectors and rollout do,"
+)
 
 _OBSERVATION = ("agents", "observation")
 _MASK = ("agents", "action_mask")
@@ -211,13 +216,24 @@ class UavNomaEnv(EnvBase):
     ## Starting state
     Random distinct cells (``scenario.start = None``) or the given cells.
 
+    ## Episode end
+    A copy's episode ends (``done``) after ``episode_length`` slots, and the copy must start a
+    new one before it steps again: ``step_and_maybe_reset`` (what TorchRL's collectors and
+    ``rollout`` call) resets the ended copies after the step that ends them; ``reset()``
+    resets every copy, or those of a ``"_reset"`` mask. ``step`` on a copy whose episode has
+    ended raises ``EpisodeEndedError``, the rule of every face
+    (``deepnoma.envs.rules.check_not_ended``). A batch whose copies all end together, as in
+    training, costs the check no device read.
+
     ## Seeding
     ``seeding="shared"`` (the default): the B copies draw users and random starts from one
     stream in turn, so a copy's draws depend on B: reproducibility is per ``(seed, B)``, and
     row 0 of a B = 8 env is not a B = 1 env with the same seed. ``seeding="per_copy"``: each
     copy has its own counter-based stream, and copy b equals a B = 1 env seeded
     ``env.sim.copy_seeds[b]`` (copy 0: the seed itself) bit for bit, whatever B. Both are saved
-    by ``state_dict``. See ``NomaSimulator``.
+    by ``state_dict``. See ``NomaSimulator``. A seed (``seed=``, ``set_seed``) is a whole
+    number in ``0 .. 2^63 - 1``; a bool, float, string or negative seed is refused
+    (``ConfigError``), as on every face.
 
     ## Arguments
     scenario: A ``ScenarioConfig`` or a preset name. batch_size: B. device: torch device.
@@ -244,6 +260,7 @@ class UavNomaEnv(EnvBase):
         seeding: Seeding = "shared",
         keys: KeySet = "full",
     ) -> None:
+        seed = check_seed(seed, "UavNomaEnv(seed=...)")
         scenario = resolve_scenario(scenario)
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.scenario = scenario
@@ -443,6 +460,7 @@ class UavNomaEnv(EnvBase):
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        check_not_ended(self.sim, "UavNomaEnv.step", _RESET_HOW)
         outcome = self.sim.step(tensordict.get(_ACTION), _WHAT)
         trunc = outcome.truncated.unsqueeze(-1)
         # One TensorDict build for observations, rewards and flags together.
@@ -492,6 +510,7 @@ class UavNomaEnv(EnvBase):
         )
 
     def _set_seed(self, seed: int | None) -> None:
+        seed = check_seed(seed, "UavNomaEnv.set_seed")
         self.sim.seed(0 if seed is None else seed)
 
     # ------------------------------------------------------------------ extras

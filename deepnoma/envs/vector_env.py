@@ -39,6 +39,7 @@ from deepnoma.envs.gym_env import (
     info_arrays,
     make_spaces,
 )
+from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, Seeding, resolve_scenario
 from deepnoma.errors import ConfigError
 
@@ -82,8 +83,8 @@ class UavNomaVectorEnv(VectorEnv):
       ``info["final_obs"]`` (an object array, None for the other copies) and its info in
       ``info["final_info"]`` (masked by ``"_final_obs"`` and ``"_final_info"``).
     * ``DISABLED``: no autoreset; reset finished copies with
-      ``reset(options={"reset_mask": mask})`` (a finished copy stepped on goes past the
-      episode length, truncated, as ``UavNomaGymEnv`` does).
+      ``reset(options={"reset_mask": mask})``: a step while a copy's episode has ended raises
+      ``EpisodeEndedError``, as ``UavNomaGymEnv`` does.
 
     Args:
         num_envs: B, the number of copies.
@@ -99,6 +100,8 @@ class UavNomaVectorEnv(VectorEnv):
 
     ``reset(seed=s)`` reseeds the simulator (equal seeds, equal batches; per copy, copy b is a
     one-copy simulator seeded ``sim.copy_seeds[b]``); without a seed the random stream goes on.
+    A seed is a whole number in ``0 .. 2^63 - 1`` (the seed rule of every face), one for all
+    the copies.
     ``reset`` options: ``"start_cells"`` and ``"user_draws"`` (``[T, C]`` for every copy or
     ``[T, B, C]``) as for ``UavNomaGymEnv``, and ``"reset_mask"`` (``[B]`` bool: reset these
     copies only; the others keep their state and their entries of the returned observation).
@@ -177,14 +180,11 @@ class UavNomaVectorEnv(VectorEnv):
             ``(observations [B, 2N], info)``.
 
         Raises:
-            ConfigError: If the seed is not an int or None, or ``reset_mask`` is not ``[B]``.
+            ConfigError: If the seed is not a whole number in ``0 .. 2^63 - 1`` or None (one
+                seed for the B copies, which share one simulator; ``seeding='per_copy'`` gives
+                each copy its own stream from it), or ``reset_mask`` is not ``[B]``.
         """
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer))):
-            raise ConfigError(
-                f"UavNomaVectorEnv.reset: seed={seed!r} must be an int or None: the B copies "
-                "share one simulator, seeded once (seeding='per_copy' gives each copy its own "
-                "stream from that seed)"
-            )
+        seed = check_seed(seed, "UavNomaVectorEnv.reset")
         super().reset(seed=seed)
         options = options or {}
         rows = None
@@ -224,16 +224,21 @@ class UavNomaVectorEnv(VectorEnv):
         Raises:
             ActionError: If the actions break the rule of every face, or, in strict mode, a copy
                 that steps chooses a masked move. Nothing moves.
+            EpisodeEndedError: A ``RuntimeError``: if a copy that would step has ended its
+                episode (``DISABLED`` autoreset without a ``reset_mask`` reset of it).
         """
         moves = decode_actions(actions, self.sim, self.joint_action, _WHAT, batched=True)
         b = self.num_envs
+        how = 'reset it (reset(options={"reset_mask": ...}))'
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and bool(self._finished.any()):
             # The finished copies reset instead of stepping, as in SyncVectorEnv.
             fresh = self._finished
+            check_not_ended(self.sim, "UavNomaVectorEnv.step", how, active=~fresh)
             outcome = self.sim.step(moves, _WHAT, active=~fresh)
             self.sim.reset(fresh)
         else:
             fresh = None
+            check_not_ended(self.sim, "UavNomaVectorEnv.step", how)
             outcome = self.sim.step(moves, _WHAT)
         truncated = outcome.truncated if fresh is None else outcome.truncated & ~fresh
         rewards = (
