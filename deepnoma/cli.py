@@ -7,7 +7,7 @@ import sys
 import textwrap
 from collections.abc import Callable, Sequence
 
-from deepnoma.errors import CliError, UserError, parse_bool
+from deepnoma.errors import CliError, UserError, check_unique_keys, parse_bool
 from deepnoma.plugins import load_plugins
 
 __all__ = ["CliError", "fill_help", "main_guard", "parse_bool", "split_args"]
@@ -83,7 +83,7 @@ def split_args(
     selected: dict[str, str] = {}
     overrides: list[str] = []
     positional: list[str] = []
-    seen: dict[str, str] = {}
+    keyed: list[str] = []
     for arg in argv:
         if arg.startswith("-"):
             raise CliError(
@@ -93,12 +93,8 @@ def split_args(
         if not sep or not _KEY.fullmatch(key):
             positional.append(arg)
             continue
-        canonical = "logger.backend" if key == "logger" else key
-        if canonical in seen:
-            raise CliError(
-                f"{key}= given twice ({seen[canonical]!r} and {value!r}): give each key once"
-            )
-        seen[canonical] = value
+        check_unique_keys([*keyed, arg])
+        keyed.append(arg)
         if key in selectors:
             if not value:
                 raise CliError(f"{key}= is empty: give it a value or leave it out")

@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import signal
 import sys
 import threading
 import time
@@ -33,8 +34,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from deepnoma.config import Config, load_config
-from deepnoma.errors import CliError, ConfigError, UserError, parse_bool
+from deepnoma.config import Config, check_learner_overrides, load_config
+from deepnoma.errors import CliError, ConfigError, UserError, check_unique_keys, parse_bool
 
 __all__ = [
     "MULTIRUN_FLAGS",
@@ -53,6 +54,12 @@ MULTIRUN_FLAGS = ("-m", "--multirun")
 # Keys of a sweep job that are not config keys: how runs are found, not what they learn.
 _JOB_SELECTORS = ("reuse", "runs")
 SUMMARY = "summary.json"
+STOP = ".stop"
+"""A sweep folder's stop request: written when a signal preempts the sweep; a job that has not
+started yet finds it and stops at once (launchers in other processes too)."""
+# The stop signals a sweep's main process catches while its jobs run (a job's trainer catches
+# them itself while it trains, see deepnoma.training.trainer).
+_STOP_SIGNALS = (signal.SIGTERM, signal.SIGUSR1, signal.SIGUSR2, signal.SIGINT)
 
 
 def is_multirun(argv: Sequence[str]) -> bool:
@@ -176,7 +183,14 @@ def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
     except HydraException as exc:
         raise CliError(f"cannot parse the sweep: {exc}") from None
     keys = [o.key_or_group for o in parsed]
-    combos = itertools.product(*(_values(o) for o in parsed))
+    values = [_values(o) for o in parsed]
+    for override, choices in zip(parsed, values, strict=True):
+        if not choices:
+            raise CliError(
+                f"{override.input_line}: the sweep gives {override.key_or_group} no value, so "
+                "it would run no job; give at least one (e.g. seed=range(3))"
+            )
+    combos = itertools.product(*values)
     return [[f"{k}={v}" for k, v in zip(keys, combo, strict=True)] for combo in combos]
 
 
@@ -251,12 +265,23 @@ def run_sweep(argv: Sequence[str]) -> int:
     """``train.py -m``: validate and launch a multirun; returns the exit status.
 
     The status is 0 when every job finished and 2 when a job failed (each job's error is in
-    the summary).
+    the summary); 128 + the signal when a stop signal preempted the sweep (its jobs are
+    recorded as preempted, and the same command with ``hydra.sweep.dir=`` that folder
+    continues them).
     """
     folder, rows = sweep(argv)
     for row in rows:
         print(f"  job {row['job']}: {row['status']:9s} {row['overrides']}  {row.get('run', '')}")
     print(f"summary: {folder / 'summary.md'}; compare with python evaluate.py {folder}")
+    signum = stop_signal(folder)
+    if signum is not None:
+        again = [a for a in argv if not a.lstrip("+").startswith("hydra.sweep.dir=")]
+        print(
+            f"{signal.Signals(signum).name} received: the sweep stopped; its preempted jobs "
+            f"continue with python train.py {' '.join(again)} hydra.sweep.dir={folder}",
+            file=sys.stderr,
+        )
+        return 128 + signum
     return 2 if any(r["status"] != "finished" for r in rows) else 0
 
 
@@ -281,7 +306,9 @@ def sweep(
     hydra_args, ours, flags = _split(argv)
     if flags:
         raise CliError(f"unknown option {flags[0]!r} with -m (options: -m/--multirun, --help)")
+    check_unique_keys([*hydra_args, *ours])
     ours, jobs = sweep_jobs(ours)
+    check_learner_overrides([job.cfg.agent for job in jobs], ours)
     given = {a.split("=")[0].lstrip("+") for a in hydra_args}
     root = Path(_flag(ours, "runs", "runs"))
     if "hydra.sweep.dir" in given:
@@ -298,6 +325,7 @@ def sweep(
         for key, value in (("direction", "maximize"), ("sampler.seed", "0")):
             if f"hydra.sweeper.{key}" not in given:
                 hydra_args.append(f"hydra.sweeper.{key}={value}")
+    _check_sweep_folder(folder)
     if sweeper == "basic":
         _check_job_folders(folder, jobs)
     if launcher == "joblib" and "hydra.launcher.n_jobs" not in given:
@@ -306,13 +334,72 @@ def sweep(
     print(f"sweep: {len(jobs)} jobs on launcher {launcher}, sweeper {sweeper}, in {folder}")
     if on_launch is not None:
         on_launch(jobs)
+    (folder / STOP).unlink(missing_ok=True)  # a repeated command continues a stopped sweep
     monitor = _Progress(folder, jobs)
     monitor.start()
+    handlers = _catch_stop_signals(folder)
     try:
         _launch(hydra_args, ours)
+    except Exception:
+        if stop_signal(folder) is None:
+            raise
+        # A launcher whose workers the signal ended: the summary says what each job did.
     finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
         monitor.stop()
     return folder, write_summary(folder, jobs)
+
+
+def _catch_stop_signals(folder: Path) -> dict[int, Any]:
+    """While the jobs run: a stop signal writes the stop request instead of killing the sweep.
+
+    The jobs running then are preempted by their own trainers (a signal sent to the sweep's
+    process group, as Ctrl-C, ``scancel`` or a batch system's preemption do, reaches them);
+    the jobs not started yet stop at once. Main thread only (Python delivers signals there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def stop(signum: int, frame: Any) -> None:
+        request_stop(folder, signum)
+
+    return {s: signal.signal(s, stop) for s in _STOP_SIGNALS}
+
+
+def request_stop(folder: Path, signum: int) -> None:
+    """Ask every job of the sweep in ``folder`` that has not started to stop (``STOP``)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / STOP).write_text(json.dumps({"signal": int(signum)}))
+    except OSError:
+        pass  # the jobs' own checkpoints still stop them; the sweep exits 128 + the signal
+
+
+def stop_signal(folder: Path) -> int | None:
+    """The signal that stopped the sweep in ``folder`` (None when it was not stopped)."""
+    try:
+        signum = json.loads((folder / STOP).read_text())["signal"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return signum if isinstance(signum, int) and signum > 0 else None
+
+
+def _check_sweep_folder(folder: Path) -> None:
+    """Refuse a sweep folder that is a file, lies below a file or cannot be written.
+
+    Raises:
+        CliError: Naming the path in the way.
+    """
+    for path in (*reversed(folder.parents), folder):
+        if path.exists() and not path.is_dir():
+            raise CliError(
+                f"hydra.sweep.dir={folder}: {path} is a file, not a folder; give a folder "
+                "(it is created)"
+            )
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise CliError(f"hydra.sweep.dir={folder}: {existing} is not writable")
 
 
 def _check_job_folders(folder: Path, jobs: list[Job]) -> None:
@@ -429,12 +516,17 @@ def _train_job() -> dict[str, Any]:
 
     from deepnoma.plugins import load_plugins
     from deepnoma.training.run_dir import RunDir
-    from deepnoma.training.trainer import Trainer
+    from deepnoma.training.trainer import RunPreempted, Trainer
 
     hc = HydraConfig.get()
     overrides = [o.lstrip("+") for o in hc.overrides.task]
     folder = RunDir(hc.runtime.output_dir)
     launcher = str(hc.launcher.get("_target_", "?")).rsplit(".", 1)[-1]
+    sweep_dir = Path(hc.sweep.dir)
+    if stop_signal(sweep_dir) is not None:  # the sweep was preempted before this job began
+        folder.path.mkdir(parents=True, exist_ok=True)
+        folder.record_outcome({"status": "preempted", "overrides": overrides})
+        return {"status": "preempted"}
     folder.record_outcome({"status": "running", "overrides": overrides})
     try:
         load_plugins()  # a job in a fresh process (loky, submitit, SLURM) imports them anew
@@ -467,16 +559,33 @@ def _train_job() -> dict[str, Any]:
                 folder.record_outcome(
                     {"status": "reused", "run": str(found.path.resolve()), "overrides": overrides}
                 )
-                if not found.is_finished():
+                if not (found.is_finished() and _intact(found)):  # resume finishes or rebuilds
                     Trainer(cfg, found.path, argv=overrides, launcher=launcher).run(resume=True)
                 return {"status": "finished", "run": str(found.path.resolve())}
         resume = (folder.path / RunDir.CONFIG).is_file()  # a requeued job: its run is here
         Trainer(cfg, folder.path, argv=overrides, launcher=launcher).run(resume=resume)
         return {"status": "finished", "run": str(folder.path.resolve())}
+    except RunPreempted as err:
+        # Checkpointed: the sweep stops (no later job starts) and this job continues when the
+        # same sweep runs again.
+        print(f"job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
+        request_stop(sweep_dir, err.signum)
+        folder.record_outcome({"status": "preempted", "error": str(err), "overrides": overrides})
+        return {"status": "preempted", "error": str(err)}
     except UserError as err:
         print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
         folder.record_outcome({"status": "failed", "error": str(err), "overrides": overrides})
         return {"status": "failed", "error": str(err)}
+
+
+def _intact(run: Any) -> bool:
+    """Whether a finished run's metrics and final checkpoint agree and load."""
+    try:
+        run.read_final()
+    except UserError as err:
+        print(f"note: the finished run {run.path} cannot be reused as it is ({err}); resuming it")
+        return False
+    return True
 
 
 def read_summary(folder: str | Path) -> list[dict[str, Any]]:

@@ -33,6 +33,14 @@ SMALL = [
     "train.eval_every=0",
     "train.progress=false",
 ]
+
+
+def _small(*changes: str) -> list[str]:
+    """SMALL with some keys set to other values (a key may be given once on a command line)."""
+    keys = {c.partition("=")[0] for c in changes}
+    return [a for a in SMALL if a.partition("=")[0] not in keys] + list(changes)
+
+
 TINY = [
     "train.envs=16",
     "train.total_frames=12800",
@@ -339,7 +347,7 @@ def test_sigterm_writes_a_checkpoint_and_a_requeued_run_resumes_bit_identically(
 ):
     run = tmp_path / "preempted"
     proc = subprocess.Popen(
-        [sys.executable, "train.py", *SMALL, "train.checkpoint_every=1000", f"run_dir={run}"],
+        [sys.executable, "train.py", *_small("train.checkpoint_every=1000"), f"run_dir={run}"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -455,7 +463,7 @@ def test_a_nan_in_the_table_is_caught_before_the_checkpoint(tmp_path):
 
 
 def test_total_frames_that_is_not_a_whole_batch_is_rounded_with_a_notice(tmp_path, cli):
-    out = cli("train.py", *SMALL, "train.total_frames=1", f"run_dir={tmp_path / 'r'}")
+    out = cli("train.py", *_small("train.total_frames=1"), f"run_dir={tmp_path / 'r'}")
     assert out.returncode == 0, out.stderr
     assert "train.total_frames=1 is not a whole number of batches of 40" in out.stderr
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["env_steps"] == 40

@@ -38,13 +38,16 @@ Options (key=value):
 
 from __future__ import annotations
 
+import os
 from datetime import datetime
 from pathlib import Path
 
 from deepnoma.cli import CliError, main_guard, parse_bool, split_args
-from deepnoma.config import apply_overrides
+from deepnoma.config import ConfigError, apply_overrides
+from deepnoma.config.memory import eval_memory_problems
 from deepnoma.evaluation.report import evaluate_runs, write_report
 from deepnoma.sweep import SUMMARY, read_summary
+from deepnoma.training.checkpoint import atomic_folder
 from deepnoma.training.run_dir import RunDir
 
 
@@ -64,13 +67,21 @@ def find_runs(paths: list[str]) -> list[Path]:
 
 
 def _check_out(out: Path) -> None:
-    """Refuse an ``out=`` that cannot hold a report before any work is done."""
+    """Refuse an ``out=`` that cannot hold a report before any work is done.
+
+    The folder (or the nearest folder above it that exists) must be a writable folder; a
+    write that fails later all the same (a full disk) leaves nothing (``atomic_folder``).
+    """
     if out.exists() and not out.is_dir():
         raise CliError(f"out={out} is a file: give a folder for the report (it is created)")
-    for parent in out.parents:
+    for parent in (out, *out.parents):
         if parent.exists():
             if not parent.is_dir():
                 raise CliError(f"out={out}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise CliError(
+                    f"out={out}: {parent} is not writable: give a folder you may write to"
+                )
             break
 
 
@@ -101,20 +112,25 @@ def main(argv: list[str]) -> int:
     first = RunDir(runs[0])
     # The run's own config with the eval.* overrides: the same validation and did-you-mean
     # messages as train.py.
-    eval_cfg = apply_overrides(
-        first.read_config().model_dump(), overrides, source="evaluate.py eval.*"
-    ).eval
+    saved = first.read_config()
+    eval_cfg = apply_overrides(saved.model_dump(), overrides, source="evaluate.py eval.*").eval
+    problems = eval_memory_problems(saved.scenario, eval_cfg, saved.runtime.device)
+    if problems:  # e.g. eval.draws=100000000: refused before anything is allocated
+        raise ConfigError("cannot evaluate:\n  " + "\n  ".join(problems))
     report = evaluate_runs(runs, eval_cfg)
-    out = Path(
-        selected.get("out")
-        or (
+    if "out" in selected:
+        out = Path(selected["out"])
+    else:
+        out = (
             Path("runs")
             / report.scenario.name
             / "report"
             / datetime.now().strftime("%Y%m%d-%H%M%S")
         )
-    )
-    files = write_report(report, out, formats=formats, animations=animation)
+        _check_out(out)
+    with atomic_folder(out) as folder:  # a report is written whole or not at all
+        written = write_report(report, folder, formats=formats, animations=animation)
+    files = {name: out / Path(path).relative_to(folder) for name, path in written.items()}
     print(Path(files["table.md"]).read_text())
     print(f"report written to {out}")
     return 0

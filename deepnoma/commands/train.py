@@ -77,6 +77,7 @@ from deepnoma.config import (
     check_learner_overrides,
     load_config,
 )
+from deepnoma.errors import UserError
 from deepnoma.runtime import resolve_device
 from deepnoma.sweep import is_multirun, run_sweep
 from deepnoma.training.run_dir import RunDir, run_config_yaml
@@ -148,15 +149,26 @@ def main(argv: list[str]) -> int:
             print(json.dumps([metrics for _, metrics in stacked], indent=2))
             return 0
         found = RunDir.find(cfg, Path("runs")) if reuse else None
-        if found is not None and found.is_finished():
+        intact = found is not None and found.is_finished() and _intact(found)
+        if found is not None and intact:
             print(f"reusing the finished run {found.path}")
             metrics = found.read_metrics()
-        elif found is not None:
+        elif found is not None:  # unfinished, or its results damaged: resume rebuilds them
             metrics = Trainer(cfg, found.path, argv=argv).run(resume=True)
         else:
             metrics = Trainer(cfg, selected.get("run_dir"), argv=argv).run()
     print(json.dumps(metrics, indent=2))
     return 0
+
+
+def _intact(run: RunDir) -> bool:
+    """Whether a finished run's metrics and final checkpoint agree and load (else: say why)."""
+    try:
+        run.read_final()
+    except UserError as err:
+        print(f"note: the finished run {run.path} cannot be reused as it is ({err}); resuming it")
+        return False
+    return True
 
 
 def usage() -> str:

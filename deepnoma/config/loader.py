@@ -41,6 +41,7 @@ __all__ = [
     "check_yaml_size",
     "config_dir",
     "load_config",
+    "missing_config_keys",
     "other_learner_overrides",
     "parse_overrides",
     "read_yaml_file",
@@ -405,10 +406,11 @@ def check_learner_overrides(agents: Sequence[str], overrides: Sequence[str]) -> 
     unused = other_learner_overrides(agents, overrides)
     if unused:
         learner = unused[0].partition("=")[0].split(".")[1]
-        trained = ", ".join(f"agent={a}" for a in dict.fromkeys(agents))
+        names = [f"agent={a}" for a in dict.fromkeys(agents)]
+        trained = f"{' and '.join(names)} {'is' if len(names) == 1 else 'are'} trained"
         raise ConfigError(
-            f"{unused[0]} sets a key of the learner {learner}, but {trained} is trained: it "
-            f"would change nothing; drop it, or train agent={learner}"
+            f"{unused[0]} sets a key of the learner {learner}, but {trained}: it would change "
+            f"nothing; drop it, or train agent={learner}"
         )
 
 
@@ -567,6 +569,30 @@ def _missing_keys(model: type[BaseModel], data: Mapping[str, Any], prefix: str =
                 if isinstance(item, Mapping):
                     missing += _missing_keys(sub, item, f"{key}.{i}.")
     return missing
+
+
+def missing_config_keys(data: Any) -> list[str]:
+    """The dotted keys a run's saved config lacks, found from the schema before validating.
+
+    A run's ``config.yaml`` holds every key of the schema with the chosen learner's section
+    only (``agents.<agent>``); the other learners' sections are not expected.
+
+    Args:
+        data: The parsed file.
+
+    Returns:
+        The missing keys (``["config"]`` when ``data`` is not a mapping).
+    """
+    if not isinstance(data, Mapping):
+        return ["config"]
+    agent = data.get("agent")
+    return [
+        key
+        for key in _missing_keys(Config, data)
+        if not key.startswith("agents.")
+        or key.startswith(f"agents.{agent}.")
+        or key == f"agents.{agent}"
+    ]
 
 
 def validate_complete_config(data: Any, source: str) -> Config:

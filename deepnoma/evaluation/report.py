@@ -150,8 +150,7 @@ def load_run(run_dir: str | Path) -> LoadedRun:
     """
     run = RunDir(run_dir)
     cfg = run.read_config()
-    metrics = run.read_metrics()
-    payload, _ = run.load_checkpoint(run.final_checkpoint())
+    metrics, payload, _ = run.read_final()
     sim = NomaSimulator(cfg.scenario, batch_size=1)
     agent = make_agent(cfg, sim, seed=0)
     try:

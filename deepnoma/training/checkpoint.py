@@ -11,17 +11,20 @@ from __future__ import annotations
 
 import errno
 import os
+import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
 import torch
 
-from deepnoma.errors import CheckpointError
+from deepnoma.errors import CheckpointError, OutputError
 
 __all__ = [
     "CheckpointError",
+    "atomic_folder",
     "atomic_save",
     "atomic_write",
     "atomic_write_text",
@@ -63,16 +66,33 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:
+        cause = _os_error(exc)
+        if cause is None:
+            raise
         kept = " (its previous version is kept)" if path.exists() else ""
         raise CheckpointError(
-            f"cannot write {path}: {_explain(exc)}{kept}; free space or make the folder "
+            f"cannot write {path}: {_explain(cause)}{kept}; free space or make the folder "
             "writable, then continue the run with resume=<run folder>"
         ) from exc
     finally:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
     return path
+
+
+def _os_error(exc: BaseException) -> OSError | None:
+    """The ``OSError`` behind ``exc``: itself, or one it was raised while handling.
+
+    ``torch.save`` reports a failed write of its zip writer (a full disk) as a
+    ``RuntimeError`` ("unexpected pos ...") raised while the file's ``OSError`` is handled.
+    """
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return None
 
 
 def atomic_save(payload: Any, path: str | Path) -> Path:
@@ -83,6 +103,57 @@ def atomic_save(payload: Any, path: str | Path) -> Path:
 def atomic_write_text(text: str, path: str | Path) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically (see ``atomic_write``)."""
     return atomic_write(path, lambda f: f.write(text.encode()))
+
+
+@contextmanager
+def atomic_folder(path: str | Path) -> Iterator[Path]:
+    """Write a folder's files all or none: into a hidden temporary folder, moved in at the end.
+
+    The block writes into the yielded folder (beside ``path``, on the same file system). When
+    it succeeds the folder becomes ``path``, or, when ``path`` exists, each of its entries
+    replaces the entry of that name there (other entries stay); when it fails (disk full,
+    read-only, or any error) the temporary folder is removed and ``path`` is as it was. A
+    process killed meanwhile leaves the hidden ``.<name>.*.tmp`` folder beside ``path``.
+
+    Args:
+        path: The folder to write.
+
+    Yields:
+        The temporary folder to write into.
+
+    Raises:
+        OutputError: If writing fails for lack of space or permission, naming ``path``, the
+            file and why; nothing of it is left under ``path``.
+    """
+    path = Path(path)
+    tmp: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=_TMP_SUFFIX, dir=path.parent))
+        umask = os.umask(0o022)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # a folder's usual mode, not mkdtemp's private 0700
+        yield tmp
+        if not path.exists():
+            os.replace(tmp, path)
+        else:
+            for entry in sorted(tmp.iterdir()):
+                target = path / entry.name
+                if target.is_dir() and not target.is_symlink():
+                    shutil.rmtree(target)
+                os.replace(entry, target)
+    except (OSError, RuntimeError) as exc:
+        cause = _os_error(exc)
+        if cause is None:
+            raise
+        where = f" ({cause.filename})" if cause.filename else ""
+        raise OutputError(
+            f"cannot write {path}: {_explain(cause)}{where}; nothing of it was written: free "
+            "space or choose a writable folder, then run again"
+        ) from exc
+    finally:
+        if tmp is not None and tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
 
 
 def remove_stale_temporaries(folder: str | Path) -> list[Path]:

@@ -13,6 +13,8 @@ Layout of ``runs/<scenario>/<agent>/<time>_s<seed>/``::
     curves.npz         episode returns and test evaluations     } metrics.json last: a run
     metrics.json       final metrics, naming the checkpoint     } is finished when it exists
     outcome.json       (sweep jobs only) a failure, or the earlier run a job reused
+    damaged/           files a resume found damaged and moved aside (a checkpoint whose
+                       content is not what its name says, an unreadable provenance.json)
 
 Two configs describe *the same training* when they agree on every key that changes what is
 learned (``learning_differences``); budgets, logging, checkpoint cadence and runtime keys may
@@ -22,9 +24,11 @@ the budget and the test agree (``result_differences``): ``reproduce.py`` reuses 
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -39,7 +43,12 @@ import yaml
 from omegaconf import OmegaConf
 
 from deepnoma.config import Config
-from deepnoma.config.loader import read_yaml_file, validate_config
+from deepnoma.config.loader import (
+    check_yaml_size,
+    missing_config_keys,
+    read_yaml_file,
+    validate_config,
+)
 from deepnoma.errors import CheckpointError, ConfigError, RunDirError, UserError
 from deepnoma.training.checkpoint import (
     atomic_save,
@@ -208,11 +217,13 @@ class RunDir:
     CURVES = "curves.npz"
     LOCK = ".lock"
     OUTCOME = "outcome.json"
+    DAMAGED = "damaged"
     PROGRESS = "progress.json"
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
         self._lock_fd: int | None = None
+        self._made: str | None = None  # what a claim created: "folder", "lock" or nothing
 
     def __repr__(self) -> str:
         return f"RunDir({str(self.path)!r})"
@@ -244,6 +255,7 @@ class RunDir:
         """
         if path is None:
             base = cls.default_path(cfg, root)
+            _check_parents(base)
             for k in range(1000):
                 candidate = (
                     base
@@ -257,18 +269,26 @@ class RunDir:
                 raise RunDirError(f"cannot find a free run folder name under {base.parent}")
         else:
             run = cls(path)
+            _check_parents(run.path)
             run._create_exclusive(allow_existing_empty=True)
         try:
             run.write_config(cfg)
         except BaseException:
-            run.release()
+            run._abandon()
             raise
         return run
 
     def _create_exclusive(self, allow_existing_empty: bool) -> bool:
-        """Mkdir the folder (or adopt an empty one) and lock it; False if the name is taken."""
+        """Mkdir the folder (or adopt an empty one) and lock it; False if the name is taken.
+
+        A claim that fails after the folder was made (the lock cannot be written: disk full)
+        removes what it made, so no folder without a config is left behind.
+        """
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunDirError(f"cannot create the run folder {self.path}: {exc}") from exc
+        try:
             self.path.mkdir()
         except FileExistsError:
             if not allow_existing_empty:
@@ -290,7 +310,14 @@ class RunDir:
                     f"run_dir={self.path} is not empty ({', '.join(sorted(others)[:5])}): "
                     "a run needs a new or empty folder; choose another run_dir="
                 ) from None
-            self.acquire()
+            had_lock = (self.path / self.LOCK).exists()
+            try:
+                self.acquire()
+            except RunDirError:
+                if not had_lock:
+                    (self.path / self.LOCK).unlink(missing_ok=True)
+                raise
+            self._made = "lock" if not had_lock else None
             if (self.path / self.CONFIG).exists():  # claimed by another process meanwhile
                 self.release()
                 raise RunDirError(
@@ -299,8 +326,22 @@ class RunDir:
             return True
         except OSError as exc:
             raise RunDirError(f"cannot create the run folder {self.path}: {exc}") from exc
-        self.acquire()
+        try:
+            self.acquire()
+        except RunDirError:
+            shutil.rmtree(self.path, ignore_errors=True)  # the folder this claim just made
+            raise
+        self._made = "folder"
         return True
+
+    def _abandon(self) -> None:
+        """Undo a claim whose config could not be written: remove what the claim made."""
+        made, self._made = self._made, None
+        self.release()
+        if made == "folder":
+            shutil.rmtree(self.path, ignore_errors=True)
+        elif made == "lock":
+            (self.path / self.LOCK).unlink(missing_ok=True)
 
     @classmethod
     def open(cls, path: str | Path) -> RunDir:
@@ -329,7 +370,9 @@ class RunDir:
         try:
             fd = os.open(self.path / self.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
         except OSError as exc:
-            raise RunDirError(f"cannot lock the run folder {self.path}: {exc}") from exc
+            raise RunDirError(
+                f"cannot lock the run folder {self.path}: {_explain(exc)} ({exc})"
+            ) from exc
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -341,8 +384,16 @@ class RunDir:
                 f"{self.path} is in use by another process (pid {holder}); wait for it to "
                 "finish or stop it, then resume the run"
             ) from None
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, str(os.getpid()).encode())
+        except OSError as exc:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+            raise RunDirError(
+                f"cannot lock the run folder {self.path}: writing {self.LOCK} failed "
+                f"({_explain(exc)}); free space or make the folder writable"
+            ) from exc
         self._lock_fd = fd
 
     def release(self) -> None:
@@ -371,6 +422,10 @@ class RunDir:
     def read_config(self) -> Config:
         """The run's config, which must be complete.
 
+        Completeness is checked before the values: a file cut short (it does not end with a
+        line break, or lacks keys of the schema) is reported as damaged, never with the
+        message its remaining values would give (users off the grid, ``agents = None``).
+
         Raises:
             RunDirError: If ``config.yaml`` is missing, not YAML, or incomplete (damaged).
             ConfigError: If it is complete but invalid.
@@ -378,30 +433,45 @@ class RunDir:
         path = self.config_path
         if not path.is_file():
             raise RunDirError(f"{self.path} is not a deepnoma run folder (no {self.CONFIG})")
+        fix = "a run's config must be complete, it cannot be resumed or evaluated"
+        try:
+            text = path.read_bytes()
+        except OSError as exc:
+            raise RunDirError(f"{path} is damaged: cannot read it ({exc})") from None
+        if text and not text.endswith(b"\n"):
+            raise RunDirError(
+                f"{path} is damaged or incomplete: it ends in the middle of a line (the file "
+                f"was cut short); {fix}"
+            )
         try:
             data = OmegaConf.to_container(read_yaml_file(path, what="run config"))
         except ConfigError as exc:
             raise RunDirError(f"{path} is damaged: {exc}") from None
-        cfg = validate_config(data, source=str(path))
-        present = _flatten(data)
-        missing = [k for k in _identity(cfg) if k not in present and not k.startswith(_ADDED_LATER)]
+        missing = [
+            k
+            for k in missing_config_keys(data)
+            if not (k.startswith(_ADDED_LATER) or f"{k}.".startswith(_ADDED_LATER))
+        ]
         if missing:
             shown = ", ".join(missing[:6]) + (", ..." if len(missing) > 6 else "")
             raise RunDirError(
-                f"{path} is damaged or incomplete: {len(missing)} keys missing ({shown}); "
-                "a run's config must be complete, it cannot be resumed or evaluated"
+                f"{path} is damaged or incomplete: {len(missing)} keys missing ({shown}); {fix}"
             )
-        return cfg
+        return validate_config(data, source=str(path))
 
     def record_provenance(self, argv: list[str], launcher: str = "local") -> None:
         """Append this session's command line, git commit, versions and launcher."""
         path = self.path / self.PROVENANCE
-        try:
-            sessions = json.loads(path.read_text()) if path.is_file() else []
-            if not isinstance(sessions, list):
+        sessions: list[Any] = []
+        if path.exists():
+            try:
+                sessions = json.loads(path.read_text())
+                if not isinstance(sessions, list):
+                    raise ValueError("not a list of sessions")
+            except (ValueError, OSError) as exc:
+                # The earlier sessions' records are kept aside, never overwritten.
+                self.set_aside(path, f"is damaged ({type(exc).__name__}: {exc})")
                 sessions = []
-        except (ValueError, OSError):
-            sessions = []
         sessions.append(
             {
                 "started": datetime.now().isoformat(timespec="seconds"),
@@ -415,6 +485,72 @@ class RunDir:
             }
         )
         atomic_write_text(json.dumps(sessions, indent=1), path)
+
+    def set_aside(self, path: Path, why: str) -> Path:
+        """Move a damaged file of the run into ``damaged/`` (kept, never deleted); say so.
+
+        The caller holds the lock. The file keeps its name with the time appended.
+
+        Returns:
+            Where the file is now.
+
+        Raises:
+            RunDirError: If it cannot be moved (the run is left as it was).
+        """
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        target = self.path / self.DAMAGED / f"{path.name}.{stamp}"
+        try:
+            target.parent.mkdir(exist_ok=True)
+            os.replace(path, target)
+        except OSError as exc:
+            raise RunDirError(
+                f"{path} {why}, and it cannot be moved aside to {target.parent} "
+                f"({_explain(exc)}): move it away yourself, then run again"
+            ) from exc
+        print(f"warning: {path} {why}: moved it to {target}", file=sys.stderr)
+        return target
+
+    def check_layout(self, logger_backend: str = "tensorboard") -> None:
+        """Refuse to resume into a folder whose files a run writes cannot be written.
+
+        Called before a resume changes anything: each path the run writes must be absent or
+        of its kind (``checkpoints/`` and the logger's folder folders; ``metrics.json`` and
+        the other results files files), and the folders writable.
+
+        Args:
+            logger_backend: ``logger.backend`` (which logger folder the run writes).
+
+        Raises:
+            RunDirError: Naming every path in the way and the fix; nothing was changed.
+        """
+        logger_folder = {
+            "tensorboard": self.TB,
+            "csv": self.CSV,
+            "wandb": self.WANDB,
+            "mlflow": self.MLFLOW,
+        }.get(logger_backend)
+        folders = [self.CHECKPOINTS, *([logger_folder] if logger_folder else [])]
+        files = [self.CONFIG, self.PROVENANCE, self.TABLES, self.CURVES, self.METRICS]
+        files.append(self.PROGRESS)
+        problems = []
+        for name in folders:
+            path = self.path / name
+            if path.exists() and not path.is_dir():
+                problems.append(f"{path} is a file, not a folder")
+            elif path.is_dir() and not os.access(path, os.W_OK | os.X_OK):
+                problems.append(f"{path} is not writable")
+        for name in files:
+            path = self.path / name
+            if path.is_dir():
+                problems.append(f"{path} is a folder, not a file")
+        if not os.access(self.path, os.W_OK | os.X_OK):
+            problems.append(f"{self.path} is not writable")
+        if problems:
+            raise RunDirError(
+                f"cannot continue the run {self.path}: " + "; ".join(problems) + ". Move what "
+                "is in the way aside (or make the folder writable) and run again; nothing was "
+                "changed"
+            )
 
     # ------------------------------------------------------------------ checkpoints
     @property
@@ -454,11 +590,20 @@ class RunDir:
             old.unlink(missing_ok=True)
         return path
 
-    def load_checkpoint(self, path: Path | None = None) -> tuple[dict[str, Any], Path]:
+    def load_checkpoint(
+        self, path: Path | None = None, set_aside: bool = False
+    ) -> tuple[dict[str, Any], Path]:
         """The newest checkpoint that loads (or the one at ``path``), and its file.
 
-        A checkpoint that fails to load (truncated, not ours) is reported on stderr and the
-        previous one is tried.
+        A checkpoint that fails to load (truncated, not ours, another format, or a content
+        that is not what its name says: ``step_<N>.pt`` must hold N env steps) is reported on
+        stderr and the previous one is tried.
+
+        Args:
+            path: Load this file only (its name checked against its content too).
+            set_aside: Once one loads, move the newer ones that failed into ``damaged/``
+                (a resume does, holding the lock), so that they are never taken for the run's
+                newest checkpoint again.
 
         Raises:
             CheckpointError: If none loads (the message names every file and why).
@@ -466,27 +611,24 @@ class RunDir:
         candidates = [path] if path is not None else self.checkpoints()
         if not candidates:
             raise CheckpointError(f"{self.path} has no checkpoint in {self.CHECKPOINTS}/")
-        problems = []
+        problems: list[tuple[Path, str]] = []
         for i, candidate in enumerate(candidates):
             try:
                 payload = load_checkpoint(candidate)
-                if not isinstance(payload, dict) or payload.get("magic") != _MAGIC:
-                    raise CheckpointError(f"{candidate} is not a deepnoma checkpoint")
-                if payload.get("format") != CHECKPOINT_FORMAT:
-                    raise CheckpointError(
-                        f"{candidate} has checkpoint format {payload.get('format')!r}; this "
-                        f"deepnoma reads format {CHECKPOINT_FORMAT}"
-                    )
+                _check_payload(candidate, payload)
             except CheckpointError as exc:
-                problems.append(str(exc))
+                problems.append((candidate, str(exc)))
                 if i + 1 < len(candidates):
                     print(
                         f"warning: {exc}; falling back to {candidates[i + 1].name}",
                         file=sys.stderr,
                     )
                 continue
+            if set_aside:
+                for bad, _ in problems:
+                    self.set_aside(bad, "could not be loaded")
             return payload, candidate
-        raise CheckpointError("no usable checkpoint:\n  " + "\n  ".join(problems))
+        raise CheckpointError("no usable checkpoint:\n  " + "\n  ".join(w for _, w in problems))
 
     def clean_temporaries(self) -> None:
         """Remove temporary files killed writers left (the caller holds the lock)."""
@@ -531,11 +673,15 @@ class RunDir:
             metrics = json.loads(self.metrics_path.read_text())
         except (ValueError, OSError) as exc:
             raise RunDirError(
-                f"{self.metrics_path} is damaged ({exc}); finish the run again with "
-                f"python train.py resume={self.path}"
+                f"{self.metrics_path} is damaged ({exc}); python train.py resume={self.path} "
+                "rebuilds it from the run's final checkpoint"
             ) from exc
-        if not isinstance(metrics, dict) or "env_steps" not in metrics:
-            raise RunDirError(f"{self.metrics_path} is damaged (no env_steps)")
+        problem = _metrics_problem(metrics)
+        if problem:
+            raise RunDirError(
+                f"{self.metrics_path} is damaged ({problem}); python train.py "
+                f"resume={self.path} rebuilds it from the run's final checkpoint"
+            )
         return metrics
 
     def final_checkpoint(self) -> Path:
@@ -554,12 +700,46 @@ class RunDir:
                 f"finish it again with python train.py resume={self.path}"
             )
         if newest and newest[0].name != name:
+            try:  # a file named as a newer checkpoint that is not one is what to say
+                self.load_checkpoint(newest[0])
+            except CheckpointError as exc:
+                raise RunDirError(
+                    f"run {self.path}: {exc}; python train.py resume={self.path} moves it aside"
+                ) from None
             raise RunDirError(
                 f"run {self.path} has not finished: it trained past its metrics.json "
                 f"({newest[0].name} is newer than {name}); finish it with "
                 f"python train.py resume={self.path}"
             )
         return self.checkpoint_dir / name
+
+    def read_final(self) -> tuple[dict[str, Any], dict[str, Any], Path]:
+        """A finished run's metrics with the checkpoint they were computed from, both checked.
+
+        What ``reuse=true`` and the evaluation take a finished run for: ``metrics.json``
+        readable and well-formed, its checkpoint the newest, loadable, named after its
+        content, and holding the env steps and config hash the metrics state.
+
+        Returns:
+            ``(metrics, checkpoint payload, checkpoint file)``.
+
+        Raises:
+            RunDirError: If the run is unfinished or its metrics are damaged or disagree with
+                their checkpoint (``resume=`` finishes or rebuilds it).
+            CheckpointError: If the final checkpoint cannot be loaded.
+        """
+        metrics = self.read_metrics()
+        path = self.final_checkpoint()
+        payload, _ = self.load_checkpoint(path)
+        if payload.get("frames") != metrics["env_steps"] or (
+            "config_hash" in metrics and payload.get("config_hash") != metrics["config_hash"]
+        ):
+            raise RunDirError(
+                f"{self.metrics_path} and its checkpoint {path.name} disagree (env steps "
+                f"{metrics['env_steps']!r} and {payload.get('frames')!r}, or the config hash): "
+                f"python train.py resume={self.path} rebuilds the metrics from the checkpoint"
+            )
+        return metrics, payload, path
 
     def write_json(self, name: str, data: Any) -> Path:
         """Write ``<run>/<name>`` as JSON atomically; non-finite numbers are refused.
@@ -579,9 +759,11 @@ class RunDir:
         found = []
         for path in Path(root).rglob(cls.CONFIG):
             try:
-                data = yaml.safe_load(path.read_text())
+                text = path.read_text()
+                check_yaml_size(text, str(path))
+                data = yaml.safe_load(text)
                 key = (data["scenario"]["name"], data["agent"], data["seed"])
-            except (OSError, yaml.YAMLError, KeyError, TypeError):
+            except (OSError, UnicodeDecodeError, yaml.YAMLError, ConfigError, KeyError, TypeError):
                 continue
             if key == (cfg.scenario.name, cfg.agent, cfg.seed):
                 found.append((path.stat().st_mtime, path.parent))
@@ -655,6 +837,81 @@ class RunDir:
             else:
                 raise RunDirError(f"{p} is not a run folder or a folder of runs")
         return runs
+
+
+def _explain(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC:
+        return "the disk is full"
+    if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return "the folder is read-only or not writable"
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _check_parents(path: Path) -> None:
+    """Refuse a run folder path below a file (``runs/<scenario>/<agent>`` made a file).
+
+    Raises:
+        RunDirError: Naming the file in the way.
+    """
+    for parent in reversed(path.parents):
+        if parent.exists() and not parent.is_dir():
+            raise RunDirError(
+                f"cannot create the run folder {path}: {parent} is a file, not a folder; move "
+                "it away or choose another run_dir="
+            )
+
+
+def _check_payload(path: Path, payload: Any) -> None:
+    """Refuse a loaded checkpoint that is not ours, of another format, or misnamed.
+
+    Raises:
+        CheckpointError: Naming the file and what is wrong.
+    """
+    if not isinstance(payload, dict) or payload.get("magic") != _MAGIC:
+        raise CheckpointError(f"{path} is not a deepnoma checkpoint")
+    if payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path} has checkpoint format {payload.get('format')!r}; this deepnoma reads "
+            f"format {CHECKPOINT_FORMAT}"
+        )
+    stem = path.name.removeprefix("step_").removesuffix(".pt")
+    frames = payload.get("frames")
+    if path.name.startswith("step_") and stem.isdigit() and frames != int(stem):
+        raise CheckpointError(
+            f"{path} holds the checkpoint of {frames!r} env steps, not the {int(stem):,} its name "
+            f"says (renamed or copied over): give it back its name, step_{frames:015d}.pt, or "
+            "remove it"
+            if isinstance(frames, int)
+            else f"{path} holds no env step count (frames): it is damaged"
+        )
+
+
+# What metrics.json must hold for the programs that read it (sweep summaries, the report).
+_METRIC_TYPES: dict[str, tuple[tuple[type, ...], str]] = {
+    "agent": ((str,), "a string"),
+    "seed": ((int,), "an integer"),
+    "env_steps": ((int,), "an integer"),
+    "wall_time_s": ((int, float), "a number"),
+    "test_steady_sum_rate": ((int, float), "a number"),
+    "checkpoint": ((str,), "a string"),
+}
+
+
+def _metrics_problem(metrics: Any) -> str | None:
+    """What is wrong with a parsed ``metrics.json`` (None when it is well-formed)."""
+    if not isinstance(metrics, dict):
+        return f"it holds a {type(metrics).__name__}, not the metrics"
+    for key, (types, kind) in _METRIC_TYPES.items():
+        if key not in metrics:
+            return f"no {key}"
+        value = metrics[key]
+        if isinstance(value, bool) or not isinstance(value, types):
+            return f"{key} = {value!r} is not {kind}"
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"{key} = {value!r} is not finite"
+    if metrics["env_steps"] < 0:
+        return f"env_steps = {metrics['env_steps']} is negative"
+    return None
 
 
 def check_resumable(saved: Config, cfg: Config, frames_done: int) -> None:

@@ -32,7 +32,7 @@ from tqdm import tqdm
 from deepnoma.agents import AGENTS, Agent, make_agent, trainability_problems
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
-from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
+from deepnoma.errors import CheckpointError, RunDirError, TrainingDiverged, UserError
 from deepnoma.grid import state_number
 from deepnoma.runtime import compile_cache_dir, configure_threads, resolve_device
 from deepnoma.test_scenario import common_draws, run_test
@@ -373,7 +373,7 @@ class Trainer:
         """Restore the newest loadable checkpoint; None when the run has none."""
         if not run.checkpoints():
             return None
-        ckpt, path = run.load_checkpoint()
+        ckpt, path = run.load_checkpoint(set_aside=True)
         try:
             saved = Config.model_validate(ckpt["config"])
             progress = _Progress(**ckpt["progress"])
@@ -430,6 +430,7 @@ class Trainer:
             self.folder, self.run_dir = run, run.path
         if not resume:
             return run, None
+        run.check_layout(self.cfg.logger.backend)  # before anything is changed or removed
         run.clean_temporaries()
         p = self._restore(run)
         if p is None and run.is_finished():
@@ -475,7 +476,17 @@ class Trainer:
         try:
             run, p = self._open(resume)
             if resume and p is not None and run.is_finished():
-                metrics = run.read_metrics()
+                try:
+                    metrics = run.read_metrics()
+                except RunDirError:
+                    # The checkpoint is final (_open kept the results): rebuild them from it.
+                    print(
+                        f"note: {run.metrics_path} is damaged; rebuilding the run's results "
+                        "from its final checkpoint",
+                        file=sys.stderr,
+                    )
+                    run.record_provenance(self.argv, self.launcher)
+                    return self._finish(run, p)
                 if metrics.get("env_steps") == p.frames:
                     print(f"{run.path} has already finished ({p.frames:,} env steps)")
                     return metrics
