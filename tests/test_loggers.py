@@ -100,6 +100,54 @@ def test_make_logger_builds_the_chosen_backend(tmp_path, backend, kind, folder):
     assert [p.name for p in tmp_path.iterdir()] == [folder]
 
 
+# ---------------------------------------------------------------------- TensorBoard
+def _raw_scalars(run: Path) -> dict[str, list[int]]:
+    """Every scalar record of a run's event files, as raw readers see them (no purging)."""
+    from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
+
+    steps: dict[str, list[int]] = {}
+    for path in sorted((run / "tb").glob("events.out.tfevents.*")):
+        for event in EventFileLoader(str(path)).Load():
+            for value in event.summary.value:
+                if value.metadata.plugin_data.plugin_name == "scalars":
+                    steps.setdefault(value.tag, []).append(event.step)
+    return steps
+
+
+def test_the_event_files_of_a_resumed_run_hold_each_point_once(tmp_path):
+    from helpers import tb_scalars
+
+    Trainer(_cfg(), tmp_path / "full").run()
+    with pytest.raises(RunInterrupted):
+        # Batch 7 is logged after the checkpoint of batch 6: the crash loses it.
+        Trainer(_cfg(), tmp_path / "cut").run(stop_after=7)
+    assert max(_raw_scalars(tmp_path / "cut")["train/epsilon"]) == 7 * 640
+    Trainer(_cfg(), tmp_path / "cut").run(resume=True)
+    full, cut = _raw_scalars(tmp_path / "full"), _raw_scalars(tmp_path / "cut")
+    assert cut == full  # not only as TensorBoard shows them: in the files
+    assert full["train/epsilon"] == [640 * k for k in range(1, 21)]
+    shown = tb_scalars(tmp_path / "cut")
+    assert {k: [s for s, _ in v] for k, v in shown.items()} == {
+        k: v for k, v in cut.items() if not k.startswith("perf/")
+    }
+    assert len(list((tmp_path / "cut" / "tb").glob("events.out.tfevents.*"))) == 2
+
+
+def test_a_tensorboard_resume_drops_later_records_and_a_torn_last_one(tmp_path):
+    from deepnoma.training.logger import drop_events_after
+
+    logger = RunLogger(str(tmp_path))
+    for step in (640, 1280, 1920):
+        logger.log_scalars({"train/loss": step / 640}, step)
+    logger.close()
+    (path,) = (tmp_path / "tb").iterdir()
+    path.write_bytes(path.read_bytes() + b"\x10\x00\x00\x00")  # a record cut short
+    drop_events_after(tmp_path / "tb", 1280)
+    assert _raw_scalars(tmp_path) == {"train/loss": [640, 1280]}
+    drop_events_after(tmp_path / "tb", 1280)  # nothing more to drop: the file is unchanged
+    assert _raw_scalars(tmp_path) == {"train/loss": [640, 1280]}
+
+
 # ---------------------------------------------------------------------- CSV
 def test_csv_after_a_crash_and_resume_equals_the_uninterrupted_run(tmp_path):
     Trainer(_cfg("logger=csv"), tmp_path / "full").run()

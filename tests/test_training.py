@@ -263,10 +263,12 @@ def test_memory_that_cannot_fit_is_refused_before_anything_runs(tmp_path, in_pro
     assert problems[0].startswith("train.envs=1,000,000,000: a batch of train.envs x ")
     assert problems[1].startswith("eval.draws=100,000,000: the test of eval.draws x eval.slots")
     assert memory.memory_problems(cfg, available=1 << 50) == []  # a petabyte holds them
-    small = load_config("tiny_2uav", ["train.envs=64", "train.total_frames=2560"])
+    small = load_config("tiny_2uav", ["train.envs=64", "train.total_frames=2560", "eval.draws=4"])
     need = memory.train_bytes(small)
+    assert memory.eval_bytes(small.scenario, small.eval) < need  # the batch is the larger
     assert memory.memory_problems(small, available=need) == []  # the bound is the limit
-    assert memory.memory_problems(small, available=need - 1)[0].startswith("train.envs=64:")
+    (problem,) = memory.memory_problems(small, available=need - 1)
+    assert problem.startswith("train.envs=64: a batch of train.envs x steps_per_batch = 2,560")
     monkeypatch.setattr(memory, "device_memory", lambda device: need - 1)
     code, stderr = in_process(
         "train.py",
@@ -277,7 +279,7 @@ def test_memory_that_cannot_fit_is_refused_before_anything_runs(tmp_path, in_pro
         "eval.draws=4",
     )
     assert code == 2 and "train.envs=64: a batch of train.envs x steps_per_batch" in stderr, stderr
-    assert "more than the 0.0 GiB of memory of cpu" in stderr
+    assert f"more than the {(need - 1) / 1024:.1f} KiB of memory of cpu" in stderr
     assert not (tmp_path / "runs").exists()
 
 

@@ -103,7 +103,11 @@ def eval_bytes(scenario: ScenarioConfig, ev: EvalConfig) -> int:
 
 
 def _gib(nbytes: int) -> str:
-    return f"{nbytes / 2**30:,.1f} GiB"
+    """``nbytes`` in GiB, MiB, KiB or bytes, whichever reads best."""
+    for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if nbytes >= size:
+            return f"{nbytes / size:,.1f} {unit}"
+    return f"{nbytes} bytes"
 
 
 def eval_memory_problems(

@@ -6,10 +6,12 @@ calls (``log_config``, ``log_scalars``, ``log_figure``, ``flush``, ``close``).
 TensorBoard and CSV resume exactly. The trainer logs every point of an env step before it
 writes that step's checkpoint, and the logger is flushed first; a resume from the checkpoint of
 env step ``s`` then drops the points the killed process wrote after its checkpoint, which the
-resumed run writes again. TensorBoard opens its event file with ``purge_step = s + 1``, so it
-hides them; CSV deletes every row of a step above ``s`` (and a torn last row) before it
-appends. A killed-and-resumed run's scalars are the uninterrupted run's (wall-clock and
-throughput tags aside).
+resumed run writes again. Both delete them from their files before they append: TensorBoard
+rewrites each event file of ``tb/`` without its records of a step above ``s`` (and without a
+torn last record), CSV deletes those rows (and a torn last row). A killed-and-resumed run's
+files then hold the uninterrupted run's points, each once (wall-clock and throughput tags
+aside), for TensorBoard and for any other reader of event files alike (TensorBoard's own
+``purge_step`` would only hide them from TensorBoard).
 
 wandb and MLflow cannot delete a logged point: a resume continues the same wandb or MLflow run
 (its id is kept in the run folder), and the points the killed process logged after its last
@@ -21,6 +23,7 @@ store in the run folder unless ``logger.mlflow_tracking_uri`` names another.
 from __future__ import annotations
 
 import os
+import struct
 import time
 import uuid
 from pathlib import Path
@@ -32,7 +35,7 @@ from torchrl.record.loggers import CSVLogger, MLFlowLogger, TensorboardLogger, W
 
 from deepnoma.config import Config
 from deepnoma.errors import ConfigError
-from deepnoma.training.checkpoint import atomic_write_text
+from deepnoma.training.checkpoint import atomic_write, atomic_write_text
 from deepnoma.training.run_dir import RunDir
 
 __all__ = [
@@ -42,6 +45,7 @@ __all__ = [
     "RunLogger",
     "TrainingLogger",
     "WandbRunLogger",
+    "drop_events_after",
     "make_logger",
 ]
 
@@ -81,7 +85,7 @@ def make_logger(
             seed name the run in wandb and MLflow).
         run_path: The run folder.
         resume_from: The env step of the checkpoint a run resumes from (None for a run that
-            starts at step 0): TensorBoard and CSV drop what was logged after it.
+            starts at step 0): TensorBoard and CSV delete what was logged after it.
 
     Raises:
         ConfigError: If the backend's package (wandb, mlflow) is not installed.
@@ -119,18 +123,20 @@ class RunLogger(TensorboardLogger):
     Args:
         run_dir: The run folder.
         resume_from: The env step of the checkpoint a run resumes from (None for a new run):
-            points logged after it are purged.
+            the points logged after it are deleted from the event files
+            (``drop_events_after``) before the new file is opened.
     """
 
     def __init__(self, run_dir: str, resume_from: int | None = None) -> None:
-        self._purge_step = None if resume_from is None else resume_from + 1
+        self._resume_from = resume_from
         super().__init__(exp_name=RunDir.TB, log_dir=run_dir)
 
     def _create_experiment(self) -> SummaryWriter:
         folder = os.path.join(self.log_dir, self.exp_name)
-        if self._purge_step is not None:
+        if self._resume_from is not None:
+            drop_events_after(folder, self._resume_from)
             _wait_for_a_later_file_name(folder)
-        return SummaryWriter(log_dir=folder, purge_step=self._purge_step)
+        return SummaryWriter(log_dir=folder)
 
     def log_config(self, config: dict[str, Any]) -> None:
         """Log a nested config as the run's HParams entry and as a markdown table.
@@ -391,12 +397,57 @@ def _stored_run_id(path: Path) -> str | None:
     return text or None
 
 
+_RECORD_HEAD = struct.Struct("<QI")  # a TFRecord's length and the CRC of that length
+_RECORD_CRC = 4  # the CRC of the data that follows it
+
+
+def _event_records(data: bytes) -> list[tuple[int, bytes]]:
+    """The complete records of an event file: ``(step, raw bytes)`` each, in file order.
+
+    A TFRecord is its length (uint64), a CRC of it, the serialized ``Event`` and a CRC of
+    that; a record cut short (a killed writer's last) ends the list, as it ends a reader's.
+    """
+    from tensorboard.compat.proto.event_pb2 import Event
+
+    records, at = [], 0
+    while at + _RECORD_HEAD.size <= len(data):
+        length, _ = _RECORD_HEAD.unpack_from(data, at)
+        end = at + _RECORD_HEAD.size + length + _RECORD_CRC
+        if end > len(data):
+            break
+        event = Event()
+        try:
+            event.ParseFromString(data[at + _RECORD_HEAD.size : end - _RECORD_CRC])
+        except Exception:  # protobuf's DecodeError: a damaged record ends the file too
+            break
+        records.append((event.step, data[at:end]))
+        at = end
+    return records
+
+
+def drop_events_after(folder: str | os.PathLike[str], step: int) -> None:
+    """Delete the records of a step above ``step`` from every event file under ``folder``.
+
+    What a resume from the checkpoint of env step ``step`` does before it logs: the killed
+    process's points after its checkpoint are logged again by the resumed run, so they go
+    from the files themselves (TensorBoard's ``purge_step`` hid them from TensorBoard only;
+    other readers counted them twice). Records without a step (the file version, the config
+    at step 0) stay; a torn last record goes. Each changed file is rewritten atomically.
+    """
+    for path in sorted(Path(folder).glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        kept = b"".join(raw for s, raw in _event_records(data) if s <= step)
+        if kept != data:
+            atomic_write(path, lambda f, kept=kept: f.write(kept))
+
+
 def _wait_for_a_later_file_name(folder: str) -> None:
     """Wait until a new event file's name sorts after every existing one's.
 
     TensorBoard reads a folder's event files in name order, and a name holds the creation
     time in whole seconds before the pid: a resumed run's file made in the same second as the
-    killed run's could sort first, and its purge would then apply to the wrong file.
+    killed run's could sort first, and a reader would then meet its steps before the earlier
+    ones.
     """
     stamps = []
     for name in os.listdir(folder) if os.path.isdir(folder) else ():
