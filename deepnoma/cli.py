@@ -10,7 +10,14 @@ from collections.abc import Callable, Sequence
 from deepnoma.errors import CliError, UserError, check_unique_keys, parse_bool
 from deepnoma.plugins import load_plugins
 
-__all__ = ["CliError", "fill_help", "main_guard", "parse_bool", "split_args"]
+__all__ = [
+    "CliError",
+    "check_paths_given",
+    "fill_help",
+    "main_guard",
+    "parse_bool",
+    "split_args",
+]
 
 HELP_WIDTH = 96
 """Width the filled-in parts of a ``--help`` text are wrapped to."""
@@ -77,8 +84,7 @@ def split_args(
         strings in order (config overrides), and the other arguments.
 
     Raises:
-        CliError: For an unknown ``--option``, a key given twice, or a selector given an empty
-            value (``out=``).
+        CliError: For an unknown ``--option`` or a key given twice.
     """
     selected: dict[str, str] = {}
     overrides: list[str] = []
@@ -96,12 +102,25 @@ def split_args(
         check_unique_keys([*keyed, arg])
         keyed.append(arg)
         if key in selectors:
-            if not value:
-                raise CliError(f"{key}= is empty: give it a value or leave it out")
             selected[key] = value
         else:
             overrides.append(arg)
     return selected, overrides, positional
+
+
+def check_paths_given(selected: dict[str, str], fixes: dict[str, str]) -> None:
+    """Refuse a path selector given empty (``out=``), which would mean the working directory.
+
+    Args:
+        selected: The selectors of ``split_args``.
+        fixes: For each path selector, what to give instead (its message's second half).
+
+    Raises:
+        CliError: Naming the selector and the fix.
+    """
+    for key, fix in fixes.items():
+        if key in selected and not selected[key].strip():
+            raise CliError(f"{key}= is empty: {fix}")
 
 
 def main_guard(main: Callable[[list[str]], int], doc: str | Callable[[], str]) -> None:

@@ -161,6 +161,18 @@ def test_a_resume_checks_what_can_fail_before_it_removes_anything(finished, cli,
     assert snapshot(finished) == before  # metrics.json (where it was a file) is still there
 
 
+def test_an_unfinished_run_whose_checkpoints_are_a_file_is_refused_before_training(finished, cli):
+    (finished / "metrics.json").unlink()  # unfinished: once it trained, then failed to save
+    shutil.rmtree(finished / "checkpoints")
+    (finished / "checkpoints").write_text("x")
+    before = snapshot(finished)
+    out = cli("train.py", f"resume={finished}")
+    assert out.returncode == 2, out.stderr
+    assert f"{finished / 'checkpoints'} is a file, not a folder" in out.stderr
+    assert "free space" not in out.stderr and "resuming" not in out.stdout
+    assert snapshot(finished) == before
+
+
 def test_a_resume_into_an_unwritable_folder_is_refused_first(finished, cli, monkeypatch):
     # Tests run as root, whom chmod does not stop: os.access says what a user would meet.
     real = os.access
@@ -302,6 +314,15 @@ def test_a_report_folder_that_is_not_writable_is_refused_before_any_work(
     run = cli("evaluate.py", str(finished), "out=", "eval.draws=4")
     assert run.returncode == 2 and "out= is empty" in run.stderr
     assert not (tmp_path / "runs").exists()  # no report under the default folder either
+
+
+def test_a_test_too_large_for_memory_is_refused_before_it_is_allocated(finished, tmp_path, cli):
+    out = cli("evaluate.py", str(finished), "eval.draws=100000000", f"out={tmp_path / 'r'}")
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "eval.draws=100,000,000: the test of eval.draws x eval.slots = 4,000,000,000" in (
+        out.stderr
+    )
+    assert not (tmp_path / "r").exists()
 
 
 # ---------------------------------------------------------------------- truncated files

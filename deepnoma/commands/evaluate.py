@@ -42,7 +42,7 @@ import os
 from datetime import datetime
 from pathlib import Path
 
-from deepnoma.cli import CliError, main_guard, parse_bool, split_args
+from deepnoma.cli import CliError, check_paths_given, main_guard, parse_bool, split_args
 from deepnoma.config import ConfigError, apply_overrides
 from deepnoma.config.memory import eval_memory_problems
 from deepnoma.evaluation.report import evaluate_runs, write_report
@@ -88,6 +88,9 @@ def _check_out(out: Path) -> None:
 def main(argv: list[str]) -> int:
     """Evaluate, write the report, print the table."""
     selected, overrides, positional = split_args(argv, ("out", "formats", "animation"))
+    check_paths_given(
+        selected, {"out": "give the report's folder, or leave out= out for the default one"}
+    )
     # Every argument is checked before any work, so a typo writes nothing. (figures imports
     # matplotlib: only here, as write_report does, so that --help and errors stay quick.)
     from deepnoma.evaluation.figures import parse_formats
@@ -104,7 +107,7 @@ def main(argv: list[str]) -> int:
         if not key.startswith("eval."):
             raise CliError(
                 f"unknown argument {key!r}: evaluate.py takes out=, formats=, animation= and "
-                "eval.KEY=VALUE"
+                "eval.KEY=VALUE (a run folder whose name holds '=' is given as ./NAME)"
             )
     if "out" in selected:
         _check_out(Path(selected["out"]))
@@ -117,17 +120,13 @@ def main(argv: list[str]) -> int:
     problems = eval_memory_problems(saved.scenario, eval_cfg, saved.runtime.device)
     if problems:  # e.g. eval.draws=100000000: refused before anything is allocated
         raise ConfigError("cannot evaluate:\n  " + "\n  ".join(problems))
-    report = evaluate_runs(runs, eval_cfg)
     if "out" in selected:
         out = Path(selected["out"])
-    else:
-        out = (
-            Path("runs")
-            / report.scenario.name
-            / "report"
-            / datetime.now().strftime("%Y%m%d-%H%M%S")
-        )
+    else:  # the runs are of one scenario (evaluate_runs checks): the first run's names it
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = Path("runs") / saved.scenario.name / "report" / stamp
         _check_out(out)
+    report = evaluate_runs(runs, eval_cfg)
     with atomic_folder(out) as folder:  # a report is written whole or not at all
         written = write_report(report, folder, formats=formats, animations=animation)
     files = {name: out / Path(path).relative_to(folder) for name, path in written.items()}

@@ -31,6 +31,7 @@ from datetime import datetime
 from pathlib import Path
 
 from deepnoma.cli import CliError, main_guard
+from deepnoma.errors import check_unique_keys
 from deepnoma.evaluation.report import BaselinesAhead, evaluate_runs, summary_rows, write_report
 from deepnoma.sweep import Job, sweep
 
@@ -78,6 +79,7 @@ def _local_cores(passed: list[str]) -> tuple[int, bool, bool]:
 
 def main(argv: list[str]) -> int:
     """Train the missing runs, evaluate, print the table and the claims."""
+    check_unique_keys(argv)  # the one rule of every program: each key once
     selected, passed = {}, []
     for arg in argv:
         key, sep, value = arg.partition("=")

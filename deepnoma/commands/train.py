@@ -67,7 +67,7 @@ import json
 from pathlib import Path
 
 from deepnoma.agents import AGENTS, trainability_problems
-from deepnoma.cli import CliError, fill_help, main_guard, parse_bool, split_args
+from deepnoma.cli import CliError, check_paths_given, fill_help, main_guard, parse_bool, split_args
 from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
@@ -109,6 +109,13 @@ def main(argv: list[str]) -> int:
     if argv[:2] in (["--cfg", "job"], ["-c", "job"]):
         print_cfg, argv = True, argv[2:]
     selected, overrides, positional = split_args(argv, ("config", "resume", "run_dir", "reuse"))
+    check_paths_given(
+        selected,
+        {
+            "run_dir": "give the run's folder, or leave run_dir= out for a new one under runs/",
+            "resume": "give the folder of the run to continue",
+        },
+    )
     if positional:
         raise CliError(
             f"unexpected argument {positional[0]!r}: arguments are key=value "
