@@ -262,12 +262,12 @@ def test_memory_that_cannot_fit_is_refused_before_anything_runs(tmp_path, in_pro
     assert len(problems) == 2, problems
     assert problems[0].startswith("train.envs=1,000,000,000: a batch of train.envs x ")
     assert problems[1].startswith("eval.draws=100,000,000: the test of eval.draws x eval.slots")
-    assert memory.memory_problems(cfg, available=1 << 50) == []  # a petabyte holds them
+    assert cfg.memory_problems(available=1 << 50) == []  # a petabyte holds them
     small = load_config("tiny_2uav", ["train.envs=64", "train.total_frames=2560", "eval.draws=4"])
-    need = memory.train_bytes(small)
-    assert memory.eval_bytes(small.scenario, small.eval) < need  # the batch is the larger
-    assert memory.memory_problems(small, available=need) == []  # the bound is the limit
-    (problem,) = memory.memory_problems(small, available=need - 1)
+    need = small.batch_bytes()
+    assert small.test_bytes() < need  # the batch is the larger
+    assert small.memory_problems(available=need) == []  # the bound is the limit
+    (problem,) = small.memory_problems(available=need - 1)
     assert problem.startswith("train.envs=64: a batch of train.envs x steps_per_batch = 2,560")
     monkeypatch.setattr(memory, "device_memory", lambda device: need - 1)
     code, stderr = in_process(
@@ -285,7 +285,6 @@ def test_memory_that_cannot_fit_is_refused_before_anything_runs(tmp_path, in_pro
 
 @pytest.mark.parametrize("agent", ["central_q", "decentral_q", "linear_sarsa", "dqn", "vdn"])
 def test_the_memory_estimate_is_a_lower_bound_of_the_real_tensors(tmp_path, agent):
-    from deepnoma.config.memory import eval_bytes, train_bytes
     from deepnoma.test_scenario import common_draws
     from deepnoma.training.trainer import probed_collector
 
@@ -306,12 +305,12 @@ def test_the_memory_estimate_is_a_lower_bound_of_the_real_tensors(tmp_path, agen
     )
     batch = next(iter(collector))
     collector.shutdown()
-    assert train_bytes(cfg) <= sum(t.numel() * t.element_size() for t in batch.values(True, True))
+    assert cfg.batch_bytes() <= sum(t.numel() * t.element_size() for t in batch.values(True, True))
     test = cfg.scenario.model_copy(update={"episode_length": cfg.eval.slots})
     env = UavNomaEnv(test, batch_size=cfg.eval.draws, start_cells=cfg.scenario.test_start)
     td = env.rollout(cfg.eval.slots, trainer.agent.greedy_policy(), break_when_any_done=False)
     held = sum(t.numel() * t.element_size() for t in td.values(True, True))
-    assert eval_bytes(cfg.scenario, cfg.eval) <= held + common_draws(cfg.scenario, cfg.eval).numel()
+    assert cfg.test_bytes() <= held + common_draws(cfg.scenario, cfg.eval).numel()
 
 
 def test_train_py_exits_2_in_its_own_process(tmp_path, cli):

@@ -44,7 +44,6 @@ from pathlib import Path
 
 from deepnoma.cli import CliError, check_paths_given, main_guard, parse_bool, split_args
 from deepnoma.config import ConfigError, apply_overrides
-from deepnoma.config.memory import eval_memory_problems
 from deepnoma.evaluation.report import evaluate_runs, write_report
 from deepnoma.sweep import SUMMARY, read_summary
 from deepnoma.training.checkpoint import atomic_folder
@@ -117,7 +116,7 @@ def main(argv: list[str]) -> int:
     # messages as train.py.
     saved = first.read_config()
     eval_cfg = apply_overrides(saved.model_dump(), overrides, source="evaluate.py eval.*").eval
-    problems = eval_memory_problems(saved.scenario, eval_cfg, saved.runtime.device)
+    problems = saved.model_copy(update={"eval": eval_cfg}).memory_problems(train=False)
     if problems:  # e.g. eval.draws=100000000: refused before anything is allocated
         raise ConfigError("cannot evaluate:\n  " + "\n  ".join(problems))
     if "out" in selected:

@@ -4,8 +4,9 @@
 holds ``train.envs x steps_per_batch`` env steps, and the test ``eval.draws x eval.slots``.
 A value the schema accepts (any positive count) may still ask for terabytes, which would end
 in an allocation error, or in the kernel killing the process, long after the run folder was
-made. ``memory_problems`` refuses it first, from a lower bound of those tensors' bytes
-computed from the config alone (nothing is allocated), compared with the device's memory: the
+made. ``Config.memory_problems`` (``deepnoma.config.schema``, through the trainability check
+every program makes first) refuses it, from a lower bound of those tensors' bytes computed
+from the config alone (nothing is allocated), compared with the device's memory: the
 machine's physical memory on CPU, the GPU's on CUDA.
 
 The bound counts only what every run certainly holds, per env copy and slot: the action mask
@@ -21,19 +22,16 @@ may still not fit; one that fails cannot.
 from __future__ import annotations
 
 import os
-from typing import TYPE_CHECKING
 
 import torch
-
-if TYPE_CHECKING:
-    from deepnoma.config.schema import Config, EvalConfig, ScenarioConfig
 
 __all__ = [
     "device_memory",
     "eval_bytes",
-    "eval_memory_problems",
-    "memory_problems",
+    "eval_memory_problem",
+    "size_text",
     "train_bytes",
+    "train_memory_problem",
 ]
 
 _F32, _I64, _BOOL = 4, 8, 1
@@ -62,47 +60,50 @@ def device_memory(device: str) -> int | None:
     return None
 
 
-def _step_bytes(n: int, a: int) -> int:
-    """Bytes of one env step that every collector batch holds (``n`` UAVs, ``a`` actions)."""
-    mask = 2 * n * a * _BOOL  # ("agents", "action_mask"), observation and next
-    action = n * _I64
-    rewards = _F32 + n * _F32  # eq. (7) and eq. (20)
+def _step_bytes(n_uavs: int, n_actions: int) -> int:
+    """Bytes of one env step that every collector batch holds."""
+    mask = 2 * n_uavs * n_actions * _BOOL  # ("agents", "action_mask"), observation and next
+    action = n_uavs * _I64
+    rewards = _F32 + n_uavs * _F32  # eq. (7) and eq. (20)
     flags = 2 * 3 * _BOOL  # done, terminated, truncated, observation and next
     logged = 2 * (_F32 + _BOOL)  # sum_rate and collision, observation and next
     return mask + action + rewards + flags + logged
 
 
-def train_bytes(cfg: Config) -> int:
-    """A lower bound of the bytes of one collector batch of ``cfg`` (all stacked seeds).
+def train_bytes(copies: int, slots: int, n_uavs: int, n_actions: int) -> int:
+    """A lower bound of the bytes of one collector batch of ``copies x slots`` env steps.
 
-    ``train.envs x train.seeds`` copies, ``steps_per_batch`` slots each (see the module
-    docstring for what is counted).
+    Args:
+        copies: Env copies (``train.envs x train.seeds``).
+        slots: Slots per batch (``steps_per_batch``).
+        n_uavs: N.
+        n_actions: A.
     """
-    s = cfg.scenario
-    copies = cfg.train.envs * cfg.train.seeds
-    return copies * cfg.steps_per_batch * _step_bytes(s.n_uavs, s.n_actions)
+    return copies * slots * _step_bytes(n_uavs, n_actions)
 
 
-def eval_bytes(scenario: ScenarioConfig, ev: EvalConfig) -> int:
+def eval_bytes(draws: int, slots: int, n_uavs: int, n_actions: int, cells: int) -> int:
     """A lower bound of the bytes of the test: its rollout and its common user draws.
 
-    ``eval.draws`` copies of the full-key env for ``eval.slots`` slots, and the
-    ``[slots, draws, C]`` bool draws of the ``C`` candidate user cells.
+    Args:
+        draws: ``eval.draws`` copies of the full-key env.
+        slots: ``eval.slots``.
+        n_uavs: N.
+        n_actions: A.
+        cells: C, the candidate user cells (the draws are ``[slots, draws, C]`` bool).
     """
-    n, a = scenario.n_uavs, scenario.n_actions
-    part = scenario.users.build(scenario.grid.nx, scenario.grid.ny, 1, "cpu")
-    c = int(part.candidate_index.numel())
+    n = n_uavs
     full = (
-        _step_bytes(n, a)
+        _step_bytes(n, n_actions)
         + 2 * n * (2 + 3 * n) * _F32  # observation
         + 2 * n * (2 * _I64 + _I64 + _F32 + _BOOL)  # position, cell_index, rate, invalid_move
         + 2 * (2 * n * _F32 + _I64)  # state, slot
-        + 2 * c * 2 * _BOOL  # users and assoc (int8)
+        + 2 * cells * 2 * _BOOL  # users and assoc (int8)
     )
-    return ev.draws * ev.slots * (full + c * _BOOL)
+    return draws * slots * (full + cells * _BOOL)
 
 
-def _gib(nbytes: int) -> str:
+def size_text(nbytes: int) -> str:
     """``nbytes`` in GiB, MiB, KiB or bytes, whichever reads best."""
     for unit, size in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
         if nbytes >= size:
@@ -110,57 +111,46 @@ def _gib(nbytes: int) -> str:
     return f"{nbytes} bytes"
 
 
-def eval_memory_problems(
-    scenario: ScenarioConfig, ev: EvalConfig, device: str, available: int | None = None
-) -> list[str]:
-    """Why the test of ``ev`` on ``scenario`` cannot fit in ``device``'s memory (empty if it may).
+def train_memory_problem(
+    envs: int, seeds: int, slots: int, need: int, device: str, available: int | None
+) -> str | None:
+    """Why a training batch of ``need`` bytes cannot fit (None when it may).
 
     Args:
-        scenario: The scenario.
-        ev: The test (``eval.draws``, ``eval.slots``).
-        device: The ``runtime.device`` it runs on.
-        available: Bytes of memory to compare with; ``device_memory(device)`` when None.
-
-    Returns:
-        One message naming ``eval.draws``, the estimate and the memory, or nothing.
+        envs: ``train.envs``.
+        seeds: ``train.seeds``.
+        slots: ``steps_per_batch``.
+        need: ``train_bytes`` of the batch.
+        device: ``runtime.device``.
+        available: The device's bytes (``device_memory``); None: unknown, no problem.
     """
-    available = device_memory(device) if available is None else available
-    if available is None:
-        return []
-    need = eval_bytes(scenario, ev)
-    if need <= available:
-        return []
-    return [
-        f"eval.draws={ev.draws:,}: the test of eval.draws x eval.slots = "
-        f"{ev.draws * ev.slots:,} env steps needs at least {_gib(need)}, more than the "
-        f"{_gib(available)} of memory of {device}: lower eval.draws (or eval.slots)"
-    ]
+    if available is None or need <= available:
+        return None
+    stacked = f" x train.seeds {seeds}" if seeds > 1 else ""
+    return (
+        f"train.envs={envs:,}: a batch of train.envs x steps_per_batch{stacked} = "
+        f"{envs * slots * seeds:,} env steps needs at least {size_text(need)}, more than the "
+        f"{size_text(available)} of memory of {device}: lower train.envs (or "
+        "train.steps_per_batch)"
+    )
 
 
-def memory_problems(cfg: Config, available: int | None = None) -> list[str]:
-    """Why ``cfg``'s training batch or its test cannot fit in memory (empty when they may).
+def eval_memory_problem(
+    draws: int, slots: int, need: int, device: str, available: int | None
+) -> str | None:
+    """Why the test of ``need`` bytes cannot fit (None when it may).
 
     Args:
-        cfg: A validated config.
-        available: Bytes of memory to compare with; ``device_memory(cfg.runtime.device)`` when
-            None.
-
-    Returns:
-        One message per problem, naming the key (``train.envs``, ``eval.draws``), the estimate
-        and the memory.
+        draws: ``eval.draws``.
+        slots: ``eval.slots``.
+        need: ``eval_bytes`` of the test.
+        device: ``runtime.device``.
+        available: The device's bytes (``device_memory``); None: unknown, no problem.
     """
-    device = cfg.runtime.device
-    available = device_memory(device) if available is None else available
-    if available is None:
-        return []
-    problems = []
-    need = train_bytes(cfg)
-    if need > available:
-        seeds = f" x train.seeds {cfg.train.seeds}" if cfg.train.seeds > 1 else ""
-        problems.append(
-            f"train.envs={cfg.train.envs:,}: a batch of train.envs x steps_per_batch{seeds} = "
-            f"{cfg.train.envs * cfg.steps_per_batch * cfg.train.seeds:,} env steps needs at "
-            f"least {_gib(need)}, more than the {_gib(available)} of memory of {device}: "
-            "lower train.envs (or train.steps_per_batch)"
-        )
-    return problems + eval_memory_problems(cfg.scenario, cfg.eval, device, available)
+    if available is None or need <= available:
+        return None
+    return (
+        f"eval.draws={draws:,}: the test of eval.draws x eval.slots = {draws * slots:,} env "
+        f"steps needs at least {size_text(need)}, more than the {size_text(available)} of "
+        f"memory of {device}: lower eval.draws (or eval.slots)"
+    )

@@ -40,6 +40,7 @@ from pydantic import (
     model_validator,
 )
 
+from deepnoma.config import memory
 from deepnoma.config.sections import (
     SequentialMode,
     agent_names,
@@ -822,6 +823,44 @@ class Config(_Section):
         missing = self.logger.missing_package()
         if missing:
             problems.append(missing)
-        from deepnoma.config.memory import memory_problems  # it reads this module's types
+        return problems + self.memory_problems()
 
-        return problems + memory_problems(self)
+    def memory_problems(self, available: int | None = None, train: bool = True) -> list[str]:
+        """Why the training batch or the test cannot fit in memory (empty when they may).
+
+        From lower bounds of their tensors' bytes, computed from the config alone
+        (``deepnoma.config.memory``), against the memory of ``runtime.device``.
+
+        Args:
+            available: Bytes of memory to compare with; the device's when None.
+            train: Check the training batch too (False: the test only, as ``evaluate.py``).
+
+        Returns:
+            One message per problem, naming the key (``train.envs``, ``eval.draws``), the
+            estimate and the memory.
+        """
+        device = self.runtime.device
+        available = memory.device_memory(device) if available is None else available
+        t, e = self.train, self.eval
+        found = [
+            memory.train_memory_problem(
+                t.envs, t.seeds, self.steps_per_batch, self.batch_bytes(), device, available
+            )
+            if train
+            else None,
+            memory.eval_memory_problem(e.draws, e.slots, self.test_bytes(), device, available),
+        ]
+        return [problem for problem in found if problem]
+
+    def batch_bytes(self) -> int:
+        """A lower bound of the bytes of one collector batch (``memory.train_bytes``)."""
+        s = self.scenario
+        copies = self.train.envs * self.train.seeds
+        return memory.train_bytes(copies, self.steps_per_batch, s.n_uavs, s.n_actions)
+
+    def test_bytes(self) -> int:
+        """A lower bound of the bytes of the test (``memory.eval_bytes``)."""
+        s = self.scenario
+        part = s.users.build(s.grid.nx, s.grid.ny, 1, "cpu")  # its candidate cells, C
+        cells = int(part.candidate_index.numel())
+        return memory.eval_bytes(self.eval.draws, self.eval.slots, s.n_uavs, s.n_actions, cells)

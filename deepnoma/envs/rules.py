@@ -7,16 +7,13 @@ of them (the action rule, ``deepnoma.envs.simulator.check_actions``, is the thir
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 
 from deepnoma.config.schema import MAX_SEED
 from deepnoma.errors import ConfigError, EpisodeEndedError
-
-if TYPE_CHECKING:
-    from deepnoma.envs.simulator import NomaSimulator
 
 __all__ = ["MAX_SEED", "check_not_ended", "check_seed"]
 
@@ -49,8 +46,17 @@ def check_seed(seed: Any, what: str) -> int | None:
     return int(seed)
 
 
+class _Episodes(Protocol):
+    """What the step-after-done rule reads of a simulator (``NomaSimulator`` has it)."""
+
+    batch_size: int
+    episode_length: int
+
+    def ended(self, active: torch.Tensor | None = None) -> torch.Tensor | None: ...
+
+
 def check_not_ended(
-    sim: NomaSimulator, what: str, how: str, active: torch.Tensor | None = None
+    sim: _Episodes, what: str, how: str, active: torch.Tensor | None = None
 ) -> None:
     """The step-after-done rule of every face: a copy whose episode ended must be reset first.
 
@@ -60,7 +66,7 @@ def check_not_ended(
     (``NomaSimulator.ended``).
 
     Args:
-        sim: The face's simulator.
+        sim: The face's simulator (a ``NomaSimulator``).
         what: The face and method, for messages (e.g. ``"UavNomaGymEnv.step"``).
         how: How to start a new episode on this face (e.g. ``"call reset()"``).
         active: ``[B]`` bool copies that take the step (None: all).
