@@ -159,6 +159,9 @@ def test_a_resume_checks_what_can_fail_before_it_removes_anything(finished, cli,
     assert f"cannot continue the run {finished}: {finished / said}" in out.stderr, out.stderr
     assert "nothing was changed" in out.stderr
     assert snapshot(finished) == before  # metrics.json (where it was a file) is still there
+    if name == "metrics.json":  # and the readers say what is in the way
+        out = cli("evaluate.py", str(finished), "eval.draws=4", "animation=false")
+        assert out.returncode == 2 and "metrics.json is a folder, not a file" in out.stderr
 
 
 def test_an_unfinished_run_whose_checkpoints_are_a_file_is_refused_before_training(finished, cli):

@@ -664,6 +664,11 @@ class RunDir:
         Raises:
             RunDirError: If the run has not finished, or ``metrics.json`` is damaged.
         """
+        if self.metrics_path.is_dir():
+            raise RunDirError(
+                f"{self.metrics_path} is a folder, not a file: move it aside, then finish the "
+                f"run with python train.py resume={self.path}"
+            )
         if not self.is_finished():
             raise RunDirError(
                 f"run {self.path} has not finished (no {self.METRICS}): finish it with "
