@@ -387,8 +387,15 @@ def test_metrics_and_scored_weights_come_from_one_checkpoint(tmp_path):
     assert run.final_checkpoint().name == metrics["checkpoint"] == "step_000000000012800.pt"
     # A newer checkpoint than the metrics' (a resume killed before it removed them):
     newer = run.checkpoint_dir / "step_000000000019200.pt"
-    newer.write_bytes(run.final_checkpoint().read_bytes())
+    payload = torch.load(run.final_checkpoint(), weights_only=False)
+    torch.save({**payload, "frames": 19200}, newer)
     with pytest.raises(RunDirError, match=r"trained past its metrics.json"):
+        run.final_checkpoint()
+    # A copy of the final checkpoint under a newer name is no newer checkpoint: said so.
+    shutil.copy(run.checkpoint_dir / metrics["checkpoint"], newer)
+    with pytest.raises(
+        RunDirError, match=r"holds the checkpoint of 12,800 env steps, not the 19,200"
+    ):
         run.final_checkpoint()
 
 

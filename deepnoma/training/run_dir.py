@@ -883,7 +883,7 @@ def _check_payload(path: Path, payload: Any) -> None:
     frames = payload.get("frames")
     if path.name.startswith("step_") and stem.isdigit() and frames != int(stem):
         raise CheckpointError(
-            f"{path} holds the checkpoint of {frames!r} env steps, not the {int(stem):,} its name "
+            f"{path} holds the checkpoint of {frames:,} env steps, not the {int(stem):,} its name "
             f"says (renamed or copied over): give it back its name, step_{frames:015d}.pt, or "
             "remove it"
             if isinstance(frames, int)
