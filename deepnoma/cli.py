@@ -6,12 +6,18 @@ import re
 import sys
 import textwrap
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
-from deepnoma.errors import CliError, UserError, parse_bool
+from deepnoma.errors import CliError, UserError, check_unique_keys, parse_bool
 from deepnoma.plugins import load_plugins
 
-__all__ = ["CliError", "fill_help", "main_guard", "parse_bool", "split_args"]
+__all__ = [
+    "CliError",
+    "check_paths_given",
+    "fill_help",
+    "main_guard",
+    "parse_bool",
+    "split_args",
+]
 
 HELP_WIDTH = 96
 """Width the filled-in parts of a ``--help`` text are wrapped to."""
@@ -52,10 +58,22 @@ def fill_help(doc: str, **values: str) -> str:
     return "\n".join(lines)
 
 
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z0-9_]+)*")
+"""What the left of ``key=value`` must be: a dotted key (``scenario.users.clusters.0.p``)."""
+
+
 def split_args(
     argv: Sequence[str], selectors: Sequence[str]
 ) -> tuple[dict[str, str], list[str], list[str]]:
     """Split ``argv`` into selector values, config overrides and positional arguments.
+
+    An argument is ``key=value`` when the text before its first ``=`` is a dotted key
+    (letters, digits, ``_`` and dots, not starting with a digit); anything else, a path such
+    as ``runs/lr=0.1/s0`` included, is positional. Arguments are never looked up on disk.
+
+    One rule for repeated keys: every key, selector or config key, may be given once
+    (``logger=NAME`` counts as ``logger.backend``); ``seed=0 seed=1`` is refused as
+    ``config=a config=b`` is, naming the key and both values.
 
     Args:
         argv: The arguments after the program name.
@@ -63,29 +81,46 @@ def split_args(
 
     Returns:
         ``(selected, overrides, positional)``: ``{selector: value}``, the other ``key=value``
-        strings in order (config overrides), and arguments without ``=``.
+        strings in order (config overrides), and the other arguments.
 
     Raises:
-        CliError: For an unknown ``--option`` or a selector given twice.
+        CliError: For an unknown ``--option`` or a key given twice.
     """
     selected: dict[str, str] = {}
     overrides: list[str] = []
     positional: list[str] = []
+    keyed: list[str] = []
     for arg in argv:
         if arg.startswith("-"):
             raise CliError(
                 f"unknown option {arg!r}; options are --help, everything else is key=value"
             )
         key, sep, value = arg.partition("=")
-        if not sep or Path(arg).exists():  # a path may contain "="
+        if not sep or not _KEY.fullmatch(key):
             positional.append(arg)
-        elif key in selectors:
-            if key in selected:
-                raise CliError(f"{key}= given twice ({selected[key]!r} and {value!r})")
+            continue
+        check_unique_keys([*keyed, arg])
+        keyed.append(arg)
+        if key in selectors:
             selected[key] = value
         else:
             overrides.append(arg)
     return selected, overrides, positional
+
+
+def check_paths_given(selected: dict[str, str], fixes: dict[str, str]) -> None:
+    """Refuse a path selector given empty (``out=``), which would mean the working directory.
+
+    Args:
+        selected: The selectors of ``split_args``.
+        fixes: For each path selector, what to give instead (its message's second half).
+
+    Raises:
+        CliError: Naming the selector and the fix.
+    """
+    for key, fix in fixes.items():
+        if key in selected and not selected[key].strip():
+            raise CliError(f"{key}= is empty: {fix}")
 
 
 def main_guard(main: Callable[[list[str]], int], doc: str | Callable[[], str]) -> None:

@@ -33,6 +33,14 @@ SMALL = [
     "train.eval_every=0",
     "train.progress=false",
 ]
+
+
+def _small(*changes: str) -> list[str]:
+    """SMALL with some keys set to other values (a key may be given once on a command line)."""
+    keys = {c.partition("=")[0] for c in changes}
+    return [a for a in SMALL if a.partition("=")[0] not in keys] + list(changes)
+
+
 TINY = [
     "train.envs=16",
     "train.total_frames=12800",
@@ -339,7 +347,7 @@ def test_sigterm_writes_a_checkpoint_and_a_requeued_run_resumes_bit_identically(
 ):
     run = tmp_path / "preempted"
     proc = subprocess.Popen(
-        [sys.executable, "train.py", *SMALL, "train.checkpoint_every=1000", f"run_dir={run}"],
+        [sys.executable, "train.py", *_small("train.checkpoint_every=1000"), f"run_dir={run}"],
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -379,8 +387,15 @@ def test_metrics_and_scored_weights_come_from_one_checkpoint(tmp_path):
     assert run.final_checkpoint().name == metrics["checkpoint"] == "step_000000000012800.pt"
     # A newer checkpoint than the metrics' (a resume killed before it removed them):
     newer = run.checkpoint_dir / "step_000000000019200.pt"
-    newer.write_bytes(run.final_checkpoint().read_bytes())
+    payload = torch.load(run.final_checkpoint(), weights_only=False)
+    torch.save({**payload, "frames": 19200}, newer)
     with pytest.raises(RunDirError, match=r"trained past its metrics.json"):
+        run.final_checkpoint()
+    # A copy of the final checkpoint under a newer name is no newer checkpoint: said so.
+    shutil.copy(run.checkpoint_dir / metrics["checkpoint"], newer)
+    with pytest.raises(
+        RunDirError, match=r"holds the checkpoint of 12,800 env steps, not the 19,200"
+    ):
         run.final_checkpoint()
 
 
@@ -455,7 +470,7 @@ def test_a_nan_in_the_table_is_caught_before_the_checkpoint(tmp_path):
 
 
 def test_total_frames_that_is_not_a_whole_batch_is_rounded_with_a_notice(tmp_path, cli):
-    out = cli("train.py", *SMALL, "train.total_frames=1", f"run_dir={tmp_path / 'r'}")
+    out = cli("train.py", *_small("train.total_frames=1"), f"run_dir={tmp_path / 'r'}")
     assert out.returncode == 0, out.stderr
     assert "train.total_frames=1 is not a whole number of batches of 40" in out.stderr
     assert json.loads((tmp_path / "r" / "metrics.json").read_text())["env_steps"] == 40

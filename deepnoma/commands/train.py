@@ -24,6 +24,8 @@ Arguments (all key=value, Hydra style):
                       checkpoint (from step 0 if it stopped before its first); only budgets
                       (train.total_frames, never below what is done), logging, checkpoint and
                       runtime keys may change
+Each key may be given once: a repeated key (seed=0 seed=1, like config=a config=b) is refused,
+naming the key and both values.
     train.seeds=K     train seeds seed..seed+K-1 in this one process, their env copies stepped
                       as one batch (any train.env_seeding); one run folder per seed
                       (<run_dir>/s<seed> with run_dir=, <job>/s<seed> in a sweep), each
@@ -65,15 +67,17 @@ import json
 from pathlib import Path
 
 from deepnoma.agents import AGENTS, trainability_problems
-from deepnoma.cli import CliError, fill_help, main_guard, parse_bool, split_args
+from deepnoma.cli import CliError, check_paths_given, fill_help, main_guard, parse_bool, split_args
 from deepnoma.completion import shell_completion
 from deepnoma.config import (
     DEFAULT_PRESET,
     ConfigError,
     apply_overrides,
     available_presets,
+    check_learner_overrides,
     load_config,
 )
+from deepnoma.errors import UserError
 from deepnoma.runtime import resolve_device
 from deepnoma.sweep import is_multirun, run_sweep
 from deepnoma.training.run_dir import RunDir, run_config_yaml
@@ -105,11 +109,19 @@ def main(argv: list[str]) -> int:
     if argv[:2] in (["--cfg", "job"], ["-c", "job"]):
         print_cfg, argv = True, argv[2:]
     selected, overrides, positional = split_args(argv, ("config", "resume", "run_dir", "reuse"))
+    check_paths_given(
+        selected,
+        {
+            "run_dir": "give the run's folder, or leave run_dir= out for a new one under runs/",
+            "resume": "give the folder of the run to continue",
+        },
+    )
     if positional:
         raise CliError(
             f"unexpected argument {positional[0]!r}: arguments are key=value "
             "(see python train.py --help)"
         )
+    reuse = parse_bool("reuse", selected.get("reuse", "false"))  # checked under --cfg job too
     if "resume" in selected:
         if "config" in selected or "run_dir" in selected:
             raise CliError("resume= takes the run's own config and folder; drop config=/run_dir=")
@@ -131,6 +143,7 @@ def main(argv: list[str]) -> int:
         metrics = trainer.run(resume=True)
     else:
         cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+        check_learner_overrides([cfg.agent], overrides)
         if print_cfg:
             print(run_config_yaml(cfg), end="")
             return 0
@@ -138,21 +151,31 @@ def main(argv: list[str]) -> int:
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists
-        reuse = parse_bool("reuse", selected.get("reuse", "false"))
         if cfg.train.seeds > 1:
             stacked = train_stacked(cfg, selected.get("run_dir"), reuse, argv)
             print(json.dumps([metrics for _, metrics in stacked], indent=2))
             return 0
         found = RunDir.find(cfg, Path("runs")) if reuse else None
-        if found is not None and found.is_finished():
+        intact = found is not None and found.is_finished() and _intact(found)
+        if found is not None and intact:
             print(f"reusing the finished run {found.path}")
             metrics = found.read_metrics()
-        elif found is not None:
+        elif found is not None:  # unfinished, or its results damaged: resume rebuilds them
             metrics = Trainer(cfg, found.path, argv=argv).run(resume=True)
         else:
             metrics = Trainer(cfg, selected.get("run_dir"), argv=argv).run()
     print(json.dumps(metrics, indent=2))
     return 0
+
+
+def _intact(run: RunDir) -> bool:
+    """Whether a finished run's metrics and final checkpoint agree and load (else: say why)."""
+    try:
+        run.read_final()
+    except UserError as err:
+        print(f"note: the finished run {run.path} cannot be reused as it is ({err}); resuming it")
+        return False
+    return True
 
 
 def usage() -> str:
