@@ -30,6 +30,7 @@ __all__ = [
     "MAX_JOINT",
     "ActionError",
     "check_actions",
+    "check_actions_numpy",
     "check_joint_actions",
     "from_digits",
     "joint_action_mask",
@@ -96,7 +97,7 @@ def check_actions(value: Any, shape: tuple[int, ...], n_actions: int, what: str)
         shape,
         n_actions,
         what,
-        lambda: "(" + ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions)) + ")",
+        lambda: _moves_meaning(n_actions),
     )
 
 
@@ -135,10 +136,7 @@ def _check_integers(
     """
 
     def expected() -> str:
-        return (
-            f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
-            f"{meaning()} of shape {list(shape)}"
-        )
+        return _expected(shape, n, meaning())
 
     shown: torch.Tensor | np.ndarray
     if isinstance(value, torch.Tensor):
@@ -149,16 +147,7 @@ def _check_integers(
             )
         t = shown = value
     else:
-        try:
-            arr = None if _holds_bool(value) else np.asarray(value)
-        except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
-            arr = None
-        if arr is None or arr.dtype.kind not in "iu":
-            raise ActionError(f"{what}={_short(value)} is not made of integers: {expected()}")
-        shown = arr
-        # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
-        clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
-        t = torch.as_tensor(clipped.astype(np.int64))
+        return torch.from_numpy(_checked_array(value, shape, n, what, expected))
     if tuple(t.shape) != tuple(shape):
         raise ActionError(f"{what} has shape {list(t.shape)}: {expected()}")
     lo, hi = torch.stack(torch.aminmax(t)).tolist()
@@ -167,6 +156,56 @@ def _check_integers(
         where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
         raise ActionError(f"{what}{where} = {int(shown[bad])} is not a move: {expected()}")
     return t.long()
+
+
+def check_actions_numpy(
+    value: Any, shape: tuple[int, ...], n_actions: int, what: str
+) -> np.ndarray:
+    """``check_actions`` for a value that is not a tensor, as an int64 numpy array.
+
+    The same rule and the same messages, without a tensor: what a one-copy face whose step is
+    compiled (``deepnoma.envs.one_copy``) hands its step.
+    """
+    return _checked_array(
+        value,
+        shape,
+        n_actions,
+        what,
+        lambda: _expected(shape, n_actions, _moves_meaning(n_actions)),
+    )
+
+
+def _moves_meaning(n_actions: int) -> str:
+    return "(" + ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions)) + ")"
+
+
+def _expected(shape: tuple[int, ...], n: int, meaning: str) -> str:
+    return (
+        f"expected {'an integer' if shape == () else 'integers'} in 0..{n - 1} "
+        f"{meaning} of shape {list(shape)}"
+    )
+
+
+def _checked_array(
+    value: Any, shape: tuple[int, ...], n: int, what: str, expected: Callable[[], str]
+) -> np.ndarray:
+    """``_check_integers`` of a value that is not a tensor: an int64 numpy array of ``shape``."""
+    try:
+        arr = None if _holds_bool(value) else np.asarray(value)
+    except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
+        arr = None
+    if arr is None or arr.dtype.kind not in "iu":
+        raise ActionError(f"{what}={_short(value)} is not made of integers: {expected()}")
+    if arr.shape != tuple(shape):
+        raise ActionError(f"{what} has shape {list(arr.shape)}: {expected()}")
+    # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
+    clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
+    moves = clipped.astype(np.int64)
+    if moves.size and (moves.min() < 0 or moves.max() >= n):
+        bad = tuple(int(i) for i in np.argwhere((moves < 0) | (moves >= n))[0])
+        where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
+        raise ActionError(f"{what}{where} = {int(arr[bad])} is not a move: {expected()}")
+    return moves
 
 
 # ---------------------------------------------------------------------- the joint numbering

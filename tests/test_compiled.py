@@ -318,3 +318,70 @@ def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_se
             fast.reset()
             slow.reset()
         _equal(fast.get_state(), slow.get_state(), "state")
+
+
+def _same_output(a, b, path=""):
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), path
+        for key in a:
+            _same_output(a[key], b[key], f"{path}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert type(a) is type(b) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_output(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray):
+        assert isinstance(b, np.ndarray) and a.dtype == b.dtype and a.shape == b.shape, path
+        assert np.array_equal(a, b), path
+    else:
+        assert type(a) is type(b) and a == b, (path, a, b)
+
+
+@pytest.mark.parametrize("joint_action", ["multi_discrete", "discrete"])
+@pytest.mark.parametrize("preset", ["tiny_2uav", "paper_2uav", "n4_uav"])
+def test_the_gymnasium_face_steps_through_onecopy_as_through_the_simulator(preset, joint_action):
+    from deepnoma.envs.gym_env import UavNomaGymEnv
+
+    if joint_action == "discrete" and preset == "n4_uav":
+        pytest.skip("4^4 joint actions: the discrete form is covered on two UAVs")
+    fast = UavNomaGymEnv(preset, joint_action=joint_action)
+    slow = UavNomaGymEnv(preset, joint_action=joint_action)
+    slow._fast = None  # the simulator's own step
+    assert fast._fast is not None
+    fast.action_space.seed(0)
+    for seed in (3, 4):
+        _same_output(fast.reset(seed=seed), slow.reset(seed=seed))
+        for _ in range(fast.scenario.episode_length):
+            action = fast.action_space.sample()
+            out_fast, out_slow = fast.step(action), slow.step(action)
+            _same_output(out_fast, out_slow)
+            _same_output(vars(fast._last), vars(slow._last), "last slot")
+        assert out_fast[3]  # truncated at the episode's end
+
+
+def test_the_gymnasium_face_refuses_a_masked_move_in_strict_mode_without_moving():
+    from deepnoma.envs.gym_env import UavNomaGymEnv
+    from deepnoma.errors import ActionError
+
+    env = UavNomaGymEnv("tiny_2uav", strict=True, start_cells=[[1, 1], [5, 5]])
+    env.reset(seed=0)
+    before = env.sim.get_state()
+    with pytest.raises(ActionError, match=r"UAV 0 at cell \(1, 1\) chose action 0 \(left\)"):
+        env.step(np.array([0, 0]))  # left from x = 1 leaves the grid
+    _equal(before, env.sim.get_state(), "state")
+
+
+@pytest.mark.parametrize("preset", ["tiny_2uav", "paper_2uav", "n4_uav"])
+def test_the_pettingzoo_face_steps_through_onecopy_as_through_the_simulator(preset):
+    from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
+
+    fast, slow = UavNomaParallelEnv(preset), UavNomaParallelEnv(preset)
+    slow._fast = None  # the simulator's own step
+    assert fast._fast is not None
+    rng = np.random.default_rng(0)
+    for seed in (3, 4):
+        _same_output(fast.reset(seed=seed), slow.reset(seed=seed))
+        while fast.agents:
+            actions = {a: int(rng.integers(fast.sim.n_actions)) for a in fast.agents}
+            _same_output(fast.step(actions), slow.step(actions))
+            assert fast.agents == slow.agents
+        _same_output(fast.state(), slow.state())

@@ -459,8 +459,8 @@ def test_a_nan_in_the_table_is_caught_before_the_checkpoint(tmp_path):
 
     def poisoned(batch):
         metrics = update(batch)
-        trainer.agent.q[0, 0] = float("nan")
-        return {k: v for k, v in metrics.items() if k != "td_error_abs"}
+        trainer.agent.q[0, 0] = float("nan")  # member 0's first state
+        return [{k: v for k, v in m.items() if k != "td_error_abs"} for m in metrics]
 
     trainer.agent.update = poisoned
     with pytest.raises(TrainingDiverged, match=r"non-finite q at env step 1,920 .batch 3."):
@@ -497,6 +497,7 @@ def test_configs_saved_before_later_keys_existed_still_read(finished):
     data["scenario"].pop("observation")
     path.write_text(yaml.safe_dump(data))
     cfg = RunDir(finished).read_config()  # the defaults are what those runs did
+    # Those runs drew shared streams (today's default, "auto", is per copy for sequential ones).
     assert cfg.logger.backend == "tensorboard" and cfg.train.env_seeding == "shared"
     assert cfg.train.seeds == 1
     assert cfg.scenario.channel.model == "free_space" and cfg.scenario.channel.fading == "none"

@@ -31,11 +31,13 @@ from gymnasium.envs.registration import EnvSpec
 from deepnoma import physics
 from deepnoma.actions import (
     check_actions,
+    check_actions_numpy,
     check_joint_actions,
     joint_action_mask,
     split_joint_actions,
 )
 from deepnoma.config import ScenarioConfig
+from deepnoma.envs.one_copy import OneCopy
 from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import ConfigError
@@ -166,6 +168,20 @@ def decode_actions(
         joint = check_joint_actions(action, (b,) if batched else (), n, a, what)
         return split_joint_actions(joint, n, a).reshape(b, n)
     return check_actions(action, (b, n) if batched else (n,), a, what).reshape(b, n)
+
+
+def mask_of(mask: np.ndarray, joint_action: JointAction) -> np.ndarray:
+    """``info["action_mask"]`` of one copy from its ``[N, A]`` int8 per-UAV masks.
+
+    ``[N, A]`` as it is (multi-discrete), or the ``[A^N]`` joint mask (discrete), the outer
+    product in the joint numbering (``deepnoma.actions.joint_action_mask``).
+    """
+    if joint_action != "discrete":
+        return mask
+    out = mask[0]
+    for row in mask[1:]:
+        out = (out[:, None] & row[None, :]).reshape(-1)
+    return out
 
 
 def action_mask_of(sim: NomaSimulator, joint_action: JointAction) -> torch.Tensor:
@@ -431,7 +447,12 @@ class UavNomaGymEnv(gymnasium.Env):
         self.scenario = scenario
         self.render_mode = render_mode
         self.joint_action: JointAction = joint_action
-        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict, start_cells=start_cells)
+        # One copy's own per-copy stream, so that the compiled step (OneCopy) can draw it.
+        self.sim = NomaSimulator(
+            scenario, batch_size=1, strict=strict, start_cells=start_cells, seeding="per_copy"
+        )
+        self._fast = OneCopy(self.sim) if not OneCopy.problems(self.sim) else None
+        self._strict = strict
         self.observation_space, self.action_space = make_spaces(self.sim, joint_action)
         # A spec that rebuilds this very env (``gymnasium.make`` replaces it with its own).
         self.spec = EnvSpec(
@@ -488,6 +509,14 @@ class UavNomaGymEnv(gymnasium.Env):
                 and ``reset`` was not called.
         """
         check_not_ended(self.sim, "UavNomaGymEnv.step", "call reset()")
+        fast = self._fast
+        if fast is not None and fast.covers():
+            if self.joint_action == "multi_discrete" and not isinstance(action, torch.Tensor):
+                moves = check_actions_numpy(action, (self.sim.n_uavs,), self.sim.n_actions, _WHAT)
+            else:
+                moves = decode_actions(action, self.sim, self.joint_action, _WHAT, False)[0]
+                moves = moves.numpy()
+            return self._fast_step(fast, moves)
         joint = decode_actions(action, self.sim, self.joint_action, _WHAT, batched=False)
         outcome = self.sim.step(joint, _WHAT)
         reward = float(outcome.rewards.central[0])
@@ -496,6 +525,29 @@ class UavNomaGymEnv(gymnasium.Env):
         )
         truncated = bool(outcome.truncated[0])
         return self._observation(), reward, False, truncated, self._info(outcome)
+
+    def _fast_step(
+        self, fast: OneCopy, moves: np.ndarray
+    ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """``step`` through the compiled slot: the same values as the simulator's step."""
+        out = fast.step(moves, self._strict, _WHAT)
+        users, assoc = out.users.copy(), out.assoc.copy()
+        self._last = _Last(users, assoc, out.central)
+        cells = out.cells
+        mask = fast.masks(cells)
+        info: dict[str, Any] = {
+            "action_mask": mask_of(mask, self.joint_action),
+            "per_uav_reward": out.per_uav.copy(),
+            "rate": out.rate.copy(),
+            "users": users.copy(),
+            "assoc": assoc.copy(),
+            "collision": out.collision,
+            "invalid_move": out.invalid.copy(),
+            "positions": fast.positions(cells),
+            "slot": int(self.sim.slot[0]),
+        }
+        observation = (info["positions"] - 1).reshape(-1)
+        return observation, out.central, False, out.truncated, info
 
     def render(self) -> str | np.ndarray | None:
         """The grid, top row ``y = Ny``: text (``"ansi"``) or an image (``"rgb_array"``).

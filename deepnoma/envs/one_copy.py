@@ -12,16 +12,14 @@ resetting and rendering the simulator see every step), and anything ``OneCopy`` 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 __all__ = ["OneCopy", "OneCopyOutcome"]
 
 
-@dataclass(frozen=True)
-class OneCopyOutcome:
+class OneCopyOutcome(NamedTuple):
     """One slot of one copy, as numpy arrays (views of ``OneCopy``'s buffers: copy to keep).
 
     Attributes:
@@ -33,6 +31,7 @@ class OneCopyOutcome:
         collision: Whether two UAVs share a cell.
         invalid: ``[N]`` bool masked moves (the UAV stayed).
         truncated: Whether the episode reached its length.
+        cells: ``[N]`` int64 the UAVs' cells after the slot.
     """
 
     central: float
@@ -43,6 +42,7 @@ class OneCopyOutcome:
     collision: bool
     invalid: np.ndarray
     truncated: bool
+    cells: np.ndarray
 
 
 class OneCopy:
@@ -61,7 +61,8 @@ class OneCopy:
         self.allowed = self.world.allowed.reshape(sim.n_cells, sim.n_actions)
         self.mask_table = self.allowed.astype(np.int8)  # [G, A]
         self.position_table = sim.cells.cpu().numpy().astype(np.int64)  # [G, 2] 1-based
-        self._key = np.uint64(int(sim.streams.stream_keys[0]) % 2**64)
+        self.normalized_table = sim.observations.normalized_cells.cpu().numpy()  # [G, 2]
+        self._ids = np.eye(n, dtype=np.float32)
         self._rate = np.empty(n, dtype=np.float32)
         self._per_uav = np.empty(n, dtype=np.float32)
         self._users = np.empty(c, dtype=np.bool_)
@@ -103,8 +104,22 @@ class OneCopy:
         """``[N, 2]`` int64 1-based ``(x, y)`` of ``cells`` (a new array)."""
         return self.position_table[cells]
 
+    def agent_observations(self, cells: np.ndarray) -> np.ndarray:
+        """``[N, 2 + 3N]`` float32 per-UAV observations (``NomaSimulator.agent_observations``).
+
+        Own normalized position, every UAV's in index order and a one-hot id: the same
+        values, copied from the same table.
+        """
+        own = self.normalized_table[cells]  # [N, 2]
+        n = own.shape[0]
+        return np.concatenate((own, np.broadcast_to(own.reshape(1, -1), (n, 2 * n)), self._ids), 1)
+
     def step(self, moves: np.ndarray, strict: bool, what: str) -> OneCopyOutcome:
         """One slot with ``[N]`` int64 moves (already checked by the action rule).
+
+        The cells move in the simulator's own cell tensor, which ``NomaSimulator.advance``
+        then records as the slot's new cells (dropping what it derived from the old ones),
+        with the slot and the stream's draw count moved on as its own step moves them.
 
         Raises:
             ActionError: In strict mode, for a masked move (nothing moves), naming the UAV.
@@ -112,27 +127,27 @@ class OneCopy:
         from deepnoma.compiled.world import slot
 
         sim = self.sim
-        cells = self.cells()
+        index = sim.index
+        cells = index.numpy()[0]
         invalid = ~self.allowed[cells, moves]
         if strict and invalid.any():
             uav = int(np.flatnonzero(invalid)[0])
             raise sim.masked_move_error(0, uav, int(moves[uav]), what)
-        draw = int(sim.streams.draws[0])
+        streams = sim.streams
+        key = np.uint64(int(streams.stream_keys) % 2**64)  # reseeding changes it
         central, _, collision = slot(
             self.world,
             cells,
             moves,
-            self._key,
-            np.int64(draw),
+            key,
+            np.int64(int(streams.draws)),
             self._rate,
             self._per_uav,
             self._users,
             self._assoc,
         )
-        sim.streams.set_draws(sim.streams.draws + 1)
-        sim.index = sim.index.new_tensor(cells).unsqueeze(0)
-        sim.slot = sim.slot + 1
-        truncated = int(sim.slot[0]) >= sim.episode_length
+        sim.advance(index)  # the cells moved in place; one more slot and draw
+        truncated = int(sim.slot) >= sim.episode_length
         return OneCopyOutcome(
             float(central),
             self._per_uav,
@@ -142,4 +157,5 @@ class OneCopy:
             bool(collision),
             invalid,
             truncated,
+            cells.copy(),
         )

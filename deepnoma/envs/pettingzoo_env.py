@@ -24,9 +24,10 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from deepnoma.actions import check_actions
+from deepnoma.actions import check_actions, check_actions_numpy
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
+from deepnoma.envs.one_copy import OneCopy
 from deepnoma.envs.rules import check_not_ended
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import EpisodeEndedError
@@ -82,7 +83,12 @@ class UavNomaParallelEnv(ParallelEnv):
         scenario = resolve_scenario(scenario)
         self.scenario = scenario
         self.render_mode = None
-        self.sim = NomaSimulator(scenario, batch_size=1, strict=strict, start_cells=start_cells)
+        # One copy's own per-copy stream, so that the compiled step (OneCopy) can draw it.
+        self.sim = NomaSimulator(
+            scenario, batch_size=1, strict=strict, start_cells=start_cells, seeding="per_copy"
+        )
+        self._fast = OneCopy(self.sim) if not OneCopy.problems(self.sim) else None
+        self._strict = strict
         n, dim = self.sim.n_uavs, self.sim.observation_dim
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents: list[str] = []
@@ -160,6 +166,10 @@ class UavNomaParallelEnv(ParallelEnv):
                 f"actions must name every live agent: missing {missing}, unknown {unknown}"
             )
         # Each agent's action checked alone, so that a message names the agent.
+        fast = self._fast
+        if fast is not None and fast.covers():
+            moves = np.array([self._move(actions[a], a) for a in self.possible_agents])
+            return self._fast_step(fast, moves)
         moves = [
             check_actions(actions[a], (), self.sim.n_actions, f"{_WHAT}[{a!r}]").cpu()
             for a in self.possible_agents
@@ -175,6 +185,37 @@ class UavNomaParallelEnv(ParallelEnv):
         if truncated:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
+
+    def _move(self, value: Any, agent: str) -> int:
+        """One agent's move by the action rule (``check_actions``), as an int."""
+        what = f"{_WHAT}[{agent!r}]"
+        if isinstance(value, torch.Tensor):
+            return int(check_actions(value, (), self.sim.n_actions, what))
+        return int(check_actions_numpy(value, (), self.sim.n_actions, what))
+
+    def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> tuple[dict[str, Any], ...]:
+        """``step`` through the compiled slot: the same values as the simulator's step."""
+        out = fast.step(moves, self._strict, _WHAT)
+        agents = self.possible_agents
+        rewards = {a: float(out.per_uav[i]) for i, a in enumerate(agents)}
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, out.truncated)
+        cells = out.cells
+        obs = fast.agent_observations(cells)
+        observations = {a: obs[i].copy() for i, a in enumerate(agents)}
+        mask, pos = fast.masks(cells), fast.positions(cells)
+        infos = {
+            a: {
+                "action_mask": mask[i].copy(),
+                "rate": float(out.rate[i]),
+                "invalid_move": bool(out.invalid[i]),
+                "position": pos[i].copy(),
+            }
+            for i, a in enumerate(agents)
+        }
+        if out.truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
         """``[2N]`` float32 normalized positions ``(x_1, y_1, ..., x_N, y_N)``."""

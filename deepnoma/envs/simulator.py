@@ -658,6 +658,23 @@ class NomaSimulator:
             part.advance(None if words is None else words[:, : part.n_words], active)
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
 
+    def advance(self, cells: torch.Tensor) -> None:
+        """The state after a slot taken outside the simulator, by its compiled one-copy step.
+
+        ``deepnoma.envs.one_copy`` plays a slot of every copy with the compiled slot (which
+        is ``step`` bit for bit); this records it as ``step`` would: the new cells, one more
+        slot in every episode (the slot bound follows) and one more draw of every per-copy
+        stream.
+
+        Args:
+            cells: ``[B, N]`` int64 the cells after the slot.
+        """
+        self.index = cells
+        self._slot = self._slot + 1
+        if self._slot_bound is not None:
+            self._slot_bound += 1
+        self.streams.count_draws()
+
     def masked_move_error(self, row: int, uav: int, move: int, what: str) -> ActionError:
         """The strict mode's refusal of a masked move by UAV ``uav`` of copy ``row``."""
         x, y = (int(v) for v in self.cells[self._index[row, uav]])

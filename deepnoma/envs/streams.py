@@ -214,6 +214,19 @@ class RandomStreams:
         """``[B]`` int64 keys of the per-copy streams (``mix64`` of the copy seeds), else None."""
         return self._stream
 
+    def count_draws(self) -> None:
+        """Count one draw of every per-copy stream (``per_copy`` only).
+
+        For a caller that drew each stream's next words itself (the compiled one-copy step,
+        ``deepnoma.envs.one_copy``), as the slot's draw counts them.
+
+        Raises:
+            ValueError: Under ``seeding="shared"``.
+        """
+        if self._draws is None:
+            raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
+        self._draws = self._draws + 1  # a new tensor: what a saved state holds stays as it was
+
     def set_draws(self, draws: torch.Tensor) -> None:
         """Continue each per-copy stream from ``[B]`` draw counts (``per_copy`` only).
 

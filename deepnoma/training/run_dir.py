@@ -460,6 +460,11 @@ class RunDir:
             raise RunDirError(
                 f"{path} is damaged or incomplete: {len(missing)} keys missing ({shown}); {fix}"
             )
+        train = data.get("train") if isinstance(data, dict) else None
+        if isinstance(train, dict) and "env_seeding" not in train:
+            # Before the key existed every run drew shared streams; the default is now "auto"
+            # (per copy for a sequential learner), which such a run did not use.
+            train["env_seeding"] = "shared"
         return validate_config(data, source=str(path))
 
     def record_provenance(self, argv: list[str], launcher: str = "local") -> None:
