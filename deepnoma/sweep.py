@@ -26,33 +26,54 @@ import json
 import os
 import sys
 import threading
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from deepnoma.config import Config, load_config
 from deepnoma.errors import CliError, ConfigError, UserError, parse_bool
 
+if TYPE_CHECKING:
+    from omegaconf import DictConfig
+
+    from deepnoma.config import Config
+
 __all__ = [
+    "HYDRA_PREFIXES",
     "MULTIRUN_FLAGS",
     "SUMMARY",
     "Job",
+    "check_hydra_overrides",
     "expand_sweep",
+    "hydra_main",
     "is_multirun",
+    "note_sweep_rounding",
     "read_summary",
     "run_sweep",
+    "single_run_hydra",
+    "split_hydra_args",
     "stack_seed_sweep",
     "sweep",
     "sweep_jobs",
+    "train_job",
+    "write_summary",
 ]
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
+HYDRA_PREFIXES = ("hydra.", "hydra/", "+hydra", "++hydra", "~hydra")
+"""How Hydra's own overrides begin: ``hydra.sweep.dir=...``, ``hydra/launcher=...``, ..."""
 # Keys of a sweep job that are not config keys: how runs are found, not what they learn.
 _JOB_SELECTORS = ("reuse", "runs")
 SUMMARY = "summary.json"
+# Hydra keys that only a sweep uses: a single run ignores them, as Hydra's own run mode does.
+_SWEEP_ONLY = (
+    "hydra/launcher",
+    "hydra/sweeper",
+    "hydra.launcher.",
+    "hydra.sweeper.",
+    "hydra.sweep.",
+)
 
 
 def is_multirun(argv: Sequence[str]) -> bool:
@@ -86,23 +107,123 @@ class Job:
         return member_configs(self.cfg) if self.cfg.train.seeds > 1 else [self.cfg]
 
 
+def split_hydra_args(args: Sequence[str]) -> tuple[list[str], list[str]]:
+    """(Hydra's own overrides, the others) of a command line whose ``--options`` are out.
+
+    A deepnoma override loses a leading ``+`` or ``++``: Hydra adds a key with them, and every
+    deepnoma key exists already (with its default), so adding one is setting it.
+
+    Raises:
+        CliError: For ``~key`` (Hydra's deletion) of a deepnoma key.
+    """
+    hydra_args, ours = [], []
+    for arg in args:
+        if arg.startswith(HYDRA_PREFIXES):
+            hydra_args.append(arg)
+        elif arg.startswith("~"):
+            raise CliError(
+                f"{arg}: a deepnoma key cannot be deleted; every key has a default, which a "
+                "config without it takes: leave the key out of your YAML file, or set "
+                f"{arg[1:].partition('=')[0]}=VALUE"
+            )
+        else:
+            ours.append(arg.lstrip("+") if "=" in arg else arg)
+    return hydra_args, ours
+
+
 def _split(argv: Sequence[str]) -> tuple[list[str], list[str], list[str]]:
     """(Hydra's own arguments, deepnoma overrides, other flags) of a multirun command line."""
-    hydra_args, ours, flags = [], [], []
-    for arg in argv:
-        if arg in MULTIRUN_FLAGS:
-            continue
-        if arg.startswith("-"):
-            flags.append(arg)
-        elif arg.startswith(("hydra.", "hydra/", "+hydra", "++hydra", "~hydra")):
-            hydra_args.append(arg)
-        elif "=" not in arg:
+    flags = [a for a in argv if a.startswith("-") and a not in MULTIRUN_FLAGS]
+    hydra_args, ours = split_hydra_args(
+        [a for a in argv if a not in MULTIRUN_FLAGS and a not in flags]
+    )
+    for arg in ours:
+        if "=" not in arg:
             raise CliError(
                 f"unexpected argument {arg!r}: arguments are key=value (see python train.py --help)"
             )
-        else:
-            ours.append(arg.lstrip("+"))
     return hydra_args, ours, flags
+
+
+def check_hydra_overrides(hydra_args: Sequence[str]) -> DictConfig:
+    """Hydra's config composed with ``hydra_args`` (deepnoma's Hydra settings, as a sweep).
+
+    Raises:
+        CliError: With Hydra's message (e.g. the launchers there are), for an override Hydra
+            refuses: an unknown launcher or key, a value of the wrong type.
+    """
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()  # left by an earlier Hydra run in this process
+    try:
+        with initialize_config_module("deepnoma.hydra_conf", version_base="1.3"):
+            return compose("train", overrides=list(hydra_args), return_hydra_config=True)
+    except (HydraException, OmegaConfBaseException) as exc:
+        text = str(exc).strip()
+        for name, extra in (("ray", "ray"), ("optuna", "optuna")):
+            if f"/{name}'" in text:
+                text += f"\n(hydra/...={name} needs its plugin: pip install 'deepnoma[{extra}]')"
+        raise CliError(f"Hydra refuses {' '.join(hydra_args)}: {text}") from None
+
+
+def single_run_hydra(hydra_args: Sequence[str]) -> tuple[str | None, list[str]]:
+    """What Hydra's overrides mean for a single run (no ``-m``): its folder, and notes.
+
+    ``hydra.run.dir=PATH`` is the run folder (``run_dir=PATH``; Hydra's interpolations such
+    as ``${now:%Y-%m-%d}`` resolve). The launcher and sweep keys only apply to a sweep: a
+    single run ignores them, as Hydra's run mode does, with a note. The other Hydra keys
+    (job logging, ``hydra.job.chdir``, output subfolders, ...) have nothing to act on, since
+    the run folder, its logs and its provenance are deepnoma's (``RunDir``): refused.
+
+    Returns:
+        ``(run_dir, notes)``: the folder ``hydra.run.dir`` names (None without it) and one
+        note per ignored override.
+
+    Raises:
+        CliError: For an override Hydra refuses, or one a single run cannot honour.
+    """
+    if not hydra_args:
+        return None, []
+    composed = check_hydra_overrides(hydra_args)
+    run_dir, notes = None, []
+    for arg in hydra_args:
+        key = arg.lstrip("+~").partition("=")[0]
+        if key == "hydra.run.dir":
+            from omegaconf import OmegaConf
+
+            run_dir = str(OmegaConf.select(composed, "hydra.run.dir"))
+        elif key.startswith(_SWEEP_ONLY):
+            notes.append(f"note: {arg} applies to sweeps (-m); this single run ignores it")
+        else:
+            raise CliError(
+                f"{arg}: a single run has no use for it (deepnoma's run folder holds the run, "
+                "its logs and its provenance); a single run takes hydra.run.dir=PATH (its run "
+                "folder, as run_dir=), and the launcher and sweep keys apply with -m"
+            )
+    return run_dir, notes
+
+
+def hydra_main(argv: Sequence[str]) -> None:
+    """Hydra's own ``@hydra.main`` program on ``argv``, with ``train_job`` as its task.
+
+    What a sweep launches through (``-m``), and what answers ``--cfg hydra``, ``--info`` and
+    ``--hydra-help`` (Hydra's own output). deepnoma overrides in ``argv`` must be force-added
+    (``++key=value``): Hydra's side of the config has none of deepnoma's keys.
+    """
+    import hydra
+
+    saved = sys.argv
+    sys.argv = [saved[0] if saved else "train.py", *argv]
+    try:
+        hydra.main(
+            config_path="pkg://deepnoma.hydra_conf", config_name="train", version_base="1.3"
+        )(train_job)()
+    finally:
+        sys.argv = saved
 
 
 def stack_seed_sweep(overrides: Sequence[str]) -> list[str]:
@@ -183,7 +304,7 @@ def expand_sweep(overrides: Sequence[str]) -> list[list[str]]:
 def _validate(jobs: list[list[str]]) -> list[Job]:
     """Each job's config through deepnoma's loader; all problems at once."""
     from deepnoma.agents import trainability_problems
-    from deepnoma.config import DEFAULT_PRESET
+    from deepnoma.config import DEFAULT_PRESET, load_config
     from deepnoma.runtime import resolve_device
 
     out, problems = [], []
@@ -282,6 +403,8 @@ def sweep(
     if flags:
         raise CliError(f"unknown option {flags[0]!r} with -m (options: -m/--multirun, --help)")
     ours, jobs = sweep_jobs(ours)
+    if "optuna" not in " ".join(hydra_args):  # _optuna_trials names the missing plugin
+        check_hydra_overrides(hydra_args)
     given = {a.split("=")[0].lstrip("+") for a in hydra_args}
     root = Path(_flag(ours, "runs", "runs"))
     if "hydra.sweep.dir" in given:
@@ -304,6 +427,7 @@ def sweep(
         n_jobs = jobs[0].cfg.runtime.jobs or os.cpu_count() or 1
         hydra_args.append(f"hydra.launcher.n_jobs={min(n_jobs, len(jobs))}")
     print(f"sweep: {len(jobs)} jobs on launcher {launcher}, sweeper {sweeper}, in {folder}")
+    note_sweep_rounding(jobs)
     if on_launch is not None:
         on_launch(jobs)
     monitor = _Progress(folder, jobs)
@@ -313,6 +437,31 @@ def sweep(
     finally:
         monitor.stop()
     return folder, write_summary(folder, jobs)
+
+
+def note_sweep_rounding(jobs: Sequence[Job]) -> None:
+    """Say once, on stderr, which budgets of a sweep are not whole batches (the jobs do not).
+
+    A run trains whole batches of ``train.envs x train.steps_per_batch`` env steps, so a
+    ``train.total_frames`` between two is rounded up (``Config.planned_frames``); one line per
+    distinct rounding, with the number of runs it concerns.
+    """
+    rounded: dict[tuple[int, int, int], int] = {}
+    runs = 0
+    for job in jobs:
+        for member in job.member_configs():
+            runs += 1
+            total, per_batch = member.train.total_frames, member.frames_per_batch
+            if total % per_batch:
+                key = (total, per_batch, member.planned_frames)
+                rounded[key] = rounded.get(key, 0) + 1
+    for (total, per_batch, planned), count in rounded.items():
+        print(
+            f"note: train.total_frames={total:,} is not a whole number of batches of "
+            f"{per_batch:,} env steps (train.envs x train.steps_per_batch): {count} of the "
+            f"{runs} runs train {planned:,}",
+            file=sys.stderr,
+        )
 
 
 def _check_job_folders(folder: Path, jobs: list[Job]) -> None:
@@ -387,17 +536,7 @@ def _optuna_trials(checked: list[Job], hydra_args: list[str]) -> list[Job]:
 
 def _launch(hydra_args: list[str], ours: list[str]) -> None:
     """Run Hydra's multirun with our overrides force-added (the loader has validated them)."""
-    import hydra
-
-    argv = [sys.argv[0], "-m", *hydra_args, *(f"++{o}" for o in ours)]
-    saved = sys.argv
-    sys.argv = argv
-    try:
-        hydra.main(
-            config_path="pkg://deepnoma.hydra_conf", config_name="train", version_base="1.3"
-        )(train_job)()
-    finally:
-        sys.argv = saved
+    hydra_main(["-m", *hydra_args, *(f"++{o}" for o in ours)])
 
 
 def train_job(_: Any) -> dict[str, Any] | float:
@@ -436,6 +575,9 @@ def _train_job() -> dict[str, Any]:
     folder = RunDir(hc.runtime.output_dir)
     launcher = str(hc.launcher.get("_target_", "?")).rsplit(".", 1)[-1]
     folder.record_outcome({"status": "running", "overrides": overrides})
+    # The sweep reports the run folders, the roundings and the failures once, above its bar;
+    # the jobs say nothing on the terminal they share with it.
+    quiet = True
     try:
         load_plugins()  # a job in a fresh process (loky, submitit, SLURM) imports them anew
         (job,) = _validate([overrides])
@@ -447,6 +589,7 @@ def _train_job() -> dict[str, Any]:
             from deepnoma.training.stacked import train_stacked
 
             # Runs in <job>/s<seed>; a requeued job continues its own, reuse= finds others.
+            reused: list[Path] = []
             runs = [
                 str(path.resolve())
                 for path, _ in train_stacked(
@@ -457,26 +600,47 @@ def _train_job() -> dict[str, Any]:
                     launcher,
                     runs_root=_flag(overrides, "runs", "runs"),
                     continue_own=True,
+                    quiet=quiet,
+                    reused=reused,
                 )
             ]
-            folder.record_outcome({"status": "finished", "runs": runs, "overrides": overrides})
+            folder.record_outcome(
+                {
+                    "status": "finished",
+                    "runs": runs,
+                    "reused": [str(p.resolve()) for p in reused],
+                    "overrides": overrides,
+                }
+            )
             return {"status": "finished", "runs": runs}
         if reuse:
             found = RunDir.find(cfg, Path(_flag(overrides, "runs", "runs")))
-            if found is not None:
+            if found is not None and found.path.resolve() != folder.path.resolve():
+                # An earlier run: reported as it is when finished, else continued.
+                status = "reused" if found.is_finished() else "continued"
                 folder.record_outcome(
-                    {"status": "reused", "run": str(found.path.resolve()), "overrides": overrides}
+                    {"status": status, "run": str(found.path.resolve()), "overrides": overrides}
                 )
-                if not found.is_finished():
-                    Trainer(cfg, found.path, argv=overrides, launcher=launcher).run(resume=True)
+                if status == "continued":
+                    Trainer(cfg, found.path, argv=overrides, launcher=launcher, quiet=quiet).run(
+                        resume=True
+                    )
                 return {"status": "finished", "run": str(found.path.resolve())}
         resume = (folder.path / RunDir.CONFIG).is_file()  # a requeued job: its run is here
-        Trainer(cfg, folder.path, argv=overrides, launcher=launcher).run(resume=resume)
+        Trainer(cfg, folder.path, argv=overrides, launcher=launcher, quiet=quiet).run(resume=resume)
         return {"status": "finished", "run": str(folder.path.resolve())}
     except UserError as err:
-        print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
+        if not _on_terminal(sys.stderr):  # a log file (SLURM, submitit) keeps its error
+            print(f"error in job {hc.job.num} ({' '.join(overrides)}): {err}", file=sys.stderr)
         folder.record_outcome({"status": "failed", "error": str(err), "overrides": overrides})
         return {"status": "failed", "error": str(err)}
+
+
+def _on_terminal(stream: Any) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
 
 
 def read_summary(folder: str | Path) -> list[dict[str, Any]]:
@@ -497,8 +661,23 @@ def read_summary(folder: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _origin(outcome: dict[str, Any], run: Any, job_dir: Any) -> str:
+    """Where a job's run came from: ``trained`` here, ``reused`` or ``continued`` (earlier)."""
+    path = run.path.resolve()
+    if path.is_relative_to(job_dir.path.resolve()):
+        return "trained"  # in the job's folder (a requeued job continues its own run)
+    if "runs" in outcome:  # stacked seeds: the reused ones are listed
+        return "reused" if str(path) in outcome.get("reused", []) else "continued"
+    return "continued" if outcome.get("status") == "continued" else "reused"
+
+
 def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
-    """``summary.json`` and ``summary.md``: one row per job (status, run folder, metrics)."""
+    """``summary.json`` and ``summary.md``: one row per run (status, origin, folder, metrics).
+
+    A row's ``reused`` is true when the job reported a finished earlier run as it is
+    (``reuse=true``) instead of training, and ``continued`` when it resumed an unfinished
+    earlier run; ``summary.md`` says which in its "origin" column.
+    """
     from deepnoma.training.run_dir import RunDir
 
     rows = []
@@ -514,18 +693,19 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
         # The job's own record of its overrides (the launcher numbered it), else the expansion.
         recorded = [o for o in outcome.get("overrides", job.overrides) if not o.startswith("runs=")]
         for run in runs:
+            origin = _origin(outcome, run, job_dir)
             row: dict[str, Any] = {
                 "job": num,
                 "overrides": " ".join(recorded),
                 "run": str(run.path.resolve()),
+                "reused": origin == "reused",
+                "continued": origin == "continued",
             }
             if run.is_finished():
                 try:
                     m = run.read_metrics()
                     row.update(
                         status="finished",
-                        reused=outcome.get("status") == "reused"
-                        or not run.path.resolve().is_relative_to(job_dir.path.resolve()),
                         agent=m["agent"],
                         seed=m["seed"],
                         env_steps=m["env_steps"],
@@ -535,94 +715,130 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
                 except UserError as err:
                     row.update(status="damaged", error=str(err))
             else:
-                row.update(
-                    status=outcome.get("status", "unfinished"), error=outcome.get("error", "")
-                )
+                status = outcome.get("status", "unfinished")
+                if status in ("running", "reused", "continued"):
+                    status = "unfinished"
+                row.update(status=status, error=outcome.get("error", ""))
             rows.append(row)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / SUMMARY).write_text(json.dumps(rows, indent=1))
-    lines = ["| job | overrides | status | steady sum-rate | env steps | train time (s) | run |"]
-    lines.append("|---|---|---|---:|---:|---:|---|")
+    lines = [
+        "| job | overrides | status | origin | steady sum-rate | env steps | train time (s) | run |"
+    ]
+    lines.append("|---|---|---|---|---:|---:|---:|---|")
     for r in rows:
         rate = f"{r['test_steady_sum_rate']:.3f}" if "test_steady_sum_rate" in r else "-"
         steps = f"{r['env_steps']:,}" if "env_steps" in r else "-"
         wall = f"{r['wall_time_s']:.1f}" if "wall_time_s" in r else "-"
-        cells = [str(r["job"]), r["overrides"], r["status"], rate, steps, wall, r["run"]]
+        origin = "reused" if r["reused"] else "continued" if r["continued"] else "trained"
+        cells = [str(r["job"]), r["overrides"], r["status"], origin, rate, steps, wall, r["run"]]
         lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "origin: trained (by this sweep), reused (a finished earlier run found by reuse=true, "
+        "reported as it is) or continued (an unfinished earlier run, resumed to its budget).",
+    ]
     (folder / "summary.md").write_text("\n".join(lines) + "\n")
     return rows
 
 
 class _Progress:
-    """An overall progress bar of a sweep: env steps over all jobs, runs done, ETA.
+    """A sweep's overall progress: env steps over all jobs, runs done, and each job's events.
 
-    Reads only what the jobs write anyway (their ``progress.json``, newest checkpoint's step and
-    ``metrics.json``), so it works with every launcher whose jobs share the file system.
+    Reads only what the jobs write anyway (their ``progress.json``, newest checkpoint's step,
+    ``metrics.json`` and ``outcome.json``), so it works with every launcher whose jobs share
+    the file system. A line per job event (its run folder once it runs, its result, a
+    reuse, a failure) is written above the bar, which the jobs themselves leave alone (they
+    print nothing there): on a terminal a live bar, elsewhere plain lines
+    (``deepnoma.progress``).
     """
 
-    def __init__(self, folder: Path, jobs: list[Job], every: float = 1.0) -> None:
-        self.folder, self.jobs, self.every = folder, jobs, every
+    def __init__(self, folder: Path, jobs: list[Job], every: float = 1.0, file: Any = None) -> None:
+        self.folder, self.jobs, self.every, self.file = folder, jobs, every, file
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._watch, daemon=True)
+        self._said: dict[int, str] = {}
 
     def start(self) -> None:
         """Start watching in a background thread."""
         self._thread.start()
 
     def stop(self) -> None:
-        """Stop watching and close the bar."""
+        """Stop watching (after a last look) and close the bar."""
         self._stop.set()
         self._thread.join(timeout=5)
 
-    def _done(self) -> tuple[int, int]:
+    def _job_state(self, num: int, job: Job) -> tuple[int, str, str]:
+        """(env steps done, state, what to say about it) of job ``num``.
+
+        The state is ``waiting``, ``running``, ``done`` or ``failed``.
+        """
         from deepnoma.training.run_dir import RunDir
 
+        job_dir = RunDir(self.folder / str(num))
+        outcome = job_dir.read_outcome() if job_dir.path.is_dir() else {}
+        label = f"job {num} ({' '.join(job.overrides) or 'defaults'})"
+        status = outcome.get("status")
+        if status == "failed":
+            first = str(outcome.get("error", "")).strip().splitlines()[:1]
+            return job.frames, "failed", f"{label}: failed: {first[0] if first else '?'}"
+        paths = [outcome["run"]] if "run" in outcome else job.run_folders(job_dir.path)
+        if "runs" in outcome:
+            paths = outcome["runs"]
+        runs = [RunDir(p) for p in paths]
+        finished = (status == "finished" and "runs" in outcome) or all(
+            run.is_finished() for run in runs
+        )
+        if finished:
+            rates = []
+            for run in runs:
+                try:
+                    rates.append(f"{run.read_metrics()['test_steady_sum_rate']:.3f}")
+                except (UserError, KeyError, TypeError):
+                    rates.append("?")
+            how = "reused" if status == "reused" else "finished"
+            where = ", ".join(str(r.path) for r in runs)
+            return (
+                job.frames,
+                "done",
+                f"{label}: {how}, steady sum-rate {', '.join(rates)}: {where}",
+            )
+        frames = 0
+        for run in runs:
+            newest = run.checkpoints()
+            saved = int(newest[0].stem.removeprefix("step_")) if newest else 0
+            frames += max(saved, run.read_progress())
+        if status is None and frames == 0:
+            return 0, "waiting", ""
+        where = ", ".join(str(r.path) for r in runs)
+        how = "continues the earlier run" if status == "continued" else "runs in"
+        return frames, "running", f"{label}: {how} {where}"
+
+    def _look(self, bar: Any) -> tuple[int, int]:
+        """Env steps done and jobs finished; writes each job's new events above ``bar``."""
         frames = finished = 0
         for num, job in enumerate(self.jobs):
-            job_dir = RunDir(self.folder / str(num))
-            outcome = job_dir.read_outcome() if job_dir.path.is_dir() else {}
-            if outcome.get("status") == "failed" or (
-                "runs" in outcome and outcome.get("status") == "finished"
-            ):
-                frames, finished = frames + job.frames, finished + 1
-                continue
-            paths = [outcome["run"]] if "run" in outcome else job.run_folders(job_dir.path)
-            runs = [RunDir(p) for p in paths]
-            if all(run.is_finished() for run in runs):
-                frames, finished = frames + job.frames, finished + 1
-                continue
-            for run in runs:
-                newest = run.checkpoints()
-                saved = int(newest[0].stem.removeprefix("step_")) if newest else 0
-                frames += max(saved, run.read_progress())
+            done, state, line = self._job_state(num, job)
+            frames += done
+            finished += state in ("done", "failed")
+            if state != "waiting" and self._said.get(num) != state:
+                self._said[num] = state
+                bar.write(line)
         return frames, finished
 
     def _watch(self) -> None:
-        from tqdm import tqdm
+        from deepnoma.progress import progress_bar
 
         total = sum(j.frames for j in self.jobs)
-        # Not a terminal (a log file, CI): one line per finished run instead of a live bar.
-        live = sys.stderr.isatty()
-        start, reported = time.monotonic(), -1
-        with tqdm(total=total, unit="step", unit_scale=True, desc="sweep", disable=not live) as bar:
+        with progress_bar(total, "sweep", file=self.file) as bar:
             while True:
                 stopping = self._stop.wait(self.every)
                 try:
-                    frames, finished = self._done()
+                    frames, finished = self._look(bar)
                 except OSError:
                     continue
                 bar.n = min(frames, total)
                 bar.set_postfix_str(f"runs {finished}/{len(self.jobs)}")
                 bar.refresh()
-                if not live and finished != reported:
-                    reported = finished
-                    elapsed = time.monotonic() - start
-                    eta = elapsed * (total - frames) / frames if frames else float("nan")
-                    print(
-                        f"sweep: runs {finished}/{len(self.jobs)} done, {frames / total:.0%} of "
-                        f"the env steps, {elapsed:.0f} s elapsed, ETA {eta:.0f} s",
-                        file=sys.stderr,
-                        flush=True,
-                    )
                 if stopping:
                     return

@@ -1,17 +1,23 @@
 """The ``logger=`` backends: TensorBoard, CSV (exact resume), wandb and MLflow (offline)."""
 
 import contextlib
+import csv
 import importlib.util
 import io
+import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from deepnoma.config import ConfigError, load_config
-from deepnoma.training.logger import CsvRunLogger, RunLogger, make_logger
+from deepnoma.training.logger import FINAL_METRICS, CsvRunLogger, RunLogger, make_logger
 from deepnoma.training.trainer import RunInterrupted, Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # 640 env steps a batch, 20 batches, a checkpoint every 3 (as tests/test_run_dir.py).
 TINY = [
@@ -38,16 +44,21 @@ def _cfg(*extra: str):
     return load_config("paper_2uav", [*TINY, *extra])
 
 
+def _csv_table(run: Path) -> tuple[list[str], list[list[str]]]:
+    """The run's CSV table: its header and rows, every cell as written."""
+    with (run / "csv" / "scalars.csv").open(newline="") as f:
+        header, *rows = list(csv.reader(f))
+    return header, rows
+
+
 def _csv_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
-    """Every scalar of a run's CSV files as (step, value), perf/* (wall-clock) left out."""
-    root = run / "csv" / "scalars"
-    out = {}
-    for path in sorted(root.rglob("*.csv")):
-        tag = path.relative_to(root).with_suffix("").as_posix()
-        if tag.startswith("perf/"):
-            continue
-        rows = [line.split(",") for line in path.read_text().splitlines()]
-        out[tag] = [(int(step), float(value)) for step, value in rows]
+    """Every scalar of a run's CSV table as (step, value), perf/* (wall-clock) left out."""
+    header, rows = _csv_table(run)
+    assert header[0] == "step" and all(len(r) == len(header) for r in rows)
+    out: dict[str, list[tuple[int, float]]] = {}
+    for k, tag in enumerate(header[1:], start=1):
+        if not tag.startswith("perf/"):
+            out[tag] = [(int(r[0]), float(r[k])) for r in rows if r[k] != ""]
     return out
 
 
@@ -111,34 +122,74 @@ def test_csv_after_a_crash_and_resume_equals_the_uninterrupted_run(tmp_path):
     Trainer(_cfg("logger=csv"), tmp_path / "cut").run(resume=True)
     full, resumed = _csv_scalars(tmp_path / "full"), _csv_scalars(tmp_path / "cut")
     assert full == resumed
+    # One tidy table: a row per logged step, the steps once each, the columns in one order.
+    header, rows = _csv_table(tmp_path / "full")
+    assert header == _csv_table(tmp_path / "cut")[0]
+    assert header[:2] == ["step", "train/epsilon"] and header[-2:] == list(FINAL_METRICS)
+    assert [int(r[0]) for r in rows] == [640 * k for k in range(1, 21)]
     assert [s for s, _ in full["train/epsilon"]] == [640 * k for k in range(1, 21)]
+    assert [s for s, _ in full["eval/test_steady_sum_rate"]] == [
+        640 * k for k in (4, 8, 12, 16, 20)
+    ]
     assert [s for s, _ in full["final/test_steady_sum_rate"]] == [12800]
-    config = (tmp_path / "full" / "csv" / "texts" / "hparams0.txt").read_text()
-    assert config == (tmp_path / "cut" / "csv" / "texts" / "hparams0.txt").read_text()
+    config = (tmp_path / "full" / "csv" / "config.txt").read_text()
+    assert config == (tmp_path / "cut" / "csv" / "config.txt").read_text()
     assert "agents.central_q.gamma: 0.9\n" in config and "logger.backend: csv\n" in config
     assert not (tmp_path / "full" / "tb").exists()
 
 
 def test_a_csv_resume_drops_later_rows_and_a_torn_last_row(tmp_path):
-    scalars = tmp_path / "csv" / "scalars"
-    (scalars / "train").mkdir(parents=True)
-    (scalars / "train" / "loss.csv").write_text("640,0.5\n1280,0.25\n1920,0.125\n19")
-    (scalars / "train" / "late.csv").write_text("1920,1.0\n")
+    table = tmp_path / "csv" / "scalars.csv"
+    table.parent.mkdir()
     # A row torn inside its step ("1" of "1920") would read as a step before the checkpoint.
-    (scalars / "eval.csv").write_text("640,2.0\n1280,3.0\n1")
+    table.write_text("step,train/loss,eval/x\n640,0.5,\n1280,0.25,3.0\n1920,0.125,\n1")
     logger = CsvRunLogger(str(tmp_path), resume_from=1280)
     logger.log_scalars({"train/loss": 0.0625}, 1920)
     logger.close()
-    assert (scalars / "train" / "loss.csv").read_text() == "640,0.5\n1280,0.25\n1920,0.0625\n"
-    assert not (scalars / "train" / "late.csv").exists()
-    assert (scalars / "eval.csv").read_text() == "640,2.0\n1280,3.0\n"
+    assert table.read_text() == "step,train/loss,eval/x\n640,0.5,\n1280,0.25,3.0\n1920,0.0625,\n"
+
+
+def test_a_csv_row_takes_every_value_of_its_step_and_new_columns(tmp_path):
+    logger = CsvRunLogger(str(tmp_path))
+    logger.log_scalars({"a": 1, "b": 1}, 10)
+    logger.flush()  # the row is on disk; more values of step 10 rewrite it in place
+    logger.log_scalars({"b": 5}, 10)
+    logger.log_scalars({"a": 2}, 20)
+    logger.flush()
+    logger.log_scalars({"c": 7}, 20)  # a new column: the table is written again
+    logger.log_scalars({"a": 3}, 30)
+    logger.close()
+    text = (tmp_path / "csv" / "scalars.csv").read_text()
+    assert text == "step,a,b,c\n10,1.0,5.0,\n20,2.0,,7.0\n30,3.0,,\n"
 
 
 def test_a_csv_run_restarted_from_step_0_drops_every_row(tmp_path):
-    (tmp_path / "csv" / "scalars").mkdir(parents=True)
-    (tmp_path / "csv" / "scalars" / "old.csv").write_text("640,1.0\n")
+    (tmp_path / "csv").mkdir()
+    (tmp_path / "csv" / "scalars.csv").write_text("step,a\n640,1.0\n")
     CsvRunLogger(str(tmp_path)).close()
-    assert list((tmp_path / "csv" / "scalars").iterdir()) == []
+    assert list((tmp_path / "csv").iterdir()) == []
+
+
+@pytest.mark.slow
+def test_a_csv_run_killed_and_resumed_has_the_uninterrupted_table(tmp_path):
+    """A real SIGKILL at an arbitrary point: the resumed table is the uninterrupted one."""
+    args = [*SMALL[1:], "train.total_frames=20000", "train.checkpoint_every=20", "logger=csv"]
+    cfg = load_config("small_2uav", args)
+    Trainer(cfg, tmp_path / "full").run()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    command = [sys.executable, str(ROOT / "train.py"), "config=small_2uav", *args]
+    proc = subprocess.Popen([*command, f"run_dir={tmp_path / 'cut'}"], env=env, cwd=tmp_path)
+    checkpoints = tmp_path / "cut" / "checkpoints"
+    deadline = time.monotonic() + 300
+    while not (checkpoints.is_dir() and len(list(checkpoints.glob("step_*.pt"))) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, "no second checkpoint"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "cut" / "metrics.json").exists()
+    Trainer(cfg, tmp_path / "cut").run(resume=True)
+    assert _csv_scalars(tmp_path / "full") == _csv_scalars(tmp_path / "cut")
+    assert _csv_table(tmp_path / "full")[0] == _csv_table(tmp_path / "cut")[0]
 
 
 def test_a_csv_figure_is_a_png_file_and_is_closed(tmp_path):
@@ -156,8 +207,8 @@ def test_a_csv_figure_is_a_png_file_and_is_closed(tmp_path):
 def test_train_py_logger_csv_writes_csv_and_no_tensorboard(tmp_path, train_py):
     out = train_py(*SMALL, "logger=csv", f"run_dir={tmp_path / 'run'}")
     assert out.returncode == 0, out.stderr
-    rows = (tmp_path / "run" / "csv" / "scalars" / "train" / "epsilon.csv").read_text()
-    assert [int(r.split(",")[0]) for r in rows.splitlines()] == [400 * k for k in range(1, 6)]
+    epsilon = _csv_scalars(tmp_path / "run")["train/epsilon"]
+    assert [step for step, _ in epsilon] == [400 * k for k in range(1, 6)]
     assert not (tmp_path / "run" / "tb").exists()
     assert "  backend: csv\n" in (tmp_path / "run" / "config.yaml").read_text()
 

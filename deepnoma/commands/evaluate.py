@@ -39,7 +39,7 @@ runs/<scenario>/report/<time>):
     tb/                    the figures and the table as TensorBoard images and text, and the
                            animations as animated images (tensorboard --logdir OUT/tb)
 
-Options (key=value):
+Options (key=value; also -h/--help and --version):
     out=PATH               the report folder (the run folders are only read)
     formats=LIST           figure formats, comma-separated, from png, pdf, svg (default png;
                            e.g. formats=png,pdf,svg adds vector copies for papers)
@@ -55,11 +55,11 @@ from __future__ import annotations
 from datetime import datetime
 from pathlib import Path
 
-from deepnoma.cli import CliError, main_guard, parse_bool, split_args
-from deepnoma.config import apply_overrides
-from deepnoma.evaluation.report import evaluate_runs, write_report
-from deepnoma.sweep import SUMMARY, read_summary
-from deepnoma.training.run_dir import RunDir
+from deepnoma.cli import COMMON_FLAGS, CliError, main_guard, parse_bool, parse_flags, split_args
+
+# Only what --help needs is imported above (no torch): the rest when main() runs.
+
+__all__ = ["find_runs", "main"]
 
 
 def find_runs(paths: list[str]) -> list[Path]:
@@ -68,6 +68,9 @@ def find_runs(paths: list[str]) -> list[Path]:
     A sweep folder (with ``summary.json``) gives the runs its jobs trained or reused, wherever
     they live; any other folder is searched for finished runs.
     """
+    from deepnoma.sweep import SUMMARY, read_summary
+    from deepnoma.training.run_dir import RunDir
+
     runs: list[Path] = []
     for path in map(Path, paths):
         if (path / SUMMARY).is_file():
@@ -90,6 +93,7 @@ def _check_out(out: Path) -> None:
 
 def main(argv: list[str]) -> int:
     """Evaluate, write the report, print the table."""
+    _, argv = parse_flags(argv, COMMON_FLAGS, "evaluate.py")
     selected, overrides, positional = split_args(argv, ("out", "formats", "animation"))
     # Every argument is checked before any work, so a typo writes nothing. (figures imports
     # matplotlib: only here, as write_report does, so that --help and errors stay quick.)
@@ -111,6 +115,10 @@ def main(argv: list[str]) -> int:
             )
     if "out" in selected:
         _check_out(Path(selected["out"]))
+    from deepnoma.config import apply_overrides
+    from deepnoma.evaluation.report import evaluate_runs, write_report
+    from deepnoma.training.run_dir import RunDir
+
     runs = find_runs(positional)
     first = RunDir(runs[0])
     # The run's own config with the eval.* overrides: the same validation and did-you-mean

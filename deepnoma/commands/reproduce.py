@@ -29,17 +29,16 @@ import json
 import os
 from datetime import datetime
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-from deepnoma.cli import CliError, main_guard
-from deepnoma.evaluation.report import (
-    BaselinesAhead,
-    evaluate_runs,
-    plus_minus,
-    run_discount,
-    summary_rows,
-    write_report,
-)
-from deepnoma.sweep import Job, sweep
+from deepnoma.cli import COMMON_FLAGS, CliError, main_guard, parse_flags
+
+if TYPE_CHECKING:
+    from deepnoma.sweep import Job
+
+# Only what --help needs is imported above (no torch): the rest when main() runs.
+
+__all__ = ["check_claims", "main", "plan_jobs"]
 
 PRESET = "paper_2uav"
 _SELECTORS = ("seeds", "learners", "out", "runs", "formats", "stack")
@@ -85,6 +84,15 @@ def _local_cores(passed: list[str]) -> tuple[int, bool, bool]:
 
 def main(argv: list[str]) -> int:
     """Train the missing runs, evaluate, print the table and the claims."""
+    from deepnoma.evaluation.report import (
+        BaselinesAhead,
+        evaluate_runs,
+        run_discount,
+        write_report,
+    )
+    from deepnoma.sweep import sweep
+
+    _, argv = parse_flags(argv, COMMON_FLAGS, "reproduce.py")
     selected, passed = {}, []
     for arg in argv:
         key, sep, value = arg.partition("=")
@@ -167,8 +175,10 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def check_claims(report) -> list[dict[str, str]]:
-    """Each claim of the paper beside what was measured."""
+def check_claims(report: Any) -> list[dict[str, str]]:
+    """Each claim of the paper beside what was measured (``report``: ``evaluate_runs``'s)."""
+    from deepnoma.evaluation.report import plus_minus, summary_rows
+
     rows = {r["method"]: r for r in summary_rows(report)}
     claims = []
 

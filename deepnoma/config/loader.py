@@ -26,12 +26,14 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
+from deepnoma.config.presets import DEFAULT_PRESET, available_presets, config_dir
 from deepnoma.config.schema import AgentsConfig, Config
 from deepnoma.config.sections import agent_names, agent_sections
 from deepnoma.errors import ConfigError
 from deepnoma.physics import ChannelParams
 
 __all__ = [
+    "DEFAULT_PRESET",
     "ConfigError",
     "apply_overrides",
     "available_presets",
@@ -45,20 +47,7 @@ __all__ = [
     "validate_config",
 ]
 
-DEFAULT_PRESET = "paper_2uav"
 YAML_SUFFIXES = (".yaml", ".yml")
-
-
-def config_dir() -> Path:
-    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else the package's ``configs/``."""
-    env = os.environ.get("DEEPNOMA_CONFIG_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
-
-
-def available_presets(directory: str | Path | None = None) -> list[str]:
-    """Names of the presets (YAML files) in the preset folder, sorted."""
-    folder = Path(directory) if directory else config_dir()
-    return sorted(p.stem for p in folder.glob("*.yaml"))
 
 
 def resolve_config_path(config: str, directory: str | Path | None = None) -> Path:

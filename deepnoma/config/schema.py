@@ -39,12 +39,18 @@ from pydantic import (
     model_validator,
 )
 
-from deepnoma.config.sections import (
-    SequentialMode,
-    agent_names,
-    register_agent_section,
-    sections_model,
+from deepnoma.config.base import Count, Section
+from deepnoma.config.learners import (
+    DeepQConfig,
+    DqnConfig,
+    EpsilonSchedule,
+    IdqnConfig,
+    LinearSarsaConfig,
+    QmixConfig,
+    TabularQConfig,
+    VdnConfig,
 )
+from deepnoma.config.sections import SequentialMode, agent_names, sections_model
 from deepnoma.physics import ChannelParams
 from deepnoma.scenario import (
     CHANNEL_MODELS,
@@ -85,29 +91,11 @@ __all__ = [
 ]
 
 
-def _whole_number(value: Any) -> Any:
-    """A float that is a whole number as an int (``2e7`` -> 20000000); anything else unchanged."""
-    if not isinstance(value, float):
-        return value  # the strict int check refuses strings and bools
-    if not math.isfinite(value) or not value.is_integer():
-        raise ValueError(
-            f"{value!r} is not a whole number: give an integer (20000000 and 2e7 both work)"
-        )
-    if abs(value) > 2**53:
-        # Above 2^53 a float no longer holds every integer: what was written may not be exact.
-        raise ValueError(f"{value!r} is too large to be exact as a float: write all its digits")
-    return int(value)
-
-
-Count = Annotated[int, BeforeValidator(_whole_number)]
-"""An integer count, size or seed; also accepts a float that is a whole number (``2e7``)."""
-Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 Cell = Annotated[list[int], Field(min_length=2, max_length=2)]
 _PLAIN_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
 
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+_Section = Section  # the base of every section (deepnoma.config.base)
 
 
 class GridConfig(_Section):
@@ -303,251 +291,8 @@ class RuntimeConfig(_Section):
     compile: bool = False
 
 
-class EpsilonSchedule(_Section):
-    """Exploration rate as a function of the env steps collected so far.
-
-    Attributes:
-        start: Epsilon at step 0.
-        end: Epsilon after ``decay_frames`` env steps (and from then on).
-        decay_frames: Env steps (summed over the parallel copies) over which epsilon decays.
-        kind: "linear" or "exponential" (geometric from ``start`` to ``end``).
-    """
-
-    start: Probability = 1.0
-    end: Probability = 0.05
-    decay_frames: Count = Field(2_000_000, gt=0)
-    kind: Literal["linear", "exponential"] = "linear"
-
-    @model_validator(mode="after")
-    def _decreasing(self) -> EpsilonSchedule:
-        if self.end > self.start:
-            raise ValueError(f"end={self.end} is above start={self.start}: epsilon must decay")
-        if self.kind == "exponential" and self.end == 0:
-            raise ValueError("end=0 with kind=exponential never arrives: use end > 0 or linear")
-        return self
-
-
-class TabularQConfig(_Section, SequentialMode):
-    """Hyper-parameters of the tabular Q-learners (the paper gives none).
-
-    Attributes:
-        alpha: Step size of the Q-learning update (eqs. 6 and 22); with
-            ``alpha_schedule=visits`` the step size of an entry's first update.
-        alpha_schedule: "constant", or "visits": the n-th update of an entry takes
-            ``max(alpha_min, alpha * n^-alpha_power)``, which satisfies the Robbins-Monro
-            conditions for ``alpha_power`` in (0.5, 1] and so converges despite noisy rewards.
-        alpha_power: Decay exponent of the "visits" schedule.
-        alpha_min: Floor of the "visits" schedule.
-        gamma: Discount factor; the task is continuing, so it must be < 1.
-        epsilon: Exploration schedule of the epsilon-greedy behaviour policy.
-        init_q: Initial value of every table entry.
-        mode: "batched" (B copies share the table, one vectorized update per collector batch,
-            repeats of a (state, action) pair applied as sequential updates would) or
-            "sequential" (B = 1 and one update per env step: the paper's algorithm step for step).
-        dtype: Table dtype.
-    """
-
-    alpha: float = Field(0.1, gt=0.0, le=1.0)
-    alpha_schedule: Literal["constant", "visits"] = "constant"
-    alpha_power: float = Field(1.0, gt=0.5, le=1.0)
-    alpha_min: float = Field(0.0, ge=0.0, le=1.0)
-    gamma: float = Field(0.9, ge=0.0, lt=1.0)
-    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
-    init_q: float = Field(0.0, allow_inf_nan=False)
-    mode: Literal["batched", "sequential"] = "batched"
-    dtype: Literal["float32", "float64"] = "float32"
-
-
-class LinearSarsaConfig(_Section, SequentialMode):
-    """Hyper-parameters of centralized linear semi-gradient Sarsa (``agents.linear_sarsa``).
-
-    Attributes:
-        variant: "differential" (Sutton & Barto 10.3, average reward: the task is continuing)
-            or "discounted" (10.1's semi-gradient Sarsa with discount ``gamma``).
-        alpha: Step size of ``q(s, a)`` per transition; each of the ``n_active`` active weights
-            moves by ``alpha / n_active * delta``.
-        beta: Step size of the average-reward estimate (differential only).
-        gamma: Discount factor (discounted only; also the discount the report's value-iteration
-            oracle uses for this learner).
-        epsilon: Exploration schedule of the epsilon-greedy behaviour policy (joint actions).
-        features: "onehot" (each UAV's cell) or "tiles" (tile coding of each UAV's cell).
-        relative_clip: Pair features: one-hot of each UAV pair's offset clipped to
-            ``[-K, K]^2``; 0 disables them. ``K >= 2`` resolves every one-move collision.
-        tile_width: Tile side in cells ("tiles" only).
-        n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
-        pair_regions: Pair-region features: one-hot of each UAV pair's coarse regions (squares
-            of this many cells), so one UAV's move can depend on where the others are; 0
-            disables them.
-        batch_step: How a weight touched by several transitions of one batch moves:
-            "repeat_aware" (a geometric mix of their corrections, bounded like sequential steps)
-            or "sum" (the plain synchronous semi-gradient sum; diverges with many copies).
-        mode: "batched" (B copies, one synchronous step per collector batch) or "sequential"
-            (B = 1 and one step per env step: the textbook algorithm step for step).
-        dtype: Weight dtype.
-    """
-
-    variant: Literal["differential", "discounted"] = "differential"
-    alpha: float = Field(0.1, gt=0.0, le=1.0)
-    beta: float = Field(0.01, gt=0.0, le=1.0)
-    gamma: float = Field(0.9, ge=0.0, lt=1.0)
-    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
-    features: Literal["onehot", "tiles"] = "onehot"
-    relative_clip: Count = Field(2, ge=0)
-    tile_width: Count = Field(4, gt=0)
-    n_tilings: Count = Field(4, gt=0)
-    pair_regions: Count = Field(5, ge=0)
-    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
-    mode: Literal["batched", "sequential"] = "batched"
-    dtype: Literal["float32", "float64"] = "float32"
-
-    @model_validator(mode="after")
-    def _distinct_tilings(self) -> LinearSarsaConfig:
-        if self.n_tilings > self.tile_width:
-            raise ValueError(
-                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
-                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
-            )
-        return self
-
-
-def _default_deep_epsilon() -> EpsilonSchedule:
-    return EpsilonSchedule(start=1.0, end=0.05, decay_frames=100_000)
-
-
-class DeepQConfig(_Section):
-    """Hyper-parameters shared by the deep Q-learners (``dqn``, ``idqn``, ``vdn``, ``qmix``).
-
-    Reward normalization: next to the -50 collision penalty, the per-slot sum-rate differs
-    little between good and poor cells (``tiny_1uav``: 20.69 to 20.93 bit/s/Hz, so raw Q-values
-    near 209 differ by about 0.2 between actions). The loss therefore sees rewards mapped by
-    ``r -> (r - loc) * scale``: with ``reward_norm="running"`` ``loc`` and ``1 / scale`` are the
-    mean and standard deviation of every reward collected so far (cumulative statistics, part
-    of the checkpoint, so the targets settle as data accumulates); with ``"fixed"``,
-    ``loc = -reward_shift`` and ``scale = reward_scale`` (``reward_shift=0, reward_scale=1``:
-    raw rewards). The map is applied to the sampled transitions at the loss input (to n-step
-    sums with the matching discounted shift); the replay buffer stores raw rewards. Because
-    the task never terminates, a shift and a positive scale of every reward leave the optimal
-    policy unchanged.
-
-    Attributes:
-        gamma: Discount factor; the task is continuing, so it must be < 1.
-        lr: Adam step size.
-        hidden: Hidden layer widths of the Q-network (per agent for idqn, vdn and qmix).
-        activation: Hidden activation: "relu", "tanh" or "elu".
-        batch_size: Transitions per gradient step.
-        buffer_size: Replay capacity in single transitions (oldest overwritten first).
-        learning_starts: Env steps (summed over the copies) collected before the first
-            gradient step.
-        updates_per_batch: Gradient steps per collector batch of ``train.envs *
-            train.steps_per_batch`` env steps.
-        target_update: "soft" (Polyak averaging with ``tau`` after every gradient step) or
-            "hard" (copy every ``hard_update_interval`` gradient steps).
-        tau: Soft update rate: ``target <- (1 - tau) * target + tau * online``.
-        hard_update_interval: Gradient steps between two hard copies.
-        max_grad_norm: Clip the global L2 norm of the gradient to this; None disables.
-        loss: TD loss: "l2" or "smooth_l1" (Huber).
-        n_steps: n of the n-step return (1: one-step Q-learning). A window stops at an
-            episode's truncation and bootstraps there with ``gamma^m``.
-        epsilon: Exploration schedule of the epsilon-greedy behaviour policy.
-        reward_norm: "running" (standardize by running statistics) or "fixed" (the affine
-            map below), see above.
-        reward_shift: Added to every reward when ``reward_norm="fixed"``.
-        reward_scale: Multiplies every shifted reward when ``reward_norm="fixed"``.
-        encoder: How the demand map enters the network when the scenario publishes one
-            (``scenario.observation.demand``): "mlp" (the flattened map through one layer) or
-            "cnn" (two 3x3 convolutions, the second of stride 2, then one layer). Its
-            features are appended to every UAV's observation (to the state for dqn). Unused
-            without a demand map; the replay stores the map of every transition.
-        encoder_features: Width of the encoder's output.
-    """
-
-    gamma: float = Field(0.9, ge=0.0, lt=1.0)
-    lr: float = Field(1e-3, gt=0.0)
-    hidden: list[Annotated[Count, Field(gt=0)]] = Field(
-        default_factory=lambda: [128, 128], min_length=1
-    )
-    activation: Literal["relu", "tanh", "elu"] = "relu"
-    batch_size: Count = Field(256, gt=0)
-    buffer_size: Count = Field(100_000, gt=0)
-    learning_starts: Count = Field(2_000, ge=0)
-    updates_per_batch: Count = Field(32, gt=0)
-    target_update: Literal["soft", "hard"] = "soft"
-    tau: float = Field(0.01, gt=0.0, le=0.5)
-    hard_update_interval: Count = Field(250, gt=0)
-    max_grad_norm: float | None = Field(10.0, gt=0.0)
-    loss: Literal["l2", "smooth_l1"] = "l2"
-    n_steps: Count = Field(1, gt=0)
-    epsilon: EpsilonSchedule = Field(default_factory=_default_deep_epsilon)
-    reward_norm: Literal["running", "fixed"] = "running"
-    reward_shift: float = Field(0.0, allow_inf_nan=False)
-    reward_scale: float = Field(1.0, gt=0.0, allow_inf_nan=False)
-    encoder: Literal["mlp", "cnn"] = "mlp"
-    encoder_features: Count = Field(32, gt=0)
-
-
-class DqnConfig(DeepQConfig):
-    """Centralized DQN over the joint action (``agents.dqn``).
-
-    Every ``DeepQConfig`` field, and:
-
-    Attributes:
-        double_dqn: Double DQN target: the online net picks the next joint action, the target
-            net values it.
-        dueling: Dueling head (state value + mean-centred advantages) instead of a plain MLP.
-    """
-
-    double_dqn: bool = True
-    dueling: bool = False
-
-
-class IdqnConfig(DeepQConfig):
-    """Independent DQN per UAV with shared parameters (``agents.idqn``).
-
-    Every ``DeepQConfig`` field, and:
-
-    Attributes:
-        reward: "per_uav" (each UAV learns from its eq. (20) reward) or "team" (every UAV
-            learns from the eq. (7) team reward).
-        double_dqn: Double DQN target (per UAV).
-    """
-
-    reward: Literal["per_uav", "team"] = "per_uav"
-    double_dqn: bool = True
-
-
-class VdnConfig(DeepQConfig):
-    """Value decomposition networks (``agents.vdn``): the ``DeepQConfig`` fields, no others.
-
-    The team value is the sum of the per-UAV values; trained on the team reward (eq. 7).
-    """
-
-
-class QmixConfig(DeepQConfig):
-    """QMIX (``agents.qmix``).
-
-    Every ``DeepQConfig`` field, and:
-
-    Attributes:
-        mixing_embed_dim: Width of the monotonic mixing network conditioned on ``"state"``.
-    """
-
-    mixing_embed_dim: Count = Field(32, gt=0)
-
-
-# The built-in learners' sections, registered here, in the config layer, so that a config names
-# them without importing deepnoma.agents (which checks each learner's config_class against
-# them). A learner defined anywhere else gets its section from deepnoma.agents.register_agent.
-for _name, _section in (
-    ("central_q", TabularQConfig),
-    ("decentral_q", TabularQConfig),
-    ("independent_q", TabularQConfig),
-    ("linear_sarsa", LinearSarsaConfig),
-    ("dqn", DqnConfig),
-    ("idqn", IdqnConfig),
-    ("vdn", VdnConfig),
-    ("qmix", QmixConfig),
-):
-    register_agent_section(_name, _section)
+# The learners' sections (EpsilonSchedule, TabularQConfig, ..., QmixConfig) and their
+# registration live in deepnoma.config.learners (torch-free, for --help); imported above.
 
 
 class AgentsConfig(_Section):
@@ -702,16 +447,17 @@ class EvalConfig(_Section):
 
 
 class LoggerConfig(_Section):
-    """Where a run's scalars go, through TorchRL's own loggers.
+    """Where a run's scalars go: TensorBoard, a CSV table, wandb or MLflow.
 
     On the command line ``logger=csv`` is short for ``logger.backend=csv``. These keys do not
     change what a run learns, so a resume may change them; a backend chosen at a resume then
     holds only the part of the run trained after it.
 
     Attributes:
-        backend: ``tensorboard`` (``<run>/tb``), ``csv`` (``<run>/csv``: one
-            ``scalars/<tag>.csv`` of ``step,value`` rows per tag), ``wandb`` or ``mlflow``
-            (each needs its package: ``pip install wandb`` or ``pip install mlflow``).
+        backend: ``tensorboard`` (``<run>/tb``), ``csv`` (``<run>/csv/scalars.csv``: one
+            table, a ``step`` column and one column per scalar, a row per logged step),
+            ``wandb`` or ``mlflow`` (each needs its package: ``pip install wandb`` or
+            ``pip install mlflow``).
             TensorBoard and CSV resume exactly: a killed-and-resumed run logs what the
             uninterrupted run logs.
         project: The wandb project and the MLflow experiment the run is logged to.

@@ -1,4 +1,4 @@
-"""A run's scalars through TorchRL's own loggers: TensorBoard (default), CSV, wandb or MLflow.
+"""A run's scalars: TensorBoard (default), a CSV table, wandb or MLflow.
 
 ``make_logger`` builds the one that ``logger.backend`` names; each has the methods the trainer
 calls (``log_config``, ``log_scalars``, ``log_figure``, ``flush``, ``close``).
@@ -7,9 +7,11 @@ TensorBoard and CSV resume exactly. The trainer logs every point of an env step 
 writes that step's checkpoint, and the logger is flushed first; a resume from the checkpoint of
 env step ``s`` then drops the points the killed process wrote after its checkpoint, which the
 resumed run writes again. TensorBoard opens its event file with ``purge_step = s + 1``, so it
-hides them; CSV deletes every row of a step above ``s`` (and a torn last row) before it
-appends. A killed-and-resumed run's scalars are the uninterrupted run's (wall-clock and
-throughput tags aside).
+hides them; CSV (one table per run, ``csv/scalars.csv``: a ``step`` column and one column per
+scalar) deletes every row of a step above ``s`` (and a torn last row) before it appends. A
+killed-and-resumed run's scalars are the uninterrupted run's (wall-clock and throughput tags
+aside). TensorBoard, wandb and MLflow are TorchRL's loggers; the CSV table is deepnoma's own
+(TorchRL's ``CSVLogger`` writes one headerless file per scalar).
 
 wandb and MLflow cannot delete a logged point: a resume continues the same wandb or MLflow run
 (its id is kept in the run folder), and the points the killed process logged after its last
@@ -20,6 +22,8 @@ store in the run folder unless ``logger.mlflow_tracking_uri`` names another.
 
 from __future__ import annotations
 
+import csv
+import io
 import os
 import time
 import uuid
@@ -28,7 +32,7 @@ from typing import Any, Protocol
 
 from torch.utils.tensorboard import SummaryWriter
 from torch.utils.tensorboard.summary import hparams
-from torchrl.record.loggers import CSVLogger, MLFlowLogger, TensorboardLogger, WandbLogger
+from torchrl.record.loggers import MLFlowLogger, TensorboardLogger, WandbLogger
 
 from deepnoma.config import Config
 from deepnoma.errors import ConfigError
@@ -168,71 +172,158 @@ class RunLogger(TensorboardLogger):
         self.experiment.close()
 
 
-class CsvRunLogger(CSVLogger):
-    """TorchRL's ``CSVLogger`` writing ``<run_dir>/csv``, resumable at a checkpoint.
+class CsvRunLogger:
+    """One tidy table per run, ``<run_dir>/csv/scalars.csv``, resumable at a checkpoint.
 
-    Each tag has a file ``csv/scalars/<tag>.csv`` of ``step,value`` rows (no header, as TorchRL
-    writes it); the config is ``csv/texts/hparams0.txt``, figures ``csv/figures/<tag>_<step>.png``.
+    The table has a ``step`` column (the env steps) and one column per scalar tag, in the
+    order the tags first appear; a row per logged step holds every scalar logged at it (an
+    empty cell where a tag was not logged at that step). ``pandas.read_csv`` or any
+    spreadsheet reads it as it is. The config is ``csv/config.txt`` (``key: value`` lines),
+    figures ``csv/figures/<tag>_<step>.png``.
+
+    A step's row is written when a later step is logged, at ``flush`` (before each
+    checkpoint) and at ``close``; a tag seen for the first time rewrites the table (atomically)
+    with the new column. Resuming drops the rows after the checkpoint and a torn last row, as
+    for TensorBoard: the resumed run's table is the uninterrupted run's (the wall-clock
+    ``perf/*`` columns aside).
 
     Args:
         run_dir: The run folder.
         resume_from: The env step of the checkpoint a run resumes from: rows of a later step
-            are deleted first. None for a run that starts at step 0: every row is.
+            are deleted first. None for a run that starts at step 0: the table is.
     """
 
+    TABLE = "scalars.csv"
+
     def __init__(self, run_dir: str, resume_from: int | None = None) -> None:
-        keep_through = -1 if resume_from is None else resume_from
-        _drop_rows_after(Path(run_dir, RunDir.CSV, "scalars"), keep_through)
-        super().__init__(exp_name=RunDir.CSV, log_dir=run_dir)
+        self.folder = Path(run_dir, RunDir.CSV)
+        self.path = self.folder / self.TABLE
+        self.columns: list[str] = []
+        self._step: int | None = None  # the last step logged, and its values
+        self._row: dict[str, float] = {}
+        self._written = True  # whether the table holds the last step's row as it is
+        self._row_at: int | None = None  # where that row starts in the file, once written
+        self._file: Any = None
+        _drop_rows_after(self.path, -1 if resume_from is None else resume_from)
+        if self.path.is_file():
+            with self.path.open(encoding="utf-8", newline="") as f:
+                self.columns = next(csv.reader(f))[1:]
+        self.folder.mkdir(parents=True, exist_ok=True)
 
     def log_config(self, config: dict[str, Any]) -> None:
-        """Log a nested config as ``key: value`` lines, one per dotted key."""
-        self.log_hparams(_flatten(config))
+        """Write a nested config as ``key: value`` lines, one per dotted key."""
+        text = "".join(f"{k}: {v}\n" for k, v in _flatten(config).items())
+        atomic_write_text(text, self.folder / "config.txt")
 
     def log_scalars(self, values: dict[str, float], step: int) -> None:
-        """Log several scalars at one step."""
-        for name, value in values.items():
-            self.log_scalar(name, float(value), step=step)
+        """Log several scalars at one step (the same step again adds to its row)."""
+        if step != self._step:
+            self._write_row()
+            self._step, self._row, self._row_at = step, {}, None
+        self._row.update({k: float(v) for k, v in values.items()})
+        self.columns += [k for k in values if k not in self.columns]
+        self._written = False
 
     def log_figure(self, tag: str, figure: Any, step: int) -> None:
         """Save a matplotlib figure as ``figures/<tag>_<step>.png`` and close it."""
         import matplotlib.pyplot as plt
 
-        path = Path(self.experiment.log_dir, "figures", f"{tag}_{step}.png")
+        path = self.folder / "figures" / f"{tag}_{step}.png"
         path.parent.mkdir(parents=True, exist_ok=True)
         figure.savefig(path)
         plt.close(figure)
 
     def flush(self) -> None:
-        """Write every pending row to disk (before a checkpoint)."""
-        for file in self.experiment.files.values():
-            file.flush()
+        """Write the last step's row, and every byte to disk (before a checkpoint)."""
+        self._write_row()
+        if self._file is not None:
+            self._file.flush()
+            os.fsync(self._file.fileno())
 
     def close(self) -> None:
-        """Flush and close the files."""
-        for file in self.experiment.files.values():
-            file.close()
-        self.experiment.files.clear()
+        """Write the last step's row and close the table."""
+        self._write_row()
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def _write_row(self) -> None:
+        """The last step's row into the table: appended, or in place of its older version."""
+        if self._written or self._step is None:
+            return
+        header = _csv_line(["step", *self.columns])
+        if not self.path.is_file() or _first_line(self.path) != header:
+            self._rewrite(header)  # a new column: every row again
+        else:
+            if self._file is None:
+                self._file = self.path.open("r+b")  # byte offsets, for the in-place rewrite
+            if self._row_at is None:
+                self._file.seek(0, os.SEEK_END)
+            else:
+                self._file.seek(self._row_at)  # the row is there: values were added since
+                self._file.truncate()
+            self._row_at = self._file.tell()
+            self._file.write(self._row_line().encode("utf-8"))
+        self._written = True
+
+    def _row_line(self) -> str:
+        assert self._step is not None
+        return _csv_line(
+            [str(self._step), *(repr(self._row[k]) if k in self._row else "" for k in self.columns)]
+        )
+
+    def _rewrite(self, header: str) -> None:
+        """The whole table again, atomically, with the current columns."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        lines = [header]
+        if self.path.is_file():
+            with self.path.open(encoding="utf-8", newline="") as f:
+                reader = csv.reader(f)
+                names = next(reader)[1:]
+                for cells in reader:
+                    if self._row_at is not None and int(cells[0]) == self._step:
+                        continue  # the last step's older version
+                    row = dict(zip(names, cells[1:], strict=True))
+                    lines.append(_csv_line([cells[0], *(row.get(k, "") for k in self.columns)]))
+        body = "".join(lines)
+        atomic_write_text(body + self._row_line(), self.path)
+        self._row_at = len(body.encode("utf-8"))
 
 
-def _drop_rows_after(folder: str | os.PathLike[str], step: int) -> None:
-    """Delete the rows of a step above ``step`` from every ``*.csv`` file under ``folder``.
+def _csv_line(cells: list[str]) -> str:
+    out = io.StringIO()
+    csv.writer(out, lineterminator="\n").writerow(cells)
+    return out.getvalue()
+
+
+def _first_line(path: Path) -> str:
+    with path.open(encoding="utf-8", newline="") as f:
+        return f.readline()
+
+
+def _drop_rows_after(path: str | os.PathLike[str], step: int) -> None:
+    """Delete the rows of a step above ``step`` from the table ``path`` (and a torn last row).
 
     A row is kept only when it is complete (ends with a newline): a process killed while writing
     leaves at most a torn last row, written after its last checkpoint, whose step may read as a
-    smaller number. A file left without rows is removed. Each file is rewritten atomically.
+    smaller number. A table left without rows is removed. It is rewritten atomically.
     """
-    for path in sorted(Path(folder).rglob("*.csv")):
-        lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
-        kept = [line for line in lines if line.endswith("\n") and _row_step(line) <= step]
-        if not kept:
-            path.unlink()
-        elif kept != lines:
-            atomic_write_text("".join(kept), path)
+    path = Path(path)
+    if not path.is_file():
+        return
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    header = lines[:1] if lines and lines[0].endswith("\n") else []
+    kept = [line for line in lines[1:] if line.endswith("\n") and _row_step(line) <= step]
+    if not kept:
+        path.unlink()
+    elif header + kept != lines:
+        atomic_write_text("".join(header + kept), path)
 
 
 def _row_step(line: str) -> float:
-    """The step of a ``step,value`` row (infinite for a line that is not one: it is dropped)."""
+    """The step of a table row (infinite for a line that is not one: it is dropped)."""
     try:
         return int(line.split(",", 1)[0])
     except ValueError:

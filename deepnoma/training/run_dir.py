@@ -7,7 +7,7 @@ Layout of ``runs/<scenario>/<agent>/<time>_s<seed>/``::
     provenance.json    one entry per session: command line, overrides, git commit, versions
     checkpoints/       step_<env steps>.pt, the ``train.keep_checkpoints`` newest, atomic
     tb/                TensorBoard events (logger=tensorboard, the default)
-    csv/               scalars/<tag>.csv of step,value rows (logger=csv)
+    csv/               scalars.csv: a step column and one per scalar (logger=csv)
     wandb/, mlflow/    wandb's offline run, MLflow's SQLite store (logger=wandb, logger=mlflow)
     tables.pt          the learned tables                       } written at the end,
     curves.npz         episode returns and test evaluations     } metrics.json last: a run

@@ -35,12 +35,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
 from deepnoma.agents import make_agent, trainability_problems
 from deepnoma.config import Config
 from deepnoma.envs.simulator import copy_seeds
 from deepnoma.errors import ConfigError, RunDirError
+from deepnoma.progress import progress_bar
 from deepnoma.runtime import resolve_device
 from deepnoma.training.logger import TrainingLogger
 from deepnoma.training.run_dir import RunDir, learning_differences, result_differences
@@ -141,8 +141,11 @@ class _Member(Trainer):
         env: Any,
         agent: Any,
         index: int,
+        quiet: bool = False,
     ) -> None:
-        super().__init__(cfg, run_dir, argv, launcher, env=env, agent=agent, member=index)
+        super().__init__(
+            cfg, run_dir, argv, launcher, env=env, agent=agent, member=index, quiet=quiet
+        )
         self.index = index
         self.env_seed = run_seeds(cfg.seed)[0]
 
@@ -180,6 +183,7 @@ class StackedTrainer:
         resume: Per seed, whether to continue the run in its folder.
         argv: The command line, recorded in each run's provenance.
         launcher: What started the runs, for the provenance.
+        quiet: Print no notices (as ``Trainer``'s ``quiet``: a sweep job).
 
     Raises:
         ConfigError: If ``cfg`` cannot be trained or its seeds cannot be stacked.
@@ -192,6 +196,7 @@ class StackedTrainer:
         resume: list[bool] | None = None,
         argv: list[str] | None = None,
         launcher: str = "local",
+        quiet: bool = False,
     ) -> None:
         configs = member_configs(cfg)
         k, b = len(configs), cfg.train.envs
@@ -215,10 +220,10 @@ class StackedTrainer:
         agent_seeds = [run_seeds(c.seed)[1] for c in configs]
         self.agent = make_agent(configs[0], self.env.sim, agent_seeds, batch_size=b)
         self.members = [
-            _Member(c, d, argv, launcher, self.env, self.agent, i)
+            _Member(c, d, argv, launcher, self.env, self.agent, i, quiet)
             for i, (c, d) in enumerate(zip(configs, dirs, strict=True))
         ]
-        self.argv, self.launcher = argv, launcher
+        self.argv, self.launcher, self.quiet = argv, launcher, quiet
         self._signal: int | None = None
 
     @property
@@ -299,15 +304,15 @@ class StackedTrainer:
             p = o.progress or new_progress(b)
             logger = open_logger(m.cfg, o.run.path, resume_from=None if fresh else p.frames)
             slots.append(_Slot(o.run, p, logger, _LogClock(p.frames, p.wall_time)))
-        note_rounding(cfg, lead.frames_per_batch, slots[0].progress.frames, " per seed")
+        if not self.quiet:
+            note_rounding(cfg, lead.frames_per_batch, slots[0].progress.frames, " per seed")
         seeds = self.seeds
-        bar = tqdm(
-            total=t.total_frames * len(members),
-            initial=sum(min(s.progress.frames, t.total_frames) for s in slots),
-            disable=not t.progress,
-            unit="step",
-            unit_scale=True,
-            desc=f"{cfg.scenario.name}/{cfg.agent} s{seeds[0]}-s{seeds[-1]}",
+        planned = lead.cfg.planned_frames
+        bar = progress_bar(
+            planned * len(members),
+            f"{cfg.scenario.name}/{cfg.agent} s{seeds[0]}-s{seeds[-1]}",
+            initial=sum(min(s.progress.frames, planned) for s in slots),
+            enabled=t.progress,
         )
         anomaly = anomaly_guard(cfg)
         try:
@@ -320,7 +325,7 @@ class StackedTrainer:
             collector.shutdown()
         return [m._finish(s.run, s.progress) for m, s in zip(members, slots, strict=True)]
 
-    def _loop(self, slots: list[_Slot], collector: Any, bar: tqdm, stop_after: int | None) -> None:
+    def _loop(self, slots: list[_Slot], collector: Any, bar: Any, stop_after: int | None) -> None:
         b, members = self.batch_size, self.members
         batches = iter(collector)
         total = self.cfg.train.total_frames
@@ -385,14 +390,15 @@ def plan_stack(
     reuse: bool,
     runs_root: str | Path = "runs",
     continue_own: bool | None = None,
+    quiet: bool = False,
 ) -> tuple[list[dict[str, Any] | None], list[Path | None], list[bool]]:
     """What each seed of ``cfg`` needs: its finished metrics, or a folder and a resume flag.
 
     With ``run_dir`` the runs go to ``<run_dir>/s<seed>``. A run already there is continued
     when ``continue_own`` (default: ``reuse``; a requeued sweep job always continues its own);
     it may differ from ``cfg`` only in its budget, which then grows. ``reuse`` also takes a
-    finished run of the same result found under ``runs_root`` as it is, and continues an
-    unfinished one.
+    finished run of the same result found under ``runs_root`` as it is (saying so unless
+    ``quiet``), and continues an unfinished one.
 
     Returns:
         Per seed: the metrics of a finished run to reuse (else None), the folder to train in
@@ -433,7 +439,8 @@ def plan_stack(
         )
         if done:
             assert found is not None
-            print(f"reusing the finished run {found.path}")
+            if not quiet:
+                print(f"reusing the finished run {found.path}")
             finished.append(found.read_metrics())
             folders.append(found.path)
             resume.append(False)
@@ -452,6 +459,8 @@ def train_stacked(
     launcher: str = "local",
     runs_root: str | Path = "runs",
     continue_own: bool | None = None,
+    quiet: bool = False,
+    reused: list[Path] | None = None,
 ) -> list[tuple[Path, dict[str, Any]]]:
     """Train (or reuse) the K seeds of ``cfg`` (see ``plan_stack`` for the arguments).
 
@@ -459,10 +468,25 @@ def train_stacked(
     are consecutive; otherwise (a stack resumed beside new seeds, or some seeds reused) each
     such group trains as its own stack, in turn.
 
+    Args:
+        cfg: The resolved config, ``train.seeds = K``.
+        run_dir: The folder whose ``s<seed>`` folders hold the runs (None: the defaults).
+        reuse: Report finished runs of the same result as they are, continue unfinished ones.
+        argv: The command line, recorded in each run's provenance.
+        launcher: What started the runs, for the provenance.
+        runs_root: Where ``reuse`` looks for runs.
+        continue_own: Continue a run already in ``<run_dir>/s<seed>`` (default: ``reuse``).
+        quiet: Print no notices (a sweep job, see ``Trainer``).
+        reused: A list that receives the folder of every finished run reported as it is.
+
     Returns:
         Per seed, in seed order: its run folder and final metrics.
     """
-    finished, folders, resume = plan_stack(cfg, run_dir, reuse, runs_root, continue_own)
+    finished, folders, resume = plan_stack(cfg, run_dir, reuse, runs_root, continue_own, quiet)
+    if reused is not None:
+        reused.extend(
+            Path(f) for f, m in zip(folders, finished, strict=True) if m is not None and f
+        )
     groups: dict[int, list[int]] = {}
     for k, metrics in enumerate(finished):
         if metrics is None:
@@ -479,7 +503,7 @@ def train_stacked(
                 }
             )
             trainer = StackedTrainer(
-                sub, [folders[k] for k in run], [resume[k] for k in run], argv, launcher
+                sub, [folders[k] for k in run], [resume[k] for k in run], argv, launcher, quiet
             )
             for k, member, metrics in zip(run, trainer.members, trainer.run(), strict=True):
                 assert member.run_dir is not None

@@ -27,13 +27,13 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
-from tqdm import tqdm
 
 from deepnoma.agents import AGENTS, Agent, make_agent, trainability_problems
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
 from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
 from deepnoma.grid import state_number
+from deepnoma.progress import progress_bar
 from deepnoma.runtime import compile_cache_dir, configure_threads, resolve_device
 from deepnoma.test_scenario import common_draws, run_test
 from deepnoma.training.checkpoint import atomic_save, atomic_write
@@ -88,7 +88,7 @@ def make_training_env(
     return env
 
 
-def note_compile(sim: Any, bar: tqdm) -> bool:
+def note_compile(sim: Any, bar: Any) -> bool:
     """Print how long ``runtime.compile`` took, once it has compiled; whether it printed."""
     seconds = sim.compile_seconds
     if seconds is None:
@@ -335,6 +335,8 @@ class Trainer:
         agent: The learner (default: a new one for ``cfg``, one member); ``StackedTrainer``
             passes one learner whose K members are its runs.
         member: Which member of ``agent`` this run is.
+        quiet: Print no notices (the run folder, a resume, the budget's rounding): a sweep
+            job, whose sweep reports them once for all its jobs.
     """
 
     def __init__(
@@ -346,6 +348,7 @@ class Trainer:
         env: UavNomaEnv | None = None,
         agent: Agent | None = None,
         member: int = 0,
+        quiet: bool = False,
     ) -> None:
         problems = trainability_problems(cfg)
         if problems:
@@ -361,6 +364,7 @@ class Trainer:
         self.run_dir = None if run_dir is None else Path(run_dir)
         self.argv = list(argv) if argv is not None else sys.argv[1:]
         self.launcher = launcher
+        self.quiet = quiet
         self.device = resolve_device(cfg.runtime.device)
         configure_threads(cfg.runtime.threads)
         env_seed, agent_seed = run_seeds(cfg.seed)
@@ -418,7 +422,7 @@ class Trainer:
             ) from None
         # The env is restored once the collector exists: building it resets the env.
         self._pending = ckpt
-        print(f"resuming {run.path} from {path.name} ({progress.frames:,} env steps)")
+        self.say(f"resuming {run.path} from {path.name} ({progress.frames:,} env steps)")
         return progress
 
     def _diverged(self, run: RunDir, p: _Progress, what: str) -> None:
@@ -447,6 +451,11 @@ class Trainer:
         result = run_test(policy, self.cfg.scenario, self.cfg.eval, self.draws)
         return result.steady_state, float(result.expected[-1]), result.cells[-1].tolist()
 
+    def say(self, message: str) -> None:
+        """Print a notice on standard output, unless the trainer is ``quiet``."""
+        if not self.quiet:
+            print(message)
+
     def _open(self, resume: bool) -> tuple[RunDir, _Progress | None]:
         """Claim or open the run folder and restore its checkpoint (config written after)."""
         run = self.folder
@@ -457,7 +466,7 @@ class Trainer:
                 run = RunDir.open(self.run_dir)
             else:
                 run = RunDir.claim(self.cfg, self.run_dir)
-                print(f"run folder: {run.path}")
+                self.say(f"run folder: {run.path}")
             self.folder, self.run_dir = run, run.path
         if not resume:
             return run, None
@@ -508,7 +517,7 @@ class Trainer:
             if resume and p is not None and run.is_finished():
                 metrics = run.read_metrics()
                 if metrics.get("env_steps") == p.frames:
-                    print(f"{run.path} has already finished ({p.frames:,} env steps)")
+                    self.say(f"{run.path} has already finished ({p.frames:,} env steps)")
                     return metrics
             run.record_provenance(self.argv, self.launcher)
             return self._train(run, p, stop_after)
@@ -520,7 +529,8 @@ class Trainer:
 
     def _train(self, run: RunDir, p: _Progress | None, stop_after: int | None) -> dict[str, Any]:
         cfg, t = self.cfg, self.cfg.train
-        note_rounding(cfg, self.frames_per_batch, 0 if p is None else p.frames)
+        if not self.quiet:
+            note_rounding(cfg, self.frames_per_batch, 0 if p is None else p.frames)
         collector = training_collector(
             self.cfg,
             self.env,
@@ -536,13 +546,11 @@ class Trainer:
             self.env.load_state_dict(ckpt["env"])
             collector.reset()  # the restored env continues its episodes on this reset
         logger = open_logger(cfg, run.path, resume_from=None if fresh else p.frames)
-        bar = tqdm(
-            total=t.total_frames,
-            initial=min(p.frames, t.total_frames),
-            disable=not t.progress,
-            unit="step",
-            unit_scale=True,
-            desc=f"{cfg.scenario.name}/{cfg.agent} s{cfg.seed}",
+        bar = progress_bar(
+            cfg.planned_frames,
+            f"{cfg.scenario.name}/{cfg.agent} s{cfg.seed}",
+            initial=min(p.frames, cfg.planned_frames),
+            enabled=t.progress,
         )
         anomaly = anomaly_guard(cfg)
         try:
@@ -566,7 +574,7 @@ class Trainer:
         p: _Progress,
         collector: Any,
         logger: TrainingLogger,
-        bar: tqdm,
+        bar: Any,
         stop_after: int | None,
     ) -> None:
         batches = iter(collector)

@@ -1,0 +1,27 @@
+"""The presets: the YAML files of the preset folder, found without reading (or importing) much.
+
+Torch-free, so that the programs' ``--help`` lists the presets quickly;
+``deepnoma.config.loader`` reads and validates them.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+__all__ = ["DEFAULT_PRESET", "available_presets", "config_dir"]
+
+DEFAULT_PRESET = "paper_2uav"
+"""The preset a program uses when ``config=`` is not given: the paper's scenario."""
+
+
+def config_dir() -> Path:
+    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else the package's ``configs/``."""
+    env = os.environ.get("DEEPNOMA_CONFIG_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
+
+
+def available_presets(directory: str | Path | None = None) -> list[str]:
+    """Names of the presets (YAML files) in the preset folder, sorted."""
+    folder = Path(directory) if directory else config_dir()
+    return sorted(p.stem for p in folder.glob("*.yaml"))
