@@ -210,7 +210,9 @@ def _launchers() -> list[str]:
 
 
 def _quoted(words: list[str]) -> str:
-    return shlex.quote(" ".join(w for w in dict.fromkeys(words) if " " not in w))
+    """The words as one shell word; every ``key=value`` brings its ``key=`` (a bare word's)."""
+    keys = [w.split("=", 1)[0] + "=" for w in words if "=" in w and not w.endswith("=")]
+    return shlex.quote(" ".join(w for w in dict.fromkeys([*words, *keys]) if " " not in w))
 
 
 def bash_script() -> str:
@@ -264,9 +266,15 @@ _deepnoma_complete() {{
         fi
         return
     fi
-    COMPREPLY=($(compgen -W "$words" -- "$cur"))
+    # A bare word: the keys (key=), the options and the positional words, not the values.
+    local word
+    COMPREPLY=()
+    for word in $(compgen -W "$words" -- "$cur"); do
+        [[ $word == *= || $word != *=* ]] && COMPREPLY+=("$word")
+    done
     if [[ $prog == evaluate && $cur != *=* ]]; then
         COMPREPLY+=($(compgen -d -- "$cur"))  # run folders
+        compopt -o filenames 2>/dev/null
     fi
     [[ ${{#COMPREPLY[@]}} -eq 1 && ${{COMPREPLY[0]}} == *= ]] && compopt -o nospace 2>/dev/null
 }}
