@@ -217,7 +217,7 @@ def parse_flags(
         if value is not None and flag.choices and value not in flag.choices:
             raise CliError(f"{name} {value}: give one of {', '.join(flag.choices)}")
         if flag.refused:
-            raise CliError(f"{name}: {flag.refused}")
+            raise CliError(f"{'/'.join(sorted(flag.names, key=len))} is Hydra's: {flag.refused}")
         if flag.key in given:
             raise CliError(f"{flag.key} given twice")
         given[flag.key] = value

@@ -25,7 +25,10 @@ PLAIN_EVERY_S = 30.0
 
 
 def _size(n: float, unit_scale: bool) -> str:
-    return tqdm.format_sizeof(n) if unit_scale else f"{n:,.0f}"
+    """``n`` as tqdm shows it: ``1.28M`` with ``unit_scale`` (from 1000 on), else ``1,280``."""
+    if unit_scale and abs(n) >= 1000:
+        return tqdm.format_sizeof(n)
+    return f"{n:,.0f}" if float(n).is_integer() or abs(n) >= 100 else f"{n:.3g}"
 
 
 class PlainProgress:
