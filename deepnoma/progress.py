@@ -45,6 +45,7 @@ class PlainProgress:
         unit_scale: Show counts as ``1.28M`` rather than ``1,280,000``.
         every_s: Seconds between two lines.
         file: Where the lines go (default: standard error, as tqdm).
+        rate: Show the rate and the time left (not for steps of very different lengths).
     """
 
     def __init__(
@@ -56,8 +57,10 @@ class PlainProgress:
         unit_scale: bool = False,
         every_s: float = PLAIN_EVERY_S,
         file: IO[str] | None = None,
+        rate: bool = True,
     ) -> None:
         self.total, self.desc, self.unit, self.unit_scale = total, desc, unit, unit_scale
+        self.rate = rate
         self.n = initial
         self.every_s = every_s
         self.file = file
@@ -123,11 +126,11 @@ class PlainProgress:
         else:
             parts[0] += f" {self.unit}s"
         done = self.n - self._start_n
-        if done > 0 and elapsed > 0:
+        if self.rate and done > 0 and elapsed > 0:
             rate = done / elapsed
             parts.append(f"{_size(rate, scale)} {self.unit}s/s")
         parts.append(f"{tqdm.format_interval(elapsed)} elapsed")
-        if done > 0 and elapsed > 0 and self.total and self.n < self.total:
+        if self.rate and done > 0 and elapsed > 0 and self.total and self.n < self.total:
             parts.append(f"{tqdm.format_interval((self.total - self.n) * elapsed / done)} left")
         if self._postfix:
             parts.append(self._postfix)
@@ -148,6 +151,7 @@ def progress_bar(
     unit_scale: bool = True,
     file: IO[str] | None = None,
     every_s: float = PLAIN_EVERY_S,
+    rate: bool = True,
 ) -> tqdm | PlainProgress:
     """A tqdm bar when ``file`` (default standard error) is a terminal, else plain lines.
 
@@ -160,6 +164,7 @@ def progress_bar(
         unit_scale: Show counts as ``1.28M``.
         file: The stream written to.
         every_s: Seconds between two plain lines.
+        rate: Show the rate and the time left in the plain lines.
 
     Returns:
         An object with tqdm's ``update``, ``set_postfix``, ``set_postfix_str``, ``write``,
@@ -180,4 +185,4 @@ def progress_bar(
             disable=not enabled,
             file=file,
         )
-    return PlainProgress(total, desc, unit, initial, unit_scale, every_s, file)
+    return PlainProgress(total, desc, unit, initial, unit_scale, every_s, file, rate)

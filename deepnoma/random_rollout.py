@@ -12,13 +12,15 @@ from __future__ import annotations
 import time
 
 import torch
-from tqdm import tqdm
 
 from deepnoma.cli import CliError, main_guard, split_args
 from deepnoma.config import DEFAULT_PRESET, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.policies import MaskedRandomPolicy
+from deepnoma.progress import progress_bar
 from deepnoma.runtime import configure_threads, resolve_device
+
+__all__ = ["main"]
 
 
 def _positive(key: str, value: str) -> int:
@@ -50,12 +52,15 @@ def main(argv: list[str]) -> int:
     total_reward = torch.zeros((), dtype=torch.float64)
     collisions = 0
     start = time.perf_counter()
-    for _ in tqdm(range(steps), desc=f"{cfg.scenario.name} random rollout", unit="slot"):
+    bar = progress_bar(steps, f"{cfg.scenario.name} random rollout", unit="slot", unit_scale=False)
+    for _ in range(steps):
         out, td = env.step_and_maybe_reset(policy(td))
         nxt = out["next"]
         total_rate += nxt["sum_rate"].double().sum()
         total_reward += nxt["reward"].double().sum()
         collisions += int(nxt["collision"].sum())
+        bar.update()
+    bar.close()
     seconds = time.perf_counter() - start
     frames = steps * batch
     print(

@@ -357,3 +357,21 @@ def test_plain_progress_lines(tmp_path):
     assert lines[-1].startswith("run: 2.00k/2.00k steps (100%)") and "left" not in lines[-1]
     text = stream.getvalue()
     assert "\r" not in text and "\x1b" not in text and "nan" not in text
+
+
+@pytest.mark.parametrize(("gamma", "solved"), [(0.9, "oracle_vi"), (None, None)])
+def test_the_baselines_progress_names_what_is_solved(gamma, solved):
+    from deepnoma.evaluation.report import _baselines
+    from deepnoma.test_scenario import common_draws
+
+    cfg = load_config("tiny_2uav", ["eval.draws=4"])
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        out = _baselines(cfg.scenario, cfg.eval, common_draws(cfg.scenario, cfg.eval), gamma, True)
+    lines = err.getvalue().splitlines()
+    names = ["optimization", "oracle_static", *([solved] if solved else []), "random policy"]
+    assert list(out.methods) == names[:-1]
+    # A line as each one starts (this is no terminal), then the ones solved, and nothing else.
+    assert [line.rsplit(", solving ", 1)[-1] for line in lines[:-1]] == names
+    assert "(100%)" in lines[-1] and lines[-1].endswith(f"solved {', '.join(names)}")
+    assert "\r" not in err.getvalue() and "steps/s" not in err.getvalue()

@@ -75,9 +75,19 @@ def test_cfg_job_prints_the_resolved_config_of_the_chosen_learner(run_script):
 
 def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script):
     sweep_dir = tmp_path / "runs" / "sweep"  # under runs/, where reuse=true looks
-    args = ["-m", *TINY, "agent=central_q", "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
+    # 1900 env steps: not whole batches of 640, so each job trains 1920.
+    tiny = [*TINY, "train.total_frames=1900"]
+    args = ["-m", *tiny, "agent=central_q", "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
     out = run_script(str(ROOT / "train.py"), *args, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
+    # The sweep says it once; its jobs say nothing where its bar is (here a log: plain lines).
+    assert out.stderr.count("is not a whole number of batches") == 1
+    assert "2 of the 2 runs train 1,920" in out.stderr
+    assert "run folder:" not in out.stdout + out.stderr
+    for job in ("job 0 (", "job 1 ("):
+        assert f"{job}{' '.join([*tiny, 'agent=central_q'])}" in out.stderr
+    assert out.stderr.count(": finished, steady sum-rate ") == 2
+    assert "\r" not in out.stderr and "\x1b[" not in out.stderr and "nan" not in out.stderr
     rows = _rows(sweep_dir)
     assert [(r["seed"], r["status"]) for r in rows] == [(0, "finished"), (1, "finished")]
     assert [Path(r["run"]).name for r in rows] == ["0", "1"]
@@ -86,7 +96,7 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
     # A job trains exactly what the same single run trains (here through the Trainer that
     # train.py calls, sparing a process).
     single = tmp_path / "single"
-    cfg = load_config("tiny_2uav", [*TINY[1:], "agent=central_q", "seed=1", "train.progress=false"])
+    cfg = load_config("tiny_2uav", [*tiny[1:], "agent=central_q", "seed=1", "train.progress=false"])
     Trainer(cfg, single).run()
     a = torch.load(single / "tables.pt")["q"]
     assert torch.equal(a, torch.load(sweep_dir / "1" / "tables.pt")["q"])
@@ -94,18 +104,26 @@ def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script
     again = tmp_path / "again"
     out = run_script(
         str(ROOT / "train.py"),
-        "-m",
-        *TINY,
+        *tiny,
         "agent=central_q",
         "seed=0,1",
         "reuse=true",
         f"hydra.sweep.dir={again}",
+        "-m",  # anywhere on the line
         cwd=tmp_path,
     )
     assert out.returncode == 0, out.stderr
     rows = _rows(again)
-    assert all(r["reused"] for r in rows)
+    assert all(r["reused"] and not r["continued"] for r in rows)
     assert [Path(r["run"]).name for r in rows] == ["0", "1"]
+    summary = (again / "summary.md").read_text()
+    assert (
+        summary.count(" | finished | reused | ") == 2
+        and "origin: trained (by this sweep)" in summary
+    )
+    assert out.stderr.count(": reused, steady sum-rate ") == 2
+    assert all(not r["reused"] for r in _rows(sweep_dir))
+    assert (sweep_dir / "summary.md").read_text().count(" | finished | trained | ") == 2
     # evaluate.py reads a sweep folder directly, the runs its jobs reused included.
     out = run_script("evaluate.py", str(again), f"out={tmp_path / 'report'}", "eval.draws=4")
     assert out.returncode == 0, out.stderr

@@ -59,7 +59,7 @@ from deepnoma.cli import COMMON_FLAGS, CliError, main_guard, parse_bool, parse_f
 
 # Only what --help needs is imported above (no torch): the rest when main() runs.
 
-__all__ = ["find_runs", "main"]
+__all__ = ["cli", "find_runs", "main"]
 
 
 def find_runs(paths: list[str]) -> list[Path]:

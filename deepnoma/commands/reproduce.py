@@ -38,7 +38,7 @@ if TYPE_CHECKING:
 
 # Only what --help needs is imported above (no torch): the rest when main() runs.
 
-__all__ = ["check_claims", "main", "plan_jobs"]
+__all__ = ["check_claims", "cli", "main", "plan_jobs"]
 
 PRESET = "paper_2uav"
 _SELECTORS = ("seeds", "learners", "out", "runs", "formats", "stack")

@@ -110,6 +110,8 @@ if TYPE_CHECKING:
 
 # Only what --help needs is imported above (no torch): the rest when main() runs.
 
+__all__ = ["FLAGS", "INFO", "cli", "learner_keys_text", "main", "usage"]
+
 INFO = ("all", "config", "defaults", "defaults-tree", "plugins", "searchpath")
 FLAGS: tuple[Flag, ...] = (
     *COMMON_FLAGS,

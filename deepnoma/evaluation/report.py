@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from deepnoma.agents import AGENTS, Agent, make_agent
 from deepnoma.agents.central_q import joint_table_policy
@@ -53,6 +52,7 @@ from deepnoma.oracles import (
     per_slot_bound,
 )
 from deepnoma.policies import MaskedRandomPolicy
+from deepnoma.progress import progress_bar
 from deepnoma.test_scenario import (
     TestResult,
     common_draws,
@@ -305,16 +305,27 @@ def _baselines(
         total = 2
     else:
         total = len(_exact_plan(sim, gamma)) + 1
-    with tqdm(total=total, desc="baselines", unit="step", disable=not progress) as bar:
+    # Off a terminal, a plain line as each baseline starts (every_s=0): they take seconds each.
+    with progress_bar(
+        total,
+        "baselines",
+        unit="step",
+        enabled=progress,
+        unit_scale=False,
+        every_s=0.0,
+        rate=False,  # the steps take from milliseconds to minutes
+    ) as bar:
         started: list[str] = []
 
         def step(name: str) -> None:
+            if bar.n >= bar.total - (1 if started else 0):  # a fallback step (even_split_bound)
+                bar.total = bar.n + 1 + (1 if started else 0)
+            bar.set_postfix_str(f"solving {name}", refresh=False)
             if started:
                 bar.update()
-            if bar.n >= bar.total:  # a fallback step (even_split_bound)
-                bar.total = bar.n + 1
+            else:
+                bar.refresh()
             started.append(name)
-            bar.set_postfix_str(name, refresh=True)
 
         if problems:
             _bounds(sim, cfg, draws, out, step)
@@ -322,6 +333,7 @@ def _baselines(
             _exact(sim, scenario, cfg, draws, gamma, out, step)
         step("random policy")
         out.random = run_test(MaskedRandomPolicy(cfg.seed + 3), scenario, cfg, draws)
+        bar.set_postfix_str(f"solved {', '.join(started)}", refresh=False)
         bar.update(bar.total - bar.n)
     return out
 
@@ -430,7 +442,13 @@ def evaluate_runs(
     """
     if not run_dirs:
         raise ConfigError("give at least one run folder (e.g. runs/paper_2uav/central_q/*)")
-    runs = [load_run(d) for d in tqdm(run_dirs, desc="loading runs", disable=len(run_dirs) < 2)]
+    with progress_bar(
+        len(run_dirs), "loading runs", unit="run", enabled=len(run_dirs) > 1, unit_scale=False
+    ) as bar:
+        runs = []
+        for d in run_dirs:
+            runs.append(load_run(d))
+            bar.update()
     scenario = runs[0].cfg.scenario
     for run in runs[1:]:
         if run.cfg.scenario != scenario:
@@ -459,12 +477,10 @@ def evaluate_runs(
     names = [*solved.methods, *solved.extra, *(["random policy"] if solved.random else [])]
     print(f"baselines solved: {', '.join(names) or 'none'}", flush=True)
     methods, solution, extra = solved.methods, solved.solution, solved.extra
-    for run, discount in tqdm(
-        list(zip(runs, discounts, strict=True)),
-        desc="scoring runs",
-        unit="run",
-        disable=len(runs) < 2,
-    ):
+    scoring = progress_bar(
+        len(runs), "scoring runs", unit="run", enabled=len(runs) > 1, unit_scale=False
+    )
+    for run, discount in zip(runs, discounts, strict=True):
         name = run.cfg.agent
         method = methods.setdefault(name, MethodResult(name, "learner", []))
         method.runs.append(run)
@@ -479,6 +495,8 @@ def evaluate_runs(
                     solution, policy_joint_actions(run.agent.greedy_policy(), scenario)
                 )
             )
+        scoring.update()
+    scoring.close()
     reference = {
         k: methods[k].results[0].steady_state
         for k in ("oracle_static", "oracle_vi", "per_slot_bound")
