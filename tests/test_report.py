@@ -131,7 +131,6 @@ def test_evaluate_writes_vector_figures_animations_and_their_tensorboard_view(
 def test_animation_false_reaches_the_report_and_its_default_writes_pngs_only(
     finished_run, tmp_path, cli, monkeypatch
 ):
-    from deepnoma.commands import evaluate
     from deepnoma.evaluation.report import write_report
 
     seen = {}
@@ -141,7 +140,7 @@ def test_animation_false_reaches_the_report_and_its_default_writes_pngs_only(
         # write_report's own defaults: what reproduce.py writes (tensorboard aside, for speed).
         return write_report(report, out, tensorboard=False)
 
-    monkeypatch.setattr(evaluate, "write_report", spy)
+    monkeypatch.setattr("deepnoma.evaluation.report.write_report", spy)  # what evaluate calls
     code, _, err = cli(str(finished_run), f"out={tmp_path / 'plain'}", "animation=False")
     assert code == 0, err
     assert seen == {"formats": ("png",), "animations": False}

@@ -33,7 +33,7 @@ def _sweep_args(monkeypatch, cores: int, *argv: str) -> list[str]:
         seen.extend(args)
         return Path(sweep_dir), [{"status": "failed", "job": 0, "overrides": "", "error": ""}]
 
-    monkeypatch.setattr(reproduce, "sweep", fake_sweep)
+    monkeypatch.setattr("deepnoma.sweep.sweep", fake_sweep)  # what reproduce.main calls
     monkeypatch.setattr(reproduce.os, "cpu_count", lambda: cores)
     assert reproduce.main(list(argv)) == 2
     return seen
@@ -65,8 +65,10 @@ def test_reproduce_solves_the_baselines_of_its_first_run_during_the_training(mon
         on_launch(sweep_jobs(ours)[1])  # the validated jobs, as the real sweep passes them
         return Path(sweep_dir), [{"status": "failed", "job": 0, "overrides": "", "error": ""}]
 
-    monkeypatch.setattr(reproduce, "sweep", fake_sweep)
-    monkeypatch.setattr(reproduce.BaselinesAhead, "start", lambda *key: started.append(key))
+    monkeypatch.setattr("deepnoma.sweep.sweep", fake_sweep)  # what reproduce.main calls
+    monkeypatch.setattr(
+        "deepnoma.evaluation.report.BaselinesAhead.start", lambda *key: started.append(key)
+    )
     monkeypatch.setattr(reproduce.os, "cpu_count", lambda: 2)
     assert reproduce.main(["runs=unused", "eval.draws=16"]) == 2
     first = load_config("paper_2uav", ["agent=central_q", "eval.draws=16"])
