@@ -375,3 +375,46 @@ def test_the_baselines_progress_names_what_is_solved(gamma, solved):
     assert [line.rsplit(", solving ", 1)[-1] for line in lines[:-1]] == names
     assert "(100%)" in lines[-1] and lines[-1].endswith(f"solved {', '.join(names)}")
     assert "\r" not in err.getvalue() and "steps/s" not in err.getvalue()
+
+
+# ---------------------------------------------------------------------- a sweep's own lines
+def test_a_sweep_reports_each_job_event_once_above_its_bar(tmp_path):
+    from deepnoma.sweep import Job, _Progress
+    from deepnoma.training.run_dir import RunDir
+
+    cfg = load_config("tiny_2uav")
+    jobs = [Job([f"seed={k}"], cfg) for k in range(4)]
+    earlier = tmp_path / "earlier"
+    earlier.mkdir()
+    (earlier / RunDir.METRICS).write_text(
+        json.dumps({"env_steps": 640, "test_steady_sum_rate": 40.5})
+    )
+    for num, outcome in (
+        (0, {"status": "running", "overrides": ["seed=0"]}),
+        (1, {"status": "failed", "error": "train.envs: bad\nmore", "overrides": ["seed=1"]}),
+        (2, {"status": "reused", "run": str(earlier), "overrides": ["seed=2"]}),
+    ):
+        RunDir(tmp_path / str(num)).path.mkdir()
+        RunDir(tmp_path / str(num)).record_outcome(outcome)
+    (tmp_path / "0" / RunDir.PROGRESS).write_text(json.dumps({"frames": 640}))
+
+    class Bar:
+        def __init__(self) -> None:
+            self.lines: list[str] = []
+
+        def write(self, line: str) -> None:
+            self.lines.append(line)
+
+    bar, watcher = Bar(), _Progress(tmp_path, jobs)
+    assert watcher._look(bar) == (640 + cfg.planned_frames * 2, 2)
+    assert watcher._look(bar) == (640 + cfg.planned_frames * 2, 2)  # nothing new: no line
+    assert bar.lines == [
+        f"job 0 (seed=0): runs in {tmp_path / '0'}",
+        "job 1 (seed=1): failed: train.envs: bad",
+        f"job 2 (seed=2): reused, steady sum-rate 40.500: {earlier}",
+    ]  # job 3 has not started: nothing yet
+    (tmp_path / "0" / RunDir.METRICS).write_text(
+        json.dumps({"env_steps": 640, "test_steady_sum_rate": 41.0})
+    )
+    watcher._look(bar)
+    assert bar.lines[3:] == [f"job 0 (seed=0): finished, steady sum-rate 41.000: {tmp_path / '0'}"]

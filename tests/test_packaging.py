@@ -100,6 +100,9 @@ def test_the_wheel_holds_the_presets_the_scripts_and_the_license(installed):
     for script, target in SCRIPTS.items():
         assert f"{script} = {target}" in entry_points
     assert "License-Expression: MIT" in metadata and "License-File: LICENSE" in metadata
+    # The version is written once, in deepnoma/__init__.py: the wheel's is read from there.
+    assert f"\nVersion: {deepnoma.__version__}\n" in metadata
+    assert info == f"deepnoma-{deepnoma.__version__}.dist-info"
     assert license_text == (ROOT / "LICENSE").read_text()
     assert license_text.startswith("MIT License\n\nCopyright (c) 2026 the deepnoma authors\n")
 
