@@ -149,15 +149,12 @@ class LearnerSpec:
 class Agent(LearnerSpec, ABC):
     """K members of one learner, acting and learning on ``[K * B]`` batches (see the module).
 
-    A concrete learner builds ``policy`` (the exploring behaviour policy handed to the
-    collector) and implements the abstract methods; ``state_dict(member)`` must hold
-    everything member k needs to continue bit-identically (tables, counters, generator
+    A concrete learner is built as ``Learner(cfg, sim, seeds)``: its hyper-parameters (an
+    instance of ``config_class``), the simulator it acts in (sizes, device) and one seed per
+    member (an int for one member). It builds ``policy`` (the exploring behaviour policy
+    handed to the collector) and implements the abstract methods; ``state_dict(member)`` must
+    hold everything member k needs to continue bit-identically (tables, counters, generator
     states), in the layout of a K = 1 run.
-
-    Args:
-        cfg: The learner's hyper-parameters (an instance of ``config_class``).
-        sim: The simulator it acts in (sizes, device).
-        seeds: One seed per member (an int for one member).
     """
 
     _contract: ClassVar[bool] = True
@@ -204,7 +201,7 @@ class Agent(LearnerSpec, ABC):
         """Member ``member``'s values as one ``[G^N, A^N]`` joint-state, joint-action table.
 
         Rows are joint states ``sum_i c_i G^(N-1-i)`` and columns joint actions as
-        ``deepnoma.agents.tabular_ops.joint_action`` numbers them. Only learners declaring
+        ``deepnoma.actions.joint_actions`` numbers them. Only learners declaring
         ``has_joint_q`` implement it.
 
         Raises:
@@ -229,12 +226,9 @@ class SeedLearner(LearnerSpec, ABC):
     methods: ``update`` returns one metrics dict, ``state_dict``, ``load_state_dict``,
     ``greedy_policy``, ``tables`` and ``joint_q`` take no member. ``SeedStack`` calls the K
     members in turn, each on its rows, so each stays bit-identical to its run alone; a class
-    that can do better for K seeds returns an ``Agent`` of its own from ``ensemble``.
-
-    Args:
-        cfg: Hyper-parameters.
-        sim: The simulator it acts in.
-        seed: Its seed.
+    that can do better for K seeds returns an ``Agent`` of its own from ``ensemble``. It is
+    built as ``Learner(cfg, sim, seed)``: its hyper-parameters, the simulator it acts in and
+    its seed.
     """
 
     _contract: ClassVar[bool] = True
@@ -430,7 +424,7 @@ class CounterStream:
     """
 
     def __init__(self, seed: int, device: torch.device | str = "cpu") -> None:
-        from deepnoma.envs.simulator import mix64
+        from deepnoma.envs.streams import mix64
 
         raw = torch.tensor([int(seed) & (2**63 - 1)], dtype=torch.long, device=device)
         self.key = mix64(raw)
@@ -446,7 +440,7 @@ class CounterStream:
 
     def draw(self, n: int) -> torch.Tensor:
         """The next draw's ``n`` uniforms: ``[n]`` float32 in ``[0, 1)``."""
-        from deepnoma.envs.simulator import counter_words
+        from deepnoma.envs.streams import counter_words
 
         words = counter_words(self.key, self.counter, n)[0]
         self.counter += 1

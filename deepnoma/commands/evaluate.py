@@ -52,10 +52,19 @@ Options (key=value; also -h/--help and --version):
 
 from __future__ import annotations
 
+import os
 from datetime import datetime
 from pathlib import Path
 
-from deepnoma.cli import COMMON_FLAGS, CliError, main_guard, parse_bool, parse_flags, split_args
+from deepnoma.cli import (
+    COMMON_FLAGS,
+    CliError,
+    check_paths_given,
+    main_guard,
+    parse_bool,
+    parse_flags,
+    split_args,
+)
 
 # Only what --help needs is imported above (no torch): the rest when main() runs.
 
@@ -81,13 +90,21 @@ def find_runs(paths: list[str]) -> list[Path]:
 
 
 def _check_out(out: Path) -> None:
-    """Refuse an ``out=`` that cannot hold a report before any work is done."""
+    """Refuse an ``out=`` that cannot hold a report before any work is done.
+
+    The folder (or the nearest folder above it that exists) must be a writable folder; a
+    write that fails later all the same (a full disk) leaves nothing (``atomic_folder``).
+    """
     if out.exists() and not out.is_dir():
         raise CliError(f"out={out} is a file: give a folder for the report (it is created)")
-    for parent in out.parents:
+    for parent in (out, *out.parents):
         if parent.exists():
             if not parent.is_dir():
                 raise CliError(f"out={out}: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise CliError(
+                    f"out={out}: {parent} is not writable: give a folder you may write to"
+                )
             break
 
 
@@ -95,6 +112,9 @@ def main(argv: list[str]) -> int:
     """Evaluate, write the report, print the table."""
     _, argv = parse_flags(argv, COMMON_FLAGS, "evaluate.py")
     selected, overrides, positional = split_args(argv, ("out", "formats", "animation"))
+    check_paths_given(
+        selected, {"out": "give the report's folder, or leave out= out for the default one"}
+    )
     # Every argument is checked before any work, so a typo writes nothing. (figures imports
     # matplotlib: only here, as write_report does, so that --help and errors stay quick.)
     from deepnoma.evaluation.figures import parse_formats
@@ -111,32 +131,34 @@ def main(argv: list[str]) -> int:
         if not key.startswith("eval."):
             raise CliError(
                 f"unknown argument {key!r}: evaluate.py takes out=, formats=, animation= and "
-                "eval.KEY=VALUE"
+                "eval.KEY=VALUE (a run folder whose name holds '=' is given as ./NAME)"
             )
     if "out" in selected:
         _check_out(Path(selected["out"]))
-    from deepnoma.config import apply_overrides
+    from deepnoma.config import ConfigError, apply_overrides
     from deepnoma.evaluation.report import evaluate_runs, write_report
+    from deepnoma.training.checkpoint import atomic_folder
     from deepnoma.training.run_dir import RunDir
 
     runs = find_runs(positional)
     first = RunDir(runs[0])
     # The run's own config with the eval.* overrides: the same validation and did-you-mean
     # messages as train.py.
-    eval_cfg = apply_overrides(
-        first.read_config().model_dump(), overrides, source="evaluate.py eval.*"
-    ).eval
+    saved = first.read_config()
+    eval_cfg = apply_overrides(saved.model_dump(), overrides, source="evaluate.py eval.*").eval
+    problems = saved.model_copy(update={"eval": eval_cfg}).memory_problems(train=False)
+    if problems:  # e.g. eval.draws=100000000: refused before anything is allocated
+        raise ConfigError("cannot evaluate:\n  " + "\n  ".join(problems))
+    if "out" in selected:
+        out = Path(selected["out"])
+    else:  # the runs are of one scenario (evaluate_runs checks): the first run's names it
+        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+        out = Path("runs") / saved.scenario.name / "report" / stamp
+        _check_out(out)
     report = evaluate_runs(runs, eval_cfg)
-    out = Path(
-        selected.get("out")
-        or (
-            Path("runs")
-            / report.scenario.name
-            / "report"
-            / datetime.now().strftime("%Y%m%d-%H%M%S")
-        )
-    )
-    files = write_report(report, out, formats=formats, animations=animation)
+    with atomic_folder(out) as folder:  # a report is written whole or not at all
+        written = write_report(report, folder, formats=formats, animations=animation)
+    files = {name: out / Path(path).relative_to(folder) for name, path in written.items()}
     print(Path(files["table.md"]).read_text())
     print(Path(files["aggregate.md"]).read_text())
     print(f"report written to {out} (report.md: the tables and each figure with its caption)")

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from deepnoma.cli import COMMON_FLAGS, CliError, main_guard, parse_flags
+from deepnoma.errors import check_unique_keys
 
 if TYPE_CHECKING:
     from deepnoma.sweep import Job
@@ -93,6 +94,7 @@ def main(argv: list[str]) -> int:
     from deepnoma.sweep import sweep
 
     _, argv = parse_flags(argv, COMMON_FLAGS, "reproduce.py")
+    check_unique_keys(argv)  # the one rule of every program: each key once
     selected, passed = {}, []
     for arg in argv:
         key, sep, value = arg.partition("=")

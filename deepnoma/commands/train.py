@@ -37,6 +37,8 @@ Arguments (all key=value, Hydra style; the options below go anywhere on the line
     runtime.compile=true
                       the env's per-slot physics through torch.compile (opt-in; slower than
                       eager on small CPUs, meant for GPUs; rewards equal within rounding)
+Each key may be given once: a repeated key (seed=0 seed=1, like config=a config=b) is refused,
+naming the key and both values.
 
 Options (Hydra's, before, between or after the arguments):
     -h, --help        this text;  --version: deepnoma's version
@@ -57,7 +59,7 @@ Options (Hydra's, before, between or after the arguments):
 Learners and their keys (agents.NAME.KEY=VALUE; --cfg job agent=NAME shows their values):
 {learner_keys}
 
-Presets: {presets} (the YAML files of deepnoma/configs/, or of $DEEPNOMA_CONFIG_DIR when set).
+Presets: {presets} (the YAML files of configs/, or of $DEEPNOMA_CONFIG_DIR when set).
 
 Sweeps (-m/--multirun, Hydra): a comma list or range() in any override gives one job per
 combination; every job's config is validated first. Launchers (hydra/launcher=...): joblib
@@ -89,7 +91,7 @@ import json
 import sys
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pydantic import BaseModel
 
@@ -97,6 +99,7 @@ from deepnoma.cli import (
     COMMON_FLAGS,
     CliError,
     Flag,
+    check_paths_given,
     fill_help,
     main_guard,
     parse_bool,
@@ -224,13 +227,21 @@ def _single(
         args = [*args, f"run_dir={run_dir}"]
     print_cfg = flags.get("--cfg")
     selected, overrides, positional = split_args(args, _SELECTORS)
+    check_paths_given(
+        selected,
+        {
+            "run_dir": "give the run's folder, or leave run_dir= out for a new one under runs/",
+            "resume": "give the folder of the run to continue",
+        },
+    )
     if positional:
         raise CliError(
             f"unexpected argument {positional[0]!r}: arguments are key=value "
             "(see python train.py --help)"
         )
+    reuse = parse_bool("reuse", selected.get("reuse", "false"))  # checked under --cfg job too
     from deepnoma.agents import trainability_problems
-    from deepnoma.config import ConfigError, apply_overrides, load_config
+    from deepnoma.config import ConfigError, apply_overrides, check_learner_overrides, load_config
     from deepnoma.runtime import resolve_device
     from deepnoma.training.run_dir import RunDir
 
@@ -263,6 +274,7 @@ def _single(
         metrics = trainer.run(resume=True)
     else:
         cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+        check_learner_overrides([cfg.agent], overrides)
         if print_cfg:
             folder = selected.get("run_dir")
             return _print_cfg(flags, cfg, hydra_args, args, Path(folder) if folder else None)
@@ -272,7 +284,6 @@ def _single(
         if problems:
             raise ConfigError("cannot train this config:\n  " + "\n  ".join(problems))
         resolve_device(cfg.runtime.device)  # a bad device fails before a run folder exists
-        reuse = parse_bool("reuse", selected.get("reuse", "false"))
         if cfg.train.seeds > 1:
             from deepnoma.training.stacked import train_stacked
 
@@ -282,15 +293,28 @@ def _single(
         from deepnoma.training.trainer import Trainer
 
         found = RunDir.find(cfg, Path("runs")) if reuse else None
-        if found is not None and found.is_finished():
+        intact = found is not None and found.is_finished() and _intact(found)
+        if found is not None and intact:
             print(f"reusing the finished run {found.path}")
             metrics = found.read_metrics()
-        elif found is not None:
+        elif found is not None:  # unfinished, or its results damaged: resume rebuilds them
             metrics = Trainer(cfg, found.path, argv=argv).run(resume=True)
         else:
             metrics = Trainer(cfg, selected.get("run_dir"), argv=argv).run()
     print(json.dumps(metrics, indent=2))
     return 0
+
+
+def _intact(run: Any) -> bool:
+    """Whether a finished run's metrics and final checkpoint agree and load (else: say why)."""
+    from deepnoma.errors import UserError
+
+    try:
+        run.read_final()
+    except UserError as err:
+        print(f"note: the finished run {run.path} cannot be reused as it is ({err}); resuming it")
+        return False
+    return True
 
 
 def _print_cfg(

@@ -1,4 +1,4 @@
-"""Typed configs: the schema, the presets (``deepnoma/configs/``) and a loader with clear errors.
+"""Typed configs: the schema, the presets (``configs/``) and a loader with clear errors.
 
 The names below are loaded on first use (PEP 562), so that importing a torch-free part of the
 package (``deepnoma.config.presets``, ``deepnoma.config.learners``, ``deepnoma.config.sections``)
@@ -17,6 +17,7 @@ if TYPE_CHECKING:
         ConfigError,
         apply_overrides,
         channel_params_from_preset,
+        check_learner_overrides,
         load_config,
         parse_overrides,
         read_yaml_file,
@@ -52,6 +53,7 @@ _WHERE = {
         "ConfigError",
         "apply_overrides",
         "channel_params_from_preset",
+        "check_learner_overrides",
         "load_config",
         "parse_overrides",
         "read_yaml_file",
@@ -105,6 +107,7 @@ __all__ = [
     "apply_overrides",
     "available_presets",
     "channel_params_from_preset",
+    "check_learner_overrides",
     "config_dir",
     "load_config",
     "parse_overrides",

@@ -22,8 +22,9 @@ def _whole_number(value: Any) -> Any:
         raise ValueError(
             f"{value!r} is not a whole number: give an integer (20000000 and 2e7 both work)"
         )
-    if abs(value) > 2**53:
-        # Above 2^53 a float no longer holds every integer: what was written may not be exact.
+    if abs(value) >= 2**53:
+        # From 2^53 on a float no longer holds every integer: 2^53 + 1 reads as 2^53, so what
+        # was written may not be what arrived.
         raise ValueError(f"{value!r} is too large to be exact as a float: write all its digits")
     return int(value)
 

@@ -83,6 +83,18 @@ class TabularQConfig(_Section, SequentialMode):
     mode: Literal["batched", "sequential"] = "batched"
     dtype: Literal["float32", "float64"] = "float32"
 
+    @model_validator(mode="after")
+    def _init_q_fits_the_table(self) -> TabularQConfig:
+        import torch  # here, not at the top: the sections load without torch (for --help)
+
+        largest = torch.finfo(getattr(torch, self.dtype)).max
+        if abs(self.init_q) > largest:
+            raise ValueError(
+                f"init_q={self.init_q!r} does not fit the {self.dtype} table (its largest "
+                f"value is {largest:.4g}): give a smaller init_q, or dtype=float64"
+            )
+        return self
+
 
 class LinearSarsaConfig(_Section, SequentialMode):
     """Hyper-parameters of centralized linear semi-gradient Sarsa (``agents.linear_sarsa``).

@@ -16,9 +16,18 @@ DEFAULT_PRESET = "paper_2uav"
 
 
 def config_dir() -> Path:
-    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else the package's ``configs/``."""
+    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else where the presets ship.
+
+    In an installed wheel the presets are the package data ``deepnoma/configs/``; in a
+    checkout (imported from the source tree, or installed editable) they are ``configs/`` at
+    the root of the checkout, beside ``deepnoma/``.
+    """
     env = os.environ.get("DEEPNOMA_CONFIG_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
+    if env:
+        return Path(env)
+    package = Path(__file__).resolve().parents[1]
+    installed = package / "configs"
+    return installed if installed.is_dir() else package.parent / "configs"
 
 
 def available_presets(directory: str | Path | None = None) -> list[str]:

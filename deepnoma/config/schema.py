@@ -1,4 +1,4 @@
-"""The typed schema of every deepnoma config; the presets ``deepnoma/configs/*.yaml`` are instances.
+"""The typed schema of every deepnoma config; the presets ``configs/*.yaml`` are instances.
 
 Each section is a frozen, strict pydantic model: unknown keys, wrong types and impossible values
 are rejected with the key path before anything runs (``deepnoma.config.load_config`` turns those
@@ -8,16 +8,18 @@ Strict, with two deliberate exceptions:
 
 * Integer counts (frames, envs, sizes, seeds: the ``Count`` type) accept a float that is a whole
   number, so ``train.total_frames=2e7`` works (YAML reads ``2e7`` as a float, in a file and on
-  the command line alike); 2.5, a string "5" and a bool are still refused. Cell coordinates stay
-  strict integers.
+  the command line alike); 2.5, a string "5", a bool and a float of 2^53 or more (which may
+  have been rounded: 9007199254740993.0 reads as 2^53) are still refused. Cell coordinates stay
+  strict integers. Seeds (``seed``, ``eval.seed``) are in ``0 .. 2^63 - 1`` (``MAX_SEED``).
 * Every float must be finite.
 
-Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelParams``)
-bounds the cell size and altitude to [1e-3, 1e5] m, the path-loss exponent to (0, 10], the
-transmit power to [-100, 100] dBm, the noise to [-200, 100] dBm and the penalties to [-1e6, 0],
-and checks their combination: ``P / sigma^2 * altitude_m^-alpha`` times the most users a grid
-may hold (``ChannelParams.MAX_USERS`` = 2^20 cells, enforced by ``GridConfig``) stays below half
-the float32 maximum, so ``log2(1 + P / sigma^2 * sum h)`` is finite for every placement. Names
+Ranges that keep the float32 rewards finite: the channel (``deepnoma.physics.ChannelModel``)
+bounds the cell size and altitude to [1e-3, 1e5] m, the transmit power to [-100, 100] dBm, the
+noise to [-200, 100] dBm and the penalties to [-1e6, 0] (free space: the path-loss exponent to
+(0, 10]), and checks their combination: ``P / sigma^2`` times the model's own peak mean gain
+times the most users a grid may hold (``ChannelModel.MAX_USERS`` = 2^20 cells, enforced by
+``GridConfig``) stays below half the float32 maximum, so ``log2(1 + P / sigma^2 * sum h)`` is
+finite for every placement; the scenario checks that peak over its grid's own distances. Names
 used in run-folder paths (``scenario.name``) are plain names.
 """
 
@@ -39,6 +41,7 @@ from pydantic import (
     model_validator,
 )
 
+from deepnoma.config import memory
 from deepnoma.config.base import Count, Section
 from deepnoma.config.learners import (
     DeepQConfig,
@@ -51,7 +54,7 @@ from deepnoma.config.learners import (
     VdnConfig,
 )
 from deepnoma.config.sections import SequentialMode, agent_names, sections_model
-from deepnoma.physics import ChannelParams
+from deepnoma.physics import ChannelModel, FreeSpaceChannel
 from deepnoma.scenario import (
     CHANNEL_MODELS,
     USER_MODELS,
@@ -64,6 +67,7 @@ from deepnoma.scenario import (
 
 __all__ = [
     "AGENT_NAMES",
+    "MAX_SEED",
     "AgentsConfig",
     "Cluster",
     "Config",
@@ -82,6 +86,7 @@ __all__ = [
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
+    "Seed",
     "TabularQConfig",
     "TimeVaryingUsers",
     "TrainConfig",
@@ -91,6 +96,10 @@ __all__ = [
 ]
 
 
+MAX_SEED = 2**63 - 1
+"""The largest seed: every seed seeds a torch generator, which takes 64-bit signed values."""
+Seed = Annotated[Count, Field(ge=0, le=MAX_SEED)]
+"""A seed: a whole number in ``0 .. MAX_SEED``."""
 Cell = Annotated[list[int], Field(min_length=2, max_length=2)]
 _PLAIN_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}")
 
@@ -117,10 +126,10 @@ class GridConfig(_Section):
     @model_validator(mode="after")
     def _bounded(self) -> GridConfig:
         # The float32 finiteness bound of the channel covers this many users (one per cell).
-        if self.n_cells > ChannelParams.MAX_USERS:
+        if self.n_cells > ChannelModel.MAX_USERS:
             raise ValueError(
                 f"nx={self.nx} x ny={self.ny} = {self.n_cells} cells is above "
-                f"{ChannelParams.MAX_USERS}: use a smaller grid (or larger cells)"
+                f"{ChannelModel.MAX_USERS}: use a smaller grid (or larger cells)"
             )
         return self
 
@@ -172,8 +181,8 @@ class ScenarioConfig(_Section):
     name: str = "paper_2uav"
     grid: GridConfig = Field(default_factory=GridConfig)
     n_uavs: Count = Field(2, gt=0)
-    channel: Annotated[SerializeAsAny[ChannelParams], BeforeValidator(CHANNEL_MODELS.coerce)] = (
-        Field(default_factory=ChannelParams)
+    channel: Annotated[SerializeAsAny[ChannelModel], BeforeValidator(CHANNEL_MODELS.coerce)] = (
+        Field(default_factory=FreeSpaceChannel)
     )
     users: Annotated[SerializeAsAny[UserModel], BeforeValidator(USER_MODELS.coerce)] = Field(
         default_factory=_paper_users
@@ -206,6 +215,19 @@ class ScenarioConfig(_Section):
         problems = self.users.grid_problems(self.grid.nx, self.grid.ny)
         if problems:
             raise ValueError(f"users: {'; '.join(problems)}")
+        return self
+
+    @model_validator(mode="after")
+    def _channel_finite_on_grid(self) -> ScenarioConfig:
+        # The channel checked its gain directly below a UAV (the peak of a gain falling with
+        # distance); a gain of another shape peaks elsewhere: its largest on this grid counts.
+        nx, ny = self.grid.nx, self.grid.ny
+        dx, dy = torch.meshgrid(torch.arange(nx), torch.arange(ny), indexing="ij")
+        gains = self.channel.mean_gain((dx.square() + dy.square()).reshape(-1), torch.float64)
+        peak = float(gains.max()) if bool(torch.isfinite(gains).all()) else math.inf
+        problem = self.channel.float32_problem(peak, f" on the {nx}x{ny} grid")
+        if problem:
+            raise ValueError(f"channel: {problem}")
         return self
 
     @model_validator(mode="after")
@@ -272,7 +294,8 @@ class RuntimeConfig(_Section):
 
     Attributes:
         threads: torch intra-op threads. 1 by default: small-tensor env stepping stalls with 2
-            threads on a 2-core machine (measured 30x slower); see the README before raising it.
+            threads on a 2-core machine (measured 30x slower); see docs/training.md before
+            raising it.
         device: torch device of the env and learners ("cpu", "cuda", "cuda:1", ...).
         jobs: Jobs a local multirun (``train.py -m``, joblib launcher) runs at once; None: the
             number of cores. Each job uses ``threads`` threads.
@@ -282,7 +305,7 @@ class RuntimeConfig(_Section):
             ``metrics.json``); inductor's on-disk cache (``TORCHINDUCTOR_CACHE_DIR``, by
             default in the temporary directory) shortens later runs' compiles. Rates and rewards
             then agree with eager's within float rounding, not bit for bit, and on the
-            project's 2-core CPU it is slower than eager (README, Benchmarks): off by default.
+            project's 2-core CPU it is slower than eager (docs/benchmarks.md): off by default.
     """
 
     threads: Count = Field(1, gt=0)
@@ -416,7 +439,7 @@ class EvalConfig(_Section):
     slots: Count = Field(40, gt=0)
     draws: Count = Field(256, gt=0)
     steady_slots: Count = Field(20, gt=0)
-    seed: Count = Field(12345, ge=0)
+    seed: Seed = 12345
     figure_width: Literal["single", "double"] | float = "double"
 
     @field_validator("figure_width", mode="before")
@@ -447,17 +470,16 @@ class EvalConfig(_Section):
 
 
 class LoggerConfig(_Section):
-    """Where a run's scalars go: TensorBoard, a CSV table, wandb or MLflow.
+    """Where a run's scalars go, through TorchRL's own loggers.
 
     On the command line ``logger=csv`` is short for ``logger.backend=csv``. These keys do not
     change what a run learns, so a resume may change them; a backend chosen at a resume then
     holds only the part of the run trained after it.
 
     Attributes:
-        backend: ``tensorboard`` (``<run>/tb``), ``csv`` (``<run>/csv/scalars.csv``: one
-            table, a ``step`` column and one column per scalar, a row per logged step),
-            ``wandb`` or ``mlflow`` (each needs its package: ``pip install wandb`` or
-            ``pip install mlflow``).
+        backend: ``tensorboard`` (``<run>/tb``), ``csv`` (``<run>/csv``: one
+            ``scalars/<tag>.csv`` of ``step,value`` rows per tag), ``wandb`` or ``mlflow``
+            (each needs its package: ``pip install wandb`` or ``pip install mlflow``).
             TensorBoard and CSV resume exactly: a killed-and-resumed run logs what the
             uninterrupted run logs.
         project: The wandb project and the MLflow experiment the run is logged to.
@@ -508,7 +530,7 @@ class Config(_Section):
     runtime: RuntimeConfig = Field(default_factory=RuntimeConfig)
     debug: DebugConfig = Field(default_factory=DebugConfig)
     logger: LoggerConfig = Field(default_factory=LoggerConfig)
-    seed: Count = Field(0, ge=0)
+    seed: Seed = 0
 
     @property
     def steps_per_batch(self) -> int:
@@ -562,6 +584,11 @@ class Config(_Section):
                 "(a learner of your own registers with deepnoma.agents.register_agent)"
             )
         t = self.train
+        if self.seed + t.seeds - 1 > MAX_SEED:
+            raise ValueError(
+                f"seed={self.seed} with train.seeds={t.seeds} trains seeds up to "
+                f"{self.seed + t.seeds - 1}, above the largest seed {MAX_SEED} (2^63 - 1)"
+            )
         if self.sequential and t.envs != 1:
             raise ValueError(
                 f"agents.{self.agent}.mode=sequential runs one copy step by step: "
@@ -572,7 +599,8 @@ class Config(_Section):
     def scenario_problems(self) -> list[str]:
         """Why this config cannot be trained whatever the learner (empty when it can).
 
-        The test scenario needs start cells, and the chosen logger its package. The learner's
+        The test scenario needs start cells, the chosen logger its package, and the training
+        batch and the test must fit in memory (``deepnoma.config.memory``). The learner's
         own problems come from its ``check``: ``deepnoma.agents.trainability_problems(cfg)``
         gives both, and is what the programs ask before anything runs.
         """
@@ -585,4 +613,44 @@ class Config(_Section):
         missing = self.logger.missing_package()
         if missing:
             problems.append(missing)
-        return problems
+        return problems + self.memory_problems()
+
+    def memory_problems(self, available: int | None = None, train: bool = True) -> list[str]:
+        """Why the training batch or the test cannot fit in memory (empty when they may).
+
+        From lower bounds of their tensors' bytes, computed from the config alone
+        (``deepnoma.config.memory``), against the memory of ``runtime.device``.
+
+        Args:
+            available: Bytes of memory to compare with; the device's when None.
+            train: Check the training batch too (False: the test only, as ``evaluate.py``).
+
+        Returns:
+            One message per problem, naming the key (``train.envs``, ``eval.draws``), the
+            estimate and the memory.
+        """
+        device = self.runtime.device
+        available = memory.device_memory(device) if available is None else available
+        t, e = self.train, self.eval
+        found = [
+            memory.train_memory_problem(
+                t.envs, t.seeds, self.steps_per_batch, self.batch_bytes(), device, available
+            )
+            if train
+            else None,
+            memory.eval_memory_problem(e.draws, e.slots, self.test_bytes(), device, available),
+        ]
+        return [problem for problem in found if problem]
+
+    def batch_bytes(self) -> int:
+        """A lower bound of the bytes of one collector batch (``memory.train_bytes``)."""
+        s = self.scenario
+        copies = self.train.envs * self.train.seeds
+        return memory.train_bytes(copies, self.steps_per_batch, s.n_uavs, s.n_actions)
+
+    def test_bytes(self) -> int:
+        """A lower bound of the bytes of the test (``memory.eval_bytes``)."""
+        s = self.scenario
+        part = s.users.build(s.grid.nx, s.grid.ny, 1, "cpu")  # its candidate cells, C
+        cells = int(part.candidate_index.numel())
+        return memory.eval_bytes(self.eval.draws, self.eval.slots, s.n_uavs, s.n_actions, cells)

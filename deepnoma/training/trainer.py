@@ -31,7 +31,7 @@ from torchrl.collectors import Collector
 from deepnoma.agents import AGENTS, Agent, make_agent, trainability_problems
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
-from deepnoma.errors import CheckpointError, TrainingDiverged, UserError
+from deepnoma.errors import CheckpointError, RunDirError, TrainingDiverged, UserError
 from deepnoma.grid import state_number
 from deepnoma.progress import progress_bar
 from deepnoma.runtime import compile_cache_dir, configure_threads, resolve_device
@@ -285,6 +285,9 @@ def accumulate_episodes(
     """
     assert p.running_return is not None and p.running_collisions is not None
     reward = reward.double()
+    if reward.shape[0] == 1:  # one copy (a sequential run): the same sums, slot by slot
+        _accumulate_one_copy(p, reward[0], done[0], collision[0])
+        return
     ends = torch.nonzero(done.any(0)).flatten().tolist()
     start = 0
     for end in [*ends, reward.shape[1] - 1]:
@@ -302,6 +305,28 @@ def accumulate_episodes(
             p.running_return[ended] = 0.0
             p.running_collisions[ended] = 0
         start = end + 1
+
+
+def _accumulate_one_copy(
+    p: _Progress, reward: torch.Tensor, done: torch.Tensor, collision: torch.Tensor
+) -> None:
+    """``accumulate_episodes`` of one copy's ``[T]`` slots, in Python floats.
+
+    The same additions in the same order as the batched path's cumulative sums (float64), and
+    a wave's mean, minimum and maximum over one copy are its return: the same values, without
+    a dozen tensor operations per episode end.
+    """
+    assert p.running_return is not None and p.running_collisions is not None
+    running = float(p.running_return[0])
+    collisions = int(p.running_collisions[0])
+    for x, ended, hit in zip(reward.tolist(), done.tolist(), collision.tolist(), strict=True):
+        running += x
+        collisions += int(hit)
+        if ended:
+            p.waves.append([running, running, running, float(collisions)])
+            running, collisions = 0.0, 0
+    p.running_return[0] = running
+    p.running_collisions[0] = collisions
 
 
 def open_logger(cfg: Config, folder: Path, resume_from: int | None) -> TrainingLogger:
@@ -407,7 +432,7 @@ class Trainer:
         """Restore the newest loadable checkpoint; None when the run has none."""
         if not run.checkpoints():
             return None
-        ckpt, path = run.load_checkpoint()
+        ckpt, path = run.load_checkpoint(set_aside=True)
         try:
             saved = Config.model_validate(ckpt["config"])
             progress = _Progress(**ckpt["progress"])
@@ -470,6 +495,7 @@ class Trainer:
             self.folder, self.run_dir = run, run.path
         if not resume:
             return run, None
+        run.check_layout(self.cfg.logger.backend)  # before anything is changed or removed
         run.clean_temporaries()
         p = self._restore(run)
         if p is None and run.is_finished():
@@ -515,7 +541,17 @@ class Trainer:
         try:
             run, p = self._open(resume)
             if resume and p is not None and run.is_finished():
-                metrics = run.read_metrics()
+                try:
+                    metrics = run.read_metrics()
+                except RunDirError:
+                    # The checkpoint is final (_open kept the results): rebuild them from it.
+                    print(
+                        f"note: {run.metrics_path} is damaged; rebuilding the run's results "
+                        "from its final checkpoint",
+                        file=sys.stderr,
+                    )
+                    run.record_provenance(self.argv, self.launcher)
+                    return self._finish(run, p)
                 if metrics.get("env_steps") == p.frames:
                     self.say(f"{run.path} has already finished ({p.frames:,} env steps)")
                     return metrics
