@@ -75,6 +75,7 @@ nav:
   - Guide:
       - Training, runs and evaluation: training.md
       - Sweeps and stacked seeds: sweeps.md
+      - The command line: cli.md
       - The environment and its faces: envs.md
       - Learners: learners.md
       - The paper's algorithm, step for step: sequential.md
@@ -84,7 +85,6 @@ nav:
       - Extending deepnoma: extending.md
       # Pages other branches add; uncomment when they arrive:
       # - Resuming runs: resume.md
-      # - The command line: cli.md
       # - Function approximation: approximation.md
   - Results:
       - Reproduction and studies: studies.md

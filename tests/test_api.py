@@ -26,3 +26,13 @@ def test_a_public_module_declares_all_and_defines_every_name_of_it(name):
     assert len(set(exported)) == len(exported), f"{name}.__all__ repeats a name"
     missing = [n for n in exported if not hasattr(module, n)]
     assert not missing, f"{name}.__all__ names what it does not define: {missing}"
+
+
+def test_the_torch_free_dtype_limits_are_torchs():
+    import torch
+
+    from deepnoma.config.learners import DTYPE_MAX
+
+    assert DTYPE_MAX == {
+        name: torch.finfo(getattr(torch, name)).max for name in ("float32", "float64")
+    }

@@ -386,9 +386,15 @@ def test_a_sweep_reports_each_job_event_once_above_its_bar(tmp_path):
     jobs = [Job([f"seed={k}"], cfg) for k in range(4)]
     earlier = tmp_path / "earlier"
     earlier.mkdir()
-    (earlier / RunDir.METRICS).write_text(
-        json.dumps({"env_steps": 640, "test_steady_sum_rate": 40.5})
-    )
+    metrics = {
+        "agent": "central_q",
+        "seed": 2,
+        "env_steps": 640,
+        "wall_time_s": 1.0,
+        "test_steady_sum_rate": 40.5,
+        "checkpoint": "step_640.pt",
+    }
+    (earlier / RunDir.METRICS).write_text(json.dumps(metrics))
     for num, outcome in (
         (0, {"status": "running", "overrides": ["seed=0"]}),
         (1, {"status": "failed", "error": "train.envs: bad\nmore", "overrides": ["seed=1"]}),
@@ -413,8 +419,7 @@ def test_a_sweep_reports_each_job_event_once_above_its_bar(tmp_path):
         "job 1 (seed=1): failed: train.envs: bad",
         f"job 2 (seed=2): reused, steady sum-rate 40.500: {earlier}",
     ]  # job 3 has not started: nothing yet
-    (tmp_path / "0" / RunDir.METRICS).write_text(
-        json.dumps({"env_steps": 640, "test_steady_sum_rate": 41.0})
-    )
+    metrics["test_steady_sum_rate"] = 41.0
+    (tmp_path / "0" / RunDir.METRICS).write_text(json.dumps(metrics))
     watcher._look(bar)
     assert bar.lines[3:] == [f"job 0 (seed=0): finished, steady sum-rate 41.000: {tmp_path / '0'}"]

@@ -9,3 +9,5 @@
 The exact targets they are measured against come from ``deepnoma.oracles.policy_evaluation``
 (the NOMA joint MDP) and ``deepnoma.envs.baird`` (Baird's counterexample).
 """
+
+__all__: list[str] = []  # the modules of the package are its public parts

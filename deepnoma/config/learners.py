@@ -8,6 +8,8 @@ here; ``deepnoma.agents`` checks each learner's ``config_class`` against its sec
 
 from __future__ import annotations
 
+import struct
+import sys
 from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
@@ -18,6 +20,7 @@ from deepnoma.config.sections import SequentialMode, register_agent_section
 
 __all__ = [
     "BUILTIN_SECTIONS",
+    "DTYPE_MAX",
     "DeepQConfig",
     "DqnConfig",
     "EpsilonSchedule",
@@ -27,6 +30,14 @@ __all__ = [
     "TabularQConfig",
     "VdnConfig",
 ]
+
+
+DTYPE_MAX = {
+    "float32": struct.unpack("<f", bytes.fromhex("ffff7f7f"))[0],
+    "float64": sys.float_info.max,
+}
+"""The largest finite value of each table dtype (IEEE 754; ``torch.finfo(dtype).max``, without
+importing torch)."""
 
 
 class EpsilonSchedule(_Section):
@@ -85,9 +96,7 @@ class TabularQConfig(_Section, SequentialMode):
 
     @model_validator(mode="after")
     def _init_q_fits_the_table(self) -> TabularQConfig:
-        import torch  # here, not at the top: the sections load without torch (for --help)
-
-        largest = torch.finfo(getattr(torch, self.dtype)).max
+        largest = DTYPE_MAX[self.dtype]
         if abs(self.init_q) > largest:
             raise ValueError(
                 f"init_q={self.init_q!r} does not fit the {self.dtype} table (its largest "
