@@ -195,6 +195,7 @@ def single_run_hydra(hydra_args: Sequence[str]) -> tuple[str | None, list[str]]:
     """
     if not hydra_args:
         return None, []
+    check_unique_keys(hydra_args)  # each key once, as every other key
     composed = check_hydra_overrides(hydra_args)
     run_dir, notes = None, []
     for arg in hydra_args:
