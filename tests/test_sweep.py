@@ -76,7 +76,9 @@ def test_cfg_job_prints_the_resolved_config_of_the_chosen_learner(run_script):
 def test_joblib_multirun_equals_single_runs_and_reuses_them(tmp_path, run_script):
     sweep_dir = tmp_path / "runs" / "sweep"  # under runs/, where reuse=true looks
     # 1900 env steps: not whole batches of 640, so each job trains 1920.
-    tiny = [*TINY, "train.total_frames=1900"]
+    tiny = [
+        a if not a.startswith("train.total_frames=") else "train.total_frames=1900" for a in TINY
+    ]
     args = ["-m", *tiny, "agent=central_q", "seed=0,1", f"hydra.sweep.dir={sweep_dir}"]
     out = run_script(str(ROOT / "train.py"), *args, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
