@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import InterpolationKeyError, OmegaConfBaseException
 from pydantic import BaseModel, ValidationError
 
+from deepnoma.config.presets import DEFAULT_PRESET, available_presets, config_dir
 from deepnoma.config.schema import AgentsConfig, Config
 from deepnoma.config.sections import agent_names, agent_sections
 from deepnoma.errors import ConfigError
@@ -34,6 +35,7 @@ from deepnoma.physics import ChannelModel
 from deepnoma.scenario.registry import CHANNEL_MODELS, USER_MODELS
 
 __all__ = [
+    "DEFAULT_PRESET",
     "ConfigError",
     "apply_overrides",
     "available_presets",
@@ -51,29 +53,7 @@ __all__ = [
     "validate_config",
 ]
 
-DEFAULT_PRESET = "paper_2uav"
 YAML_SUFFIXES = (".yaml", ".yml")
-
-
-def config_dir() -> Path:
-    """The preset folder: ``$DEEPNOMA_CONFIG_DIR`` if set, else where the presets ship.
-
-    In an installed wheel the presets are the package data ``deepnoma/configs/``; in a
-    checkout (imported from the source tree, or installed editable) they are ``configs/`` at
-    the root of the checkout, beside ``deepnoma/``.
-    """
-    env = os.environ.get("DEEPNOMA_CONFIG_DIR")
-    if env:
-        return Path(env)
-    package = Path(__file__).resolve().parents[1]
-    installed = package / "configs"
-    return installed if installed.is_dir() else package.parent / "configs"
-
-
-def available_presets(directory: str | Path | None = None) -> list[str]:
-    """Names of the presets (YAML files) in the preset folder, sorted."""
-    folder = Path(directory) if directory else config_dir()
-    return sorted(p.stem for p in folder.glob("*.yaml"))
 
 
 def resolve_config_path(config: str, directory: str | Path | None = None) -> Path:
