@@ -12,6 +12,10 @@ own ``env_steps_per_s``.
 
     python benchmarks/one_copy.py                       # paper_2uav, the three tabular learners
     python benchmarks/one_copy.py --steps 400000 --trainer
+    python benchmarks/one_copy.py --faces               # the one-copy env faces, N = 2, 4, 8
+
+``--faces`` times, in the same rotation, random allowed moves on one copy through a naive numpy
+loop (``numpy_reference.NumpyUavNoma``), the Gymnasium face and the PettingZoo face.
 """
 
 from __future__ import annotations
@@ -78,6 +82,66 @@ def bench(preset: str, agent: str, steps: int, rounds: int, extra: list[str]) ->
     )
 
 
+def _gym_steps(env, rng, steps: int) -> None:
+    info = env._bench_info
+    for _ in range(steps):
+        mask = info["action_mask"]
+        action = (rng.random(mask.shape) + mask).argmax(-1)
+        _, _, _, truncated, info = env.step(action)
+        if truncated:
+            _, info = env.reset()
+    env._bench_info = info
+
+
+def _pettingzoo_steps(env, rng, steps: int) -> None:
+    infos = env._bench_infos
+    for _ in range(steps):
+        actions = {}
+        for agent in env.agents:
+            mask = infos[agent]["action_mask"]
+            actions[agent] = int((rng.random(mask.shape) + mask).argmax())
+        _, _, _, _, infos = env.step(actions)
+        if not env.agents:
+            _, infos = env.reset()
+    env._bench_infos = infos
+
+
+def faces(preset: str, steps: int, rounds: int) -> str:
+    """Random allowed moves on one copy: a naive numpy loop, the Gymnasium and PettingZoo faces."""
+    import numpy as np
+    from numpy_reference import NumpyUavNoma, masked_random_steps
+
+    from deepnoma.envs.gym_env import UavNomaGymEnv
+    from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
+
+    scenario = load_config(preset).scenario
+    naive = NumpyUavNoma(scenario)
+    gym = UavNomaGymEnv(preset)
+    _, gym._bench_info = gym.reset(seed=0)
+    pz = UavNomaParallelEnv(preset)
+    _, pz._bench_infos = pz.reset(seed=0)
+    rng = np.random.default_rng(0)
+    masked_random_steps(naive, 100)
+    _gym_steps(gym, rng, 100)
+    _pettingzoo_steps(pz, rng, 100)
+    rates: dict[str, list[float]] = {"naive": [], "gym": [], "pettingzoo": []}
+    block = max(1, steps // rounds)
+    for _ in range(rounds):
+        rates["naive"].append(block / _timed(masked_random_steps, naive, block))
+        rates["gym"].append(block / _timed(_gym_steps, gym, rng, block))
+        rates["pettingzoo"].append(block / _timed(_pettingzoo_steps, pz, rng, block))
+    median = {k: statistics.median(v) for k, v in rates.items()}
+    gym_ratio = statistics.median(g / n for g, n in zip(rates["gym"], rates["naive"], strict=True))
+    pz_ratio = statistics.median(
+        p / g for p, g in zip(rates["pettingzoo"], rates["gym"], strict=True)
+    )
+    fast = "compiled" if gym._fast is not None else "torch"
+    return (
+        f"| {preset} | {scenario.n_uavs} | {median['naive']:,.0f} | {median['gym']:,.0f} ({fast}) "
+        f"| {gym_ratio:.2f}x | {median['pettingzoo']:,.0f} | {pz_ratio:.2f}x |"
+    )
+
+
 def through_trainer(preset: str, agent: str, steps: int, extra: list[str]) -> str:
     overrides = [
         *_overrides(agent, extra),
@@ -106,9 +170,25 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200_000, help="compiled steps per learner")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--trainer", action="store_true", help="also train through the Trainer")
+    parser.add_argument(
+        "--faces",
+        nargs="*",
+        default=None,
+        help="only the env faces, on these presets (default paper_2uav n4_uav n8_uav)",
+    )
+    parser.add_argument("--face-steps", type=int, default=20_000, help="steps per face")
     parser.add_argument("--override", nargs="*", default=[], help="further config overrides")
     args = parser.parse_args()
     configure_threads(1)
+    if args.faces is not None:
+        print(
+            "| preset | N | naive numpy loop: env steps/s | Gymnasium face: env steps/s "
+            "| Gymnasium / naive | PettingZoo face: env steps/s | PettingZoo / Gymnasium |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for preset in args.faces or ["paper_2uav", "n4_uav", "n8_uav"]:
+            print(faces(preset, args.face_steps, args.rounds), flush=True)
+        return
     print(
         "| preset | agent | slots per batch | numpy loop: env steps/s | compiled: env steps/s "
         "| compiled / numpy | torch loop: env steps/s | torch / numpy |"

@@ -190,17 +190,20 @@ def _checked_array(
     value: Any, shape: tuple[int, ...], n: int, what: str, expected: Callable[[], str]
 ) -> np.ndarray:
     """``_check_integers`` of a value that is not a tensor: an int64 numpy array of ``shape``."""
-    try:
-        arr = None if _holds_bool(value) else np.asarray(value)
-    except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
-        arr = None
+    if isinstance(value, np.ndarray):  # an array holds no bool of its own beside its dtype
+        arr = value
+    else:
+        try:
+            arr = None if _holds_bool(value) else np.asarray(value)
+        except (ValueError, TypeError):  # ragged lists, objects numpy cannot hold
+            arr = None
     if arr is None or arr.dtype.kind not in "iu":
         raise ActionError(f"{what}={_short(value)} is not made of integers: {expected()}")
     if arr.shape != tuple(shape):
         raise ActionError(f"{what} has shape {list(arr.shape)}: {expected()}")
     # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
     clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
-    moves = clipped.astype(np.int64)
+    moves = clipped.astype(np.int64)  # a copy: the caller's array is never the one stepped
     if moves.size and (moves.min() < 0 or moves.max() >= n):
         bad = tuple(int(i) for i in np.argwhere((moves < 0) | (moves >= n))[0])
         where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""

@@ -21,7 +21,7 @@ from deepnoma import grid as G
 from deepnoma.compiled.streams import counter_word, user_word
 from deepnoma.scenario.base import presence_thresholds
 
-__all__ = ["World", "random_start", "slot", "world_arrays"]
+__all__ = ["World", "one_copy_slot", "random_start", "slot", "world_arrays"]
 
 _LOW63 = np.uint64(2**63 - 1)
 
@@ -187,3 +187,49 @@ def slot(
         collision = collision or shared
     central = world.penalty if collision else sum_rate
     return central, sum_rate, collision
+
+
+@njit(cache=True)
+def one_copy_slot(
+    world: World,
+    cells: np.ndarray,
+    moves: np.ndarray,
+    key: np.uint64,
+    draw: np.int64,
+    strict: bool,
+    out: tuple[np.ndarray, ...],
+    tables: tuple[np.ndarray, np.ndarray],
+) -> tuple[np.float32, bool, int]:
+    """``slot`` with what a one-copy face reports, in one call (``deepnoma.envs.one_copy``).
+
+    Args:
+        world: The scenario's tables.
+        cells: ``[N]`` int64 cells, moved in place (unless strict mode refuses a move).
+        moves: ``[N]`` int64 moves.
+        key: The copy's stream key.
+        draw: The counter value of this slot's draw.
+        strict: Refuse a masked move: nothing moves, and the UAV is returned.
+        out: ``(rate [N] f32, per_uav [N] f32, users [C] bool, assoc [C] int64, invalid [N]
+            bool, masks [N, A] int8, positions [N, 2] int64)``, filled (the last two for the
+            new cells).
+        tables: ``(mask_table [G, A] int8, position_table [G, 2] int64)``.
+
+    Returns:
+        ``(central, collision, refused)``: eq. (7)'s reward, the collision flag, and the
+        first UAV whose masked move strict mode refused (-1: none; then nothing moved).
+    """
+    rate, per_uav, users, assoc, invalid, masks, positions = out
+    mask_table, position_table = tables
+    n = cells.shape[0]
+    a = mask_table.shape[1]
+    for i in range(n):
+        invalid[i] = not world.allowed[cells[i] * a + moves[i]]
+        if strict and invalid[i]:
+            return np.float32(0.0), False, i
+    central, _, collision = slot(world, cells, moves, key, draw, rate, per_uav, users, assoc)
+    for i in range(n):
+        for j in range(a):
+            masks[i, j] = mask_table[cells[i], j]
+        positions[i, 0] = position_table[cells[i], 0]
+        positions[i, 1] = position_table[cells[i], 1]
+    return central, collision, -1

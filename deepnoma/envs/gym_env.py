@@ -37,7 +37,7 @@ from deepnoma.actions import (
     split_joint_actions,
 )
 from deepnoma.config import ScenarioConfig
-from deepnoma.envs.one_copy import OneCopy
+from deepnoma.envs.one_copy import OneCopy, OneCopyOutcome
 from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import ConfigError
@@ -486,6 +486,13 @@ class UavNomaGymEnv(gymnasium.Env):
         """
         seed = check_seed(seed, "UavNomaGymEnv.reset")
         super().reset(seed=seed)
+        fast = self._fast
+        if fast is not None and not options and self.sim.replay is None:
+            if seed is not None:
+                self.sim.seed(seed)
+            cells = fast.reset()
+            self._last = self._fresh_last()
+            return self._fast_observation(fast, cells, None)
         reset_simulator(self.sim, seed, options, "UavNomaGymEnv.reset")
         self._last = self._fresh_last()
         return self._observation(), self._info(None)
@@ -533,21 +540,28 @@ class UavNomaGymEnv(gymnasium.Env):
         out = fast.step(moves, self._strict, _WHAT)
         users, assoc = out.users.copy(), out.assoc.copy()
         self._last = _Last(users, assoc, out.central)
-        cells = out.cells
-        mask = fast.masks(cells)
-        info: dict[str, Any] = {
-            "action_mask": mask_of(mask, self.joint_action),
-            "per_uav_reward": out.per_uav.copy(),
-            "rate": out.rate.copy(),
-            "users": users.copy(),
-            "assoc": assoc.copy(),
-            "collision": out.collision,
-            "invalid_move": out.invalid.copy(),
-            "positions": fast.positions(cells),
-            "slot": int(self.sim.slot[0]),
-        }
-        observation = (info["positions"] - 1).reshape(-1)
+        observation, info = self._fast_observation(fast, out.cells, out)
         return observation, out.central, False, out.truncated, info
+
+    def _fast_observation(
+        self, fast: OneCopy, cells: np.ndarray, out: OneCopyOutcome | None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """The observation and ``info`` of ``_info``, from numpy (after a reset: ``out`` None)."""
+        n, c = self.sim.n_uavs, self.sim.user_cells.shape[0]
+        positions = fast.positions(cells) if out is None else out.positions.copy()
+        masks = fast.masks(cells) if out is None else out.masks.copy()
+        info: dict[str, Any] = {
+            "action_mask": mask_of(masks, self.joint_action),
+            "per_uav_reward": np.zeros(n, np.float32) if out is None else out.per_uav.copy(),
+            "rate": np.zeros(n, np.float32) if out is None else out.rate.copy(),
+            "users": np.zeros(c, bool) if out is None else out.users.copy(),
+            "assoc": np.full(c, -1, np.int64) if out is None else out.assoc.copy(),
+            "collision": fast.collision(cells) if out is None else out.collision,
+            "invalid_move": np.zeros(n, bool) if out is None else out.invalid.copy(),
+            "positions": positions,
+            "slot": int(self.sim.slot),
+        }
+        return (positions - 1).reshape(-1), info
 
     def render(self) -> str | np.ndarray | None:
         """The grid, top row ``y = Ny``: text (``"ansi"``) or an image (``"rgb_array"``).

@@ -15,6 +15,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import numpy as np
+import torch
 
 __all__ = ["OneCopy", "OneCopyOutcome"]
 
@@ -32,6 +33,8 @@ class OneCopyOutcome(NamedTuple):
         invalid: ``[N]`` bool masked moves (the UAV stayed).
         truncated: Whether the episode reached its length.
         cells: ``[N]`` int64 the UAVs' cells after the slot.
+        masks: ``[N, A]`` int8 the moves allowed at those cells.
+        positions: ``[N, 2]`` int64 their 1-based ``(x, y)``.
     """
 
     central: float
@@ -43,6 +46,8 @@ class OneCopyOutcome(NamedTuple):
     invalid: np.ndarray
     truncated: bool
     cells: np.ndarray
+    masks: np.ndarray
+    positions: np.ndarray
 
 
 class OneCopy:
@@ -67,6 +72,19 @@ class OneCopy:
         self._per_uav = np.empty(n, dtype=np.float32)
         self._users = np.empty(c, dtype=np.bool_)
         self._assoc = np.empty(c, dtype=np.int64)
+        self._invalid = np.empty(n, dtype=np.bool_)
+        self._masks = np.empty((n, sim.n_actions), dtype=np.int8)
+        self._positions = np.empty((n, 2), dtype=np.int64)
+        self._out = (
+            self._rate,
+            self._per_uav,
+            self._users,
+            self._assoc,
+            self._invalid,
+            self._masks,
+            self._positions,
+        )
+        self._tables = (self.mask_table, self.position_table)
 
     @staticmethod
     def problems(sim: Any) -> list[str]:
@@ -86,7 +104,31 @@ class OneCopy:
             problems.append("the user model is dynamic or the channel fades")
         if sim.general_gains:
             problems.append("the gains are not a falling function of distance alone")
+        if sim.scenario.observation.demand != "none":
+            problems.append("the faces' info carries a demand map (scenario.observation.demand)")
         return problems
+
+    def reset(self) -> np.ndarray:
+        """A new episode from the configured start (``NomaSimulator.reset()``, compiled).
+
+        Returns:
+            ``[N]`` int64 the start cells.
+        """
+        from deepnoma.compiled.world import random_start
+
+        sim = self.sim
+        if sim.start_index is not None:
+            cells = sim.start_index.cpu().numpy().astype(np.int64)
+        else:
+            cells = np.empty(sim.n_uavs, dtype=np.int64)
+            key = np.uint64(int(sim.streams.stream_keys) % 2**64)
+            random_start(key, np.int64(int(sim.streams.draws)), sim.n_uavs, sim.n_cells, cells)
+        sim.restart(torch.from_numpy(cells.copy()).unsqueeze(0), sim.start_index is None)
+        return cells
+
+    def collision(self, cells: np.ndarray) -> bool:
+        """Whether two UAVs at ``cells`` share a cell."""
+        return len(set(cells.tolist())) < cells.shape[0]
 
     def covers(self) -> bool:
         """Whether the simulator's current state is one ``OneCopy`` steps (no replay)."""
@@ -124,30 +166,26 @@ class OneCopy:
         Raises:
             ActionError: In strict mode, for a masked move (nothing moves), naming the UAV.
         """
-        from deepnoma.compiled.world import slot
+        from deepnoma.compiled.world import one_copy_slot
 
         sim = self.sim
         index = sim.index
         cells = index.numpy()[0]
-        invalid = ~self.allowed[cells, moves]
-        if strict and invalid.any():
-            uav = int(np.flatnonzero(invalid)[0])
-            raise sim.masked_move_error(0, uav, int(moves[uav]), what)
         streams = sim.streams
         key = np.uint64(int(streams.stream_keys) % 2**64)  # reseeding changes it
-        central, _, collision = slot(
+        central, collision, refused = one_copy_slot(
             self.world,
             cells,
             moves,
             key,
             np.int64(int(streams.draws)),
-            self._rate,
-            self._per_uav,
-            self._users,
-            self._assoc,
+            strict,
+            self._out,
+            self._tables,
         )
+        if refused >= 0:
+            raise sim.masked_move_error(0, int(refused), int(moves[refused]), what)
         sim.advance(index)  # the cells moved in place; one more slot and draw
-        truncated = int(sim.slot) >= sim.episode_length
         return OneCopyOutcome(
             float(central),
             self._per_uav,
@@ -155,7 +193,9 @@ class OneCopy:
             self._users,
             self._assoc,
             bool(collision),
-            invalid,
-            truncated,
+            self._invalid,
+            int(sim.slot) >= sim.episode_length,
             cells.copy(),
+            self._masks,
+            self._positions,
         )

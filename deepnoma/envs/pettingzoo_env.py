@@ -27,8 +27,8 @@ from pettingzoo import ParallelEnv
 from deepnoma.actions import check_actions, check_actions_numpy
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
-from deepnoma.envs.one_copy import OneCopy
-from deepnoma.envs.rules import check_not_ended
+from deepnoma.envs.one_copy import OneCopy, OneCopyOutcome
+from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import EpisodeEndedError
 
@@ -123,6 +123,15 @@ class UavNomaParallelEnv(ParallelEnv):
         Raises:
             ConfigError: For a seed that is not a whole number in ``0 .. 2^63 - 1``.
         """
+        fast = self._fast
+        if fast is not None and not options and self.sim.replay is None:
+            seed = check_seed(seed, "UavNomaParallelEnv.reset")
+            if seed is not None:
+                self.sim.seed(seed)
+            cells = fast.reset()
+            self.agents = list(self.possible_agents)
+            observations, infos = self._fast_observations(fast, cells, None)
+            return observations, infos
         reset_simulator(self.sim, seed, options, "UavNomaParallelEnv.reset")
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos(None)
@@ -200,22 +209,29 @@ class UavNomaParallelEnv(ParallelEnv):
         rewards = {a: float(out.per_uav[i]) for i, a in enumerate(agents)}
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, out.truncated)
-        cells = out.cells
+        observations, infos = self._fast_observations(fast, out.cells, out)
+        if out.truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def _fast_observations(
+        self, fast: OneCopy, cells: np.ndarray, out: OneCopyOutcome | None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """``_observations`` and ``_infos`` from numpy (after a reset: ``out`` None)."""
+        agents = self.possible_agents
         obs = fast.agent_observations(cells)
-        observations = {a: obs[i].copy() for i, a in enumerate(agents)}
-        mask, pos = fast.masks(cells), fast.positions(cells)
+        mask = fast.masks(cells) if out is None else out.masks
+        pos = fast.positions(cells) if out is None else out.positions
         infos = {
             a: {
                 "action_mask": mask[i].copy(),
-                "rate": float(out.rate[i]),
-                "invalid_move": bool(out.invalid[i]),
+                "rate": 0.0 if out is None else float(out.rate[i]),
+                "invalid_move": False if out is None else bool(out.invalid[i]),
                 "position": pos[i].copy(),
             }
             for i, a in enumerate(agents)
         }
-        if out.truncated:
-            self.agents = []
-        return observations, rewards, terminations, truncations, infos
+        return {a: obs[i].copy() for i, a in enumerate(agents)}, infos
 
     def state(self) -> np.ndarray:
         """``[2N]`` float32 normalized positions ``(x_1, y_1, ..., x_N, y_N)``."""

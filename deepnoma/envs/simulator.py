@@ -658,6 +658,24 @@ class NomaSimulator:
             part.advance(None if words is None else words[:, : part.n_words], active)
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
 
+    def restart(self, cells: torch.Tensor, drew: bool) -> None:
+        """A new episode in every copy whose start cells were chosen outside the simulator.
+
+        What ``reset()`` records, for the compiled one-copy step (``deepnoma.envs.one_copy``),
+        which draws a random start from the copy's per-copy stream as ``reset`` does
+        (``deepnoma.compiled.world.random_start``) or takes the configured fixed start.
+
+        Args:
+            cells: ``[B, N]`` int64 the start cells.
+            drew: Whether every copy's stream made its start draw (a random start).
+        """
+        self.index = cells
+        self._slot = torch.zeros_like(self._slot)
+        self._slot_bound = 0
+        if drew:
+            self.streams.count_draws()
+        self.users_part.reset(torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
+
     def advance(self, cells: torch.Tensor) -> None:
         """The state after a slot taken outside the simulator, by its compiled one-copy step.
 
@@ -666,11 +684,16 @@ class NomaSimulator:
         slot in every episode (the slot bound follows) and one more draw of every per-copy
         stream.
 
+        The slots count in place (the one-copy faces hand out no slot tensor).
+
         Args:
             cells: ``[B, N]`` int64 the cells after the slot.
         """
         self.index = cells
-        self._slot = self._slot + 1
+        if self._slot.device.type == "cpu":  # one numpy add, for a face's every step
+            self._slot.numpy()[:] += 1
+        else:
+            self._slot.add_(1)
         if self._slot_bound is not None:
             self._slot_bound += 1
         self.streams.count_draws()

@@ -225,7 +225,11 @@ class RandomStreams:
         """
         if self._draws is None:
             raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
-        self._draws = self._draws + 1  # a new tensor: what a saved state holds stays as it was
+        # In place (a saved state holds a copy: get_state clones), on CPU as one numpy add.
+        if self._draws.device.type == "cpu":
+            self._draws.numpy()[:] += 1
+        else:
+            self._draws.add_(1)
 
     def set_draws(self, draws: torch.Tensor) -> None:
         """Continue each per-copy stream from ``[B]`` draw counts (``per_copy`` only).
