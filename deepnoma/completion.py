@@ -203,7 +203,7 @@ def reproduce_words() -> list[str]:
 def _launchers() -> list[str]:
     from importlib.resources import files
 
-    ours = files("deepnoma.hydra_conf").joinpath("hydra", "launcher")
+    ours = files("deepnoma.hydra_conf").joinpath("hydra").joinpath("launcher")
     names = {"basic", "joblib", "submitit_local", "submitit_slurm", "ray"}
     names |= {p.name.removesuffix(".yaml") for p in ours.iterdir() if p.name.endswith(".yaml")}
     return sorted(names)

@@ -43,7 +43,7 @@ def _explain(exc: OSError) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> Path:
+def atomic_write(path: str | Path, write: Callable[[IO[bytes]], object]) -> Path:
     """Write ``path`` atomically: ``write(f)`` into a temporary file, fsync, rename over ``path``.
 
     Raises:
