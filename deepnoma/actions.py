@@ -190,6 +190,7 @@ def _checked_array(
     value: Any, shape: tuple[int, ...], n: int, what: str, expected: Callable[[], str]
 ) -> np.ndarray:
     """``_check_integers`` of a value that is not a tensor: an int64 numpy array of ``shape``."""
+    arr: np.ndarray | None
     if isinstance(value, np.ndarray):  # an array holds no bool of its own beside its dtype
         arr = value
     else:

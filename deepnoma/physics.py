@@ -49,7 +49,7 @@ import inspect
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, overload
 
 import torch
 from pydantic import (
@@ -233,7 +233,11 @@ class ChannelModel(BaseModel, abc.ABC):
         given = sorted(set(data) & cls.unused_keys)
         if given:
             key = given[0]
-            origin = next(c for c in cls.__mro__ if key in inspect.get_annotations(c))
+            origin = next(
+                c
+                for c in cls.__mro__
+                if issubclass(c, ChannelModel) and key in inspect.get_annotations(c)
+            )
             raise ValueError(
                 f"{key}={data[key]!r} is not a key of channel model "
                 f"{cls.model_fields['model'].default!r}: {cls.__name__}.mean_gain does not read "
@@ -1008,6 +1012,14 @@ def expected_served_gain(
     """
     gains = channel_gains(uav_cells.unsqueeze(-2), user_cells, params, dtype)[..., 0, :]
     return (gains * presence_prob.to(dtype)).sum(-1)
+
+
+@overload
+def rate_of_gain(total_gain: torch.Tensor, params: ChannelModel) -> torch.Tensor: ...
+
+
+@overload
+def rate_of_gain(total_gain: float, params: ChannelModel) -> float: ...
 
 
 def rate_of_gain(total_gain: torch.Tensor | float, params: ChannelModel) -> torch.Tensor | float:

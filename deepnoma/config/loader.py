@@ -20,7 +20,7 @@ import types
 import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import yaml
 from omegaconf import DictConfig, OmegaConf
@@ -282,7 +282,7 @@ def _keys(model: type[BaseModel]) -> dict[str, Any]:
     """
     if issubclass(model, AgentsConfig):
         return dict(agent_sections())
-    unused = getattr(model, "unused_keys", frozenset())
+    unused: frozenset[str] = getattr(model, "unused_keys", frozenset())
     return {
         name: field.annotation for name, field in model.model_fields.items() if name not in unused
     }
@@ -324,7 +324,7 @@ def _model_at(loc: Sequence[int | str]) -> type[BaseModel] | None:
     return model
 
 
-def _format_error(err: dict[str, Any]) -> str:
+def _format_error(err: Mapping[str, Any]) -> str:
     loc = [p for p in err["loc"] if not (isinstance(p, str) and p.startswith("function-"))]
     path = ".".join(str(p) for p in loc) or "config"
     kind, msg, value = err["type"], err["msg"], err.get("input")
@@ -367,11 +367,16 @@ def parse_overrides(overrides: Sequence[str]) -> list[tuple[str, Any]]:
             )
         try:
             check_yaml_size(value, f"override {key}=")
-            typed = OmegaConf.to_container(OmegaConf.from_dotlist([f"v={value}"]))["v"]
+            # A DictConfig's container is a dict (to_container is typed for any config node).
+            box = cast(
+                "dict[str, Any]", OmegaConf.to_container(OmegaConf.from_dotlist([f"v={value}"]))
+            )
+            typed = box["v"]
         except yaml.YAMLError as exc:
             # The line and column are those of the value alone: the problem says enough.
             problem = exc.problem if isinstance(exc, yaml.MarkedYAMLError) else None
-            context = f" ({exc.context})" if getattr(exc, "context", None) else ""
+            context = getattr(exc, "context", None)
+            context = f" ({context})" if context else ""
             raise ConfigError(
                 f"cannot parse the value of override {item!r}: {problem or exc}{context}; "
                 "close every [ and {, and quote text holding special characters "
@@ -499,11 +504,11 @@ def _with_agent_budget(base: DictConfig, overrides: Sequence[str], preset: str) 
         if key == "agent":
             agent = value
     names = agent_names()
-    unknown = [k for k in per_agent if k not in names]
+    unknown = [str(k) for k in per_agent if k not in names]
     if unknown:
         raise ConfigError(
             f"config={preset}: train_per_agent.{unknown[0]} is not a registered learner; "
-            f"{_did_you_mean(str(unknown[0]), names)}choose from {list(names)}"
+            f"{_did_you_mean(unknown[0], names)}choose from {list(names)}"
         )
     if agent in per_agent:
         base["train"] = OmegaConf.merge(base.get("train", {}), per_agent[agent])

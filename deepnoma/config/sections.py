@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from types import MappingProxyType
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
@@ -134,7 +135,11 @@ def sections_model() -> type[BaseModel]:
     """
     global _model
     if _model is None:
-        fields = {name: (cls, Field(default_factory=cls)) for name, cls in _SECTIONS.items()}
+        # Any: a ``**`` dict is matched against create_model's ``__config__``, ``__doc__``, ...
+        # keywords too, which no (type, default) pair fits.
+        fields: dict[str, Any] = {
+            name: (cls, Field(default_factory=cls)) for name, cls in _SECTIONS.items()
+        }
         _model = create_model(
             "AgentsConfig",
             __config__=ConfigDict(extra="forbid", frozen=True, strict=True),
