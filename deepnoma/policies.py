@@ -116,8 +116,9 @@ class MaskedRandomPolicy(TensorDictModuleBase):
 
     def __init__(self, seed: int = 0, device: torch.device | str = "cpu") -> None:
         super().__init__()
-        self.in_keys = [("agents", "action_mask")]
-        self.out_keys = [("agents", "action")]
+        # tensordict's in_keys/out_keys setters take list[str | tuple[str]] (one-element tuples).
+        self.in_keys = [("agents", "action_mask")]  # type: ignore[list-item]
+        self.out_keys = [("agents", "action")]  # type: ignore[list-item]
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
 

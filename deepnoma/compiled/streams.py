@@ -26,7 +26,7 @@ def mix64(z: np.uint64) -> np.uint64:
 
 
 @njit(cache=True, inline="always")
-def counter_word(key: np.uint64, counter: np.int64, lane: np.int64) -> np.uint64:
+def counter_word(key: np.uint64, counter: np.int64, lane: int) -> np.uint64:
     """Word ``lane`` of draw ``counter`` of the stream keyed ``key`` (``counter_words``)."""
     base = mix64(key + np.uint64(counter) * GOLDEN)
     return mix64(base + np.uint64(lane + 1) * GOLDEN)

@@ -210,7 +210,14 @@ def _torch_mean(x: np.ndarray) -> float:
 
 @njit(cache=True)
 def _slot_end(
-    world: World, copies: Copies, out: Outputs, k: int, t: int, central: float, s: float, c: bool
+    world: World,
+    copies: Copies,
+    out: Outputs,
+    k: int,
+    t: int,
+    central: np.float32,
+    s: np.float32,
+    c: bool,
 ) -> None:
     """Record slot ``t`` of member ``k`` and start a new episode where one ended."""
     copies.slots[k] += 1

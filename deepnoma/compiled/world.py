@@ -77,7 +77,7 @@ def world_arrays(sim: object) -> World:
         snr=np.float32(params.snr_scale),
         penalty=np.float32(params.collision_penalty),
         local_penalty=np.float32(params.local_collision_penalty),
-        episode_length=int(s.episode_length),  # type: ignore[attr-defined]
+        episode_length=int(s.episode_length),
         fixed_start=fixed,
     )
 

@@ -237,7 +237,7 @@ def info_arrays(
             assoc[rows] = -1
             invalid[rows] = False
             collision[rows] = _numpy(physics.shared_cells(sim.index[fresh]).any(-1))
-    out = {
+    out: dict[str, np.ndarray] = {
         "action_mask": _numpy(action_mask_of(sim, joint_action)).astype(np.int8),
         "per_uav_reward": per_uav,
         "rate": rate,
@@ -521,8 +521,8 @@ class UavNomaGymEnv(gymnasium.Env):
             if self.joint_action == "multi_discrete" and not isinstance(action, torch.Tensor):
                 moves = check_actions_numpy(action, (self.sim.n_uavs,), self.sim.n_actions, _WHAT)
             else:
-                moves = decode_actions(action, self.sim, self.joint_action, _WHAT, False)[0]
-                moves = moves.numpy()
+                decoded = decode_actions(action, self.sim, self.joint_action, _WHAT, False)
+                moves = decoded[0].numpy()
             return self._fast_step(fast, moves)
         joint = decode_actions(action, self.sim, self.joint_action, _WHAT, batched=False)
         outcome = self.sim.step(joint, _WHAT)

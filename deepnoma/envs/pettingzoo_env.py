@@ -36,6 +36,15 @@ __all__ = ["UavNomaParallelEnv"]
 
 _WHAT = "UavNomaParallelEnv.step: actions"
 
+_Step = tuple[
+    dict[str, np.ndarray],
+    dict[str, float],
+    dict[str, bool],
+    dict[str, bool],
+    dict[str, dict[str, Any]],
+]
+"""What ``step`` returns: observations, rewards, terminations, truncations and infos."""
+
 
 class UavNomaParallelEnv(ParallelEnv):
     """Multi-UAV uplink NOMA grid world with one decentralized agent per UAV (eq. 20 rewards).
@@ -136,15 +145,7 @@ class UavNomaParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos(None)
 
-    def step(
-        self, actions: dict[str, Any]
-    ) -> tuple[
-        dict[str, np.ndarray],
-        dict[str, float],
-        dict[str, bool],
-        dict[str, bool],
-        dict[str, dict[str, Any]],
-    ]:
+    def step(self, actions: dict[str, Any]) -> _Step:
         """Move every UAV one cell and score the slot.
 
         Args:
@@ -177,8 +178,8 @@ class UavNomaParallelEnv(ParallelEnv):
         # Each agent's action checked alone, so that a message names the agent.
         fast = self._fast
         if fast is not None and fast.covers():
-            moves = np.array([self._move(actions[a], a) for a in self.possible_agents])
-            return self._fast_step(fast, moves)
+            fast_moves = np.array([self._move(actions[a], a) for a in self.possible_agents])
+            return self._fast_step(fast, fast_moves)
         moves = [
             check_actions(actions[a], (), self.sim.n_actions, f"{_WHAT}[{a!r}]").cpu()
             for a in self.possible_agents
@@ -202,7 +203,7 @@ class UavNomaParallelEnv(ParallelEnv):
             return int(check_actions(value, (), self.sim.n_actions, what))
         return int(check_actions_numpy(value, (), self.sim.n_actions, what))
 
-    def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> tuple[dict[str, Any], ...]:
+    def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> _Step:
         """``step`` through the compiled slot: the same values as the simulator's step."""
         out = fast.step(moves, self._strict, _WHAT)
         agents = self.possible_agents

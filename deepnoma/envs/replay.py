@@ -7,6 +7,8 @@ replay it to every policy (``NomaSimulator.replay_users``, which holds a ``UserR
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import torch
 
 from deepnoma.config.schema import ScenarioConfig
@@ -14,6 +16,43 @@ from deepnoma.envs.streams import bernoulli_words, random_words
 from deepnoma.scenario.base import presence_thresholds
 
 __all__ = ["UserReplay", "draw_user_sequence"]
+
+
+@overload
+def draw_user_sequence(
+    scenario: ScenarioConfig,
+    n_slots: int,
+    batch_size: int | None = None,
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+    with_probability: Literal[False] = False,
+    probability_rows: int | None = None,
+) -> torch.Tensor: ...
+
+
+@overload
+def draw_user_sequence(
+    scenario: ScenarioConfig,
+    n_slots: int,
+    batch_size: int | None = None,
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+    *,
+    with_probability: Literal[True],
+    probability_rows: int | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+@overload
+def draw_user_sequence(
+    scenario: ScenarioConfig,
+    n_slots: int,
+    batch_size: int | None = None,
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+    with_probability: bool = False,
+    probability_rows: int | None = None,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]: ...
 
 
 def draw_user_sequence(
@@ -70,10 +109,11 @@ def draw_user_sequence(
     dev = torch.device(device)
     part = scenario.users.build(scenario.grid.nx, scenario.grid.ny, rows, dev)
     slot = torch.zeros(rows, dtype=torch.long, device=dev)
-    out, prob = [], []
+    out: list[torch.Tensor] = []
+    slot_probs: list[torch.Tensor] = []
     for _ in range(n_slots):
         if with_probability:
-            prob.append(part.probability(slot)[:keep].to(torch.float64))
+            slot_probs.append(part.probability(slot)[:keep].to(torch.float64))
         drawn = bernoulli_words(part.thresholds(slot), rows, g)
         support = part.support(slot)
         out.append(drawn if support is None else drawn & support)
@@ -83,7 +123,7 @@ def draw_user_sequence(
     draws = torch.stack(out)
     if not with_probability:
         return draws[:, 0] if batch_size is None else draws
-    probs = torch.stack([*prob, part.probability(slot)[:keep].to(torch.float64)])
+    probs = torch.stack([*slot_probs, part.probability(slot)[:keep].to(torch.float64)])
     return (draws[:, 0], probs[:, 0]) if batch_size is None else (draws, probs)
 
 

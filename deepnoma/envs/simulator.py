@@ -298,10 +298,10 @@ class NomaSimulator:
             ConfigError: If the seed breaks the seed rule of every face (``check_seed``: a
                 whole number in ``0 .. 2^63 - 1``).
         """
-        seed = check_seed(seed, "NomaSimulator.seed")
-        if seed is None:
+        checked = check_seed(seed, "NomaSimulator.seed")
+        if checked is None:
             raise ConfigError("NomaSimulator.seed: seed=None is not a seed: give a whole number")
-        self.streams.seed(seed)
+        self.streams.seed(checked)
 
     def set_copy_seeds(self, seeds: torch.Tensor) -> None:
         """Give the B per-copy streams these seeds and start anew (``per_copy`` only).
@@ -343,7 +343,7 @@ class NomaSimulator:
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue bit-identically: cells, slots, random state, replay."""
-        state = {"index": self.index.clone(), "slot": self.slot.clone()}
+        state: dict[str, Any] = {"index": self.index.clone(), "slot": self.slot.clone()}
         state.update(self.streams.get_state())
         replay = self._replay
         state["replay"] = None if replay is None else replay.draws.clone()
@@ -554,10 +554,7 @@ class NomaSimulator:
             kind: ``"presence"`` (those users, 0/1) or ``"probability"`` (the presence
                 probability of the coming slot, ``presence_probability``).
         """
-        if kind == "probability":
-            values = self.presence_probability()
-        else:
-            values = users
+        values = self.presence_probability() if kind == "probability" else users
         return self.observations.demand_map(values, self.user_index, self.batch_size)
 
     def draw_users(self, active: torch.Tensor | None = None) -> torch.Tensor:
@@ -594,11 +591,11 @@ class NomaSimulator:
         users, rest = self.streams.draw_slot(thresholds, extra, active, replay is not None)
         if replay is not None:
             users = replay.users(self.slot, active)
-        elif not part.static:
+        assert users is not None  # drawn, unless replayed
+        if replay is None and not part.static:
             support = part.support(self.slot)
             if support is not None:  # probability 0 there, below what a threshold can say
                 users = users & support
-        assert users is not None
         return users, rest
 
     def step(

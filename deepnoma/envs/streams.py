@@ -397,9 +397,12 @@ class RandomStreams:
         drawn = [self._draw_shared(thresholds, g, rows, extra, replaying) for g, rows in streams]
         if len(drawn) == 1:
             return drawn[0]
-        # Blocks: each drew its rows as its own simulator would.
-        users = None if replaying else torch.cat([u for u, _ in drawn])  # type: ignore[misc]
-        return users, torch.cat([w for _, w in drawn]) if extra else None  # type: ignore[misc]
+        # Blocks: each drew its rows as its own simulator would (every block's users unless
+        # replaying, its words when extra).
+        rest = torch.cat([w for _, w in drawn if w is not None]) if extra else None
+        if replaying:
+            return None, rest
+        return torch.cat([u for u, _ in drawn if u is not None]), rest
 
     def _draw_shared(
         self,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import torch
 from tensordict import NestedKey, TensorDict, TensorDictBase, is_non_tensor
@@ -75,7 +75,9 @@ _Producer = Callable[[SlotOutcome | None, torch.Tensor | None], torch.Tensor]
 
 
 def _as_tuple(key: NestedKey) -> tuple[str, ...]:
-    return (key,) if isinstance(key, str) else tuple(key)
+    # NestedKey admits tuples of tuples; this env's keys are flat tuples of names (resolve_keys
+    # refuses any other).
+    return (key,) if isinstance(key, str) else cast("tuple[str, ...]", tuple(key))
 
 
 def resolve_keys(keys: KeySet) -> tuple[tuple[str, ...], ...]:
@@ -161,7 +163,14 @@ def _built(
 
     The entries are tensors and TensorDicts of ``batch_size`` (leading dims) on ``device``.
     """
-    return TensorDict._new_unsafe(entries, batch_size=batch_size, device=device, nested=False)
+    # _new_unsafe types its source dict[NestedKey, ...], invariant in the key: a dict[str, ...]
+    # is one.
+    return TensorDict._new_unsafe(
+        entries,  # type: ignore[arg-type]
+        batch_size=batch_size,
+        device=device,
+        nested=False,
+    )
 
 
 class UavNomaEnv(EnvBase):
@@ -381,10 +390,14 @@ class UavNomaEnv(EnvBase):
         def zeros(*shape: int, dtype: torch.dtype) -> torch.Tensor:
             return torch.zeros(*shape, dtype=dtype, device=dev)
 
+        def observations(o: SlotOutcome | None, obs: torch.Tensor | None) -> torch.Tensor:
+            assert obs is not None  # made whenever they are emitted (_needs_observations)
+            return obs
+
         # Each producer takes the outcome (None after a reset) and the agents' observations
         # (made once per call when they are emitted; the state is then read off them).
         table: dict[tuple[str, ...], _Producer] = {
-            _OBSERVATION: lambda o, obs: obs,
+            _OBSERVATION: observations,
             _MASK: lambda o, obs: sim.action_mask(),
             _CELL: lambda o, obs: sim.index,
             _POSITION: lambda o, obs: sim.positions(),
