@@ -165,6 +165,8 @@ class MaskedEGreedy(TensorDictModuleBase):
         device: Device of the generator and buffer.
     """
 
+    eps: torch.Tensor  # a buffer (register_buffer): typed, where nn.Module's getattr is not
+
     def __init__(
         self,
         action_key: NestedKey,
@@ -174,8 +176,9 @@ class MaskedEGreedy(TensorDictModuleBase):
         device: torch.device,
     ) -> None:
         super().__init__()
-        self.in_keys = [action_key, mask_key]
-        self.out_keys = [action_key]
+        # tensordict's in_keys/out_keys setters take list[str | tuple[str]] (one-element tuples).
+        self.in_keys = [action_key, mask_key]  # type: ignore[list-item]
+        self.out_keys = [action_key]  # type: ignore[list-item]
         self.action_key, self.mask_key = action_key, mask_key
         self.register_buffer("eps", torch.tensor(float(eps), device=device))
         self.generator = torch.Generator(device=device)
@@ -472,7 +475,8 @@ class OnDevice(TensorDictModuleBase):
         self.module = module
         self.device = device
         self.in_keys = list(module.in_keys)
-        self.out_keys = [("agents", "action")]
+        # tensordict's out_keys setter takes list[str | tuple[str]] (one-element tuples).
+        self.out_keys = [("agents", "action")]  # type: ignore[list-item]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write ``("agents", "action")`` ``[..., N]`` on ``tensordict``'s device."""
@@ -604,8 +608,8 @@ class DeepQLearner(SeedLearner):
         cfg = self.cfg
         if cfg.reward_norm == "running":
             return self.reward_moments.mean, 1.0 / self.reward_moments.std.clamp_min(1e-6)
-        f64 = {"dtype": torch.float64, "device": self.device}
-        return torch.tensor(-cfg.reward_shift, **f64), torch.tensor(cfg.reward_scale, **f64)
+        loc = torch.tensor(-cfg.reward_shift, dtype=torch.float64, device=self.device)
+        return loc, torch.tensor(cfg.reward_scale, dtype=torch.float64, device=self.device)
 
     def normalize_reward(
         self, reward: torch.Tensor, steps: torch.Tensor | None = None
@@ -779,7 +783,7 @@ class DeepQLearner(SeedLearner):
         )
 
 
-def _as_tuple(key: NestedKey) -> tuple[str, ...]:
+def _as_tuple(key: NestedKey) -> tuple[NestedKey, ...]:
     return key if isinstance(key, tuple) else (key,)
 
 

@@ -24,7 +24,7 @@ another, bit-identical on CPU to their runs alone.
 from __future__ import annotations
 
 import copy
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -39,11 +39,15 @@ from torchrl.objectives import ValueEstimators
 
 from deepnoma.agents.base import SeedStack
 
+if TYPE_CHECKING:
+    from deepnoma.agents.deep_common import DeepQLearner
+
 __all__ = ["FusedDeepQ", "StackedModule", "stack_network"]
 
 
 def _leaves(td: TensorDictBase) -> dict[Any, torch.Tensor]:
-    return dict(td.items(include_nested=True, leaves_only=True))
+    # Leaves are tensors; items() is typed for sub-tensordicts too (leaves_only=False).
+    return cast("dict[Any, torch.Tensor]", dict(td.items(include_nested=True, leaves_only=True)))
 
 
 class StackedModule(nn.Module):
@@ -63,7 +67,9 @@ class StackedModule(nn.Module):
         super().__init__()
         self._template = (copy.deepcopy(modules[0]),)
         copies = [TensorDict.from_module(m) for m in modules]
-        self.params = TensorDictParams(torch.stack([c.detach() for c in copies]).contiguous())
+        # torch.stack of TensorDicts is a TensorDict (__torch_function__); torch's stubs say Tensor.
+        stacked = torch.stack([c.detach() for c in copies]).contiguous()
+        self.params = TensorDictParams(stacked)  # type: ignore[arg-type]
         # Which member tensors each stacked tensor was made from (not module state).
         self.sources: dict[Any, list[torch.Tensor]] = {
             key: [_leaves(c)[key] for c in copies] for key in _leaves(copies[0])
@@ -100,14 +106,23 @@ def stack_network(networks: list[TensorDictModuleBase]) -> TensorDictModuleBase:
     """
     first = networks[0]
     if isinstance(first, TensorDictSequential):
+        # One architecture: every member's network is a TensorDictSequential as the first is.
+        sequences = cast("list[TensorDictSequential]", networks)
         return TensorDictSequential(
-            *(stack_network([net.module[i] for net in networks]) for i in range(len(first.module)))
+            *(
+                # A TensorDictSequential's children are TensorDictModuleBase (its ModuleList
+                # types them Module).
+                stack_network([cast("TensorDictModuleBase", net.module[i]) for net in sequences])
+                for i in range(len(first.module))
+            )
         )
     if not _has_parameters(first):
         return first
     if isinstance(first, TensorDictModule):
+        modules = cast("list[TensorDictModule]", networks)  # the same: each is as the first
+        # A TensorDictModule's module is typed Callable; one with parameters is an nn.Module.
         return TensorDictModule(
-            StackedModule([net.module for net in networks]),
+            StackedModule([cast("nn.Module", net.module) for net in modules]),
             in_keys=list(first.in_keys),
             out_keys=list(first.out_keys),
         )
@@ -176,6 +191,8 @@ class FusedDeepQ(SeedStack):
 
     def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
+        # The same list, typed as what it holds (SeedStack types its members SeedLearner).
+        self._deep_members = cast("list[DeepQLearner]", self.members)
         self.k = len(members)
         lead = members[0]
         self.cfg = lead.cfg
@@ -217,7 +234,7 @@ class FusedDeepQ(SeedStack):
     def _adopt_restored(self) -> None:
         self.optimizer.state.clear()
         self._adopt_moments()
-        self.target_updater.load_state_dict(self.members[0].target_updater.state_dict())
+        self.target_updater.load_state_dict(self._deep_members[0].target_updater.state_dict())
         self._restored = False
 
     # ------------------------------------------------------------------ wiring the members
@@ -241,7 +258,7 @@ class FusedDeepQ(SeedStack):
         for key, tensor in fused_online.items():
             sources = self._stacked_from[id(tensor)]
             owners = []
-            for member, source in zip(self.members, sources, strict=True):
+            for member, source in zip(self._deep_members, sources, strict=True):
                 by_id = {id(t): k for k, t in _leaves(getattr(member.loss, online)).items()}
                 owners.append(_leaves(getattr(member.loss, name))[by_id[id(source)]])
             pairs.append((fused[key], owners))
@@ -271,10 +288,10 @@ class FusedDeepQ(SeedStack):
 
     def _adopt_moments(self) -> None:
         """Start the ensemble's Adam from the members' moments (a resumed stack has some)."""
-        members_state = [m.optimizer.state for m in self.members]
+        members_state = [m.optimizer.state for m in self._deep_members]
         for stacked in self.params:
             sources = self._stacked_from[id(stacked)]
-            states = [state.get(p) for state, p in zip(members_state, sources, strict=True)]
+            states = [state.get(p, {}) for state, p in zip(members_state, sources, strict=True)]
             if not states[0]:
                 continue
             self.optimizer.state[stacked] = {
@@ -291,7 +308,7 @@ class FusedDeepQ(SeedStack):
             if not state:
                 continue
             for k, (member, p) in enumerate(
-                zip(self.members, self._stacked_from[id(stacked)], strict=True)
+                zip(self._deep_members, self._stacked_from[id(stacked)], strict=True)
             ):
                 member.optimizer.state[p] = {
                     "step": state["step"],
@@ -323,17 +340,17 @@ class FusedDeepQ(SeedStack):
         if self._restored:
             self._adopt_restored()
         metrics: list[dict[str, float]] = []
-        for i, member in enumerate(self.members):
+        for i, member in enumerate(self._deep_members):
             part = batch[i * b : (i + 1) * b]
             member.frames += part.numel()
             member.store(part)
             metrics.append({"replay_size": float(len(member.replay))})
-        lead = self.members[0]
+        lead = self._deep_members[0]
         if lead.frames < cfg.learning_starts or len(lead.replay) == 0:
             return metrics
         losses, norms = [], []
         for _ in range(cfg.updates_per_batch):
-            sample = torch.stack([m._loss_input(m.replay.sample()) for m in self.members])
+            sample = torch.stack([m._loss_input(m.replay.sample()) for m in self._deep_members])
             loss = self.loss(sample).get("loss").reshape(k, -1).mean(-1)
             self.optimizer.zero_grad(set_to_none=True)
             loss.sum().backward()
@@ -346,7 +363,7 @@ class FusedDeepQ(SeedStack):
         updater = self.target_updater.state_dict()
         mean_loss = torch.stack(losses).mean(0).tolist()
         mean_norm = torch.stack(norms).mean(0).tolist() if norms else None
-        for i, member in enumerate(self.members):
+        for i, member in enumerate(self._deep_members):
             member.gradient_steps += cfg.updates_per_batch
             member.target_updater.load_state_dict(updater)
             m = metrics[i]

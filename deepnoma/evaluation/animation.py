@@ -47,6 +47,7 @@ from deepnoma.evaluation.figures import _check_trajectory, _colour
 
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
+    from PIL import Image
     from torch.utils.tensorboard import SummaryWriter
 
     from deepnoma.config.schema import EvalConfig, ScenarioConfig
@@ -421,8 +422,9 @@ class TrajectoryAnimation:
             # The newest move is strongest; older ones fade towards the background.
             colours = np.tile(np.asarray(self._colours[u], dtype=np.float64), (len(segs), 1))
             colours[:, 3] = np.linspace(0.15, 0.9, len(segs) + 1)[1:]
-            lines.set_segments(segs)
-            lines.set_color(colours)
+            # Arrays of segments and RGBA rows, which matplotlib's stubs type as sequences.
+            lines.set_segments(segs)  # type: ignore[arg-type]
+            lines.set_color(colours)  # type: ignore[arg-type]
             changed.append(lines)
         self._status.set_text(self.status(t))
         changed.append(self._status)
@@ -471,7 +473,7 @@ class TrajectoryAnimation:
         path.parent.mkdir(parents=True, exist_ok=True)
         shown = []
         if suffix == ".gif":
-            gif = _FramePillowWriter(fps=fps)
+            gif = _FramePillowWriter(fps=fps)  # type: ignore[arg-type]  # a float fps works
             with gif.saving(self.fig, str(path), dpi=self.dpi):
                 for k in range(self.n_frames):
                     gif.add_frame(self.render(k))
@@ -480,7 +482,12 @@ class TrajectoryAnimation:
             # ffmpeg gets matplotlib's own full redraw per frame (a saving canvas draws the
             # animated artists too): the writer may resize the figure to even pixel sizes,
             # which the cached background would not survive.
-            movie = mpl_animation.FFMpegWriter(fps=fps, codec="h264", bitrate=800)
+            # A float fps works (ffmpeg's -r); matplotlib's stubs type it int.
+            movie = mpl_animation.FFMpegWriter(
+                fps=fps,  # type: ignore[arg-type]
+                codec="h264",
+                bitrate=800,
+            )
             with movie.saving(self.fig, str(path), dpi=self.dpi):
                 for k in range(self.n_frames):
                     self.draw_frame(k)
@@ -502,6 +509,7 @@ class _FramePillowWriter(mpl_animation.PillowWriter):
     """
 
     _PALETTE_FRAMES = 6  # frames the shared palette is taken from, evenly spread
+    _frames: list[Image.Image]  # PillowWriter's frames (setup makes the list)
 
     def add_frame(self, rgba: np.ndarray) -> None:
         """Append one ``[H, W, 4]`` uint8 frame (opaque: its alpha is dropped)."""

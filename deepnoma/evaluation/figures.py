@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import matplotlib
 import numpy as np
@@ -52,10 +52,16 @@ from deepnoma.evaluation import stats
 from deepnoma.grid import state_number
 
 if TYPE_CHECKING:
+    from matplotlib.artist import Artist
     from matplotlib.axes import Axes
+    from matplotlib.collections import QuadMesh
     from matplotlib.legend import Legend
+    from matplotlib.typing import ColorType, RcKeyType
 
     from deepnoma.config.schema import ScenarioConfig
+
+    # A legend handle: an artist, or a (band, line) pair drawn one over the other.
+    Handle = Artist | tuple[Artist, ...]
 
 __all__ = [
     "COLUMN_WIDTHS",
@@ -125,7 +131,7 @@ def _colour(i: int) -> tuple[float, float, float, float]:
 # Print sizes and style
 # --------------------------------------------------------------------------------------------
 
-PAPER_RC: dict[str, object] = {
+PAPER_RC: dict[RcKeyType, Any] = {
     "font.size": FONT_PT,
     "axes.titlesize": FONT_PT,
     "axes.labelsize": FONT_PT,
@@ -215,7 +221,7 @@ def _panel_letters(axes: Sequence[Axes]) -> None:
         ax.set_title(f"({chr(ord('a') + k)})", loc="left", fontsize=FONT_PT)
 
 
-def _balanced_columns(n: int, fits: object) -> int:
+def _balanced_columns(n: int, fits: Callable[[int], bool]) -> int:
     """Most legend columns that fit (``fits(ncol)``) without one entry alone on a last row.
 
     Entries fill columns first, so ``n`` entries in ``ncol`` columns leave a single one on
@@ -224,14 +230,14 @@ def _balanced_columns(n: int, fits: object) -> int:
     for ncol in range(n, 1, -1):
         if math.ceil(n / ncol) > 1 and n % ncol == 1:
             continue
-        if fits(ncol):  # type: ignore[operator]
+        if fits(ncol):
             return ncol
     return 1
 
 
 def _legend(
     fig: Figure,
-    handles: Sequence[object],
+    handles: Sequence[Handle],
     labels: Sequence[str] | None = None,
     title: str | None = None,
 ) -> Legend:
@@ -242,26 +248,28 @@ def _legend(
         lone entry on the last row (see ``_balanced_columns``).
     """
     if labels is None:  # a (band, line) tuple is labelled by its line
-        labels = [(h[-1] if isinstance(h, tuple) else h).get_label() for h in handles]
+        # Artist.get_label is typed object; a label is a str (set_label stores str(label)).
+        labels = [str((h[-1] if isinstance(h, tuple) else h).get_label()) for h in handles]
     renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
     room = fig.get_figwidth() * fig.dpi * 0.98
-    kw = {
+    kw: dict[str, Any] = {
         "loc": "outside lower center",
         "title": title,
         "handler_map": {tuple: HandlerTuple(ndivide=1, pad=0.0)},
     }
 
+    # A (band, line) tuple is a handle (HandlerTuple); matplotlib's stubs take artists only.
     def fits(ncol: int) -> bool:
-        trial = fig.legend(handles, labels, ncol=ncol, **kw)
+        trial = fig.legend(handles, labels, ncol=ncol, **kw)  # type: ignore[arg-type]
         width = trial.get_window_extent(renderer).width
         trial.remove()
         return width <= room
 
     ncol = _balanced_columns(len(handles), fits)
-    return fig.legend(handles, labels, ncol=ncol, **kw)
+    return fig.legend(handles, labels, ncol=ncol, **kw)  # type: ignore[arg-type]
 
 
-def _band_handle(colour: object, line: Line2D | None = None, label: str = "") -> object:
+def _band_handle(colour: ColorType, line: Line2D | None = None, label: str = "") -> Handle:
     """A legend handle for a line over its shaded band: the band's colour behind the line."""
     patch = Patch(facecolor=to_rgba(colour, _BAND_ALPHA), edgecolor="none", label=label)
     return patch if line is None else (patch, line)
@@ -310,7 +318,7 @@ def save_figure(
     path: Path | str,
     formats: Iterable[str] = ("png",),
     dpi: float = PNG_DPI,
-    **savefig_kwargs: object,
+    **savefig_kwargs: Any,
 ) -> list[Path]:
     """Write ``fig`` once per format beside ``path`` (parents created), at its own size.
 
@@ -491,8 +499,9 @@ def _band_limits(ys: np.ndarray, band: Band) -> tuple[np.ndarray, np.ndarray]:
     ``"std"``: mean ± 1 standard deviation; ``"minmax"``: the range of the seeds.
     """
     if band == "ci":
-        centre, half = stats.t_interval(ys, axis=0)
-        half = np.zeros_like(centre) if half is None else half
+        mean, width = stats.t_interval(ys, axis=0)  # [L] arrays: ys is 2-D
+        centre = np.asarray(mean)
+        half = np.zeros_like(centre) if width is None else np.asarray(width)
         return centre - half, centre + half
     if band == "minmax":
         return ys.min(axis=0), ys.max(axis=0)
@@ -507,8 +516,8 @@ def _seeds_text(n: int) -> str:
 
 
 def _mean_and_band(
-    ax: Axes, x: np.ndarray, ys: np.ndarray, method: str, colour: object, band: Band
-) -> object:
+    ax: Axes, x: np.ndarray, ys: np.ndarray, method: str, colour: ColorType, band: Band
+) -> Handle:
     """Draw the mean over seeds of ``ys`` ``[S, L]`` against ``x`` ``[L]``, shaded by ``band``.
 
     Returns:
@@ -593,7 +602,7 @@ def _trajectory_layout(nx: int, ny: int, m: int, width_in: float) -> tuple[int, 
     return nrows, ncols, cell_in, nrows * panel_h
 
 
-def _draw_grid(ax: Axes, pmap: np.ndarray, cmap: ListedColormap, cell_pt: float) -> object:
+def _draw_grid(ax: Axes, pmap: np.ndarray, cmap: ListedColormap, cell_pt: float) -> QuadMesh:
     """Shade the cells of ``ax`` by ``pmap`` ``[Nx, Ny]``, draw cell lines and integer ticks."""
     nx, ny = pmap.shape
     mesh = ax.pcolormesh(
@@ -701,7 +710,7 @@ def _draw_paths(ax: Axes, traj: np.ndarray, ny: int, cell_in: float) -> None:
             segments = np.stack([points[:-1], points[1:]], axis=1)  # [T, 2, 2]
             ax.add_collection(
                 LineCollection(
-                    segments,
+                    segments,  # type: ignore[arg-type]  # an array of segments; typed a sequence
                     colors=ramp[1:],
                     linewidths=width,
                     capstyle="round",
@@ -831,12 +840,13 @@ def plot_trajectories(
         for ax in axes[len(checked) :]:
             fig.delaxes(ax)
         axes = axes[: len(checked)]
-        mesh = None
+        mesh: QuadMesh | None = None
         for k, (ax, (method, traj)) in enumerate(zip(axes, checked.items(), strict=True)):
             mesh = _draw_grid(ax, pmap, cmap, cell_in * 72.0)
             _draw_paths(ax, traj, ny, cell_in)
             if len(checked) > 1:  # each panel lettered and named; one is named by its caption
                 ax.set_title(f"({chr(ord('a') + k)}) {method}", loc="left", fontsize=FONT_PT)
+        assert mesh is not None  # _require_methods: at least one panel
         cbar = fig.colorbar(mesh, ax=list(axes), shrink=1.0, aspect=20 * nrows, pad=0.015)
         # Moving or time-varying users: the map shown is that of an episode's first slot.
         cbar.set_label(
@@ -975,7 +985,7 @@ def _styled_line(
 
 def _zoom_limits(
     parsed: Mapping[str, Mapping[str, np.ndarray]], window: int
-) -> tuple[float, float] | None:
+) -> tuple[float, float]:
     """The y limits that fit every method's expected curve (and band) over its last ``window``."""
     lows, highs = [], []
     for entry in parsed.values():
@@ -1078,7 +1088,7 @@ def plot_slot_rewards(
                 line, t = _styled_line(
                     ax, entry["expected"], i, n, method, zoom_every if kind == "zoom" else every
                 )
-                handle: object = line
+                handle: Handle = line
                 if "std_error" in entry:
                     half = 1.96 * entry["std_error"]
                     ax.fill_between(
@@ -1296,12 +1306,14 @@ def _interval(value: object) -> tuple[float, float | None, float | None]:
         return value.point, value.low, value.high
     if isinstance(value, Mapping):
         return float(value["point"]), value.get("low"), value.get("high")
-    point, low, high = value  # type: ignore[misc]
+    point, low, high = cast("Sequence[Any]", value)  # any three values (a tuple, an array)
     return float(point), low, high
 
 
 def _draw_intervals(
-    ax: Axes, rows: Sequence[tuple[float, float | None, float | None]], colours: Sequence[object]
+    ax: Axes,
+    rows: Sequence[tuple[float, float | None, float | None]],
+    colours: Sequence[ColorType],
 ) -> None:
     """One row per entry (top to bottom): a thick bar over its interval and a tick at its point."""
     for k, ((point, low, high), colour) in enumerate(zip(rows, colours, strict=True)):
@@ -1426,7 +1438,7 @@ def plot_performance_profiles(
                 )
             colour = _colour(i)
             (line,) = ax.plot(taus, frac, color=colour, label=name, zorder=3)
-            handle: object = line
+            handle: Handle = line
             if prof.get("low") is not None and prof.get("high") is not None:
                 ax.fill_between(
                     taus,

@@ -27,6 +27,7 @@ __all__ = [
     "atomic_folder",
     "atomic_save",
     "atomic_write",
+    "atomic_write_bytes",
     "atomic_write_text",
     "load_checkpoint",
     "remove_stale_temporaries",
@@ -100,9 +101,14 @@ def atomic_save(payload: Any, path: str | Path) -> Path:
     return atomic_write(path, lambda f: torch.save(payload, f))
 
 
+def atomic_write_bytes(data: bytes, path: str | Path) -> Path:
+    """Write ``data`` to ``path`` atomically (see ``atomic_write``)."""
+    return atomic_write(path, lambda f: f.write(data))
+
+
 def atomic_write_text(text: str, path: str | Path) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically (see ``atomic_write``)."""
-    return atomic_write(path, lambda f: f.write(text.encode()))
+    return atomic_write_bytes(text.encode(), path)
 
 
 @contextmanager

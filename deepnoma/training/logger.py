@@ -39,7 +39,7 @@ from torchrl.record.loggers import MLFlowLogger, TensorboardLogger, WandbLogger
 
 from deepnoma.config import Config
 from deepnoma.errors import ConfigError
-from deepnoma.training.checkpoint import atomic_write, atomic_write_text
+from deepnoma.training.checkpoint import atomic_write_bytes, atomic_write_text
 from deepnoma.training.run_dir import RunDir
 
 __all__ = [
@@ -529,7 +529,7 @@ def drop_events_after(folder: str | os.PathLike[str], step: int) -> None:
         data = path.read_bytes()
         kept = b"".join(raw for s, raw in _event_records(data) if s <= step)
         if kept != data:
-            atomic_write(path, lambda f, kept=kept: f.write(kept))
+            atomic_write_bytes(kept, path)
 
 
 def _wait_for_a_later_file_name(folder: str) -> None:

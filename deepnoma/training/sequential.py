@@ -84,7 +84,9 @@ class SequentialLoop:
             td = nxt
         self._td = td
         self.metrics = _mean_metrics(metrics)
-        return torch.cat(slots, dim=1)
+        # torch.cat dispatches TensorDicts to tensordict (__torch_function__); its stubs know
+        # tensors only.
+        return torch.cat(slots, dim=1)  # type: ignore[arg-type, return-value]
 
     def shutdown(self) -> None:
         """Nothing to release (the collector's interface)."""
