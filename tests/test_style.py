@@ -2,6 +2,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -27,3 +29,10 @@ def test_ci_runs_the_readme_test_command():
     assert "<!-- ci:test-command -->" in readme and "ci:test-command" in ci
     block = readme.split("<!-- ci:test-command -->", 1)[1].split("```")[1]
     assert "pytest" in block and "-c constraints.txt" in block
+
+
+@pytest.mark.skip(reason="the learner files are being annotated on another branch")
+def test_mypy_is_clean():
+    # [tool.mypy] in pyproject.toml: basic mode on deepnoma/, with the pydantic plugin.
+    out = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
