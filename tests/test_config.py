@@ -156,16 +156,24 @@ def test_the_learner_sections_are_the_registered_ones_and_dump_as_before():
     """
     cfg = load_config("paper_2uav")
     agents = cfg.model_dump()["agents"]
-    assert list(agents) == [
-        "central_q",
-        "decentral_q",
-        "independent_q",
-        "linear_sarsa",
-        "dqn",
-        "idqn",
-        "vdn",
-        "qmix",
+    first = ["central_q", "decentral_q", "independent_q", "linear_sarsa", "dqn", "idqn"]
+    assert list(agents)[:8] == [*first, "vdn", "qmix"]
+    # Learners added since come after them; a run's hash holds its own section alone
+    # (deepnoma.training.run_dir.config_hash), so theirs change no older run's.
+    later_learners = [
+        "gradient_mc",
+        "semi_gradient_td",
+        "n_step_td",
+        "lstd",
+        "off_policy_td",
+        "off_policy_n_step_td",
+        "gtd2",
+        "tdc",
+        "emphatic_td",
     ]
+    assert list(agents)[8:] == later_learners
+    for name in later_learners:
+        del agents[name]
     # Keys added since (the deep learners' demand-map encoder) default to what older runs did.
     later = {"encoder": "mlp", "encoder_features": 32}
     for name in ("dqn", "idqn", "vdn", "qmix"):

@@ -34,6 +34,8 @@ from deepnoma.agents.deep_common import DeepQLearner
 from deepnoma.agents.dqn import DQN
 from deepnoma.agents.idqn import IDQN
 from deepnoma.agents.linear_sarsa import LinearSarsa
+from deepnoma.agents.off_policy import GTD2, TDC, EmphaticTD, OffPolicyNStepTD, OffPolicyTD
+from deepnoma.agents.prediction import LSTD, GradientMC, NStepTD, PredictionLearner, SemiGradientTD
 from deepnoma.agents.qmix import QMIX
 from deepnoma.agents.vdn import VDN
 from deepnoma.config.schema import AGENT_NAMES, Config
@@ -48,22 +50,32 @@ from deepnoma.errors import ConfigError
 __all__ = [
     "AGENTS",
     "DQN",
+    "GTD2",
     "IDQN",
     "LEARNERS",
+    "LSTD",
     "QMIX",
+    "TDC",
     "VDN",
     "Agent",
     "CentralQ",
     "DecentralQ",
     "DeepQLearner",
+    "EmphaticTD",
     "EpsilonGreedy",
+    "GradientMC",
     "GreedyPolicy",
     "IndependentQ",
     "JointVisitCounter",
     "LearnerSpec",
     "LinearSarsa",
+    "NStepTD",
+    "OffPolicyNStepTD",
+    "OffPolicyTD",
+    "PredictionLearner",
     "SeedLearner",
     "SeedStack",
+    "SemiGradientTD",
     "StackedPolicy",
     "learner_problems",
     "make_agent",
@@ -83,6 +95,15 @@ LEARNERS: tuple[Learner, ...] = (
     IDQN,
     VDN,
     QMIX,
+    GradientMC,
+    SemiGradientTD,
+    NStepTD,
+    LSTD,
+    OffPolicyTD,
+    OffPolicyNStepTD,
+    GTD2,
+    TDC,
+    EmphaticTD,
 )
 """The built-in learners; adding one to this tuple registers it."""
 

@@ -67,7 +67,10 @@ class LearnerSpec:
     * ``label`` (optional): its name for people, in figure legends (``name`` when empty);
     * ``kind``: ``"control"`` (the default: it learns to act, and is scored by its greedy
       policy's sum-rate) or ``"prediction"`` (it estimates the values of a given policy, and
-      is scored by its value error; ``evaluate.py`` keeps the two in separate tables);
+      is scored by its value error; ``evaluate.py`` keeps the two in separate tables). A
+      prediction learner implements ``objectives`` and ``prediction_reference``, which the
+      trainer logs and saves instead of running the sum-rate test (checked when the class
+      is defined);
     * ``learns``: False for a baseline that does not learn (the registry's learning test then
       asks nothing of its result);
     * ``has_joint_q``: True when it implements ``joint_q``, a joint-state, joint-action table
@@ -109,6 +112,13 @@ class LearnerSpec:
             )
         if cls.kind not in ("control", "prediction"):
             raise TypeError(f"{cls.__qualname__}.kind={cls.kind!r}: use 'control' or 'prediction'")
+        declared = contract is not None and not getattr(cls, "_container", False)
+        if declared and cls.kind == "prediction":
+            if cls.objectives is contract.objectives:  # type: ignore[attr-defined]
+                raise TypeError(
+                    f"{cls.__qualname__} declares kind='prediction' but does not implement "
+                    "objectives (the exact objectives its values are scored by)"
+                )
 
     @classmethod
     def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
@@ -209,6 +219,29 @@ class Agent(LearnerSpec, ABC):
         """
         raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
 
+    def objectives(self, member: int = 0) -> dict[str, float]:
+        """The exact objectives of member ``member``'s current value estimates (prediction).
+
+        What a ``kind = "prediction"`` learner is scored by: at least ``"value_error"``, the
+        ``VE`` of its values against the exact ``v_pi`` (``deepnoma.agents.prediction`` adds
+        the Bellman errors and the distances to the fixed points). The trainer logs each as
+        ``eval/<key>`` every ``train.eval_every`` batches and writes the last into
+        ``metrics.json``.
+
+        Raises:
+            NotImplementedError: For a control learner.
+        """
+        raise NotImplementedError(f"agent={self.name} is a {self.kind} learner: no objectives")
+
+    def prediction_reference(self) -> dict[str, Any]:
+        """What a prediction learner's objectives are measured against (JSON types).
+
+        The target and behaviour policies, the weighting, the features and the objectives'
+        values at the reference weights (the best approximation, the fixed points); written
+        into ``metrics.json`` beside the objectives. The default: nothing.
+        """
+        return {}
+
     def nonfinite(self, member: int = 0) -> str | None:
         """The first of member ``member``'s learned quantities holding NaN or infinity.
 
@@ -283,6 +316,18 @@ class SeedLearner(LearnerSpec, ABC):
             NotImplementedError: If the learner declares no joint table.
         """
         raise NotImplementedError(f"agent={self.name} declares no joint Q table (has_joint_q)")
+
+    def objectives(self) -> dict[str, float]:
+        """The exact objectives of the values (see ``Agent.objectives``; prediction only).
+
+        Raises:
+            NotImplementedError: For a control learner.
+        """
+        raise NotImplementedError(f"agent={self.name} is a {self.kind} learner: no objectives")
+
+    def prediction_reference(self) -> dict[str, Any]:
+        """See ``Agent.prediction_reference``."""
+        return {}
 
     def nonfinite(self) -> str | None:
         """The first learned quantity holding NaN or infinity (see ``Agent.nonfinite``)."""
@@ -382,6 +427,14 @@ class SeedStack(Agent):
     def joint_q(self, member: int = 0) -> torch.Tensor:
         """Member ``member``'s joint table."""
         return self.members[member].joint_q()
+
+    def objectives(self, member: int = 0) -> dict[str, float]:
+        """Member ``member``'s objectives."""
+        return self.members[member].objectives()
+
+    def prediction_reference(self) -> dict[str, Any]:
+        """The first member's reference (the members share their target)."""
+        return self.members[0].prediction_reference()
 
     def nonfinite(self, member: int = 0) -> str | None:
         """Member ``member``'s first non-finite quantity."""

@@ -32,8 +32,6 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from deepnoma.agents.linear_sarsa import StateFeatures
-
 __all__ = [
     "TABLE_MAX",
     "BinaryFeatures",
@@ -194,6 +192,9 @@ class TileCoding(BinaryFeatures):
         pair_regions: int = 0,
         features: str = "tiles",
     ) -> None:
+        # Imported here: the learners (deepnoma.agents) import this module.
+        from deepnoma.agents.linear_sarsa import StateFeatures
+
         self.state_features = StateFeatures(
             nx, ny, n_uavs, features, relative_clip, tile_width, n_tilings, pair_regions
         )

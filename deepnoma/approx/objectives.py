@@ -20,6 +20,12 @@ policy's) and an approximate value function (a value vector ``v_hat [S]``, or fe
 * ``td_fixed_point``: ``w_TD = A^-1 b``, ``A = X^T D (I - gamma P) X``, ``b = X^T D r_pi``
   (eqs. 9.11-9.12), where linear semi-gradient TD(0) converges on-policy; the minimum-norm
   least-squares solution when ``A`` is singular.
+* ``episodic_fixed_point`` and ``episodic_emphasis``: the same fixed points for data that come
+  in episodes of a fixed length cut by truncation (the NOMA world's training episodes): the
+  expected update summed over the steps ``t`` of an episode, each weighted by its own state
+  distribution ``d_t``, with the n-step windows (and Monte Carlo returns) cut where the episode
+  is, bootstrapping there or not; and the expected emphasis of emphatic TD whose follow-on
+  trace restarts with each episode.
 * ``expected_td_update`` (semi-gradient DP, 11.9 weighted by ``mu``) and
   ``expected_tdc_update``: the expected updates of semi-gradient TD(0) and of TDC, one
   synchronous sweep over all states (the right panels of the book's Figures 11.2 and 11.5).
@@ -38,6 +44,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 import torch
 
 from deepnoma.oracles.markov_chain import as_csr, discounted_visits
@@ -49,6 +56,8 @@ __all__ = [
     "best_approximation",
     "emphasis",
     "emphatic_td_fixed_point",
+    "episodic_emphasis",
+    "episodic_fixed_point",
     "expected_reward",
     "expected_td_update",
     "expected_tdc_update",
@@ -336,6 +345,114 @@ def emphatic_td_fixed_point(
     """
     weights = emphasis(transition, gamma, mu, interest)
     return td_fixed_point(features, transition, reward, gamma, weights)
+
+
+def _visits(visits: Any, n: int) -> torch.Tensor:
+    d = _f64(visits)
+    if d.dim() != 2 or d.shape[1] != n or d.shape[0] < 1:
+        raise ValueError(f"visits must be [L, {n}] (one row per step of an episode)")
+    if bool((d < 0).any()) or not bool(torch.isfinite(d).all()):
+        raise ValueError("visits must be finite and non-negative")
+    return d
+
+
+def episodic_fixed_point(
+    features: Any,
+    transition: Any,
+    reward: Any,
+    gamma: float,
+    visits: Any,
+    n: int | None = 1,
+    bootstrap_at_end: bool = True,
+) -> torch.Tensor:
+    """Where linear n-step TD (or gradient Monte Carlo) settles on truncated episodes, ``[F]``.
+
+    Episodes of ``L`` steps, step ``t`` in state ``S_t ~ d_t`` (``visits[t]``; e.g.
+    ``markov_chain.visits_by_step`` of the behaviour policy). The window of ``S_t`` holds
+    ``h_t = min(n, L - t)`` steps, cut at the episode's end, and bootstraps from ``v_hat(S_{t +
+    h_t})`` unless it reached the end and ``bootstrap_at_end`` is False. The expected update
+    summed over the steps of an episode is zero where ``A w = b``:
+
+        A = sum_t X^T D_t (X - c_t (gamma P)^{h_t} X),
+        b = sum_t X^T D_t sum_{i<h_t} (gamma P)^i r,
+
+    with ``D_t = diag(d_t)`` and ``c_t`` 0 or 1 as the window bootstraps. Off-policy with
+    per-decision importance sampling (eq. 7.13) the expected return is the target policy's,
+    so ``P`` and ``r`` are the target's and ``d_t`` the behaviour's. Special cases: ``n = 1``
+    is ``td_fixed_point`` with ``mu = sum_t d_t`` (TD(0) bootstraps through the truncation);
+    ``n = None`` (windows to the end) without ``bootstrap_at_end`` is gradient Monte Carlo on
+    the returns to the end of each episode, whose fixed point is the weighted projection of
+    the truncated returns (it is ``best_approximation`` of ``v_pi`` only as ``gamma^L`` tends to
+    0). Solved by least squares (``gelsd``), as ``td_fixed_point``.
+
+    Args:
+        features: ``[S, F]``.
+        transition: ``[S, S]`` ``P_pi`` of the target policy.
+        reward: ``[S]`` ``r_pi``.
+        gamma: Discount.
+        visits: ``[L, S]`` the state distribution of each step of an episode.
+        n: Steps of a window (``>= 1``), or None for windows to the episode's end.
+        bootstrap_at_end: Whether a window cut by the episode's end bootstraps there (TD
+            through a truncation) or not (a Monte Carlo return; a terminal end).
+
+    Returns:
+        ``[F]`` float64 weights.
+    """
+    x = _f64(features)
+    d = _visits(visits, x.shape[0])
+    length = d.shape[0]
+    if n is not None and n < 1:
+        raise ValueError(f"n must be >= 1 or None, got {n}")
+    horizon = length if n is None else min(n, length)
+    r = _f64(reward)
+    # (gamma P)^h X and sum_{i<h} (gamma P)^i r for h = 1 .. horizon.
+    boot, ret = [], []
+    power_x, power_r, total = x, r, torch.zeros_like(r)
+    for _ in range(horizon):
+        total = total + power_r
+        power_x = gamma * _apply(transition, power_x)
+        power_r = gamma * _apply(transition, power_r)
+        boot.append(power_x)
+        ret.append(total)
+    f = x.shape[1]
+    a = torch.zeros(f, f, dtype=torch.float64)
+    b = torch.zeros(f, dtype=torch.float64)
+    for t in range(length):
+        h = min(horizon, length - t)
+        bootstraps = bootstrap_at_end or t + h < length
+        dx = d[t].unsqueeze(-1) * x
+        a = a + dx.T @ (x - boot[h - 1] if bootstraps else x)
+        b = b + dx.T @ ret[h - 1]
+    return torch.linalg.lstsq(a, b.unsqueeze(-1), driver="gelsd").solution.squeeze(-1)
+
+
+def episodic_emphasis(
+    transition: Any, gamma: float, visits: Any, interest: Any = None
+) -> torch.Tensor:
+    """The expected emphasis of emphatic TD(0) summed over a truncated episode, ``[S]``.
+
+    The follow-on trace restarts at each episode's first step (``M_0 = I_0``); step ``t``'s
+    expected emphasis weighted by its visits, ``f_t(s) = E[M_t 1{S_t = s}]``, follows ``f_0 =
+    d_0 i``, ``f_t = d_t i + gamma P_pi^T f_{t-1}`` (the ``rho_{t-1}`` of the trace turns the
+    behaviour's step into the target's). Emphatic TD(0) settles at ``td_fixed_point`` weighted
+    by ``m = sum_t f_t``; ``emphasis`` is the continuing task's limit.
+
+    Args:
+        transition: ``[S, S]`` ``P_pi`` of the target policy.
+        gamma: Discount.
+        visits: ``[L, S]`` the behaviour's state distribution of each step of an episode.
+        interest: ``[S]`` interest ``i(s)`` (None: 1 everywhere).
+    """
+    p = as_csr(transition, substochastic=True)
+    d = _visits(visits, p.shape[0])
+    i = torch.ones(d.shape[1], dtype=torch.float64) if interest is None else _f64(interest)
+    pt = sp.csr_array(p.T)
+    f = torch.zeros(d.shape[1], dtype=torch.float64)
+    total = torch.zeros_like(f)
+    for t in range(d.shape[0]):
+        f = d[t] * i + gamma * torch.from_numpy(np.asarray(pt @ f.numpy()))
+        total = total + f
+    return total
 
 
 def expected_td_update(

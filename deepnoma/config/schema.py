@@ -68,12 +68,19 @@ __all__ = [
     "DqnConfig",
     "EpsilonSchedule",
     "EvalConfig",
+    "GradientTDConfig",
     "GridConfig",
     "IdqnConfig",
+    "LSTDConfig",
     "LinearSarsaConfig",
     "LoggerConfig",
     "MovingUsers",
+    "NStepTDConfig",
     "ObservationConfig",
+    "OffPolicyConfig",
+    "OffPolicyNStepConfig",
+    "PredictionConfig",
+    "PredictionStepConfig",
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
@@ -425,6 +432,186 @@ class LinearSarsaConfig(_Section, SequentialMode):
         return self
 
 
+class PredictionConfig(_Section):
+    """What every prediction learner of Sutton & Barto's chapters 9 and 11 shares.
+
+    A prediction learner estimates the values ``v_pi`` of a fixed target policy from the data
+    of the policy it acts by, and is scored by its exact value error against ``v_pi`` on the
+    joint MDP (``deepnoma.approx.targets``). Each feature setting below belongs to one value
+    of ``features`` and is ignored by the others.
+
+    Attributes:
+        gamma: Discount of the values learned; the task is continuing, so it must be < 1.
+        target: The policy whose values are learned: "uniform" (every UAV uniformly among its
+            allowed moves), "greedy" or "epsilon_greedy" (around the greedy joint action of
+            ``target_run``'s learner, or of value iteration's Q* without a run) or "optimal"
+            (greedy of Q*). On-policy learners act by it.
+        target_epsilon: Exploration probability of ``target=epsilon_greedy``: a uniform joint
+            action among the allowed ones instead of the greedy one.
+        target_run: A finished run folder of this scenario, of a control learner, whose greedy
+            policy ``target=greedy`` or ``epsilon_greedy`` is built around (read from its final
+            checkpoint); null: value iteration's Q*.
+        features: The value function: "aggregation" (state aggregation: each UAV's cell in
+            blocks of ``block_width x block_height`` cells, one feature per joint group; 1 x 1
+            is the table lookup), "tiles" (tile coding of each UAV's cell, plus a bias),
+            "polynomial" or "fourier" (bases of ``order`` on the UAVs' normalized
+            coordinates), "rbf" (Gaussian radial basis functions on them) or "network" (a
+            small tanh perceptron on them; ``hidden``).
+        block_width: Aggregation block width in cells, along x ("aggregation" only).
+        block_height: Aggregation block height in cells, along y ("aggregation" only).
+        tile_width: Tile side in cells ("tiles" only).
+        n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
+        relative_clip: Pair-offset features of the tile coding: each UAV pair's offset clipped
+            to ``[-K, K]^2``, one-hot; 0: none ("tiles" only).
+        pair_regions: Pair-region features of the tile coding (squares of this many cells);
+            0: none ("tiles" only).
+        order: Largest exponent or frequency per coordinate ("polynomial", "fourier").
+        max_degree: Keep the terms whose exponents or frequencies sum to at most this; null:
+            all ``(order + 1)^(2N)`` ("polynomial", "fourier").
+        rbf_per_axis: Centers per normalized coordinate, on a regular grid ("rbf" only).
+        rbf_sigma: Width of the radial basis functions; null: the centers' spacing.
+        hidden: Hidden layer widths of the network ("network" only).
+        oracle_draws: User draws (seed 0) behind the joint MDP's expected rewards, from which
+            the exact targets (and Q*) are computed.
+    """
+
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    target: Literal["uniform", "greedy", "epsilon_greedy", "optimal"] = "uniform"
+    target_epsilon: Probability = 0.1
+    target_run: str | None = Field(None, min_length=1)
+    features: Literal["aggregation", "tiles", "polynomial", "fourier", "rbf", "network"] = "tiles"
+    block_width: Count = Field(1, gt=0)
+    block_height: Count = Field(1, gt=0)
+    tile_width: Count = Field(4, gt=0)
+    n_tilings: Count = Field(4, gt=0)
+    relative_clip: Count = Field(0, ge=0)
+    pair_regions: Count = Field(0, ge=0)
+    order: Count = Field(2, ge=0, le=20)
+    max_degree: Count | None = Field(None, ge=0)
+    rbf_per_axis: Count = Field(3, gt=0)
+    rbf_sigma: float | None = Field(None, gt=0.0)
+    hidden: list[Annotated[Count, Field(gt=0)]] = Field(default_factory=lambda: [32], min_length=1)
+    oracle_draws: Count = Field(1024, gt=0)
+
+    @model_validator(mode="after")
+    def _consistent_prediction(self) -> PredictionConfig:
+        if self.features == "tiles" and self.n_tilings > self.tile_width:
+            raise ValueError(
+                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
+                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
+            )
+        if self.target_run is not None and self.target not in ("greedy", "epsilon_greedy"):
+            raise ValueError(
+                f"target_run={self.target_run!r} is read only by target=greedy or "
+                f"epsilon_greedy, not target={self.target}: set one of them, or target_run=null"
+            )
+        return self
+
+
+class PredictionStepConfig(PredictionConfig):
+    """A semi-gradient prediction learner (``gradient_mc``, ``semi_gradient_td``).
+
+    Every ``PredictionConfig`` field, and:
+
+    Attributes:
+        alpha: Step size. With linear features it is in units of ``1 / max_s ||x(s)||^2``
+            (Sutton & Barto 9.6's ``1 / E[x^T x]``): a state's value moves by at most
+            ``alpha`` of its error per update, whatever the features; with
+            ``features=network`` it is the raw step of the parameters.
+        alpha_decay_frames: With a value ``tau``, the step size after ``f`` env steps (per
+            seed) is ``alpha * tau / (tau + f)``: a harmonic decay, which meets the
+            stochastic-approximation conditions (Sutton & Barto 2.7, 9.4) so that the weights
+            settle at the fixed point instead of fluctuating around it; null: constant.
+        initial_value: ``v_hat`` at the start, as nearly as the features allow: the
+            least-squares weights of this constant over the joint states (exact for features
+            that span a constant: aggregation, tiles with their bias, polynomial, Fourier;
+            the network's output bias). Starting near the values' level spares the slow mode
+            of a discounted task (its mean value converges at a rate of ``1 - gamma``).
+    """
+
+    alpha: float = Field(0.1, gt=0.0, le=1.0)
+    alpha_decay_frames: Count | None = Field(None, gt=0)
+    initial_value: float = Field(0.0, allow_inf_nan=False)
+
+
+class NStepTDConfig(PredictionStepConfig):
+    """n-step semi-gradient TD (``n_step_td``).
+
+    Every ``PredictionStepConfig`` field, and:
+
+    Attributes:
+        n_steps: n, the steps of each window (1: TD(0)); a window is cut at the episode's
+            truncation and bootstraps there.
+    """
+
+    n_steps: Count = Field(4, gt=0, le=1000)
+
+
+class LSTDConfig(PredictionConfig):
+    """Least-squares TD (``lstd``), linear features only.
+
+    Every ``PredictionConfig`` field, and:
+
+    Attributes:
+        ridge: The ``epsilon`` of ``(A + epsilon I)^-1 b``: keeps the early ``A`` invertible;
+            its pull on the weights fades as the sums grow.
+    """
+
+    ridge: float = Field(1.0, gt=0.0)
+
+
+class OffPolicyConfig(PredictionStepConfig):
+    """An off-policy prediction learner (``off_policy_td``, ``emphatic_td``).
+
+    Every ``PredictionStepConfig`` field (the target defaults to the optimal policy), and:
+
+    Attributes:
+        behaviour: The policy that acts: "uniform" or "epsilon_greedy" (around the target's
+            greedy joint action, with ``behaviour_epsilon``). The importance ratios
+            ``pi(a|s) / b(a|s)`` correct for it.
+        behaviour_epsilon: Exploration probability of ``behaviour=epsilon_greedy`` (> 0, so
+            that it takes every action the target may take).
+    """
+
+    target: Literal["uniform", "greedy", "epsilon_greedy", "optimal"] = "optimal"
+    behaviour: Literal["uniform", "epsilon_greedy"] = "epsilon_greedy"
+    behaviour_epsilon: float = Field(0.5, gt=0.0, le=1.0)
+
+    @model_validator(mode="after")
+    def _behaviour_around_a_table(self) -> OffPolicyConfig:
+        if self.behaviour == "epsilon_greedy" and self.target == "uniform":
+            raise ValueError(
+                "behaviour=epsilon_greedy explores around the target's greedy action, and "
+                "target=uniform has none: set behaviour=uniform or another target"
+            )
+        return self
+
+
+class OffPolicyNStepConfig(OffPolicyConfig):
+    """Per-decision off-policy n-step TD (``off_policy_n_step_td``).
+
+    Every ``OffPolicyConfig`` field, and:
+
+    Attributes:
+        n_steps: n, the steps of each window (1: off-policy TD(0)); cut at the truncation,
+            bootstrapping there.
+    """
+
+    n_steps: Count = Field(4, gt=0, le=1000)
+
+
+class GradientTDConfig(OffPolicyConfig):
+    """The gradient-TD learners GTD2 and TDC (``gtd2``, ``tdc``), linear features only.
+
+    Every ``OffPolicyConfig`` field, and:
+
+    Attributes:
+        beta: Step size of the secondary weights ``v`` (in the units of ``alpha``).
+    """
+
+    beta: float = Field(0.05, gt=0.0, le=1.0)
+
+
 def _default_deep_epsilon() -> EpsilonSchedule:
     return EpsilonSchedule(start=1.0, end=0.05, decay_frames=100_000)
 
@@ -561,6 +748,15 @@ for _name, _section in (
     ("idqn", IdqnConfig),
     ("vdn", VdnConfig),
     ("qmix", QmixConfig),
+    ("gradient_mc", PredictionStepConfig),
+    ("semi_gradient_td", PredictionStepConfig),
+    ("n_step_td", NStepTDConfig),
+    ("lstd", LSTDConfig),
+    ("off_policy_td", OffPolicyConfig),
+    ("off_policy_n_step_td", OffPolicyNStepConfig),
+    ("gtd2", GradientTDConfig),
+    ("tdc", GradientTDConfig),
+    ("emphatic_td", OffPolicyConfig),
 ):
     register_agent_section(_name, _section)
 
@@ -582,6 +778,15 @@ class AgentsConfig(_Section):
         idqn: Independent DQN per UAV, shared parameters, agent id in the observation.
         vdn: Value decomposition networks on the team reward.
         qmix: QMIX (monotonic mixing conditioned on the global state) on the team reward.
+        gradient_mc: Gradient Monte Carlo prediction (Sutton & Barto 9.3).
+        semi_gradient_td: Semi-gradient TD(0) prediction (9.3).
+        n_step_td: n-step semi-gradient TD prediction (9.4 with 7.1).
+        lstd: Least-squares TD prediction (9.8).
+        off_policy_td: Semi-gradient off-policy TD(0) with importance sampling (11.1).
+        off_policy_n_step_td: n-step off-policy TD with per-decision importance sampling.
+        gtd2: GTD2, a gradient-TD learner (11.7).
+        tdc: TDC (GTD(0)), a gradient-TD learner (11.7).
+        emphatic_td: Emphatic TD(0) (11.8).
     """
 
     # The sections are held as pydantic "extra" attributes, each already validated by the

@@ -9,7 +9,9 @@ an approximation against:
   ``gamma = 1`` included for an episodic chain whose rows lose mass to termination.
 * ``expected_visits`` / ``episodic_distribution``: the expected number of visits ``eta`` of
   eqs. 9.2-9.3 (``eta = h + eta P``), to termination or over a fixed number of steps, and its
-  normalized form, the on-policy distribution of an episodic task.
+  normalized form, the on-policy distribution of an episodic task; ``visits_by_step`` gives
+  the distribution of each step of a fixed-length episode, ``d_t = d_0 P^t``, whose sum
+  ``eta`` is.
 * ``recurrent_classes`` and ``stationary_distribution``: the closed communicating classes, their
   periods, and the Cesaro limit ``lim_T (1/T) sum_{t<T} d_0 P^t`` from a start distribution
   ``d_0``: the on-policy distribution of a continuing task (9.2's continuing case). The limit
@@ -43,6 +45,7 @@ __all__ = [
     "expected_visits",
     "recurrent_classes",
     "stationary_distribution",
+    "visits_by_step",
 ]
 
 _DIRECT_MAX = 5_000  # systems solved by sparse LU at most this size; Krylov above
@@ -260,14 +263,41 @@ def expected_visits(
     d = _distribution(start, n, "start")
     if n_steps is None:
         return discounted_visits(p, d, 1.0, tol)
+    eta = np.zeros(n)
+    for d_t in visits_by_step(p, d, n_steps).numpy():
+        eta += d_t
+    return torch.from_numpy(eta)
+
+
+def visits_by_step(transition: Any, start: Any, n_steps: int) -> torch.Tensor:
+    """The state distribution of each step of an episode: ``d_t = d_0 P^t``, ``t < n_steps``.
+
+    Row ``t`` is the probability of being in each state at step ``t`` (where the ``t``-th
+    action is taken); their sum is ``expected_visits(transition, start, n_steps)``. With a
+    substochastic ``P`` the rows lose the mass that terminated.
+
+    Args:
+        transition: ``[S, S]`` next-state probabilities (substochastic: termination).
+        start: ``[S]`` start distribution ``d_0``.
+        n_steps: Steps per episode (``>= 1``).
+
+    Returns:
+        ``[n_steps, S]`` float64.
+
+    Raises:
+        ValueError: On bad inputs or ``n_steps < 1``.
+    """
+    p = as_csr(transition, substochastic=True)
+    n = p.shape[0]
+    d = _distribution(start, n, "start")
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     pt = sp.csr_array(p.T)
-    eta = np.zeros(n)
-    for _ in range(n_steps):
-        eta += d
+    out = np.zeros((n_steps, n))
+    for t in range(n_steps):
+        out[t] = d
         d = pt @ d
-    return torch.from_numpy(eta)
+    return torch.from_numpy(out)
 
 
 def episodic_distribution(

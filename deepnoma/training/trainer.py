@@ -135,6 +135,8 @@ class _Progress:
     waves: list[list[float]] = field(default_factory=list)  # per wave: mean, min, max, collisions
     evals: list[list[float]] = field(default_factory=list)  # frames, wall, steady, final
     final: dict[str, Any] | None = None  # the test at the last batch: steady, last, cells
+    # A prediction learner's exact objectives: {"frames", "wall_time", <objective>: value}.
+    objectives: list[dict[str, float]] = field(default_factory=list)
 
 
 @dataclass
@@ -447,6 +449,47 @@ class Trainer:
         result = run_test(policy, self.cfg.scenario, self.cfg.eval, self.draws)
         return result.steady_state, float(result.expected[-1]), result.cells[-1].tolist()
 
+    @property
+    def predicts(self) -> bool:
+        """Whether the learner is a prediction learner (scored by its exact objectives)."""
+        return self.agent.kind == "prediction"
+
+    def evaluate_prediction(self) -> dict[str, float]:
+        """A prediction learner's exact objectives now (``Agent.objectives``), e.g. its VE."""
+        return self.agent.objectives(self.member)
+
+    def _score(self, run: RunDir, p: _Progress, logger: TrainingLogger, last: bool) -> None:
+        """The periodic and final evaluation: the sum-rate test, or a prediction's objectives."""
+        t = self.cfg.train
+        periodic = bool(t.eval_every) and (p.batches % t.eval_every == 0 or last)
+        if self.predicts:
+            values = self.evaluate_prediction()
+            bad = [k for k, v in values.items() if not math.isfinite(v)]
+            if bad:
+                self._diverged(run, p, f"{bad[0]} ({values[bad[0]]}, an exact objective)")
+            if periodic:
+                p.objectives.append({"frames": p.frames, "wall_time": p.wall_time, **values})
+                logger.log_scalars({f"eval/{k}": v for k, v in values.items()}, p.frames)
+            if last:
+                p.final = {"objectives": values}
+                logger.log_scalars({f"final/{k}": v for k, v in values.items()}, p.frames)
+            return
+        steady, last_slot, cells = self.evaluate()
+        if not (math.isfinite(steady) and math.isfinite(last_slot)):
+            self._diverged(run, p, "test sum-rate")
+        if periodic:
+            p.evals.append([p.frames, p.wall_time, steady, last_slot])
+            logger.log_scalars(
+                {
+                    "eval/test_steady_sum_rate": steady,
+                    "eval/test_last_slot_sum_rate": last_slot,
+                },
+                p.frames,
+            )
+        if last:
+            p.final = {"steady": steady, "last": last_slot, "cells": cells}
+            logger.log_scalars(dict(zip(FINAL_METRICS, (steady, last_slot), strict=True)), p.frames)
+
     def _open(self, resume: bool) -> tuple[RunDir, _Progress | None]:
         """Claim or open the run folder and restore its checkpoint (config written after)."""
         run = self.folder
@@ -656,23 +699,7 @@ class Trainer:
                 logs["train/collisions_per_episode"] = p.waves[-1][3]
             logger.log_scalars(logs, p.frames)
         if (t.eval_every and p.batches % t.eval_every == 0) or last:
-            steady, last_slot, cells = self.evaluate()
-            if not (math.isfinite(steady) and math.isfinite(last_slot)):
-                self._diverged(run, p, "test sum-rate")
-            if t.eval_every and (p.batches % t.eval_every == 0 or last):
-                p.evals.append([p.frames, p.wall_time, steady, last_slot])
-                logger.log_scalars(
-                    {
-                        "eval/test_steady_sum_rate": steady,
-                        "eval/test_last_slot_sum_rate": last_slot,
-                    },
-                    p.frames,
-                )
-            if last:
-                p.final = {"steady": steady, "last": last_slot, "cells": cells}
-                logger.log_scalars(
-                    dict(zip(FINAL_METRICS, (steady, last_slot), strict=True)), p.frames
-                )
+            self._score(run, p, logger, last)
         if p.batches % t.checkpoint_every == 0 or last or self._signal is not None:
             self._checkpoint(run, p, logger)
 
@@ -709,10 +736,11 @@ class Trainer:
         return f"python train.py resume={run.path}"
 
     def _finish(self, run: RunDir, p: _Progress) -> dict[str, Any]:
-        if p.final is None:  # a checkpoint from before the final test (older format)
+        if p.final is None and self.predicts:
+            p.final = {"objectives": self.evaluate_prediction()}
+        elif p.final is None:  # a checkpoint from before the final test (older format)
             steady, last, cells = self.evaluate()
             p.final = {"steady": steady, "last": last, "cells": cells}
-        ny = self.cfg.scenario.grid.ny
         tables = self.agent.tables(self.member)
         atomic_save({k: v.clone() for k, v in tables.items()}, run.path / run.TABLES)
         waves = np.asarray(p.waves, dtype=np.float64).reshape(-1, 4)
@@ -729,9 +757,9 @@ class Trainer:
             eval_wall_time=evals[:, 1],
             eval_steady=evals[:, 2],
             eval_last=evals[:, 3],
+            **objective_curves(p.objectives),
         )
         atomic_write(run.path / run.CURVES, lambda f: f.write(curves.getvalue()))
-        cells = p.final["cells"]
         metrics = {
             "scenario": self.cfg.scenario.name,
             "agent": self.cfg.agent,
@@ -743,10 +771,8 @@ class Trainer:
             "env_steps_per_s": p.frames / max(p.wall_time, 1e-9),
             "episodes": len(waves) * self.cfg.train.envs,
             "last_episode_return": float(waves[-1, 0]) if len(waves) else None,
-            "test_steady_sum_rate": p.final["steady"],
-            "test_last_slot_sum_rate": p.final["last"],
-            "test_final_cells": cells,
-            "test_final_states": state_number(torch.tensor(cells), ny).tolist(),
+            "kind": self.agent.kind,
+            **self._result_metrics(p.final),
             "checkpoint": run.checkpoints()[0].name,
             "config_hash": config_hash(self.cfg),
             "complete": True,
@@ -755,3 +781,44 @@ class Trainer:
             metrics["env_compile_time_s"] = self.env.sim.compile_seconds
         run.write_json(run.METRICS, metrics)
         return metrics
+
+    def _result_metrics(self, final: dict[str, Any]) -> dict[str, Any]:
+        """The score of ``metrics.json``: the test's (control) or the objectives (prediction).
+
+        A control run has ``test_steady_sum_rate``, ``test_last_slot_sum_rate``,
+        ``test_final_cells`` and ``test_final_states``; a prediction run has none of them, but
+        ``objectives`` (its final exact objectives, ``Agent.objectives``) and ``reference``
+        (what they are measured against, ``Agent.prediction_reference``).
+        """
+        if self.predicts:
+            return {
+                "objectives": final["objectives"],
+                "reference": self.agent.prediction_reference(),
+            }
+        cells = final["cells"]
+        ny = self.cfg.scenario.grid.ny
+        return {
+            "test_steady_sum_rate": final["steady"],
+            "test_last_slot_sum_rate": final["last"],
+            "test_final_cells": cells,
+            "test_final_states": state_number(torch.tensor(cells), ny).tolist(),
+        }
+
+
+def objective_curves(points: list[dict[str, float]]) -> dict[str, np.ndarray]:
+    """A prediction run's objective curves for ``curves.npz`` (none for a control run).
+
+    Returns:
+        ``objective_frames``, ``objective_wall_time`` and ``objective_<name>`` (e.g.
+        ``objective_value_error``) ``[E]`` float64, one entry per evaluation; a name missing
+        at some evaluation is NaN there.
+    """
+    if not points:
+        return {}
+    names = list(dict.fromkeys(k for point in points for k in point))
+    out = {}
+    for name in names:
+        out[f"objective_{name}"] = np.asarray(
+            [point.get(name, math.nan) for point in points], dtype=np.float64
+        )
+    return out
