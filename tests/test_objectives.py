@@ -224,3 +224,120 @@ def test_rank_deficient_features_and_bad_weights():
         O.value_error(x @ w, tv(V_PI), torch.tensor([0.5, -0.5, 1.0], dtype=torch.float64))
     with pytest.raises(ValueError, match="sums to"):
         O.bellman_error(tv(V_PI), torch.ones(3, 3, dtype=torch.float64), tv(R_PI), 0.5, mu)
+
+
+# ---------------------------------------------------------------------- truncated episodes
+# Episodes of L = 3 steps from state 0 on the chain above: d_0 = (1, 0, 0), d_1 = d_0 P =
+# (0, 1, 0), d_2 = d_1 P = (0, 1/2, 1/2).
+L = 3
+VISITS = [[Fr(1), Fr(0), Fr(0)], [Fr(0), Fr(1), Fr(0)], [Fr(0), Fr(1, 2), Fr(1, 2)]]
+
+
+def mat_vec(m, v):
+    return [dot(row, v) for row in m]
+
+
+def solve2(a, b):
+    det = a[0][0] * a[1][1] - a[0][1] * a[1][0]
+    return [(b[0] * a[1][1] - a[0][1] * b[1]) / det, (a[0][0] * b[1] - b[0] * a[1][0]) / det]
+
+
+def episodic_normal_equations(n, bootstrap_at_end):
+    """``A w = b`` of the summed expected n-step update, state by state, from the definitions.
+
+    The window of a state visited at step t holds h = min(n, L - t) rewards; its expected
+    target is sum_{i<h} gamma^i (P^i r)(s) + c gamma^h (P^h X w)(s), with c = 0 where the
+    window reached the episode's end and does not bootstrap there.
+    """
+    powers = [[[Fr(int(i == j)) for j in range(S)] for i in range(S)]]  # P^0
+    for _ in range(L):
+        prev = powers[-1]
+        powers.append(
+            [[dot(prev[i], [P[k][j] for k in range(S)]) for j in range(S)] for i in range(S)]
+        )
+    a = [[Fr(0)] * F for _ in range(F)]
+    b = [Fr(0)] * F
+    for t_step in range(L):
+        h = min(n or L, L - t_step)
+        c = 1 if bootstrap_at_end or t_step + h < L else 0
+        for s in range(S):
+            d = VISITS[t_step][s]
+            if d == 0:
+                continue
+            ret = sum(GAMMA**i * dot(powers[i][s], R_PI) for i in range(h))
+            boot_x = [
+                c * GAMMA**h * dot(powers[h][s], [X[k][f] for k in range(S)]) for f in range(F)
+            ]
+            for i in range(F):
+                b[i] += d * X[s][i] * ret
+                for j in range(F):
+                    a[i][j] += d * X[s][i] * (X[s][j] - boot_x[j])
+    return a, b
+
+
+@pytest.mark.parametrize(
+    ("n", "bootstrap"), [(1, True), (2, True), (2, False), (None, False), (None, True)]
+)
+def test_the_episodic_fixed_points_by_hand(n, bootstrap):
+    want = solve2(*episodic_normal_equations(n, bootstrap))
+    got = O.episodic_fixed_point(t(X), t(P), tv(R_PI), float(GAMMA), t(VISITS), n, bootstrap)
+    torch.testing.assert_close(got, tv(want), rtol=0, atol=1e-12)
+
+
+def test_the_episodic_td_fixed_point_is_td_s_under_the_summed_visits():
+    # One-step windows bootstrap everywhere: the TD fixed point weighted by the visits' sum.
+    summed = [sum(VISITS[t_step][s] for t_step in range(L)) for s in range(S)]
+    got = O.episodic_fixed_point(t(X), t(P), tv(R_PI), float(GAMMA), t(VISITS), 1)
+    want = O.td_fixed_point(t(X), t(P), tv(R_PI), float(GAMMA), tv(summed))
+    torch.testing.assert_close(got, want, rtol=0, atol=1e-12)
+    # Monte Carlo on these 3-step episodes is not the best approximation of v_pi: the states of
+    # the last step see one reward only.
+    mc = O.episodic_fixed_point(t(X), t(P), tv(R_PI), float(GAMMA), t(VISITS), None, False)
+    best = O.best_approximation(t(X), tv(V_PI), tv([v / L for v in summed]))
+    assert (mc - best).abs().max() > 0.1
+
+
+def test_monte_carlo_on_long_episodes_tends_to_the_best_approximation():
+    # From the stationary distribution, episodes of 60 steps at gamma 1/2: every state sees
+    # its return to within gamma^k of v_pi except on the last k steps, a share k / 60.
+    p, mu = t(P), tv(MU)
+    visits = torch.stack([mu] * 60)
+    mc = O.episodic_fixed_point(t(X), p, tv(R_PI), 0.5, visits, None, False)
+    best = O.best_approximation(t(X), tv(V_PI), mu)
+    assert (mc - best).abs().max() < 0.05
+    short = O.episodic_fixed_point(t(X), p, tv(R_PI), 0.5, visits[:6], None, False)
+    assert (short - best).abs().max() > 3 * (mc - best).abs().max()
+
+
+def test_the_episodic_emphasis_by_hand():
+    # f_0 = d_0, f_t = d_t + gamma P^T f_{t-1}: the follow-on trace restarts with each episode.
+    f = list(VISITS[0])
+    total = list(f)
+    for t_step in range(1, L):
+        f = [VISITS[t_step][j] + GAMMA * sum(P[s][j] * f[s] for s in range(S)) for j in range(S)]
+        total = [a + b for a, b in zip(total, f, strict=True)]
+    got = O.episodic_emphasis(t(P), float(GAMMA), t(VISITS))
+    torch.testing.assert_close(got, tv(total), rtol=0, atol=1e-13)
+    interest = [Fr(1), Fr(0), Fr(2)]
+    f = [VISITS[0][j] * interest[j] for j in range(S)]
+    total = list(f)
+    for t_step in range(1, L):
+        f = [
+            VISITS[t_step][j] * interest[j] + GAMMA * sum(P[s][j] * f[s] for s in range(S))
+            for j in range(S)
+        ]
+        total = [a + b for a, b in zip(total, f, strict=True)]
+    got = O.episodic_emphasis(t(P), float(GAMMA), t(VISITS), tv(interest))
+    torch.testing.assert_close(got, tv(total), rtol=0, atol=1e-13)
+
+
+def test_the_visits_of_each_step():
+    from deepnoma.oracles.markov_chain import expected_visits, visits_by_step
+
+    got = visits_by_step(t(P), tv(VISITS[0]), L)
+    torch.testing.assert_close(got, t(VISITS), rtol=0, atol=0)
+    torch.testing.assert_close(got.sum(0), expected_visits(t(P), tv(VISITS[0]), L), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="n_steps must be >= 1"):
+        visits_by_step(t(P), tv(VISITS[0]), 0)
+    with pytest.raises(ValueError, match=r"visits must be \[L, 3\]"):
+        O.episodic_fixed_point(t(X), t(P), tv(R_PI), 0.5, tv(MU), 1)

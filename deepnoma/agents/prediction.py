@@ -831,7 +831,7 @@ class LSTD(PredictionLearner):
         if mib <= train.max_table_mib:
             return []
         return [
-            f"agent={cls.name} keeps an {n_features} x {n_features} matrix ({mib:,.0f} MiB) "
+            f"agent={cls.name} keeps a {n_features} x {n_features} matrix ({mib:,.0f} MiB) "
             f"per seed, above train.max_table_mib={train.max_table_mib:g}: use fewer features"
         ]
 
