@@ -406,7 +406,8 @@ def train_job(_: Any) -> dict[str, Any] | float:
     The job's config is rebuilt from its overrides by deepnoma's loader, exactly as a single
     ``train.py`` run would be; the run folder is Hydra's job folder. Under an optimizing
     sweeper (Optuna) the task returns the objective instead of the job's record: the run's
-    final test steady-state sum-rate (NaN for a failed job, which Optuna marks failed).
+    final test steady-state sum-rate (NaN for a failed job, which Optuna marks failed); for a
+    prediction learner, its final exact value error (give the sweeper direction=minimize).
     """
     from hydra.core.hydra_config import HydraConfig
 
@@ -419,8 +420,15 @@ def train_job(_: Any) -> dict[str, Any] | float:
 
     # A trial of stacked seeds (train.seeds=K) is scored by its seeds' mean.
     runs = record.get("runs", [record.get("run")])
-    rates = [RunDir(r).read_metrics()["test_steady_sum_rate"] for r in runs]
-    return float(sum(rates) / len(rates))
+    scores = [_objective(RunDir(r).read_metrics()) for r in runs]
+    return float(sum(scores) / len(scores))
+
+
+def _objective(metrics: dict[str, Any]) -> float:
+    """An optimizing sweeper's score of a run: its test sum-rate, or a prediction's VE."""
+    if "test_steady_sum_rate" in metrics:
+        return float(metrics["test_steady_sum_rate"])
+    return float(metrics["objectives"]["value_error"])
 
 
 def _train_job() -> dict[str, Any]:
@@ -530,8 +538,12 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
                         seed=m["seed"],
                         env_steps=m["env_steps"],
                         wall_time_s=m["wall_time_s"],
-                        test_steady_sum_rate=m["test_steady_sum_rate"],
                     )
+                    # A control run's test score, or a prediction run's exact value error.
+                    if "test_steady_sum_rate" in m:
+                        row["test_steady_sum_rate"] = m["test_steady_sum_rate"]
+                    if "value_error" in m.get("objectives", {}):
+                        row["value_error"] = m["objectives"]["value_error"]
                 except UserError as err:
                     row.update(status="damaged", error=str(err))
             else:
@@ -542,9 +554,13 @@ def write_summary(folder: Path, jobs: list[Job]) -> list[dict[str, Any]]:
     folder.mkdir(parents=True, exist_ok=True)
     (folder / SUMMARY).write_text(json.dumps(rows, indent=1))
     lines = ["| job | overrides | status | steady sum-rate | env steps | train time (s) | run |"]
+    if any("value_error" in r for r in rows):  # prediction runs: their VE in that column
+        lines[0] = lines[0].replace("steady sum-rate", "steady sum-rate or VE")
     lines.append("|---|---|---|---:|---:|---:|---|")
     for r in rows:
         rate = f"{r['test_steady_sum_rate']:.3f}" if "test_steady_sum_rate" in r else "-"
+        if "value_error" in r:
+            rate = f"VE {r['value_error']:.4g}"
         steps = f"{r['env_steps']:,}" if "env_steps" in r else "-"
         wall = f"{r['wall_time_s']:.1f}" if "wall_time_s" in r else "-"
         cells = [str(r["job"]), r["overrides"], r["status"], rate, steps, wall, r["run"]]

@@ -146,9 +146,21 @@ def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
     report = tmp_path / "report"
     out = run_script("evaluate.py", str(runs), f"out={report}", timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
-    rows = {r["method"]: r for r in json.loads((report / "results.json").read_text())["rows"]}
-    assert set(AGENTS) <= set(rows)
+    results = json.loads((report / "results.json").read_text())
+    rows = {r["method"]: r for r in results["rows"]}
+    # Prediction learners (they estimate a given policy's values) have a table of their own.
+    predicted = {r["agent"]: r for r in results["prediction"]["rows"]}
+    kinds = {agent: learner.kind for agent, learner in AGENTS.items()}
+    assert {a for a, k in kinds.items() if k == "control"} <= set(rows)
+    assert {a for a, k in kinds.items() if k == "prediction"} == set(predicted)
+    assert not set(rows) & set(predicted)
     for agent, learner in AGENTS.items():
+        if learner.kind == "prediction":
+            row = predicted[agent]
+            # The best approximation has the least VE the (linear) features allow.
+            assert row["seeds"] == 1 and row["value_error"] >= row["best_value_error"], agent
+            assert f"| {agent} |" in (report / "prediction.md").read_text()
+            continue
         row = rows[agent]
         # Users are always present (p = 1): no placement beats the best one, no policy V*.
         assert row["steady_sum_rate"] <= rows["oracle_static"]["steady_sum_rate"] + 1e-9, agent

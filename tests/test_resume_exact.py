@@ -10,7 +10,9 @@ checkpoint, must then give
 * the same final learner state, tables and metrics;
 * the same TensorBoard scalars (the ``perf/`` rates aside: wall-clock).
 
-for every registered learner, on two seeds, and for a stack of two seeds resumed together.
+for every registered learner, on two seeds, and for a stack of two seeds resumed together. A
+prediction learner acts by a fixed policy throughout; the 20-slot batches of these runs end
+with its episodes, and ``tests/test_prediction.py`` resumes its windows in mid-episode.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from helpers import tb_scalars
 
 from deepnoma.agents import AGENTS
 from deepnoma.config import load_config
+from deepnoma.config.schema import EpsilonSchedule
 from deepnoma.training.checkpoint import load_checkpoint
 from deepnoma.training.stacked import StackedTrainer
 from deepnoma.training.trainer import Trainer
@@ -57,10 +60,20 @@ def _config(agent: str, seed: int, seeds: int = 1, sequential: bool = False) -> 
             "train.eval_every=5",
             "train.progress=false",
             "eval.draws=8",
-            f"agents.{agent}.epsilon.decay_frames={_BATCH * 10}",
+            *_epsilon_overrides(agent),
             *_deep_overrides(agent),
         ],
     )
+
+
+def _epsilon_overrides(agent: str) -> list[str]:
+    """Epsilon at its floor after 10 batches, for a learner with an epsilon schedule.
+
+    A learner without one (a prediction learner) acts by a fixed policy from the start.
+    """
+    if not isinstance(getattr(AGENTS[agent].config_class(), "epsilon", None), EpsilonSchedule):
+        return []
+    return [f"agents.{agent}.epsilon.decay_frames={_BATCH * 10}"]
 
 
 def _deep_overrides(agent: str) -> list[str]:
@@ -148,7 +161,9 @@ def test_a_late_resume_equals_the_uninterrupted_run(tmp_path, agent, seed):
 
 
 def _floor_reached(state: dict[str, Any], cfg: Any) -> bool:
-    """Whether the checkpoint was written with epsilon at its floor."""
+    """Whether the checkpoint was written with epsilon at its floor (or a fixed policy)."""
+    if not isinstance(getattr(cfg.agent_config, "epsilon", None), EpsilonSchedule):
+        return True  # a fixed acting policy (a prediction learner): nothing to decay
     end = cfg.agent_config.epsilon.end
     if "epsilon" in state:
         return abs(state["epsilon"] - end) < 1e-9
@@ -156,7 +171,7 @@ def _floor_reached(state: dict[str, Any], cfg: Any) -> bool:
     return abs(float(eps) - end) < 1e-6
 
 
-@pytest.mark.parametrize("agent", ["central_q", "decentral_q", "linear_sarsa", "dqn"])
+@pytest.mark.parametrize("agent", ["central_q", "decentral_q", "linear_sarsa", "dqn", "tdc"])
 def test_a_late_resume_of_a_stack_equals_the_uninterrupted_stack(tmp_path, agent):
     cfg = _config(agent, 0, seeds=2)
     full = [tmp_path / "full" / f"s{k}" for k in range(2)]

@@ -9,7 +9,7 @@ import pytest
 import torch
 from helpers import tb_scalars
 
-from deepnoma.agents import SeedStack
+from deepnoma.agents import AGENTS, SeedLearner, SeedStack
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import copy_seeds
@@ -34,9 +34,6 @@ TINY = [
     "eval.draws=32",
 ]
 PER_COPY = ("train.env_seeding=per_copy",)  # the default is shared: one generator per seed
-
-
-_FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # member-axis learners
 
 
 def _VISITS(agent: str) -> tuple[str, ...]:
@@ -76,7 +73,7 @@ def _same_run(stacked: Path, single: Path) -> None:
     with np.load(stacked / "curves.npz") as x, np.load(single / "curves.npz") as y:
         assert x.files == y.files
         for key in x.files:
-            if key != "eval_wall_time":
+            if not key.endswith("wall_time"):  # wall-clock, not part of the result
                 assert np.array_equal(x[key], y[key]), key
     names = sorted(p.name for p in (stacked / "checkpoints").iterdir())
     assert names == sorted(p.name for p in (single / "checkpoints").iterdir())
@@ -89,8 +86,11 @@ def _same_run(stacked: Path, single: Path) -> None:
     assert tb_scalars(stacked) == tb_scalars(single)
     ma = json.loads((stacked / "metrics.json").read_text())
     mb = json.loads((single / "metrics.json").read_text())
-    for key in ("env_steps", "test_steady_sum_rate", "test_final_cells", "episodes", "seed"):
+    for key in ("env_steps", "episodes", "seed", "kind"):
         assert ma[key] == mb[key], key
+    # A control run's test, or a prediction run's exact objectives and their reference.
+    for key in ("test_steady_sum_rate", "test_final_cells", "objectives", "reference"):
+        assert ma.get(key) == mb.get(key), key
 
 
 @pytest.mark.parametrize(
@@ -134,6 +134,18 @@ def _same_run(stacked: Path, single: Path) -> None:
         ),
         # A deep learner: its networks, replay and optimizer state as well (past its warm-up).
         ("vdn", "tiny_2uav", ("train.total_frames=3200", "agents.vdn.learning_starts=800")),
+        # Prediction learners: n-step windows and emphatic follow-on traces carried across
+        # batches of 10 slots (episodes of 20), importance ratios of the behaviour's actions;
+        # a network's initial parameters and gradients per member; LSTD's solves per member.
+        ("n_step_td", "tiny_2uav", ()),
+        ("emphatic_td", "tiny_2uav", ()),
+        pytest.param(
+            "gradient_mc",
+            "tiny_2uav",
+            ("agents.gradient_mc.features=network", "agents.gradient_mc.alpha=0.001"),
+            marks=pytest.mark.slow,
+        ),
+        pytest.param("lstd", "small_2uav", (), marks=pytest.mark.slow),
     ],
 )
 def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset, extra):
@@ -144,7 +156,7 @@ def test_each_stacked_seed_is_its_single_run_bit_for_bit(tmp_path, agent, preset
     # One learner of K members: the tabular and linear ones with a leading member axis, the
     # deep one as its members in turn.
     assert trainer.agent.n_members == k
-    assert isinstance(trainer.agent, SeedStack) == (agent not in _FUSING)
+    assert isinstance(trainer.agent, SeedStack) == issubclass(AGENTS[agent], SeedLearner)
     assert [m["seed"] for m in stacked] == list(range(seed, seed + k))
     for i in range(k):
         Trainer(_config(agent, seed + i, *extra, preset=preset), tmp_path / f"single{i}").run()

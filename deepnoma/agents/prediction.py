@@ -360,7 +360,9 @@ class PredictionLearner(Agent):
 
     def state_values(self, member: int = 0) -> torch.Tensor:
         """``v_hat`` of every joint state, ``[G^N]`` float64 on the CPU (rows as ``oracle_vi``)."""
-        w = self._weights(member).to("cpu", F64)
+        # A copy of its own: a member's row of w starts anywhere in memory, and a matrix
+        # product's rounding may depend on where (the vector unit's alignment).
+        w = self._weights(member).to("cpu", F64).clone()
         fmap = self.features
         if isinstance(fmap, ValueNetwork):
             cells = joint_cells(fmap.nx * fmap.ny, fmap.n_uavs)
@@ -548,7 +550,7 @@ class PredictionLearner(Agent):
             MAX_EXACT_FEATURES
         ):
             cells = joint_cells(self.features.nx * self.features.ny, self.n_uavs).unsqueeze(0)
-            w = self._weights(member).to("cpu", F64).unsqueeze(0)
+            w = self._weights(member).to("cpu", F64).clone().unsqueeze(0)
             tangent = self.features.value_and_gradient(w, cells)[1][0]
         found = exact.problem.objectives(values, tangent)
         out = {

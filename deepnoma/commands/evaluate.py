@@ -6,6 +6,9 @@ Usage:
 
 Each RUN_DIR is a run folder written by train.py, or any folder above run folders (for example
 runs/paper_2uav), which is searched for finished runs. All runs must be of one scenario.
+Prediction runs (gradient_mc, semi_gradient_td, n_step_td, lstd, off_policy_td,
+off_policy_n_step_td, gtd2, tdc, emphatic_td) are reported by their exact value errors in a
+table of their own, never mixed with the sum-rate table.
 
 Every learner's greedy policy and every baseline (optimization, eq. 14; oracle_static, the best
 fixed placement; oracle_vi, the optimal joint policy where it is small enough to solve) runs
@@ -23,13 +26,18 @@ runs/<scenario>/report/<time>):
                            random policy (0) and the best fixed placement (1), and the
                            probability of improvement of each pair, with 95% stratified
                            bootstrap intervals
+    prediction.md, .csv    the prediction runs, one row per method: features, target,
+                           seeds, the exact value error VE (mean and 95% t interval over
+                           seeds), PBE, the VE of the best approximation, of the TD fixed
+                           point and of the method's own fixed point, and its distance to it
     results.json           all of it, plus per-slot expected sum-rates, trajectories, the
                            performance profiles and the figures' captions
     fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per
                            episode (2, 5), sum-rate per slot with the steady state zoomed
                            (3, only with a central_q run; 6), learning curves, and the
                            aggregate metrics, performance profiles and probability of
-                           improvement (one file per format of formats=: .png, .pdf, .svg;
+                           improvement, and the prediction runs' value error while
+                           training (one file per format of formats=: .png, .pdf, .svg;
                            eval.figure_width=single|double|INCHES sets their width, 8 pt text,
                            TrueType fonts in PDFs)
     animation_<method>.gif each learner's test episode (its best seed): the UAVs flying over
@@ -129,8 +137,9 @@ def main(argv: list[str]) -> int:
         )
     )
     files = write_report(report, out, formats=formats, animations=animation)
-    print(Path(files["table.md"]).read_text())
-    print(Path(files["aggregate.md"]).read_text())
+    for name in ("table.md", "aggregate.md", "prediction.md"):
+        if name in files:
+            print(Path(files[name]).read_text())
     print(f"report written to {out} (report.md: the tables and each figure with its caption)")
     return 0
 

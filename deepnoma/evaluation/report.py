@@ -1,5 +1,8 @@
 """Compare trained runs and the baselines on the paper's test, against the true optimum.
 
+Prediction runs (``kind = "prediction"`` learners) are not tested: they are reported by the
+exact value errors they saved, in a table of their own (``prediction_report``).
+
 ``evaluate_runs`` loads run folders, runs every learner's greedy policy and every baseline on
 the same user draws, and scores them against ``oracle_static`` (the best fixed placement) and
 ``oracle_vi`` (the optimal policy of the joint MDP, where it is small enough to solve). Where
@@ -37,6 +40,13 @@ from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import CheckpointError, RunDirError
 from deepnoma.evaluation import stats
+from deepnoma.evaluation.prediction_report import (
+    PredictionMethod,
+    prediction_markdown,
+    prediction_methods,
+    prediction_rows,
+    value_error_figure,
+)
 from deepnoma.grid import state_number
 from deepnoma.oracles import (
     BOUND_LABEL,
@@ -164,6 +174,8 @@ class Report:
     """Lines on references that are not methods (e.g. a loose bound)."""
     random: TestResult | None = None
     """The masked random policy on the test: the 0 of the normalized scores (``aggregate``)."""
+    prediction: dict[str, PredictionMethod] = field(default_factory=dict)
+    """The prediction runs by method (``prediction_report``), scored apart from the test."""
 
 
 def _success(cells: np.ndarray, scenario: ScenarioConfig) -> bool | None:
@@ -439,6 +451,12 @@ def evaluate_runs(
                 f"{scenario.name!r} (or of a different version of it): evaluate them separately"
             )
     cfg = eval_cfg or runs[0].cfg.eval
+    # Prediction runs are scored by the objectives they saved; only control runs take the test.
+    predicting = [r for r in runs if AGENTS[r.cfg.agent].kind == "prediction"]
+    runs = [r for r in runs if AGENTS[r.cfg.agent].kind != "prediction"]
+    prediction = prediction_methods(predicting)
+    if not runs:
+        return Report(scenario, cfg, {}, {}, prediction=prediction)
     draws = common_draws(scenario, cfg)
     # The discount of each learner's values (its declared ``discount``); oracle_vi solves at
     # the first run's, and a learner without one is scored by its sum-rate alone.
@@ -488,7 +506,7 @@ def evaluate_runs(
     for name, (value, label) in extra.items():
         reference[name] = value
         notes.append(f"{name}: {label} (steady state {value:.3f}; not a method)")
-    return Report(scenario, cfg, methods, reference, notes, solved.random)
+    return Report(scenario, cfg, methods, reference, notes, solved.random, prediction)
 
 
 def _cells_text(result: TestResult, ny: int) -> str:
@@ -1066,7 +1084,10 @@ def write_report(
     ``table.md``/``table.csv`` hold one row per method, ``aggregate.md`` the learners'
     aggregate statistics over seeds (``aggregate``), ``results.json`` both and the per-slot
     results, and ``report.md`` everything with each figure beside its caption (figures carry
-    no titles; their captions are written there). Figures are ``report.eval.figure_width``
+    no titles; their captions are written there). Prediction runs get a table of their own,
+    ``prediction.md``/``prediction.csv`` (``prediction_report``; ``results.json``'s
+    ``"prediction"``), and their value-error curves (``value_error_curves``); a report of
+    prediction runs alone has no sum-rate table. Figures are ``report.eval.figure_width``
     wide (``"single"``: 3.5 in, ``"double"``: 7.16 in) with 8 pt text, written once per format
     of ``formats``. With ``animations``, each learner's test episode (its best seed's, as in its
     trajectory figure) is also written as ``animation_<method>.gif`` (and ``.mp4`` where ffmpeg
@@ -1098,17 +1119,38 @@ def write_report(
     fmts = figures.parse_formats(formats)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = summary_rows(report)
-    agg = aggregate(report)
-    files = {name: out / name for name in ("table.md", "table.csv", "aggregate.md")}
-    files["table.md"].write_text(_markdown(rows, report))
-    files["aggregate.md"].write_text(_aggregate_markdown(report, agg))
-    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "method", k))
-    with files["table.csv"].open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=keys)
-        writer.writeheader()
-        writer.writerows(rows)
-    figs, notes = report_figures(report, agg)
+    control = bool(report.methods)
+    rows = summary_rows(report) if control else []
+    agg = aggregate(report) if control else None
+    files: dict[str, Path] = {}
+    if control:
+        files.update({name: out / name for name in ("table.md", "table.csv", "aggregate.md")})
+        files["table.md"].write_text(_markdown(rows, report))
+        files["aggregate.md"].write_text(_aggregate_markdown(report, agg))
+        _write_csv(files["table.csv"], rows)
+    figs, notes = report_figures(report, agg) if control else ({}, [])
+    predicted = prediction_rows(report.prediction)
+    if report.prediction:
+        files["prediction.md"] = out / "prediction.md"
+        files["prediction.md"].write_text(prediction_markdown(predicted, report.scenario.name))
+        files["prediction.csv"] = out / "prediction.csv"
+        _write_csv(files["prediction.csv"], predicted)
+        curve = value_error_figure(report.prediction, report.eval.figure_width)
+        if curve is not None:
+            figs["value_error_curves"] = ReportFigure(
+                "Value error while training",
+                f"{figures.scenario_title(report.scenario)}: the exact value error VE of each "
+                "prediction method while it trains, (a) against env steps, (b) against wall "
+                "time; lines: mean over seeds; shaded: "
+                + figures.BAND_LABELS["ci"]
+                + "; grey: the VE of the best approximation with each method's features.",
+                curve,
+            )
+        else:
+            notes.append(
+                "The value-error curves need two or more evaluations of every seed "
+                "(train.eval_every): not drawn."
+            )
     label = _labels([*report.methods, *report.reference])
     for name, item in figs.items():
         written = figures.save_figure(item.fig, out / name, fmts)
@@ -1141,6 +1183,7 @@ def write_report(
                 },
                 "notes": notes,
                 "per_slot": per_slot,
+                "prediction": {"rows": predicted},
             },
             indent=1,
         )
@@ -1151,6 +1194,15 @@ def write_report(
     if tensorboard:
         _write_tensorboard(out, files, figs, fmts, anims)
     return files
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    """``rows`` as CSV, ``method`` first and the other columns sorted."""
+    keys = sorted({k for row in rows for k in row}, key=lambda k: (k != "method", k))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def _report_markdown(
@@ -1166,15 +1218,19 @@ def _report_markdown(
 
     width = report.eval.figure_width
     inches = figure_width(width)
-    lines = [
-        f"# Evaluation: {scenario_title(report.scenario)}",
-        "",
-        "## Methods on the test",
-        "",
-        files["table.md"].read_text(),
-        "## Learners over seeds",
-        "",
-        files["aggregate.md"].read_text(),
+    lines = [f"# Evaluation: {scenario_title(report.scenario)}", ""]
+    if "table.md" in files:
+        lines += [
+            "## Methods on the test",
+            "",
+            files["table.md"].read_text(),
+            "## Learners over seeds",
+            "",
+            files["aggregate.md"].read_text(),
+        ]
+    if "prediction.md" in files:
+        lines += ["## Prediction learners", "", files["prediction.md"].read_text()]
+    lines += [
         "## Figures",
         "",
         f"Every figure is {inches:g} in wide ({width}), with 8 pt text; PDFs embed TrueType fonts.",
@@ -1221,8 +1277,9 @@ def _write_tensorboard(
             add_encoded_image(writer, f"report/{name}", files[name].read_bytes(), "PNG", 0)
         else:
             writer.add_figure(f"report/{name}", item.fig, global_step=0)
-    writer.add_text("report/table", files["table.md"].read_text())
-    writer.add_text("report/aggregate", files["aggregate.md"].read_text())
+    for name, tag in (("table", "table"), ("aggregate", "aggregate"), ("prediction", "prediction")):
+        if f"{name}.md" in files:
+            writer.add_text(f"report/{tag}", files[f"{name}.md"].read_text())
     for name, gif in anims.items():
         add_gif(writer, f"animation/{name}", gif.read_bytes(), global_step=0)
     writer.close()

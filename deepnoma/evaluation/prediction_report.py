@@ -1,0 +1,254 @@
+"""The prediction runs of a report: their exact value errors, kept apart from the sum-rate table.
+
+A prediction learner (``kind = "prediction"``, ``deepnoma.agents.prediction``) is scored by the
+exact objectives its run wrote into ``metrics.json`` (``objectives``: VE, PBE, ...; and
+``reference``: the target, features and the VE of the best approximation and of the fixed
+points), not by the sum-rate test. ``prediction_methods`` groups the runs into methods (the
+seeds of one learner with one config), ``prediction_rows`` gives one row per method (means and
+Student-t 95% intervals over seeds), ``prediction_markdown`` the table and
+``value_error_figure`` the VE learning curves, one line per method as the textbook draws them.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from deepnoma.evaluation import stats
+
+__all__ = [
+    "PredictionMethod",
+    "method_settings",
+    "prediction_markdown",
+    "prediction_methods",
+    "prediction_rows",
+    "value_error_figure",
+]
+
+
+@dataclass
+class PredictionMethod:
+    """The seeds of one prediction learner with one config.
+
+    Attributes:
+        name: The row's label: the learner, with the settings that tell it from its other
+            configs in the same report (e.g. ``"n_step_td (n_steps=8)"``).
+        agent: The learner's registry name.
+        runs: Its runs (``deepnoma.evaluation.report.LoadedRun``), one per seed.
+    """
+
+    name: str
+    agent: str
+    runs: list[Any] = field(default_factory=list)
+
+    @property
+    def reference(self) -> dict[str, Any]:
+        """The first seed's ``metrics.json`` reference (the seeds share their target)."""
+        return self.runs[0].metrics.get("reference", {})
+
+    def values(self, key: str) -> list[float]:
+        """Each seed's final objective ``key`` (those that have it)."""
+        found = [r.metrics.get("objectives", {}).get(key) for r in self.runs]
+        return [float(v) for v in found if v is not None]
+
+
+def prediction_methods(runs: list[Any]) -> dict[str, PredictionMethod]:
+    """Group prediction runs into methods: one per learner and learner section (seeds aside).
+
+    Args:
+        runs: Loaded prediction runs (``LoadedRun``: ``cfg``, ``metrics``, ``curves``).
+
+    Returns:
+        Label -> method, in the order the runs came: the learner, its settings other than
+        the table's columns that differ from their defaults, and its features (e.g.
+        ``"n_step_td (alpha=0.2, n_steps=8), tiles 4x4, 4 tilings"``).
+    """
+    groups: dict[tuple[str, str], list[Any]] = {}
+    for run in runs:
+        section = run.cfg.agent_config.model_dump(mode="json")
+        groups.setdefault((run.cfg.agent, json.dumps(section, sort_keys=True)), []).append(run)
+    out: dict[str, PredictionMethod] = {}
+    for (agent, _), members in groups.items():
+        settings = method_settings(members[0].cfg.agent_config)
+        features = members[0].metrics.get("reference", {}).get("features")
+        label = agent + (f" ({settings})" if settings else "") + f", {features}"
+        n = 2
+        while label in out:  # told apart only by a column's setting (target, gamma, ...)
+            label, n = f"{label} #{n}", n + 1
+        out[label] = PredictionMethod(label, agent, members)
+    return out
+
+
+# The settings the table's columns show (features, target, behaviour, discount).
+_IN_COLUMNS = frozenset(
+    (
+        "features block_width block_height tile_width n_tilings relative_clip pair_regions "
+        "order max_degree rbf_per_axis rbf_sigma hidden target target_epsilon target_run "
+        "behaviour behaviour_epsilon gamma"
+    ).split()
+)
+
+
+def method_settings(section: Any) -> str:
+    """A learner section's settings that differ from its defaults, the columns' aside.
+
+    E.g. ``"alpha=0.5, initial_value=300"``.
+    """
+    default = type(section)().model_dump(mode="json")
+    mine = section.model_dump(mode="json")
+    keys = [k for k in mine if k not in _IN_COLUMNS and mine[k] != default.get(k)]
+    return ", ".join(f"{k}={_short(mine[k])}" for k in keys)
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _mean_interval(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    mean, half = stats.t_interval(values)
+    return float(mean), None if half is None else float(half)  # type: ignore[arg-type]
+
+
+def prediction_rows(methods: dict[str, PredictionMethod]) -> list[dict[str, Any]]:
+    """One row per method: features, target, seeds, VE (mean and 95% CI), PBE, the references.
+
+    ``value_error_ci95`` is None for one seed; an objective a method does not have (PBE above
+    the feature-matrix bound, the fixed points of a network) is None.
+    """
+    rows = []
+    for name, m in methods.items():
+        ref = m.reference
+        ve, ve_half = _mean_interval(m.values("value_error"))
+        pbe, pbe_half = _mean_interval(m.values("projected_bellman_error"))
+        own, own_half = _mean_interval(m.values("distance_to_fixed_point"))
+        rows.append(
+            {
+                "method": name,
+                "agent": m.agent,
+                "settings": method_settings(m.runs[0].cfg.agent_config),
+                "features": ref.get("features"),
+                "n_features": ref.get("n_features"),
+                "target": ref.get("target"),
+                "behaviour": ref.get("behaviour"),
+                "gamma": ref.get("gamma"),
+                "seeds": len(m.runs),
+                "value_error": ve,
+                "value_error_ci95": ve_half,
+                "projected_bellman_error": pbe,
+                "projected_bellman_error_ci95": pbe_half,
+                "bellman_error": _mean_interval(m.values("bellman_error"))[0],
+                "best_value_error": ref.get("best_value_error"),
+                "td_fixed_point_value_error": ref.get("td_fixed_point_value_error"),
+                "fixed_point": ref.get("fixed_point"),
+                "fixed_point_value_error": ref.get("fixed_point_value_error"),
+                "distance_to_fixed_point": own,
+                "distance_to_fixed_point_ci95": own_half,
+                "env_steps": int(np.mean([r.metrics["env_steps"] for r in m.runs])),
+                "train_wall_time_s": float(np.mean([r.metrics["wall_time_s"] for r in m.runs])),
+            }
+        )
+    return rows
+
+
+def _number(value: float | None, half: float | None = None, digits: int = 4) -> str:
+    if value is None:
+        return "-"
+    text = f"{value:.{digits}g}"
+    if half is not None:
+        text += f" ± {half:.2g}"
+    return text
+
+
+def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
+    """The prediction table (one row per method) and what its columns mean."""
+    head = [
+        "method",
+        "settings",
+        "features (F)",
+        "target",
+        "seeds",
+        "VE (95% CI)",
+        "PBE",
+        "VE of the best approximation",
+        "VE at the TD fixed point",
+        "VE at its fixed point",
+        "distance to its fixed point",
+        "env steps",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        target = r["target"] or "-"
+        if r["behaviour"]:
+            target += f" (behaviour: {r['behaviour']})"
+        seeds = r["seeds"]
+        cells = [
+            r["agent"],
+            r["settings"] or "-",
+            (r["features"] or "-") + (f" ({r['n_features']})" if r.get("n_features") else ""),
+            target,
+            str(seeds),
+            _number(r["value_error"], r["value_error_ci95"]) + (" ± n/a" if seeds < 2 else ""),
+            _number(r["projected_bellman_error"]),
+            _number(r["best_value_error"]),
+            _number(r["td_fixed_point_value_error"]),
+            _number(r["fixed_point_value_error"]),
+            _number(r["distance_to_fixed_point"]),
+            f"{r['env_steps']:,}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"Prediction learners on {scenario}: the exact value error VE = sum_s mu(s) (v_pi(s) - "
+        "v_hat(s))^2 of the final weights against the target policy's exact values, mu the "
+        "episodic on-policy distribution of the policy that acted (the behaviour off-policy); "
+        "mean over seeds with its Student-t 95% interval (n/a for one seed). PBE: the "
+        "projected Bellman error; the best approximation minimizes VE over the features' "
+        "span; the TD fixed point is where linear TD(0) settles under mu; a method's own fixed "
+        "point (n-step windows, Monte Carlo returns to the episode's end, the emphatic "
+        "weighting) is computed exactly for its truncated episodes, and the distance to it is "
+        "the mu-weighted squared distance of the values. '-': not defined (a network's fixed "
+        "points) or not computed (features above the exact bound).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def value_error_figure(methods: dict[str, PredictionMethod], width: Any) -> Any | None:
+    """VE against env steps and wall time, one line per method (mean over seeds), or None.
+
+    None when no method has two or more evaluations on every seed (``train.eval_every``).
+    """
+    from deepnoma.evaluation import figures
+
+    curves = {}
+    for name, m in methods.items():
+        seeds = []
+        for run in m.runs:
+            c = run.curves
+            if "objective_frames" not in c or len(c["objective_frames"]) < 2:
+                break
+            seeds.append(
+                {
+                    "frames": c["objective_frames"],
+                    "wall_time": c["objective_wall_time"],
+                    "value": c["objective_value_error"],
+                }
+            )
+        else:
+            curves[name] = seeds
+    if not curves:
+        return None
+    best = {
+        f"best approximation ({m.reference.get('features')})": m.reference["best_value_error"]
+        for name, m in methods.items()
+        if name in curves and m.reference.get("best_value_error") is not None
+    }
+    return figures.plot_learning_curves(
+        curves, reference=best, ylabel="value error VE", width=width
+    )
