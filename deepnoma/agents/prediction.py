@@ -332,7 +332,8 @@ class PredictionLearner(Agent):
         """
         fmap = self.features
         assert not isinstance(fmap, ValueNetwork)
-        return torch.stack([fmap.features(c) for c in cells.unbind(0)]).to(self.device)
+        # The maps' index tables live on the CPU; the features go to the learner's device.
+        return torch.stack([fmap.features(c.cpu()) for c in cells.unbind(0)]).to(self.device)
 
     def _values(self, w: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
         """``v_hat`` ``[K, M]`` of ``[K, M, N]`` cells, member k with ``w[k]``."""

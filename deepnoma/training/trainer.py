@@ -8,6 +8,11 @@ episode bookkeeping and the counters, and every schedule is a function of the en
 collected. Non-finite losses, rewards or parameters stop a run before they reach a checkpoint
 (``TrainingDiverged``); SIGTERM, SIGUSR1, SIGUSR2 and SIGINT make it write a checkpoint at the
 end of the current batch and stop (``RunPreempted``), so a requeued job resumes it.
+
+A control learner is scored by the test scenario (its greedy policy's sum-rate); a prediction
+learner (``kind = "prediction"``) by its exact objectives (``Agent.objectives``: VE against
+``v_pi`` and the rest), logged as ``eval/<name>`` and saved in ``metrics.json`` instead of the
+``test_*`` fields.
 """
 
 from __future__ import annotations
