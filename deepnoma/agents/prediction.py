@@ -110,6 +110,13 @@ def make_features(scenario: ScenarioConfig, cfg: PredictionConfig) -> Features:
     Raises:
         ValueError: For settings that give too many features (the map's own message).
     """
+    # Host-side tables, on the CPU whatever the caller's default device (features are moved
+    # to the learner's device as they are used).
+    with torch.device("cpu"):
+        return _make_features(scenario, cfg)
+
+
+def _make_features(scenario: ScenarioConfig, cfg: PredictionConfig) -> Features:
     nx, ny, n = scenario.grid.nx, scenario.grid.ny, scenario.n_uavs
     kind = cfg.features
     if kind == "aggregation":
@@ -184,9 +191,16 @@ class PredictionLearner(Agent):
     @classmethod
     def check(cls, scenario: ScenarioConfig, cfg: BaseModel, train: TrainConfig) -> list[str]:
         """Refuse what the exact targets or the features cannot handle (see ``LearnerSpec``)."""
+        assert isinstance(cfg, PredictionConfig)
+        with torch.device("cpu"):  # a validation on the host, whatever the default device
+            return cls._problems(scenario, cfg, train)
+
+    @classmethod
+    def _problems(
+        cls, scenario: ScenarioConfig, cfg: PredictionConfig, train: TrainConfig
+    ) -> list[str]:
         from deepnoma.oracles import exactness_problems
 
-        assert isinstance(cfg, PredictionConfig)
         s, name = scenario, cls.name
         problems = []
         n_states = s.grid.n_cells**s.n_uavs
@@ -333,7 +347,9 @@ class PredictionLearner(Agent):
         fmap = self.features
         assert not isinstance(fmap, ValueNetwork)
         # The maps' index tables live on the CPU; the features go to the learner's device.
-        return torch.stack([fmap.features(c.cpu()) for c in cells.unbind(0)]).to(self.device)
+        with torch.device("cpu"):
+            x = torch.stack([fmap.features(c.cpu()) for c in cells.unbind(0)])
+        return x.to(self.device)
 
     def _values(self, w: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
         """``v_hat`` ``[K, M]`` of ``[K, M, N]`` cells, member k with ``w[k]``."""

@@ -250,6 +250,13 @@ def resolve_policy(
         ConfigError: For a ``run`` that is missing, of another scenario or of a prediction
             learner, or a scenario without an exact joint MDP.
     """
+    with torch.device("cpu"):  # host-side tables, whatever the caller's default device
+        return _resolve(scenario, spec, n_draws, around)
+
+
+def _resolve(
+    scenario: ScenarioConfig, spec: PolicySpec, n_draws: int, around: JointPolicy | None
+) -> JointPolicy:
     allowed = allowed_joint_actions(scenario)
     if spec.kind == "uniform":
         greedy = allowed.to(torch.int64).argmax(-1)  # the lowest allowed joint action
