@@ -17,7 +17,7 @@ is modest (256,000 env steps per seed, 64 env copies, 20 slots a batch) so that 
 in minutes on a shared 2-core machine; the step sizes are constant, so the weights still
 fluctuate around their fixed points by the "distance to its fixed point" column.
 
-    python benchmarks/approximation_study.py                     # both tables
+    python benchmarks/approximation_study.py --figures docs/figures   # both tables, figures
     python benchmarks/approximation_study.py --chapters 9 --seeds 2 --frames 64000
 """
 
@@ -27,10 +27,14 @@ import argparse
 from pathlib import Path
 
 from deepnoma.config import Config, load_config
+from deepnoma.errors import TrainingDiverged
+from deepnoma.evaluation.figures import save_figure
 from deepnoma.evaluation.prediction_report import (
+    method_settings,
     prediction_markdown,
     prediction_methods,
     prediction_rows,
+    value_error_figure,
 )
 from deepnoma.evaluation.report import load_run
 from deepnoma.training.stacked import train_stacked
@@ -47,6 +51,8 @@ OFF_POLICY = [
     "behaviour_epsilon=0.6",
     "initial_value=400",  # the target's mu-mean value: 411
 ]
+
+UNIFORM_BEHAVIOUR = [*OFF_POLICY[:2], "behaviour=uniform", OFF_POLICY[-1]]
 
 # chapter -> [(row label, agent, settings of agents.<agent>)]
 STUDY: dict[str, list[tuple[str, str, list[str]]]] = {
@@ -73,6 +79,10 @@ STUDY: dict[str, list[tuple[str, str, list[str]]]] = {
         ("tdc-tiles", "tdc", [*TILES, *OFF_POLICY, "alpha=1.0", "beta=1.0"]),
         ("etd-blocks", "emphatic_td", [*BLOCKS, *OFF_POLICY, "alpha=0.5"]),
         ("etd-tiles", "emphatic_td", [*TILES, *OFF_POLICY, "alpha=0.3"]),
+        # Where the importance ratios' variance grows: a uniform behaviour (16 joint moves)
+        # for the same target makes gamma^2 E_b[rho^2] well above 1.
+        ("offtd-uniform", "off_policy_td", [*BLOCKS, *UNIFORM_BEHAVIOUR, "alpha=0.5"]),
+        ("etd-uniform", "emphatic_td", [*BLOCKS, *UNIFORM_BEHAVIOUR, "alpha=0.5"]),
     ],
 }
 
@@ -94,18 +104,48 @@ def study_config(agent: str, settings: list[str], seeds: int, frames: int, envs:
     )
 
 
-def run_chapter(chapter: str, out: Path, seeds: int, frames: int, envs: int) -> str:
-    """Train (or reuse) the chapter's rows; its table, also written to ``out/chapter<N>.md``."""
-    runs = []
+def run_chapter(
+    chapter: str, out: Path, seeds: int, frames: int, envs: int, figures: Path | None
+) -> str:
+    """Train (or reuse) the chapter's rows; its table, also written to ``out/chapter<N>.md``.
+
+    A configuration whose training diverges (a non-finite weight or objective stops its
+    stack) is listed under the table with the message, and left out of it. The value-error
+    curves go to ``out/chapter<N>_value_error.png`` (and into ``figures`` when given).
+    """
+    runs, failed = [], []
     for label, agent, settings in STUDY[chapter]:
         cfg = study_config(agent, settings, seeds, frames, envs)
         print(f"chapter {chapter}: {label} ({agent} {' '.join(settings)})", flush=True)
-        for path, _ in train_stacked(cfg, out / f"ch{chapter}" / label, True, [], "study"):
-            runs.append(load_run(path))
-    rows = prediction_rows(prediction_methods(runs))
-    table = prediction_markdown(rows, PRESET)
+        try:
+            done = train_stacked(cfg, out / f"ch{chapter}" / label, True, [], "study")
+        except TrainingDiverged as err:
+            failed.append(f"- {agent} ({method_settings(cfg.agent_config)}): {err}")
+            continue
+        runs += [load_run(path) for path, _ in done]
+    methods = prediction_methods(runs)
+    table = prediction_markdown(prediction_rows(methods), PRESET)
+    if failed:
+        table += "\nDiverged (not in the table):\n\n" + "\n".join(failed) + "\n"
     (out / f"chapter{chapter}.md").write_text(table)
+    fig = value_error_figure(short_labels(methods), "double")
+    if fig is not None:
+        save_figure(fig, out / f"chapter{chapter}_value_error.png")
+        if figures is not None:
+            save_figure(fig, figures / f"approximation_chapter{chapter}_value_error.png")
     return table
+
+
+def short_labels(methods: dict) -> dict:
+    """The methods keyed by learner and features (and behaviour where two rows share them)."""
+    out = {}
+    for m in methods.values():
+        ref = m.reference
+        label = f"{m.agent}, {ref.get('features')}"
+        if label in out:
+            label += f", behaviour {ref.get('behaviour')}"
+        out[label] = m
+    return out
 
 
 def main() -> None:
@@ -116,10 +156,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=256_000, help="env steps per seed")
     parser.add_argument("--envs", type=int, default=64, help="env copies per seed")
     parser.add_argument("--out", type=Path, default=Path("runs/study/approximation"))
+    parser.add_argument(
+        "--figures", type=Path, default=None, help="also write the figures here (docs/figures)"
+    )
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     for chapter in args.chapters:
-        table = run_chapter(chapter, args.out, args.seeds, args.frames, args.envs)
+        table = run_chapter(chapter, args.out, args.seeds, args.frames, args.envs, args.figures)
         print(f"\n### Chapter {chapter}\n\n{table}", flush=True)
 
 

@@ -220,7 +220,10 @@ def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
 
 
 def value_error_figure(methods: dict[str, PredictionMethod], width: Any) -> Any | None:
-    """VE against env steps and wall time, one line per method (mean over seeds), or None.
+    """VE against env steps and wall time (log scale), one line per method, or None.
+
+    Each line is the mean over the method's seeds; grey lines are the best approximations'
+    VE.
 
     None when no method has two or more evaluations on every seed (``train.eval_every``).
     """
@@ -249,6 +252,9 @@ def value_error_figure(methods: dict[str, PredictionMethod], width: Any) -> Any 
         for name, m in methods.items()
         if name in curves and m.reference.get("best_value_error") is not None
     }
-    return figures.plot_learning_curves(
-        curves, reference=best, ylabel="value error VE", width=width
+    fig = figures.plot_learning_curves(
+        curves, reference=best, ylabel="value error VE (log scale)", width=width
     )
+    for ax in fig.axes[:2]:  # VE spans decades between methods and over training
+        ax.set_yscale("log")
+    return fig
