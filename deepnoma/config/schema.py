@@ -47,8 +47,15 @@ from deepnoma.config.learners import (
     DeepQConfig,
     DqnConfig,
     EpsilonSchedule,
+    GradientTDConfig,
     IdqnConfig,
     LinearSarsaConfig,
+    LSTDConfig,
+    NStepTDConfig,
+    OffPolicyConfig,
+    OffPolicyNStepConfig,
+    PredictionConfig,
+    PredictionStepConfig,
     QmixConfig,
     TabularQConfig,
     VdnConfig,
@@ -77,12 +84,19 @@ __all__ = [
     "DqnConfig",
     "EpsilonSchedule",
     "EvalConfig",
+    "GradientTDConfig",
     "GridConfig",
     "IdqnConfig",
+    "LSTDConfig",
     "LinearSarsaConfig",
     "LoggerConfig",
     "MovingUsers",
+    "NStepTDConfig",
     "ObservationConfig",
+    "OffPolicyConfig",
+    "OffPolicyNStepConfig",
+    "PredictionConfig",
+    "PredictionStepConfig",
     "QmixConfig",
     "RuntimeConfig",
     "ScenarioConfig",
@@ -335,6 +349,15 @@ class AgentsConfig(_Section):
         idqn: Independent DQN per UAV, shared parameters, agent id in the observation.
         vdn: Value decomposition networks on the team reward.
         qmix: QMIX (monotonic mixing conditioned on the global state) on the team reward.
+        gradient_mc: Gradient Monte Carlo prediction (Sutton & Barto 9.3).
+        semi_gradient_td: Semi-gradient TD(0) prediction (9.3).
+        n_step_td: n-step semi-gradient TD prediction (9.4 with 7.1).
+        lstd: Least-squares TD prediction (9.8).
+        off_policy_td: Semi-gradient off-policy TD(0) with importance sampling (11.1).
+        off_policy_n_step_td: n-step off-policy TD with per-decision importance sampling.
+        gtd2: GTD2, a gradient-TD learner (11.7).
+        tdc: TDC (GTD(0)), a gradient-TD learner (11.7).
+        emphatic_td: Emphatic TD(0) (11.8).
     """
 
     # The sections are held as pydantic "extra" attributes, each already validated by the
