@@ -341,7 +341,8 @@ def test_step_by_step_mode_is_a_declared_capability_of_a_section():
     try:
         seq = ["agent=stepwise", "agents.stepwise.mode=sequential", "train.envs=1"]
         cfg = load_config("tiny_2uav", [*seq, "train.steps_per_batch=7"])
-        assert cfg.sequential and cfg.steps_per_batch == 1 and cfg.frames_per_batch == 1
+        # A sequential batch is T slots of one copy, each updated on at once (steps 2.c.i-vii).
+        assert cfg.sequential and cfg.steps_per_batch == 7 and cfg.frames_per_batch == 7
         with pytest.raises(ConfigError, match=r"agents\.stepwise\.mode=sequential runs one copy"):
             load_config("tiny_2uav", [*seq[:2], "train.envs=4"])
         other = ["agent=undeclared", "agents.undeclared.mode=sequential", "train.envs=4"]

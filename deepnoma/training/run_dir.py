@@ -914,7 +914,10 @@ def _metrics_problem(metrics: Any) -> str | None:
     """What is wrong with a parsed ``metrics.json`` (None when it is well-formed)."""
     if not isinstance(metrics, dict):
         return f"it holds a {type(metrics).__name__}, not the metrics"
+    prediction = metrics.get("kind") == "prediction"  # scored by its objectives, not the test
     for key, (types, kind) in _METRIC_TYPES.items():
+        if prediction and key == "test_steady_sum_rate":
+            continue
         if key not in metrics:
             return f"no {key}"
         value = metrics[key]
@@ -922,6 +925,13 @@ def _metrics_problem(metrics: Any) -> str | None:
             return f"{key} = {value!r} is not {kind}"
         if isinstance(value, float) and not math.isfinite(value):
             return f"{key} = {value!r} is not finite"
+    if prediction:
+        objectives = metrics.get("objectives")
+        if not isinstance(objectives, dict) or not objectives:
+            return "a prediction run without its objectives"
+        for key, value in objectives.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                return f"objectives.{key} = {value!r} is not a number"
     if metrics["env_steps"] < 0:
         return f"env_steps = {metrics['env_steps']} is negative"
     return None
