@@ -68,8 +68,10 @@ __all__ = [
     "DqnConfig",
     "EpsilonSchedule",
     "EvalConfig",
+    "GreedyGQConfig",
     "GridConfig",
     "IdqnConfig",
+    "LinearQConfig",
     "LinearSarsaConfig",
     "LoggerConfig",
     "MovingUsers",
@@ -385,6 +387,8 @@ class LinearSarsaConfig(_Section, SequentialMode):
         gamma: Discount factor (discounted only; also the discount the report's value-iteration
             oracle uses for this learner).
         epsilon: Exploration schedule of the epsilon-greedy behaviour policy (joint actions).
+        n_steps: n of the n-step return (Sutton & Barto 10.2 and 10.5): 1 is one-step Sarsa
+            (10.1, 10.3); a window is cut where an episode ends inside it.
         features: "onehot" (each UAV's cell) or "tiles" (tile coding of each UAV's cell).
         relative_clip: Pair features: one-hot of each UAV pair's offset clipped to
             ``[-K, K]^2``; 0 disables them. ``K >= 2`` resolves every one-move collision.
@@ -406,6 +410,7 @@ class LinearSarsaConfig(_Section, SequentialMode):
     beta: float = Field(0.01, gt=0.0, le=1.0)
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
     epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
+    n_steps: Count = Field(1, gt=0, le=64)
     features: Literal["onehot", "tiles"] = "onehot"
     relative_clip: Count = Field(2, ge=0)
     tile_width: Count = Field(4, gt=0)
@@ -423,6 +428,86 @@ class LinearSarsaConfig(_Section, SequentialMode):
                 "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
             )
         return self
+
+
+class _LinearOffPolicyConfig(_Section, SequentialMode):
+    """The keys ``linear_q`` and ``greedy_gq`` share (see ``LinearQConfig``)."""
+
+    alpha: float = Field(0.1, gt=0.0, le=1.0)
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
+    features: Literal["onehot", "tiles"] = "onehot"
+    relative_clip: Count = Field(2, ge=0)
+    tile_width: Count = Field(4, gt=0)
+    n_tilings: Count = Field(4, gt=0)
+    pair_regions: Count = Field(5, ge=0)
+    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
+    mode: Literal["batched", "sequential"] = "batched"
+    dtype: Literal["float32", "float64"] = "float32"
+
+    @model_validator(mode="after")
+    def _distinct_tilings(self) -> _LinearOffPolicyConfig:
+        if self.n_tilings > self.tile_width:
+            raise ValueError(
+                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
+                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
+            )
+        return self
+
+
+class LinearQConfig(_LinearOffPolicyConfig):
+    """Hyper-parameters of semi-gradient Q-learning with linear features (``agents.linear_q``).
+
+    Off-policy control with function approximation and bootstrapping: Sutton & Barto's deadly
+    triad (11.3). The values, features and exploration are ``linear_sarsa``'s.
+
+    Attributes:
+        alpha: Step size of ``q(s, a)`` per transition; each of the ``n_active`` active weights
+            moves by ``alpha / n_active * delta``.
+        gamma: Discount factor (also the report's value-iteration discount for this learner).
+        epsilon: Exploration schedule of the epsilon-greedy behaviour policy (joint actions).
+        features: "onehot" (each UAV's cell) or "tiles" (tile coding of each UAV's cell).
+        relative_clip: Pair offset features clipped to ``[-K, K]^2`` (0: none).
+        tile_width: Tile side in cells ("tiles" only).
+        n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
+        pair_regions: Pair-region features, squares of this many cells (0: none).
+        batch_step: How a weight touched by several transitions of one batch moves:
+            "repeat_aware" (a geometric mix of their corrections, bounded like sequential steps)
+            or "sum" (the plain synchronous semi-gradient sum; diverges with many copies).
+        mode: "batched" (B copies, one synchronous step per collector batch) or "sequential"
+            (B = 1 and one step per env step: the textbook algorithm step for step).
+        dtype: Weight dtype.
+    """
+
+
+class GreedyGQConfig(_LinearOffPolicyConfig):
+    """Hyper-parameters of Greedy-GQ (Maei, Szepesvari, Bhatnagar & Sutton 2010; ``greedy_gq``).
+
+    The gradient-TD control method of Sutton & Barto 11.7's family: linear, off-policy, with
+    secondary weights ``u`` that estimate the expected TD error given the features. The values,
+    features and exploration are ``linear_sarsa``'s. The two-timescale analysis wants ``u``
+    faster than the values (``beta`` above ``alpha``).
+
+    Attributes:
+        alpha: Step size of the values ``w``: each of the ``n_active`` active weights of
+            ``x(s, a)`` moves by ``alpha / n_active * delta`` (and those of the greedy next
+            feature vector by ``-alpha / n_active * gamma * u . x(s, a)``).
+        beta: Step size of ``u``, applied the same way (``beta / n_active`` per active weight).
+        gamma: Discount factor (also the report's value-iteration discount for this learner).
+        epsilon: Exploration schedule of the epsilon-greedy behaviour policy (joint actions).
+        features: "onehot" (each UAV's cell) or "tiles" (tile coding of each UAV's cell).
+        relative_clip: Pair offset features clipped to ``[-K, K]^2`` (0: none).
+        tile_width: Tile side in cells ("tiles" only).
+        n_tilings: Tilings, shifted by ``(t, 3t) mod tile_width`` cells ("tiles" only).
+        pair_regions: Pair-region features, squares of this many cells (0: none).
+        batch_step: How a weight touched by several transitions of one batch moves
+            ("repeat_aware" or "sum", as for ``linear_q``; a transition's two corrections of
+            one weight are added first).
+        mode: "batched" or "sequential" (B = 1 and one step per env step).
+        dtype: Weight dtype.
+    """
+
+    beta: float = Field(0.5, gt=0.0, le=1.0)
 
 
 def _default_deep_epsilon() -> EpsilonSchedule:
@@ -557,6 +642,8 @@ for _name, _section in (
     ("decentral_q", TabularQConfig),
     ("independent_q", TabularQConfig),
     ("linear_sarsa", LinearSarsaConfig),
+    ("linear_q", LinearQConfig),
+    ("greedy_gq", GreedyGQConfig),
     ("dqn", DqnConfig),
     ("idqn", IdqnConfig),
     ("vdn", VdnConfig),
@@ -577,7 +664,9 @@ class AgentsConfig(_Section):
         central_q: Centralized joint Q-learning (section II).
         decentral_q: Decentralized Q-learning with the frequency-scaled reward (section III).
         independent_q: Decentralized Q-learning on the eq. (20) reward without eq. (21).
-        linear_sarsa: Centralized linear semi-gradient Sarsa (section II-C).
+        linear_sarsa: Centralized linear semi-gradient (n-step) Sarsa (section II-C).
+        linear_q: Centralized semi-gradient Q-learning with linear features (off-policy).
+        greedy_gq: Centralized Greedy-GQ with linear features (off-policy, gradient TD).
         dqn: Centralized DQN over the joint action (section II-C, function approximation).
         idqn: Independent DQN per UAV, shared parameters, agent id in the observation.
         vdn: Value decomposition networks on the team reward.
