@@ -32,7 +32,10 @@ from deepnoma.agents.central_q import CentralQ
 from deepnoma.agents.decentral_q import DecentralQ, IndependentQ, JointVisitCounter
 from deepnoma.agents.deep_common import DeepQLearner
 from deepnoma.agents.dqn import DQN
+from deepnoma.agents.greedy_gq import GreedyGQ
 from deepnoma.agents.idqn import IDQN
+from deepnoma.agents.linear_common import LinearJointLearner
+from deepnoma.agents.linear_q import LinearQLearning
 from deepnoma.agents.linear_sarsa import LinearSarsa
 from deepnoma.agents.qmix import QMIX
 from deepnoma.agents.vdn import VDN
@@ -57,10 +60,13 @@ __all__ = [
     "DecentralQ",
     "DeepQLearner",
     "EpsilonGreedy",
+    "GreedyGQ",
     "GreedyPolicy",
     "IndependentQ",
     "JointVisitCounter",
     "LearnerSpec",
+    "LinearJointLearner",
+    "LinearQLearning",
     "LinearSarsa",
     "SeedLearner",
     "SeedStack",
@@ -79,6 +85,8 @@ LEARNERS: tuple[Learner, ...] = (
     DecentralQ,
     IndependentQ,
     LinearSarsa,
+    LinearQLearning,
+    GreedyGQ,
     DQN,
     IDQN,
     VDN,
