@@ -34,6 +34,9 @@ agents:
   linear_sarsa:
     # Tile coding generalizes across the 800 cells; the one-hot cells reached only 78.0 in 5M.
     features: tiles
+  # The off-policy linear learners take the same features.
+  linear_q: {features: tiles}
+  greedy_gq: {features: tiles}
   dqn:
     epsilon: {start: 1.0, end: 0.05, decay_frames: 3000000}
   idqn:

@@ -24,6 +24,8 @@ train_per_agent:
   decentral_q: {total_frames: 200000}
   independent_q: {total_frames: 200000}
   linear_sarsa: {total_frames: 400000}
+  linear_q: {total_frames: 200000}
+  greedy_gq: {total_frames: 400000}
   dqn: {total_frames: 200000}
   idqn: {total_frames: 60000}
   vdn: {total_frames: 150000}

@@ -51,7 +51,14 @@ from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.policies import MaskedRandomPolicy
 
-JOINT_TABLE_LEARNERS = {"central_q", "decentral_q", "independent_q", "linear_sarsa"}
+JOINT_TABLE_LEARNERS = {
+    "central_q",
+    "decentral_q",
+    "independent_q",
+    "linear_sarsa",
+    "linear_q",
+    "greedy_gq",
+}
 
 
 # ----------------------------------------------------------------------------- registry vs schema

@@ -294,15 +294,18 @@ def test_learns_the_tiny_optimum(tmp_path):
 
 
 # ----------------------------------------------------------------------------- resume, CLI
-@pytest.mark.parametrize("variant", ["differential", "discounted"])
-def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, variant):
+@pytest.mark.parametrize(
+    ("variant", "n_steps"), [("differential", 1), ("discounted", 1), ("differential", 3)]
+)
+def test_resume_after_a_crash_equals_the_uninterrupted_run(tmp_path, variant, n_steps):
     # T = 7 does not divide the 20-slot episodes: truncations fall inside and at the end of
-    # batches, and most batches leave pending transitions.
+    # batches, and most batches leave pending transitions (n-step: windows of 3 across them).
     cfg = load_config(
         "small_2uav",
         [
             "agent=linear_sarsa",
             f"agents.linear_sarsa.variant={variant}",
+            f"agents.linear_sarsa.n_steps={n_steps}",
             "agents.linear_sarsa.epsilon.decay_frames=1000",
             "train.envs=8",
             "train.steps_per_batch=7",

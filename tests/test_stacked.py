@@ -36,7 +36,14 @@ TINY = [
 PER_COPY = ("train.env_seeding=per_copy",)  # the default is shared: one generator per seed
 
 
-_FUSING = ("central_q", "decentral_q", "independent_q", "linear_sarsa")  # member-axis learners
+_FUSING = (  # member-axis learners
+    "central_q",
+    "decentral_q",
+    "independent_q",
+    "linear_sarsa",
+    "linear_q",
+    "greedy_gq",
+)
 
 
 def _VISITS(agent: str) -> tuple[str, ...]:
@@ -125,6 +132,15 @@ def _same_run(stacked: Path, single: Path) -> None:
             marks=pytest.mark.slow,
         ),
         ("linear_sarsa", "small_2uav", ("train.envs=41",)),
+        # n-step windows pending across batches (T = 10 does not divide the 20-slot episodes
+        # into windows of 3), and the off-policy linear learners (Greedy-GQ's second weights).
+        (
+            "linear_sarsa",
+            "small_2uav",
+            ("train.envs=41", "agents.linear_sarsa.n_steps=3", "train.total_frames=8200"),
+        ),
+        ("linear_q", "small_2uav", ("train.envs=41", "train.total_frames=8200")),
+        ("greedy_gq", "small_2uav", ("train.envs=41", "train.total_frames=8200")),
         # Sparse joint counts (4 UAVs: 200^4 joint states), which each member keeps itself.
         pytest.param(  # fused exactly in tests/test_tabular.py too
             "decentral_q",

@@ -88,9 +88,16 @@ class LinearSarsa(LinearJointLearner):
     every copy's together: ``n_steps=1`` has one), then this batch's own ready ones (in
     sequential order, see ``member_time_major``), each with every ``delta`` computed from the
     weights (and ``avg_r``) before that step. Weights move as ``LinearJointLearner._apply`` says;
-    ``avg_r``, a parameter touched by every transition of a step, moves by
-    ``repeat_gain(c, beta)`` times the mean of its ``c`` errors (``batch_step=repeat_aware``) or
-    by ``beta`` times their sum (``sum``). The rule weighs the ``c`` transitions alike: an
+    ``avg_r``, a parameter touched by every transition of a step, moves with
+    ``batch_step=repeat_aware`` by ``repeat_gain(c, beta h)`` times the mean of its ``c``
+    corrections ``delta / h`` (``h`` a window's length, ``h`` its mean over the step): a window's
+    ``delta`` falls by ``h`` where ``avg_r`` rises by one, so ``c`` sequential steps of
+    ``beta delta`` on a fixed target shrink the remaining correction by ``1 - beta h`` each, and
+    this is their total, never past the mean correction (with ``n_steps=1`` it is
+    ``repeat_gain(c, beta)`` times the mean error; moving ``avg_r`` by the mean ``delta``
+    instead would overshoot ``h``-fold and diverge for ``h > 2`` with many copies). With
+    ``batch_step=sum`` it moves by ``beta`` times the sum of the errors. The rule weighs the
+    ``c`` transitions alike: an
     order-weighted mix (what a sequential pass with fixed targets gives) let ``avg_r`` follow
     the last ~``1 / beta`` transitions of the batch, the truncated ones of its final slot, and
     drifted far from the true average reward on tiny_1uav. With many copies ``avg_r`` thus moves
@@ -169,12 +176,14 @@ class LinearSarsa(LinearJointLearner):
         deltas = delta.split(sizes)
         self._apply(w, flat, per_weight, cfg.alpha)
         if cfg.variant == "differential":  # one parameter touched by all its transitions
-            for i, d in enumerate(deltas):
+            # Each window's length h: delta falls by h where avg_r rises by 1.
+            length = (stops.to(torch.int8).argmax(-1) + 1).to(torch.float64).split(sizes)
+            for i, (d, h) in enumerate(zip(deltas, length, strict=True)):
                 if not d.numel():
                     continue
                 if cfg.batch_step == "repeat_aware":
                     m = torch.tensor(float(d.numel()), dtype=torch.float64, device=d.device)
-                    avg[i] += repeat_gain(m, cfg.beta) * d.mean()
+                    avg[i] += repeat_gain(m, cfg.beta * float(h.mean())) * (d / h).mean()
                 else:
                     avg[i] += cfg.beta * d.sum()
         self.updates = [u + size for u, size in zip(self.updates, sizes, strict=True)]

@@ -485,8 +485,9 @@ class GreedyGQConfig(_LinearOffPolicyConfig):
 
     The gradient-TD control method of Sutton & Barto 11.7's family: linear, off-policy, with
     secondary weights ``u`` that estimate the expected TD error given the features. The values,
-    features and exploration are ``linear_sarsa``'s. The two-timescale analysis wants ``u``
-    faster than the values (``beta`` above ``alpha``).
+    features and exploration are ``linear_sarsa``'s. Maei et al.'s convergence proof puts ``u``
+    on the faster of two decreasing step-size schedules; with constant steps ``beta = alpha =
+    0.1`` reaches the tiny optimum on every seed tried, larger ``beta`` less reliably.
 
     Attributes:
         alpha: Step size of the values ``w``: each of the ``n_active`` active weights of
@@ -507,7 +508,7 @@ class GreedyGQConfig(_LinearOffPolicyConfig):
         dtype: Weight dtype.
     """
 
-    beta: float = Field(0.5, gt=0.0, le=1.0)
+    beta: float = Field(0.1, gt=0.0, le=1.0)
 
 
 def _default_deep_epsilon() -> EpsilonSchedule:
