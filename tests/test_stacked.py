@@ -125,6 +125,15 @@ def _same_run(stacked: Path, single: Path) -> None:
             marks=pytest.mark.slow,
         ),
         ("linear_sarsa", "small_2uav", ("train.envs=41",)),
+        # n-step windows pending across batches (T = 10 does not divide the 20-slot episodes
+        # into windows of 3), and the off-policy linear learners (Greedy-GQ's second weights).
+        (
+            "linear_sarsa",
+            "small_2uav",
+            ("train.envs=41", "agents.linear_sarsa.n_steps=3", "train.total_frames=8200"),
+        ),
+        ("linear_q", "small_2uav", ("train.envs=41", "train.total_frames=8200")),
+        ("greedy_gq", "small_2uav", ("train.envs=41", "train.total_frames=8200")),
         # Sparse joint counts (4 UAVs: 200^4 joint states), which each member keeps itself.
         pytest.param(  # fused exactly in tests/test_tabular.py too
             "decentral_q",

@@ -32,7 +32,10 @@ from deepnoma.agents.central_q import CentralQ
 from deepnoma.agents.decentral_q import DecentralQ, IndependentQ, JointVisitCounter
 from deepnoma.agents.deep_common import DeepQLearner
 from deepnoma.agents.dqn import DQN
+from deepnoma.agents.greedy_gq import GreedyGQ
 from deepnoma.agents.idqn import IDQN
+from deepnoma.agents.linear_common import LinearJointLearner
+from deepnoma.agents.linear_q import LinearQLearning
 from deepnoma.agents.linear_sarsa import LinearSarsa
 from deepnoma.agents.off_policy import GTD2, TDC, EmphaticTD, OffPolicyNStepTD, OffPolicyTD
 from deepnoma.agents.prediction import LSTD, GradientMC, NStepTD, PredictionLearner, SemiGradientTD
@@ -64,10 +67,13 @@ __all__ = [
     "EmphaticTD",
     "EpsilonGreedy",
     "GradientMC",
+    "GreedyGQ",
     "GreedyPolicy",
     "IndependentQ",
     "JointVisitCounter",
     "LearnerSpec",
+    "LinearJointLearner",
+    "LinearQLearning",
     "LinearSarsa",
     "NStepTD",
     "OffPolicyNStepTD",
@@ -91,6 +97,8 @@ LEARNERS: tuple[Learner, ...] = (
     DecentralQ,
     IndependentQ,
     LinearSarsa,
+    LinearQLearning,
+    GreedyGQ,
     DQN,
     IDQN,
     VDN,

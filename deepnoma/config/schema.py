@@ -48,7 +48,9 @@ from deepnoma.config.learners import (
     DqnConfig,
     EpsilonSchedule,
     GradientTDConfig,
+    GreedyGQConfig,
     IdqnConfig,
+    LinearQConfig,
     LinearSarsaConfig,
     LSTDConfig,
     NStepTDConfig,
@@ -85,9 +87,11 @@ __all__ = [
     "EpsilonSchedule",
     "EvalConfig",
     "GradientTDConfig",
+    "GreedyGQConfig",
     "GridConfig",
     "IdqnConfig",
     "LSTDConfig",
+    "LinearQConfig",
     "LinearSarsaConfig",
     "LoggerConfig",
     "MovingUsers",
@@ -344,7 +348,9 @@ class AgentsConfig(_Section):
         central_q: Centralized joint Q-learning (section II).
         decentral_q: Decentralized Q-learning with the frequency-scaled reward (section III).
         independent_q: Decentralized Q-learning on the eq. (20) reward without eq. (21).
-        linear_sarsa: Centralized linear semi-gradient Sarsa (section II-C).
+        linear_sarsa: Centralized linear semi-gradient (n-step) Sarsa (section II-C).
+        linear_q: Centralized semi-gradient Q-learning with linear features (off-policy).
+        greedy_gq: Centralized Greedy-GQ with linear features (off-policy, gradient TD).
         dqn: Centralized DQN over the joint action (section II-C, function approximation).
         idqn: Independent DQN per UAV, shared parameters, agent id in the observation.
         vdn: Value decomposition networks on the team reward.
