@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from numpy_reference import NumpySequentialQ
 
 from deepnoma.agents import make_agent
-from deepnoma.compiled.loop import CompiledQLoop
+from deepnoma.agents.compiled_loop import CompiledQLoop
 from deepnoma.config import load_config
 from deepnoma.runtime import configure_threads
 from deepnoma.training.sequential import SequentialLoop

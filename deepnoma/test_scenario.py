@@ -15,13 +15,9 @@ import numpy as np
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.actions import (
-    joint_actions,
-)
+from deepnoma.agents.finished_run import policy_joint_actions
 from deepnoma.config.schema import EvalConfig, ScenarioConfig
 from deepnoma.envs import UavNomaEnv, draw_user_sequence
-from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.oracles.value_iteration import joint_states
 
 __all__ = ["TestResult", "common_draws", "policy_joint_actions", "run_test", "static_result"]
 
@@ -123,25 +119,6 @@ def run_test(
         collisions=td["next", "collision"][0].numpy(),
         steady_slots=cfg.steady_slots,
     )
-
-
-def policy_joint_actions(policy: TensorDictModuleBase, scenario: ScenarioConfig) -> torch.Tensor:
-    """The joint action ``policy`` takes in every joint state: ``[G^N]`` int64.
-
-    Joint states and joint actions are numbered as in ``oracle_vi`` (UAV 0 most significant),
-    so the result scores with ``compare_policy_to_optimal``. The policy sees each state as it
-    would in an episode (every observation key of the env), so any learner's greedy policy
-    works, tabular or not.
-
-    Args:
-        policy: Writes ``("agents", "action")`` from the env's observation keys.
-        scenario: The scenario (small enough for ``G^N`` copies of the env).
-    """
-    cells = joint_states(NomaSimulator(scenario, batch_size=1))
-    env = UavNomaEnv(scenario, batch_size=cells.shape[0])
-    with torch.no_grad():
-        actions = policy(env.observe(cells)).get(("agents", "action"))
-    return joint_actions(actions.cpu(), env.sim.n_actions)
 
 
 def static_result(

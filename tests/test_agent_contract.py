@@ -73,7 +73,9 @@ def test_every_learner_declares_its_name_and_config_section():
 
 
 def test_register_agent_refuses_a_broken_contract(monkeypatch):
-    monkeypatch.setattr(agents, "AGENTS", dict(AGENTS))
+    from deepnoma.agents import registry
+
+    monkeypatch.setattr(registry, "AGENTS", dict(AGENTS))  # the registry's own dict
     with pytest.raises(TypeError, match="DeepQLearner is not a concrete"):
         register_agent(DeepQLearner)
 
@@ -86,16 +88,16 @@ def test_register_agent_refuses_a_broken_contract(monkeypatch):
     class WrongSection(DQN):
         config_class: ClassVar[type[BaseModel]] = IdqnConfig
 
-    del agents.AGENTS["dqn"]
+    del registry.AGENTS["dqn"]
     with pytest.raises(
         TypeError,
         match=r"config_class is IdqnConfig, but the config section agents\.dqn is DqnConfig: "
         "make them the same, or choose another name",
     ):
         register_agent(WrongSection)
-    assert "dqn" not in agents.AGENTS
+    assert "dqn" not in registry.AGENTS
     register_agent(DQN)  # the real one fits its section again
-    assert agents.AGENTS["dqn"] is DQN
+    assert registry.AGENTS["dqn"] is DQN
 
 
 # ----------------------------------------------------------------------------- check()

@@ -5,12 +5,12 @@ import math
 import pytest
 import torch
 
-from deepnoma.agents.linear_sarsa import StateFeatures
 from deepnoma.approx.features import (
     FourierBasis,
     PolynomialBasis,
     RadialBasis,
     StateAggregation,
+    StateFeatures,
     TileCoding,
     feature_matrix,
     joint_cells,

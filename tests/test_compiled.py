@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from deepnoma import physics
 from deepnoma.agents import make_agent
 from deepnoma.agents.base import CounterStream
-from deepnoma.compiled.loop import CompiledQLoop, compiled_loop_problems, keep_factors
+from deepnoma.agents.compiled_loop import CompiledQLoop, compiled_loop_problems, keep_factors
 from deepnoma.compiled.streams import counter_word, uniform24
 from deepnoma.compiled.world import slot, world_arrays
 from deepnoma.config import load_config

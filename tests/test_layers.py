@@ -29,6 +29,7 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
         "errors": ("deepnoma.errors",),
         "policies": ("deepnoma.policies",),
         "package": ("deepnoma",),
+        "progress": ("deepnoma.progress",),
     },
     # The scenario's parts: user and channel models (config classes and their batched parts)
     # and their registries, above the physics they call and below the config that names them.
@@ -38,17 +39,26 @@ LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     # Typed configs and presets, and pure functions of a config (threads and devices, schedules).
     # Beside them, the plugins every program imports before it reads a config (a peer: it knows
     # no config, only which modules to import).
+    # Beside them too, the compiled one-copy schedule of the physics and of the tabular updates
+    # (numba), which the envs' one-copy faces and the tabular learners' compiled loops call.
     {
         "config": ("deepnoma.config", "deepnoma.runtime", "deepnoma.schedules"),
         "plugins": ("deepnoma.plugins",),
+        "compiled": ("deepnoma.compiled",),
     },
     # What a run leaves on disk: the run folder and its checkpoint files, known to training,
     # evaluation and sweeps alike.
     {"runs": ("deepnoma.training.run_dir", "deepnoma.training.checkpoint")},
     # The batched simulator and its faces (TorchRL, Gymnasium, PettingZoo).
     {"envs": ("deepnoma.envs",)},
-    # The learners and the non-learning references: neither knows the other.
-    {"agents": ("deepnoma.agents",), "oracles": ("deepnoma.oracles",)},
+    # The non-learning references: exact values (value iteration, policy evaluation and the
+    # exact objectives of chapters 9-11, which are pure functions of the model), placements.
+    {"oracles": ("deepnoma.oracles", "deepnoma.approx.objectives")},
+    # Function approximation: features, the learning rules, and the exact targets a prediction
+    # learner is scored against (which the oracles compute).
+    {"approx": ("deepnoma.approx",)},
+    # The learners: above the references, since a prediction learner measures itself exactly.
+    {"agents": ("deepnoma.agents",)},
     # The paper's test (common user draws, greedy rollouts), shared by training and evaluation.
     {"test_scenario": ("deepnoma.test_scenario",)},
     # The training loop and the evaluation of finished runs: peers, so evaluating a run never

@@ -242,7 +242,7 @@ def test_the_acting_policy_draws_its_exact_probabilities():
 
 
 def test_a_target_around_a_finished_run_is_that_runs_greedy_policy(tmp_path):
-    from deepnoma.test_scenario import policy_joint_actions
+    from deepnoma.agents.finished_run import policy_joint_actions, run_greedy_actions
 
     control = tmp_path / "central"
     cfg = load_config(
@@ -267,14 +267,15 @@ def test_a_target_around_a_finished_run_is_that_runs_greedy_policy(tmp_path):
     assert learner.policy.epsilon == 0.2
     assert learner.prediction_reference()["target"] == f"epsilon-greedy (0.2) around run {control}"
     # The same policy named by a spec resolves to the same contents (the caches' key).
-    again = resolve_policy(pcfg.scenario, PolicySpec("epsilon_greedy", 0.2, str(control)), 1024)
+    spec = PolicySpec("epsilon_greedy", 0.2, str(control))
+    again = resolve_policy(pcfg.scenario, spec, 1024, run_greedy=greedy)
     assert again.digest == learner.target.digest
     # A prediction run has no policy of its own to be a target.
     other = tmp_path / "pred"
     small = ["train.envs=16", "train.total_frames=640", "train.progress=false"]
     Trainer(load_config("tiny_2uav", ["agent=lstd", *small]), other).run()
     with pytest.raises(ConfigError, match="a prediction learner that has no policy"):
-        resolve_policy(pcfg.scenario, PolicySpec("greedy", 0.0, str(other)), 1024)
+        run_greedy_actions(str(other), pcfg.scenario)
 
 
 # ---------------------------------------------------------------------- what is refused

@@ -65,6 +65,7 @@ class CentralQ(QTableAgent):
     label: ClassVar[str] = "Centralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
     has_joint_q: ClassVar[bool] = True
+    compiled_kernel: ClassVar[str] = "central"  # deepnoma.agents.compiled_loop.kernel_of
     reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
         ("joint_index",),
         ("agents", "action_mask"),

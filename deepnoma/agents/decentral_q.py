@@ -145,6 +145,7 @@ class DecentralQ(QTableAgent):
     name: ClassVar[str] = "decentral_q"
     label: ClassVar[str] = "Decentralized Q-learning"
     config_class: ClassVar[type[BaseModel]] = TabularQConfig
+    compiled_kernel: ClassVar[str] = "decentral"  # deepnoma.agents.compiled_loop.kernel_of
     has_joint_q: ClassVar[bool] = True
     reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
         ("agents", "info", "cell_index"),

@@ -24,7 +24,7 @@ another, bit-identical on CPU to their runs alone.
 from __future__ import annotations
 
 import copy
-from typing import TYPE_CHECKING, Any, cast
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -38,9 +38,6 @@ from torch import nn
 from torchrl.objectives import ValueEstimators
 
 from deepnoma.agents.base import SeedStack
-
-if TYPE_CHECKING:
-    from deepnoma.agents.deep_common import DeepQLearner
 
 __all__ = ["FusedDeepQ", "StackedModule", "stack_network"]
 
@@ -192,7 +189,9 @@ class FusedDeepQ(SeedStack):
     def __init__(self, members: list[Any], batch_size: int) -> None:
         super().__init__(members, batch_size)
         # The same list, typed as what it holds (SeedStack types its members SeedLearner).
-        self._deep_members = cast("list[DeepQLearner]", self.members)
+        # DeepQLearner members, typed loosely: deep_common imports this module, so this one
+        # does not import it back (tests/test_layers.py: no import circles, typed ones included).
+        self._deep_members: list[Any] = list(self.members)
         self.k = len(members)
         lead = members[0]
         self.cfg = lead.cfg

@@ -48,6 +48,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from deepnoma.actions import joint_actions, split_joint_actions
 from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
+from deepnoma.agents.finished_run import run_greedy_actions
 from deepnoma.approx import rules
 from deepnoma.approx.features import (
     BinaryFeatures,
@@ -270,7 +271,11 @@ class PredictionLearner(Agent):
         self.n_features = _n_features(self.features)
         self.gamma = float(cfg.gamma)
         # The policies (their greedy actions cached by content: a stack shares them).
-        self.target = resolve_policy(self.scenario, self._target_spec(), cfg.oracle_draws)
+        spec = self._target_spec()
+        run_greedy = None
+        if spec.run is not None and spec.kind in ("greedy", "epsilon_greedy"):
+            run_greedy = run_greedy_actions(spec.run, self.scenario)
+        self.target = resolve_policy(self.scenario, spec, cfg.oracle_draws, run_greedy=run_greedy)
         self.behaviour = self._behaviour(self.target)
         acting = self.behaviour or self.target
         self._act_greedy = acting.greedy.to(self.device)

@@ -134,7 +134,7 @@ class QTableAgent(Agent):
         None when the scenario or the learner is beyond it (``compiled_loop_problems``); the
         trainer then uses the torch loop, which draws and learns the same.
         """
-        from deepnoma.compiled.loop import CompiledQLoop, compiled_loop_problems
+        from deepnoma.agents.compiled_loop import CompiledQLoop, compiled_loop_problems
 
         if compiled_loop_problems(self, env.sim):
             return None

@@ -32,6 +32,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from deepnoma.actions import from_digits, to_digits
+
 __all__ = [
     "TABLE_MAX",
     "BinaryFeatures",
@@ -40,6 +42,7 @@ __all__ = [
     "PolynomialBasis",
     "RadialBasis",
     "StateAggregation",
+    "StateFeatures",
     "TileCoding",
     "ValueNetwork",
     "feature_matrix",
@@ -47,6 +50,7 @@ __all__ = [
     "normalized_coordinates",
 ]
 
+_FEATURE_TABLE_MAX = 2**22  # active-feature indices tabulated by joint state (32 MiB at most)
 TABLE_MAX = 2**23
 """Most entries (joint states x features) of a tabulated dense feature map (64 MiB float64)."""
 
@@ -86,6 +90,149 @@ def _check_cells(cells: torch.Tensor, n_uavs: int) -> torch.Tensor:
     if c.dtype.is_floating_point or c.dim() < 1 or c.shape[-1] != n_uavs:
         raise ValueError(f"cells must be [..., {n_uavs}] integer flat cells, got {list(c.shape)}")
     return c.long()
+
+
+class StateFeatures:
+    """Sparse binary features ``x(s)`` of a joint state, given by the indices of the active ones.
+
+    Layout of the ``F`` features (every block is one-hot, so exactly ``n_active`` are 1):
+
+    * **Cells**, ``N * K_cell`` active out of ``N * per_uav``: for UAV ``i`` at 0-based flat cell
+      ``c``, ``i * per_uav + cell_table[c, k]`` for ``k < K_cell``.
+
+      - ``onehot``: ``per_uav = G`` and ``cell_table[c] = [c]`` (``K_cell = 1``): a table of each
+        UAV's cell.
+      - ``tiles``: ``n_tilings`` grid tilings of square tiles ``tile_width`` cells wide, tiling
+        ``t`` shifted by ``(t, 3t) mod tile_width`` cells (Sutton & Barto 9.5.4's asymmetric
+        ``(1, 3)`` displacement; on a grid of whole cells only whole-cell shifts differ). A tile
+        is active when it holds the UAV's cell: nearby cells share tiles (generalization),
+        and with ``n_tilings = tile_width`` every cell still has its own set of tiles.
+
+    * **Pairs**, 1 active per pair ``i < j`` (pairs in lexicographic order) when
+      ``relative_clip = K > 0``: the one-hot of the clipped offset
+      ``dx = clip(x_j - x_i, -K, K)``, ``dy = clip(y_j - y_i, -K, K)``, at
+      ``pair_base + p * (2K + 1)^2 + (dx + K) * (2K + 1) + (dy + K)``. With ``K >= 2`` every
+      configuration from which one joint move can put two UAVs in one cell (``|dx| + |dy| <= 2``)
+      has its own feature, so with per-joint-action weights the immediate collision penalty is
+      a function of this feature alone: that is how the centralized learner sees collisions.
+    * **Pair regions**, 1 active per pair when ``pair_regions = R > 0``: the grid is cut into
+      ``R x R``-cell regions (``ceil(Nx / R) * ceil(Ny / R) = Q`` of them, region
+      ``(x // R) * ceil(Ny / R) + y // R`` of 0-based ``(x, y)``) and the feature is the one-hot
+      of the pair's regions, at ``region_base + p * Q^2 + region_i * Q + region_j``. A coarse
+      conjunction (Sutton & Barto 9.5): additive per-UAV cell terms cannot make one UAV's best
+      move depend on where another UAV is (which cluster is already served); this block can,
+      at a coarse scale.
+    * **Bias**, always active, the last feature ``F - 1``.
+
+    Args:
+        nx: Cells along x.
+        ny: Cells along y.
+        n_uavs: N.
+        features: ``"onehot"`` or ``"tiles"``.
+        relative_clip: K (0: no pair features).
+        tile_width: Tile side in cells (``tiles`` only).
+        n_tilings: Number of tilings (``tiles`` only).
+        pair_regions: Region side R of the pair-region block (0: no such block).
+        device: Device of the index tables.
+    """
+
+    def __init__(
+        self,
+        nx: int,
+        ny: int,
+        n_uavs: int,
+        features: str = "onehot",
+        relative_clip: int = 2,
+        tile_width: int = 4,
+        n_tilings: int = 4,
+        pair_regions: int = 0,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.nx, self.ny, self.n_uavs = nx, ny, n_uavs
+        cells = torch.arange(nx * ny, device=device)
+        self.xy = torch.stack([cells // ny, cells % ny], dim=-1)  # [G, 2] 0-based (x-1, y-1)
+        if features == "onehot":
+            self.cell_table = cells.unsqueeze(-1)  # [G, 1]
+            self.per_uav = nx * ny
+        elif features == "tiles":
+            w = tile_width
+            t = torch.arange(n_tilings, device=device)
+            shift = torch.stack([t % w, (3 * t) % w], dim=-1)  # [T, 2] whole cells
+            tiles_x, tiles_y = nx // w + 2, ny // w + 2  # covers every shift
+            tile = (self.xy.unsqueeze(1) + shift) // w  # [G, T, 2]
+            per_tiling = tiles_x * tiles_y
+            self.cell_table = t * per_tiling + tile[..., 0] * tiles_y + tile[..., 1]  # [G, T]
+            self.per_uav = n_tilings * per_tiling
+        else:
+            raise ValueError(f"features must be 'onehot' or 'tiles', got {features!r}")
+        self.k = relative_clip
+        pairs = torch.combinations(torch.arange(n_uavs, device=device), r=2)
+        if relative_clip == 0 or n_uavs < 2:
+            pairs = pairs[:0]
+        self.pair_i, self.pair_j = pairs[:, 0], pairs[:, 1]  # [P]
+        self.pair_size = (2 * relative_clip + 1) ** 2
+        self.pair_base = n_uavs * self.per_uav
+        self.region_base = self.pair_base + pairs.shape[0] * self.pair_size
+        all_pairs = torch.combinations(torch.arange(n_uavs, device=device), r=2)
+        if pair_regions == 0:
+            all_pairs = all_pairs[:0]
+        self.region_i, self.region_j = all_pairs[:, 0], all_pairs[:, 1]  # [P']
+        r = max(pair_regions, 1)
+        ry = -(-ny // r)
+        self.n_regions = -(-nx // r) * ry
+        self.region = (self.xy[:, 0] // r) * ry + self.xy[:, 1] // r  # [G]
+        self.bias = self.region_base + all_pairs.shape[0] * self.n_regions**2
+        self.n_features = self.bias + 1
+        self.n_active = n_uavs * self.cell_table.shape[1] + pairs.shape[0] + all_pairs.shape[0] + 1
+        self._region_offset = self.region_base + torch.arange(all_pairs.shape[0], device=device) * (
+            self.n_regions**2
+        )
+        self._uav_offset = (torch.arange(n_uavs, device=device) * self.per_uav).view(-1, 1)
+        self._pair_offset = self.pair_base + torch.arange(pairs.shape[0], device=device) * (
+            self.pair_size
+        )
+        # The active features of every joint state, when few enough: one gather per call.
+        g = nx * ny
+        self._table: torch.Tensor | None = None
+        if g**n_uavs * self.n_active <= _FEATURE_TABLE_MAX:
+            every = torch.arange(g**n_uavs, device=device)
+            self._table = self._active(to_digits(every, n_uavs, g))
+
+    def active(self, cells: torch.Tensor) -> torch.Tensor:
+        """Indices of the active features of joint states.
+
+        Args:
+            cells: ``[..., N]`` int64 0-based flat cells, ``(x - 1) * Ny + (y - 1)``.
+
+        Returns:
+            ``[..., n_active]`` int64 distinct feature indices in ``0..F-1``: cells (UAV by
+            UAV), pair offsets, pair regions, bias.
+        """
+        if self._table is None:
+            return self._active(cells)
+        joint = from_digits(cells, self.nx * self.ny)
+        return self._table.index_select(0, joint.reshape(-1)).view(*joint.shape, self.n_active)
+
+    def _active(self, cells: torch.Tensor) -> torch.Tensor:
+        """``active`` computed from the cells (what the table holds, and the large-grid path)."""
+        lead = cells.shape[:-1]
+        per_cell = self.cell_table[cells] + self._uav_offset  # [..., N, K_cell]
+        per_cell = per_cell.reshape(*lead, per_cell.shape[-2] * per_cell.shape[-1])
+        parts = [per_cell]
+        if self.pair_i.numel():
+            xy = self.xy[cells]  # [..., N, 2]
+            d = (xy[..., self.pair_j, :] - xy[..., self.pair_i, :]).clamp(-self.k, self.k)
+            d = d + self.k
+            parts.append(self._pair_offset + d[..., 0] * (2 * self.k + 1) + d[..., 1])
+        if self.region_i.numel():
+            reg = self.region[cells]  # [..., N]
+            parts.append(
+                self._region_offset
+                + reg[..., self.region_i] * self.n_regions
+                + reg[..., self.region_j]
+            )
+        parts.append(torch.full((*lead, 1), self.bias, dtype=torch.long, device=cells.device))
+        return torch.cat(parts, dim=-1)
 
 
 class BinaryFeatures:
@@ -192,9 +339,6 @@ class TileCoding(BinaryFeatures):
         pair_regions: int = 0,
         features: str = "tiles",
     ) -> None:
-        # Imported here: the learners (deepnoma.agents) import this module.
-        from deepnoma.agents.linear_sarsa import StateFeatures
-
         self.state_features = StateFeatures(
             nx, ny, n_uavs, features, relative_clip, tile_width, n_tilings, pair_regions
         )

@@ -191,35 +191,6 @@ class JointPolicy:
     digest: str
 
 
-def _run_greedy(path: str, scenario: ScenarioConfig) -> torch.Tensor:
-    """The greedy joint action of every joint state of a finished run's learner: ``[S]``."""
-    from deepnoma.evaluation.report import load_run  # the report imports the learners
-    from deepnoma.test_scenario import policy_joint_actions
-    from deepnoma.training.run_dir import RunDir
-
-    folder = RunDir(path)
-    if not (folder.path / RunDir.CONFIG).is_file():
-        raise ConfigError(f"target_run={path} is not a run folder (no {RunDir.CONFIG})")
-    checkpoint = folder.final_checkpoint()
-    key = _digest(_scenario_key(scenario), hashlib.sha256(checkpoint.read_bytes()).hexdigest())
-
-    def make() -> torch.Tensor:
-        run = load_run(path)
-        if run.cfg.scenario != scenario:
-            raise ConfigError(
-                f"target_run={path} is a run of scenario {run.cfg.scenario.name!r} (or of a "
-                f"different version of it), not of {scenario.name!r}: give a run of this scenario"
-            )
-        if run.agent.kind != "control":
-            raise ConfigError(
-                f"target_run={path} is a run of agent={run.cfg.agent}, a prediction learner "
-                "that has no policy of its own: give a run of a control learner"
-            )
-        return policy_joint_actions(run.agent.greedy_policy(), scenario)
-
-    return _cached("run", key, make)
-
-
 def _optimal_greedy(scenario: ScenarioConfig, gamma: float, n_draws: int) -> torch.Tensor:
     """The greedy joint action of value iteration's ``Q*`` on the cached joint MDP: ``[S]``."""
     from deepnoma.oracles.value_iteration import oracle_vi
@@ -235,7 +206,11 @@ def _optimal_greedy(scenario: ScenarioConfig, gamma: float, n_draws: int) -> tor
 
 
 def resolve_policy(
-    scenario: ScenarioConfig, spec: PolicySpec, n_draws: int, around: JointPolicy | None = None
+    scenario: ScenarioConfig,
+    spec: PolicySpec,
+    n_draws: int,
+    around: JointPolicy | None = None,
+    run_greedy: torch.Tensor | None = None,
 ) -> JointPolicy:
     """The ``JointPolicy`` of ``spec`` on ``scenario`` (its greedy actions cached).
 
@@ -245,17 +220,24 @@ def resolve_policy(
         n_draws: User draws of the joint MDP's rewards (for ``Q*``).
         around: For a behaviour policy: explore around this policy's greedy actions instead
             of resolving ``spec``'s own table (``spec.kind`` must be ``"epsilon_greedy"``).
+        run_greedy: ``[S]`` the greedy joint actions of ``spec.run``'s learner, needed when
+            ``spec.run`` is set (``deepnoma.agents.finished_run.run_greedy_actions`` reads
+            them: a learner is restored above this layer).
 
     Raises:
         ConfigError: For a ``run`` that is missing, of another scenario or of a prediction
             learner, or a scenario without an exact joint MDP.
     """
     with torch.device("cpu"):  # host-side tables, whatever the caller's default device
-        return _resolve(scenario, spec, n_draws, around)
+        return _resolve(scenario, spec, n_draws, around, run_greedy)
 
 
 def _resolve(
-    scenario: ScenarioConfig, spec: PolicySpec, n_draws: int, around: JointPolicy | None
+    scenario: ScenarioConfig,
+    spec: PolicySpec,
+    n_draws: int,
+    around: JointPolicy | None,
+    run_greedy: torch.Tensor | None,
 ) -> JointPolicy:
     allowed = allowed_joint_actions(scenario)
     if spec.kind == "uniform":
@@ -265,7 +247,9 @@ def _resolve(
         if around is not None:
             greedy = around.greedy
         elif spec.run is not None:
-            greedy = _run_greedy(spec.run, scenario)
+            if run_greedy is None:
+                raise ValueError(f"{spec.label}: pass the run's greedy actions (run_greedy)")
+            greedy = run_greedy.to(device="cpu", dtype=torch.int64)
         else:
             greedy = _optimal_greedy(scenario, spec.gamma, n_draws)
         epsilon = spec.epsilon if spec.kind == "epsilon_greedy" else 0.0

@@ -78,7 +78,7 @@ class Steps(NamedTuple):
         floor: The visit schedule's smallest step.
         gamma: ``[1]`` the discount in the tables' dtype (torch multiplies in it).
         keep: ``[N]`` float64 ``apply_sequentially``'s kept fraction of each of a slot's
-            entries under the constant step (``deepnoma.compiled.loop.keep_factors``).
+            entries under the constant step (``deepnoma.agents.compiled_loop.keep_factors``).
     """
 
     schedule: int

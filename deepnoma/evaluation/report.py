@@ -33,11 +33,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from deepnoma.agents import AGENTS, Agent, make_agent
+from deepnoma.agents import AGENTS, Agent
 from deepnoma.agents.central_q import joint_table_policy
+from deepnoma.agents.finished_run import restore_learner
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
-from deepnoma.errors import CheckpointError, RunDirError
+from deepnoma.errors import RunDirError
 from deepnoma.evaluation import stats
 from deepnoma.evaluation.prediction_report import (
     PredictionMethod,
@@ -70,7 +71,6 @@ from deepnoma.test_scenario import (
     run_test,
     static_result,
 )
-from deepnoma.training.run_dir import RunDir
 
 __all__ = [
     "NORMALIZATION_ANCHORS",
@@ -117,17 +117,8 @@ def load_run(run_dir: str | Path) -> LoadedRun:
             its metrics), or one of its files is damaged.
         CheckpointError: If its final checkpoint cannot be read.
     """
-    run = RunDir(run_dir)
-    cfg = run.read_config()
-    metrics, payload, _ = run.read_final()
-    sim = NomaSimulator(cfg.scenario, batch_size=1)
-    agent = make_agent(cfg, sim, seed=0)
-    try:
-        agent.load_state_dict(payload["agent"])
-    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
-        raise CheckpointError(
-            f"{run.final_checkpoint()} does not fit the run's config ({type(exc).__name__}: {exc})"
-        ) from None
+    restored = restore_learner(run_dir)
+    run, cfg, agent, metrics = restored.run, restored.cfg, restored.agent, restored.metrics
     try:
         with np.load(run.path / run.CURVES) as data:
             curves = {k: data[k] for k in data.files}

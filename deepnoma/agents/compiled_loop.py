@@ -43,19 +43,18 @@ def keep_factors(alpha: float, n: int) -> np.ndarray:
 def kernel_of(agent: Any) -> str | None:
     """Which compiled loop is ``agent``'s rule: "central", "decentral", or None.
 
-    A subclass that updates or acts otherwise than its base keeps the torch loop: the
-    compiled one would train it as its base.
+    A learner class names its kernel in ``compiled_kernel`` (``CentralQ``: "central",
+    ``DecentralQ``: "decentral"; read by attribute, so this module imports no learner). A
+    subclass that updates or acts otherwise than the class that named the kernel keeps the
+    torch loop: the compiled one would train it as that class.
     """
-    from deepnoma.agents.central_q import CentralQ
-    from deepnoma.agents.decentral_q import DecentralQ
-
     cls = type(agent)
-    for base, name in ((CentralQ, "central"), (DecentralQ, "decentral")):
-        own = ("update", "_greedy", "set_progress", "_scaled_rewards")
-        if issubclass(cls, base) and all(
-            getattr(cls, m, None) is getattr(base, m, None) for m in own
-        ):
-            return name
+    owner = next((c for c in cls.__mro__ if vars(c).get("compiled_kernel")), None)
+    if owner is None:
+        return None
+    own = ("update", "_greedy", "set_progress", "_scaled_rewards")
+    if all(getattr(cls, m, None) is getattr(owner, m, None) for m in own):
+        return str(vars(owner)["compiled_kernel"])
     return None
 
 
