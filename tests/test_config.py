@@ -161,6 +161,8 @@ def test_the_learner_sections_are_the_registered_ones_and_dump_as_before():
     # Learners added since come after them; a run's hash holds its own section alone
     # (deepnoma.training.run_dir.config_hash), so theirs change no older run's.
     later_learners = [
+        "linear_q",
+        "greedy_gq",
         "gradient_mc",
         "semi_gradient_td",
         "n_step_td",
@@ -178,6 +180,7 @@ def test_the_learner_sections_are_the_registered_ones_and_dump_as_before():
     later = {"encoder": "mlp", "encoder_features": 32}
     for name in ("dqn", "idqn", "vdn", "qmix"):
         assert {k: agents[name].pop(k) for k in later} == later
+    assert agents["linear_sarsa"].pop("n_steps") == 1  # n-step Sarsa, one step as before
     digest = hashlib.sha256(json.dumps(agents, sort_keys=True).encode()).hexdigest()
     assert digest == "44de3b1644f2fa523a44887e2217c249e6fd9677ecb3a50e718839ec74d1f75d"
     assert Config.model_validate(cfg.model_dump()) == cfg
