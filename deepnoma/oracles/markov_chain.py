@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import scipy.sparse as sp
@@ -74,16 +74,17 @@ def as_csr(matrix: Any, substochastic: bool = False) -> sp.csr_array:
         if m.layout == torch.sparse_csr:
             csr = sp.csr_array(
                 (m.values().numpy(), m.col_indices().numpy(), m.crow_indices().numpy()),
-                shape=tuple(m.shape),
+                shape=_matrix_shape(m),
             )
         elif m.layout == torch.sparse_coo:
             m = m.coalesce()
             i = m.indices().numpy()
-            csr = sp.csr_array((m.values().numpy(), (i[0], i[1])), shape=tuple(m.shape))
+            csr = sp.csr_array((m.values().numpy(), (i[0], i[1])), shape=_matrix_shape(m))
         else:
             csr = sp.csr_array(m.numpy())
     elif sp.issparse(matrix):
-        csr = sp.csr_array(matrix, dtype=np.float64)
+        # scipy-stubs has no overload for a sparse argument with a dtype (scipy takes it).
+        csr = sp.csr_array(matrix, dtype=np.float64)  # type: ignore[call-overload]
     else:
         csr = sp.csr_array(np.asarray(matrix, dtype=np.float64))
     csr.sum_duplicates()
@@ -101,6 +102,14 @@ def as_csr(matrix: Any, substochastic: bool = False) -> sp.csr_array:
             "probabilities of the next state (rows over the allowed moves)"
         )
     return csr
+
+
+def _matrix_shape(m: torch.Tensor) -> tuple[int, int]:
+    """The shape of a sparse torch matrix, typed as scipy's ``(M, N)``.
+
+    Not checked here: scipy's constructor rejects a shape of any other length (ValueError).
+    """
+    return cast("tuple[int, int]", tuple(m.shape))
 
 
 def _vector(x: Any, n: int, what: str) -> np.ndarray:
@@ -123,7 +132,7 @@ def _distribution(x: Any, n: int, what: str) -> np.ndarray:
     return d
 
 
-def _solve(matrix: sp.sparray, rhs: np.ndarray, what: str, tol: float) -> np.ndarray:
+def _solve(matrix: sp.sparray | sp.spmatrix, rhs: np.ndarray, what: str, tol: float) -> np.ndarray:
     """``matrix @ x = rhs`` for a nonsingular sparse system, checked by its residual.
 
     Sparse LU up to ``_DIRECT_MAX`` unknowns. Above, BiCGSTAB (restarted from its last iterate
@@ -134,11 +143,11 @@ def _solve(matrix: sp.sparray, rhs: np.ndarray, what: str, tol: float) -> np.nda
     Raises:
         RuntimeError: If no method reaches the tolerance (a singular or ill-posed system).
     """
-    n = matrix.shape[0]
+    a = sp.csc_array(matrix)
+    n = a.shape[0]
     if n == 0:
         return np.zeros(0)
-    a = sp.csc_array(matrix)
-    norm = float(np.abs(a).sum(axis=1).max())
+    norm = float(abs(a).sum(axis=1).max())  # abs: elementwise on the stored entries
     scale = float(np.abs(rhs).max())
 
     def excess(x: np.ndarray) -> float:
@@ -339,7 +348,13 @@ def _closed_classes(p: sp.csr_array) -> tuple[np.ndarray, int]:
     n = p.shape[0]
     graph = sp.csr_array((p.data > 0, p.indices, p.indptr), shape=p.shape)
     graph.eliminate_zeros()
-    n_comp, comp = csgraph.connected_components(graph, directed=True, connection="strong")
+    # scipy-stubs wants integer or float entries of a sparse graph; scipy takes bool too
+    # (validate_graph converts it to float64).
+    n_comp, comp = csgraph.connected_components(
+        graph,  # type: ignore[arg-type]
+        directed=True,
+        connection="strong",
+    )
     coo = graph.tocoo()
     leaves = np.zeros(n_comp, dtype=bool)
     crossing = comp[coo.row] != comp[coo.col]
