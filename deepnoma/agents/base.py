@@ -28,7 +28,7 @@ Both kinds declare the same class attributes (``LearnerSpec``): the registry, th
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, ClassVar, Literal
 
 import torch
@@ -114,6 +114,7 @@ class LearnerSpec:
             raise TypeError(f"{cls.__qualname__}.kind={cls.kind!r}: use 'control' or 'prediction'")
         declared = contract is not None and not getattr(cls, "_container", False)
         if declared and cls.kind == "prediction":
+            assert contract is not None  # declared implies a contract base
             if cls.objectives is contract.objectives:  # type: ignore[attr-defined]
                 raise TypeError(
                     f"{cls.__qualname__} declares kind='prediction' but does not implement "
@@ -447,6 +448,7 @@ def first_nonfinite(tree: Any, path: str) -> str | None:
         if tree.is_floating_point() and not bool(torch.isfinite(tree).all()):
             return path or "state"
         return None
+    items: Iterable[tuple[Any, Any]]
     if isinstance(tree, dict):
         items = tree.items()
     elif isinstance(tree, (list, tuple)):
@@ -543,7 +545,8 @@ class EpsilonGreedy(TensorDictModuleBase):
     ) -> None:
         super().__init__()
         self.in_keys = list(in_keys)
-        self.out_keys = [("agents", "action")]
+        # tensordict's setter annotates the keys as Tuple[str] (one-element tuples).
+        self.out_keys = [("agents", "action")]  # type: ignore[list-item]
         self.greedy = greedy
         self.per_uav = per_uav
         self.epsilon = 1.0
@@ -628,7 +631,8 @@ class GreedyPolicy(TensorDictModuleBase):
     def __init__(self, greedy: Callable[[TensorDictBase], torch.Tensor], in_keys: list[Any]):
         super().__init__()
         self.in_keys = list(in_keys)
-        self.out_keys = [("agents", "action")]
+        # tensordict's setter annotates the keys as Tuple[str] (one-element tuples).
+        self.out_keys = [("agents", "action")]  # type: ignore[list-item]
         self.greedy = greedy
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

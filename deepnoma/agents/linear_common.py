@@ -14,7 +14,7 @@ Each learner adds its own rule (``update``) and state.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import torch
 import torch.nn.functional as F
@@ -146,6 +146,7 @@ class LinearJointLearner(Agent):
         seeds: One exploration seed per member (an int: one member).
     """
 
+    policy: EpsilonGreedy
     has_joint_q: ClassVar[bool] = True
     reads: ClassVar[tuple[tuple[str, ...], ...] | None] = (
         ("agents", "info", "cell_index"),
@@ -187,7 +188,8 @@ class LinearJointLearner(Agent):
         dev = sim.device
         self.n_features = self.features.n_features
         self.w = torch.zeros(k, self.n_features, self.n_joint, dtype=self.dtype, device=dev)
-        streams = "counter" if cfg.sequential else "torch"  # as the tabular learners'
+        # As the tabular learners'.
+        streams: Literal["torch", "counter"] = "counter" if cfg.sequential else "torch"
         self.policy = EpsilonGreedy(self._explore_greedy, KEYS, False, seeds, dev, streams)
         self.n_states = self.n_cells**self.n_uavs
         self._joint_allowed: torch.Tensor | None = None

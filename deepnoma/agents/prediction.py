@@ -187,6 +187,7 @@ class PredictionLearner(Agent):
     )
     off_policy: ClassVar[bool] = False
     linear_only: ClassVar[bool] = False
+    policy: EpsilonGreedy
 
     # ------------------------------------------------------------------ contract
     @classmethod
@@ -329,6 +330,7 @@ class PredictionLearner(Agent):
     def _max_square_norm(self) -> float:
         """``max_s ||x(s)||^2`` over every joint state (binary maps: their active count)."""
         fmap = self.features
+        assert not isinstance(fmap, ValueNetwork)  # called for the linear maps only
         if isinstance(fmap, BinaryFeatures):
             return float(fmap.n_active)
         cells = joint_cells(fmap.nx * fmap.ny, fmap.n_uavs)
@@ -446,10 +448,11 @@ class PredictionLearner(Agent):
         if self.ratio is not None:
             act = joint_actions(batch.get(("agents", "action")), self.n_actions)
             rho = self.ratio[batch.get("joint_index"), act]
+        next_cells = member_major(nxt.get(_CELLS))
         data = {
             "cells": member_major(cells),  # [K, B, T, N]
             "reward": member_major(reward),  # [K, B, T]
-            "next_cells": member_major(nxt.get(_CELLS)),
+            "next_cells": next_cells,
             "cont": member_major(cont),
             "rho": None if rho is None else member_major(rho),
         }
@@ -457,7 +460,7 @@ class PredictionLearner(Agent):
         errors = self._learn(data, ends)
         last_done = ends[-1]
         for i in range(k):
-            self.expect[i] = None if last_done else data["next_cells"][i, :, -1].clone()
+            self.expect[i] = None if last_done else next_cells[i, :, -1].clone()
             self.updates[i] += b * t
         metrics = []
         for i in range(k):
@@ -675,11 +678,12 @@ class WindowedPrediction(PredictionLearner):
 
     def __init__(self, cfg: PredictionConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
         super().__init__(cfg, sim, seeds)
-        self.history: list[dict[str, torch.Tensor] | None] = [None] * self.n_members
+        # Per member, its carried transitions by key (``rho`` None: on-policy).
+        self.history: list[dict[str, torch.Tensor | None] | None] = [None] * self.n_members
 
     def _stacked_history(self, like: dict[str, Any]) -> dict[str, Any]:
         """The members' carried transitions as ``[K, B, H, ...]`` (H = 0 when none)."""
-        parts = []
+        parts: list[dict[str, Any]] = []  # as ``like``: rho is None on-policy, the rest tensors
         for h in self.history:
             if h is None:
                 h = {key: None if like[key] is None else like[key][0][:, :0] for key in _HISTORY}
@@ -696,7 +700,9 @@ class WindowedPrediction(PredictionLearner):
         hist = self._stacked_history(data)
         errors = []
         for t, end in enumerate(ends):
-            step = {key: None if v is None else v[:, :, t : t + 1] for key, v in data.items()}
+            step: dict[str, Any] = {
+                key: None if v is None else v[:, :, t : t + 1] for key, v in data.items()
+            }
             hist = {
                 key: None if hist[key] is None else torch.cat([hist[key], step[key]], dim=2)
                 for key in _HISTORY
@@ -846,6 +852,7 @@ class LSTD(PredictionLearner):
     label: ClassVar[str] = "LSTD"
     config_class: ClassVar[type[BaseModel]] = LSTDConfig
     linear_only: ClassVar[bool] = True
+    cfg: LSTDConfig
 
     @classmethod
     def _own_problems(

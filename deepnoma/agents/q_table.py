@@ -9,7 +9,7 @@ generators each serve their member's rows, and keep every state's greedy action 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import torch
 from tensordict import TensorDictBase
@@ -68,6 +68,7 @@ class QTableAgent(Agent):
 
     cfg: TabularQConfig
     q: torch.Tensor
+    policy: EpsilonGreedy
 
     def _init_table(
         self,
@@ -97,7 +98,7 @@ class QTableAgent(Agent):
         self.entry_updates = torch.zeros(self.q.numel(), dtype=torch.long, device=device)
         self.updates = [0] * k
         # A sequential learner explores on counter streams, which its compiled loop draws too.
-        streams = "counter" if cfg.sequential else "torch"
+        streams: Literal["torch", "counter"] = "counter" if cfg.sequential else "torch"
         self.policy = EpsilonGreedy(
             self._explore_greedy, in_keys, per_uav, seeds, device, streams=streams
         )
