@@ -107,7 +107,9 @@ def _terminal_safe(value: torch.Tensor, continues: torch.Tensor | None) -> torch
     return value if continues is None else torch.where(continues > 0, value, 0.0)
 
 
-def _check(x: torch.Tensor, k: int, m: int, what: str) -> None:
+def _check(x: torch.Tensor, lead: tuple[int, ...], what: str) -> None:
+    """Check that ``x`` leads with ``lead``, the ``(K, M)`` of the rule's other inputs."""
+    k, m = lead
     if x.shape[:2] != (k, m):
         raise ValueError(f"{what} must lead with [K={k}, M={m}], got {list(x.shape)}")
 
@@ -305,7 +307,7 @@ def gradient_mc(
     Returns:
         ``(w', error)``: new weights ``[K, F]`` and ``G_t - v_hat(S_t)`` ``[K, M]``.
     """
-    _check(x, *returns.shape, "x")
+    _check(x, returns.shape, "x")
     value = linear_value(w, x) if value is None else value
     error = returns - value
     return semi_gradient_step(w, x, error, alpha), error
@@ -339,7 +341,7 @@ def semi_gradient_td(
     Returns:
         ``(w', delta)``: ``[K, F]`` and the TD errors ``[K, M]``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     value = linear_value(w, x) if value is None else value
     delta = td_error(reward, value, next_value, gamma, continues)
     return semi_gradient_step(w, x, delta, alpha), delta
@@ -374,7 +376,7 @@ def n_step_td(
     Returns:
         ``(w', error)``: ``[K, F]`` and ``G - v_hat(S_t)`` ``[K, M]``.
     """
-    _check(x, *rewards.shape[:2], "x")
+    _check(x, rewards.shape[:2], "x")
     value = linear_value(w, x) if value is None else value
     error = n_step_return(rewards, next_values, gamma, stops) - value
     return semi_gradient_step(w, x, error, alpha), error
@@ -406,7 +408,7 @@ def lstd_accumulate(
     Returns:
         ``(a', b')``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     boot = next_x if continues is None else next_x * continues.unsqueeze(-1)
     d = x - gamma * boot
     outer = torch.stack([xk.clone().T @ dk.clone() for xk, dk in zip(x, d, strict=True)])
@@ -468,7 +470,7 @@ def off_policy_td(
     Returns:
         ``(w', delta)``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     value = linear_value(w, x) if value is None else value
     delta = td_error(reward, value, next_value, gamma, continues)
     return semi_gradient_step(w, x, delta, alpha, weight=rho), delta
@@ -505,7 +507,7 @@ def off_policy_n_step_td(
     Returns:
         ``(w', error)``: ``[K, F]`` and ``G - v_hat(S_t)`` ``[K, M]``.
     """
-    _check(x, *rewards.shape[:2], "x")
+    _check(x, rewards.shape[:2], "x")
     value = linear_value(w, x) if value is None else value
     error = per_decision_return(rewards, next_values, value, rho, gamma, stops) - value
     return semi_gradient_step(w, x, error, alpha), error
@@ -544,7 +546,7 @@ def tdc(
     Returns:
         ``(w', v', delta)``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     boot = next_x if continues is None else next_x * continues.unsqueeze(-1)
     delta = reward + gamma * linear_value(w, boot) - linear_value(w, x)
     xv = linear_value(v, x)
@@ -586,7 +588,7 @@ def gtd2(
     Returns:
         ``(w', v', delta)``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     boot = next_x if continues is None else next_x * continues.unsqueeze(-1)
     delta = reward + gamma * linear_value(w, boot) - linear_value(w, x)
     xv = linear_value(v, x)
@@ -635,7 +637,7 @@ def emphatic_td(
         ``(w', delta, carry)``: new weights, TD errors and ``rho_t M_t`` ``[K, M]``, the next
         call's ``follow_on`` (reset it to 0 where an episode starts).
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     value = linear_value(w, x) if value is None else value
     emphasis = gamma * follow_on + interest
     delta = td_error(reward, value, next_value, gamma, continues)
@@ -674,7 +676,7 @@ def semi_gradient_q_learning(
     Returns:
         ``(w', delta)``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     best = _terminal_safe(next_values.masked_fill(~next_mask, float("-inf")).amax(-1), continues)
     delta = td_error(reward, _taken_value(w, x, action), best, gamma, continues)
     return _action_step(w, [(action, delta, x)], alpha), delta
@@ -718,7 +720,7 @@ def greedy_gq(
     Returns:
         ``(w', u', delta)``.
     """
-    _check(x, *reward.shape, "x")
+    _check(x, reward.shape, "x")
     q_next = action_values(w, next_x).masked_fill(~next_mask, float("-inf"))
     best_value, best = q_next.max(-1)
     best_value = _terminal_safe(best_value, continues)
@@ -760,7 +762,7 @@ def n_step_sarsa(
     Returns:
         ``(w', error)``: ``[K, A, F]`` and ``G - q(S_t, A_t)`` ``[K, M]``.
     """
-    _check(x, *rewards.shape[:2], "x")
+    _check(x, rewards.shape[:2], "x")
     error = n_step_return(rewards, next_values, gamma, stops) - _taken_value(w, x, action)
     return _action_step(w, [(action, error, x)], alpha), error
 
@@ -797,7 +799,7 @@ def differential_n_step_sarsa(
         ``(w', avg_reward', delta)``: ``R_bar`` moves by ``beta`` times the mean of the ``M``
         errors.
     """
-    _check(x, *rewards.shape[:2], "x")
+    _check(x, rewards.shape[:2], "x")
     excess = rewards - avg_reward.view(-1, 1, 1)
     delta = n_step_return(excess, next_values, 1.0, stops) - _taken_value(w, x, action)
     new_avg = avg_reward + _per_member(beta, avg_reward) * _mean_transitions(delta)
