@@ -680,6 +680,6 @@ class Config(_Section):
     def test_bytes(self) -> int:
         """A lower bound of the bytes of the test (``memory.eval_bytes``)."""
         s = self.scenario
-        part = s.users.build(s.grid.nx, s.grid.ny, 1, "cpu")  # its candidate cells, C
+        part = s.users.build(s.grid.nx, s.grid.ny, 1, torch.device("cpu"))  # its candidate cells, C
         cells = int(part.candidate_index.numel())
         return memory.eval_bytes(self.eval.draws, self.eval.slots, s.n_uavs, s.n_actions, cells)
