@@ -113,7 +113,7 @@ def _mean_interval(values: list[float]) -> tuple[float | None, float | None]:
     if not values:
         return None, None
     mean, half = stats.t_interval(values)
-    return float(mean), None if half is None else float(half)  # type: ignore[arg-type]
+    return float(mean), None if half is None else float(half)
 
 
 def prediction_rows(methods: dict[str, PredictionMethod]) -> list[dict[str, Any]]:

@@ -320,6 +320,7 @@ def _baselines(
         started: list[str] = []
 
         def step(name: str) -> None:
+            assert bar.total is not None  # made with a total, only raised here
             if bar.n >= bar.total - (1 if started else 0):  # a fallback step (even_split_bound)
                 bar.total = bar.n + 1 + (1 if started else 0)
             bar.set_postfix_str(f"solving {name}", refresh=False)
@@ -336,6 +337,7 @@ def _baselines(
         step("random policy")
         out.random = run_test(MaskedRandomPolicy(cfg.seed + 3), scenario, cfg, draws)
         bar.set_postfix_str(f"solved {', '.join(started)}", refresh=False)
+        assert bar.total is not None
         bar.update(bar.total - bar.n)
     return out
 
@@ -428,7 +430,7 @@ def run_discount(cfg: Config) -> float | None:
 
 
 def evaluate_runs(
-    run_dirs: list[str | Path],
+    run_dirs: Sequence[str | Path],
     eval_cfg: EvalConfig | None = None,
     ahead: BaselinesAhead | None = None,
 ) -> Report:
@@ -505,7 +507,7 @@ def evaluate_runs(
             )
         scoring.update()
     scoring.close()
-    reference = {
+    reference: dict[str, float] = {
         k: methods[k].results[0].steady_state
         for k in ("oracle_static", "oracle_vi", "per_slot_bound")
         if k in methods
@@ -550,7 +552,8 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
         finals = Counter(_cells_text(r, ny) for r in m.results)
         cells, count = finals.most_common(1)[0]
         successes = [_success(r.cells[-1], report.scenario) for r in m.results]
-        rated = successes[0] is not None
+        rated = successes[0] is not None  # the scenario decides: all None or all bool
+        wins = sum(bool(s) for s in successes)
         row: dict[str, Any] = {
             "method": m.name,
             "kind": m.kind,
@@ -558,9 +561,9 @@ def summary_rows(report: Report) -> list[dict[str, Any]]:
             "final_states": cells if len(finals) == 1 else f"{cells} ({count}/{len(m.results)})",
             "steady_sum_rate": mean,
             "ci95": half,
-            "success": f"{sum(successes)}/{len(successes)}" if rated else None,
+            "success": f"{wins}/{len(successes)}" if rated else None,
             "success_ci95": (
-                stats.wilson_interval(sum(successes), len(successes)) if rated and learner else None
+                stats.wilson_interval(wins, len(successes)) if rated and learner else None
             ),
             "collision_slots": float(np.mean([r.collisions.mean() for r in m.results])),
         }

@@ -251,7 +251,7 @@ class StackedTrainer:
             # Before any folder changes (a resume may discard a finished run's results).
             self._check_same_progress(
                 [
-                    (Path(m.run_dir), checkpoint_frames(m.run_dir)) if r else (m.run_dir, 0)
+                    (m.run_dir, checkpoint_frames(m.run_dir) if r else 0)
                     for m, r in zip(self.members, self.resume, strict=True)
                 ]
             )

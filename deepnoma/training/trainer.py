@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +35,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 
 from deepnoma.agents import AGENTS, Agent, make_agent, trainability_problems
+from deepnoma.agents.base import Stream
 from deepnoma.config import Config, ConfigError
 from deepnoma.envs import UavNomaEnv
 from deepnoma.errors import CheckpointError, RunDirError, TrainingDiverged, UserError
@@ -173,7 +175,7 @@ def note_rounding(cfg: Config, frames_per_batch: int, frames_done: int, per: str
 
 
 def probed_collector(
-    env: UavNomaEnv, policy: Any, frames_per_batch: int, generators: list[torch.Generator]
+    env: UavNomaEnv, policy: Any, frames_per_batch: int, generators: Sequence[Stream]
 ) -> Collector:
     """The trainer's Collector, its probing call kept off the exploration ``generators``.
 
@@ -243,6 +245,7 @@ def time_major_buffer(collector: Collector) -> bool:
         return False
     names = buffer.names
     slot_major = buffer.apply(lambda x: x.transpose(0, 1).contiguous().transpose(0, 1))
+    assert slot_major is not None  # apply without out= or inplace returns the new tensordict
     slot_major.names = names
     if buffer.is_locked:
         slot_major.lock_()
@@ -627,6 +630,7 @@ class Trainer:
             p = new_progress(cfg.train.envs)
         else:
             ckpt, self._pending = self._pending, None
+            assert ckpt is not None  # _restore kept it when it returned the progress p
             self.env.load_state_dict(ckpt["env"])
             collector.reset()  # the restored env continues its episodes on this reset
         logger = open_logger(cfg, run.path, resume_from=None if fresh else p.frames)
@@ -806,7 +810,9 @@ class Trainer:
             eval_wall_time=evals[:, 1],
             eval_steady=evals[:, 2],
             eval_last=evals[:, 3],
-            **objective_curves(p.objectives),
+            # mypy checks a str-keyed ** dict against savez's allow_pickle: bool too; these
+            # keys are curve names (objective_*).
+            **objective_curves(p.objectives),  # type: ignore[arg-type]
         )
         atomic_write(run.path / run.CURVES, lambda f: f.write(curves.getvalue()))
         metrics = {
