@@ -31,7 +31,7 @@ def test_ci_runs_the_readme_test_command():
     assert "pytest" in block and "-c constraints.txt" in block
 
 
-@pytest.mark.skip(reason="the learner files are being annotated on another branch")
+@pytest.mark.slow  # it checks the whole package; CI runs mypy as its own step
 def test_mypy_is_clean():
     # [tool.mypy] in pyproject.toml: basic mode on deepnoma/, with the pydantic plugin.
     out = subprocess.run([sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True)
