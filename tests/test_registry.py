@@ -86,9 +86,10 @@ def optimum() -> float:
 
 
 # Seed 0 in the default suite, the other seeds of SEEDS with -m slow; so are all seeds of the
-# two slowest learners here, whose learning the default suite sees elsewhere: dqn's in
-# tests/test_deep_agents.py (tiny_1uav), qmix's sibling value decomposition in vdn's seed 0.
-SLOW_EVEN_AT_SEED_0 = ("dqn", "qmix")
+# three slowest learners here, whose learning the default suite sees elsewhere: dqn's in
+# tests/test_deep_agents.py (tiny_1uav), the per-UAV networks of vdn and qmix in idqn's seed 0
+# (their mixing is checked exactly in tests/test_deep_agents.py).
+SLOW_EVEN_AT_SEED_0 = ("dqn", "qmix", "vdn")
 
 
 def _cases() -> list:
@@ -119,12 +120,19 @@ def test_learner_reaches_the_tiny_optimum(tmp_path, agent, seed, optimum):
         assert got >= optimum - 0.01, (got, optimum, fix)
 
 
-def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
+# One learner of each family for the default suite (every learner: the slow case).
+FAMILIES = ("central_q", "decentral_q", "linear_q", "vdn", "semi_gradient_td", "tdc")
+
+
+@pytest.mark.parametrize("which", ["families", pytest.param("every", marks=pytest.mark.slow)])
+def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script, which):
     """Each learner trained on a tiny budget, then all of them through evaluate.py.
 
     Two learners (a table and a network) go through train.py itself; the others through the
-    ``Trainer`` it calls, in this process, which spares a torch import per learner.
+    ``Trainer`` it calls, in this process, which spares a torch import per learner. The
+    default suite takes one learner of each family, the slow one every registered learner.
     """
+    chosen = {a: AGENTS[a] for a in (sorted(AGENTS) if which == "every" else FAMILIES)}
     runs = tmp_path / "runs"
     args = [
         "config=tiny_2uav",
@@ -134,7 +142,7 @@ def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
         "train.progress=false",
         "eval.draws=8",
     ]
-    for agent in sorted(AGENTS):
+    for agent in chosen:
         if agent in ("central_q", "vdn"):
             out = run_script(
                 "train.py", *args, f"agent={agent}", f"run_dir={runs / agent}", timeout=120
@@ -150,11 +158,11 @@ def test_train_py_and_evaluate_py_run_every_learner(tmp_path, run_script):
     rows = {r["method"]: r for r in results["rows"]}
     # Prediction learners (they estimate a given policy's values) have a table of their own.
     predicted = {r["agent"]: r for r in results["prediction"]["rows"]}
-    kinds = {agent: learner.kind for agent, learner in AGENTS.items()}
+    kinds = {agent: learner.kind for agent, learner in chosen.items()}
     assert {a for a, k in kinds.items() if k == "control"} <= set(rows)
     assert {a for a, k in kinds.items() if k == "prediction"} == set(predicted)
     assert not set(rows) & set(predicted)
-    for agent, learner in AGENTS.items():
+    for agent, learner in chosen.items():
         if learner.kind == "prediction":
             row = predicted[agent]
             # The best approximation has the least VE the (linear) features allow.
