@@ -99,6 +99,7 @@ nav:
           - Scenario parts: api/scenario.md
           - Environments: api/envs.md
           - Learners: api/agents.md
+          - Approximation and compiled loops: api/approx.md
           - Oracles and baselines: api/oracles.md
           - Training: api/training.md
           - Evaluation: api/evaluation.md
