@@ -83,9 +83,8 @@ nav:
       - Channel models: channel-models.md
       - Figures and statistics: figures-and-statistics.md
       - Extending deepnoma: extending.md
-      # Pages other branches add; uncomment when they arrive:
-      # - Resuming runs: resume.md
-      # - Function approximation: approximation.md
+      - Resuming runs: resume.md
+      - Function approximation: approximation.md
   - Results:
       - Reproduction and studies: studies.md
       - Benchmarks: benchmarks.md
