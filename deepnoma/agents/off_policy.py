@@ -96,16 +96,6 @@ class OffPolicyNStepTD(_OffPolicy, WindowedPrediction):
     label: ClassVar[str] = "Off-policy n-step TD (per-decision)"
     config_class: ClassVar[type[BaseModel]] = OffPolicyNStepConfig
 
-    def __init__(self, cfg: OffPolicyNStepConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
-        super().__init__(cfg, sim, seeds)
-        self.n_window = cfg.n_steps
-
-    @classmethod
-    def fixed_point(cls, cfg: BaseModel) -> FixedPoint:
-        """The n-step fixed point of windows cut at the truncation."""
-        assert isinstance(cfg, OffPolicyNStepConfig)
-        return FixedPoint("n_step", cfg.n_steps)
-
     def _window_rule(
         self,
         cells: torch.Tensor,

@@ -255,8 +255,12 @@ class PredictionLearner(Agent):
 
     @classmethod
     def fixed_point(cls, cfg: BaseModel) -> FixedPoint:
-        """The fixed point of this learner's expected update with linear features."""
-        return FixedPoint("n_step", 1)
+        """The fixed point of this learner's expected update with linear features.
+
+        The n-step fixed point of windows cut at the truncation, ``n`` the section's
+        ``n_steps`` (1, the TD fixed point, for a section without one).
+        """
+        return FixedPoint("n_step", int(getattr(cfg, "n_steps", 1)))
 
     # ------------------------------------------------------------------ construction
     def __init__(self, cfg: PredictionConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
@@ -678,6 +682,8 @@ class WindowedPrediction(PredictionLearner):
 
     def __init__(self, cfg: PredictionConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
         super().__init__(cfg, sim, seeds)
+        # The window of an n-step section (``n_steps``); the class's own otherwise.
+        self.n_window = getattr(cfg, "n_steps", type(self).n_window)
         # Per member, its carried transitions by key (``rho`` None: on-policy).
         self.history: list[dict[str, torch.Tensor | None] | None] = [None] * self.n_members
 
@@ -775,16 +781,6 @@ class NStepTD(WindowedPrediction):
     name: ClassVar[str] = "n_step_td"
     label: ClassVar[str] = "n-step semi-gradient TD"
     config_class: ClassVar[type[BaseModel]] = NStepTDConfig
-
-    def __init__(self, cfg: NStepTDConfig, sim: NomaSimulator, seeds: int | Sequence[int]):
-        super().__init__(cfg, sim, seeds)
-        self.n_window = cfg.n_steps
-
-    @classmethod
-    def fixed_point(cls, cfg: BaseModel) -> FixedPoint:
-        """The n-step fixed point of windows cut at the truncation."""
-        assert isinstance(cfg, NStepTDConfig)
-        return FixedPoint("n_step", cfg.n_steps)
 
     def _window_rule(
         self,

@@ -49,6 +49,15 @@ DTYPE_MAX = {
 importing torch)."""
 
 
+def _check_tilings(n_tilings: int, tile_width: int) -> None:
+    """Refuse tilings that coincide: on whole cells, tiling t and t + tile_width are one."""
+    if n_tilings > tile_width:
+        raise ValueError(
+            f"n_tilings={n_tilings} > tile_width={tile_width}: on a grid of whole "
+            "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
+        )
+
+
 class EpsilonSchedule(_Section):
     """Exploration rate as a function of the env steps collected so far.
 
@@ -161,11 +170,7 @@ class LinearSarsaConfig(_Section, SequentialMode):
 
     @model_validator(mode="after")
     def _distinct_tilings(self) -> LinearSarsaConfig:
-        if self.n_tilings > self.tile_width:
-            raise ValueError(
-                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
-                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
-            )
+        _check_tilings(self.n_tilings, self.tile_width)
         return self
 
 
@@ -186,11 +191,7 @@ class _LinearOffPolicyConfig(_Section, SequentialMode):
 
     @model_validator(mode="after")
     def _distinct_tilings(self) -> _LinearOffPolicyConfig:
-        if self.n_tilings > self.tile_width:
-            raise ValueError(
-                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
-                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
-            )
+        _check_tilings(self.n_tilings, self.tile_width)
         return self
 
 
@@ -313,11 +314,8 @@ class PredictionConfig(_Section):
 
     @model_validator(mode="after")
     def _consistent_prediction(self) -> PredictionConfig:
-        if self.features == "tiles" and self.n_tilings > self.tile_width:
-            raise ValueError(
-                f"n_tilings={self.n_tilings} > tile_width={self.tile_width}: on a grid of whole "
-                "cells tilings t and t + tile_width coincide; use n_tilings <= tile_width"
-            )
+        if self.features == "tiles":
+            _check_tilings(self.n_tilings, self.tile_width)
         if self.target_run is not None and self.target not in ("greedy", "epsilon_greedy"):
             raise ValueError(
                 f"target_run={self.target_run!r} is read only by target=greedy or "

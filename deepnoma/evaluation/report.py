@@ -107,15 +107,14 @@ class LoadedRun:
 
 
 def load_run(run_dir: str | Path) -> LoadedRun:
-    """Load a finished run folder written by ``train.py``.
+    """Load a finished run folder written by ``train.py``: its learner and its curves.
 
-    The learner is restored from the checkpoint its ``metrics.json`` was computed from, so the
-    scored weights and the reported training metrics come from the same point.
+    The learner comes from ``deepnoma.agents.finished_run.restore_learner`` (the checkpoint
+    its ``metrics.json`` was computed from).
 
     Raises:
-        RunDirError: If the folder is not a run, the run has not finished (or was resumed past
-            its metrics), or one of its files is damaged.
-        CheckpointError: If its final checkpoint cannot be read.
+        RunDirError: As ``restore_learner``, or if ``curves.npz`` is missing or damaged.
+        CheckpointError: As ``restore_learner``.
     """
     restored = restore_learner(run_dir)
     run, cfg, agent, metrics = restored.run, restored.cfg, restored.agent, restored.metrics
