@@ -17,7 +17,7 @@ import torch
 
 from deepnoma.agents import trainability_problems
 from deepnoma.cli import split_args
-from deepnoma.config import DEFAULT_PRESET, load_config
+from deepnoma.config import DEFAULT_PRESET, check_learner_overrides, load_config
 from deepnoma.sweep import _split, is_multirun, sweep_jobs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,9 +29,16 @@ def _commands() -> list[str]:
     text = "\n".join(page.read_text() for page in PAGES)
     found = []
     for block in re.findall(r"```bash\n(.*?)```", text, re.S):
+        variables: dict[str, str] = {}  # NAME="..." lines of the block, as the shell expands them
         for line in block.replace("\\\n", " ").splitlines():
             line = line.split(" # ", 1)[0].strip()
-            # Shell substitutions aside, and plugin commands (tests/test_plugins.py runs them).
+            assignment = re.fullmatch(r'([A-Z_][A-Z0-9_]*)="([^"$]*)"', line)
+            if assignment:
+                variables[assignment[1]] = " ".join(assignment[2].split())
+                continue
+            for name, value in variables.items():
+                line = re.sub(rf"\${name}\b", value, line)
+            # Other shell substitutions aside, and plugin commands (tests/test_plugins.py runs them).
             if line.startswith("python train.py") and "$" not in line:
                 found.append(line)
     return found
@@ -52,8 +59,9 @@ def test_a_readme_train_command_gives_valid_configs(command):
     if is_multirun(argv):
         _, ours, flags = _split(argv)
         assert not flags, flags
-        _, jobs = sweep_jobs(ours)  # raises ConfigError naming the bad job
+        ours, jobs = sweep_jobs(ours)  # raises ConfigError naming the bad job
         assert jobs
+        check_learner_overrides([job.cfg.agent for job in jobs], ours)
         return
     if argv[:2] == ["--cfg", "job"]:
         argv = argv[2:]
@@ -62,4 +70,5 @@ def test_a_readme_train_command_gives_valid_configs(command):
     if "resume" in selected:
         return  # names a run folder of the reader's
     cfg = load_config(selected.get("config", DEFAULT_PRESET), overrides)
+    check_learner_overrides([cfg.agent], overrides)
     assert trainability_problems(cfg) == []
