@@ -38,7 +38,7 @@ def _commands() -> list[str]:
                 continue
             for name, value in variables.items():
                 line = re.sub(rf"\${name}\b", value, line)
-            # Other shell substitutions aside, and plugin commands (tests/test_plugins.py runs them).
+            # Other substitutions aside, and plugin commands (tests/test_plugins.py runs them).
             if line.startswith("python train.py") and "$" not in line:
                 found.append(line)
     return found

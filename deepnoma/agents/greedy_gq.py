@@ -72,10 +72,10 @@ class GreedyGQ(LinearJointLearner):
         member, cont = tr["member"], tr["cont"]
         best, greedy = self._best(tr["next_cells"], tr["next_mask"], member)
         best = torch.where(cont > 0, best, 0.0)  # a terminal S' may allow nothing
-        q = self._q_taken(tr["cells"], tr["action"], member)
-        delta = td_error(tr["reward"], q, best, cfg.gamma, cont)
-        u_phi = self._q_taken(tr["cells"], tr["action"], member, self.u)
         here = self._flat(tr["cells"], tr["action"], member)  # [M, n]
+        q = self._q_at(here)
+        delta = td_error(tr["reward"], q, best, cfg.gamma, cont)
+        u_phi = self._q_at(here, self.u)
         there = self._flat(tr["next_cells"], greedy, member)
         correction = -cfg.gamma * u_phi * cont  # phi' drops out at a terminal S'
         index = torch.cat([here, there], -1)  # [M, 2n]: phi's weights, then phi''s

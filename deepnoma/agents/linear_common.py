@@ -236,8 +236,13 @@ class LinearJointLearner(Agent):
         w: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``q(s, a)`` ``[M]`` float64 of cells ``[M, N]``, joint actions and members ``[M]``."""
+        return self._q_at(self._flat(cells, action, member), w)
+
+    def _q_at(self, flat: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
+        """``q(s, a)`` ``[M]`` float64 from ``_flat``'s ``[M, n_active]`` indices (of ``w``)."""
         w = self.w if w is None else w
-        return w.view(-1)[self._flat(cells, action, member)].to(torch.float64).sum(-1)
+        taken = w.view(-1).index_select(0, flat.reshape(-1)).view(flat.shape)
+        return taken.to(torch.float64).sum(-1)
 
     def _best(
         self, cells: torch.Tensor, mask: torch.Tensor, member: torch.Tensor

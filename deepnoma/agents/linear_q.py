@@ -105,9 +105,10 @@ class LinearQLearning(LinearJointLearner):
         member = tr["member"]
         best, _ = self._best(tr["next_cells"], tr["next_mask"], member)
         best = torch.where(tr["cont"] > 0, best, 0.0)  # a terminal S' may allow nothing
-        q = self._q_taken(tr["cells"], tr["action"], member)
+        active = self._flat(tr["cells"], tr["action"], member)  # [M, n]
+        q = self._q_at(active)
         delta = td_error(tr["reward"], q, best, cfg.gamma, tr["cont"])
-        flat = self._flat(tr["cells"], tr["action"], member).reshape(-1)
+        flat = active.reshape(-1)
         self._apply(self.w, flat, (delta / n).repeat_interleave(n), cfg.alpha)
         self._count(member)
         self._changed()

@@ -164,13 +164,14 @@ class LinearSarsa(LinearJointLearner):
             return rewards.new_zeros(0)
         cfg, n = self.cfg, self.features.n_active
         w, avg = self.w, self.avg_reward
-        q = self._q_taken(cells, action, member)
+        active = self._flat(cells, action, member)  # [M, n]
+        q = self._q_at(active)
         if cfg.variant == "differential":
             excess = rewards - avg.index_select(0, member).unsqueeze(-1)
             delta = n_step_return(excess, next_values, 1.0, stops) - q
         else:
             delta = n_step_return(rewards, next_values, cfg.gamma, stops) - q
-        flat = self._flat(cells, action, member).reshape(-1)
+        flat = active.reshape(-1)
         per_weight = (delta / n).repeat_interleave(n)
         sizes = torch.bincount(member, minlength=self.n_members).tolist()
         deltas = delta.split(sizes)
@@ -241,38 +242,45 @@ class LinearSarsa(LinearJointLearner):
         return {key: v.unsqueeze(1) for key, v in p.items()}
 
     def _targets(
-        self, ext: _Extended, end: torch.Tensor, rows: torch.Tensor, start: torch.Tensor
+        self, ext: _Extended, end: torch.Tensor, at: torch.Tensor
     ) -> tuple[torch.Tensor, ...]:
-        """``_step``'s arguments for the windows starting at ``(rows, start)`` (``[M]`` each).
+        """``_step``'s arguments for the windows starting at the slots ``at`` ``[M]``.
 
-        The bootstrap at each window's end position ``start + end`` is computed here, from the
-        current weights: the expected Sarsa value where the episode was cut there, else
-        ``q`` of the next slot's state and action.
+        ``at`` indexes ``ext``'s ``[K * B, L]`` slots flat (``row * L + position``): one
+        ``index_select`` per field, where a pair of index tensors costs several times more. The
+        bootstrap at each window's end ``at + end`` is computed here, from the current weights:
+        the expected Sarsa value where the episode was cut there, else ``q`` of the next slot's
+        state and action.
         """
         n = self.cfg.n_steps
-        length = ext.act.shape[1]
-        member = self._members.repeat_interleave(ext.act.shape[0] // self.n_members)[rows]
-        off = end[rows, start]  # [M] the window's last step
-        last = start + off
-        cut = ext.done[rows, last]
-        boot = torch.zeros(rows.shape[0], dtype=torch.float64, device=rows.device)
+        kb, length = ext.act.shape
+        member = at // (kb // self.n_members * length)
+        off = end.view(-1).index_select(0, at)  # [M] the window's last step
+        last = at + off
+        cut = ext.done.view(-1).index_select(0, last)
+        next_cells = ext.next_cells.view(kb * length, -1)
+        boot = torch.zeros(at.shape[0], dtype=torch.float64, device=at.device)
         if bool(cut.any()):
-            r, e = rows[cut], last[cut]
-            boot[cut] = self._expected_value(ext.next_cells[r, e], ext.mask2[r, e - n], member[cut])
+            e = last[cut]
+            # mask2 holds the batch's slots only: row r's position p is its slot p - n.
+            masks = ext.mask2.flatten(0, 1).index_select(0, e - n * (e // length + 1))
+            boot[cut] = self._expected_value(next_cells.index_select(0, e), masks, member[cut])
         on = ~cut
         if bool(on.any()):
-            r, e = rows[on], last[on]
-            boot[on] = self._q_taken(ext.next_cells[r, e], ext.act[r, e + 1], member[on])
-        boot = boot * ext.cont[rows, last]
-        steps = torch.arange(n, device=rows.device)
-        position = (start.unsqueeze(-1) + steps).clamp(max=length - 1)  # [M, n]
-        rewards = ext.reward[rows.unsqueeze(-1), position]
+            e = last[on]  # a window that is not cut ends before its row's last slot
+            act = ext.act.view(-1).index_select(0, e + 1)
+            boot[on] = self._q_taken(next_cells.index_select(0, e), act, member[on])
+        boot = boot * ext.cont.view(-1).index_select(0, last)
+        steps = torch.arange(n, device=at.device)
+        # Slots past a window's end are read (in range) but replaced by 0 below.
+        position = (at.unsqueeze(-1) + steps).clamp(max=kb * length - 1)  # [M, n]
+        rewards = ext.reward.view(-1).index_select(0, position.view(-1)).view(position.shape)
         rewards = torch.where(steps <= off.unsqueeze(-1), rewards, 0.0)  # finite after the end
         at_end = steps == off.unsqueeze(-1)  # [M, n]
         next_values = torch.where(at_end, boot.unsqueeze(-1), 0.0)
         return (
-            ext.cells[rows, start],
-            ext.act[rows, start],
+            ext.cells.view(kb * length, -1).index_select(0, at),
+            ext.act.view(-1).index_select(0, at),
             rewards,
             next_values,
             at_end,
@@ -300,17 +308,12 @@ class LinearSarsa(LinearJointLearner):
         carried: list[tuple[torch.Tensor, torch.Tensor]] = []
         for j in range(n):  # the pending windows, oldest first
             rows = ready[:, j].nonzero().squeeze(-1)
-            start = torch.full_like(rows, j)
-            args = self._targets(ext, end, rows, start)
+            args = self._targets(ext, end, rows * length + j)
             carried.append((self._step(*args), args[-1]))
         # The batch's own, in sequential order (slot by slot, copy by copy, per member).
-        t = length - n
-        every_row = torch.arange(kb, device=ext.act.device).unsqueeze(-1).repeat(1, t)
-        every_start = position[n:].repeat(kb, 1)
+        slots = torch.arange(kb * length, device=ext.act.device).view(kb, length)[:, n:]
         sel = member_time_major(ready[:, n:].contiguous(), k)
-        rows = member_time_major(every_row, k)[sel]
-        start = member_time_major(every_start, k)[sel]
-        args = self._targets(ext, end, rows, start)
+        args = self._targets(ext, end, member_time_major(slots, k)[sel])
         own_delta, own_member = self._step(*args), args[-1]
         waiting = ext.valid & ~ready
         b = kb // k
