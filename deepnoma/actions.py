@@ -32,6 +32,7 @@ __all__ = [
     "check_actions",
     "check_actions_numpy",
     "check_joint_actions",
+    "check_move",
     "from_digits",
     "joint_action_mask",
     "joint_actions",
@@ -175,6 +176,18 @@ def check_actions_numpy(
     )
 
 
+def check_move(value: Any, n_actions: int, what: str) -> int:
+    """``check_actions`` of one agent's move (shape ``()``), as an int.
+
+    An integer in range (Python's or numpy's, not a bool), what a per-agent face is handed at
+    every step, is taken as it is without making an array; anything else goes through
+    ``check_actions_numpy``, with its messages.
+    """
+    if type(value) is not bool and isinstance(value, (int, np.integer)) and 0 <= value < n_actions:
+        return int(value)
+    return int(check_actions_numpy(value, (), n_actions, what))
+
+
 def _moves_meaning(n_actions: int) -> str:
     return "(" + ", ".join(f"{i} {G.ACTION_NAMES[i]}" for i in range(n_actions)) + ")"
 
@@ -205,7 +218,9 @@ def _checked_array(
     # A uint64 beyond int64 would wrap to a negative move: clip it, still out of range.
     clipped = np.minimum(arr, n) if arr.dtype.kind == "u" else arr
     moves = clipped.astype(np.int64)  # a copy: the caller's array is never the one stepped
-    if moves.size and (moves.min() < 0 or moves.max() >= n):
+    # A face's few moves are read as Python ints: two reductions cost more than the list.
+    values = moves.ravel().tolist() if moves.size <= 64 else [moves.min(), moves.max()]
+    if values and (min(values) < 0 or max(values) >= n):
         bad = tuple(int(i) for i in np.argwhere((moves < 0) | (moves >= n))[0])
         where = f"[{', '.join(str(i) for i in bad)}]" if bad else ""
         raise ActionError(f"{what}{where} = {int(arr[bad])} is not a move: {expected()}")

@@ -10,10 +10,13 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env, data_equivalence
+from hypothesis import given
+from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
 
 import deepnoma.envs
 from deepnoma import grid as G
+from deepnoma.actions import check_actions_numpy, check_move
 from deepnoma.config import load_config
 from deepnoma.envs import (
     ActionError,
@@ -359,6 +362,34 @@ def test_every_face_leaves_a_masked_move_in_place_or_refuses_it_strictly(face):
 def test_check_actions_names_odd_values(value, match):
     with pytest.raises(ActionError, match=match):
         check_actions(value, (2,), 4, "x")
+
+
+_ONE_MOVE = st.one_of(
+    st.integers(-(2**70), 2**70),
+    st.integers(-3, 8).map(np.int64),
+    st.integers(0, 8).map(np.uint8),
+    st.booleans(),
+    st.just(np.True_),
+    st.floats(allow_nan=True),
+    st.text(max_size=2),
+    st.none(),
+    st.lists(st.integers(0, 3), max_size=2),
+    st.integers(0, 3).map(lambda v: np.array(v)),
+)
+
+
+@given(_ONE_MOVE)
+def test_one_agents_move_is_checked_by_the_action_rule(value):
+    # check_move (the PettingZoo face's per-agent check) takes in-range integers without an
+    # array; it must accept and refuse exactly what check_actions_numpy does, with its message.
+    try:
+        expected = int(check_actions_numpy(value, (), 4, "x"))
+    except ActionError as err:
+        with pytest.raises(ActionError) as got:
+            check_move(value, 4, "x")
+        assert str(got.value) == str(err)
+    else:
+        assert check_move(value, 4, "x") == expected
 
 
 # ---------------------------------------------------------------------- the discrete joint action

@@ -194,8 +194,7 @@ def one_copy_slot(
     world: World,
     cells: np.ndarray,
     moves: np.ndarray,
-    key: np.uint64,
-    draw: np.int64,
+    counters: tuple[np.ndarray, np.ndarray, np.ndarray],
     strict: bool,
     out: tuple[np.ndarray, ...],
     tables: tuple[np.ndarray, np.ndarray],
@@ -206,8 +205,9 @@ def one_copy_slot(
         world: The scenario's tables.
         cells: ``[N]`` int64 cells, moved in place (unless strict mode refuses a move).
         moves: ``[N]`` int64 moves.
-        key: The copy's stream key.
-        draw: The counter value of this slot's draw.
+        counters: ``(key [1], draws [1], slots [1])`` int64: the copy's stream key (its bits
+            as uint64), the counter value of this slot's draw and the slots played, the last
+            two moved on by one in place when the slot is played.
         strict: Refuse a masked move: nothing moves, and the UAV is returned.
         out: ``(rate [N] f32, per_uav [N] f32, users [C] bool, assoc [C] int64, invalid [N]
             bool, masks [N, A] int8, positions [N, 2] int64)``, filled (the last two for the
@@ -226,7 +226,11 @@ def one_copy_slot(
         invalid[i] = not world.allowed[cells[i] * a + moves[i]]
         if strict and invalid[i]:
             return np.float32(0.0), False, i
-    central, _, collision = slot(world, cells, moves, key, draw, rate, per_uav, users, assoc)
+    keys, draws, slots = counters
+    key = np.uint64(keys[0])
+    central, _, collision = slot(world, cells, moves, key, draws[0], rate, per_uav, users, assoc)
+    draws[0] += 1
+    slots[0] += 1
     for i in range(n):
         for j in range(a):
             masks[i, j] = mask_table[cells[i], j]

@@ -147,21 +147,26 @@ class OneCopy:
         return self.position_table[cells]
 
     def agent_observations(self, cells: np.ndarray) -> np.ndarray:
-        """``[N, 2 + 3N]`` float32 per-UAV observations (``NomaSimulator.agent_observations``).
+        """``[N, 2 + 3N]`` float32 per-UAV observations (``NomaSimulator.agent_observations``), new.
 
         Own normalized position, every UAV's in index order and a one-hot id: the same
         values, copied from the same table.
         """
         own = self.normalized_table[cells]  # [N, 2]
         n = own.shape[0]
-        return np.concatenate((own, np.broadcast_to(own.reshape(1, -1), (n, 2 * n)), self._ids), 1)
+        out = np.empty((n, 2 + 3 * n), dtype=own.dtype)
+        out[:, :2] = own
+        out[:, 2 : 2 + 2 * n] = own.reshape(1, -1)
+        out[:, 2 + 2 * n :] = self._ids
+        return out
 
     def step(self, moves: np.ndarray, strict: bool, what: str) -> OneCopyOutcome:
         """One slot with ``[N]`` int64 moves (already checked by the action rule).
 
-        The cells move in the simulator's own cell tensor, which ``NomaSimulator.advance``
-        then records as the slot's new cells (dropping what it derived from the old ones),
-        with the slot and the stream's draw count moved on as its own step moves them.
+        The cells move in the simulator's own cell tensor, and the slot count and the stream's
+        draw count in its own counters, all in place as the compiled slot plays it;
+        ``NomaSimulator.advance`` then records the new cells as the slot's (dropping what it
+        derived from the old ones).
 
         Raises:
             ActionError: In strict mode, for a masked move (nothing moves), naming the UAV.
@@ -172,20 +177,14 @@ class OneCopy:
         index = sim.index
         cells = index.numpy()[0]
         streams = sim.streams
-        key = np.uint64(int(streams.stream_keys) % 2**64)  # reseeding changes it
+        slots = sim.slot.numpy()
+        counters = (streams.stream_keys.numpy(), streams.draws.numpy(), slots)
         central, collision, refused = one_copy_slot(
-            self.world,
-            cells,
-            moves,
-            key,
-            np.int64(int(streams.draws)),
-            strict,
-            self._out,
-            self._tables,
+            self.world, cells, moves, counters, strict, self._out, self._tables
         )
         if refused >= 0:
             raise sim.masked_move_error(0, int(refused), int(moves[refused]), what)
-        sim.advance(index)  # the cells moved in place; one more slot and draw
+        sim.advance(index)
         return OneCopyOutcome(
             float(central),
             self._per_uav,
@@ -194,7 +193,7 @@ class OneCopy:
             self._assoc,
             bool(collision),
             self._invalid,
-            int(sim.slot) >= sim.episode_length,
+            int(slots[0]) >= sim.episode_length,
             cells.copy(),
             self._masks,
             self._positions,

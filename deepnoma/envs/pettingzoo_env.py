@@ -24,7 +24,7 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from deepnoma.actions import check_actions, check_actions_numpy
+from deepnoma.actions import check_actions, check_move
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
 from deepnoma.envs.one_copy import OneCopy, OneCopyOutcome
@@ -102,6 +102,7 @@ class UavNomaParallelEnv(ParallelEnv):
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents: list[str] = []
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._what = {a: f"{_WHAT}[{a!r}]" for a in self.possible_agents}  # for messages
         self.observation_spaces = {
             a: spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32) for a in self.possible_agents
         }
@@ -181,7 +182,7 @@ class UavNomaParallelEnv(ParallelEnv):
             fast_moves = np.array([self._move(actions[a], a) for a in self.possible_agents])
             return self._fast_step(fast, fast_moves)
         moves = [
-            check_actions(actions[a], (), self.sim.n_actions, f"{_WHAT}[{a!r}]").cpu()
+            check_actions(actions[a], (), self.sim.n_actions, self._what[a]).cpu()
             for a in self.possible_agents
         ]
         joint = torch.stack(moves)
@@ -198,16 +199,16 @@ class UavNomaParallelEnv(ParallelEnv):
 
     def _move(self, value: Any, agent: str) -> int:
         """One agent's move by the action rule (``check_actions``), as an int."""
-        what = f"{_WHAT}[{agent!r}]"
+        what = self._what[agent]
         if isinstance(value, torch.Tensor):
             return int(check_actions(value, (), self.sim.n_actions, what))
-        return int(check_actions_numpy(value, (), self.sim.n_actions, what))
+        return check_move(value, self.sim.n_actions, what)
 
     def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> _Step:
         """``step`` through the compiled slot: the same values as the simulator's step."""
         out = fast.step(moves, self._strict, _WHAT)
         agents = self.possible_agents
-        rewards = {a: float(out.per_uav[i]) for i, a in enumerate(agents)}
+        rewards = dict(zip(agents, out.per_uav.tolist(), strict=True))
         terminations = dict.fromkeys(agents, False)
         truncations = dict.fromkeys(agents, out.truncated)
         observations, infos = self._fast_observations(fast, out.cells, out)
@@ -219,20 +220,18 @@ class UavNomaParallelEnv(ParallelEnv):
         self, fast: OneCopy, cells: np.ndarray, out: OneCopyOutcome | None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """``_observations`` and ``_infos`` from numpy (after a reset: ``out`` None)."""
-        agents = self.possible_agents
+        agents, n = self.possible_agents, self.sim.n_uavs
+        # One new array per field, handed out by rows: no agent's row is another's.
         obs = fast.agent_observations(cells)
-        mask = fast.masks(cells) if out is None else out.masks
-        pos = fast.positions(cells) if out is None else out.positions
+        mask = fast.masks(cells) if out is None else out.masks.copy()
+        pos = fast.positions(cells) if out is None else out.positions.copy()
+        rate = [0.0] * n if out is None else out.rate.tolist()
+        invalid = [False] * n if out is None else out.invalid.tolist()
         infos = {
-            a: {
-                "action_mask": mask[i].copy(),
-                "rate": 0.0 if out is None else float(out.rate[i]),
-                "invalid_move": False if out is None else bool(out.invalid[i]),
-                "position": pos[i].copy(),
-            }
-            for i, a in enumerate(agents)
+            a: {"action_mask": m, "rate": r, "invalid_move": i, "position": p}
+            for a, m, r, i, p in zip(agents, mask, rate, invalid, pos, strict=True)
         }
-        return {a: obs[i].copy() for i, a in enumerate(agents)}, infos
+        return dict(zip(agents, obs, strict=True)), infos
 
     def state(self) -> np.ndarray:
         """``[2N]`` float32 normalized positions ``(x_1, y_1, ..., x_N, y_N)``."""

@@ -676,24 +676,18 @@ class NomaSimulator:
     def advance(self, cells: torch.Tensor) -> None:
         """The state after a slot taken outside the simulator, by its compiled one-copy step.
 
-        ``deepnoma.envs.one_copy`` plays a slot of every copy with the compiled slot (which
-        is ``step`` bit for bit); this records it as ``step`` would: the new cells, one more
-        slot in every episode (the slot bound follows) and one more draw of every per-copy
-        stream.
-
-        The slots count in place (the one-copy faces hand out no slot tensor).
+        ``deepnoma.envs.one_copy`` plays a slot of a copy with the compiled slot (which is
+        ``step`` bit for bit), moving the slot counts and the per-copy streams' draw counts on
+        by one in place as it plays it (on the CPU, where those tensors are numpy's memory
+        too); this records the rest as ``step`` would: the new cells (dropping what was
+        derived from the old ones) and the slot bound.
 
         Args:
             cells: ``[B, N]`` int64 the cells after the slot.
         """
         self.index = cells
-        if self._slot.device.type == "cpu":  # one numpy add, for a face's every step
-            self._slot.numpy()[:] += 1
-        else:
-            self._slot.add_(1)
         if self._slot_bound is not None:
             self._slot_bound += 1
-        self.streams.count_draws()
 
     def masked_move_error(self, row: int, uav: int, move: int, what: str) -> ActionError:
         """The strict mode's refusal of a masked move by UAV ``uav`` of copy ``row``."""
