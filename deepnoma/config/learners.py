@@ -123,7 +123,31 @@ class TabularQConfig(_Section, SequentialMode):
         return self
 
 
-class LinearSarsaConfig(_Section, SequentialMode):
+class _LinearConfig(_Section, SequentialMode):
+    """The keys every linear learner of joint actions shares.
+
+    ``linear_sarsa``, ``linear_q`` and ``greedy_gq``: their sections say what each key means.
+    """
+
+    alpha: float = Field(0.1, gt=0.0, le=1.0)
+    gamma: float = Field(0.9, ge=0.0, lt=1.0)
+    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
+    features: Literal["onehot", "tiles"] = "onehot"
+    relative_clip: Count = Field(2, ge=0)
+    tile_width: Count = Field(4, gt=0)
+    n_tilings: Count = Field(4, gt=0)
+    pair_regions: Count = Field(5, ge=0)
+    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
+    mode: Literal["batched", "sequential"] = "batched"
+    dtype: Literal["float32", "float64"] = "float32"
+
+    @model_validator(mode="after")
+    def _distinct_tilings(self) -> _LinearConfig:
+        _check_tilings(self.n_tilings, self.tile_width)
+        return self
+
+
+class LinearSarsaConfig(_LinearConfig):
     """Hyper-parameters of centralized linear semi-gradient Sarsa (``agents.linear_sarsa``).
 
     Attributes:
@@ -154,48 +178,11 @@ class LinearSarsaConfig(_Section, SequentialMode):
     """
 
     variant: Literal["differential", "discounted"] = "differential"
-    alpha: float = Field(0.1, gt=0.0, le=1.0)
     beta: float = Field(0.01, gt=0.0, le=1.0)
-    gamma: float = Field(0.9, ge=0.0, lt=1.0)
-    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
     n_steps: Count = Field(1, gt=0, le=64)
-    features: Literal["onehot", "tiles"] = "onehot"
-    relative_clip: Count = Field(2, ge=0)
-    tile_width: Count = Field(4, gt=0)
-    n_tilings: Count = Field(4, gt=0)
-    pair_regions: Count = Field(5, ge=0)
-    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
-    mode: Literal["batched", "sequential"] = "batched"
-    dtype: Literal["float32", "float64"] = "float32"
-
-    @model_validator(mode="after")
-    def _distinct_tilings(self) -> LinearSarsaConfig:
-        _check_tilings(self.n_tilings, self.tile_width)
-        return self
 
 
-class _LinearOffPolicyConfig(_Section, SequentialMode):
-    """The keys ``linear_q`` and ``greedy_gq`` share (see ``LinearQConfig``)."""
-
-    alpha: float = Field(0.1, gt=0.0, le=1.0)
-    gamma: float = Field(0.9, ge=0.0, lt=1.0)
-    epsilon: EpsilonSchedule = Field(default_factory=EpsilonSchedule)
-    features: Literal["onehot", "tiles"] = "onehot"
-    relative_clip: Count = Field(2, ge=0)
-    tile_width: Count = Field(4, gt=0)
-    n_tilings: Count = Field(4, gt=0)
-    pair_regions: Count = Field(5, ge=0)
-    batch_step: Literal["repeat_aware", "sum"] = "repeat_aware"
-    mode: Literal["batched", "sequential"] = "batched"
-    dtype: Literal["float32", "float64"] = "float32"
-
-    @model_validator(mode="after")
-    def _distinct_tilings(self) -> _LinearOffPolicyConfig:
-        _check_tilings(self.n_tilings, self.tile_width)
-        return self
-
-
-class LinearQConfig(_LinearOffPolicyConfig):
+class LinearQConfig(_LinearConfig):
     """Hyper-parameters of semi-gradient Q-learning with linear features (``agents.linear_q``).
 
     Off-policy control with function approximation and bootstrapping: Sutton & Barto's deadly
@@ -220,7 +207,7 @@ class LinearQConfig(_LinearOffPolicyConfig):
     """
 
 
-class GreedyGQConfig(_LinearOffPolicyConfig):
+class GreedyGQConfig(_LinearConfig):
     """Hyper-parameters of Greedy-GQ (Maei, Szepesvari, Bhatnagar & Sutton 2010; ``greedy_gq``).
 
     The gradient-TD control method of Sutton & Barto 11.7's family: linear, off-policy, with
