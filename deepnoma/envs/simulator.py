@@ -224,11 +224,13 @@ class NomaSimulator:
     def index(self) -> torch.Tensor:
         """``[B, N]`` int64 0-based flat cell of every UAV (``grid.index_of_cell``).
 
-        The simulator never writes into this tensor (a step or a reset makes a new one, so
-        what an earlier step handed out keeps its values). To place UAVs, assign a new tensor
-        (``sim.index = cells``): assignment is where the cells change, and where what is
-        derived from them (the joint index) is dropped. Writing into the tensor in place is
-        not seen by what was derived from the cells before.
+        The simulator's own steps never write into this tensor (a step or a reset makes a new
+        one, so what an earlier step handed out keeps its values); the one-copy faces'
+        compiled step (``deepnoma.envs.one_copy``) is the exception: it moves a one-copy
+        simulator's cells in place, then records them by assignment. To place UAVs, assign a
+        new tensor (``sim.index = cells``): assignment is where the cells change, and where
+        what is derived from them (the joint index) is dropped. Writing into the tensor in
+        place is not seen by what was derived from the cells before.
         """
         return self._index
 
