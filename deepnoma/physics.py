@@ -75,6 +75,7 @@ __all__ = [
     "association",
     "association_keys",
     "central_reward",
+    "central_reward_bound",
     "central_served",
     "channel_gains",
     "choose_path",
@@ -919,6 +920,29 @@ def _central_reward(
 ) -> torch.Tensor:
     """Eq. (7) from the summed rates ``[...]`` and the collisions ``[...]``."""
     return sum_rate.masked_fill(collision, params.collision_penalty)
+
+
+def central_reward_bound(
+    params: ChannelModel, n_uavs: int, n_user_cells: int, max_d2: int
+) -> float:
+    """A bound on ``|eq. (7)|`` over every slot: ``max(|collision_penalty|, N log2(1 + s C g))``.
+
+    A slot's reward is the collision penalty or the sum of ``N`` UAV rates ``log2(1 + P/sigma^2
+    g_i)``, each UAV's served gain ``g_i`` at most the sum over every candidate cell (one user
+    each) of the largest gain ``g``: the largest mean gain of the grid's distances, times
+    ``FADING_PEAK`` under fading. A discounted return is then within ``bound / (1 - gamma)``.
+
+    Args:
+        params: Channel parameters.
+        n_uavs: N.
+        n_user_cells: C, the candidate user cells.
+        max_d2: The largest squared cell distance of the grid.
+    """
+    peak = float(params.mean_gain(torch.arange(max_d2 + 1), torch.float64).max())
+    if params.fading != "none":
+        peak *= FADING_PEAK
+    rate = rate_of_gain(n_user_cells * peak, params)
+    return max(-float(params.collision_penalty), n_uavs * rate)
 
 
 def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelModel) -> torch.Tensor:

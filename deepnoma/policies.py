@@ -1,4 +1,8 @@
-"""Policies that need no learning: the masked uniform-random policy used as a reference."""
+"""Policies that need no learning, and the epsilon-greedy choice every exploring learner makes.
+
+The masked uniform-random policy is used as a reference; ``explore_or_exploit`` chooses between
+a greedy move and a random allowed one.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +12,13 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["TABLE_MAX_ACTIONS", "MaskedRandomPolicy", "pick_masked", "sample_masked"]
+__all__ = [
+    "TABLE_MAX_ACTIONS",
+    "MaskedRandomPolicy",
+    "explore_or_exploit",
+    "pick_masked",
+    "sample_masked",
+]
 
 
 _TABLES: dict[tuple[int, str], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
@@ -67,6 +77,31 @@ def pick_masked(mask: torch.Tensor, uniform: torch.Tensor) -> torch.Tensor:
     code = _bit_pattern(mask.reshape(-1, a), weights)
     rank = (uniform * count.index_select(0, code)).long()
     return order.index_select(0, code * a + rank).view(mask.shape[:-1])
+
+
+def explore_or_exploit(
+    mask: torch.Tensor,
+    greedy: torch.Tensor,
+    uniform: torch.Tensor,
+    coin: torch.Tensor,
+    epsilon: float,
+    per_uav: bool,
+) -> torch.Tensor:
+    """Epsilon-greedy actions ``[..., N]`` from ``EpsilonGreedy.draws``' numbers.
+
+    Args:
+        mask: ``[..., N, A]`` allowed moves.
+        greedy: ``[..., N]`` greedy moves.
+        uniform: ``[rows]`` uniforms picking the random moves (``pick_masked``).
+        coin: ``[..., N]`` (``per_uav``) or ``[...]`` uniforms: explore where below epsilon.
+        epsilon: The exploration probability.
+        per_uav: Whether each UAV explores on its own coin.
+    """
+    random = pick_masked(mask, uniform)
+    explore = coin < epsilon
+    if not per_uav:
+        explore = explore.unsqueeze(-1)
+    return torch.where(explore, random, greedy)
 
 
 _GATHER_FOUR_BITS = 0x10204080

@@ -234,8 +234,11 @@ def test_the_acting_policy_draws_its_exact_probabilities():
     s = int(td["joint_index"][0])
     want = learner.behaviour.probabilities[s]
     assert (counts / counts.sum() - want).abs().max() < 0.015  # 20480 draws: 4 standard errors
-    ratio = learner.target.probabilities[s] / want
-    torch.testing.assert_close(learner.ratio[s], ratio)
+    # The per-step ratios are the tables' pi / b at the actions taken, bit for bit.
+    acted = learner.policy(td.clone())
+    rho = learner._ratios(acted.unsqueeze(1))[:, 0]
+    taken = acted["agents", "action"][:, 0] * 4 + acted["agents", "action"][:, 1]
+    assert torch.equal(rho, learner.target.probabilities[s, taken] / want[taken])
     # The greedy joint action is value iteration's, the same for target and behaviour.
     assert int(learner.behaviour.greedy[s]) == int(learner.target.greedy[s])
     assert want.argmax() == learner.target.greedy[s]
@@ -285,9 +288,10 @@ def _problems(preset: str, agent: str, *settings: str) -> list[str]:
 
 
 def test_what_the_prediction_learners_cannot_do_is_refused_with_its_fix():
-    (problem,) = _problems("n4_uav", "semi_gradient_td")
-    assert "exact values of the joint MDP, which has 800^4 x 4^4" in problem
-    assert "use at most 2 UAVs" in problem
+    # Beyond the exact joint MDP (Monte Carlo targets, tests/test_monte_carlo.py): no Q*.
+    (problem,) = _problems("n4_uav", "off_policy_td")
+    assert problem.startswith("agents.off_policy_td.target=optimal needs value iteration's Q*")
+    assert "800^4 x 4^4 = 1.05e+12 state-actions, above 5e+07" in problem
     (problem,) = _problems("tiny_2uav", "tdc", "features=network")
     assert problem.startswith("agent=tdc is linear (it needs the next state's features)")
     (problem,) = _problems("tiny_2uav", "lstd", "features=network")

@@ -38,7 +38,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from deepnoma.config.schema import ScenarioConfig, TrainConfig
 from deepnoma.envs.torchrl_env import FULL_KEYS
-from deepnoma.policies import pick_masked
+from deepnoma.policies import explore_or_exploit
 
 __all__ = [
     "Agent",
@@ -593,31 +593,6 @@ class EpsilonGreedy(TensorDictModuleBase):
         action = explore_or_exploit(mask, greedy, uniform, coin, self.epsilon, self.per_uav)
         tensordict.set(("agents", "action"), action)
         return tensordict
-
-
-def explore_or_exploit(
-    mask: torch.Tensor,
-    greedy: torch.Tensor,
-    uniform: torch.Tensor,
-    coin: torch.Tensor,
-    epsilon: float,
-    per_uav: bool,
-) -> torch.Tensor:
-    """Epsilon-greedy actions ``[..., N]`` from ``EpsilonGreedy.draws``' numbers.
-
-    Args:
-        mask: ``[..., N, A]`` allowed moves.
-        greedy: ``[..., N]`` greedy moves.
-        uniform: ``[rows]`` uniforms picking the random moves (``pick_masked``).
-        coin: ``[..., N]`` (``per_uav``) or ``[...]`` uniforms: explore where below epsilon.
-        epsilon: The exploration probability.
-        per_uav: Whether each UAV explores on its own coin.
-    """
-    random = pick_masked(mask, uniform)
-    explore = coin < epsilon
-    if not per_uav:
-        explore = explore.unsqueeze(-1)
-    return torch.where(explore, random, greedy)
 
 
 class GreedyPolicy(TensorDictModuleBase):

@@ -26,7 +26,13 @@ from deepnoma.errors import CheckpointError, ConfigError
 from deepnoma.oracles.value_iteration import joint_states
 from deepnoma.training.run_dir import RunDir
 
-__all__ = ["RestoredLearner", "policy_joint_actions", "restore_learner", "run_greedy_actions"]
+__all__ = [
+    "RestoredLearner",
+    "policy_joint_actions",
+    "restore_learner",
+    "run_greedy_actions",
+    "run_greedy_policy",
+]
 
 
 @dataclass
@@ -82,25 +88,34 @@ def policy_joint_actions(policy: TensorDictModuleBase, scenario: ScenarioConfig)
     return joint_actions(actions.cpu(), env.sim.n_actions)
 
 
-# (scenario, final checkpoint's sha256) -> [S] greedy joint actions: keyed on what the table
-# depends on, so a run finished again (new weights) or another scenario gets its own entry.
+# (scenario, final checkpoint's sha256) -> [S] greedy joint actions, or the restored greedy
+# policy: keyed on what they depend on, so a run finished again (new weights) or another
+# scenario gets its own entry.
 _GREEDY: dict[tuple[str, str], torch.Tensor] = {}
+_POLICY: dict[tuple[str, str], TensorDictModuleBase] = {}
 _GREEDY_KEEP = 8
 
 
-def run_greedy_actions(path: str, scenario: ScenarioConfig) -> torch.Tensor:
-    """The greedy joint action of every joint state of a finished run's learner: ``[S]``.
+def _run_key(path: str, scenario: ScenarioConfig) -> tuple[str, str]:
+    folder = RunDir(path)
+    if not (folder.path / RunDir.CONFIG).is_file():
+        raise ConfigError(f"target_run={path} is not a run folder (no {RunDir.CONFIG})")
+    checkpoint = folder.final_checkpoint()
+    return scenario.model_dump_json(), hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+
+
+def run_greedy_policy(path: str, scenario: ScenarioConfig) -> tuple[TensorDictModuleBase, str]:
+    """A finished run's learner's greedy policy, and the sha256 of the checkpoint it is from.
+
+    The policy reads the observation keys of a ``UavNomaEnv`` of ``scenario`` (its
+    ``observe``) and writes ``("agents", "action")``: it needs no table over the joint states.
 
     Raises:
         ConfigError: If ``path`` is not a run folder, is a run of another scenario, or of a
             prediction learner (which has no policy of its own).
     """
-    folder = RunDir(path)
-    if not (folder.path / RunDir.CONFIG).is_file():
-        raise ConfigError(f"target_run={path} is not a run folder (no {RunDir.CONFIG})")
-    checkpoint = folder.final_checkpoint()
-    key = (scenario.model_dump_json(), hashlib.sha256(checkpoint.read_bytes()).hexdigest())
-    if key not in _GREEDY:
+    key = _run_key(path, scenario)
+    if key not in _POLICY:
         restored = restore_learner(path)
         if restored.cfg.scenario != scenario:
             raise ConfigError(
@@ -113,8 +128,24 @@ def run_greedy_actions(path: str, scenario: ScenarioConfig) -> torch.Tensor:
                 f"target_run={path} is a run of agent={restored.cfg.agent}, a prediction "
                 "learner that has no policy of its own: give a run of a control learner"
             )
+        while len(_POLICY) >= _GREEDY_KEEP:
+            _POLICY.pop(next(iter(_POLICY)))
+        _POLICY[key] = restored.agent.greedy_policy()
+    return _POLICY[key], key[1]
+
+
+def run_greedy_actions(path: str, scenario: ScenarioConfig) -> torch.Tensor:
+    """The greedy joint action of every joint state of a finished run's learner: ``[S]``.
+
+    Raises:
+        ConfigError: If ``path`` is not a run folder, is a run of another scenario, or of a
+            prediction learner (which has no policy of its own).
+    """
+    key = _run_key(path, scenario)
+    if key not in _GREEDY:
+        policy, _ = run_greedy_policy(path, scenario)
         with torch.device("cpu"):
-            greedy = policy_joint_actions(restored.agent.greedy_policy(), scenario)
+            greedy = policy_joint_actions(policy, scenario)
         while len(_GREEDY) >= _GREEDY_KEEP:
             _GREEDY.pop(next(iter(_GREEDY)))
         _GREEDY[key] = greedy

@@ -30,7 +30,15 @@ from pydantic import BaseModel
 
 from deepnoma.agents.prediction import F64, PredictionLearner, WindowedPrediction
 from deepnoma.approx import rules
-from deepnoma.approx.targets import FixedPoint, JointPolicy, PolicySpec, resolve_policy
+from deepnoma.approx.targets import (
+    FixedPoint,
+    JointPolicy,
+    PolicySpec,
+    StepPolicy,
+    _digest,
+    resolve_policy,
+    uniform_step_policy,
+)
 from deepnoma.config.schema import (
     GradientTDConfig,
     OffPolicyConfig,
@@ -54,6 +62,16 @@ class _OffPolicy(PredictionLearner):
             return resolve_policy(self.scenario, spec, c.oracle_draws)
         spec = PolicySpec("epsilon_greedy", c.behaviour_epsilon, c.target_run, c.gamma)
         return resolve_policy(self.scenario, spec, c.oracle_draws, around=target)
+
+    def _behaviour_step(self, target: StepPolicy) -> StepPolicy | None:
+        """The behaviour as a ``StepPolicy``: uniform, or epsilon-greedy around the target's."""
+        c = self.cfg
+        assert isinstance(c, OffPolicyConfig)
+        if c.behaviour == "uniform":
+            return uniform_step_policy()
+        spec = PolicySpec("epsilon_greedy", c.behaviour_epsilon, c.target_run, c.gamma)
+        digest = _digest(target.digest, c.behaviour_epsilon)
+        return StepPolicy(spec.label, c.behaviour_epsilon, target.greedy, digest)
 
 
 class OffPolicyTD(_OffPolicy):

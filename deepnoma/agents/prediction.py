@@ -31,6 +31,15 @@ the learners check). TD methods bootstrap through a truncation (the state it was
 its value); gradient Monte Carlo uses the return to the end of the episode. Each method's
 fixed point under that data is computed exactly (``deepnoma.approx.targets.fixed_points``).
 
+**Beyond the exact joint MDP** (``G^N x A^N > 5e7``, e.g. n4_uav; ``exact_targets``) the
+learner holds no table over the joint states: its policies are ``StepPolicy`` objects, greedy
+moves computed from each state met (the lowest allowed move for the uniform policy, a finished
+run's learner on the env's observation for ``target_run``), the importance ratios are the
+closed form of ``step_probability`` at the actions taken, the step-size scale comes from the
+feature map's structure, and ``objectives`` is the Monte Carlo estimate of VE with its 95%
+interval (``deepnoma.approx.monte_carlo``, under names of its own). What needs the joint MDP
+(``target=optimal``, a table around Q*) is refused there.
+
 Chapter 9's learners here: ``GradientMC`` (9.3), ``SemiGradientTD`` (9.3), ``NStepTD``
 (9.4 with 7.1) and ``LSTD`` (9.8).
 """
@@ -46,10 +55,10 @@ from pydantic import BaseModel
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-from deepnoma.actions import joint_actions, split_joint_actions
+from deepnoma.actions import joint_actions, joint_fits, split_joint_actions
 from deepnoma.agents.base import Agent, EpsilonGreedy, GreedyPolicy
-from deepnoma.agents.finished_run import run_greedy_actions
-from deepnoma.approx import rules
+from deepnoma.agents.finished_run import run_greedy_actions, run_greedy_policy
+from deepnoma.approx import monte_carlo, rules
 from deepnoma.approx.features import (
     BinaryFeatures,
     DenseFeatures,
@@ -67,10 +76,15 @@ from deepnoma.approx.targets import (
     FixedPoint,
     JointPolicy,
     PolicySpec,
+    StepPolicy,
     exact_problem,
     fixed_points,
     resolve_policy,
     run_exists,
+    step_policy,
+    step_probability,
+    step_ratio,
+    uniform_step_policy,
 )
 from deepnoma.config.schema import (
     LSTDConfig,
@@ -80,7 +94,9 @@ from deepnoma.config.schema import (
     ScenarioConfig,
     TrainConfig,
 )
+from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.errors import ConfigError
 
 __all__ = [
     "LSTD",
@@ -89,6 +105,7 @@ __all__ = [
     "PredictionLearner",
     "SemiGradientTD",
     "WindowedPrediction",
+    "exact_targets",
     "feature_label",
     "make_features",
 ]
@@ -101,6 +118,8 @@ MAX_STEP_FEATURES = 2**24
 MAX_EXACT_FEATURES = 2**25
 """Most ``G^N x F`` entries of the feature matrix the projected objectives are computed on."""
 _MAX_STATE_ACTIONS = 50_000_000  # the joint MDP's bound (policy_evaluation)
+MAX_MC_COPIES = 2**18
+"""Most ``mc_states x mc_rollouts`` simulator copies of the Monte Carlo targets' rollouts."""
 
 Features = BinaryFeatures | DenseFeatures | ValueNetwork
 
@@ -133,6 +152,56 @@ def _make_features(scenario: ScenarioConfig, cfg: PredictionConfig) -> Features:
     if kind == "rbf":
         return RadialBasis(nx, ny, n, cfg.rbf_per_axis, cfg.rbf_sigma)
     return ValueNetwork(nx, ny, n, tuple(cfg.hidden))
+
+
+def exact_targets(scenario: ScenarioConfig) -> bool:
+    """Whether ``scenario``'s joint MDP fits memory (``G^N x A^N <= 5e7``): exact targets.
+
+    Beyond it a prediction learner is scored by Monte Carlo estimates
+    (``deepnoma.approx.monte_carlo``) and holds no table over the joint states.
+    """
+    s = scenario
+    return s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs <= _MAX_STATE_ACTIONS
+
+
+def run_step_policy(
+    spec: PolicySpec, scenario: ScenarioConfig, label: str | None = None
+) -> StepPolicy:
+    """Epsilon-greedy (``spec.epsilon``, 0 for greedy) around a finished run's greedy policy.
+
+    The greedy moves of a state are the run's learner's, computed from the observation a
+    ``UavNomaEnv`` of ``scenario`` gives at its cells (``observe``): no table over the joint
+    states. A move off the grid is refused.
+
+    Raises:
+        ConfigError: For a run that is missing, of another scenario or of a prediction
+            learner (``run_greedy_policy``), or whose greedy policy takes a masked move.
+    """
+    assert spec.run is not None
+    policy, checkpoint = run_greedy_policy(spec.run, scenario)
+    epsilon = spec.epsilon if spec.kind == "epsilon_greedy" else 0.0
+    observers: dict[int, UavNomaEnv] = {}
+
+    def greedy(cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        b = cells.shape[0]
+        with torch.device("cpu"):
+            if b not in observers:
+                while len(observers) >= 4:
+                    observers.pop(next(iter(observers)))
+                observers[b] = UavNomaEnv(scenario, batch_size=b)
+            with torch.no_grad():
+                td = observers[b].observe(cells.cpu())
+                moves = policy(td).get(("agents", "action")).to(torch.int64)
+        moves = moves.to(cells.device)
+        if not bool(mask.gather(-1, moves.unsqueeze(-1)).all()):
+            raise ConfigError(
+                f"the greedy policy of {spec.label} takes a move that leaves the grid: its "
+                "learner's greedy policy must respect the action mask"
+            )
+        return moves
+
+    digest = f"run:{checkpoint}:{epsilon!r}"
+    return StepPolicy(label or spec.label, epsilon, greedy, digest)
 
 
 def feature_label(cfg: PredictionConfig) -> str:
@@ -205,21 +274,16 @@ class PredictionLearner(Agent):
 
         s, name = scenario, cls.name
         problems = []
-        n_states = s.grid.n_cells**s.n_uavs
-        entries = n_states * s.n_actions**s.n_uavs
-        if entries > _MAX_STATE_ACTIONS:
-            problems.append(
-                f"agent={name} is scored against the exact values of the joint MDP, which has "
-                f"{s.grid.n_cells}^{s.n_uavs} x {s.n_actions}^{s.n_uavs} = {entries:.3g} "
-                f"state-actions for {s.n_uavs} UAVs on {s.grid.nx}x{s.grid.ny}, above "
-                f"{_MAX_STATE_ACTIONS:.0e}: use at most 2 UAVs on a grid of paper_2uav's size"
-            )
-            return problems
+        if not exact_targets(s):
+            problems += cls._monte_carlo_problems(s, cfg)
+            if problems:
+                return problems
         exact = exactness_problems(s)
         if exact:
             problems.append(
-                f"agent={name} is scored against the exact values of the joint MDP, which is "
-                f"exact only for static users and a channel without fading: {'; '.join(exact)}"
+                f"agent={name} is scored against the values v_pi of the UAVs' joint cells, "
+                "which are the state (and its exact values are known) only for static users "
+                f"and a channel without fading: {'; '.join(exact)}"
             )
         if cls.linear_only and cfg.features == "network":
             problems.append(
@@ -254,6 +318,54 @@ class PredictionLearner(Agent):
         return []
 
     @classmethod
+    def _monte_carlo_problems(cls, s: ScenarioConfig, cfg: PredictionConfig) -> list[str]:
+        """What a scenario beyond the exact joint MDP cannot take (Monte Carlo targets)."""
+        name = cls.name
+        size = (
+            f"{s.grid.n_cells}^{s.n_uavs} x {s.n_actions}^{s.n_uavs} = "
+            f"{s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs:.3g} state-actions"
+        )
+        if not joint_fits(s.grid.n_cells, s.n_uavs):
+            return [
+                f"agent={name} reads the joint state, and {s.grid.n_cells}^{s.n_uavs} joint "
+                "states do not fit in int64: use fewer UAVs or a smaller grid"
+            ]
+        problems = []
+        needs_q = cls._policy_needs_q_star(cfg)
+        if needs_q is not None:
+            problems.append(
+                f"agents.{name}.{needs_q} needs value iteration's Q* on the joint MDP, which "
+                f"does not fit memory here ({size}, above {_MAX_STATE_ACTIONS:.0e}): use "
+                f"agents.{name}.target=uniform, or target=greedy or epsilon_greedy with "
+                f"agents.{name}.target_run=<a finished run of this scenario's control learner>"
+            )
+        copies = cfg.mc_states * cfg.mc_rollouts
+        if copies > MAX_MC_COPIES:
+            problems.append(
+                f"agents.{name}.mc_states={cfg.mc_states} x mc_rollouts={cfg.mc_rollouts} = "
+                f"{copies:,} rollouts run as one batch of simulator copies, above "
+                f"{MAX_MC_COPIES:,}: lower one of them"
+            )
+        start = float(getattr(cfg, "initial_value", 0.0))
+        if start and cfg.features == "rbf":
+            problems.append(
+                f"agents.{name}.initial_value={start:g} with features=rbf is the least-squares "
+                f"fit of a constant over every joint state, which are too many here ({size}): "
+                "use initial_value=0, or features with a constant (aggregation, tiles, "
+                "polynomial, fourier, network)"
+            )
+        return problems
+
+    @classmethod
+    def _policy_needs_q_star(cls, cfg: PredictionConfig) -> str | None:
+        """The key whose policy is built around Q* (``"target=optimal"``...), or None."""
+        if cfg.target == "optimal":
+            return "target=optimal"
+        if cfg.target in ("greedy", "epsilon_greedy") and cfg.target_run is None:
+            return f"target={cfg.target} without target_run"
+        return None
+
+    @classmethod
     def fixed_point(cls, cfg: BaseModel) -> FixedPoint:
         """The fixed point of this learner's expected update with linear features.
 
@@ -275,23 +387,39 @@ class PredictionLearner(Agent):
         self.linear = not isinstance(self.features, ValueNetwork)
         self.n_features = _n_features(self.features)
         self.gamma = float(cfg.gamma)
-        # The policies (their greedy actions cached by content: a stack shares them).
+        # The policies. Where the joint MDP fits memory, as tables over the joint states
+        # (their greedy actions cached by content: a stack shares them), for the exact
+        # targets; beyond it, step by step from each state met (``StepPolicy``), for the
+        # Monte Carlo ones. Either way the importance ratios are the closed form of
+        # ``step_probability`` at the actions taken (the tables' entries, bit for bit).
         spec = self._target_spec()
-        run_greedy = None
-        if spec.run is not None and spec.kind in ("greedy", "epsilon_greedy"):
-            run_greedy = run_greedy_actions(spec.run, self.scenario)
-        self.target = resolve_policy(self.scenario, spec, cfg.oracle_draws, run_greedy=run_greedy)
-        self.behaviour = self._behaviour(self.target)
-        acting = self.behaviour or self.target
-        self._act_greedy = acting.greedy.to(self.device)
-        self._target_greedy = self.target.greedy.to(self.device)
-        self.ratio: torch.Tensor | None = None
-        if self.behaviour is not None:
-            b = self.behaviour.probabilities
-            ratio = torch.where(b > 0, self.target.probabilities / b.clamp_min(1e-300), 0.0)
-            self.ratio = ratio.to(self.device)  # [S, A^N] pi / b
-        self.policy = EpsilonGreedy(self._acting_greedy, _KEYS, False, seeds, self.device)
-        self.policy.epsilon = acting.epsilon
+        self.exact_targets = exact_targets(self.scenario)
+        g, a = sim.n_cells, sim.n_actions
+        self.target: JointPolicy | None = None
+        self.behaviour: JointPolicy | None = None
+        if self.exact_targets:
+            run_greedy = None
+            if spec.run is not None and spec.kind in ("greedy", "epsilon_greedy"):
+                run_greedy = run_greedy_actions(spec.run, self.scenario)
+            self.target = resolve_policy(
+                self.scenario, spec, cfg.oracle_draws, run_greedy=run_greedy
+            )
+            self.behaviour = self._behaviour(self.target)
+            self.target_step = step_policy(self.target, g, a)
+            self.behaviour_step = (
+                None if self.behaviour is None else step_policy(self.behaviour, g, a)
+            )
+            acting = self.behaviour or self.target
+            self._act_greedy = acting.greedy.to(self.device)
+            self._target_greedy = self.target.greedy.to(self.device)
+            self.policy = EpsilonGreedy(self._acting_greedy, _KEYS, False, seeds, self.device)
+        else:
+            self.target_step = self._step_target(spec)
+            self.behaviour_step = self._behaviour_step(self.target_step)
+            self.policy = EpsilonGreedy(
+                self._acting_step_greedy, [*_KEYS, _CELLS], False, seeds, self.device
+            )
+        self.policy.epsilon = (self.behaviour_step or self.target_step).epsilon
         # Weights and the step sizes' scale.
         start = float(getattr(cfg, "initial_value", 0.0))
         if isinstance(self.features, ValueNetwork):
@@ -318,10 +446,38 @@ class PredictionLearner(Agent):
         """The behaviour policy (None: on-policy, the target acts)."""
         return None
 
+    def _step_target(self, spec: PolicySpec) -> StepPolicy:
+        """The target as a ``StepPolicy``, beyond the exact joint MDP (``check`` refused Q*)."""
+        if spec.kind == "uniform":
+            return uniform_step_policy()
+        if spec.run is None:
+            raise ConfigError(
+                f"agents.{self.name}.target={spec.kind} without target_run needs Q* of the "
+                "joint MDP, which does not fit memory here: give target_run"
+            )
+        return run_step_policy(spec, self.scenario)
+
+    def _behaviour_step(self, target: StepPolicy) -> StepPolicy | None:
+        """The behaviour as a ``StepPolicy`` (None: on-policy), beyond the exact joint MDP."""
+        return None
+
     def _constant_weights(self, value: float) -> torch.Tensor:
-        """``[F]`` least-squares weights of the constant ``value`` over every joint state."""
+        """``[F]`` least-squares weights of the constant ``value`` over every joint state.
+
+        Beyond the exact joint MDP, weights that represent the constant exactly, from the
+        map's structure: ``value / n_active`` on every feature of a binary map (each state
+        has ``n_active`` active ones), ``value`` on the constant term of a polynomial or
+        Fourier basis (its first feature); ``check`` refuses it for radial basis functions.
+        """
         fmap = self.features
         assert not isinstance(fmap, ValueNetwork)
+        if not self.exact_targets:
+            w = torch.zeros(self.n_features, dtype=F64)
+            if isinstance(fmap, BinaryFeatures):
+                return w + value / fmap.n_active
+            assert isinstance(fmap, PolynomialBasis | FourierBasis)  # rbf: refused by check
+            w[0] = value  # the exponents (frequencies) of feature 0 are all 0: x_0(s) = 1
+            return w
         cells = joint_cells(fmap.nx * fmap.ny, fmap.n_uavs)
         gram = torch.zeros(self.n_features, self.n_features, dtype=F64)
         rhs = torch.zeros(self.n_features, dtype=F64)
@@ -332,11 +488,17 @@ class PredictionLearner(Agent):
         return torch.linalg.lstsq(gram, rhs.unsqueeze(-1), driver="gelsd").solution.squeeze(-1)
 
     def _max_square_norm(self) -> float:
-        """``max_s ||x(s)||^2`` over every joint state (binary maps: their active count)."""
+        """``max_s ||x(s)||^2`` over every joint state (binary maps: their active count).
+
+        Dense maps enumerate the joint states where the joint MDP is exact; beyond it their
+        ``max_square_norm`` gives the maximum from the map's structure.
+        """
         fmap = self.features
         assert not isinstance(fmap, ValueNetwork)  # called for the linear maps only
         if isinstance(fmap, BinaryFeatures):
             return float(fmap.n_active)
+        if not self.exact_targets:
+            return max(fmap.max_square_norm(), 1e-300)
         cells = joint_cells(fmap.nx * fmap.ny, fmap.n_uavs)
         best = 0.0
         for chunk in cells.split(max(1, 2**22 // max(self.n_features, 1))):
@@ -348,6 +510,33 @@ class PredictionLearner(Agent):
         joint = self._act_greedy.index_select(0, td.get("joint_index").reshape(-1))
         lead = td.get("joint_index").shape
         return split_joint_actions(joint, self.n_uavs, self.n_actions).view(*lead, self.n_uavs)
+
+    def _step_greedy(self, policy: StepPolicy, td: TensorDictBase) -> torch.Tensor:
+        """``policy``'s greedy moves ``[..., N]`` at a tensordict's cells and action mask."""
+        cells = td.get(_CELLS)
+        mask = td.get(("agents", "action_mask"))
+        n, a = self.n_uavs, self.n_actions
+        return policy.greedy(cells.reshape(-1, n), mask.reshape(-1, n, a)).view(cells.shape)
+
+    def _acting_step_greedy(self, td: TensorDictBase) -> torch.Tensor:
+        return self._step_greedy(self.behaviour_step or self.target_step, td)
+
+    def _ratios(self, batch: TensorDictBase) -> torch.Tensor:
+        """``pi(A_t | S_t) / b(A_t | S_t)`` of a ``[K * B, T]`` batch (``step_probability``)."""
+        assert self.behaviour_step is not None
+        taken = joint_actions(batch.get(("agents", "action")), self.n_actions)
+        mask = batch.get(("agents", "action_mask"))
+        n_allowed = mask.sum(-1).prod(-1)
+        if self.exact_targets:
+            state = batch.get("joint_index")
+            target = self._target_greedy[state]
+            acting = self._act_greedy[state]
+        else:
+            target = joint_actions(self._step_greedy(self.target_step, batch), self.n_actions)
+            acting = joint_actions(self._step_greedy(self.behaviour_step, batch), self.n_actions)
+        pi = step_probability(target, taken, n_allowed, self.target_step.epsilon)
+        b = step_probability(acting, taken, n_allowed, self.behaviour_step.epsilon)
+        return step_ratio(pi, b)
 
     def _x(self, cells: torch.Tensor) -> torch.Tensor:
         """Features ``[K, ..., F]`` of ``[K, ..., N]`` cells, member by member (linear maps).
@@ -378,8 +567,12 @@ class PredictionLearner(Agent):
         return rules.linear_value(w, x), x
 
     def feature_matrix(self) -> torch.Tensor | None:
-        """``X [G^N, F]`` float64 on the CPU (linear maps), or None above ``MAX_EXACT_FEATURES``."""
-        if not self.linear or self.n_states * self.n_features > MAX_EXACT_FEATURES:
+        """``X [G^N, F]`` float64 on the CPU (linear maps), or None above ``MAX_EXACT_FEATURES``.
+
+        None too beyond the exact joint MDP (nothing is measured against it there).
+        """
+        too_many = self.n_states * self.n_features > MAX_EXACT_FEATURES
+        if not self.linear or too_many or not self.exact_targets:
             return None
         if self._matrix is None:
             assert not isinstance(self.features, ValueNetwork)
@@ -387,7 +580,16 @@ class PredictionLearner(Agent):
         return self._matrix
 
     def state_values(self, member: int = 0) -> torch.Tensor:
-        """``v_hat`` of every joint state, ``[G^N]`` float64 on the CPU (rows as ``oracle_vi``)."""
+        """``v_hat`` of every joint state, ``[G^N]`` float64 on the CPU (rows as ``oracle_vi``).
+
+        Raises:
+            ValueError: Beyond the exact joint MDP (too many joint states to list).
+        """
+        if not self.exact_targets:
+            raise ValueError(
+                f"{self.n_states:.3g} joint states are too many to list their values: "
+                "read v_hat at chosen cells (values_at)"
+            )
         # A copy of its own: a member's row of w starts anywhere in memory, and a matrix
         # product's rounding may depend on where (the vector unit's alignment).
         w = self._weights(member).to("cpu", F64).clone()
@@ -401,6 +603,14 @@ class PredictionLearner(Agent):
         cells = joint_cells(fmap.nx * fmap.ny, fmap.n_uavs)
         parts = [fmap.features(c) @ w for c in cells.split(max(1, 2**22 // self.n_features))]
         return torch.cat(parts)
+
+    def values_at(self, cells: torch.Tensor, member: int = 0) -> torch.Tensor:
+        """``v_hat`` ``[M]`` float64 on the CPU at ``[M, N]`` cells, member ``member``'s."""
+        w = self._weights(member).to("cpu", F64).clone().unsqueeze(0)
+        with torch.device("cpu"):
+            if isinstance(self.features, ValueNetwork):
+                return self.features.value(w, cells.cpu().unsqueeze(0))[0]
+            return rules.linear_value(w, self.features.features(cells.cpu()).unsqueeze(0))[0]
 
     def _weights(self, member: int) -> torch.Tensor:
         """Member's weights as its values are read (LSTD solves for them)."""
@@ -448,10 +658,7 @@ class PredictionLearner(Agent):
                 )
         reward = nxt.get("reward")[..., 0].to(F64)
         cont = (~nxt.get("terminated")[..., 0]).to(F64)
-        rho = None
-        if self.ratio is not None:
-            act = joint_actions(batch.get(("agents", "action")), self.n_actions)
-            rho = self.ratio[batch.get("joint_index"), act]
+        rho = None if self.behaviour_step is None else self._ratios(batch)
         next_cells = member_major(nxt.get(_CELLS))
         data = {
             "cells": member_major(cells),  # [K, B, T, N]
@@ -496,6 +703,9 @@ class PredictionLearner(Agent):
         A prediction learner has no policy of its own; this is the deterministic part of the
         policy whose values it learns.
         """
+        if not self.exact_targets:
+            target = self.target_step
+            return GreedyPolicy(lambda td: self._step_greedy(target, td), [*_KEYS, _CELLS])
         table, n, a = self._target_greedy, self.n_uavs, self.n_actions
 
         def act(td: TensorDictBase) -> torch.Tensor:
@@ -532,12 +742,23 @@ class PredictionLearner(Agent):
         self._load_extra_state(state, member)
 
     def tables(self, member: int = 0) -> dict[str, torch.Tensor]:
-        """``w`` (``[F]``: features, or the network's flat parameters) and ``values`` ``[G^N]``."""
+        """``w`` (``[F]``: features, or the network's flat parameters) and ``values`` ``[G^N]``.
+
+        Beyond the exact joint MDP ``w`` only (there are too many joint states to list).
+        """
+        if not self.exact_targets:
+            return {"w": self.w[member].clone()}
         return {"w": self.w[member].clone(), "values": self.state_values(member)}
 
     # ------------------------------------------------------------------ exact objectives
     def exact(self) -> ExactProblem:
-        """The exact problem of this learner's target and weighting (cached by content)."""
+        """The exact problem of this learner's target and weighting (cached by content).
+
+        Raises:
+            ValueError: Beyond the exact joint MDP (``monte_carlo`` is its estimate there).
+        """
+        if self.target is None:
+            raise ValueError("the joint MDP does not fit memory here: see monte_carlo()")
         return exact_problem(
             self.scenario, self.target, self.behaviour, self.gamma, self.cfg.oracle_draws
         )
@@ -571,7 +792,20 @@ class PredictionLearner(Agent):
         values to the best approximation (``distance_to_best``), to the TD fixed point
         (``distance_to_td_fixed_point``) and to this learner's own fixed point
         (``distance_to_fixed_point``).
+
+        Beyond the exact joint MDP, the Monte Carlo estimate of VE instead
+        (``monte_carlo``, ``deepnoma.approx.monte_carlo``), under names of its own that no
+        exact objective has: ``value_error_mc`` and its 95% interval
+        ``value_error_mc_ci95_low`` .. ``value_error_mc_ci95_high``.
         """
+        if not self.exact_targets:
+            labels = self.monte_carlo()
+            mc = monte_carlo.monte_carlo_value_error(labels, self.values_at(labels.cells, member))
+            return {
+                "value_error_mc": mc.estimate,
+                "value_error_mc_ci95_low": mc.low,
+                "value_error_mc_ci95_high": mc.high,
+            }
         exact = self.exact()
         values = self.state_values(member)
         tangent = self.feature_matrix()
@@ -601,13 +835,33 @@ class PredictionLearner(Agent):
                 out[name] = float((mu * (values - x @ fps[key]).square()).sum())
         return out
 
+    def monte_carlo(self) -> monte_carlo.MonteCarloLabels:
+        """The Monte Carlo states and labels of this learner's target and weighting (cached).
+
+        Its own streams, seeded ``mc_seed`` (``deepnoma.approx.monte_carlo``).
+        """
+        c = self.cfg
+        return monte_carlo.monte_carlo_labels(
+            self.scenario,
+            self.target_step,
+            self.behaviour_step,
+            self.gamma,
+            c.mc_states,
+            c.mc_rollouts,
+            c.mc_tolerance,
+            c.mc_seed,
+        )
+
     def prediction_reference(self) -> dict[str, Any]:
-        """The target, behaviour, weighting and features, and VE at the reference weights."""
-        exact = self.exact()
-        p = exact.problem
+        """The target, behaviour, weighting and features, and VE at the reference weights.
+
+        Beyond the exact joint MDP, ``"objective": "monte_carlo"`` and the estimate's
+        settings (``"monte_carlo"``: its label, states, rollouts, horizon and the bound on
+        its labels' truncation bias) instead of the exact references.
+        """
         out: dict[str, Any] = {
-            "target": self.target.spec.label,
-            "behaviour": None if self.behaviour is None else self.behaviour.spec.label,
+            "target": self.target_step.label,
+            "behaviour": None if self.behaviour_step is None else self.behaviour_step.label,
             "gamma": self.gamma,
             "weighting": (
                 "episodic on-policy distribution of the "
@@ -621,6 +875,12 @@ class PredictionLearner(Agent):
             "oracle_draws": self.cfg.oracle_draws,
             "fixed_point": self.fixed_point(self.cfg).label if self.linear else None,
         }
+        if not self.exact_targets:
+            out["weighting"] += ", sampled"
+            out["objective"] = "monte_carlo"
+            out["monte_carlo"] = self.monte_carlo().describe()
+            return out
+        p = self.exact().problem
         fps = self.fixed_point_weights()
         if fps is not None:
             x = self.feature_matrix()

@@ -375,6 +375,14 @@ class DenseFeatures:
     def _compute(self, coords: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
 
+    def max_square_norm(self) -> float:
+        """``max_s ||x(s)||^2`` over every joint state, from the map's structure.
+
+        For maps too large to enumerate; subclasses give the exact maximum (up to rounding)
+        or, where they say so, a bound.
+        """
+        raise NotImplementedError
+
     def features(self, cells: torch.Tensor) -> torch.Tensor:
         """``[..., F]`` float64 features of ``[..., N]`` cells."""
         c = _check_cells(cells, self.n_uavs)
@@ -426,6 +434,14 @@ class PolynomialBasis(DenseFeatures):
         e = self.exponents.to(coords.device, torch.float64)
         return coords.unsqueeze(-2).pow(e).prod(-1)
 
+    def max_square_norm(self) -> float:
+        """``F``: each feature is at most 1, and every one is 1 at cell ``(Nx, Ny)``.
+
+        On ``[0, 1]^{2N}`` a product of powers is at most 1; where every coordinate is 1
+        (every UAV in cell ``(Nx, Ny)``) each is 1.
+        """
+        return float(self.n_features)
+
 
 class FourierBasis(DenseFeatures):
     """Fourier cosine features ``x_i(s) = cos(pi s^T c_i)`` (eq. 9.18), ``c_i in {0..n}^{2N}``.
@@ -447,6 +463,10 @@ class FourierBasis(DenseFeatures):
     def _compute(self, coords: torch.Tensor) -> torch.Tensor:
         c = self.frequencies.to(coords.device, torch.float64)
         return torch.cos(math.pi * (coords @ c.T))
+
+    def max_square_norm(self) -> float:
+        """``F``: every feature is a cosine, and 1 where all coordinates are 0 (cell (1, 1))."""
+        return float(self.n_features)
 
 
 class RadialBasis(DenseFeatures):
@@ -472,6 +492,8 @@ class RadialBasis(DenseFeatures):
         centers: torch.Tensor | None = None,
     ) -> None:
         d = 2 * n_uavs
+        explicit = centers
+        axis = torch.zeros(0, dtype=torch.float64)
         if centers is None:
             if per_axis < 1:
                 raise ValueError(f"per_axis must be >= 1, got {per_axis}")
@@ -486,6 +508,7 @@ class RadialBasis(DenseFeatures):
                 raise ValueError(f"centers must be [C, {d}], got {list(centers.shape)}")
             spacing = 1.0
         self.centers = centers
+        self.axis: torch.Tensor | None = axis if explicit is None else None
         self.sigma = spacing if sigma is None else float(sigma)
         if not self.sigma > 0:
             raise ValueError(f"sigma must be > 0, got {sigma}")
@@ -494,6 +517,25 @@ class RadialBasis(DenseFeatures):
     def _compute(self, coords: torch.Tensor) -> torch.Tensor:
         diff = coords.unsqueeze(-2) - self.centers.to(coords.device)
         return torch.exp(-diff.square().sum(-1) / (2.0 * self.sigma**2))
+
+    def max_square_norm(self) -> float:
+        """The exact maximum for centers on a regular grid; ``F`` (a bound) for explicit ones.
+
+        On the grid ``||x(s)||^2 = sum_i exp(-||s - c_i||^2 / sigma^2)`` factors over the
+        coordinates, ``prod_j sum_k exp(-(s_j - a_k)^2 / sigma^2)`` (``a`` the centers of one
+        axis), and the joint states take every combination of coordinates, so the maximum is
+        the product over the ``2N`` coordinates of each factor's maximum over the values the
+        coordinate takes (``x / (Nx - 1)`` or ``y / (Ny - 1)``).
+        """
+        if self.axis is None:
+            return float(self.n_features)
+        best = 1.0
+        for j in range(self.dims):
+            size = self.nx if j % 2 == 0 else self.ny
+            values = torch.arange(size, dtype=torch.float64) / max(size - 1, 1)
+            diff = values.unsqueeze(-1) - self.axis
+            best *= float(torch.exp(-diff.square() / self.sigma**2).sum(-1).max())
+        return best
 
 
 def feature_matrix(fmap: BinaryFeatures | DenseFeatures) -> torch.Tensor:

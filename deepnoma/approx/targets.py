@@ -62,6 +62,7 @@ __all__ = [
     "FixedPoint",
     "JointPolicy",
     "PolicySpec",
+    "StepPolicy",
     "allowed_joint_actions",
     "clear_cache",
     "exact_problem",
@@ -69,6 +70,10 @@ __all__ = [
     "problem_mdp",
     "resolve_policy",
     "run_exists",
+    "step_policy",
+    "step_probability",
+    "step_ratio",
+    "uniform_step_policy",
     "value_errors",
 ]
 
@@ -267,6 +272,80 @@ def _resolve(
         probabilities = epsilon_greedy_policy(allowed, onehot, epsilon)
     digest = _digest(greedy, epsilon)
     return JointPolicy(spec, greedy, epsilon, probabilities, digest)
+
+
+@dataclass(frozen=True)
+class StepPolicy:
+    """A policy as it acts, one step at a time, without tables over the joint states.
+
+    Epsilon-greedy among the allowed joint actions around a greedy joint action that is
+    computed from each state when it is met (``deepnoma.agents.EpsilonGreedy`` draws it so):
+    what a prediction learner acts by and weights its ratios with where the joint MDP does not
+    fit memory, and what the Monte Carlo targets roll out (``deepnoma.approx.monte_carlo``).
+    Its probabilities are ``step_probability``'s.
+
+    Attributes:
+        label: The policy in words (``PolicySpec.label``).
+        epsilon: The probability of a uniform joint action among the allowed ones (1: the
+            uniform policy).
+        greedy: Maps ``cells [M, N]`` int64 (0-based flat cells) and their action mask
+            ``[M, N, A]`` bool to the greedy moves ``[M, N]`` int64, each allowed.
+        digest: A digest of what the greedy moves are a function of, and ``epsilon``: a cache
+            key.
+    """
+
+    label: str
+    epsilon: float
+    greedy: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+    digest: str
+
+
+def uniform_step_policy() -> StepPolicy:
+    """The uniform random policy (its greedy moves, unused, each UAV's lowest allowed one)."""
+
+    def lowest(cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return mask.to(torch.int64).argmax(-1)
+
+    return StepPolicy(PolicySpec("uniform").label, 1.0, lowest, _digest("uniform"))
+
+
+def step_policy(policy: JointPolicy, n_cells: int, n_actions: int) -> StepPolicy:
+    """The ``StepPolicy`` of a resolved table policy: its greedy actions read per state."""
+    from deepnoma.actions import joint_index, split_joint_actions
+
+    table = policy.greedy
+
+    def greedy(cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        joint = joint_index(cells, n_cells)
+        found = table.to(cells.device).index_select(0, joint.reshape(-1))
+        return split_joint_actions(found, cells.shape[-1], n_actions).view(cells.shape)
+
+    return StepPolicy(policy.spec.label, policy.epsilon, greedy, policy.digest)
+
+
+def step_probability(
+    greedy: torch.Tensor, taken: torch.Tensor, n_allowed: torch.Tensor, epsilon: float
+) -> torch.Tensor:
+    """``pi(a | s)`` of an epsilon-greedy joint policy at the joint actions taken: ``[M]``.
+
+    ``(1 - epsilon) [a = greedy(s)] + epsilon / n(s)``, ``n(s)`` the allowed joint actions:
+    the entries of ``resolve_policy``'s ``probabilities`` table, bit for bit (the same float64
+    operations; the uniform policy is ``epsilon = 1``).
+
+    Args:
+        greedy: ``[M]`` int64 the greedy joint action of each state.
+        taken: ``[M]`` int64 the joint action taken (allowed).
+        n_allowed: ``[M]`` the number of allowed joint actions of each state.
+        epsilon: The exploration probability.
+    """
+    n = n_allowed.to(torch.float64)
+    chosen = (taken == greedy).to(torch.float64)
+    return (1.0 - epsilon) * chosen + epsilon * (torch.ones_like(n) / n)
+
+
+def step_ratio(target: torch.Tensor, behaviour: torch.Tensor) -> torch.Tensor:
+    """Importance ratios ``pi / b`` of ``step_probability`` values (0 where ``b = 0``): ``[M]``."""
+    return torch.where(behaviour > 0, target / behaviour.clamp_min(1e-300), 0.0)
 
 
 @dataclass(frozen=True)

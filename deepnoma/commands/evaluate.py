@@ -8,7 +8,8 @@ Each RUN_DIR is a run folder written by train.py, or any folder above run folder
 runs/paper_2uav), which is searched for finished runs. All runs must be of one scenario.
 Prediction runs (gradient_mc, semi_gradient_td, n_step_td, lstd, off_policy_td,
 off_policy_n_step_td, gtd2, tdc, emphatic_td) are reported by their exact value errors in a
-table of their own, never mixed with the sum-rate table.
+table of their own, never mixed with the sum-rate table; beyond the exact joint MDP (n4_uav)
+by a Monte Carlo estimate with its 95% interval, in a column of its own.
 
 Every learner's greedy policy and every baseline (optimization, eq. 14; oracle_static, the best
 fixed placement; oracle_vi, the optimal joint policy where it is small enough to solve) runs
@@ -29,7 +30,8 @@ runs/<scenario>/report/<time>):
     prediction.md, .csv    the prediction runs, one row per method: features, target,
                            seeds, the exact value error VE (mean and 95% t interval over
                            seeds), PBE, the VE of the best approximation, of the TD fixed
-                           point and of the method's own fixed point, and its distance to it
+                           point and of the method's own fixed point, and its distance to it;
+                           or "VE (Monte Carlo, 95% CI)" where VE is not exact
     results.json           all of it, plus per-slot expected sum-rates, trajectories, the
                            performance profiles and the figures' captions
     fig1..fig6 *.png       the paper's figures: trajectories (1, 4), cumulative reward per

@@ -256,8 +256,9 @@ class PredictionConfig(_Section):
 
     A prediction learner estimates the values ``v_pi`` of a fixed target policy from the data
     of the policy it acts by, and is scored by its exact value error against ``v_pi`` on the
-    joint MDP (``deepnoma.approx.targets``). Each feature setting below belongs to one value
-    of ``features`` and is ignored by the others.
+    joint MDP (``deepnoma.approx.targets``), or beyond the joint MDP's bound by a Monte Carlo
+    estimate of it with a 95% interval (the ``mc_*`` keys). Each feature setting below belongs
+    to one value of ``features`` and is ignored by the others.
 
     Attributes:
         gamma: Discount of the values learned; the task is continuing, so it must be < 1.
@@ -292,6 +293,17 @@ class PredictionConfig(_Section):
         hidden: Hidden layer widths of the network ("network" only).
         oracle_draws: User draws (seed 0) behind the joint MDP's expected rewards, from which
             the exact targets (and Q*) are computed.
+        mc_states: Beyond the presets whose joint MDP fits memory (``G^N x A^N > 5e7``, e.g.
+            n4_uav), VE is a Monte Carlo estimate with a 95% interval
+            (``deepnoma.approx.monte_carlo``): the states sampled from the data's episodic
+            distribution mu, one training episode each (>= 2; unused where VE is exact).
+        mc_rollouts: Rollouts of the target policy from each sampled state, whose mean
+            discounted return labels it (>= 2: their variance is subtracted).
+        mc_tolerance: The largest truncation bias of a label: the rollouts last the least
+            horizon H with ``gamma^H r_max / (1 - gamma) <= mc_tolerance`` (``r_max`` a bound
+            on every slot's reward), in the values' units.
+        mc_seed: Seed of the Monte Carlo estimate's own streams (the same for every run and
+            seed by default: every learner is scored on the same states and labels).
     """
 
     gamma: float = Field(0.9, ge=0.0, lt=1.0)
@@ -311,6 +323,10 @@ class PredictionConfig(_Section):
     rbf_sigma: float | None = Field(None, gt=0.0)
     hidden: list[Annotated[Count, Field(gt=0)]] = Field(default_factory=lambda: [32], min_length=1)
     oracle_draws: Count = Field(1024, gt=0)
+    mc_states: Count = Field(256, ge=2, le=65536)
+    mc_rollouts: Count = Field(16, ge=2, le=4096)
+    mc_tolerance: float = Field(0.01, gt=0.0, allow_inf_nan=False)
+    mc_seed: Count = Field(0, ge=0, le=2**63 - 1)
 
     @model_validator(mode="after")
     def _consistent_prediction(self) -> PredictionConfig:

@@ -7,6 +7,12 @@ points), not by the sum-rate test. ``prediction_methods`` groups the runs into m
 seeds of one learner with one config), ``prediction_rows`` gives one row per method (means and
 Student-t 95% intervals over seeds), ``prediction_markdown`` the table and
 ``value_error_figure`` the VE learning curves, one line per method as the textbook draws them.
+
+Beyond the presets whose joint MDP fits memory (e.g. n4_uav) a run's VE is a Monte Carlo
+estimate with its own 95% interval (``deepnoma.approx.monte_carlo``; its objectives
+``value_error_mc``, ``value_error_mc_ci95_low`` and ``_high``, its reference's ``"objective":
+"monte_carlo"``). It is shown under its label, ``MC_COLUMN``, in a column and a figure of its
+own, never in the exact VE's.
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import numpy as np
 from deepnoma.evaluation import stats
 
 __all__ = [
+    "MC_COLUMN",
     "PredictionMethod",
     "method_settings",
     "prediction_markdown",
@@ -27,6 +34,9 @@ __all__ = [
     "prediction_rows",
     "value_error_figure",
 ]
+
+MC_COLUMN = "VE (Monte Carlo, 95% CI)"
+"""The Monte Carlo value error's column (``deepnoma.approx.monte_carlo.LABEL``)."""
 
 
 @dataclass
@@ -48,6 +58,11 @@ class PredictionMethod:
     def reference(self) -> dict[str, Any]:
         """The first seed's ``metrics.json`` reference (the seeds share their target)."""
         return self.runs[0].metrics.get("reference", {})
+
+    @property
+    def monte_carlo(self) -> bool:
+        """Whether its VE is a Monte Carlo estimate (beyond the exact joint MDP)."""
+        return self.reference.get("objective") == "monte_carlo"
 
     def values(self, key: str) -> list[float]:
         """Each seed's final objective ``key`` (those that have it)."""
@@ -128,6 +143,10 @@ def prediction_rows(methods: dict[str, PredictionMethod]) -> list[dict[str, Any]
         ve, ve_half = _mean_interval(m.values("value_error"))
         pbe, pbe_half = _mean_interval(m.values("projected_bellman_error"))
         own, own_half = _mean_interval(m.values("distance_to_fixed_point"))
+        mc, mc_half = _mean_interval(m.values("value_error_mc"))
+        lows, highs = m.values("value_error_mc_ci95_low"), m.values("value_error_mc_ci95_high")
+        mc_width = [0.5 * (h - lo) for lo, h in zip(lows, highs, strict=True)]
+        mc_settings = ref.get("monte_carlo") or {}
         rows.append(
             {
                 "method": name,
@@ -150,6 +169,16 @@ def prediction_rows(methods: dict[str, PredictionMethod]) -> list[dict[str, Any]
                 "fixed_point_value_error": ref.get("fixed_point_value_error"),
                 "distance_to_fixed_point": own,
                 "distance_to_fixed_point_ci95": own_half,
+                "objective": "monte_carlo" if m.monte_carlo else "exact",
+                "value_error_mc": mc,
+                "value_error_mc_ci95": mc_half,
+                "value_error_mc_low": lows[0] if len(lows) == 1 else None,
+                "value_error_mc_high": highs[0] if len(highs) == 1 else None,
+                "value_error_mc_estimator_ci95": float(np.mean(mc_width)) if mc_width else None,
+                "mc_states": mc_settings.get("states"),
+                "mc_rollouts": mc_settings.get("rollouts"),
+                "mc_horizon": mc_settings.get("horizon"),
+                "mc_truncation_bias_bound": mc_settings.get("truncation_bias_bound"),
                 "env_steps": int(np.mean([r.metrics["env_steps"] for r in m.runs])),
                 "train_wall_time_s": float(np.mean([r.metrics["wall_time_s"] for r in m.runs])),
             }
@@ -166,8 +195,27 @@ def _number(value: float | None, half: float | None = None, digits: int = 4) -> 
     return text
 
 
+def _monte_carlo_cell(r: dict[str, Any]) -> str:
+    """A Monte Carlo VE: ``est [low, high]`` for one seed; over seeds, both intervals."""
+    if r.get("objective") != "monte_carlo" or r.get("value_error_mc") is None:
+        return "-"
+    if r["seeds"] < 2:
+        return f"{r['value_error_mc']:.4g} [{r['value_error_mc_low']:.4g}, " + (
+            f"{r['value_error_mc_high']:.4g}]"
+        )
+    return (
+        f"{r['value_error_mc']:.4g} ± {r['value_error_mc_ci95']:.2g} over seeds (each seed's "
+        f"estimate ± {r['value_error_mc_estimator_ci95']:.2g})"
+    )
+
+
 def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
-    """The prediction table (one row per method) and what its columns mean."""
+    """The prediction table (one row per method) and what its columns mean.
+
+    A Monte Carlo VE (rows beyond the exact joint MDP) has its own column, ``MC_COLUMN``,
+    present when some row has one; the exact columns of such a row are ``-``.
+    """
+    monte_carlo = [r for r in rows if r.get("objective") == "monte_carlo"]
     head = [
         "method",
         "settings",
@@ -182,19 +230,24 @@ def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
         "distance to its fixed point",
         "env steps",
     ]
+    if monte_carlo:
+        head.insert(head.index("VE (95% CI)") + 1, MC_COLUMN)
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         target = r["target"] or "-"
         if r["behaviour"]:
             target += f" (behaviour: {r['behaviour']})"
         seeds = r["seeds"]
+        exact_ve = _number(r["value_error"], r["value_error_ci95"])
+        if r["value_error"] is not None and seeds < 2:
+            exact_ve += " ± n/a"
         cells = [
             r["agent"],
             r["settings"] or "-",
             (r["features"] or "-") + (f" ({r['n_features']})" if r.get("n_features") else ""),
             target,
             str(seeds),
-            _number(r["value_error"], r["value_error_ci95"]) + (" ± n/a" if seeds < 2 else ""),
+            exact_ve,
             _number(r["projected_bellman_error"]),
             _number(r["best_value_error"]),
             _number(r["td_fixed_point_value_error"]),
@@ -202,6 +255,8 @@ def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
             _number(r["distance_to_fixed_point"]),
             f"{r['env_steps']:,}",
         ]
+        if monte_carlo:
+            cells.insert(head.index(MC_COLUMN), _monte_carlo_cell(r))
         lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -216,37 +271,63 @@ def prediction_markdown(rows: list[dict[str, Any]], scenario: str) -> str:
         "the mu-weighted squared distance of the values. '-': not defined (a network's fixed "
         "points) or not computed (features above the exact bound).",
     ]
+    if monte_carlo:
+        r = monte_carlo[0]
+        lines += [
+            "",
+            f"{MC_COLUMN}: where the joint MDP does not fit memory, VE is a Monte Carlo "
+            "estimate, never an exact value: "
+            f"{r['mc_states']} states sampled from mu (one training episode of the policy that "
+            "acted each, cut at a uniformly drawn step), each labelled by the mean discounted "
+            f"return of {r['mc_rollouts']} rollouts of the target policy over "
+            f"{r['mc_horizon']} slots (truncation bias of a label at most "
+            f"{r['mc_truncation_bias_bound']:.2g}), the rollouts' own variance subtracted so "
+            "that the estimate is unbiased (it may fall below 0 where VE is near 0); in "
+            "brackets the Student-t 95% interval over the sampled states. Over several seeds: "
+            "the mean of their estimates with the Student-t 95% interval over seeds, and the "
+            "mean half-width of each seed's own interval. Every run is scored on the same "
+            "states and labels (agents.<learner>.mc_seed). The settings said are the first "
+            "such row's; a row whose settings name mc_* keys has its own.",
+        ]
     return "\n".join(lines) + "\n"
 
 
-def value_error_figure(methods: dict[str, PredictionMethod], width: Any) -> Any | None:
+def value_error_figure(
+    methods: dict[str, PredictionMethod], width: Any, monte_carlo: bool = False
+) -> Any | None:
     """VE against env steps and wall time (log scale), one line per method, or None.
 
     Each line is the mean over the method's seeds; grey lines are the best approximations'
-    VE.
+    VE. With ``monte_carlo``, the methods whose VE is a Monte Carlo estimate instead (on a
+    linear scale: an unbiased estimate may fall below 0), in a figure of their own.
 
-    None when no method has two or more evaluations on every seed (``train.eval_every``).
+    None when no such method has two or more evaluations on every seed (``train.eval_every``).
     """
     from deepnoma.evaluation import figures
 
+    key = "objective_value_error_mc" if monte_carlo else "objective_value_error"
     curves = {}
     for name, m in methods.items():
+        if m.monte_carlo != monte_carlo:
+            continue
         seeds = []
         for run in m.runs:
             c = run.curves
-            if "objective_frames" not in c or len(c["objective_frames"]) < 2:
+            if "objective_frames" not in c or len(c["objective_frames"]) < 2 or key not in c:
                 break
             seeds.append(
                 {
                     "frames": c["objective_frames"],
                     "wall_time": c["objective_wall_time"],
-                    "value": c["objective_value_error"],
+                    "value": c[key],
                 }
             )
         else:
             curves[name] = seeds
     if not curves:
         return None
+    if monte_carlo:
+        return figures.plot_learning_curves(curves, ylabel="VE (Monte Carlo estimate)", width=width)
     best = {
         f"best approximation ({m.reference.get('features')})": m.reference["best_value_error"]
         for name, m in methods.items()

@@ -1156,7 +1156,18 @@ def write_report(
                 + "; grey: the VE of the best approximation with each method's features.",
                 curve,
             )
-        else:
+        mc_curve = value_error_figure(report.prediction, report.eval.figure_width, True)
+        if mc_curve is not None:
+            figs["value_error_mc_curves"] = ReportFigure(
+                "Value error while training (Monte Carlo estimates)",
+                f"{figures.scenario_title(report.scenario)}: the Monte Carlo estimate of the "
+                "value error VE of each prediction method while it trains (the joint MDP does "
+                "not fit memory here: estimates, not exact values; every evaluation on the "
+                "same sampled states and labels), (a) against env steps, (b) against wall "
+                "time; lines: mean over seeds; shaded: " + figures.BAND_LABELS["ci"] + ".",
+                mc_curve,
+            )
+        if curve is None and mc_curve is None:
             notes.append(
                 "The value-error curves need two or more evaluations of every seed "
                 "(train.eval_every): not drawn."

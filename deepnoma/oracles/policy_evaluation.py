@@ -24,7 +24,8 @@ distribution is the simulator's: ``scenario.start`` when fixed, else uniform ove
 placements on distinct cells (``NomaSimulator.reset``).
 
 Exact while the joint MDP fits memory (``G^N x A^N <= 5e7``: tiny_1uav, tiny_2uav, small_2uav,
-paper_2uav); larger scenarios are refused (a Monte Carlo estimate is not built).
+paper_2uav); larger scenarios are refused here, and estimated by simulation instead
+(``deepnoma.approx.monte_carlo``).
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ def _check_size(n_cells: int, n_uavs: int, n_actions: int) -> None:
             f"exact policy evaluation needs the joint MDP in memory: {n_cells}^{n_uavs} states "
             f"x {n_actions}^{n_uavs} joint actions = {n_s * n_a:.3g} state-actions, more than "
             f"{MAX_EXACT_STATE_ACTIONS:.0e}; it is exact on tiny_1uav, tiny_2uav, small_2uav "
-            "and paper_2uav (for larger N no Monte Carlo estimate is built yet)"
+            "and paper_2uav (beyond it, deepnoma.approx.monte_carlo estimates by simulation)"
         )
 
 
