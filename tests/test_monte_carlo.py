@@ -358,7 +358,7 @@ def test_train_py_and_evaluate_py_show_the_labelled_estimate(tmp_path, run_scrip
     _check_report(run, report)
 
 
-def test_what_monte_carlo_targets_cannot_do_is_refused_with_its_fix(tmp_path, run_script):
+def test_what_monte_carlo_targets_cannot_do_is_refused_with_its_fix():
     (problem,) = trainability_problems(load_config("n4_uav", ["agent=off_policy_td"]))
     assert problem.startswith("agents.off_policy_td.target=optimal needs value iteration's Q*")
     assert "target_run=<a finished run" in problem
@@ -387,7 +387,6 @@ def test_what_monte_carlo_targets_cannot_do_is_refused_with_its_fix(tmp_path, ru
     for key, value in (("mc_states", "1"), ("mc_rollouts", "1"), ("mc_tolerance", "0")):
         with pytest.raises(ConfigError, match=f"agents.n_step_td.{key}"):
             load_config("n4_uav", ["agent=n_step_td", f"agents.n_step_td.{key}={value}"])
-    _refused(run_script, tmp_path, ["agent=off_policy_td"], "agents.off_policy_td.target=optimal")
 
 
 def _refused(run_script, tmp_path: Path, args: list[str], message: str) -> None:
@@ -406,7 +405,8 @@ def _refused(run_script, tmp_path: Path, args: list[str], message: str) -> None:
 
 
 @pytest.mark.slow
-def test_train_py_refuses_bad_monte_carlo_keys(tmp_path, run_script):
+def test_train_py_refuses_what_monte_carlo_targets_cannot_do(tmp_path, run_script):
+    _refused(run_script, tmp_path, ["agent=off_policy_td"], "agents.off_policy_td.target=optimal")
     for key, value in (("mc_states", "1"), ("mc_tolerance", "0"), ("mc_rollouts", "1e9")):
         args = ["agent=semi_gradient_td", f"agents.semi_gradient_td.{key}={value}"]
         _refused(run_script, tmp_path, args, f"agents.semi_gradient_td.{key}")

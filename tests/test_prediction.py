@@ -291,7 +291,7 @@ def test_what_the_prediction_learners_cannot_do_is_refused_with_its_fix():
     # Beyond the exact joint MDP (Monte Carlo targets, tests/test_monte_carlo.py): no Q*.
     (problem,) = _problems("n4_uav", "off_policy_td")
     assert problem.startswith("agents.off_policy_td.target=optimal needs value iteration's Q*")
-    assert "800^4 x 4^4 = 1.05e+12 state-actions, above 5e+07" in problem
+    assert "800^4 x 4^4 = 1.05e+14 state-actions, above 5e+07" in problem
     (problem,) = _problems("tiny_2uav", "tdc", "features=network")
     assert problem.startswith("agent=tdc is linear (it needs the next state's features)")
     (problem,) = _problems("tiny_2uav", "lstd", "features=network")
