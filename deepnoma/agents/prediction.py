@@ -533,7 +533,10 @@ class PredictionLearner(Agent):
             acting = self._act_greedy[state]
         else:
             target = joint_actions(self._step_greedy(self.target_step, batch), self.n_actions)
-            acting = joint_actions(self._step_greedy(self.behaviour_step, batch), self.n_actions)
+            acting = target  # explores around the target's greedy moves, or is uniform
+            if self.behaviour_step.greedy is not self.target_step.greedy:
+                moves = self._step_greedy(self.behaviour_step, batch)
+                acting = joint_actions(moves, self.n_actions)
         pi = step_probability(target, taken, n_allowed, self.target_step.epsilon)
         b = step_probability(acting, taken, n_allowed, self.behaviour_step.epsilon)
         return step_ratio(pi, b)

@@ -508,7 +508,7 @@ class Trainer:
             values = self.evaluate_prediction()
             bad = [k for k, v in values.items() if not math.isfinite(v)]
             if bad:
-                self._diverged(run, p, f"{bad[0]} ({values[bad[0]]}, an exact objective)")
+                self._diverged(run, p, f"{bad[0]} ({values[bad[0]]}, an objective)")
             if periodic:
                 p.objectives.append({"frames": p.frames, "wall_time": p.wall_time, **values})
                 logger.log_scalars({f"eval/{k}": v for k, v in values.items()}, p.frames)
