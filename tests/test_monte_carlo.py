@@ -1,13 +1,15 @@
 """Monte Carlo targets beyond the exact joint MDP (``deepnoma.approx.monte_carlo``).
 
-The estimator's known answer: on tiny_2uav (and small_2uav, slow), whose joint MDP is exact,
+The estimator's known answer: on tiny_2uav and small_2uav, whose joint MDP is exact,
 the Monte Carlo estimate of VE and its 95% interval are checked against the exact VE of given
 values, on-policy and off-policy. The per-step importance ratios a prediction learner weights
 its updates with beyond the exact bound are the exact tables' entries, bit for bit, and the
 step-size scale of a dense map comes from its structure. A prediction learner on a scenario
 above the exact bound (``N3``: 3 UAVs on 10 x 10, 10^6 joint states x 64 joint actions)
-trains from ``train.py``, is bit-identical per seed, resumes exactly, and ``evaluate.py`` shows
-its labelled estimate; what it cannot do is refused with an exit-2 message.
+trains, is bit-identical per seed, resumes exactly, and ``evaluate.py`` shows its labelled
+estimate; what it cannot do is refused. Through the Trainer and evaluate's ``main`` in process
+by default; through ``train.py`` and ``evaluate.py`` themselves, and their exit-2 refusals,
+under ``-m slow``.
 """
 
 from __future__ import annotations
@@ -108,7 +110,6 @@ def test_the_monte_carlo_interval_covers_the_exact_value_error(target, behaviour
     assert abs(mean - exact) < 3 * standard_error, (mean, exact)
 
 
-@pytest.mark.slow
 def test_the_monte_carlo_interval_covers_the_exact_value_error_on_small_2uav():
     spec = PolicySpec("epsilon_greedy", 0.2)
     exact, found = _estimates("small_2uav", spec, PolicySpec("uniform"), 10.0, range(5), 512, 8)
@@ -169,6 +170,16 @@ def test_the_estimate_is_unbiased_for_labels_of_known_variance():
     assert est.low <= 9.0 <= est.high  # E (truth - 0)^2 = 9, the noise's 25 / 4 removed
     naive = float((returns.mean(-1)).square().mean())
     assert naive > est.high  # without the correction the noise would be counted
+    # Paired: the difference of two value vectors on the same labels, exactly VE's difference.
+    other = torch.full((4000,), 1.0, dtype=torch.float64)
+    diff = mc.value_error_difference(labels, torch.zeros(4000, dtype=torch.float64), other)
+    torch.testing.assert_close(
+        torch.tensor(diff.estimate),
+        torch.tensor(est.estimate - mc.monte_carlo_value_error(labels, other).estimate),
+    )
+    exact = 2 * float(truth.mean()) - 1  # mean t^2 - mean (t - 1)^2 over these states
+    assert diff.low <= exact <= diff.high
+    assert diff.half_width < 0.5 * est.half_width  # tighter than either VE interval
 
 
 # ---------------------------------------------------------------------- ratios and step sizes

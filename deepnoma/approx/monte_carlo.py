@@ -54,6 +54,7 @@ __all__ = [
     "monte_carlo_labels",
     "monte_carlo_value_error",
     "reward_bound",
+    "value_error_difference",
 ]
 
 LABEL = "VE (Monte Carlo, 95% CI)"
@@ -279,6 +280,15 @@ class MonteCarloValueError:
         return 0.5 * (self.high - self.low)
 
 
+def _t_interval(terms: torch.Tensor, level: float) -> tuple[float, float, float]:
+    """The mean of ``[M]`` independent terms and its Student-t interval ``(mean, low, high)``."""
+    m = terms.numel()
+    mean = float(terms.mean())
+    spread = float(terms.std(correction=1)) / math.sqrt(m)
+    half = float(scipy.stats.t.ppf(0.5 + level / 2.0, m - 1)) * spread
+    return mean, mean - half, mean + half
+
+
 def monte_carlo_value_error(
     labels: MonteCarloLabels, values: torch.Tensor, level: float = 0.95
 ) -> MonteCarloValueError:
@@ -296,8 +306,26 @@ def monte_carlo_value_error(
     if v.shape != labels.mean.shape:
         raise ValueError(f"values must be [{labels.n_states}], got {list(v.shape)}")
     terms = (labels.mean - v).square() - labels.variance / labels.n_rollouts
-    m = labels.n_states
-    estimate = float(terms.mean())
-    spread = float(terms.std(correction=1)) / math.sqrt(m)
-    half = float(scipy.stats.t.ppf(0.5 + level / 2.0, m - 1)) * spread
-    return MonteCarloValueError(estimate, estimate - half, estimate + half, terms)
+    return MonteCarloValueError(*_t_interval(terms, level), terms)
+
+
+def value_error_difference(
+    labels: MonteCarloLabels, values: torch.Tensor, other: torch.Tensor, level: float = 0.95
+) -> MonteCarloValueError:
+    """``VE(values) - VE(other)`` on the same states and labels, with its paired interval.
+
+    Per state ``(Gbar_m - v_m)^2 - (Gbar_m - u_m)^2``: the labels' noise variance cancels, so
+    the difference of two value functions scored on one set of labels is resolved far more
+    finely than either interval (its terms are independent over the states, as VE's are).
+
+    Args:
+        labels: The states and their labels.
+        values: ``[M]`` the first values at ``labels.cells``.
+        other: ``[M]`` the values compared with.
+        level: The interval's coverage.
+    """
+    v, u = values.to("cpu", F64), other.to("cpu", F64)
+    if v.shape != labels.mean.shape or u.shape != labels.mean.shape:
+        raise ValueError(f"values must be [{labels.n_states}]")
+    terms = (labels.mean - v).square() - (labels.mean - u).square()
+    return MonteCarloValueError(*_t_interval(terms, level), terms)

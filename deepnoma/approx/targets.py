@@ -8,6 +8,12 @@ estimates are measured against: the exact prediction problem (``ExactProblem``: 
 of each step of a training episode), and for linear features the best approximation, the TD
 fixed point and the fixed point of the learner's own update.
 
+**Step by step.** ``StepPolicy`` is a policy as it acts, its greedy moves computed from each
+state met, for scenarios whose joint MDP does not fit memory (the Monte Carlo targets of
+``deepnoma.approx.monte_carlo``); ``step_probability`` and ``step_ratio`` give its
+probabilities and the importance ratios at the actions taken, the same float64 operations as
+the tables of ``resolve_policy``, so both forms give the same bits.
+
 **The weighting.** Training episodes have ``scenario.episode_length`` slots from the start
 distribution and end by truncation; the data's states follow the behaviour policy's
 per-step distributions ``d_t`` (``visits_by_step``), and ``mu`` is their mean, the episodic
@@ -35,6 +41,7 @@ from typing import Any, Literal, TypeVar
 
 import torch
 
+from deepnoma.actions import joint_index, split_joint_actions
 from deepnoma.approx.objectives import (
     PredictionProblem,
     best_approximation,
@@ -311,8 +318,6 @@ def uniform_step_policy() -> StepPolicy:
 
 def step_policy(policy: JointPolicy, n_cells: int, n_actions: int) -> StepPolicy:
     """The ``StepPolicy`` of a resolved table policy: its greedy actions read per state."""
-    from deepnoma.actions import joint_index, split_joint_actions
-
     table = policy.greedy
 
     def greedy(cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
