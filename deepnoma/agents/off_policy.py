@@ -30,12 +30,12 @@ from pydantic import BaseModel
 
 from deepnoma.agents.prediction import F64, PredictionLearner, WindowedPrediction
 from deepnoma.approx import rules
+from deepnoma.approx.cache import content_digest
 from deepnoma.approx.targets import (
     FixedPoint,
     JointPolicy,
     PolicySpec,
     StepPolicy,
-    _digest,
     resolve_policy,
     uniform_step_policy,
 )
@@ -70,7 +70,7 @@ class _OffPolicy(PredictionLearner):
         if c.behaviour == "uniform":
             return uniform_step_policy()
         spec = PolicySpec("epsilon_greedy", c.behaviour_epsilon, c.target_run, c.gamma)
-        digest = _digest(target.digest, c.behaviour_epsilon)
+        digest = content_digest(target.digest, c.behaviour_epsilon)
         return StepPolicy(spec.label, c.behaviour_epsilon, target.greedy, digest)
 
 

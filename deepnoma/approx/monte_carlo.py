@@ -41,7 +41,8 @@ import scipy.stats
 import torch
 
 from deepnoma import physics
-from deepnoma.approx.targets import StepPolicy, _cached, _digest, _scenario_key
+from deepnoma.approx.cache import cached, content_digest, scenario_key
+from deepnoma.approx.targets import StepPolicy
 from deepnoma.config.schema import ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.policies import explore_or_exploit
@@ -226,8 +227,8 @@ def monte_carlo_labels(
     if not tolerance > 0:
         raise ValueError(f"tolerance must be > 0, got {tolerance}")
     acting = target if behaviour is None else behaviour
-    key = _digest(
-        _scenario_key(scenario),
+    key = content_digest(
+        scenario_key(scenario),
         target.digest,
         acting.digest,
         gamma,
@@ -255,7 +256,7 @@ def monte_carlo_labels(
             key=key,
         )
 
-    return _cached("monte_carlo", key, make)
+    return cached("monte_carlo", key, make)
 
 
 @dataclass(frozen=True)

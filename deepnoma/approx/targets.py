@@ -22,26 +22,24 @@ Every objective is weighted by it.
 
 **The caches.** The joint MDP of paper_2uav takes tens of seconds (the expected reward of
 every joint placement), value iteration and the linear solves a few more, so each is computed
-once per process and kept in a small least-recently-used cache keyed on what it depends on:
-the scenario's config (as JSON), the number of user draws behind the expected rewards, the
-discount, and the policies' contents (digests of their greedy actions and their epsilon),
-never an object's identity. A stack of seeds (and a resumed run in the same process) shares
-them.
+once per process and kept in the small least-recently-used cache of ``deepnoma.approx.cache``,
+keyed on what it depends on: the scenario's config (as JSON), the number of user draws behind
+the expected rewards, the discount, and the policies' contents (digests of their greedy
+actions and their epsilon), never an object's identity. A stack of seeds (and a resumed run in
+the same process) shares them.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal
 
 import torch
 
 from deepnoma.actions import joint_index, split_joint_actions
+from deepnoma.approx.cache import CACHE_SIZE, cached, clear_cache, content_digest, scenario_key
 from deepnoma.approx.objectives import (
     PredictionProblem,
     best_approximation,
@@ -84,48 +82,6 @@ __all__ = [
     "value_errors",
 ]
 
-CACHE_SIZE = 64
-"""Entries the cache keeps, all kinds together (the least recently used go first)."""
-
-T = TypeVar("T")
-_CACHE: OrderedDict[tuple[str, str], Any] = OrderedDict()
-
-
-def _cached(kind: str, key: str, make: Callable[[], T]) -> T:
-    """``make()``, computed once per ``(kind, key)`` and kept while recently used."""
-    found = _CACHE.get((kind, key))
-    if found is None:
-        # The oracles' tensors on the CPU, whatever the caller's default device.
-        with torch.device("cpu"):
-            found = make()
-        _CACHE[(kind, key)] = found
-        while len(_CACHE) > CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    else:
-        _CACHE.move_to_end((kind, key))
-    return found
-
-
-def clear_cache() -> None:
-    """Forget every cached MDP, policy, problem and fixed point (tests; memory)."""
-    _CACHE.clear()
-
-
-def _digest(*parts: Any) -> str:
-    h = hashlib.sha256()
-    for part in parts:
-        if isinstance(part, torch.Tensor):
-            h.update(str((part.dtype, tuple(part.shape))).encode())
-            h.update(part.detach().cpu().contiguous().numpy().tobytes())
-        else:
-            h.update(json.dumps(part, sort_keys=True, default=str).encode())
-        h.update(b"|")
-    return h.hexdigest()
-
-
-def _scenario_key(scenario: ScenarioConfig) -> str:
-    return scenario.model_dump_json()
-
 
 def problem_mdp(scenario: ScenarioConfig, n_draws: int) -> JointMDP:
     """The scenario's joint MDP, its rewards on ``n_draws`` user draws (seed 0), cached.
@@ -134,8 +90,8 @@ def problem_mdp(scenario: ScenarioConfig, n_draws: int) -> JointMDP:
         ConfigError: For a scenario whose joint MDP is not exact (moving users, fading).
         ValueError: For one too large to hold (``MAX_EXACT_STATE_ACTIONS``).
     """
-    key = _digest(_scenario_key(scenario), n_draws)
-    return _cached("mdp", key, lambda: joint_mdp(scenario, n_draws=n_draws, seed=0))
+    key = content_digest(scenario_key(scenario), n_draws)
+    return cached("mdp", key, lambda: joint_mdp(scenario, n_draws=n_draws, seed=0))
 
 
 def allowed_joint_actions(scenario: ScenarioConfig) -> torch.Tensor:
@@ -149,7 +105,7 @@ def allowed_joint_actions(scenario: ScenarioConfig) -> torch.Tensor:
     def make() -> torch.Tensor:
         return joint_transitions(as_simulator(scenario))[1].cpu()
 
-    return _cached("allowed", _digest(_scenario_key(scenario)), make)
+    return cached("allowed", content_digest(scenario_key(scenario)), make)
 
 
 @dataclass(frozen=True)
@@ -208,13 +164,13 @@ def _optimal_greedy(scenario: ScenarioConfig, gamma: float, n_draws: int) -> tor
     from deepnoma.oracles.value_iteration import oracle_vi
 
     mdp = problem_mdp(scenario, n_draws)
-    key = _digest(_scenario_key(scenario), n_draws, gamma)
+    key = content_digest(scenario_key(scenario), n_draws, gamma)
 
     def make() -> torch.Tensor:
         solution = oracle_vi(scenario, gamma=gamma, reward=mdp.reward)
         return greedy_policy(mdp.allowed, solution.q).argmax(-1)
 
-    return _cached("optimal", key, make)
+    return cached("optimal", key, make)
 
 
 def resolve_policy(
@@ -277,7 +233,7 @@ def _resolve(
     else:
         onehot = torch.nn.functional.one_hot(greedy, allowed.shape[1]).to(torch.float64)
         probabilities = epsilon_greedy_policy(allowed, onehot, epsilon)
-    digest = _digest(greedy, epsilon)
+    digest = content_digest(greedy, epsilon)
     return JointPolicy(spec, greedy, epsilon, probabilities, digest)
 
 
@@ -313,7 +269,7 @@ def uniform_step_policy() -> StepPolicy:
     def lowest(cells: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         return mask.to(torch.int64).argmax(-1)
 
-    return StepPolicy(PolicySpec("uniform").label, 1.0, lowest, _digest("uniform"))
+    return StepPolicy(PolicySpec("uniform").label, 1.0, lowest, content_digest("uniform"))
 
 
 def step_policy(policy: JointPolicy, n_cells: int, n_actions: int) -> StepPolicy:
@@ -388,7 +344,7 @@ def exact_problem(
         n_draws: User draws of the joint MDP's expected rewards.
     """
     acting = target if behaviour is None else behaviour
-    key = _digest(_scenario_key(scenario), n_draws, gamma, target.digest, acting.digest)
+    key = content_digest(scenario_key(scenario), n_draws, gamma, target.digest, acting.digest)
 
     def make() -> ExactProblem:
         mdp = problem_mdp(scenario, n_draws)
@@ -403,7 +359,7 @@ def exact_problem(
         visits = visits_by_step(transition, mdp.start, mdp.episode_length)
         return ExactProblem(problem, visits, key)
 
-    return _cached("problem", key, make)
+    return cached("problem", key, make)
 
 
 @dataclass(frozen=True)
@@ -448,7 +404,7 @@ def fixed_points(
         ``v_pi`` under ``mu``, ``episodic_fixed_point`` with ``n = 1`` (TD(0)'s, the TD fixed
         point under ``mu``) and ``own``'s.
     """
-    key = _digest(exact.key, features_key, own.kind, own.n)
+    key = content_digest(exact.key, features_key, own.kind, own.n)
 
     def make() -> dict[str, torch.Tensor]:
         p, x = exact.problem, features
@@ -462,7 +418,7 @@ def fixed_points(
             mine = td_fixed_point(*args, episodic_emphasis(p.transition, p.gamma, exact.visits))
         return {"best": best_approximation(x, p.v_pi, p.mu), "td": td, "own": mine}
 
-    return _cached("fixed_points", key, make)
+    return cached("fixed_points", key, make)
 
 
 def value_errors(exact: ExactProblem, features: torch.Tensor, weights: dict[str, Any]) -> dict:
