@@ -96,7 +96,8 @@ class LearnerSpec:
         super().__init_subclass__(**kwargs)
         contract = next((b for b in cls.__mro__[1:] if b.__dict__.get("_contract")), None)
         if contract is not None and not getattr(cls, "_container", False):
-            implements = cls.joint_q is not contract.joint_q  # type: ignore[attr-defined]
+            # The contract base defines the method; a subclass implements it by overriding.
+            implements = getattr(cls, "joint_q", None) is not contract.__dict__["joint_q"]
             if implements != cls.has_joint_q:
                 raise TypeError(
                     f"{cls.__qualname__} {'implements' if implements else 'does not implement'} "
@@ -115,7 +116,7 @@ class LearnerSpec:
         declared = contract is not None and not getattr(cls, "_container", False)
         if declared and cls.kind == "prediction":
             assert contract is not None  # declared implies a contract base
-            if cls.objectives is contract.objectives:  # type: ignore[attr-defined]
+            if getattr(cls, "objectives", None) is contract.__dict__["objectives"]:
                 raise TypeError(
                     f"{cls.__qualname__} declares kind='prediction' but does not implement "
                     "objectives (the exact objectives its values are scored by)"
