@@ -552,7 +552,7 @@ def test_the_print_check_finds_what_a_screen_figure_gets_wrong():
 def test_every_figure_function_prints_at_its_width(paper, width):
     from helpers import print_problems
 
-    from deepnoma.evaluation import stats
+    from deepnoma import stats
     from deepnoma.evaluation.figures import (
         figure_width,
         plot_aggregate_intervals,

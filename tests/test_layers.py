@@ -23,10 +23,12 @@ PACKAGE = "deepnoma"
 # ``deepnoma.training`` in "training"). Every module of the package must belong to a group.
 LAYERS: tuple[dict[str, tuple[str, ...]], ...] = (
     # Leaves: the physics (every reward), the grid geometry, the error types, the masked random
-    # policy and the package itself. They know nothing of configs, envs or runs.
+    # policy, the statistics (on scipy: the report's and the Monte Carlo targets' intervals)
+    # and the package itself. They know nothing of configs, envs or runs.
     {
         "physics": ("deepnoma.physics", "deepnoma.grid"),
         "errors": ("deepnoma.errors",),
+        "stats": ("deepnoma.stats",),
         "policies": ("deepnoma.policies",),
         "package": ("deepnoma",),
         "progress": ("deepnoma.progress",),

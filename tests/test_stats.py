@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from deepnoma.evaluation import stats
+from deepnoma import stats
 
 # ---------------------------------------------------------------------- one method
 

@@ -37,10 +37,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.stats
 import torch
 
-from deepnoma import physics
+from deepnoma import physics, stats
 from deepnoma.approx.cache import cached, content_digest, scenario_key
 from deepnoma.approx.targets import StepPolicy
 from deepnoma.config.schema import ScenarioConfig
@@ -283,11 +282,10 @@ class MonteCarloValueError:
 
 def _t_interval(terms: torch.Tensor, level: float) -> tuple[float, float, float]:
     """The mean of ``[M]`` independent terms and its Student-t interval ``(mean, low, high)``."""
-    m = terms.numel()
-    mean = float(terms.mean())
-    spread = float(terms.std(correction=1)) / math.sqrt(m)
-    half = float(scipy.stats.t.ppf(0.5 + level / 2.0, m - 1)) * spread
-    return mean, mean - half, mean + half
+    centre, half = stats.t_interval(terms.cpu().numpy(), level)
+    assert half is not None  # M >= 2 (monte_carlo_labels)
+    mean, spread = float(centre), float(half)
+    return mean, mean - spread, mean + spread
 
 
 def monte_carlo_value_error(

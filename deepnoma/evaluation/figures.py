@@ -7,7 +7,7 @@
 * ``plot_learning_curves`` — a learner comparison: a test metric against env steps and wall time.
 * ``plot_aggregate_intervals``, ``plot_performance_profiles``,
   ``plot_probability_of_improvement`` — the aggregate statistics over seeds
-  (``deepnoma.evaluation.stats``; Agarwal et al. 2021).
+  (``deepnoma.stats``; Agarwal et al. 2021).
 
 Every figure is made for print: ``width`` is ``"single"`` (an IEEE column, 3.5 in),
 ``"double"`` (the page, 7.16 in) or a width in inches (``figure_width``), every text is at least
@@ -48,7 +48,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.ticker import EngFormatter, MaxNLocator
 
-from deepnoma.evaluation import stats
+from deepnoma import stats
 from deepnoma.grid import state_number
 
 if TYPE_CHECKING:
@@ -1288,7 +1288,7 @@ def plot_learning_curves(
 
 
 # --------------------------------------------------------------------------------------------
-# Aggregates over seeds (deepnoma.evaluation.stats; Agarwal et al. 2021)
+# Aggregates over seeds (deepnoma.stats; Agarwal et al. 2021)
 # --------------------------------------------------------------------------------------------
 
 AGGREGATE_LABELS: dict[str, str] = {

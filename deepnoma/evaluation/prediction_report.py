@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from deepnoma.evaluation import stats
+from deepnoma import stats
 
 __all__ = [
     "MC_COLUMN",

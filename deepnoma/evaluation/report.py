@@ -10,7 +10,7 @@ those are not exact (moving or time-varying users, fading), they are skipped and
 holds ``per_slot_bound`` instead, labelled as an upper bound (kind ``bound``).
 The masked random policy runs the same test: it is the 0 of the normalized scores that
 ``aggregate`` summarizes over seeds (IQM, median, mean, optimality gap, performance profiles,
-probability of improvement; ``deepnoma.evaluation.stats``). ``write_report`` turns the result
+probability of improvement; ``deepnoma.stats``). ``write_report`` turns the result
 into ``report.md`` (tables, and each figure with its caption), markdown and CSV tables, JSON,
 the figures at ``eval.figure_width`` (PNG, and PDF or SVG on request) and, on request, an
 animation of each learner's test episode.
@@ -33,13 +33,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from deepnoma import stats
 from deepnoma.agents import AGENTS, Agent
 from deepnoma.agents.central_q import joint_table_policy
 from deepnoma.agents.finished_run import restore_learner
 from deepnoma.config import Config, ConfigError, EvalConfig, ScenarioConfig
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import RunDirError
-from deepnoma.evaluation import stats
 from deepnoma.evaluation.prediction_report import (
     PredictionMethod,
     prediction_markdown,
