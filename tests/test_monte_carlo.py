@@ -36,12 +36,12 @@ from deepnoma.approx.targets import (
     exact_problem,
     resolve_policy,
     step_policy,
-    step_probability,
     step_ratio,
     uniform_step_policy,
 )
 from deepnoma.config import ConfigError, load_config
 from deepnoma.envs.simulator import NomaSimulator
+from deepnoma.oracles.policy_evaluation import epsilon_greedy_probability
 from deepnoma.training.trainer import RunInterrupted, Trainer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -209,8 +209,8 @@ def test_per_step_ratios_equal_the_table_ratios_bit_for_bit():
             allowed = behaviour.probabilities[:, joint] > 0
             greedy_t = joint_index(t_step.greedy(cells, mask), a)
             greedy_b = joint_index(b_step.greedy(cells, mask), a)
-            pi = step_probability(greedy_t, taken, n_allowed, t_step.epsilon)
-            b = step_probability(greedy_b, taken, n_allowed, b_step.epsilon)
+            pi = epsilon_greedy_probability(greedy_t, taken, n_allowed, t_step.epsilon)
+            b = epsilon_greedy_probability(greedy_b, taken, n_allowed, b_step.epsilon)
             assert torch.equal(pi[allowed], target.probabilities[allowed, joint])
             assert torch.equal(b[allowed], behaviour.probabilities[allowed, joint])
             assert torch.equal(step_ratio(pi, b)[allowed], table[allowed, joint])

@@ -35,8 +35,8 @@ fixed point under that data is computed exactly (``deepnoma.approx.targets.fixed
 learner holds no table over the joint states: its policies are ``StepPolicy`` objects, greedy
 moves computed from each state met (the lowest allowed move for the uniform policy, a finished
 run's learner on the env's observation for ``target_run``), the importance ratios are the
-closed form of ``step_probability`` at the actions taken, the step-size scale comes from the
-feature map's structure, and ``objectives`` is the Monte Carlo estimate of VE with its 95%
+closed form of ``epsilon_greedy_probability`` at the actions taken, the step-size scale comes
+from the feature map's structure, and ``objectives`` is the Monte Carlo estimate of VE with its 95%
 interval (``deepnoma.approx.monte_carlo``, under names of its own). What needs the joint MDP
 (``target=optimal``, a table around Q*) is refused there.
 
@@ -82,7 +82,6 @@ from deepnoma.approx.targets import (
     resolve_policy,
     run_exists,
     step_policy,
-    step_probability,
     step_ratio,
     uniform_step_policy,
 )
@@ -97,6 +96,7 @@ from deepnoma.config.schema import (
 from deepnoma.envs import UavNomaEnv
 from deepnoma.envs.simulator import NomaSimulator
 from deepnoma.errors import ConfigError
+from deepnoma.oracles.policy_evaluation import MAX_EXACT_STATE_ACTIONS, epsilon_greedy_probability
 
 __all__ = [
     "LSTD",
@@ -117,7 +117,6 @@ MAX_STEP_FEATURES = 2**24
 """Most ``train.envs x F`` entries of one step's dense features (128 MiB float64)."""
 MAX_EXACT_FEATURES = 2**25
 """Most ``G^N x F`` entries of the feature matrix the projected objectives are computed on."""
-_MAX_STATE_ACTIONS = 50_000_000  # the joint MDP's bound (policy_evaluation)
 MAX_MC_COPIES = 2**18
 """Most ``mc_states x mc_rollouts`` simulator copies of the Monte Carlo targets' rollouts."""
 
@@ -161,7 +160,7 @@ def exact_targets(scenario: ScenarioConfig) -> bool:
     (``deepnoma.approx.monte_carlo``) and holds no table over the joint states.
     """
     s = scenario
-    return s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs <= _MAX_STATE_ACTIONS
+    return s.grid.n_cells**s.n_uavs * s.n_actions**s.n_uavs <= MAX_EXACT_STATE_ACTIONS
 
 
 def run_step_policy(
@@ -335,7 +334,7 @@ class PredictionLearner(Agent):
         if needs_q is not None:
             problems.append(
                 f"agents.{name}.{needs_q} needs value iteration's Q* on the joint MDP, which "
-                f"does not fit memory here ({size}, above {_MAX_STATE_ACTIONS:.0e}): use "
+                f"does not fit memory here ({size}, above {MAX_EXACT_STATE_ACTIONS:.0e}): use "
                 f"agents.{name}.target=uniform, or target=greedy or epsilon_greedy with "
                 f"agents.{name}.target_run=<a finished run of this scenario's control learner>"
             )
@@ -391,7 +390,7 @@ class PredictionLearner(Agent):
         # (their greedy actions cached by content: a stack shares them), for the exact
         # targets; beyond it, step by step from each state met (``StepPolicy``), for the
         # Monte Carlo ones. Either way the importance ratios are the closed form of
-        # ``step_probability`` at the actions taken (the tables' entries, bit for bit).
+        # ``epsilon_greedy_probability`` at the actions taken (the tables' entries, bit for bit).
         spec = self._target_spec()
         self.exact_targets = exact_targets(self.scenario)
         g, a = sim.n_cells, sim.n_actions
@@ -522,7 +521,10 @@ class PredictionLearner(Agent):
         return self._step_greedy(self.behaviour_step or self.target_step, td)
 
     def _ratios(self, batch: TensorDictBase) -> torch.Tensor:
-        """``pi(A_t | S_t) / b(A_t | S_t)`` of a ``[K * B, T]`` batch (``step_probability``)."""
+        """``pi(A_t | S_t) / b(A_t | S_t)`` of a ``[K * B, T]`` batch.
+
+        Both from ``epsilon_greedy_probability`` at the actions taken.
+        """
         assert self.behaviour_step is not None
         taken = joint_actions(batch.get(("agents", "action")), self.n_actions)
         mask = batch.get(("agents", "action_mask"))
@@ -537,8 +539,8 @@ class PredictionLearner(Agent):
             if self.behaviour_step.greedy is not self.target_step.greedy:
                 moves = self._step_greedy(self.behaviour_step, batch)
                 acting = joint_actions(moves, self.n_actions)
-        pi = step_probability(target, taken, n_allowed, self.target_step.epsilon)
-        b = step_probability(acting, taken, n_allowed, self.behaviour_step.epsilon)
+        pi = epsilon_greedy_probability(target, taken, n_allowed, self.target_step.epsilon)
+        b = epsilon_greedy_probability(acting, taken, n_allowed, self.behaviour_step.epsilon)
         return step_ratio(pi, b)
 
     def _x(self, cells: torch.Tensor) -> torch.Tensor:

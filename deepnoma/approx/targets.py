@@ -10,9 +10,9 @@ fixed point and the fixed point of the learner's own update.
 
 **Step by step.** ``StepPolicy`` is a policy as it acts, its greedy moves computed from each
 state met, for scenarios whose joint MDP does not fit memory (the Monte Carlo targets of
-``deepnoma.approx.monte_carlo``); ``step_probability`` and ``step_ratio`` give its
-probabilities and the importance ratios at the actions taken, the same float64 operations as
-the tables of ``resolve_policy``, so both forms give the same bits.
+``deepnoma.approx.monte_carlo``); ``epsilon_greedy_probability`` (the rule behind
+``resolve_policy``'s tables too) and ``step_ratio`` give its probabilities and the importance
+ratios at the actions taken, with the tables' bits.
 
 **The weighting.** Training episodes have ``scenario.episode_length`` slots from the start
 distribution and end by truncation; the data's states follow the behaviour policy's
@@ -76,7 +76,6 @@ __all__ = [
     "resolve_policy",
     "run_exists",
     "step_policy",
-    "step_probability",
     "step_ratio",
     "uniform_step_policy",
     "value_errors",
@@ -245,7 +244,7 @@ class StepPolicy:
     computed from each state when it is met (``deepnoma.agents.EpsilonGreedy`` draws it so):
     what a prediction learner acts by and weights its ratios with where the joint MDP does not
     fit memory, and what the Monte Carlo targets roll out (``deepnoma.approx.monte_carlo``).
-    Its probabilities are ``step_probability``'s.
+    Its probabilities are ``epsilon_greedy_probability``'s.
 
     Attributes:
         label: The policy in words (``PolicySpec.label``).
@@ -284,28 +283,8 @@ def step_policy(policy: JointPolicy, n_cells: int, n_actions: int) -> StepPolicy
     return StepPolicy(policy.spec.label, policy.epsilon, greedy, policy.digest)
 
 
-def step_probability(
-    greedy: torch.Tensor, taken: torch.Tensor, n_allowed: torch.Tensor, epsilon: float
-) -> torch.Tensor:
-    """``pi(a | s)`` of an epsilon-greedy joint policy at the joint actions taken: ``[M]``.
-
-    ``(1 - epsilon) [a = greedy(s)] + epsilon / n(s)``, ``n(s)`` the allowed joint actions:
-    the entries of ``resolve_policy``'s ``probabilities`` table, bit for bit (the same float64
-    operations; the uniform policy is ``epsilon = 1``).
-
-    Args:
-        greedy: ``[M]`` int64 the greedy joint action of each state.
-        taken: ``[M]`` int64 the joint action taken (allowed).
-        n_allowed: ``[M]`` the number of allowed joint actions of each state.
-        epsilon: The exploration probability.
-    """
-    n = n_allowed.to(torch.float64)
-    chosen = (taken == greedy).to(torch.float64)
-    return (1.0 - epsilon) * chosen + epsilon * (torch.ones_like(n) / n)
-
-
 def step_ratio(target: torch.Tensor, behaviour: torch.Tensor) -> torch.Tensor:
-    """Importance ratios ``pi / b`` of ``step_probability`` values (0 where ``b = 0``): ``[M]``."""
+    """Importance ratios ``pi / b`` ``[M]`` of ``epsilon_greedy_probability`` values (0: b = 0)."""
     return torch.where(behaviour > 0, target / behaviour.clamp_min(1e-300), 0.0)
 
 

@@ -63,6 +63,7 @@ __all__ = [
     "PolicyEvaluation",
     "check_policy",
     "epsilon_greedy_policy",
+    "epsilon_greedy_probability",
     "evaluate_policy",
     "greedy_policy",
     "joint_mdp",
@@ -253,6 +254,27 @@ def uniform_policy(allowed: torch.Tensor) -> torch.Tensor:
     return a / a.sum(-1, keepdim=True)
 
 
+def epsilon_greedy_probability(
+    greedy: torch.Tensor, taken: torch.Tensor, n_allowed: torch.Tensor, epsilon: float
+) -> torch.Tensor:
+    """``pi(a | s)`` of joint epsilon-greedy exploration at allowed joint actions ``a``.
+
+    ``(1 - epsilon) [a = greedy(s)] + epsilon / n(s)``, ``n(s)`` the allowed joint actions
+    (the uniform policy is ``epsilon = 1``): the one rule behind ``epsilon_greedy_policy``'s
+    table (every joint action at once) and a prediction learner's importance ratios at the
+    actions taken (``deepnoma.approx.targets``). The arguments broadcast together.
+
+    Args:
+        greedy: int64 the greedy joint action of each state.
+        taken: int64 joint actions, each allowed in its state.
+        n_allowed: The number of allowed joint actions of each state.
+        epsilon: The exploration probability.
+    """
+    n = n_allowed.to(torch.float64)
+    chosen = (taken == greedy).to(torch.float64)
+    return (1.0 - epsilon) * chosen + epsilon * (torch.ones_like(n) / n)
+
+
 def _greedy_actions(allowed: torch.Tensor, q_table: torch.Tensor) -> torch.Tensor:
     q = torch.as_tensor(q_table).to("cpu", torch.float64)
     if q.shape != allowed.shape:
@@ -305,8 +327,10 @@ def epsilon_greedy_policy(
     best = _greedy_actions(allowed, q_table)
     n_s, n_joint = allowed.shape
     if not per_uav:
-        greedy = torch.nn.functional.one_hot(best, n_joint).to(torch.float64)
-        return (1.0 - epsilon) * greedy + epsilon * uniform_policy(allowed)
+        every = torch.arange(n_joint).unsqueeze(0)  # [1, A^N] each joint action
+        n_allowed = allowed.sum(-1, keepdim=True)  # [S, 1]
+        p = epsilon_greedy_probability(best.unsqueeze(-1), every, n_allowed, epsilon)
+        return torch.where(allowed, p, 0.0)
     if n_uavs is None or n_uavs < 1:
         raise ValueError("per_uav exploration needs n_uavs")
     n_actions = round(n_joint ** (1.0 / n_uavs))
