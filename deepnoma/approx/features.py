@@ -492,8 +492,8 @@ class RadialBasis(DenseFeatures):
         centers: torch.Tensor | None = None,
     ) -> None:
         d = 2 * n_uavs
-        explicit = centers
-        axis = torch.zeros(0, dtype=torch.float64)
+        # The centers of one axis when they form a regular grid (``max_square_norm``).
+        axis: torch.Tensor | None = None
         if centers is None:
             if per_axis < 1:
                 raise ValueError(f"per_axis must be >= 1, got {per_axis}")
@@ -508,7 +508,7 @@ class RadialBasis(DenseFeatures):
                 raise ValueError(f"centers must be [C, {d}], got {list(centers.shape)}")
             spacing = 1.0
         self.centers = centers
-        self.axis: torch.Tensor | None = axis if explicit is None else None
+        self.axis = axis
         self.sigma = spacing if sigma is None else float(sigma)
         if not self.sigma > 0:
             raise ValueError(f"sigma must be > 0, got {sigma}")

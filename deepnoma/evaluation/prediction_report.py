@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from deepnoma import stats
+from deepnoma.approx import monte_carlo
 
 __all__ = [
     "MC_COLUMN",
@@ -35,8 +36,8 @@ __all__ = [
     "value_error_figure",
 ]
 
-MC_COLUMN = "VE (Monte Carlo, 95% CI)"
-"""The Monte Carlo value error's column (``deepnoma.approx.monte_carlo.LABEL``)."""
+MC_COLUMN = monte_carlo.LABEL
+"""The Monte Carlo value error's column: the estimate's own label."""
 
 
 @dataclass
