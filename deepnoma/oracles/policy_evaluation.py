@@ -52,6 +52,7 @@ from deepnoma.oracles.sum_rate import (
     sum_rate_moments,
 )
 from deepnoma.oracles.value_iteration import (
+    MAX_EXACT_STATE_ACTIONS,
     JointMDPSolution,
     joint_states,
     joint_transitions,
@@ -75,8 +76,6 @@ __all__ = [
     "uniform_policy",
 ]
 
-MAX_EXACT_STATE_ACTIONS = 50_000_000
-"""Largest ``G^N x A^N`` evaluated exactly (the size value iteration accepts)."""
 
 _PROB_TOL = 1e-9
 

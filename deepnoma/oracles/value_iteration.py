@@ -36,6 +36,7 @@ from deepnoma.oracles.sum_rate import (
 )
 
 __all__ = [
+    "MAX_EXACT_STATE_ACTIONS",
     "GreedyTrajectory",
     "JointMDPSolution",
     "compare_policy_to_optimal",
@@ -46,7 +47,8 @@ __all__ = [
     "policy_value",
 ]
 
-_MAX_STATE_ACTIONS = 50_000_000
+MAX_EXACT_STATE_ACTIONS = 50_000_000
+"""Largest ``G^N x A^N`` joint MDP solved exactly (value iteration, policy evaluation)."""
 
 
 def joint_states(sim: NomaSimulator) -> torch.Tensor:
@@ -71,10 +73,10 @@ def joint_transitions(sim: NomaSimulator) -> tuple[torch.Tensor, torch.Tensor]:
     """
     n, g, a = sim.n_uavs, sim.n_cells, sim.n_actions
     n_s, n_a = g**n, a**n
-    if n_s * n_a > _MAX_STATE_ACTIONS:
+    if n_s * n_a > MAX_EXACT_STATE_ACTIONS:
         raise ValueError(
             f"the joint MDP has {g}^{n} x {a}^{n} = {n_s * n_a:.3g} state-actions, more than "
-            f"{_MAX_STATE_ACTIONS:.0e}: value iteration is for small N (use oracle_static)"
+            f"{MAX_EXACT_STATE_ACTIONS:.0e}: value iteration is for small N (use oracle_static)"
         )
     nxt, ok = G.move_tables(sim.nx, sim.ny, a, sim.device)  # [G, A]
     cells = joint_states(sim)  # [S, N]
