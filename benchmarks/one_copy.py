@@ -15,7 +15,8 @@ own ``env_steps_per_s``.
     python benchmarks/one_copy.py --faces               # the one-copy env faces, N = 2, 4, 8
 
 ``--faces`` times, in the same rotation, random allowed moves on one copy through a naive numpy
-loop (``numpy_reference.NumpyUavNoma``), the Gymnasium face and the PettingZoo face.
+loop (``numpy_reference.NumpyUavNoma``), the Gymnasium face and the PettingZoo face, and the two
+faces alone replaying the same random moves (env steps per second throughout).
 """
 
 from __future__ import annotations
@@ -106,8 +107,28 @@ def _pettingzoo_steps(env, rng, steps: int) -> None:
     env._bench_infos = infos
 
 
+def _gym_replay(env, moves, steps: int) -> None:
+    for k in range(steps):
+        _, _, _, truncated, _ = env.step(moves[k % len(moves)])
+        if truncated:
+            env.reset()
+
+
+def _pettingzoo_replay(env, actions, steps: int) -> None:
+    for k in range(steps):
+        env.step(actions[k % len(actions)])
+        if not env.agents:
+            env.reset()
+
+
 def faces(preset: str, steps: int, rounds: int) -> str:
-    """Random allowed moves on one copy: a naive numpy loop, the Gymnasium and PettingZoo faces."""
+    """One copy through a naive numpy loop and the Gymnasium and PettingZoo faces.
+
+    Two workloads, timed in rotation: random allowed moves drawn by the loop from each step's
+    masks (one draw for the joint move on the numpy loop and Gymnasium, one an agent on
+    PettingZoo, as its dict of agents asks), and the faces alone, replaying the same 1,000
+    random moves (masked ones leave the UAV in place) so that only the face's step is timed.
+    """
     import numpy as np
     from numpy_reference import NumpyUavNoma, masked_random_steps
 
@@ -121,24 +142,31 @@ def faces(preset: str, steps: int, rounds: int) -> str:
     pz = UavNomaParallelEnv(preset)
     _, pz._bench_infos = pz.reset(seed=0)
     rng = np.random.default_rng(0)
+    drawn = rng.integers(scenario.n_actions, size=(1000, scenario.n_uavs))
+    gym_moves = list(drawn)
+    pz_moves = [dict(zip(pz.possible_agents, row.tolist(), strict=True)) for row in drawn]
     masked_random_steps(naive, 100)
     _gym_steps(gym, rng, 100)
     _pettingzoo_steps(pz, rng, 100)
-    rates: dict[str, list[float]] = {"naive": [], "gym": [], "pettingzoo": []}
+    rates: dict[str, list[float]] = {k: [] for k in ("naive", "gym", "pz", "gym1", "pz1")}
     block = max(1, steps // rounds)
     for _ in range(rounds):
         rates["naive"].append(block / _timed(masked_random_steps, naive, block))
         rates["gym"].append(block / _timed(_gym_steps, gym, rng, block))
-        rates["pettingzoo"].append(block / _timed(_pettingzoo_steps, pz, rng, block))
+        rates["pz"].append(block / _timed(_pettingzoo_steps, pz, rng, block))
+        rates["gym1"].append(block / _timed(_gym_replay, gym, gym_moves, block))
+        rates["pz1"].append(block / _timed(_pettingzoo_replay, pz, pz_moves, block))
     median = {k: statistics.median(v) for k, v in rates.items()}
-    gym_ratio = statistics.median(g / n for g, n in zip(rates["gym"], rates["naive"], strict=True))
-    pz_ratio = statistics.median(
-        p / g for p, g in zip(rates["pettingzoo"], rates["gym"], strict=True)
-    )
+
+    def ratio(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(rates[a], rates[b], strict=True))
+
     fast = "compiled" if gym._fast is not None else "torch"
     return (
-        f"| {preset} | {scenario.n_uavs} | {median['naive']:,.0f} | {median['gym']:,.0f} ({fast}) "
-        f"| {gym_ratio:.2f}x | {median['pettingzoo']:,.0f} | {pz_ratio:.2f}x |"
+        f"| {preset} | {scenario.n_uavs} | {median['naive']:,.0f} | {median['gym']:,.0f} "
+        f"({fast}) | {ratio('gym', 'naive'):.2f}x | {median['pz']:,.0f} "
+        f"| {ratio('pz', 'gym'):.2f}x | {median['gym1']:,.0f} | {median['pz1']:,.0f} "
+        f"| {ratio('pz1', 'gym1'):.2f}x |"
     )
 
 
@@ -182,10 +210,11 @@ def main() -> None:
     configure_threads(1)
     if args.faces is not None:
         print(
-            "| preset | N | naive numpy loop: env steps/s | Gymnasium face: env steps/s "
-            "| Gymnasium / naive | PettingZoo face: env steps/s | PettingZoo / Gymnasium |"
+            "| preset | N | random allowed moves: naive numpy loop | Gymnasium | Gymnasium / "
+            "naive | PettingZoo | PettingZoo / Gymnasium | faces alone: Gymnasium | PettingZoo "
+            "| PettingZoo / Gymnasium |"
         )
-        print("|---|---:|---:|---:|---:|---:|---:|")
+        print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
         for preset in args.faces or ["paper_2uav", "n4_uav", "n8_uav"]:
             print(faces(preset, args.face_steps, args.rounds), flush=True)
         return

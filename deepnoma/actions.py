@@ -17,7 +17,7 @@ the learners and the oracles alike (so each exists once):
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,6 +40,7 @@ __all__ = [
     "joint_index",
     "joint_state_mask",
     "joint_states",
+    "plain_moves",
     "split_joint_actions",
     "to_digits",
 ]
@@ -183,9 +184,39 @@ def check_move(value: Any, n_actions: int, what: str) -> int:
     every step, is taken as it is without making an array; anything else goes through
     ``check_actions_numpy``, with its messages.
     """
-    if type(value) is not bool and isinstance(value, (int, np.integer)) and 0 <= value < n_actions:
+    if _plain((value,), n_actions):
         return int(value)
     return int(check_actions_numpy(value, (), n_actions, what))
+
+
+def plain_moves(values: Sequence[Any], n_actions: int) -> np.ndarray | None:
+    """``[K]`` int64 moves when every value is a plain integer in range, else None.
+
+    The accepting case of ``check_move`` for K agents' moves at once (a Python or numpy
+    integer, not a bool, in ``0..A-1``): what a per-agent face is handed at every step. On
+    None the caller checks each value with ``check_move``, whose message names the agent.
+    """
+    if _plain(values, n_actions):
+        return np.array(values, dtype=np.int64)
+    return None
+
+
+# Python's and numpy's integer scalars (bool, an int subclass, is not one of them).
+_INTEGER_TYPES = frozenset({int, *(np.dtype(c).type for c in np.typecodes["AllInteger"])})
+
+
+def _plain(values: Sequence[Any], n_actions: int) -> bool:
+    """Whether every move is a plain integer in ``0..n_actions-1`` (taken without an array).
+
+    ``check_move``'s accepting case, for one move or several (what is not one, an int
+    subclass or a 0-d array too, goes through the full check).
+    """
+    return (
+        len(values) > 0
+        and set(map(type, values)) <= _INTEGER_TYPES
+        and min(values) >= 0
+        and max(values) < n_actions
+    )
 
 
 def _moves_meaning(n_actions: int) -> str:

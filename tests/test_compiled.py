@@ -289,35 +289,85 @@ def test_the_loops_epsilons_are_epsilon_at_of_each_slot(frames, decay, start, en
     assert got.tolist() == [epsilon_at(schedule, frames + i) for i in range(50)]
 
 
+def _same_view(sim, engine):
+    """OneCopy's buffers hold the simulator's masks, positions and observations now."""
+    out = engine.buffers
+    assert np.array_equal(out.masks, sim.action_mask()[0].numpy().astype(np.int8))
+    assert np.array_equal(out.positions, sim.positions()[0].numpy())
+    assert np.array_equal(out.observations, sim.agent_observations()[0].numpy())
+
+
 @pytest.mark.parametrize("preset", PRESETS)
 @settings(max_examples=10)
-@given(seed=st.integers(0, 2**62), moves_seed=st.integers(0, 2**31))
-def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_seed):
+@given(seed=st.integers(0, 2**62), moves_seed=st.integers(0, 2**31), fixed_start=st.booleans())
+def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_seed, fixed_start):
     from deepnoma.envs.one_copy import OneCopy
 
     sc = load_config(preset).scenario
-    fast = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy")
-    slow = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy")
+    start = [[i + 1, 1] for i in range(sc.n_uavs)] if fixed_start else None
+    fast = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy", start_cells=start)
+    slow = NomaSimulator(sc, batch_size=1, seed=seed, seeding="per_copy", start_cells=start)
     assert OneCopy.problems(fast) == []
     engine = OneCopy(fast)
     gen = torch.Generator().manual_seed(moves_seed)
-    for _ in range(sc.episode_length + 3):
+    for _ in range(2 * sc.episode_length + 3):
         moves = torch.randint(sc.n_actions, (1, sc.n_uavs), generator=gen)
-        ours = engine.step(moves[0].numpy().astype(np.int64), False, "test")
+        central, collision, truncated = engine.step(
+            moves[0].numpy().astype(np.int64), False, "test"
+        )
         theirs = slow.step(moves)
-        r = theirs.rewards
-        assert ours.central == float(r.central[0])
-        assert np.array_equal(ours.per_uav, r.per_uav[0].numpy())
-        assert np.array_equal(ours.rate, r.rate[0].numpy())
-        assert ours.users.tolist() == theirs.users[0].tolist()
-        assert ours.assoc.tolist() == r.assoc[0].tolist()
-        assert ours.invalid.tolist() == theirs.invalid[0].tolist()
-        assert ours.collision == bool(r.collision[0])
-        assert ours.truncated == bool(theirs.truncated[0])
-        if ours.truncated:
-            fast.reset()
+        r, out = theirs.rewards, engine.buffers
+        assert central == float(r.central[0])
+        assert np.array_equal(out.per_uav, r.per_uav[0].numpy())
+        assert np.array_equal(out.rate, r.rate[0].numpy())
+        assert out.users.tolist() == theirs.users[0].tolist()
+        assert out.assoc.tolist() == r.assoc[0].tolist()
+        assert out.invalid.tolist() == theirs.invalid[0].tolist()
+        assert collision == bool(r.collision[0])
+        assert truncated == bool(theirs.truncated[0])
+        _same_view(slow, engine)
+        if truncated:
+            shared = engine.reset()
             slow.reset()
+            assert shared == bool(physics.shared_cells(slow.index).any())
+            assert not out.users.any() and (out.assoc == -1).all() and not out.invalid.any()
+            assert not out.rate.any() and not out.per_uav.any()
+            _same_view(slow, engine)
         _equal(fast.get_state(), slow.get_state(), "state")
+        assert (fast.ended() is None) == (slow.ended() is None)
+
+
+def test_host_state_views_the_simulator_tensors_after_every_assignment():
+    """The host views share memory with the live tensors, whatever assigned them last."""
+    sc = load_config("tiny_2uav").scenario
+    sim = NomaSimulator(sc, batch_size=1, seed=0, seeding="per_copy")
+
+    def same_memory():
+        cells, keys, draws, slots = sim.host_state()
+        for view, tensor in zip(
+            (cells, keys, draws, slots),
+            (sim.index, sim.streams.stream_keys, sim.streams.draws, sim.slot),
+            strict=True,
+        ):
+            assert np.shares_memory(view, tensor.numpy()), "a stale host view"
+
+    same_memory()
+    saved = sim.get_state()
+    for act in (
+        lambda: sim.step(torch.zeros(1, sc.n_uavs, dtype=torch.long)),
+        lambda: sim.reset(),
+        lambda: sim.seed(5),
+        lambda: sim.set_state(saved),
+        lambda: setattr(sim, "index", torch.zeros(1, sc.n_uavs, dtype=torch.long)),
+        lambda: setattr(sim, "slot", torch.zeros(1, dtype=torch.long)),
+        lambda: sim.streams.set_draws(torch.tensor([7])),
+        lambda: sim.streams.set_copy_seeds(torch.tensor([3])),
+    ):
+        act()
+        same_memory()
+    shared = NomaSimulator(sc, batch_size=1, seed=0)
+    with pytest.raises(ValueError, match="per_copy"):
+        shared.host_state()
 
 
 def _same_output(a, b, path=""):

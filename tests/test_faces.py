@@ -16,7 +16,7 @@ from pettingzoo.test import parallel_api_test
 
 import deepnoma.envs
 from deepnoma import grid as G
-from deepnoma.actions import check_actions_numpy, check_move
+from deepnoma.actions import check_actions_numpy, check_move, plain_moves
 from deepnoma.config import load_config
 from deepnoma.envs import (
     ActionError,
@@ -390,6 +390,33 @@ def test_one_agents_move_is_checked_by_the_action_rule(value):
         assert str(got.value) == str(err)
     else:
         assert check_move(value, 4, "x") == expected
+
+
+@given(st.lists(_ONE_MOVE, min_size=1, max_size=8))
+def test_several_agents_moves_are_taken_at_once_only_when_each_would_be(values):
+    # plain_moves (the PettingZoo face's one-pass check) returns the moves exactly when
+    # check_move accepts every value and gives the same ints; else the face checks each alone.
+    moves = plain_moves(values, 4)
+    try:
+        expected = [check_move(v, 4, "x") for v in values]
+    except ActionError:
+        assert moves is None
+    else:
+        # A value check_move takes by the full check (a 0-d array) leaves it to the fallback.
+        assert moves is None or (moves.dtype == np.int64 and moves.tolist() == expected)
+        if all(type(v) in (int, np.int64, np.uint8) for v in values):
+            assert moves is not None
+
+
+def test_pettingzoo_refuses_actions_that_are_not_a_dict():
+    env = UavNomaParallelEnv("tiny_2uav")
+    env.reset(seed=0)
+    before = env.sim.get_state()
+    with pytest.raises(ActionError, match=r"actions = \[0, 1\] is not a dict: give one move"):
+        env.step([0, 1])
+    with pytest.raises(ValueError, match=r"missing \['uav_1'\], unknown \['uav_9'\]"):
+        env.step({"uav_0": 0, "uav_9": 1})
+    assert torch.equal(before["index"], env.sim.get_state()["index"])
 
 
 # ---------------------------------------------------------------------- the discrete joint action

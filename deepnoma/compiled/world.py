@@ -21,7 +21,15 @@ from deepnoma import grid as G
 from deepnoma.compiled.streams import counter_word, user_word
 from deepnoma.scenario.base import presence_thresholds
 
-__all__ = ["World", "one_copy_slot", "random_start", "slot", "world_arrays"]
+__all__ = [
+    "World",
+    "one_copy_reset",
+    "one_copy_slot",
+    "one_copy_tables",
+    "random_start",
+    "slot",
+    "world_arrays",
+]
 
 _LOW63 = np.uint64(2**63 - 1)
 
@@ -189,51 +197,155 @@ def slot(
     return central, sum_rate, collision
 
 
-@njit(cache=True)
-def one_copy_slot(
-    world: World,
-    cells: np.ndarray,
-    moves: np.ndarray,
-    counters: tuple[np.ndarray, np.ndarray, np.ndarray],
-    strict: bool,
-    out: tuple[np.ndarray, ...],
-    tables: tuple[np.ndarray, np.ndarray],
-) -> tuple[np.float32, bool, int]:
-    """``slot`` with what a one-copy face reports, in one call (``deepnoma.envs.one_copy``).
+def one_copy_tables(
+    world: World, mask_table: np.ndarray, position_table: np.ndarray, normalized: np.ndarray
+) -> tuple:
+    """``one_copy_slot``'s ``tables``: the ``World``'s fields and the faces' tables, flat.
+
+    A plain tuple of arrays and Python numbers, for a call cheap to dispatch (numba types a
+    plain tuple's arrays in C, a named tuple's fields and numpy scalars in Python); the
+    float32 constants travel as the Python floats they equal exactly.
 
     Args:
         world: The scenario's tables.
-        cells: ``[N]`` int64 cells, moved in place (unless strict mode refuses a move).
-        moves: ``[N]`` int64 moves.
-        counters: ``(key [1], draws [1], slots [1])`` int64: the copy's stream key (its bits
-            as uint64), the counter value of this slot's draw and the slots played, the last
-            two moved on by one in place when the slot is played.
-        strict: Refuse a masked move: nothing moves, and the UAV is returned.
-        out: ``(rate [N] f32, per_uav [N] f32, users [C] bool, assoc [C] int64, invalid [N]
-            bool, masks [N, A] int8, positions [N, 2] int64)``, filled (the last two for the
-            new cells).
-        tables: ``(mask_table [G, A] int8, position_table [G, 2] int64)``.
+        mask_table: ``[G, A]`` int8 the moves allowed at each cell.
+        position_table: ``[G, 2]`` int64 each cell's 1-based ``(x, y)``.
+        normalized: ``[G, 2]`` float32 each cell mapped to [0, 1]
+            (``Observations.normalized_cells``).
+    """
+    return (
+        world.next_cell,
+        world.allowed,
+        world.keys,
+        world.lut,
+        world.threshold,
+        int(world.bits),
+        float(world.snr),
+        float(world.penalty),
+        float(world.local_penalty),
+        int(world.episode_length),
+        world.fixed_start,
+        mask_table,
+        position_table,
+        normalized,
+    )
+
+
+@njit(cache=True)
+def _observe(tables: tuple, cells: np.ndarray, out: tuple[np.ndarray, ...]) -> None:
+    """Fill ``out``'s masks, positions and per-UAV observations for UAVs at ``cells``.
+
+    The rows of the faces' per-cell tables, and ``NomaSimulator.agent_observations``: own
+    normalized position, every UAV's in index order and a one-hot id.
+    """
+    mask_table, position_table, normalized = tables[11], tables[12], tables[13]
+    masks, positions, observations = out[5], out[6], out[7]
+    n = cells.shape[0]
+    for i in range(n):
+        masks[i, :] = mask_table[cells[i]]
+        positions[i, :] = position_table[cells[i]]
+        observations[i, :2] = normalized[cells[i]]
+        for j in range(n):
+            observations[i, 2 + 2 * j : 4 + 2 * j] = normalized[cells[j]]
+            observations[i, 2 + 2 * n + j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True)
+def one_copy_reset(
+    tables: tuple,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    start: np.ndarray,
+    out: tuple[np.ndarray, ...],
+) -> bool:
+    """``NomaSimulator.reset()`` of a one-copy simulator, in place (``deepnoma.envs.one_copy``).
+
+    Args:
+        tables: ``one_copy_tables``.
+        state: ``NomaSimulator.host_state()``: ``cells [1, N]``, ``keys [1]``, ``draws [1]``
+            and ``slots [1]``, int64; the cells are set to the start, the slot count to 0 and,
+            for a random start, the draw count one on.
+        start: ``[N]`` int64 the configured fixed start cells, or ``[0]`` for random distinct
+            cells from the copy's next draw (``random_start``).
+        out: As for ``one_copy_slot``, filled as a reset reports it: no rewards, no users, no
+            masked move, and the start's masks, positions and observations.
 
     Returns:
-        ``(central, collision, refused)``: eq. (7)'s reward, the collision flag, and the
-        first UAV whose masked move strict mode refused (-1: none; then nothing moved).
+        Whether two UAVs share a start cell.
     """
-    rate, per_uav, users, assoc, invalid, masks, positions = out
-    mask_table, position_table = tables
+    index, keys, draws, slots = state
+    cells = index[0]
+    slots[0] = 0
+    if start.shape[0] > 0:
+        cells[:] = start
+    else:
+        g = tables[11].shape[0]  # the mask table's rows: one a cell
+        random_start(np.uint64(keys[0]), draws[0], cells.shape[0], g, cells)
+        draws[0] += 1
+    rate, per_uav, users, assoc, invalid = out[0], out[1], out[2], out[3], out[4]
+    rate[:] = 0.0
+    per_uav[:] = 0.0
+    users[:] = False
+    assoc[:] = -1
+    invalid[:] = False
+    _observe(tables, cells, out)
+    return _any_shared(cells)
+
+
+@njit(cache=True)
+def one_copy_slot(
+    tables: tuple,
+    state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    moves: np.ndarray,
+    strict: bool,
+    out: tuple[np.ndarray, ...],
+) -> tuple[np.float32, bool, int, bool]:
+    """``slot`` with what a one-copy face reports, in one call (``deepnoma.envs.one_copy``).
+
+    Args:
+        tables: ``one_copy_tables``: the ``World``'s fields, then ``mask_table [G, A]`` int8,
+            ``position_table [G, 2]`` int64 and ``normalized [G, 2]`` float32.
+        state: ``NomaSimulator.host_state()`` of a one-copy simulator: ``cells [1, N]``,
+            ``keys [1]`` (the stream key's bits), ``draws [1]`` and ``slots [1]``, int64; the
+            cells move in place (unless strict mode refuses a move), the draw and slot counts
+            one on, when the slot is played.
+        moves: ``[N]`` int64 moves.
+        strict: Refuse a masked move: nothing moves, and the UAV is returned.
+        out: ``(rate [N] f32, per_uav [N] f32, users [C] bool, assoc [C] int64, invalid [N]
+            bool, masks [N, A] int8, positions [N, 2] int64, observations [N, 2 + 3N] f32)``,
+            filled (the last three for the new cells).
+
+    Returns:
+        ``(central, collision, refused, truncated)``: eq. (7)'s reward, the collision flag,
+        the first UAV whose masked move strict mode refused (-1: none; then nothing moved),
+        and whether the slot ended the episode.
+    """
+    (next_cell, allowed, keys, lut, threshold, bits, snr, penalty, local_penalty, length,
+     fixed_start) = tables[:11]  # fmt: skip
+    world = World(
+        next_cell,
+        allowed,
+        keys,
+        lut,
+        threshold,
+        bits,
+        np.float32(snr),
+        np.float32(penalty),
+        np.float32(local_penalty),
+        length,
+        fixed_start,
+    )
+    rate, per_uav, users, assoc, invalid = out[0], out[1], out[2], out[3], out[4]
+    index, stream_keys, draws, slots = state
+    cells = index[0]
     n = cells.shape[0]
-    a = mask_table.shape[1]
+    a = next_cell.shape[0] // (keys.shape[0] // n)
     for i in range(n):
-        invalid[i] = not world.allowed[cells[i] * a + moves[i]]
+        invalid[i] = not allowed[cells[i] * a + moves[i]]
         if strict and invalid[i]:
-            return np.float32(0.0), False, i
-    keys, draws, slots = counters
-    key = np.uint64(keys[0])
+            return np.float32(0.0), False, i, False
+    key = np.uint64(stream_keys[0])
     central, _, collision = slot(world, cells, moves, key, draws[0], rate, per_uav, users, assoc)
     draws[0] += 1
     slots[0] += 1
-    for i in range(n):
-        for j in range(a):
-            masks[i, j] = mask_table[cells[i], j]
-        positions[i, 0] = position_table[cells[i], 0]
-        positions[i, 1] = position_table[cells[i], 1]
-    return central, collision, -1
+    _observe(tables, cells, out)
+    return central, collision, -1, slots[0] >= length

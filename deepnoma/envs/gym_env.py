@@ -37,7 +37,7 @@ from deepnoma.actions import (
     split_joint_actions,
 )
 from deepnoma.config import ScenarioConfig
-from deepnoma.envs.one_copy import OneCopy, OneCopyOutcome
+from deepnoma.envs.one_copy import OneCopy
 from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
 from deepnoma.errors import ConfigError
@@ -490,9 +490,7 @@ class UavNomaGymEnv(gymnasium.Env):
         if fast is not None and not options and self.sim.replay is None:
             if seed is not None:
                 self.sim.seed(seed)
-            cells = fast.reset()
-            self._last = self._fresh_last()
-            return self._fast_observation(fast, cells, None)
+            return self._fast_reset(fast)
         reset_simulator(self.sim, seed, options, "UavNomaGymEnv.reset")
         self._last = self._fresh_last()
         return self._observation(), self._info(None)
@@ -515,17 +513,17 @@ class UavNomaGymEnv(gymnasium.Env):
             EpisodeEndedError: A ``RuntimeError``: if the episode has ended (``truncated``)
                 and ``reset`` was not called.
         """
-        check_not_ended(self.sim, "UavNomaGymEnv.step", "call reset()")
+        sim = self.sim
+        check_not_ended(sim, "UavNomaGymEnv.step", "call reset()")
         fast = self._fast
-        if fast is not None and fast.covers():
+        if fast is not None and sim.replay is None:
             if self.joint_action == "multi_discrete" and not isinstance(action, torch.Tensor):
-                moves = check_actions_numpy(action, (self.sim.n_uavs,), self.sim.n_actions, _WHAT)
+                moves = check_actions_numpy(action, (sim.n_uavs,), sim.n_actions, _WHAT)
             else:
-                decoded = decode_actions(action, self.sim, self.joint_action, _WHAT, False)
-                moves = decoded[0].numpy()
+                moves = decode_actions(action, sim, self.joint_action, _WHAT, False)[0].numpy()
             return self._fast_step(fast, moves)
-        joint = decode_actions(action, self.sim, self.joint_action, _WHAT, batched=False)
-        outcome = self.sim.step(joint, _WHAT)
+        joint = decode_actions(action, sim, self.joint_action, _WHAT, batched=False)
+        outcome = sim.step(joint, _WHAT)
         reward = float(outcome.rewards.central[0])
         self._last = _Last(
             _numpy(outcome.users[0]), _numpy(outcome.rewards.assoc[0]).astype(np.int64), reward
@@ -537,29 +535,36 @@ class UavNomaGymEnv(gymnasium.Env):
         self, fast: OneCopy, moves: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """``step`` through the compiled slot: the same values as the simulator's step."""
-        out = fast.step(moves, self._strict, _WHAT)
-        users, assoc = out.users.copy(), out.assoc.copy()
-        self._last = _Last(users, assoc, out.central)
-        observation, info = self._fast_observation(fast, out.cells, out)
-        return observation, out.central, False, out.truncated, info
+        central, collision, truncated = fast.step(moves, self._strict, _WHAT)
+        observation, info = self._fast_observation(fast, collision)
+        self._last = _Last(fast.buffers.users.copy(), fast.buffers.assoc.copy(), central)
+        return observation, central, False, truncated, info
+
+    def _fast_reset(self, fast: OneCopy) -> tuple[np.ndarray, dict[str, Any]]:
+        """``reset`` through the compiled reset: the observation and ``info`` of ``_info(None)``."""
+        collision = fast.reset()
+        self._last = self._fresh_last()
+        return self._fast_observation(fast, collision)
 
     def _fast_observation(
-        self, fast: OneCopy, cells: np.ndarray, out: OneCopyOutcome | None
+        self, fast: OneCopy, collision: bool
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """The observation and ``info`` of ``_info``, from numpy (after a reset: ``out`` None)."""
-        n, c = self.sim.n_uavs, self.sim.user_cells.shape[0]
-        positions = fast.positions(cells) if out is None else out.positions.copy()
-        masks = fast.masks(cells) if out is None else out.masks.copy()
+        """The observation and ``info`` of ``_info``, from ``OneCopy``'s buffers.
+
+        Every array handed out is a new one: the buffers are overwritten by the next slot.
+        """
+        out = fast.buffers
+        positions = out.positions.copy()
         info: dict[str, Any] = {
-            "action_mask": mask_of(masks, self.joint_action),
-            "per_uav_reward": np.zeros(n, np.float32) if out is None else out.per_uav.copy(),
-            "rate": np.zeros(n, np.float32) if out is None else out.rate.copy(),
-            "users": np.zeros(c, bool) if out is None else out.users.copy(),
-            "assoc": np.full(c, -1, np.int64) if out is None else out.assoc.copy(),
-            "collision": fast.collision(cells) if out is None else out.collision,
-            "invalid_move": np.zeros(n, bool) if out is None else out.invalid.copy(),
+            "action_mask": mask_of(out.masks.copy(), self.joint_action),
+            "per_uav_reward": out.per_uav.copy(),
+            "rate": out.rate.copy(),
+            "users": out.users.copy(),
+            "assoc": out.assoc.copy(),
+            "collision": collision,
+            "invalid_move": out.invalid.copy(),
             "positions": positions,
-            "slot": int(self.sim.slot),
+            "slot": int(self.sim.host_state()[3][0]),
         }
         return (positions - 1).reshape(-1), info
 

@@ -3,51 +3,47 @@
 The Gymnasium and PettingZoo faces step one copy of the simulator at a time, for which torch's
 per-operation dispatch costs far more than a slot's arithmetic. ``OneCopy`` steps such a
 simulator (``batch_size=1``, per-copy streams) with ``deepnoma.compiled.world.slot``, which is
-``NomaSimulator.step`` bit for bit (``tests/test_compiled.py``), and gives the outcome and the
-next masks as numpy arrays, the faces' own currency. The simulator stays the state's owner:
-its cells, slot and stream counts are the ones ``OneCopy`` moves on (so saving, restoring,
+``NomaSimulator.step`` bit for bit (``tests/test_compiled.py``), and fills numpy buffers, the
+faces' own currency, with the outcome and the next masks, positions and per-UAV observations.
+The simulator stays the state's owner: its cells, slot and stream counts are the ones
+``OneCopy`` moves on, in place through ``NomaSimulator.host_state`` (so saving, restoring,
 resetting and rendering the simulator see every step), and anything ``OneCopy`` does not cover
 (``problems``) keeps the torch step.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
-import torch
 
-__all__ = ["OneCopy", "OneCopyOutcome"]
+__all__ = ["OneCopy", "OneCopyBuffers"]
 
 
-class OneCopyOutcome(NamedTuple):
-    """One slot of one copy, as numpy arrays (views of ``OneCopy``'s buffers: copy to keep).
+class OneCopyBuffers(NamedTuple):
+    """What ``OneCopy.step`` fills for a slot, as numpy arrays (overwritten by the next slot).
 
     Attributes:
-        central: Eq. (7)'s reward.
-        per_uav: ``[N]`` float32 eq. (20)'s rewards.
         rate: ``[N]`` float32 UAV rates.
+        per_uav: ``[N]`` float32 eq. (20)'s rewards.
         users: ``[C]`` bool users of the slot.
         assoc: ``[C]`` int64 serving UAV of each user cell, -1 without a user.
-        collision: Whether two UAVs share a cell.
         invalid: ``[N]`` bool masked moves (the UAV stayed).
-        truncated: Whether the episode reached its length.
-        cells: ``[N]`` int64 the UAVs' cells after the slot.
-        masks: ``[N, A]`` int8 the moves allowed at those cells.
+        masks: ``[N, A]`` int8 the moves allowed at the new cells.
         positions: ``[N, 2]`` int64 their 1-based ``(x, y)``.
+        observations: ``[N, 2 + 3N]`` float32 per-UAV observations there
+            (``NomaSimulator.agent_observations``).
     """
 
-    central: float
-    per_uav: np.ndarray
     rate: np.ndarray
+    per_uav: np.ndarray
     users: np.ndarray
     assoc: np.ndarray
-    collision: bool
     invalid: np.ndarray
-    truncated: bool
-    cells: np.ndarray
     masks: np.ndarray
     positions: np.ndarray
+    observations: np.ndarray
 
 
 class OneCopy:
@@ -58,7 +54,12 @@ class OneCopy:
     """
 
     def __init__(self, sim: Any) -> None:
-        from deepnoma.compiled.world import world_arrays
+        from deepnoma.compiled.world import (
+            one_copy_reset,
+            one_copy_slot,
+            one_copy_tables,
+            world_arrays,
+        )
 
         self.sim = sim
         self.world = world_arrays(sim)
@@ -67,24 +68,24 @@ class OneCopy:
         self.mask_table = self.allowed.astype(np.int8)  # [G, A]
         self.position_table = sim.cells.cpu().numpy().astype(np.int64)  # [G, 2] 1-based
         self.normalized_table = sim.observations.normalized_cells.cpu().numpy()  # [G, 2]
-        self._ids = np.eye(n, dtype=np.float32)
-        self._rate = np.empty(n, dtype=np.float32)
-        self._per_uav = np.empty(n, dtype=np.float32)
-        self._users = np.empty(c, dtype=np.bool_)
-        self._assoc = np.empty(c, dtype=np.int64)
-        self._invalid = np.empty(n, dtype=np.bool_)
-        self._masks = np.empty((n, sim.n_actions), dtype=np.int8)
-        self._positions = np.empty((n, 2), dtype=np.int64)
-        self._out = (
-            self._rate,
-            self._per_uav,
-            self._users,
-            self._assoc,
-            self._invalid,
-            self._masks,
-            self._positions,
+        self.buffers = OneCopyBuffers(
+            rate=np.empty(n, dtype=np.float32),
+            per_uav=np.empty(n, dtype=np.float32),
+            users=np.empty(c, dtype=np.bool_),
+            assoc=np.empty(c, dtype=np.int64),
+            invalid=np.empty(n, dtype=np.bool_),
+            masks=np.empty((n, sim.n_actions), dtype=np.int8),
+            positions=np.empty((n, 2), dtype=np.int64),
+            observations=np.empty((n, sim.observation_dim), dtype=np.float32),
         )
-        self._tables = (self.mask_table, self.position_table)
+        # The compiled slot's arguments as plain tuples (cheap for numba to dispatch).
+        self._out = tuple(self.buffers)
+        self._tables = one_copy_tables(
+            self.world, self.mask_table, self.position_table, self.normalized_table
+        )
+        self._slot: Callable[..., tuple[Any, bool, int, bool]] = one_copy_slot
+        self._reset: Callable[..., bool] = one_copy_reset
+        self._random = np.zeros(0, dtype=np.int64)  # one_copy_reset's "random start"
 
     @staticmethod
     def problems(sim: Any) -> list[str]:
@@ -108,93 +109,43 @@ class OneCopy:
             problems.append("the faces' info carries a demand map (scenario.observation.demand)")
         return problems
 
-    def reset(self) -> np.ndarray:
+    def reset(self) -> bool:
         """A new episode from the configured start (``NomaSimulator.reset()``, compiled).
 
+        The start cells, the slot count and (for a random start) the stream's draw count are
+        written in the simulator's own tensors, in place, as for a slot, and ``buffers`` are
+        filled as a reset reports them (no rewards, no users, the start's masks, positions and
+        observations); ``NomaSimulator.restart`` records it.
+
         Returns:
-            ``[N]`` int64 the start cells.
+            Whether two UAVs share a start cell.
         """
-        from deepnoma.compiled.world import random_start
-
         sim = self.sim
-        if sim.start_index is not None:
-            cells = sim.start_index.cpu().numpy().astype(np.int64)
-        else:
-            cells = np.empty(sim.n_uavs, dtype=np.int64)
-            key = np.uint64(int(sim.streams.stream_keys) % 2**64)
-            random_start(key, np.int64(int(sim.streams.draws)), sim.n_uavs, sim.n_cells, cells)
-        sim.restart(torch.from_numpy(cells.copy()).unsqueeze(0), sim.start_index is None)
-        return cells
+        start = self._random if sim.start_index is None else sim.start_index.numpy()
+        collision = self._reset(self._tables, sim.host_state(), start, self._out)
+        sim.restart()
+        return collision
 
-    def collision(self, cells: np.ndarray) -> bool:
-        """Whether two UAVs at ``cells`` share a cell."""
-        return len(set(cells.tolist())) < cells.shape[0]
-
-    def covers(self) -> bool:
-        """Whether the simulator's current state is one ``OneCopy`` steps (no replay)."""
-        return self.sim.replay is None
-
-    def cells(self) -> np.ndarray:
-        """``[N]`` int64 the UAVs' 0-based flat cells (a copy)."""
-        return self.sim.index[0].numpy().astype(np.int64)
-
-    def masks(self, cells: np.ndarray) -> np.ndarray:
-        """``[N, A]`` int8 the moves allowed at ``cells`` (a new array)."""
-        return self.mask_table[cells]
-
-    def positions(self, cells: np.ndarray) -> np.ndarray:
-        """``[N, 2]`` int64 1-based ``(x, y)`` of ``cells`` (a new array)."""
-        return self.position_table[cells]
-
-    def agent_observations(self, cells: np.ndarray) -> np.ndarray:
-        """``[N, 2 + 3N]`` float32 per-UAV observations (``NomaSimulator.agent_observations``), new.
-
-        Own normalized position, every UAV's in index order and a one-hot id: the same
-        values, copied from the same table.
-        """
-        own = self.normalized_table[cells]  # [N, 2]
-        n = own.shape[0]
-        out = np.empty((n, 2 + 3 * n), dtype=own.dtype)
-        out[:, :2] = own
-        out[:, 2 : 2 + 2 * n] = own.reshape(1, -1)
-        out[:, 2 + 2 * n :] = self._ids
-        return out
-
-    def step(self, moves: np.ndarray, strict: bool, what: str) -> OneCopyOutcome:
+    def step(self, moves: np.ndarray, strict: bool, what: str) -> tuple[float, bool, bool]:
         """One slot with ``[N]`` int64 moves (already checked by the action rule).
 
-        The cells move in the simulator's own cell tensor, and the slot count and the stream's
-        draw count in its own counters, all in place as the compiled slot plays it;
-        ``NomaSimulator.advance`` then records the new cells as the slot's (dropping what it
-        derived from the old ones).
+        The cells, the slot count and the stream's draw count move on in the simulator's own
+        tensors, in place (through ``NomaSimulator.host_state``), as the compiled slot plays
+        it; ``NomaSimulator.advance`` then records that they did. The slot's arrays are in
+        ``buffers``.
+
+        Returns:
+            ``(central, collision, truncated)``: eq. (7)'s reward, whether two UAVs share a
+            cell, and whether the episode reached its length.
 
         Raises:
             ActionError: In strict mode, for a masked move (nothing moves), naming the UAV.
         """
-        from deepnoma.compiled.world import one_copy_slot
-
         sim = self.sim
-        index = sim.index
-        cells = index.numpy()[0]
-        streams = sim.streams
-        slots = sim.slot.numpy()
-        counters = (streams.stream_keys.numpy(), streams.draws.numpy(), slots)
-        central, collision, refused = one_copy_slot(
-            self.world, cells, moves, counters, strict, self._out, self._tables
+        central, collision, refused, truncated = self._slot(
+            self._tables, sim.host_state(), moves, strict, self._out
         )
         if refused >= 0:
             raise sim.masked_move_error(0, int(refused), int(moves[refused]), what)
-        sim.advance(index)
-        return OneCopyOutcome(
-            float(central),
-            self._per_uav,
-            self._rate,
-            self._users,
-            self._assoc,
-            bool(collision),
-            self._invalid,
-            int(slots[0]) >= sim.episode_length,
-            cells.copy(),
-            self._masks,
-            self._positions,
-        )
+        sim.advance()
+        return float(central), collision, truncated

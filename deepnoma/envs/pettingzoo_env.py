@@ -17,6 +17,7 @@ The face holds no reward logic: ``step`` calls ``NomaSimulator.step`` and reads 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -24,13 +25,13 @@ import torch
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from deepnoma.actions import check_actions, check_move
+from deepnoma.actions import _short, check_actions, check_move, plain_moves
 from deepnoma.config import ScenarioConfig
 from deepnoma.envs.gym_env import reset_simulator
-from deepnoma.envs.one_copy import OneCopy, OneCopyOutcome
+from deepnoma.envs.one_copy import OneCopy
 from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, SlotOutcome, resolve_scenario
-from deepnoma.errors import EpisodeEndedError
+from deepnoma.errors import ActionError, EpisodeEndedError
 
 __all__ = ["UavNomaParallelEnv"]
 
@@ -138,10 +139,9 @@ class UavNomaParallelEnv(ParallelEnv):
             seed = check_seed(seed, "UavNomaParallelEnv.reset")
             if seed is not None:
                 self.sim.seed(seed)
-            cells = fast.reset()
+            fast.reset()
             self.agents = list(self.possible_agents)
-            observations, infos = self._fast_observations(fast, cells, None)
-            return observations, infos
+            return self._fast_observations(fast)
         reset_simulator(self.sim, seed, options, "UavNomaParallelEnv.reset")
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos(None)
@@ -170,17 +170,26 @@ class UavNomaParallelEnv(ParallelEnv):
                 "UavNomaParallelEnv.step: no live agents (reset() was not called); call reset() "
                 "before stepping"
             )
-        missing = [a for a in self.agents if a not in actions]
-        unknown = [a for a in actions if a not in self._agent_index]
-        if missing or unknown:
+        if type(actions) is not dict and not isinstance(actions, Mapping):
+            raise ActionError(
+                f"{_WHAT} = {_short(actions)} is not a dict: give one move for every live "
+                f"agent, keyed by its name ({', '.join(self.agents)})"
+            )
+        # Every agent is live until the episode ends: the actions' keys are the agents'.
+        if actions.keys() != self._agent_index.keys():
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in self._agent_index]
             raise ValueError(
                 f"actions must name every live agent: missing {missing}, unknown {unknown}"
             )
-        # Each agent's action checked alone, so that a message names the agent.
         fast = self._fast
-        if fast is not None and fast.covers():
-            fast_moves = np.array([self._move(actions[a], a) for a in self.possible_agents])
-            return self._fast_step(fast, fast_moves)
+        if fast is not None and self.sim.replay is None:
+            agents = self.possible_agents
+            values = [actions[a] for a in agents]
+            plain = plain_moves(values, self.sim.n_actions)
+            if plain is None:  # each agent's action checked alone: a message names the agent
+                plain = np.array([self._move(v, a) for v, a in zip(values, agents, strict=True)])
+            return self._fast_step(fast, plain)
         moves = [
             check_actions(actions[a], (), self.sim.n_actions, self._what[a]).cpu()
             for a in self.possible_agents
@@ -206,32 +215,37 @@ class UavNomaParallelEnv(ParallelEnv):
 
     def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> _Step:
         """``step`` through the compiled slot: the same values as the simulator's step."""
-        out = fast.step(moves, self._strict, _WHAT)
+        _, _, truncated = fast.step(moves, self._strict, _WHAT)
         agents = self.possible_agents
-        rewards = dict(zip(agents, out.per_uav.tolist(), strict=True))
+        rewards = dict(zip(agents, fast.buffers.per_uav.tolist(), strict=True))
         terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, out.truncated)
-        observations, infos = self._fast_observations(fast, out.cells, out)
-        if out.truncated:
+        truncations = dict.fromkeys(agents, truncated)
+        observations, infos = self._fast_observations(fast)
+        if truncated:
             self.agents = []
         return observations, rewards, terminations, truncations, infos
 
     def _fast_observations(
-        self, fast: OneCopy, cells: np.ndarray, out: OneCopyOutcome | None
+        self, fast: OneCopy
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """``_observations`` and ``_infos`` from numpy (after a reset: ``out`` None)."""
-        agents, n = self.possible_agents, self.sim.n_uavs
-        # One new array per field, handed out by rows: no agent's row is another's.
-        obs = fast.agent_observations(cells)
-        mask = fast.masks(cells) if out is None else out.masks.copy()
-        pos = fast.positions(cells) if out is None else out.positions.copy()
-        rate = [0.0] * n if out is None else out.rate.tolist()
-        invalid = [False] * n if out is None else out.invalid.tolist()
+        """``_observations`` and ``_infos``, from ``OneCopy``'s buffers.
+
+        One new array per field, handed out by rows: no agent's row is another's, and none is
+        a buffer (overwritten by the next slot).
+        """
+        out, agents = fast.buffers, self.possible_agents
         infos = {
             a: {"action_mask": m, "rate": r, "invalid_move": i, "position": p}
-            for a, m, r, i, p in zip(agents, mask, rate, invalid, pos, strict=True)
+            for a, m, r, i, p in zip(
+                agents,
+                out.masks.copy(),
+                out.rate.tolist(),
+                out.invalid.tolist(),
+                out.positions.copy(),
+                strict=True,
+            )
         }
-        return dict(zip(agents, obs, strict=True)), infos
+        return dict(zip(agents, out.observations.copy(), strict=True)), infos
 
     def state(self) -> np.ndarray:
         """``[2N]`` float32 normalized positions ``(x_1, y_1, ..., x_N, y_N)``."""

@@ -33,7 +33,12 @@ from deepnoma.config.schema import ScenarioConfig
 from deepnoma.envs.observations import Observations
 from deepnoma.envs.replay import UserReplay
 from deepnoma.envs.rules import check_seed
-from deepnoma.envs.streams import RandomStreams, Seeding, copy_seeds  # copy_seeds: re-exported
+from deepnoma.envs.streams import (  # copy_seeds: re-exported
+    RandomStreams,
+    Seeding,
+    copy_seeds,
+    host_view,
+)
 from deepnoma.errors import ActionError, ConfigError
 from deepnoma.runtime import TimedCompile
 from deepnoma.scenario.base import UserPart, presence_thresholds
@@ -214,9 +219,12 @@ class NomaSimulator:
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self._replay: UserReplay | None = None  # replayed user draws (replay_users)
+        # The cells and slots, with numpy views of them on the CPU (host_view) made where they
+        # are assigned (the index setter and _set_slot, the only places they change).
         self._index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
+        self._host_index = host_view(self._index)
         self._slot_bound: int | None = None  # at least every copy's slot (None: unknown)
-        self.slot = torch.zeros(batch_size, dtype=torch.long, device=dev)
+        self._set_slot(torch.zeros(batch_size, dtype=torch.long, device=dev), None)
         self.reset()
 
     # ------------------------------------------------------------------ the cells
@@ -227,7 +235,8 @@ class NomaSimulator:
         The simulator's own steps never write into this tensor (a step or a reset makes a new
         one, so what an earlier step handed out keeps its values); the one-copy faces'
         compiled step (``deepnoma.envs.one_copy``) is the exception: it moves a one-copy
-        simulator's cells in place, then records them by assignment. To place UAVs, assign a
+        simulator's cells in place (through ``host_state``), then records that it did
+        (``advance``). To place UAVs, assign a
         new tensor (``sim.index = cells``): assignment is where the cells change, and where
         what is derived from them (the joint index) is dropped. Writing into the tensor in
         place is not seen by what was derived from the cells before.
@@ -237,6 +246,7 @@ class NomaSimulator:
     @index.setter
     def index(self, cells: torch.Tensor) -> None:
         self._index = cells
+        self._host_index = host_view(cells)
         self._joint = None
 
     # ------------------------------------------------------------------ slots
@@ -247,8 +257,29 @@ class NomaSimulator:
 
     @slot.setter
     def slot(self, value: torch.Tensor) -> None:
+        self._set_slot(value, None)  # set from outside: the bound is read when it matters
+
+    def _set_slot(self, value: torch.Tensor, bound: int | None) -> None:
         self._slot = value
-        self._slot_bound = None  # set from outside: read it when it matters
+        self._host_slot = host_view(value)
+        self._slot_bound = bound
+
+    def host_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(cells [B, N], keys [B], draws [B], slots [B])``: numpy views of the live state.
+
+        ``index``, ``streams.stream_keys``, ``streams.draws`` and ``slot``, sharing their
+        memory: what a compiled step reads and moves on in place (``deepnoma.envs.one_copy``),
+        handed out without a ``Tensor.numpy()`` per call (the views are made where the tensors
+        are assigned). Call it again after anything that assigns them (a reset, a seed, a
+        restore); a compiled step that wrote through the views records it with ``advance``.
+
+        Raises:
+            ValueError: Unless the simulator is on the CPU with per-copy streams.
+        """
+        counters = self.streams.host_counters
+        if counters is None or self._host_index is None or self._host_slot is None:
+            raise ValueError("host_state needs a CPU simulator with seeding='per_copy'")
+        return self._host_index, counters[0], counters[1], self._host_slot
 
     def ended(self, active: torch.Tensor | None = None) -> torch.Tensor | None:
         """``[B]`` bool copies (of ``active``) whose episode has ended, or None when none has.
@@ -528,9 +559,9 @@ class NomaSimulator:
         index, slot = self.index.clone(), self._slot.clone()
         index[rows] = start
         slot[rows] = 0
-        self.index, self._slot = index, slot
-        if n_rows == self.batch_size:
-            self._slot_bound = 0  # else the bound still holds
+        self.index = index
+        # After a reset of every copy the bound is 0; else it still holds.
+        self._set_slot(slot, 0 if n_rows == self.batch_size else self._slot_bound)
         self.users_part.reset(rows)
 
     def action_mask(self) -> torch.Tensor:
@@ -639,14 +670,13 @@ class NomaSimulator:
             raise self.masked_move_error(row, uav, int(action[row, uav]), what)
         users, words = self._draw_slot(active)
         moved = self._next_flat.index_select(0, flat.view(-1)).view(flat.shape)
+        bound = None if self._slot_bound is None else self._slot_bound + 1
         if active is None:
             self.index = moved
-            self._slot = self._slot + 1
+            self._set_slot(self._slot + 1, bound)
         else:
             self.index = torch.where(active.unsqueeze(-1), moved, index)
-            self._slot = self._slot + active.long()
-        if self._slot_bound is not None:
-            self._slot_bound += 1
+            self._set_slot(self._slot + active.long(), bound)
         if self.general_gains:
             outcome = self._evaluate_general(users, words)
         else:
@@ -657,37 +687,30 @@ class NomaSimulator:
             part.advance(None if words is None else words[:, : part.n_words], active)
         return SlotOutcome(outcome, users, invalid, self.slot >= self.episode_length)
 
-    def restart(self, cells: torch.Tensor, drew: bool) -> None:
-        """A new episode in every copy whose start cells were chosen outside the simulator.
+    def restart(self) -> None:
+        """Record a new episode that the compiled one-copy reset began in place.
 
-        What ``reset()`` records, for the compiled one-copy step (``deepnoma.envs.one_copy``),
-        which draws a random start from the copy's per-copy stream as ``reset`` does
-        (``deepnoma.compiled.world.random_start``) or takes the configured fixed start.
-
-        Args:
-            cells: ``[B, N]`` int64 the start cells.
-            drew: Whether every copy's stream made its start draw (a random start).
+        ``deepnoma.envs.one_copy`` starts an episode as ``reset()`` does, drawing a random
+        start from the copy's per-copy stream (``deepnoma.compiled.world.one_copy_reset``) or
+        taking the configured fixed start, and writes the cells, the slot count and the draw
+        count through ``host_state``'s views; this records the rest: what was derived from the
+        old cells is dropped, the slot bound is 0, and the user model starts again.
         """
-        self.index = cells
-        self._slot = torch.zeros_like(self._slot)
+        self._joint = None
         self._slot_bound = 0
-        if drew:
-            self.streams.count_draws()
-        self.users_part.reset(torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
+        if not self.users_part.static:  # a static model has no state to start again
+            self.users_part.reset(torch.ones(self.batch_size, dtype=torch.bool, device=self.device))
 
-    def advance(self, cells: torch.Tensor) -> None:
-        """The state after a slot taken outside the simulator, by its compiled one-copy step.
+    def advance(self) -> None:
+        """Record a slot played outside the simulator, by its compiled one-copy step.
 
         ``deepnoma.envs.one_copy`` plays a slot of a copy with the compiled slot (which is
-        ``step`` bit for bit), moving the slot counts and the per-copy streams' draw counts on
-        by one in place as it plays it (on the CPU, where those tensors are numpy's memory
-        too); this records the rest as ``step`` would: the new cells (dropping what was
-        derived from the old ones) and the slot bound.
-
-        Args:
-            cells: ``[B, N]`` int64 the cells after the slot.
+        ``step`` bit for bit), moving the cells, the slot counts and the per-copy streams'
+        draw counts on in place, through ``host_state``'s views; this records the rest as
+        ``step`` would: it drops what was derived from the old cells (the joint index) and
+        counts the slot in the slot bound.
         """
-        self.index = cells
+        self._joint = None
         if self._slot_bound is not None:
             self._slot_bound += 1
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, Literal
 
+import numpy as np
 import torch
 
 from deepnoma import physics
@@ -45,6 +46,15 @@ SEEDINGS = ("shared", "per_copy")
 """The random-stream layouts of ``NomaSimulator(seeding=...)``."""
 
 Seeding = Literal["shared", "per_copy"]
+
+
+def host_view(t: torch.Tensor | None) -> np.ndarray | None:
+    """A numpy view sharing the memory of a CPU tensor (None for None or another device).
+
+    What a compiled one-copy step (``deepnoma.envs.one_copy``) reads and writes a simulator's
+    state through: made where the tensor is assigned, so a step reads no ``Tensor.numpy()``.
+    """
+    return None if t is None or t.device.type != "cpu" else t.numpy()
 
 
 def _int64(x: int) -> int:
@@ -197,6 +207,9 @@ class RandomStreams:
         self.copy_seeds: torch.Tensor | None = None  # [B] int64, per_copy only
         self._stream: torch.Tensor | None = None  # [B] mix64(copy_seeds), per_copy only
         self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
+        # numpy views of the two on CPU (host_view), made where they are assigned: _set_keys
+        # and _set_draws are the only places they change.
+        self._host: tuple[np.ndarray, np.ndarray] | None = None
         self.seed(seed)
 
     @property
@@ -214,6 +227,27 @@ class RandomStreams:
         """``[B]`` int64 keys of the per-copy streams (``mix64`` of the copy seeds), else None."""
         return self._stream
 
+    @property
+    def host_counters(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(keys [B], draws [B])`` numpy views of ``stream_keys`` and ``draws`` (shared memory).
+
+        None unless per copy on the CPU. A compiled step that draws the streams itself moves
+        the draw counts on through this view, in place.
+        """
+        return self._host
+
+    def _set_keys(self, keys: torch.Tensor) -> None:
+        self._stream = keys
+        self._sync_host()
+
+    def _set_draws(self, draws: torch.Tensor) -> None:
+        self._draws = draws
+        self._sync_host()
+
+    def _sync_host(self) -> None:
+        keys, draws = host_view(self._stream), host_view(self._draws)
+        self._host = None if keys is None or draws is None else (keys, draws)
+
     def count_draws(self) -> None:
         """Count one draw of every per-copy stream (``per_copy`` only).
 
@@ -226,8 +260,8 @@ class RandomStreams:
         if self._draws is None:
             raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
         # In place (a saved state holds a copy: get_state clones), on CPU as one numpy add.
-        if self._draws.device.type == "cpu":
-            self._draws.numpy()[:] += 1
+        if self._host is not None:
+            self._host[1][:] += 1
         else:
             self._draws.add_(1)
 
@@ -245,7 +279,7 @@ class RandomStreams:
         draws = torch.as_tensor(draws, dtype=torch.long, device=self.device)
         if draws.shape != self._draws.shape:
             raise ValueError(f"draws must be {list(self._draws.shape)}, got {list(draws.shape)}")
-        self._draws = draws.clone()
+        self._set_draws(draws.clone())
 
     # ------------------------------------------------------------------ seeds
     def seed(self, seed: int) -> None:
@@ -266,8 +300,8 @@ class RandomStreams:
 
     def _set_copy_seeds(self, seeds: torch.Tensor) -> None:
         self.copy_seeds = seeds
-        self._stream = mix64(seeds)
-        self._draws = torch.zeros(self.batch_size, dtype=torch.long, device=self.device)
+        self._set_keys(mix64(seeds))
+        self._set_draws(torch.zeros(self.batch_size, dtype=torch.long, device=self.device))
 
     def set_copy_seeds(self, seeds: torch.Tensor) -> None:
         """Give the B per-copy streams these seeds, draw counters at zero (``per_copy`` only).
@@ -358,8 +392,8 @@ class RandomStreams:
                 self.block_generators.append(generator)
         if self.seeding == "per_copy":
             self.copy_seeds = state["copy_seeds"].to(self.device).clone()
-            self._stream = mix64(self.copy_seeds)
-            self._draws = state["draws"].to(self.device).clone()
+            self._set_keys(mix64(self.copy_seeds))
+            self._set_draws(state["draws"].to(self.device).clone())
 
     # ------------------------------------------------------------------ draws
     def draw_slot(
@@ -388,7 +422,7 @@ class RandomStreams:
             # Lanes 0..C-1 of the copy's draw are its users, the next ones the rest, so a copy's
             # words depend on its own stream and counter only.
             words = counter_words(self._stream, self._draws, c + extra)
-            self._draws = self._draws + (1 if active is None else active.long())
+            self._set_draws(self._draws + (1 if active is None else active.long()))
             users = (words[:, :c] >> 32) <= thresholds
             return users, words[:, c:] if extra else None
         streams = self.shared()
@@ -498,7 +532,7 @@ class RandomStreams:
         stream, count = self._stream[rows], self._draws[rows]
         draws = self._draws.clone()
         draws[rows] += 1
-        self._draws = draws
+        self._set_draws(draws)
         if 4 * n * n > g:
             # A random permutation's first N cells (64-bit keys: ties are negligible, and a
             # stable sort settles them the same way for any B).
