@@ -219,10 +219,10 @@ class NomaSimulator:
         self.set_start_cells(start_cells if start_cells is not None else scenario.start)
 
         self._replay: UserReplay | None = None  # replayed user draws (replay_users)
-        # The cells and slots, with numpy views of them on the CPU (host_view) made where they
-        # are assigned (the index setter and _set_slot, the only places they change).
+        # The cells and slots. numpy views of them on the CPU (host_state) are made at the first
+        # ask after they change and dropped where they change (the index setter and _set_slot).
         self._index = torch.zeros(batch_size, self.n_uavs, dtype=torch.long, device=dev)
-        self._host_index = host_view(self._index)
+        self._host: tuple[np.ndarray, np.ndarray] | None = None
         self._slot_bound: int | None = None  # at least every copy's slot (None: unknown)
         self._set_slot(torch.zeros(batch_size, dtype=torch.long, device=dev), None)
         self.reset()
@@ -246,7 +246,7 @@ class NomaSimulator:
     @index.setter
     def index(self, cells: torch.Tensor) -> None:
         self._index = cells
-        self._host_index = host_view(cells)
+        self._host = None
         self._joint = None
 
     # ------------------------------------------------------------------ slots
@@ -261,7 +261,7 @@ class NomaSimulator:
 
     def _set_slot(self, value: torch.Tensor, bound: int | None) -> None:
         self._slot = value
-        self._host_slot = host_view(value)
+        self._host = None
         self._slot_bound = bound
 
     def host_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -269,17 +269,22 @@ class NomaSimulator:
 
         ``index``, ``streams.stream_keys``, ``streams.draws`` and ``slot``, sharing their
         memory: what a compiled step reads and moves on in place (``deepnoma.envs.one_copy``),
-        handed out without a ``Tensor.numpy()`` per call (the views are made where the tensors
-        are assigned). Call it again after anything that assigns them (a reset, a seed, a
+        handed out without a ``Tensor.numpy()`` per call: the views are made at the first ask
+        after the tensors were assigned and kept until they are assigned again. Call it again
+        after anything that assigns them (a step of the simulator's own, a reset, a seed, a
         restore); a compiled step that wrote through the views records it with ``advance``.
 
         Raises:
             ValueError: Unless the simulator is on the CPU with per-copy streams.
         """
+        if self._host is None:
+            cells, slots = host_view(self._index), host_view(self._slot)
+            if cells is not None and slots is not None:
+                self._host = (cells, slots)
         counters = self.streams.host_counters
-        if counters is None or self._host_index is None or self._host_slot is None:
+        if counters is None or self._host is None:
             raise ValueError("host_state needs a CPU simulator with seeding='per_copy'")
-        return self._host_index, counters[0], counters[1], self._host_slot
+        return self._host[0], counters[0], counters[1], self._host[1]
 
     def ended(self, active: torch.Tensor | None = None) -> torch.Tensor | None:
         """``[B]`` bool copies (of ``active``) whose episode has ended, or None when none has.

@@ -52,7 +52,7 @@ def host_view(t: torch.Tensor | None) -> np.ndarray | None:
     """A numpy view sharing the memory of a CPU tensor (None for None or another device).
 
     What a compiled one-copy step (``deepnoma.envs.one_copy``) reads and writes a simulator's
-    state through: made where the tensor is assigned, so a step reads no ``Tensor.numpy()``.
+    state through.
     """
     return None if t is None or t.device.type != "cpu" else t.numpy()
 
@@ -207,8 +207,8 @@ class RandomStreams:
         self.copy_seeds: torch.Tensor | None = None  # [B] int64, per_copy only
         self._stream: torch.Tensor | None = None  # [B] mix64(copy_seeds), per_copy only
         self._draws: torch.Tensor | None = None  # [B] int64 draws made by each copy, per_copy
-        # numpy views of the two on CPU (host_view), made where they are assigned: _set_keys
-        # and _set_draws are the only places they change.
+        # numpy views of the two on the CPU (host_counters), made at the first ask after they
+        # change and dropped where they change (_set_keys and _set_draws, the only places).
         self._host: tuple[np.ndarray, np.ndarray] | None = None
         self.seed(seed)
 
@@ -232,21 +232,21 @@ class RandomStreams:
         """``(keys [B], draws [B])`` numpy views of ``stream_keys`` and ``draws`` (shared memory).
 
         None unless per copy on the CPU. A compiled step that draws the streams itself moves
-        the draw counts on through this view, in place.
+        the draw counts on through this view, in place. Made at the first ask after the
+        tensors were assigned, kept until they are assigned again.
         """
+        if self._host is None:
+            keys, draws = host_view(self._stream), host_view(self._draws)
+            self._host = None if keys is None or draws is None else (keys, draws)
         return self._host
 
     def _set_keys(self, keys: torch.Tensor) -> None:
         self._stream = keys
-        self._sync_host()
+        self._host = None
 
     def _set_draws(self, draws: torch.Tensor) -> None:
         self._draws = draws
-        self._sync_host()
-
-    def _sync_host(self) -> None:
-        keys, draws = host_view(self._stream), host_view(self._draws)
-        self._host = None if keys is None or draws is None else (keys, draws)
+        self._host = None
 
     def count_draws(self) -> None:
         """Count one draw of every per-copy stream (``per_copy`` only).
@@ -260,8 +260,9 @@ class RandomStreams:
         if self._draws is None:
             raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
         # In place (a saved state holds a copy: get_state clones), on CPU as one numpy add.
-        if self._host is not None:
-            self._host[1][:] += 1
+        counters = self.host_counters
+        if counters is not None:
+            counters[1][:] += 1
         else:
             self._draws.add_(1)
 
