@@ -16,7 +16,8 @@ own ``env_steps_per_s``.
 
 ``--faces`` times, in the same rotation, random allowed moves on one copy through a naive numpy
 loop (``numpy_reference.NumpyUavNoma``), the Gymnasium face and the PettingZoo face, and the two
-faces alone replaying the same random moves (env steps per second throughout).
+faces alone replaying the same random moves, then the TorchRL env at B = 1 with per-copy
+seeding through the compiled slot against its torch step (env steps per second throughout).
 """
 
 from __future__ import annotations
@@ -170,6 +171,53 @@ def faces(preset: str, steps: int, rounds: int) -> str:
     )
 
 
+def _torchrl_replay(env, actions, steps: int) -> None:
+    root = env._bench_root
+    for k in range(steps):
+        root["agents", "action"] = actions[k % len(actions)]
+        _, root = env.step_and_maybe_reset(root)
+    env._bench_root = root
+
+
+def torchrl_one_copy(preset: str, steps: int, rounds: int) -> str:
+    """The TorchRL env at B = 1, per-copy seeding: the compiled slot against its torch step.
+
+    Both replay the same 1,000 random moves through ``step_and_maybe_reset`` (what a
+    collector calls), in rotation with the naive numpy loop of ``faces``.
+    """
+    import numpy as np
+    from numpy_reference import NumpyUavNoma, masked_random_steps
+
+    from deepnoma.envs.torchrl_env import UavNomaEnv
+
+    scenario = load_config(preset).scenario
+    naive = NumpyUavNoma(scenario)
+    envs = {k: UavNomaEnv(preset, batch_size=1, seeding="per_copy") for k in ("fast", "torch")}
+    envs["torch"]._one_copy = None  # the simulator's own step
+    drawn = np.random.default_rng(0).integers(scenario.n_actions, size=(1000, 1, scenario.n_uavs))
+    actions = [torch.from_numpy(a) for a in drawn]
+    for env in envs.values():
+        env._bench_root = env.reset()
+        _torchrl_replay(env, actions, 100)
+    rates: dict[str, list[float]] = {"naive": [], "fast": [], "torch": []}
+    block = max(1, steps // rounds)
+    for _ in range(rounds):
+        rates["naive"].append(block / _timed(masked_random_steps, naive, block))
+        for key, env in envs.items():
+            rates[key].append(block / _timed(_torchrl_replay, env, actions, block))
+    median = {k: statistics.median(v) for k, v in rates.items()}
+
+    def ratio(a: str, b: str) -> float:
+        return statistics.median(x / y for x, y in zip(rates[a], rates[b], strict=True))
+
+    fast = "compiled" if envs["fast"]._one_copy is not None else "torch"
+    return (
+        f"| {preset} | {scenario.n_uavs} | {median['naive']:,.0f} | {median['fast']:,.0f} "
+        f"({fast}) | {median['torch']:,.0f} | {ratio('fast', 'torch'):.2f}x "
+        f"| {ratio('fast', 'naive'):.2f}x |"
+    )
+
+
 def through_trainer(preset: str, agent: str, steps: int, extra: list[str]) -> str:
     overrides = [
         *_overrides(agent, extra),
@@ -215,8 +263,17 @@ def main() -> None:
             "| PettingZoo / Gymnasium |"
         )
         print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-        for preset in args.faces or ["paper_2uav", "n4_uav", "n8_uav"]:
+        presets = args.faces or ["paper_2uav", "n4_uav", "n8_uav"]
+        for preset in presets:
             print(faces(preset, args.face_steps, args.rounds), flush=True)
+        print()
+        print(
+            "| preset | N | naive numpy loop | TorchRL env, B = 1, per-copy seeding: compiled "
+            "slot | its torch step | compiled / torch | compiled / naive |"
+        )
+        print("|---|---:|---:|---:|---:|---:|---:|")
+        for preset in presets:
+            print(torchrl_one_copy(preset, args.face_steps // 4, args.rounds), flush=True)
         return
     print(
         "| preset | agent | slots per batch | numpy loop: env steps/s | compiled: env steps/s "

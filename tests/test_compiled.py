@@ -312,12 +312,12 @@ def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_se
     gen = torch.Generator().manual_seed(moves_seed)
     for _ in range(2 * sc.episode_length + 3):
         moves = torch.randint(sc.n_actions, (1, sc.n_uavs), generator=gen)
-        central, collision, truncated = engine.step(
+        central, sum_rate, collision, truncated = engine.step(
             moves[0].numpy().astype(np.int64), False, "test"
         )
         theirs = slow.step(moves)
         r, out = theirs.rewards, engine.buffers
-        assert central == float(r.central[0])
+        assert central == float(r.central[0]) and sum_rate == float(r.sum_rate[0])
         assert np.array_equal(out.per_uav, r.per_uav[0].numpy())
         assert np.array_equal(out.rate, r.rate[0].numpy())
         assert out.users.tolist() == theirs.users[0].tolist()
@@ -435,3 +435,52 @@ def test_the_pettingzoo_face_steps_through_onecopy_as_through_the_simulator(pres
             _same_output(fast.step(actions), slow.step(actions))
             assert fast.agents == slow.agents
         _same_output(fast.state(), slow.state())
+
+
+@pytest.mark.parametrize("keys", ["full", "lean"])
+@pytest.mark.parametrize("preset", ["tiny_2uav", "paper_2uav", "n4_uav"])
+def test_the_torchrl_env_at_one_copy_steps_through_onecopy_as_through_the_simulator(preset, keys):
+    from torchrl.envs.utils import check_env_specs
+
+    from deepnoma.envs.torchrl_env import UavNomaEnv
+
+    def make():
+        return UavNomaEnv(preset, batch_size=1, seed=3, seeding="per_copy", keys=keys)
+
+    fast, slow = make(), make()
+    slow._one_copy = None  # the simulator's own step
+    assert fast._one_copy is not None
+    check_env_specs(fast)
+    fast.set_seed(3), slow.set_seed(3)
+    sc = fast.scenario
+    gen = torch.Generator().manual_seed(0)
+    root_fast, root_slow = fast.reset(), slow.reset()
+    kept = []  # what a collector keeps: later steps must not change it
+    for _ in range(2 * sc.episode_length + 3):
+        action = torch.randint(sc.n_actions, (1, sc.n_uavs), generator=gen)
+        root_fast["agents", "action"], root_slow["agents", "action"] = action, action.clone()
+        out_fast, root_fast = fast.step_and_maybe_reset(root_fast)
+        out_slow, root_slow = slow.step_and_maybe_reset(root_slow)
+        torch.testing.assert_close(out_fast.to_dict(), out_slow.to_dict(), rtol=0, atol=0)
+        torch.testing.assert_close(root_fast.to_dict(), root_slow.to_dict(), rtol=0, atol=0)
+        kept.append((out_fast, out_fast.clone().to_dict(), out_slow))
+    for out_fast, at_the_time, out_slow in kept:
+        torch.testing.assert_close(out_fast.to_dict(), at_the_time, rtol=0, atol=0)
+        torch.testing.assert_close(out_fast.to_dict(), out_slow.to_dict(), rtol=0, atol=0)
+    _equal(fast.sim.get_state(), slow.sim.get_state(), "state")
+
+
+def test_the_torchrl_env_at_one_copy_refuses_a_masked_move_in_strict_mode_without_moving():
+    from deepnoma.envs.torchrl_env import UavNomaEnv
+    from deepnoma.errors import ActionError
+
+    env = UavNomaEnv(
+        "tiny_2uav", batch_size=1, strict=True, seeding="per_copy", start_cells=[[1, 1], [5, 5]]
+    )
+    assert env._one_copy is not None
+    root = env.reset()
+    before = env.sim.get_state()
+    root["agents", "action"] = torch.tensor([[0, 0]])  # left from x = 1 leaves the grid
+    with pytest.raises(ActionError, match=r"UAV 0 at cell \(1, 1\) chose action 0 \(left\)"):
+        env.step(root)
+    _equal(before, env.sim.get_state(), "state")

@@ -298,7 +298,7 @@ def one_copy_slot(
     moves: np.ndarray,
     strict: bool,
     out: tuple[np.ndarray, ...],
-) -> tuple[np.float32, bool, int, bool]:
+) -> tuple[np.float32, np.float32, bool, int, bool]:
     """``slot`` with what a one-copy face reports, in one call (``deepnoma.envs.one_copy``).
 
     Args:
@@ -315,9 +315,9 @@ def one_copy_slot(
             filled (the last three for the new cells).
 
     Returns:
-        ``(central, collision, refused, truncated)``: eq. (7)'s reward, the collision flag,
-        the first UAV whose masked move strict mode refused (-1: none; then nothing moved),
-        and whether the slot ended the episode.
+        ``(central, sum_rate, collision, refused, truncated)``: eq. (7)'s reward, the summed
+        rates (float32), the collision flag, the first UAV whose masked move strict mode
+        refused (-1: none; then nothing moved), and whether the slot ended the episode.
     """
     (next_cell, allowed, keys, lut, threshold, bits, snr, penalty, local_penalty, length,
      fixed_start) = tables[:11]  # fmt: skip
@@ -342,10 +342,12 @@ def one_copy_slot(
     for i in range(n):
         invalid[i] = not allowed[cells[i] * a + moves[i]]
         if strict and invalid[i]:
-            return np.float32(0.0), False, i, False
+            return np.float32(0.0), np.float32(0.0), False, i, False
     key = np.uint64(stream_keys[0])
-    central, _, collision = slot(world, cells, moves, key, draws[0], rate, per_uav, users, assoc)
+    central, sum_rate, collision = slot(
+        world, cells, moves, key, draws[0], rate, per_uav, users, assoc
+    )
     draws[0] += 1
     slots[0] += 1
     _observe(tables, cells, out)
-    return central, collision, -1, slots[0] >= length
+    return central, sum_rate, collision, -1, slots[0] >= length

@@ -535,7 +535,7 @@ class UavNomaGymEnv(gymnasium.Env):
         self, fast: OneCopy, moves: np.ndarray
     ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """``step`` through the compiled slot: the same values as the simulator's step."""
-        central, collision, truncated = fast.step(moves, self._strict, _WHAT)
+        central, _, collision, truncated = fast.step(moves, self._strict, _WHAT)
         observation, info = self._fast_observation(fast, collision)
         self._last = _Last(fast.buffers.users.copy(), fast.buffers.assoc.copy(), central)
         return observation, central, False, truncated, info

@@ -14,9 +14,13 @@ resetting and rendering the simulator see every step), and anything ``OneCopy`` 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from deepnoma.envs.simulator import SlotOutcome
 
 __all__ = ["OneCopy", "OneCopyBuffers"]
 
@@ -83,7 +87,7 @@ class OneCopy:
         self._tables = one_copy_tables(
             self.world, self.mask_table, self.position_table, self.normalized_table
         )
-        self._slot: Callable[..., tuple[Any, bool, int, bool]] = one_copy_slot
+        self._slot: Callable[..., tuple[Any, Any, bool, int, bool]] = one_copy_slot
         self._reset: Callable[..., bool] = one_copy_reset
         self._random = np.zeros(0, dtype=np.int64)  # one_copy_reset's "random start"
 
@@ -93,10 +97,12 @@ class OneCopy:
         from deepnoma import compiled
 
         problems = []
-        if not compiled.available():
-            problems.append("numba is not installed")
         if sim.batch_size != 1:
             problems.append(f"{sim.batch_size} copies (OneCopy steps one)")
+        if not compiled.available():
+            problems.append("numba is not installed")
+        if sim.dtype != torch.float32:
+            problems.append(f"the rewards are {sim.dtype} (the compiled slot's are float32)")
         if sim.device.type != "cpu":
             problems.append(f"the simulator is on {sim.device}")
         if sim.seeding != "per_copy":
@@ -126,7 +132,7 @@ class OneCopy:
         sim.restart()
         return collision
 
-    def step(self, moves: np.ndarray, strict: bool, what: str) -> tuple[float, bool, bool]:
+    def step(self, moves: np.ndarray, strict: bool, what: str) -> tuple[float, float, bool, bool]:
         """One slot with ``[N]`` int64 moves (already checked by the action rule).
 
         The cells, the slot count and the stream's draw count move on in the simulator's own
@@ -135,17 +141,55 @@ class OneCopy:
         ``buffers``.
 
         Returns:
-            ``(central, collision, truncated)``: eq. (7)'s reward, whether two UAVs share a
-            cell, and whether the episode reached its length.
+            ``(central, sum_rate, collision, truncated)``: eq. (7)'s reward, the summed rates
+            (float32 values), whether two UAVs share a cell, and whether the episode reached
+            its length.
 
         Raises:
             ActionError: In strict mode, for a masked move (nothing moves), naming the UAV.
         """
         sim = self.sim
-        central, collision, refused, truncated = self._slot(
+        central, sum_rate, collision, refused, truncated = self._slot(
             self._tables, sim.host_state(), moves, strict, self._out
         )
         if refused >= 0:
             raise sim.masked_move_error(0, int(refused), int(moves[refused]), what)
         sim.advance()
-        return float(central), collision, truncated
+        return float(central), float(sum_rate), collision, truncated
+
+    def slot_outcome(
+        self, central: float, sum_rate: float, collision: bool, truncated: bool
+    ) -> SlotOutcome:
+        """The slot ``step`` just played as the simulator's ``SlotOutcome`` (new tensors).
+
+        For a face that speaks torch (the TorchRL env at ``batch_size=1``): ``step``'s
+        results and ``buffers`` as ``[1, ...]`` tensors of ``NomaSimulator.step``'s dtypes,
+        and the shared cells by ``physics.shared_cells``, the rule ``step`` applies.
+
+        Args:
+            central: ``step``'s eq. (7) reward.
+            sum_rate: Its summed rates.
+            collision: Its collision flag.
+            truncated: Whether it ended the episode.
+        """
+        from deepnoma import physics
+        from deepnoma.envs.simulator import SlotOutcome
+
+        out = self.buffers
+
+        def row(values: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(values.copy()).unsqueeze(0)
+
+        def one(value: float | bool, dtype: type) -> torch.Tensor:
+            return torch.from_numpy(np.array([value], dtype=dtype))  # cheaper than torch.tensor
+
+        rewards = physics.RewardBreakdown(
+            central=one(central, np.float32),
+            per_uav=row(out.per_uav),
+            rate=row(out.rate),
+            assoc=row(out.assoc.astype(np.int8)),
+            shared=physics.shared_cells(self.sim.index),
+            sum_rate=one(sum_rate, np.float32),
+            collision=one(collision, np.bool_),
+        )
+        return SlotOutcome(rewards, row(out.users), row(out.invalid), one(truncated, np.bool_))

@@ -215,7 +215,7 @@ class UavNomaParallelEnv(ParallelEnv):
 
     def _fast_step(self, fast: OneCopy, moves: np.ndarray) -> _Step:
         """``step`` through the compiled slot: the same values as the simulator's step."""
-        _, _, truncated = fast.step(moves, self._strict, _WHAT)
+        _, _, _, truncated = fast.step(moves, self._strict, _WHAT)
         agents = self.possible_agents
         rewards = dict(zip(agents, fast.buffers.per_uav.tolist(), strict=True))
         terminations = dict.fromkeys(agents, False)

@@ -10,7 +10,9 @@ from tensordict import NestedKey, TensorDict, TensorDictBase, is_non_tensor
 from torchrl.data import Binary, Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from deepnoma.actions import check_actions
 from deepnoma.config import ScenarioConfig
+from deepnoma.envs.one_copy import OneCopy
 from deepnoma.envs.rules import check_not_ended, check_seed
 from deepnoma.envs.simulator import NomaSimulator, Seeding, SlotOutcome, resolve_scenario
 
@@ -240,7 +242,10 @@ class UavNomaEnv(EnvBase):
     row 0 of a B = 8 env is not a B = 1 env with the same seed. ``seeding="per_copy"``: each
     copy has its own counter-based stream, and copy b equals a B = 1 env seeded
     ``env.sim.copy_seeds[b]`` (copy 0: the seed itself) bit for bit, whatever B. Both are saved
-    by ``state_dict``. See ``NomaSimulator``. A seed (``seed=``, ``set_seed``) is a whole
+    by ``state_dict``. See ``NomaSimulator``. One copy (B = 1) with ``seeding="per_copy"``
+    steps through the compiled slot of the Gymnasium and PettingZoo faces
+    (``deepnoma.envs.one_copy``), the same TensorDicts bit for bit, where the scenario allows
+    it (``OneCopy.problems``). A seed (``seed=``, ``set_seed``) is a whole
     number in ``0 .. 2^63 - 1``; a bool, float, string or negative seed is refused
     (``ConfigError``), as on every face.
 
@@ -276,6 +281,9 @@ class UavNomaEnv(EnvBase):
         self.sim = NomaSimulator(
             scenario, batch_size, self.device, dtype, seed, strict, start_cells, seeding
         )
+        # One copy with its own per-copy stream steps through the compiled slot (OneCopy), as
+        # the Gymnasium and PettingZoo faces do: the same values, without torch's per-op cost.
+        self._one_copy = OneCopy(self.sim) if not OneCopy.problems(self.sim) else None
         chosen = resolve_keys(keys)
         if not self.sim.joint_fits:
             chosen = tuple(k for k in chosen if k != ("joint_index",))
@@ -394,12 +402,16 @@ class UavNomaEnv(EnvBase):
             assert obs is not None  # made whenever they are emitted (_needs_observations)
             return obs
 
+        # The compiled one-copy step moves the simulator's cells and slots in place, so what
+        # is handed out of them is a copy (a collector keeps earlier steps' outputs).
+        live = (lambda t: t.clone()) if self._one_copy is not None else (lambda t: t)
+
         # Each producer takes the outcome (None after a reset) and the agents' observations
         # (made once per call when they are emitted; the state is then read off them).
         table: dict[tuple[str, ...], _Producer] = {
             _OBSERVATION: observations,
             _MASK: lambda o, obs: sim.action_mask(),
-            _CELL: lambda o, obs: sim.index,
+            _CELL: lambda o, obs: live(sim.index),
             _POSITION: lambda o, obs: sim.positions(),
             _RATE: lambda o, obs: zeros(b, n, dtype=sim.dtype) if o is None else o.rewards.rate,
             _INVALID: lambda o, obs: zeros(b, n, dtype=torch.bool) if o is None else o.invalid,
@@ -417,7 +429,7 @@ class UavNomaEnv(EnvBase):
             ("collision",): lambda o, obs: (
                 zeros(b, dtype=torch.bool) if o is None else o.rewards.collision
             ),
-            ("slot",): lambda o, obs: sim.slot,
+            ("slot",): lambda o, obs: live(sim.slot),
             ("joint_index",): lambda o, obs: sim.joint_index(),
             ("demand",): lambda o, obs: sim.demand_map(None if o is None else o.users, self.demand),
         }
@@ -474,7 +486,12 @@ class UavNomaEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         check_not_ended(self.sim, "UavNomaEnv.step", _RESET_HOW)
-        outcome = self.sim.step(tensordict.get(_ACTION), _WHAT)
+        sim, fast = self.sim, self._one_copy
+        if fast is not None and sim.replay is None:
+            moves = check_actions(tensordict.get(_ACTION), (1, sim.n_uavs), sim.n_actions, _WHAT)
+            outcome = fast.slot_outcome(*fast.step(moves[0].numpy(), sim.strict, _WHAT))
+        else:
+            outcome = sim.step(tensordict.get(_ACTION), _WHAT)
         trunc = outcome.truncated.unsqueeze(-1)
         # One TensorDict build for observations, rewards and flags together.
         return self._observation(
