@@ -33,6 +33,15 @@ from deepnoma.training.sequential import SequentialLoop, sequential_loop
 from deepnoma.training.trainer import Trainer, make_training_env, run_seeds
 
 PRESETS = ["tiny_1uav", "tiny_2uav", "small_2uav", "paper_2uav", "n4_uav"]
+# Every preset the compiled one-copy slot covers (OneCopy.problems is empty), N = 1 to 8.
+ONE_COPY_PRESETS = [
+    *PRESETS,
+    "tiny_2uav_low",
+    "small_2uav_det",
+    "paper_2uav_decentral",
+    "paper_2uav_los",
+    "n8_uav",
+]
 
 
 @given(st.integers(0, 2**63 - 1), st.integers(0, 2**40), st.integers(0, 300))
@@ -50,7 +59,16 @@ def test_the_compiled_streams_are_counter_words(key_seed, counter, lane):
     assert 0.0 <= float(ours) < 1.0
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+def test_every_preset_is_stepped_by_onecopy_or_refused_with_a_reason():
+    from deepnoma.config.presets import available_presets
+    from deepnoma.envs.one_copy import OneCopy
+
+    for preset in available_presets():
+        sim = NomaSimulator(load_config(preset).scenario, batch_size=1, seeding="per_copy")
+        assert (OneCopy.problems(sim) == []) == (preset in ONE_COPY_PRESETS), preset
+
+
+@pytest.mark.parametrize("preset", ONE_COPY_PRESETS)
 @settings(max_examples=25)
 @given(seed=st.integers(0, 2**62), moves_seed=st.integers(0, 2**31))
 def test_a_compiled_slot_is_the_simulators_step(preset, seed, moves_seed):
@@ -297,7 +315,7 @@ def _same_view(sim, engine):
     assert np.array_equal(out.observations, sim.agent_observations()[0].numpy())
 
 
-@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("preset", ONE_COPY_PRESETS)
 @settings(max_examples=10)
 @given(seed=st.integers(0, 2**62), moves_seed=st.integers(0, 2**31), fixed_start=st.booleans())
 def test_one_copy_steps_as_the_simulator_through_episodes(preset, seed, moves_seed, fixed_start):
@@ -387,12 +405,12 @@ def _same_output(a, b, path=""):
 
 
 @pytest.mark.parametrize("joint_action", ["multi_discrete", "discrete"])
-@pytest.mark.parametrize("preset", ["tiny_2uav", "paper_2uav", "n4_uav"])
+@pytest.mark.parametrize("preset", ["tiny_1uav", "tiny_2uav", "paper_2uav", "n4_uav", "n8_uav"])
 def test_the_gymnasium_face_steps_through_onecopy_as_through_the_simulator(preset, joint_action):
     from deepnoma.envs.gym_env import UavNomaGymEnv
 
-    if joint_action == "discrete" and preset == "n4_uav":
-        pytest.skip("4^4 joint actions: the discrete form is covered on two UAVs")
+    if joint_action == "discrete" and preset in ("n4_uav", "n8_uav"):
+        pytest.skip("4^N joint actions: the discrete form is covered on one and two UAVs")
     fast = UavNomaGymEnv(preset, joint_action=joint_action)
     slow = UavNomaGymEnv(preset, joint_action=joint_action)
     slow._fast = None  # the simulator's own step
@@ -420,7 +438,7 @@ def test_the_gymnasium_face_refuses_a_masked_move_in_strict_mode_without_moving(
     _equal(before, env.sim.get_state(), "state")
 
 
-@pytest.mark.parametrize("preset", ["tiny_2uav", "paper_2uav", "n4_uav"])
+@pytest.mark.parametrize("preset", ["tiny_1uav", "tiny_2uav", "paper_2uav", "n4_uav", "n8_uav"])
 def test_the_pettingzoo_face_steps_through_onecopy_as_through_the_simulator(preset):
     from deepnoma.envs.pettingzoo_env import UavNomaParallelEnv
 
