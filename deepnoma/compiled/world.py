@@ -241,12 +241,15 @@ def _observe(tables: tuple, cells: np.ndarray, out: tuple[np.ndarray, ...]) -> N
     mask_table, position_table, normalized = tables[11], tables[12], tables[13]
     masks, positions, observations = out[5], out[6], out[7]
     n = cells.shape[0]
-    for i in range(n):
-        masks[i, :] = mask_table[cells[i]]
-        positions[i, :] = position_table[cells[i]]
-        observations[i, :2] = normalized[cells[i]]
+    for i in range(n):  # element by element: cheaper than numba's slices of a few entries
+        for j in range(mask_table.shape[1]):
+            masks[i, j] = mask_table[cells[i], j]
+        for k in range(2):
+            positions[i, k] = position_table[cells[i], k]
+            observations[i, k] = normalized[cells[i], k]
+            for j in range(n):
+                observations[i, 2 + 2 * j + k] = normalized[cells[j], k]
         for j in range(n):
-            observations[i, 2 + 2 * j : 4 + 2 * j] = normalized[cells[j]]
             observations[i, 2 + 2 * n + j] = 1.0 if i == j else 0.0
 
 

@@ -104,6 +104,7 @@ class UavNomaParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._agent_index = {a: i for i, a in enumerate(self.possible_agents)}
         self._what = {a: f"{_WHAT}[{a!r}]" for a in self.possible_agents}  # for messages
+        self._flags = {v: dict.fromkeys(self.possible_agents, v) for v in (False, True)}
         self.observation_spaces = {
             a: spaces.Box(0.0, 1.0, shape=(dim,), dtype=np.float32) for a in self.possible_agents
         }
@@ -218,8 +219,8 @@ class UavNomaParallelEnv(ParallelEnv):
         _, _, _, truncated = fast.step(moves, self._strict, _WHAT)
         agents = self.possible_agents
         rewards = dict(zip(agents, fast.buffers.per_uav.tolist(), strict=True))
-        terminations = dict.fromkeys(agents, False)
-        truncations = dict.fromkeys(agents, truncated)
+        terminations = self._flags[False].copy()  # a copy of a made dict: cheaper than fromkeys
+        truncations = self._flags[truncated].copy()
         observations, infos = self._fast_observations(fast)
         if truncated:
             self.agents = []
