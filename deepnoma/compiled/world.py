@@ -198,7 +198,11 @@ def slot(
 
 
 def one_copy_tables(
-    world: World, mask_table: np.ndarray, position_table: np.ndarray, normalized: np.ndarray
+    world: World,
+    mask_table: np.ndarray,
+    position_table: np.ndarray,
+    normalized: np.ndarray,
+    layout: np.ndarray,
 ) -> tuple:
     """``one_copy_slot``'s ``tables``: the ``World``'s fields and the faces' tables, flat.
 
@@ -212,6 +216,8 @@ def one_copy_tables(
         position_table: ``[G, 2]`` int64 each cell's 1-based ``(x, y)``.
         normalized: ``[G, 2]`` float32 each cell mapped to [0, 1]
             (``Observations.normalized_cells``).
+        layout: ``[N, 2 + 3N]`` int64 the observation's sources
+            (``deepnoma.envs.observations.observation_layout``).
     """
     return (
         world.next_cell,
@@ -228,6 +234,7 @@ def one_copy_tables(
         mask_table,
         position_table,
         normalized,
+        layout,
     )
 
 
@@ -235,10 +242,11 @@ def one_copy_tables(
 def _observe(tables: tuple, cells: np.ndarray, out: tuple[np.ndarray, ...]) -> None:
     """Fill ``out``'s masks, positions and per-UAV observations for UAVs at ``cells``.
 
-    The rows of the faces' per-cell tables, and ``NomaSimulator.agent_observations``: own
-    normalized position, every UAV's in index order and a one-hot id.
+    The rows of the faces' per-cell tables, and ``NomaSimulator.agent_observations`` gathered
+    by its layout (``observation_layout``: a source below 2N is a coordinate of a UAV's
+    normalized cell, 2N and 2N + 1 are the values 0 and 1).
     """
-    mask_table, position_table, normalized = tables[11], tables[12], tables[13]
+    mask_table, position_table, normalized, layout = tables[11], tables[12], tables[13], tables[14]
     masks, positions, observations = out[5], out[6], out[7]
     n = cells.shape[0]
     for i in range(n):  # element by element: cheaper than numba's slices of a few entries
@@ -246,11 +254,12 @@ def _observe(tables: tuple, cells: np.ndarray, out: tuple[np.ndarray, ...]) -> N
             masks[i, j] = mask_table[cells[i], j]
         for k in range(2):
             positions[i, k] = position_table[cells[i], k]
-            observations[i, k] = normalized[cells[i], k]
-            for j in range(n):
-                observations[i, 2 + 2 * j + k] = normalized[cells[j], k]
-        for j in range(n):
-            observations[i, 2 + 2 * n + j] = 1.0 if i == j else 0.0
+        for k in range(layout.shape[1]):
+            s = layout[i, k]
+            if s < 2 * n:
+                observations[i, k] = normalized[cells[s // 2], s % 2]
+            else:
+                observations[i, k] = np.float32(s - 2 * n)
 
 
 @njit(cache=True)
@@ -306,7 +315,8 @@ def one_copy_slot(
 
     Args:
         tables: ``one_copy_tables``: the ``World``'s fields, then ``mask_table [G, A]`` int8,
-            ``position_table [G, 2]`` int64 and ``normalized [G, 2]`` float32.
+            ``position_table [G, 2]`` int64, ``normalized [G, 2]`` float32 and the
+            observation's ``layout [N, 2 + 3N]`` int64.
         state: ``NomaSimulator.host_state()`` of a one-copy simulator: ``cells [1, N]``,
             ``keys [1]`` (the stream key's bits), ``draws [1]`` and ``slots [1]``, int64; the
             cells move in place (unless strict mode refuses a move), the draw and slot counts

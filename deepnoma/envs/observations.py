@@ -13,7 +13,26 @@ import torch
 
 from deepnoma import actions as J
 
-__all__ = ["Observations"]
+__all__ = ["Observations", "observation_layout"]
+
+
+def observation_layout(n_uavs: int, device: torch.device | str = "cpu") -> torch.Tensor:
+    """Where each entry of a UAV's observation comes from: ``[N, 2 + 3N]`` int64 sources.
+
+    UAV i observes its own normalized position (2), every UAV's in index order (2N) and a
+    one-hot id (N). Entry ``[i, k]`` names its source: ``s < 2N`` is coordinate ``s % 2`` of
+    UAV ``s // 2``'s normalized cell, ``2N`` the value 0 and ``2N + 1`` the value 1. The one
+    statement of the observation's layout: the torch builder and the compiled one-copy slot
+    both gather by it.
+    """
+    n = n_uavs
+    layout = torch.empty(n, 2 + 3 * n, dtype=torch.long, device=device)
+    uav = torch.arange(n, device=device)
+    layout[:, 0] = 2 * uav
+    layout[:, 1] = 2 * uav + 1
+    layout[:, 2 : 2 + 2 * n] = torch.arange(2 * n, device=device)
+    layout[:, 2 + 2 * n :] = 2 * n + torch.eye(n, dtype=torch.long, device=device)
+    return layout
 
 
 class Observations:
@@ -32,6 +51,8 @@ class Observations:
         normalized_cells: ``[G, 2]`` float32 cells mapped to [0, 1] (cell (1, 1) to 0,
             (Nx, Ny) to 1; a 1-wide axis maps to 0).
         dim: Size of one UAV's observation, ``2 + 3N``.
+        layout: ``[N, 2 + 3N]`` int64 where each entry of each UAV's observation comes from
+            (``observation_layout``), read by ``of_cells`` and by the compiled one-copy slot.
         tabulated: Whether per-UAV observations come from the joint-state table.
         table: ``[G^N, N, 2 + 3N]`` observations of every joint state once made, else None.
     """
@@ -43,7 +64,8 @@ class Observations:
         self.n_cells = nx * ny
         scale = torch.tensor([nx, ny], device=dev, dtype=torch.float32)
         self.normalized_cells = (cells - 1).float() / (scale - 1).clamp(min=1)
-        self._agent_ids = torch.eye(n_uavs, device=dev)  # the one-hot id part, made once
+        self.layout = observation_layout(n_uavs, dev)
+        self._constants = torch.tensor([0.0, 1.0], device=dev)  # sources 2N and 2N + 1
         self.dim = 2 + 3 * n_uavs
         self.tabulated = tabulate
         self.table: torch.Tensor | None = None
@@ -114,10 +136,10 @@ class Observations:
         r, n = index.shape
         if own is None:
             own = self.normalized_cells.index_select(0, index.reshape(-1)).view(r, n, 2)
-        # One concatenation writes the whole observation (copies only: the values are those
-        # of the gathered cells and the identity).
-        everyone = own.reshape(r, 1, 2 * n).expand(r, n, 2 * n)
-        return torch.cat((own, everyone, self._agent_ids.expand(r, n, n)), dim=-1)
+        # One gather by the layout writes the whole observation (copies only: the values are
+        # those of the gathered cells, 0 and 1).
+        source = torch.cat((own.reshape(r, 2 * n), self._constants.expand(r, 2)), dim=-1)
+        return source.index_select(1, self.layout.view(-1)).view(r, n, self.dim)
 
     def demand_map(
         self, values: torch.Tensor | None, user_index: torch.Tensor, batch_size: int

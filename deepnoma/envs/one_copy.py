@@ -85,7 +85,11 @@ class OneCopy:
         # The compiled slot's arguments as plain tuples (cheap for numba to dispatch).
         self._out = tuple(self.buffers)
         self._tables = one_copy_tables(
-            self.world, self.mask_table, self.position_table, self.normalized_table
+            self.world,
+            self.mask_table,
+            self.position_table,
+            self.normalized_table,
+            sim.observations.layout.cpu().numpy(),
         )
         self._slot: Callable[..., tuple[Any, Any, bool, int, bool]] = one_copy_slot
         self._reset: Callable[..., bool] = one_copy_reset
