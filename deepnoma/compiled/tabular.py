@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from deepnoma.compiled.streams import counter_word, uniform24
-from deepnoma.compiled.world import World, random_start, slot
+from deepnoma.compiled.world import World, new_episode, slot
 
 __all__ = ["Copies", "Counts", "Outputs", "QTables", "Steps", "central_loop", "decentral_loop"]
 
@@ -170,23 +170,6 @@ def _step_size(t: QTables, steps: Steps, entry: np.int64) -> float:
 
 
 @njit(cache=True)
-def _new_episode(world: World, copies: Copies, k: int) -> None:
-    """Member ``k``'s copy starts an episode: fixed cells, or a per-copy random draw."""
-    n = copies.cells.shape[1]
-    if world.fixed_start.shape[0]:
-        for i in range(n):
-            copies.cells[k, i] = world.fixed_start[i]
-    else:
-        g = world.keys.shape[0] // n
-        out = np.empty(n, dtype=np.int64)
-        random_start(copies.keys[k], copies.draws[k], n, g, out)
-        copies.draws[k] += 1
-        for i in range(n):
-            copies.cells[k, i] = out[i]
-    copies.slots[k] = 0
-
-
-@njit(cache=True)
 def _joint(cells: np.ndarray, k: int, g: int) -> np.int64:
     s = np.int64(0)
     for i in range(cells.shape[1]):
@@ -227,7 +210,8 @@ def _slot_end(
     done = copies.slots[k] >= world.episode_length
     out.done[k, t] = done
     if done:
-        _new_episode(world, copies, k)
+        g = world.keys.shape[0] // copies.cells.shape[1]
+        new_episode(world.fixed_start, g, copies.keys, copies.draws, copies.slots, copies.cells, k)
 
 
 @njit(cache=True)

@@ -23,6 +23,7 @@ from deepnoma.scenario.base import presence_thresholds
 
 __all__ = [
     "World",
+    "new_episode",
     "one_copy_reset",
     "one_copy_slot",
     "one_copy_tables",
@@ -128,6 +129,38 @@ def random_start(key: np.uint64, draw: np.int64, n: int, g: int, out: np.ndarray
         if not _any_shared(out):
             return
         attempt += 1
+
+
+@njit(cache=True)
+def new_episode(
+    start: np.ndarray,
+    g: int,
+    keys: np.ndarray,
+    draws: np.ndarray,
+    slots: np.ndarray,
+    cells: np.ndarray,
+    k: int,
+) -> None:
+    """Copy ``k`` starts an episode, in place: ``NomaSimulator.reset`` of that row, per copy.
+
+    Args:
+        start: ``[N]`` int64 the fixed start cells, or ``[0]`` for random distinct cells from
+            the copy's next draw (``random_start``, which counts the draw).
+        g: G, the grid's cells.
+        keys: ``[K]`` the copies' stream keys (their bits, int64 or uint64).
+        draws: ``[K]`` int64 their draws made.
+        slots: ``[K]`` int64 their slots played, set to 0 for copy ``k``.
+        cells: ``[K, N]`` int64 their cells, set for copy ``k``.
+        k: The copy.
+    """
+    n = cells.shape[1]
+    if start.shape[0] > 0:
+        for i in range(n):
+            cells[k, i] = start[i]
+    else:
+        random_start(np.uint64(keys[k]), draws[k], n, g, cells[k])
+        draws[k] += 1
+    slots[k] = 0
 
 
 @njit(cache=True)
@@ -285,14 +318,9 @@ def one_copy_reset(
         Whether two UAVs share a start cell.
     """
     index, keys, draws, slots = state
+    g = tables[11].shape[0]  # the mask table's rows: one a cell
+    new_episode(start, g, keys, draws, slots, index, 0)
     cells = index[0]
-    slots[0] = 0
-    if start.shape[0] > 0:
-        cells[:] = start
-    else:
-        g = tables[11].shape[0]  # the mask table's rows: one a cell
-        random_start(np.uint64(keys[0]), draws[0], cells.shape[0], g, cells)
-        draws[0] += 1
     rate, per_uav, users, assoc, invalid = out[0], out[1], out[2], out[3], out[4]
     rate[:] = 0.0
     per_uav[:] = 0.0

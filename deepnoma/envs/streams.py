@@ -248,24 +248,6 @@ class RandomStreams:
         self._draws = draws
         self._host = None
 
-    def count_draws(self) -> None:
-        """Count one draw of every per-copy stream (``per_copy`` only).
-
-        For a caller that drew each stream's next words itself (the compiled one-copy step,
-        ``deepnoma.envs.one_copy``), as the slot's draw counts them.
-
-        Raises:
-            ValueError: Under ``seeding="shared"``.
-        """
-        if self._draws is None:
-            raise ValueError("draw counts are the per-copy streams' (seeding='per_copy')")
-        # In place (a saved state holds a copy: get_state clones), on CPU as one numpy add.
-        counters = self.host_counters
-        if counters is not None:
-            counters[1][:] += 1
-        else:
-            self._draws.add_(1)
-
     def set_draws(self, draws: torch.Tensor) -> None:
         """Continue each per-copy stream from ``[B]`` draw counts (``per_copy`` only).
 
