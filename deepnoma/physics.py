@@ -942,7 +942,7 @@ def central_reward_bound(
     if params.fading != "none":
         peak *= FADING_PEAK
     rate = rate_of_gain(n_user_cells * peak, params)
-    return max(-float(params.collision_penalty), n_uavs * rate)
+    return max(abs(float(params.collision_penalty)), n_uavs * rate)
 
 
 def per_uav_reward(rate: torch.Tensor, shared: torch.Tensor, params: ChannelModel) -> torch.Tensor:
